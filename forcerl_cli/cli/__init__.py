@@ -1,0 +1,1 @@
+"""The ``forcerl`` command line: one module per command, heavy imports inside the bodies."""

@@ -1,0 +1,26 @@
+"""The ``forcerl`` application: registers one command per module."""
+
+from __future__ import annotations
+
+import typer
+
+from .resume import resume
+from .train import train
+from .validate import validate
+
+app = typer.Typer(
+    name="forcerl",
+    help="Learned robotic force control: a 2-link arm learns with tabular Q-learning to find "
+    "a two-stage wall and push into its recess.",
+    no_args_is_help=True,
+    pretty_exceptions_show_locals=False,
+    add_completion=False,
+)
+app.command()(train)
+app.command()(resume)
+app.command("addrun", help="Alias of resume (the thesis's name).")(resume)
+app.command()(validate)
+
+
+def main() -> None:
+    app()

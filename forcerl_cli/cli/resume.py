@@ -1,0 +1,31 @@
+"""``forcerl resume`` (alias ``addrun``, the thesis's name): add episodes to a run."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from .common import user_errors
+from .train import report
+
+
+@user_errors
+def resume(
+    run_dir: Path = typer.Argument(..., help="Run folder written by forcerl train."),
+    episodes: int = typer.Option(None, "--episodes", "-n", min=1,
+                                 help="Episodes to add (default: episodes.count)."),
+    json_out: bool = typer.Option(False, "--json", help="Print the summary as one JSON object."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress output."),
+) -> None:
+    """Continue a run in place: Q-table, RNG, epsilon schedule and curves carry on."""
+    from .. import storage
+    from ..runner import run_training
+
+    cfg, agent, _ = storage.load_run(run_dir)
+    storage.truncate_episodes(run_dir, agent.episodes_done)
+    n = episodes or cfg.episodes.count
+    with (run_dir / storage.COMMAND_FILE).open("a") as f:
+        f.write(storage.command_line() + "\n")
+    summary = run_training(cfg, run_dir, agent, n, quiet=quiet or json_out, label="resuming")
+    report(summary, json_out)

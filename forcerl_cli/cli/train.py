@@ -1,0 +1,51 @@
+"""``forcerl train``: train a new run from an experiment file."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from .common import EXPERIMENT_HELP, emit_json, load_from_args, user_errors
+
+
+@user_errors
+def train(
+    args: list[str] = typer.Argument(None, help=EXPERIMENT_HELP, show_default=False),
+    episodes: int = typer.Option(None, "--episodes", "-n", min=1,
+                                 help="Episodes to train (default: episodes.count)."),
+    runs_dir: Path = typer.Option(Path("runs"), "--runs-dir", help="Where run folders go."),
+    json_out: bool = typer.Option(False, "--json", help="Print the summary as one JSON object."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress output."),
+) -> None:
+    """Train tabular Q-learning and write a run folder under runs/<experiment>/."""
+    from .. import storage
+    from ..learning import AgentState
+    from ..runner import run_training
+
+    cfg = load_from_args(args)
+    n = episodes or cfg.episodes.count
+    run_dir = storage.new_run_dir(cfg, runs_dir)
+    storage.write_text_atomic(run_dir / storage.CONFIG_FILE, cfg.to_yaml())
+    storage.write_text_atomic(run_dir / storage.COMMAND_FILE, storage.command_line() + "\n")
+    if not quiet and not json_out:
+        typer.echo(f"training {cfg.name} (seed {cfg.seed}) for {n} episodes into {run_dir}",
+                   err=True)
+    summary = run_training(cfg, run_dir, AgentState.new(cfg), n, quiet=quiet or json_out)
+    report(summary, json_out)
+
+
+def report(summary: dict, json_out: bool) -> None:
+    """The end-of-run summary: JSON on stdout, or a few readable lines."""
+    if json_out:
+        emit_json(summary)
+        return
+    s = summary
+    rate = s["training_success_last_100"]
+    typer.echo(
+        f"{s['status']}: {s['episodes_done']} episodes in {s['train_seconds']:.2f} s "
+        f"({s['substeps']:,} substeps, {s['ns_per_substep']} ns each); success in the last "
+        f"100 training episodes: {'-' if rate is None else f'{rate:.0%}'}\nrun: {s['run_dir']}"
+    )
+    if s["status"] == "interrupted":
+        typer.echo(f"checkpoint saved; continue with: forcerl resume {s['run_dir']}")

@@ -1,0 +1,24 @@
+"""``forcerl validate``: print the resolved experiment, or every error in it."""
+
+from __future__ import annotations
+
+import typer
+
+from .common import EXPERIMENT_HELP, load_from_args, user_errors
+
+
+@user_errors
+def validate(
+    args: list[str] = typer.Argument(None, help=EXPERIMENT_HELP, show_default=False),
+    explain: bool = typer.Option(False, "--explain", help="Document every key instead."),
+) -> None:
+    """Check an experiment file and print the resolved config (every default filled in)."""
+    if explain:
+        from ..config import explain as explain_text
+
+        typer.echo(explain_text())
+        return
+    cfg = load_from_args(args)
+    typer.echo(f"# {cfg.name}: valid (fingerprint {cfg.fingerprint()}, "
+               f"Q-table {' x '.join(map(str, cfg.table_shape))})")
+    typer.echo(cfg.to_yaml().rstrip())

@@ -1,0 +1,523 @@
+"""Experiment configuration: frozen dataclasses built from YAML, strictly validated.
+
+An experiment file has the sections ``arm``, ``wall``, ``control``, ``simulation``,
+``learning``, ``episodes`` and ``evaluation`` plus the top-level keys ``name`` and ``seed``.
+Every field carries its documentation, unit and allowed range in its metadata, so that
+``forcerl validate --explain`` and the error messages are generated from one place.
+
+``ExperimentConfig.from_mapping`` is the only constructor from raw data; it collects every
+problem (unknown keys with the nearest valid key, wrong types, out-of-range values,
+cross-field rules) and raises one ``ConfigError`` listing them all.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import hashlib
+import json
+import math
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass, field, fields
+from importlib import resources
+from pathlib import Path
+from typing import Any, get_type_hints
+
+import yaml
+
+from .errors import ConfigError
+
+Check = tuple[Callable[[Any], bool], str]
+
+
+def _f(default: Any, doc: str, check: Check | None = None, choices: tuple[str, ...] = ()) -> Any:
+    """A documented config field; ``check`` is (predicate, 'what is allowed')."""
+    return field(default=default, metadata={"doc": doc, "check": check, "choices": choices})
+
+
+POS: Check = (lambda v: v > 0, "must be > 0")
+NONNEG: Check = (lambda v: v >= 0, "must be >= 0")
+UNIT_OPEN_CLOSED: Check = (lambda v: 0 < v <= 1, "must be in (0, 1]")
+UNIT_CLOSED_OPEN: Check = (lambda v: 0 <= v < 1, "must be in [0, 1)")
+UNIT_CLOSED: Check = (lambda v: 0 <= v <= 1, "must be in [0, 1]")
+AT_LEAST_2: Check = (lambda v: v >= 2, "must be >= 2")
+AT_LEAST_1: Check = (lambda v: v >= 1, "must be >= 1")
+
+_FROZEN = {"frozen": True, "slots": True, "kw_only": True}
+
+
+@dataclass(**_FROZEN)
+class ArmParams:
+    """The 2-link planar elbow manipulator (thesis Table 3.1 by default)."""
+
+    m1: float = _f(17.9, "link 1 mass, elbow motor included [kg]", POS)
+    I1: float = _f(0.54, "link 1 inertia about its centre of mass [kg m^2]", NONNEG)
+    J1: float = _f(0.167, "motor 1 rotor inertia [kg m^2]", NONNEG)
+    l1: float = _f(0.40, "link 1 length, joint to joint [m]", POS)
+    lc1: float = _f(0.277, "link 1 centre-of-mass distance from joint 1 [m]", POS)
+    B1: float = _f(3.0, "joint 1 viscous friction [N m s/rad]", NONNEG)
+    Fc1: float = _f(0.0, "joint 1 Coulomb friction torque [N m] (smoothed by tanh)", NONNEG)
+    m2: float = _f(3.25, "link 2 mass [kg]", POS)
+    I2: float = _f(0.04, "link 2 inertia about its centre of mass [kg m^2]", NONNEG)
+    J2: float = _f(0.019, "motor 2 rotor inertia [kg m^2]", NONNEG)
+    l2: float = _f(0.28, "link 2 length, joint to tool centre [m]", POS)
+    lc2: float = _f(0.09, "link 2 centre-of-mass distance from joint 2 [m]", POS)
+    B2: float = _f(0.6, "joint 2 viscous friction [N m s/rad]", NONNEG)
+    Fc2: float = _f(0.0, "joint 2 Coulomb friction torque [N m] (smoothed by tanh)", NONNEG)
+    gravity: float = _f(
+        0.0, "gravity along -y [m/s^2]; 0 = horizontal plane, as in the thesis", NONNEG
+    )
+
+    @property
+    def reach(self) -> float:
+        """Largest distance of the tool tip from the base [m]."""
+        return self.l1 + self.l2
+
+
+@dataclass(**_FROZEN)
+class WallParams:
+    """The two-stage wall, normal along +x (SPEC section 3)."""
+
+    x1: float = _f(0.60, "stage 1 face position [m]")
+    gap_half: float = _f(0.10, "half width of the opening in stage 1, |y| < gap_half [m]", POS)
+    x2: float = _f(0.65, "stage 2 (recess floor) face position [m]; must exceed x1")
+    stiffness: float = _f(1.0e4, "contact spring constant k [N/m]", POS)
+    damping: float = _f(30.0, "contact damper b, acting only while compressing [N s/m]", NONNEG)
+    side_walls: bool = _f(False, "the recess's side faces |y| = gap_half push back in y")
+
+
+@dataclass(**_FROZEN)
+class ControlParams:
+    """The action set: directions of a constant Cartesian tool force (SPEC section 2)."""
+
+    force: float = _f(10.0, "magnitude |F| of the commanded tool force [N]", POS)
+    n_actions: int = _f(37, "number of force directions over [-pi, pi] (both ends at pi)", AT_LEAST_2)
+
+
+@dataclass(**_FROZEN)
+class SimParams:
+    """Fixed-step rigid-body simulation (SPEC section 4)."""
+
+    dt: float = _f(1e-3, "integration substep [s]", POS)
+    step_duration: float = _f(0.1, "one learning step holds one action this long [s]", POS)
+    integrator: str = _f(
+        "semi_implicit_euler",
+        "semi_implicit_euler (default) or rk4 (latch held over the substep)",
+        choices=("semi_implicit_euler", "rk4"),
+    )
+    success_hold: float = _f(
+        0.1, "pressing stage 2 longer than this, without interruption, is success [s]", POS
+    )
+    max_joint_speed: float = _f(
+        200.0, "a joint faster than this means the integrator blew up [rad/s]", POS
+    )
+
+    @property
+    def substeps_per_step(self) -> int:
+        return round(self.step_duration / self.dt)
+
+    @property
+    def hold_substeps(self) -> int:
+        return round(self.success_hold / self.dt)
+
+
+@dataclass(**_FROZEN)
+class LearningParams:
+    """Tabular Q-learning (SPEC section 5)."""
+
+    n_bins: int = _f(25, "bins per joint angle over a full turn", AT_LEAST_2)
+    velocity_bins: int = _f(
+        0, "bins per joint velocity; 0 = angles only (thesis), else a 4-D table", NONNEG
+    )
+    velocity_limit: float = _f(
+        1.0, "joint velocities are binned over [-limit, limit], clamped [rad/s]", POS
+    )
+    alpha: float = _f(0.1, "learning rate alpha, in (0, 1]", UNIT_OPEN_CLOSED)
+    learning_rate: str = _f(
+        "constant",
+        "constant (alpha) or count (max(alpha, 1/n(s, a)))",
+        choices=("constant", "count"),
+    )
+    gamma: float = _f(0.9, "discount factor gamma, in [0, 1)", UNIT_CLOSED_OPEN)
+    epsilon: float = _f(0.9, "exploration probability at episode 0, in [0, 1]", UNIT_CLOSED)
+    epsilon_decay: float = _f(
+        0.0, "linear decrease of epsilon per episode; 0 keeps it fixed (thesis)", NONNEG
+    )
+    epsilon_min: float = _f(0.0, "floor of the decaying epsilon, in [0, 1]", UNIT_CLOSED)
+    terminal: str = _f(
+        "skip",
+        "success transition: skip (listing: never updated), terminal (target r), "
+        "absorb (target r / (1 - gamma)), continue (no early end)",
+        choices=("skip", "terminal", "absorb", "continue"),
+    )
+
+    def epsilon_at(self, episode: int) -> float:
+        """Exploration probability of the 0-based ``episode``."""
+        if self.epsilon_decay == 0.0:
+            return self.epsilon
+        return max(self.epsilon_min, self.epsilon - self.epsilon_decay * episode)
+
+
+@dataclass(**_FROZEN)
+class EpisodeParams:
+    """Training episodes."""
+
+    count: int = _f(1000, "number of training episodes", AT_LEAST_1)
+    steps: int = _f(30, "learning steps per episode", AT_LEAST_1)
+    start_x_min: float = _f(0.1, "random starts have tool x in [start_x_min, wall.x1) [m]")
+    filter_lambda: float = _f(0.01, "exponential filter of the learning curve", UNIT_OPEN_CLOSED)
+    filter_lambda_heavy: float = _f(
+        0.001, "heavier exponential filter of the learning curve", UNIT_OPEN_CLOSED
+    )
+
+
+@dataclass(**_FROZEN)
+class EvaluationParams:
+    """Test simulations with the learned guide table (SPEC section 6)."""
+
+    duration: float = _f(6.0, "horizon of one test simulation [s]", POS)
+    starts: int = _f(200, "random starts per evaluation", AT_LEAST_1)
+    seed: int = _f(20250401, "seed of the evaluation starts (the same for every policy)")
+    lookup: str = _f(
+        "step",
+        "the guide action is looked up once per step duration (step) or every substep",
+        choices=("step", "substep"),
+    )
+
+
+SECTIONS: dict[str, type] = {
+    "arm": ArmParams,
+    "wall": WallParams,
+    "control": ControlParams,
+    "simulation": SimParams,
+    "learning": LearningParams,
+    "episodes": EpisodeParams,
+    "evaluation": EvaluationParams,
+}
+TOP_LEVEL = ("name", "seed")
+TOP_LEVEL_DOC = {
+    "name": "experiment name; runs go to runs/<name>/",
+    "seed": "seed of the training random-number generator (numpy PCG64)",
+}
+# Sections whose values decide what a Q-table entry means: a checkpoint trained under
+# one fingerprint must not be continued under another.
+FINGERPRINT_SECTIONS = ("arm", "wall", "control", "simulation")
+FINGERPRINT_LEARNING_KEYS = ("n_bins", "velocity_bins", "velocity_limit")
+
+
+@dataclass(**_FROZEN)
+class ExperimentConfig:
+    """A whole experiment: what ``forcerl train`` reads."""
+
+    name: str = "experiment"
+    seed: int = 0
+    arm: ArmParams = field(default_factory=ArmParams)
+    wall: WallParams = field(default_factory=WallParams)
+    control: ControlParams = field(default_factory=ControlParams)
+    simulation: SimParams = field(default_factory=SimParams)
+    learning: LearningParams = field(default_factory=LearningParams)
+    episodes: EpisodeParams = field(default_factory=EpisodeParams)
+    evaluation: EvaluationParams = field(default_factory=EvaluationParams)
+
+    # -- construction -------------------------------------------------------------------
+    @classmethod
+    def from_mapping(cls, raw: Mapping[str, Any], source: str = "<config>") -> ExperimentConfig:
+        """Validate ``raw`` (a parsed YAML mapping) and build the frozen config."""
+        problems: list[str] = []
+        if not isinstance(raw, Mapping):
+            raise ConfigError(f"{source}: the file must hold a mapping of sections, got {raw!r}")
+        valid = list(TOP_LEVEL) + list(SECTIONS)
+        kwargs: dict[str, Any] = {}
+        for key, value in raw.items():
+            if key not in valid:
+                problems.append(f"{source}: unknown key {key!r}{_suggest(key, valid)}")
+            elif key == "name":
+                if not isinstance(value, str) or not value or "/" in value:
+                    problems.append(f"{source}: name = {value!r}: must be a non-empty string "
+                                    "without '/'")
+                else:
+                    kwargs["name"] = value
+            elif key == "seed":
+                seed = _coerce(int, value)
+                if seed is None or seed < 0:
+                    problems.append(f"{source}: seed = {value!r}: must be an integer >= 0")
+                else:
+                    kwargs["seed"] = seed
+            else:
+                section = _build_section(SECTIONS[key], key, value, source, problems)
+                if section is not None:
+                    kwargs[key] = section
+        if problems:
+            raise ConfigError(problems)
+        config = cls(**kwargs)
+        problems.extend(f"{source}: {p}" for p in config.cross_field_problems())
+        if problems:
+            raise ConfigError(problems)
+        return config
+
+    def cross_field_problems(self) -> list[str]:
+        """Rules that tie several fields together."""
+        arm, wall, sim, ep, lr = self.arm, self.wall, self.simulation, self.episodes, self.learning
+        out = []
+        if arm.lc1 > arm.l1:
+            out.append(f"arm.lc1 = {arm.lc1!r}: must be <= arm.l1 = {arm.l1!r} [m]")
+        if arm.lc2 > arm.l2:
+            out.append(f"arm.lc2 = {arm.lc2!r}: must be <= arm.l2 = {arm.l2!r} [m]")
+        if wall.x2 <= wall.x1:
+            out.append(f"wall.x2 = {wall.x2!r}: must be > wall.x1 = {wall.x1!r} [m]")
+        if wall.x1 <= 0:
+            out.append(f"wall.x1 = {wall.x1!r}: must be > 0 (the wall stands in +x) [m]")
+        if wall.x2 >= arm.reach:
+            out.append(
+                f"wall.x2 = {wall.x2!r}: the arm cannot reach the recess floor; must be < "
+                f"arm.l1 + arm.l2 = {arm.reach!r} [m]"
+            )
+        if not -arm.reach < ep.start_x_min < wall.x1:
+            out.append(
+                f"episodes.start_x_min = {ep.start_x_min!r}: the start range "
+                f"[start_x_min, wall.x1) must lie in front of the wall; must be in "
+                f"(-{arm.reach!r}, {wall.x1!r}) [m]"
+            )
+        n = sim.step_duration / sim.dt
+        if abs(n - round(n)) > 1e-9 * max(1.0, n) or round(n) < 1:
+            out.append(
+                f"simulation.dt = {sim.dt!r}: must divide simulation.step_duration = "
+                f"{sim.step_duration!r} into a whole number of substeps"
+            )
+        if sim.success_hold < sim.dt:
+            out.append(f"simulation.success_hold = {sim.success_hold!r}: must be >= "
+                       f"simulation.dt = {sim.dt!r} [s]")
+        if lr.velocity_bins == 1:
+            out.append("learning.velocity_bins = 1: must be 0 (off) or >= 2")
+        if lr.epsilon_decay > 0 and lr.epsilon_min > lr.epsilon:
+            out.append(f"learning.epsilon_min = {lr.epsilon_min!r}: must be <= "
+                       f"learning.epsilon = {lr.epsilon!r}")
+        if self.evaluation.duration < sim.step_duration:
+            out.append(f"evaluation.duration = {self.evaluation.duration!r}: must be >= "
+                       f"simulation.step_duration = {sim.step_duration!r} [s]")
+        return out
+
+    # -- export -------------------------------------------------------------------------
+    def to_mapping(self) -> dict[str, Any]:
+        """Plain nested dict; ``from_mapping(to_mapping())`` round-trips."""
+        return dataclasses.asdict(self)
+
+    def to_yaml(self) -> str:
+        return yaml.safe_dump(self.to_mapping(), sort_keys=False)
+
+    def fingerprint(self) -> str:
+        """Hash of everything that decides what a Q-table entry means."""
+        m = self.to_mapping()
+        key = {s: m[s] for s in FINGERPRINT_SECTIONS}
+        key["learning"] = {k: m["learning"][k] for k in FINGERPRINT_LEARNING_KEYS}
+        blob = json.dumps(key, sort_keys=True).encode()
+        return hashlib.sha256(blob).hexdigest()[:16]
+
+    @property
+    def n_states(self) -> int:
+        nv = self.learning.velocity_bins
+        return self.learning.n_bins**2 * (nv * nv if nv else 1)
+
+    @property
+    def table_shape(self) -> tuple[int, ...]:
+        """Shape of the Q-table: (n_bins, n_bins[, velocity_bins, velocity_bins], n_actions)."""
+        lr = self.learning
+        vel = (lr.velocity_bins, lr.velocity_bins) if lr.velocity_bins else ()
+        return (lr.n_bins, lr.n_bins, *vel, self.control.n_actions)
+
+
+# -- helpers ---------------------------------------------------------------------------
+def _suggest(key: str, valid: Iterable[str]) -> str:
+    close = difflib.get_close_matches(str(key), list(valid), n=1, cutoff=0.5)
+    allowed = ", ".join(valid)
+    return f"; did you mean {close[0]!r}?" if close else f"; valid keys: {allowed}"
+
+
+def _coerce(kind: type, value: Any) -> Any:
+    """Value as ``kind`` or None.  Numbers written as strings ('1e4') are accepted."""
+    if isinstance(value, bool):
+        return value if kind is bool else None
+    if kind is bool:
+        return None
+    if kind is int:
+        if isinstance(value, int):
+            return value
+        if isinstance(value, float) and value.is_integer():
+            return int(value)
+        return None
+    if kind is float:
+        if isinstance(value, int | float):
+            return float(value)
+        if isinstance(value, str):
+            try:
+                return float(value)
+            except ValueError:
+                return None
+        return None
+    if kind is str:
+        return value if isinstance(value, str) else None
+    raise TypeError(kind)
+
+
+_TYPE_WORD = {float: "a number", int: "an integer", bool: "true or false", str: "a string"}
+
+
+def _build_section(cls: type, name: str, raw: Any, source: str, problems: list[str]) -> Any:
+    if raw is None:
+        raw = {}
+    if not isinstance(raw, Mapping):
+        problems.append(f"{source}: {name} = {raw!r}: must be a mapping of keys")
+        return None
+    hints = get_type_hints(cls)
+    names = [f.name for f in fields(cls)]
+    kwargs = {}
+    before = len(problems)
+    for key, value in raw.items():
+        if key not in names:
+            problems.append(f"{source}: unknown key {name}.{key}{_suggest(key, names)}")
+            continue
+        meta = cls.__dataclass_fields__[key].metadata
+        kind = hints[key]
+        v = _coerce(kind, value)
+        if v is None or (kind is float and not math.isfinite(v)):
+            problems.append(f"{source}: {name}.{key} = {value!r}: must be {_TYPE_WORD[kind]}")
+            continue
+        choices = meta.get("choices")
+        if choices and v not in choices:
+            problems.append(
+                f"{source}: {name}.{key} = {value!r}: must be one of {', '.join(choices)}"
+                f"{_suggest(v, choices) if difflib.get_close_matches(v, choices, 1, 0.5) else ''}"
+            )
+            continue
+        check = meta.get("check")
+        if check and not check[0](v):
+            unit = _unit(meta["doc"])
+            problems.append(f"{source}: {name}.{key} = {value!r}: {check[1]}{unit}")
+            continue
+        kwargs[key] = v
+    if len(problems) > before:
+        return None
+    return cls(**kwargs)
+
+
+def _unit(doc: str) -> str:
+    return f" {doc[doc.rindex('['):doc.rindex(']') + 1]}" if "[" in doc and doc.endswith("]") else ""
+
+
+# -- loading ---------------------------------------------------------------------------
+def parse_overrides(overrides: Iterable[str]) -> list[tuple[list[str], Any, str]]:
+    """``['learning.alpha=0.2', 'seed=3']`` -> [(path, value, text)]; values parsed as YAML."""
+    out = []
+    for text in overrides:
+        if "=" not in text:
+            raise ConfigError(f"override {text!r}: must be KEY=VALUE, e.g. learning.alpha=0.2")
+        key, _, value = text.partition("=")
+        try:
+            parsed = yaml.safe_load(value) if value.strip() else None
+        except yaml.YAMLError:
+            parsed = value
+        out.append((key.strip().split("."), parsed, text))
+    return out
+
+
+def apply_overrides(raw: dict[str, Any], overrides: Iterable[str]) -> dict[str, Any]:
+    """Return a copy of ``raw`` with dotted ``key=value`` overrides applied."""
+    raw = json.loads(json.dumps(raw, default=str)) if raw else {}
+    problems = []
+    for path, value, text in parse_overrides(overrides):
+        if len(path) == 1:
+            if path[0] not in TOP_LEVEL:
+                problems.append(f"override {text!r}: unknown key {path[0]!r}"
+                                f"{_suggest(path[0], list(TOP_LEVEL) + list(SECTIONS))}")
+                continue
+            raw[path[0]] = value
+        elif len(path) == 2:
+            section, key = path
+            if section not in SECTIONS:
+                problems.append(f"override {text!r}: unknown section {section!r}"
+                                f"{_suggest(section, SECTIONS)}")
+                continue
+            names = [f.name for f in fields(SECTIONS[section])]
+            if key not in names:
+                problems.append(f"override {text!r}: unknown key {section}.{key}"
+                                f"{_suggest(key, names)}")
+                continue
+            sec = raw.setdefault(section, {}) or {}
+            raw[section] = sec
+            sec[key] = value
+        else:
+            problems.append(f"override {text!r}: keys have the form section.key or a top-level "
+                            "name")
+    if problems:
+        raise ConfigError(problems)
+    return raw
+
+
+def read_yaml(path: str | Path) -> dict[str, Any]:
+    """Parse a YAML experiment file; syntax errors name the file and line."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such experiment file") from None
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read: {exc.strerror}") from None
+    try:
+        raw = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        what = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise ConfigError(f"{path}:{where}: YAML syntax error: {what}") from None
+    if raw is None:
+        return {}
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{path}: the file must hold a mapping of sections, got {raw!r}")
+    return raw
+
+
+DEFAULT_PRESET = "recommended"
+
+
+def preset_path(name: str) -> Path:
+    """Path of a preset shipped inside the package (``recommended``, ``thesis``, ...)."""
+    return Path(str(resources.files("forcerl_cli") / "presets" / f"{name}.yaml"))
+
+
+def load_experiment(
+    path_or_mapping: str | Path | Mapping[str, Any] | None = None,
+    overrides: Iterable[str] = (),
+) -> ExperimentConfig:
+    """Load, override and validate an experiment.
+
+    Parameters
+    ----------
+    path_or_mapping : a YAML file, an already parsed mapping, or None for the built-in
+        default (``recommended``).
+    overrides : dotted ``key=value`` strings, e.g. ``("learning.alpha=0.2", "seed=3")``.
+    """
+    if path_or_mapping is None:
+        path_or_mapping = preset_path(DEFAULT_PRESET)
+    if isinstance(path_or_mapping, Mapping):
+        raw, source = dict(path_or_mapping), "<mapping>"
+    else:
+        raw, source = read_yaml(path_or_mapping), str(path_or_mapping)
+    raw = apply_overrides(raw, overrides)
+    if "name" not in raw and not isinstance(path_or_mapping, Mapping):
+        raw["name"] = Path(path_or_mapping).stem
+    return ExperimentConfig.from_mapping(raw, source=source)
+
+
+def explain() -> str:
+    """Every key with its default and documentation, for ``forcerl validate --explain``."""
+    lines = []
+    for key in TOP_LEVEL:
+        default = getattr(ExperimentConfig(), key)
+        lines.append(f"{key}: {default!r}\n    {TOP_LEVEL_DOC[key]}")
+    for section, cls in SECTIONS.items():
+        lines.append(f"\n{section}:  # {cls.__doc__}")
+        for f in fields(cls):
+            choices = f.metadata.get("choices")
+            extra = f" (one of: {', '.join(choices)})" if choices else ""
+            lines.append(f"  {f.name}: {f.default!r}\n      {f.metadata['doc']}{extra}")
+    return "\n".join(lines)

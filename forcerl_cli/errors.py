@@ -1,0 +1,27 @@
+"""Exception types: every error a user can cause is a ``ForcerlError``.
+
+The CLI prints a ``ForcerlError`` as one line (per problem) and exits with status 2;
+any other exception is a bug and shows its traceback.
+"""
+
+from __future__ import annotations
+
+
+class ForcerlError(Exception):
+    """Base class of all user-facing errors."""
+
+
+class ConfigError(ForcerlError, ValueError):
+    """An experiment file or override is invalid.  ``problems`` lists every finding."""
+
+    def __init__(self, problems: list[str] | str):
+        self.problems = [problems] if isinstance(problems, str) else list(problems)
+        super().__init__("\n".join(self.problems))
+
+
+class CheckpointError(ForcerlError):
+    """A run folder or Q-table file is missing, corrupt, or does not fit the config."""
+
+
+class SimulationError(ForcerlError, RuntimeError):
+    """The integrator blew up (NaN, inf or runaway joint speed)."""

@@ -1,0 +1,421 @@
+"""Compiled kernels (numba): the fused, scalar form of model, contact, simulation and learning.
+
+This is the only module that imports numba.  Each kernel mirrors a readable reference
+(named in its comment) and is tested against it.  Kernels assume valid input: the public
+functions in ``learning`` and ``evaluation`` validate first.
+
+Parameters travel in one packed float64 array (``pack``) indexed by the ``P_*`` constants.
+``@njit(cache=True)`` and no fastmath, so results are bit-reproducible on one machine.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from .config import ExperimentConfig
+from .model import COULOMB_SMOOTHING
+
+# -- packed parameter layout -------------------------------------------------------------
+(P_L1, P_L2, P_LC1, P_LC2, P_M1, P_M2, P_D11C, P_D12C, P_D22, P_H, P_B1, P_B2, P_FC1, P_FC2,
+ P_G1A, P_G2A, P_X1, P_GAP, P_X2, P_K, P_B, P_SIDE, P_FORCE, P_NACT, P_DT, P_RK4, P_NSUB,
+ P_HOLD, P_VMAX_SIM, P_NBINS, P_NV, P_VLIM, P_START_XMIN, P_STEPS, P_ALPHA, P_COUNT_LR,
+ P_GAMMA, P_TERMINAL, P_EPS0, P_EPS_DECAY, P_EPS_MIN) = range(41)
+N_PARAMS = 41
+
+TERMINAL_CODES = {"skip": 0, "terminal": 1, "absorb": 2, "continue": 3}
+
+# Status codes returned by the kernels.
+OK, BLOWN_UP = 0, 1
+
+# Columns of the per-step log written by ``train_episodes``.
+(L_EPISODE, L_STEP, L_STATE, L_ACTION, L_REWARD, L_QVALUE, L_SUCCESS, L_X, L_Y, L_Q1, L_Q2,
+ L_DQ1, L_DQ2) = range(13)
+N_LOG = 13
+
+# Columns of the per-substep record written by ``rollout``.
+(R_T, R_Q1, R_Q2, R_DQ1, R_DQ2, R_X, R_Y, R_VX, R_VY, R_FX, R_FY, R_FCX, R_FCY, R_ACTION,
+ R_RECESS, R_HOLD) = range(16)
+N_REC = 16
+
+# Policies of ``rollout``.
+POLICY_GUIDE, POLICY_RANDOM, POLICY_CONSTANT, POLICY_SEQUENCE = range(4)
+
+
+def pack(cfg: ExperimentConfig) -> np.ndarray:
+    """All kernel parameters of ``cfg`` in one float64 array (derived constants included)."""
+    a, w, c, s, lr, ep = cfg.arm, cfg.wall, cfg.control, cfg.simulation, cfg.learning, cfg.episodes
+    p = np.zeros(N_PARAMS)
+    p[P_L1], p[P_L2], p[P_LC1], p[P_LC2], p[P_M1], p[P_M2] = a.l1, a.l2, a.lc1, a.lc2, a.m1, a.m2
+    # D11 = D11C + 2 m2 l1 lc2 cos q2, D12 = D12C + m2 l1 lc2 cos q2, D22 constant
+    p[P_D11C] = a.m1 * a.lc1**2 + a.m2 * (a.l1**2 + a.lc2**2) + a.I1 + a.I2 + a.J1
+    p[P_D12C] = a.m2 * a.lc2**2 + a.I2
+    p[P_D22] = a.m2 * a.lc2**2 + a.I2 + a.J2
+    p[P_H] = a.m2 * a.l1 * a.lc2
+    p[P_B1], p[P_B2], p[P_FC1], p[P_FC2] = a.B1, a.B2, a.Fc1, a.Fc2
+    p[P_G1A] = (a.m1 * a.lc1 + a.m2 * a.l1) * a.gravity
+    p[P_G2A] = a.m2 * a.lc2 * a.gravity
+    p[P_X1], p[P_GAP], p[P_X2] = w.x1, w.gap_half, w.x2
+    p[P_K], p[P_B], p[P_SIDE] = w.stiffness, w.damping, float(w.side_walls)
+    p[P_FORCE], p[P_NACT] = c.force, c.n_actions
+    p[P_DT], p[P_RK4], p[P_NSUB] = s.dt, float(s.integrator == "rk4"), s.substeps_per_step
+    p[P_HOLD], p[P_VMAX_SIM] = s.hold_substeps, s.max_joint_speed
+    p[P_NBINS], p[P_NV], p[P_VLIM] = lr.n_bins, lr.velocity_bins, lr.velocity_limit
+    p[P_START_XMIN], p[P_STEPS] = ep.start_x_min, ep.steps
+    p[P_ALPHA], p[P_COUNT_LR], p[P_GAMMA] = lr.alpha, float(lr.learning_rate == "count"), lr.gamma
+    p[P_TERMINAL] = TERMINAL_CODES[lr.terminal]
+    p[P_EPS0], p[P_EPS_DECAY], p[P_EPS_MIN] = lr.epsilon, lr.epsilon_decay, lr.epsilon_min
+    return p
+
+
+# -- physics -------------------------------------------------------------------------------
+@njit(cache=True, inline="always")
+def _face(k, b, d, v_n):
+    # mirrors: contact.face_force
+    if d <= 0.0:
+        return 0.0
+    if v_n > 0.0:
+        return k * d + b * v_n
+    return k * d
+
+
+@njit(cache=True, inline="always")
+def _wall_force(p, x, y, vx, vy, in_recess):
+    # mirrors: contact.wall_force
+    k, b = p[P_K], p[P_B]
+    if not in_recess:
+        return _face(k, b, x - p[P_X1], vx), 0.0
+    fx = _face(k, b, x - p[P_X2], vx)
+    fy = 0.0
+    if p[P_SIDE] != 0.0:
+        side = 1.0 if y >= 0.0 else -1.0
+        fy = side * _face(k, b, abs(y) - p[P_GAP], side * vy)
+    return fx, fy
+
+
+@njit(cache=True, inline="always")
+def _kin(p, q1, q2):
+    # mirrors: model.forward_kinematics and model.jacobian (fused)
+    s1, c1, s2, c2 = math.sin(q1), math.cos(q1), math.sin(q2), math.cos(q2)
+    s12 = s1 * c2 + c1 * s2
+    c12 = c1 * c2 - s1 * s2
+    l1, l2 = p[P_L1], p[P_L2]
+    x = l1 * c1 + l2 * c12
+    y = l1 * s1 + l2 * s12
+    return x, y, -l1 * s1 - l2 * s12, -l2 * s12, x, l2 * c12, s2, c2, c1, c12
+
+
+@njit(cache=True, inline="always")
+def _ddq(p, dq1, dq2, ux, uy, J11, J12, J21, J22, s2, c2, c1, c12):
+    # mirrors: model.forward_dynamics with tau = J^T (ux, uy), (ux, uy) = F_ctrl - F_ext
+    tau1 = J11 * ux + J21 * uy
+    tau2 = J12 * ux + J22 * uy
+    hc = p[P_H] * c2
+    d11 = p[P_D11C] + 2.0 * hc
+    d12 = p[P_D12C] + hc
+    d22 = p[P_D22]
+    h = -p[P_H] * s2
+    # C dq with C = [[h dq2, h (dq1 + dq2)], [-h dq1, 0]]
+    cdq1 = h * dq2 * dq1 + h * (dq1 + dq2) * dq2
+    cdq2 = -h * dq1 * dq1
+    fr1 = p[P_B1] * dq1 + p[P_FC1] * math.tanh(dq1 / COULOMB_SMOOTHING)
+    fr2 = p[P_B2] * dq2 + p[P_FC2] * math.tanh(dq2 / COULOMB_SMOOTHING)
+    g2 = p[P_G2A] * c12
+    g1 = p[P_G1A] * c1 + g2
+    r1 = tau1 - cdq1 - fr1 - g1
+    r2 = tau2 - cdq2 - fr2 - g2
+    det = d11 * d22 - d12 * d12
+    return (d22 * r1 - d12 * r2) / det, (d11 * r2 - d12 * r1) / det
+
+
+@njit(cache=True, inline="always")
+def _accel(p, q1, q2, dq1, dq2, fcx, fcy, in_recess):
+    # mirrors: simulation.accel
+    x, y, J11, J12, J21, J22, s2, c2, c1, c12 = _kin(p, q1, q2)
+    vx = J11 * dq1 + J12 * dq2
+    vy = J21 * dq1 + J22 * dq2
+    fx, fy = _wall_force(p, x, y, vx, vy, in_recess)
+    return _ddq(p, dq1, dq2, fcx - fx, fcy - fy, J11, J12, J21, J22, s2, c2, c1, c12)
+
+
+@njit(cache=True)
+def substep(p, st, fcx, fcy):
+    """One substep in place on ``st`` = [q1, q2, dq1, dq2, in_recess, hold].
+
+    mirrors: simulation.reference_substep.  Returns (x, y, vx, vy, Fx, Fy) at its start.
+    """
+    q1, q2, dq1, dq2 = st[0], st[1], st[2], st[3]
+    x, y, J11, J12, J21, J22, s2, c2, c1, c12 = _kin(p, q1, q2)
+    in_recess = st[4] != 0.0
+    if x <= p[P_X1]:
+        in_recess = False
+    elif abs(y) < p[P_GAP]:
+        in_recess = True
+    if in_recess and x > p[P_X2] and abs(y) < p[P_GAP]:
+        st[5] += 1.0
+    else:
+        st[5] = 0.0
+    vx = J11 * dq1 + J12 * dq2
+    vy = J21 * dq1 + J22 * dq2
+    fx, fy = _wall_force(p, x, y, vx, vy, in_recess)
+    dt = p[P_DT]
+    if p[P_RK4] == 0.0:
+        a1, a2 = _ddq(p, dq1, dq2, fcx - fx, fcy - fy, J11, J12, J21, J22, s2, c2, c1, c12)
+        ndq1 = dq1 + dt * a1
+        ndq2 = dq2 + dt * a2
+        st[0] = q1 + dt * ndq1
+        st[1] = q2 + dt * ndq2
+        st[2] = ndq1
+        st[3] = ndq2
+    else:
+        h = 0.5 * dt
+        k1a, k1b = _accel(p, q1, q2, dq1, dq2, fcx, fcy, in_recess)
+        k2qa, k2qb = dq1 + h * k1a, dq2 + h * k1b
+        k2a, k2b = _accel(p, q1 + h * dq1, q2 + h * dq2, k2qa, k2qb, fcx, fcy, in_recess)
+        k3qa, k3qb = dq1 + h * k2a, dq2 + h * k2b
+        k3a, k3b = _accel(p, q1 + h * k2qa, q2 + h * k2qb, k3qa, k3qb, fcx, fcy, in_recess)
+        k4qa, k4qb = dq1 + dt * k3a, dq2 + dt * k3b
+        k4a, k4b = _accel(p, q1 + dt * k3qa, q2 + dt * k3qb, k4qa, k4qb, fcx, fcy, in_recess)
+        st[0] = q1 + dt / 6.0 * (dq1 + 2.0 * k2qa + 2.0 * k3qa + k4qa)
+        st[1] = q2 + dt / 6.0 * (dq2 + 2.0 * k2qb + 2.0 * k3qb + k4qb)
+        st[2] = dq1 + dt / 6.0 * (k1a + 2.0 * k2a + 2.0 * k3a + k4a)
+        st[3] = dq2 + dt / 6.0 * (k1b + 2.0 * k2b + 2.0 * k3b + k4b)
+    st[4] = 1.0 if in_recess else 0.0
+    return x, y, vx, vy, fx, fy
+
+
+@njit(cache=True, inline="always")
+def _blown_up(p, st):
+    vmax = p[P_VMAX_SIM]
+    return not (abs(st[2]) <= vmax and abs(st[3]) <= vmax and math.isfinite(st[0])
+                and math.isfinite(st[1]))
+
+
+@njit(cache=True)
+def learning_step(p, st, action):
+    """Hold ``action`` for one step duration.  mirrors: simulation.reference_step.
+
+    Returns (reward, success, status).
+    """
+    m = (p[P_NACT] - 1.0) / 2.0
+    theta = (action - m) * math.pi / m
+    fcx, fcy = p[P_FORCE] * math.cos(theta), p[P_FORCE] * math.sin(theta)
+    n = int(p[P_NSUB])
+    hold = p[P_HOLD]
+    reward = -np.inf
+    success = False
+    for k in range(n):
+        x, _, _, _, _, _ = substep(p, st, fcx, fcy)
+        if k > 0 and x > reward:
+            reward = x
+        if st[5] > hold:
+            success = True
+        if _blown_up(p, st):
+            return reward, success, BLOWN_UP
+    x, _, _, _, _, _, _, _, _, _ = _kin(p, st[0], st[1])
+    if x > reward:
+        reward = x
+    return reward, success, OK
+
+
+# -- task ------------------------------------------------------------------------------------
+@njit(cache=True, inline="always")
+def _angle_bin(q, n):
+    # mirrors: task.angle_bin
+    two_pi = 2.0 * math.pi
+    w = (q + math.pi) - two_pi * math.floor((q + math.pi) / two_pi)
+    b = int(w / (two_pi / n))
+    return n - 1 if b > n - 1 else b
+
+
+@njit(cache=True, inline="always")
+def _velocity_bin(dq, n, limit):
+    # mirrors: task.velocity_bin
+    b = int(math.floor((dq + limit) / (2.0 * limit / n)))
+    if b < 0:
+        return 0
+    return n - 1 if b > n - 1 else b
+
+
+@njit(cache=True)
+def state_index(p, st):
+    """mirrors: task.state_index."""
+    n = int(p[P_NBINS])
+    s = _angle_bin(st[0], n) * n + _angle_bin(st[1], n)
+    nv = int(p[P_NV])
+    if nv > 0:
+        s = (s * nv + _velocity_bin(st[2], nv, p[P_VLIM])) * nv
+        s += _velocity_bin(st[3], nv, p[P_VLIM])
+    return s
+
+
+@njit(cache=True)
+def sample_start(p, rng, st):
+    """mirrors: task.sample_start.  Resets ``st`` to a random start at rest."""
+    x1, xmin = p[P_X1], p[P_START_XMIN]
+    while True:
+        q1 = math.pi - 2.0 * math.pi * rng.random()
+        q2 = math.pi - 2.0 * math.pi * rng.random()
+        x, _, _, _, _, _, _, _, _, _ = _kin(p, q1, q2)
+        if xmin <= x < x1:
+            break
+    st[0], st[1], st[2], st[3], st[4], st[5] = q1, q2, 0.0, 0.0, 0.0, 0.0
+
+
+# -- learning --------------------------------------------------------------------------------
+@njit(cache=True, inline="always")
+def _argmax(row):
+    best, arg = row[0], 0
+    for i in range(1, row.shape[0]):
+        if row[i] > best:
+            best, arg = row[i], i
+    return arg
+
+
+@njit(cache=True)
+def q_update(p, Q, visits, guide, s, a, r, s_next, success):
+    """Eq. 4.3 with the terminal rule and learning-rate schedule of the config.
+
+    mirrors: learning.q_update.  Returns (updated, done).
+    """
+    mode = int(p[P_TERMINAL])
+    gamma = p[P_GAMMA]
+    done = success and mode != 3
+    if done and mode == 0:  # skip: the success transition is never updated
+        return False, True
+    if done and mode == 1:
+        target = r
+    elif done and mode == 2:
+        target = r / (1.0 - gamma)
+    else:
+        target = r + gamma * Q[s_next, _argmax(Q[s_next])]
+    visits[s, a] += 1
+    alpha = p[P_ALPHA]
+    if p[P_COUNT_LR] != 0.0:
+        inv = 1.0 / visits[s, a]
+        if inv > alpha:
+            alpha = inv
+    Q[s, a] = (1.0 - alpha) * Q[s, a] + alpha * target
+    guide[s] = _argmax(Q[s])
+    return True, done
+
+
+@njit(cache=True)
+def train_episodes(p, Q, visits, guide, rng, first_episode, n_episodes, ep_out, log):
+    """Run ``n_episodes`` training episodes in place on Q, visits, guide and rng.
+
+    mirrors: learning.reference_train.  ``ep_out[i]`` = (mean reward, steps, success,
+    epsilon); ``log[i * steps + t]`` = one row of the per-step log (``L_*`` columns).
+    Returns (status, episodes completed, substeps simulated).
+    """
+    steps = int(p[P_STEPS])
+    n_act = int(p[P_NACT])
+    nsub = int(p[P_NSUB])
+    st = np.zeros(6)
+    substeps = 0
+    for i in range(n_episodes):
+        ep = first_episode + i
+        eps = p[P_EPS0]
+        if p[P_EPS_DECAY] > 0.0:
+            eps = max(p[P_EPS_MIN], p[P_EPS0] - p[P_EPS_DECAY] * ep)
+        sample_start(p, rng, st)
+        s = state_index(p, st)
+        total = 0.0
+        done_steps = 0
+        succeeded = False
+        for t in range(steps):
+            row = log[i * steps + t]
+            row[L_Q1], row[L_Q2], row[L_DQ1], row[L_DQ2] = st[0], st[1], st[2], st[3]
+            if rng.random() > eps:
+                a = guide[s]
+            else:
+                a = int(rng.random() * n_act)
+                if a > n_act - 1:
+                    a = n_act - 1
+            r, success, status = learning_step(p, st, a)
+            substeps += nsub
+            if status != OK:
+                return status, i, substeps
+            s_next = state_index(p, st)
+            _, done = q_update(p, Q, visits, guide, s, a, r, s_next, success)
+            row[L_EPISODE], row[L_STEP], row[L_STATE], row[L_ACTION] = ep, t, s, a
+            row[L_REWARD], row[L_QVALUE] = r, Q[s, a]
+            row[L_SUCCESS] = 1.0 if success else 0.0
+            x, y, _, _, _, _, _, _, _, _ = _kin(p, st[0], st[1])
+            row[L_X], row[L_Y] = x, y
+            total += r
+            done_steps += 1
+            s = s_next
+            if success:
+                succeeded = True
+            if done:
+                break
+        ep_out[i, 0] = total / done_steps
+        ep_out[i, 1] = done_steps
+        ep_out[i, 2] = 1.0 if succeeded else 0.0
+        ep_out[i, 3] = eps
+    return OK, n_episodes, substeps
+
+
+# -- evaluation ------------------------------------------------------------------------------
+@njit(cache=True)
+def rollout(p, st, n_substeps, policy, guide, const_action, actions, lookup_every_substep,
+            rng, rec, record):
+    """Simulate ``n_substeps`` from ``st`` under a policy; ``rec`` gets one row per substep.
+
+    policy: POLICY_GUIDE (guide table of the current state), POLICY_RANDOM (uniform),
+    POLICY_CONSTANT (``const_action``) or POLICY_SEQUENCE (``actions[step]``).  The action
+    is chosen once per step duration, or every substep with ``lookup_every_substep``.
+    Returns a summary (status, first contact, recess entered, success substep (-1 = never),
+    peak |F_ext|, final |F_ext|, pressed stage 1 (0/1), substeps simulated).
+    """
+    nsub = int(p[P_NSUB])
+    n_act = int(p[P_NACT])
+    m = (p[P_NACT] - 1.0) / 2.0
+    hold = p[P_HOLD]
+    dt = p[P_DT]
+    first_contact, recess, success_at = -1, -1, -1
+    peak, last, stage1 = 0.0, 0.0, 0
+    a = 0
+    fcx, fcy = 0.0, 0.0
+    for k in range(n_substeps):
+        if k % nsub == 0 or lookup_every_substep:
+            if policy == POLICY_GUIDE:
+                a = guide[state_index(p, st)]
+            elif policy == POLICY_RANDOM:
+                if k % nsub == 0:
+                    a = int(rng.random() * n_act)
+                    if a > n_act - 1:
+                        a = n_act - 1
+            elif policy == POLICY_CONSTANT:
+                a = const_action
+            else:
+                a = actions[min(k // nsub, actions.shape[0] - 1)]
+            theta = (a - m) * math.pi / m
+            fcx, fcy = p[P_FORCE] * math.cos(theta), p[P_FORCE] * math.sin(theta)
+        q1, q2, dq1, dq2 = st[0], st[1], st[2], st[3]
+        x, y, vx, vy, fx, fy = substep(p, st, fcx, fcy)
+        f = math.sqrt(fx * fx + fy * fy)
+        if f > 0.0:
+            if first_contact < 0:
+                first_contact = k
+            if st[4] == 0.0:
+                stage1 = 1
+        if f > peak:
+            peak = f
+        last = f
+        if st[4] != 0.0 and recess < 0:
+            recess = k
+        if st[5] > hold and success_at < 0:
+            success_at = k
+        if record:
+            r = rec[k]
+            r[R_T], r[R_Q1], r[R_Q2], r[R_DQ1], r[R_DQ2] = k * dt, q1, q2, dq1, dq2
+            r[R_X], r[R_Y], r[R_VX], r[R_VY], r[R_FX], r[R_FY] = x, y, vx, vy, fx, fy
+            r[R_FCX], r[R_FCY], r[R_ACTION] = fcx, fcy, a
+            r[R_RECESS], r[R_HOLD] = st[4], st[5]
+        if _blown_up(p, st):
+            return (BLOWN_UP, first_contact, recess, success_at, peak, last, stage1, k + 1)
+    return (OK, first_contact, recess, success_at, peak, last, stage1, n_substeps)

@@ -1,0 +1,215 @@
+"""Tabular Q-learning of the contact task (SPEC section 5).
+
+``AgentState`` holds everything that training changes: the Q-table, visit counts, the
+guide (greedy-action) table, the random-number generator, the episode counter and the
+learning-curve filters.  ``train`` runs the compiled kernel in chunks and yields one
+``TrainingChunk`` per chunk; it does no IO.  Between two chunks the state is consistent, so
+a consumer may stop (Ctrl-C) and save a checkpoint there.
+
+``reference_train`` is the readable, pure-Python version of the same loop, drawing the
+same random numbers in the same order; tests compare the two.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .config import ExperimentConfig
+from .errors import SimulationError
+from .simulation import ArmState, reference_step
+from .task import sample_start, state_index
+
+EPISODE_COLUMNS = ("episode", "mean_reward", "filtered", "filtered_heavy", "epsilon", "steps",
+                   "success")
+
+
+@dataclass
+class AgentState:
+    """What training changes; ``Q`` is stored flat as (n_states, n_actions)."""
+
+    Q: np.ndarray
+    visits: np.ndarray
+    guide: np.ndarray
+    rng: np.random.Generator
+    episodes_done: int = 0
+    filtered: float = 0.0
+    filtered_heavy: float = 0.0
+    substeps: int = 0
+
+    @classmethod
+    def new(cls, cfg: ExperimentConfig, seed: int | None = None) -> AgentState:
+        """Zero Q-table and a guide table of random actions (the listing's initialisation)."""
+        rng = np.random.Generator(np.random.PCG64(cfg.seed if seed is None else seed))
+        n_s, n_a = cfg.n_states, cfg.control.n_actions
+        guide = rng.integers(0, n_a, size=n_s).astype(np.int64)
+        return cls(Q=np.zeros((n_s, n_a)), visits=np.zeros((n_s, n_a), np.int64), guide=guide,
+                   rng=rng)
+
+
+@dataclass
+class TrainingChunk:
+    """Episodes ``first .. first + n - 1`` as columns, plus the per-step log (kernels.L_*)."""
+
+    episodes: dict[str, np.ndarray]
+    step_log: np.ndarray
+    substeps: int
+    seconds: float
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def n(self) -> int:
+        return len(self.episodes["episode"])
+
+
+# -- reference ---------------------------------------------------------------------------
+def argmax_first(row: np.ndarray) -> int:
+    """Index of the largest entry, the first on ties."""
+    return int(np.argmax(row))
+
+
+def q_update(cfg: ExperimentConfig, agent: AgentState, s: int, a: int, r: float, s_next: int,
+             success: bool) -> tuple[bool, bool]:
+    """Eq. 4.3, Q(s,a) <- (1 - alpha) Q(s,a) + alpha (r + gamma max_a' Q(s',a')).
+
+    The success transition follows ``learning.terminal``: skip (no update), terminal
+    (target r), absorb (target r / (1 - gamma)) or continue (the plain update, no end).
+    Returns (updated, episode done).
+    """
+    lr = cfg.learning
+    done = success and lr.terminal != "continue"
+    if done and lr.terminal == "skip":
+        return False, True
+    if done and lr.terminal == "terminal":
+        target = r
+    elif done and lr.terminal == "absorb":
+        target = r / (1.0 - lr.gamma)
+    else:
+        target = r + lr.gamma * agent.Q[s_next].max()
+    agent.visits[s, a] += 1
+    alpha = lr.alpha
+    if lr.learning_rate == "count":
+        alpha = max(alpha, 1.0 / agent.visits[s, a])
+    agent.Q[s, a] = (1.0 - alpha) * agent.Q[s, a] + alpha * target
+    agent.guide[s] = argmax_first(agent.Q[s])
+    return True, done
+
+
+def epsilon_greedy(agent: AgentState, s: int, epsilon: float, n_actions: int) -> int:
+    """Greedy (guide-table) action when u > epsilon, else uniform; two draws at most."""
+    if agent.rng.random() > epsilon:
+        return int(agent.guide[s])
+    return min(n_actions - 1, int(agent.rng.random() * n_actions))
+
+
+def reference_train(cfg: ExperimentConfig, agent: AgentState, n_episodes: int) -> TrainingChunk:
+    """Pure-Python training loop; mirrors ``kernels.train_episodes`` draw for draw."""
+    rows = []
+    t0 = time.perf_counter()
+    for i in range(n_episodes):
+        ep = agent.episodes_done + i
+        eps = cfg.learning.epsilon_at(ep)
+        state = ArmState(sample_start(cfg, agent.rng), np.zeros(2))
+        s = state_index(cfg, state.q, state.dq)
+        rewards, succeeded = [], False
+        for _ in range(cfg.episodes.steps):
+            a = epsilon_greedy(agent, s, eps, cfg.control.n_actions)
+            r, success = reference_step(cfg, state, a)
+            _check_state(cfg, state.dq, ep)
+            s_next = state_index(cfg, state.q, state.dq)
+            _, done = q_update(cfg, agent, s, a, r, s_next, success)
+            rewards.append(r)
+            succeeded |= success
+            s = s_next
+            if done:
+                break
+        rows.append((float(np.mean(rewards)), len(rewards), float(succeeded), eps))
+        agent.substeps += len(rewards) * cfg.simulation.substeps_per_step
+    ep_out = np.array(rows).reshape(-1, 4)
+    return _finish_chunk(cfg, agent, ep_out, np.zeros((0, 13)), 0, time.perf_counter() - t0)
+
+
+def _check_state(cfg: ExperimentConfig, dq: np.ndarray, episode: int) -> None:
+    if not np.all(np.abs(dq) <= cfg.simulation.max_joint_speed):
+        raise SimulationError(_blow_up_message(cfg, episode))
+
+
+def _blow_up_message(cfg: ExperimentConfig, episode: int) -> str:
+    s, w = cfg.simulation, cfg.wall
+    return (
+        f"the simulation blew up in episode {episode + 1} (a joint speed became NaN or exceeded "
+        f"simulation.max_joint_speed = {s.max_joint_speed:g} rad/s): the wall is too stiff for "
+        f"the time step (wall.stiffness = {w.stiffness:g} N/m, simulation.dt = {s.dt:g} s). "
+        f"Lower wall.stiffness (e.g. 1e4) or simulation.dt (e.g. {s.dt / 10:g}); nothing of "
+        "the failed episodes was kept"
+    )
+
+
+def _finish_chunk(cfg: ExperimentConfig, agent: AgentState, ep_out: np.ndarray,
+                  step_log: np.ndarray, substeps: int, seconds: float) -> TrainingChunk:
+    """Apply the learning-curve filters and advance the episode counter."""
+    n = len(ep_out)
+    lam, lam_h = cfg.episodes.filter_lambda, cfg.episodes.filter_lambda_heavy
+    filtered, heavy = np.empty(n), np.empty(n)
+    f, fh = agent.filtered, agent.filtered_heavy
+    for i, r in enumerate(ep_out[:, 0]):
+        f = r * lam + f * (1 - lam)
+        fh = r * lam_h + fh * (1 - lam_h)
+        filtered[i], heavy[i] = f, fh
+    agent.filtered, agent.filtered_heavy = f, fh
+    episodes = {
+        "episode": np.arange(agent.episodes_done, agent.episodes_done + n) + 1,
+        "mean_reward": ep_out[:, 0],
+        "filtered": filtered,
+        "filtered_heavy": heavy,
+        "epsilon": ep_out[:, 3],
+        "steps": ep_out[:, 1].astype(np.int64),
+        "success": ep_out[:, 2].astype(np.int64),
+    }
+    agent.episodes_done += n
+    return TrainingChunk(episodes=episodes, step_log=step_log, substeps=substeps, seconds=seconds)
+
+
+# -- compiled ----------------------------------------------------------------------------
+def train(cfg: ExperimentConfig, agent: AgentState, n_episodes: int,
+          chunk_seconds: float = 0.2) -> Iterator[TrainingChunk]:
+    """Train ``n_episodes`` more episodes with the compiled kernel, yielding chunks.
+
+    The state is consistent after every yield.  Raises ``SimulationError`` if the
+    integrator blows up; the Q-table is then unusable and must not be saved.
+    """
+    from . import kernels
+
+    p = kernels.pack(cfg)
+    steps = cfg.episodes.steps
+    chunk = 4
+    left = n_episodes
+    # load (or compile) the kernel before the clock starts: train_seconds is the loop alone
+    kernels.train_episodes(p, agent.Q, agent.visits, agent.guide, agent.rng, 0, 0,
+                           np.zeros((0, 4)), np.zeros((0, kernels.N_LOG)))
+    while left > 0:
+        n = min(chunk, left)
+        ep_out = np.zeros((n, 4))
+        log = np.zeros((n * steps, kernels.N_LOG))
+        t0 = time.perf_counter()
+        status, done, substeps = kernels.train_episodes(
+            p, agent.Q, agent.visits, agent.guide, agent.rng, agent.episodes_done, n, ep_out, log)
+        seconds = time.perf_counter() - t0
+        if status != kernels.OK:
+            raise SimulationError(_blow_up_message(cfg, agent.episodes_done + done))
+        agent.substeps += substeps
+        used = ep_out[:, 1].astype(np.int64)
+        mask = (np.arange(steps)[None, :] < used[:, None]).ravel()
+        yield _finish_chunk(cfg, agent, ep_out, log[mask], substeps, seconds)
+        left -= n
+        # aim each chunk at ``chunk_seconds`` so progress and Ctrl-C stay responsive
+        rate = n / max(seconds, 1e-6)
+        chunk = int(min(max(1, rate * chunk_seconds), 10 * chunk + 1, 100_000))
+
+
+def table_view(cfg: ExperimentConfig, flat: np.ndarray) -> np.ndarray:
+    """A flat (n_states, ...) array reshaped to the table's bins (n_bins, n_bins[, nv, nv])."""
+    return flat.reshape(cfg.table_shape[:-1] + flat.shape[1:])

@@ -1,0 +1,46 @@
+"""Progress reporting: a rich bar with rate and ETA on a terminal, plain lines otherwise."""
+
+from __future__ import annotations
+
+import sys
+import time
+from typing import Any
+
+
+class Progress:
+    """``with Progress(total, 'training') as p: p.advance(n)``; prints to stderr."""
+
+    def __init__(self, total: int, label: str, unit: str = "episodes", quiet: bool = False):
+        self.total, self.label, self.unit, self.quiet = total, label, unit, quiet
+        self.done = 0
+        self._bar: Any = None
+        self._t0 = time.perf_counter()
+        self._next_line = 0.1
+
+    def __enter__(self) -> Progress:
+        if not self.quiet and sys.stderr.isatty():
+            from rich.progress import (BarColumn, MofNCompleteColumn, TaskProgressColumn,
+                                       TextColumn, TimeRemainingColumn)
+            from rich.progress import Progress as RichProgress
+
+            self._bar = RichProgress(
+                TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                TaskProgressColumn(), TextColumn("{task.fields[rate]}"), TimeRemainingColumn(),
+                transient=False)
+            self._bar.__enter__()
+            self._task = self._bar.add_task(self.label, total=self.total, rate="")
+        return self
+
+    def advance(self, n: int) -> None:
+        self.done += n
+        rate = self.done / max(time.perf_counter() - self._t0, 1e-9)
+        if self._bar is not None:
+            self._bar.update(self._task, advance=n, rate=f"{rate:,.0f} {self.unit}/s")
+        elif not self.quiet and self.done >= self._next_line * self.total:
+            print(f"{self.label}: {self.done}/{self.total} {self.unit} "
+                  f"({rate:,.0f}/s)", file=sys.stderr, flush=True)
+            self._next_line = (int(self.done * 10 / self.total) + 1) / 10
+
+    def __exit__(self, *exc: object) -> None:
+        if self._bar is not None:
+            self._bar.__exit__(*exc)

@@ -1,0 +1,77 @@
+"""Reference simulation: one 1 ms substep and one learning step, in plain numpy.
+
+This is the readable specification of SPEC section 4 that ``kernels.step_substeps`` and
+``kernels.train_episodes`` are tested against.  Order within a substep (semi-implicit
+Euler by default):
+
+1. p = fk(q), v = J dq;  update the in-recess latch from p;
+2. count the substep as pressing stage 2 (success counter) or reset the counter;
+3. F_ext = wall_force(p, v, latch);  tau = J^T (F_ctrl - F_ext);
+4. ddq = forward_dynamics(q, dq, tau);  integrate (latch held over an RK4 substep).
+
+Velocities, the latch and the success counter carry over between learning steps.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .config import ExperimentConfig
+from .contact import pressing_stage2, update_latch, wall_force
+from .integrators import INTEGRATORS
+from .model import forward_dynamics, forward_kinematics, jacobian
+from .task import action_force
+
+
+@dataclass
+class ArmState:
+    """Simulation state carried from substep to substep."""
+
+    q: np.ndarray  # joint angles [rad], shape (2,)
+    dq: np.ndarray  # joint velocities [rad/s], shape (2,)
+    in_recess: bool = False  # the wall latch
+    hold: int = 0  # consecutive substeps pressing stage 2
+
+    def copy(self) -> ArmState:
+        return ArmState(self.q.copy(), self.dq.copy(), self.in_recess, self.hold)
+
+
+def accel(cfg: ExperimentConfig, q: np.ndarray, dq: np.ndarray, F_ctrl: np.ndarray,
+          in_recess: bool) -> np.ndarray:
+    """ddq of the arm driven by tau = J^T F_ctrl and pushed back by the wall."""
+    J = jacobian(cfg.arm, q)
+    F_ext = wall_force(cfg.wall, forward_kinematics(cfg.arm, q), J @ dq, in_recess)
+    return forward_dynamics(cfg.arm, q, dq, J.T @ (F_ctrl - F_ext))
+
+
+def reference_substep(cfg: ExperimentConfig, state: ArmState, F_ctrl: np.ndarray) -> np.ndarray:
+    """Advance ``state`` in place by one substep; return F_ext at its start [N]."""
+    p = forward_kinematics(cfg.arm, state.q)
+    state.in_recess = update_latch(cfg.wall, p, state.in_recess)
+    state.hold = state.hold + 1 if pressing_stage2(cfg.wall, p, state.in_recess) else 0
+    F_ext = wall_force(cfg.wall, p, jacobian(cfg.arm, state.q) @ state.dq, state.in_recess)
+    latch = state.in_recess
+
+    def f(q, dq, u):
+        return accel(cfg, q, dq, u, latch)
+
+    step = INTEGRATORS[cfg.simulation.integrator]
+    state.q, state.dq = step(f, state.q, state.dq, F_ctrl, cfg.simulation.dt)
+    return F_ext
+
+
+def reference_step(cfg: ExperimentConfig, state: ArmState, action: int) -> tuple[float, bool]:
+    """One learning step: hold ``action`` for ``step_duration``.
+
+    Returns (reward, success): the largest tool x after any substep [m], and whether the
+    success counter passed ``success_hold`` during the step.
+    """
+    F_ctrl = action_force(cfg.control.force, action, cfg.control.n_actions)
+    reward, success = -np.inf, False
+    for _ in range(cfg.simulation.substeps_per_step):
+        reference_substep(cfg, state, F_ctrl)
+        success = success or state.hold > cfg.simulation.hold_substeps
+        reward = max(reward, forward_kinematics(cfg.arm, state.q)[0])
+    return float(reward), success

@@ -1,0 +1,85 @@
+"""The learning task: discrete states, force-direction actions, reward and success.
+
+The task only scores and discretises; forces come from ``contact.py``.
+
+=====================  ======================================================  =========
+quantity               definition                                              SPEC
+=====================  ======================================================  =========
+state                  (bin(q1), bin(q2)[, vbin(dq1), vbin(dq2)])              5
+bin(q)                 floor(((q + pi) mod 2 pi) / (2 pi / n_bins))            5
+action a in 0..N-1     theta = (a - m) pi / m, m = (N - 1) / 2                 2
+F_ctrl                 |F| (cos theta, sin theta)                              2
+reward of a step       largest tool x over its substeps [m]                    4
+success                pressing stage 2 for more than ``success_hold``         3
+=====================  ======================================================  =========
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .config import ExperimentConfig
+from .model import forward_kinematics
+
+TWO_PI = 2.0 * math.pi
+
+
+def action_angle(a: int, n_actions: int) -> float:
+    """Force direction theta of action ``a`` [rad]; the middle action points along +x."""
+    m = (n_actions - 1) / 2.0
+    return (a - m) * math.pi / m
+
+
+def action_force(force: float, a: int, n_actions: int) -> np.ndarray:
+    """Commanded Cartesian tool force F_ctrl of action ``a``, shape (2,) [N]."""
+    theta = action_angle(a, n_actions)
+    return np.array([force * math.cos(theta), force * math.sin(theta)])
+
+
+def nearest_action(angle_rad: float, n_actions: int) -> int:
+    """The action whose direction is closest to ``angle_rad``."""
+    m = (n_actions - 1) / 2.0
+    wrapped = (angle_rad + math.pi) % TWO_PI - math.pi
+    return int(min(n_actions - 1, max(0, round(wrapped * m / math.pi + m))))
+
+
+def angle_bin(q: float, n_bins: int) -> int:
+    """Bin of a joint angle over a full turn; q = 0 falls in bin n_bins // 2 for odd n."""
+    w = (q + math.pi) - TWO_PI * math.floor((q + math.pi) / TWO_PI)
+    return min(n_bins - 1, int(w / (TWO_PI / n_bins)))
+
+
+def velocity_bin(dq: float, n_bins: int, limit: float) -> int:
+    """Bin of a joint velocity over [-limit, limit], clamped to the end bins."""
+    b = int(math.floor((dq + limit) / (2.0 * limit / n_bins)))
+    return min(n_bins - 1, max(0, b))
+
+
+def state_index(cfg: ExperimentConfig, q: np.ndarray, dq: np.ndarray) -> int:
+    """Flat index of the discrete state into a Q-table of shape (n_states, n_actions)."""
+    lr = cfg.learning
+    s = angle_bin(q[0], lr.n_bins) * lr.n_bins + angle_bin(q[1], lr.n_bins)
+    if lr.velocity_bins:
+        nv = lr.velocity_bins
+        s = (s * nv + velocity_bin(dq[0], nv, lr.velocity_limit)) * nv
+        s += velocity_bin(dq[1], nv, lr.velocity_limit)
+    return s
+
+
+def sample_start(cfg: ExperimentConfig, rng: np.random.Generator) -> np.ndarray:
+    """Random start angles: q1, q2 = pi - 2 pi U until tool x lies in [start_x_min, x1).
+
+    Draws two uniforms per try, q1 first (the kernels use the same order).
+    """
+    while True:
+        q = np.array([math.pi - TWO_PI * rng.random(), math.pi - TWO_PI * rng.random()])
+        x = forward_kinematics(cfg.arm, q)[0]
+        if cfg.episodes.start_x_min <= x < cfg.wall.x1:
+            return q
+
+
+def is_success(hold_count: int, cfg: ExperimentConfig) -> bool:
+    """More than ``success_hold`` seconds of uninterrupted pressing on stage 2."""
+    return hold_count > cfg.simulation.hold_substeps
