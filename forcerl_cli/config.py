@@ -91,7 +91,9 @@ class ControlParams:
     """The action set: directions of a constant Cartesian tool force (SPEC section 2)."""
 
     force: float = _f(10.0, "magnitude |F| of the commanded tool force [N]", POS)
-    n_actions: int = _f(37, "number of force directions over [-pi, pi] (both ends at pi)", AT_LEAST_2)
+    n_actions: int = _f(
+        37, "number of force directions over [-pi, pi] (both ends at pi)", AT_LEAST_2
+    )
 
 
 @dataclass(**_FROZEN)
@@ -183,6 +185,21 @@ class EvaluationParams:
         "the guide action is looked up once per step duration (step) or every substep",
         choices=("step", "substep"),
     )
+    hold_kp: float = _f(1.0, "force hand-over: proportional gain on the contact-force error [-]",
+                        NONNEG)
+    hold_ki: float = _f(10.0, "force hand-over: integral gain on the contact-force error [1/s]",
+                        NONNEG)
+    hold_damping: float = _f(
+        900.0, "force hand-over: damping of the tool speed along the wall normal [N s/m] "
+        "(about critical for the ~50 kg effective mass of the Table 3.1 arm at the recess)",
+        NONNEG)
+    hold_tangential_damping: float = _f(
+        100.0, "force hand-over: damping of the tool speed along the wall [N s/m]", NONNEG)
+    hold_force_limit: float = _f(
+        30.0, "force hand-over: largest commanded normal force [N]", POS)
+    settle_band: float = _f(
+        0.02, "force hand-over: settled once |F - F_ref| stays within this fraction of F_ref",
+        UNIT_OPEN_CLOSED)
 
 
 SECTIONS: dict[str, type] = {
@@ -401,7 +418,9 @@ def _build_section(cls: type, name: str, raw: Any, source: str, problems: list[s
 
 
 def _unit(doc: str) -> str:
-    return f" {doc[doc.rindex('['):doc.rindex(']') + 1]}" if "[" in doc and doc.endswith("]") else ""
+    if "[" in doc and doc.endswith("]"):
+        return " " + doc[doc.rindex("["):]
+    return ""
 
 
 # -- loading ---------------------------------------------------------------------------

@@ -140,7 +140,7 @@ def _accel(p, q1, q2, dq1, dq2, fcx, fcy, in_recess):
     return _ddq(p, dq1, dq2, fcx - fx, fcy - fy, J11, J12, J21, J22, s2, c2, c1, c12)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def substep(p, st, fcx, fcy):
     """One substep in place on ``st`` = [q1, q2, dq1, dq2, in_recess, hold].
 
@@ -419,3 +419,48 @@ def rollout(p, st, n_substeps, policy, guide, const_action, actions, lookup_ever
         if _blown_up(p, st):
             return (BLOWN_UP, first_contact, recess, success_at, peak, last, stage1, k + 1)
     return (OK, first_contact, recess, success_at, peak, last, stage1, n_substeps)
+
+
+# Gains of ``regulate``, packed like the parameters.
+G_KP, G_KI, G_DN, G_DT, G_UMAX = range(5)
+N_GAINS = 5
+
+
+@njit(cache=True)
+def regulate(p, st, n_substeps, k0, f_ref, gains, f_meas, rec, record):
+    """Force hand-over: PI on the measured normal contact force, damped tangentially.
+
+    mirrors: evaluation.reference_regulate.  The wall normal is +x.  Each substep uses the
+    contact force measured by the previous substep (``f_meas`` for the first one):
+    e = f_ref - f_meas,  u_x = f_ref + Kp e + Ki int(e) - Dn v_x (clamped to [0, umax],
+    the integral frozen while saturated),  u_y = -Dt v_y.  ``rec`` rows continue at
+    substep ``k0``; their R_ACTION is -1.  Returns (status, substeps simulated).
+    """
+    dt = p[P_DT]
+    kp, ki, dn, dtan, umax = gains[G_KP], gains[G_KI], gains[G_DN], gains[G_DT], gains[G_UMAX]
+    integral = 0.0
+    for k in range(n_substeps):
+        q1, q2, dq1, dq2 = st[0], st[1], st[2], st[3]
+        _, _, J11, J12, J21, J22, _, _, _, _ = _kin(p, q1, q2)
+        vx = J11 * dq1 + J12 * dq2
+        vy = J21 * dq1 + J22 * dq2
+        e = f_ref - f_meas
+        ux = f_ref + kp * e + ki * (integral + e * dt) - dn * vx
+        if ux > umax:
+            ux = umax
+        elif ux < 0.0:
+            ux = 0.0
+        else:
+            integral += e * dt
+        uy = -dtan * vy
+        x, y, vx, vy, fx, fy = substep(p, st, ux, uy)
+        f_meas = fx
+        if record:
+            r = rec[k]
+            r[R_T], r[R_Q1], r[R_Q2], r[R_DQ1], r[R_DQ2] = (k0 + k) * dt, q1, q2, dq1, dq2
+            r[R_X], r[R_Y], r[R_VX], r[R_VY], r[R_FX], r[R_FY] = x, y, vx, vy, fx, fy
+            r[R_FCX], r[R_FCY], r[R_ACTION] = ux, uy, -1.0
+            r[R_RECESS], r[R_HOLD] = st[4], st[5]
+        if _blown_up(p, st):
+            return BLOWN_UP, k + 1
+    return OK, n_substeps

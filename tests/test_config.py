@@ -1,0 +1,119 @@
+"""Experiment files: validation messages, overrides, round trips, presets."""
+
+import filecmp
+from pathlib import Path
+
+import pytest
+
+from forcerl_cli.config import ExperimentConfig, explain, load_experiment, preset_path
+from forcerl_cli.errors import ConfigError
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def problems_of(raw, overrides=()):
+    with pytest.raises(ConfigError) as info:
+        load_experiment(raw, overrides)
+    return info.value.problems
+
+
+def test_defaults_are_table_3_1_and_ch5_wall():
+    cfg = ExperimentConfig()
+    assert (cfg.arm.m1, cfg.arm.l1, cfg.arm.lc2, cfg.arm.J1) == (17.9, 0.40, 0.09, 0.167)
+    assert (cfg.wall.x1, cfg.wall.gap_half, cfg.wall.x2) == (0.60, 0.10, 0.65)
+    assert cfg.simulation.substeps_per_step == 100
+    assert cfg.table_shape == (25, 25, 37)
+
+
+def test_round_trip():
+    cfg = load_experiment(ROOT / "experiments/recommended.yaml")
+    assert ExperimentConfig.from_mapping(cfg.to_mapping()) == cfg
+
+
+@pytest.mark.parametrize("name", ["thesis", "thesis-appendix", "recommended"])
+def test_presets_load_and_match_package_copies(name):
+    path = ROOT / "experiments" / f"{name}.yaml"
+    load_experiment(path)
+    assert filecmp.cmp(path, preset_path(name), shallow=False)
+
+
+def test_recommended_is_default():
+    cfg = load_experiment(None)
+    assert cfg.name == "recommended" and cfg.wall.side_walls and cfg.episodes.count == 10_000
+
+
+def test_overrides_are_typed():
+    cfg = load_experiment({}, ["learning.alpha=0.2", "seed=3", "wall.stiffness=1e5",
+                               "wall.side_walls=true", "learning.terminal=absorb"])
+    assert cfg.learning.alpha == 0.2 and cfg.seed == 3 and cfg.wall.stiffness == 1e5
+    assert cfg.wall.side_walls is True and cfg.learning.terminal == "absorb"
+
+
+def test_unknown_key_suggests_nearest():
+    (msg,) = problems_of({"learning": {"aplha": 0.1}})
+    assert "learning.aplha" in msg and "did you mean 'alpha'" in msg
+    (msg,) = problems_of({"lerning": {}})
+    assert "did you mean 'learning'" in msg
+    (msg,) = problems_of({}, ["wall.stifness=3"])
+    assert "did you mean 'stiffness'" in msg
+
+
+def test_wrong_type():
+    (msg,) = problems_of({"learning": {"alpha": "fast"}})
+    assert msg.endswith("learning.alpha = 'fast': must be a number")
+    (msg,) = problems_of({"episodes": {"count": 2.5}})
+    assert "episodes.count = 2.5: must be an integer" in msg
+    (msg,) = problems_of({"wall": {"side_walls": 1}})
+    assert "must be true or false" in msg
+
+
+@pytest.mark.parametrize("section,key,value,allowed", [
+    ("learning", "alpha", 0.0, "(0, 1]"),
+    ("learning", "alpha", 1.5, "(0, 1]"),
+    ("learning", "gamma", 1.0, "[0, 1)"),
+    ("learning", "epsilon", -0.1, "[0, 1]"),
+    ("learning", "n_bins", 1, ">= 2"),
+    ("control", "n_actions", 1, ">= 2"),
+    ("simulation", "dt", 0.0, "> 0"),
+    ("arm", "m1", -1.0, "> 0"),
+    ("arm", "l2", 0.0, "> 0"),
+    ("wall", "stiffness", -5.0, "> 0"),
+])
+def test_out_of_range_names_key_value_and_range(section, key, value, allowed):
+    (msg,) = problems_of({section: {key: value}})
+    assert f"{section}.{key} = {value!r}" in msg and allowed in msg
+
+
+@pytest.mark.parametrize("raw,needle", [
+    ({"simulation": {"dt": 0.003}}, "must divide simulation.step_duration"),
+    ({"wall": {"x2": 0.55}}, "wall.x2 = 0.55: must be > wall.x1 = 0.6"),
+    ({"wall": {"x1": 0.9, "x2": 1.0}}, "cannot reach"),
+    ({"episodes": {"start_x_min": 0.7}}, "in front of the wall"),
+    ({"learning": {"velocity_bins": 1}}, "velocity_bins = 1"),
+])
+def test_cross_field_rules(raw, needle):
+    assert any(needle in p for p in problems_of(raw))
+
+
+def test_every_error_is_reported():
+    probs = problems_of({"learning": {"alpha": 2, "gamma": 1}, "arm": {"m1": 0}, "foo": 1})
+    assert len(probs) == 4
+
+
+def test_yaml_syntax_error_names_file_and_line(tmp_path):
+    f = tmp_path / "bad.yaml"
+    f.write_text("learning:\n  alpha: 0.1\n gamma: [0.9\n")
+    (msg,) = problems_of(f)
+    assert str(f) in msg and "line" in msg and "YAML syntax error" in msg
+
+
+def test_fingerprint_tracks_physics_not_hyperparameters():
+    a = load_experiment({})
+    assert a.fingerprint() == load_experiment({}, ["learning.alpha=0.3"]).fingerprint()
+    assert a.fingerprint() != load_experiment({}, ["wall.x1=0.55"]).fingerprint()
+
+
+def test_explain_documents_every_key():
+    text = explain()
+    for key in ("stiffness", "terminal", "velocity_bins", "step_duration", "start_x_min"):
+        assert key in text

@@ -1,0 +1,98 @@
+"""The compiled kernels agree with the readable reference (stumpy's naive.py idea)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from forcerl_cli import kernels, load_experiment
+from forcerl_cli.learning import AgentState, reference_train, train
+from forcerl_cli.model import inverse_kinematics
+from forcerl_cli.simulation import ArmState, reference_step, reference_substep
+from forcerl_cli.task import action_force, state_index
+
+VARIANTS = {
+    "thesis": [],
+    "rk4+side": ["simulation.integrator=rk4", "wall.side_walls=true"],
+    "friction+gravity": ["arm.Fc1=0.5", "arm.Fc2=0.2", "arm.gravity=0.5"],
+    "velocity_bins": ["learning.velocity_bins=5", "learning.velocity_limit=0.8"],
+}
+
+
+def random_states(cfg, rng, n):
+    """Tool tips near and inside both wall stages, random velocities and latches."""
+    out = []
+    while len(out) < n:
+        p = np.array([rng.uniform(0.45, 0.67), rng.uniform(-0.25, 0.25)])
+        try:
+            q = inverse_kinematics(cfg.arm, p)
+        except Exception:
+            continue
+        out.append(ArmState(q, rng.uniform(-3, 3, 2), bool(rng.random() < 0.5),
+                            int(rng.integers(0, 3))))
+    return out
+
+
+def as_array(s):
+    return np.array([*s.q, *s.dq, float(s.in_recess), float(s.hold)])
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_substep_matches_reference_on_1000_states(variant):
+    cfg = load_experiment({}, VARIANTS[variant])
+    p = kernels.pack(cfg)
+    rng = np.random.default_rng(7)
+    for s in random_states(cfg, rng, 1000):
+        F = action_force(10.0, int(rng.integers(0, 37)), 37)
+        st = as_array(s)
+        kernels.substep(p, st, F[0], F[1])
+        reference_substep(cfg, s, F)
+        np.testing.assert_allclose(st, as_array(s), rtol=1e-10, atol=1e-13)
+        assert kernels.state_index(p, st) == state_index(cfg, s.q, s.dq)
+
+
+def test_learning_step_matches_reference():
+    cfg = load_experiment({}, ["wall.side_walls=true"])
+    p = kernels.pack(cfg)
+    rng = np.random.default_rng(3)
+    for s in random_states(cfg, rng, 30):
+        a = int(rng.integers(0, 37))
+        st = as_array(s)
+        r_fast, ok_fast, status = kernels.learning_step(p, st, a)
+        r_ref, ok_ref = reference_step(cfg, s, a)
+        assert status == kernels.OK and ok_fast == ok_ref
+        assert math.isclose(r_fast, r_ref, rel_tol=1e-9)
+        np.testing.assert_allclose(st, as_array(s), rtol=1e-8, atol=1e-10)
+
+
+@pytest.mark.parametrize("overrides", [
+    ["episodes.steps=10"],
+    ["learning.terminal=absorb", "learning.learning_rate=count", "simulation.step_duration=0.5",
+     "episodes.steps=6", "wall.side_walls=true", "learning.epsilon=0.5"],
+])
+def test_train_kernel_matches_reference_loop(overrides):
+    cfg = load_experiment({"seed": 5}, overrides)
+    ref, fast = AgentState.new(cfg), AgentState.new(cfg)
+    chunk_ref = reference_train(cfg, ref, 4)
+    chunks = list(train(cfg, fast, 4))
+    np.testing.assert_allclose(fast.Q, ref.Q, rtol=1e-9, atol=1e-12)
+    np.testing.assert_array_equal(fast.guide, ref.guide)
+    np.testing.assert_array_equal(fast.visits, ref.visits)
+    assert fast.rng.bit_generator.state == ref.rng.bit_generator.state  # same draws
+    got = np.concatenate([c.episodes["mean_reward"] for c in chunks])
+    np.testing.assert_allclose(got, chunk_ref.episodes["mean_reward"], rtol=1e-9)
+    assert fast.substeps == ref.substeps
+
+
+def test_rollout_always_plus_x_from_thesis_start_succeeds():
+    cfg = load_experiment({})
+    p = kernels.pack(cfg)
+    st = np.array([1.0, 1.0, 0, 0, 0, 0])
+    rec = np.zeros((6000, kernels.N_REC))
+    out = kernels.rollout(p, st, 6000, kernels.POLICY_CONSTANT, np.zeros(625, np.int64), 18,
+                          np.zeros(1, np.int64), False, np.random.default_rng(0), rec, True)
+    status, first_contact, recess, success_at = out[:4]
+    assert status == kernels.OK and 0 < first_contact < recess < success_at < 6000
+    # the success counter passed 100 substeps of pressing stage 2 at success_at
+    assert rec[success_at, kernels.R_HOLD] == cfg.simulation.hold_substeps + 1
+    assert rec[success_at, kernels.R_X] > cfg.wall.x2
