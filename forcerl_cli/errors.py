@@ -25,3 +25,7 @@ class CheckpointError(ForcerlError):
 
 class SimulationError(ForcerlError, RuntimeError):
     """The integrator blew up (NaN, inf or runaway joint speed)."""
+
+
+class EvaluationError(ForcerlError, ValueError):
+    """An evaluation request is invalid (unknown policy, a start inside the wall, ...)."""

@@ -188,7 +188,8 @@ def append_episodes(run_dir: Path, episodes: dict[str, np.ndarray]) -> None:
         if new:
             f.write(",".join(EPISODE_COLUMNS) + "\n")
         for row in zip(*cols, strict=True):
-            f.write(f"{row[0]},{row[1]!r},{row[2]!r},{row[3]!r},{row[4]!r},{row[5]},{row[6]}\n")
+            f.write(f"{row[0]},{float(row[1])!r},{float(row[2])!r},{float(row[3])!r},"
+                    f"{float(row[4])!r},{row[5]},{row[6]}\n")
 
 
 def truncate_episodes(run_dir: Path, episodes_done: int) -> None:

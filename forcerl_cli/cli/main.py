@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import typer
 
+from .evaluate import evaluate
+from .report import report
 from .resume import resume
 from .train import train
 from .validate import validate
@@ -20,6 +22,8 @@ app.command()(train)
 app.command()(resume)
 app.command("addrun", help="Alias of resume (the thesis's name).")(resume)
 app.command()(validate)
+app.command()(evaluate)
+app.command("report")(report)
 
 
 def main() -> None:

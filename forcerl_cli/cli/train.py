@@ -17,8 +17,14 @@ def train(
     runs_dir: Path = typer.Option(Path("runs"), "--runs-dir", help="Where run folders go."),
     json_out: bool = typer.Option(False, "--json", help="Print the summary as one JSON object."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress output."),
+    seeds: str = typer.Option(None, "--seeds", help="One run per seed (e.g. 0-9) on all cores, "
+                              "in a seed group; forcerl evaluate GROUP reports the spread."),
 ) -> None:
     """Train tabular Q-learning and write a run folder under runs/<experiment>/."""
+    if seeds is not None:
+        from .train_group import train_group_command
+
+        return train_group_command(args, seeds, episodes, runs_dir, json_out, quiet)
     from .. import storage
     from ..learning import AgentState
     from ..runner import run_training

@@ -1,0 +1,43 @@
+"""``forcerl evaluate``: the test simulation of a run, a seed group or a baseline policy."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from .common import emit_json, user_errors
+
+
+@user_errors
+def evaluate(
+    run_dir: Path = typer.Argument(None, help="Run folder or seed group (forcerl train --seeds)."),
+    experiment: Path = typer.Option(None, "--experiment", "-e",
+                                    help="Evaluate a baseline policy on this experiment, no run."),
+    policy: str = typer.Option(None, "--policy", "-p", help="greedy (default for a run), random "
+                               "or constant:ANGLE_DEG (default without a run: constant:0 = +x)."),
+    starts: int = typer.Option(None, "--starts", help="Random starts from the evaluation seed "
+                               "[default: evaluation.starts, 200]."),
+    start: str = typer.Option(None, "--start", help="One given start Q1,Q2 [rad], e.g. 1,1."),
+    duration: float = typer.Option(None, "--duration", help="Horizon [s] (default 6)."),
+    lookup: str = typer.Option(None, "--lookup", help="step or substep guide-table lookup."),
+    baselines: bool = typer.Option(False, "--baselines", help="Add random and always-+x rows."),
+    hold_force: float = typer.Option(None, "--hold-force", help="At success, regulate the "
+                                     "contact force to NEWTONS [N]."),
+    name: str = typer.Option(None, "--name", help="Folder name under eval/."),
+    out_dir: Path = typer.Option(None, "--out", help="With --experiment: write eval/ here."),
+    json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
+) -> None:
+    """Run the test simulation (SPEC section 6) and report success with a 95 % interval."""
+    from ..evalrun import EvalRequest, run_evaluation
+
+    report = run_evaluation(EvalRequest(
+        run_dir=run_dir, experiment=experiment, policy=policy, n_starts=starts, start=start,
+        duration=duration, lookup=lookup, baselines=baselines, hold_force=hold_force, name=name,
+        out_dir=out_dir))
+    if json_out:
+        emit_json(report.summary)
+        return
+    typer.echo(report.table())
+    if report.folder is not None:
+        typer.echo(f"written: {report.folder}")

@@ -1,0 +1,31 @@
+"""``forcerl train --seeds``: one run per seed in a seed group (called from ``train``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from .common import emit_json, load_from_args
+
+
+def train_group_command(args: list[str] | None, seeds: str, episodes: int | None,
+                        runs_dir: Path, json_out: bool, quiet: bool) -> None:
+    from ..groups import parse_seeds, train_group
+
+    cfg = load_from_args(args)
+    seed_list = parse_seeds(seeds)
+    n = episodes or cfg.episodes.count
+    if not quiet and not json_out:
+        typer.echo(f"training {cfg.name} for {n} episodes, seeds {seeds} "
+                   f"({len(seed_list)} runs)", err=True)
+    group, summaries = train_group(cfg, seed_list, runs_dir, n)
+    if json_out:
+        emit_json({"group": str(group), "runs": summaries})
+        return
+    for s in summaries:
+        rate = s["training_success_last_100"]
+        typer.echo(f"seed {s['seed']}: {s['status']}, {s['episodes_done']} episodes in "
+                   f"{s['train_seconds']:.2f} s, training success (last 100) "
+                   f"{'-' if rate is None else f'{rate:.0%}'}  {s['run_dir']}")
+    typer.echo(f"group: {group}\nevaluate with: forcerl evaluate {group}")

@@ -1,0 +1,210 @@
+"""``forcerl evaluate`` as a library call: a run, a seed group, or an experiment alone.
+
+``EvalRequest`` holds the command's options; ``run_evaluation`` resolves the target,
+evaluates the main policy (and the baselines on the same starts), writes
+``eval/<name>/summary.json`` and the per-start CSVs, and returns an ``EvalReport`` whose
+``results`` (``evaluation.EvaluationResult``, traces included) other writers may consume.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .config import ExperimentConfig, load_experiment
+from .errors import CheckpointError, EvaluationError
+from .evaluation import (
+    BASELINES,
+    EvaluationResult,
+    Policy,
+    eval_name,
+    evaluate,
+    format_table,
+    parse_policy,
+    parse_start,
+    write_evaluation,
+)
+from .stats import mean_t_interval
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class EvalRequest:
+    """The options of ``forcerl evaluate`` (None = the config's default)."""
+
+    run_dir: Path | None = None
+    experiment: Path | None = None
+    policy: str | None = None
+    """greedy (default for a run), random or constant:ANGLE_DEG (default without a run: 0)"""
+    n_starts: int | None = None
+    start: str | None = None
+    duration: float | None = None
+    lookup: str | None = None
+    baselines: bool = False
+    hold_force: float | None = None
+    name: str | None = None
+    out_dir: Path | None = None
+    """where eval/<name>/ goes without a run (default: nowhere)"""
+    trace: tuple[int, ...] | str = ()
+    """starts whose full record is kept (a single --start is always traced)"""
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class EvalReport:
+    """What ``run_evaluation`` did: the results, where they went, the summary."""
+
+    results: list[EvaluationResult]
+    """main policy first, then baselines (for a group: one main result per seed)"""
+    labels: list[str]
+    folder: Path | None
+    summary: dict[str, Any]
+    config: ExperimentConfig
+    seed_results: dict[int, EvaluationResult] = field(default_factory=dict)
+
+    def table(self) -> str:
+        text = format_table(self.results, self.labels)
+        for r in self.results:
+            h = r.summary()
+            if h.get("handovers"):
+                st, ov, e = (h["median_settling_s"], h["median_overshoot_n"],
+                             h["median_steady_state_error_n"])
+                text += (f"\nhand-over {r.policy.name} to {r.hold_force_n:g} N: "
+                         f"{h['settled']}/{h['handovers']} settled within "
+                         f"{100 * self.config.evaluation.settle_band:g} %, median settling "
+                         f"{'-' if st is None else f'{st:.3f} s'}, overshoot {ov:.2f} N, "
+                         f"steady-state error {e:+.2g} N")
+        s = self.summary
+        if "mean_success_rate" in s:
+            lo, hi = s["mean_success_ci95"]
+            text += (f"\nmean over {len(s['seeds'])} seeds: {s['mean_success_rate']:.1%} "
+                     f"(95% t-interval {_pct(lo)} to {_pct(hi)})")
+        return text
+
+
+def _pct(v: float) -> str:
+    return "-" if v != v else f"{v:.1%}"
+
+
+def _options(req: EvalRequest, cfg: ExperimentConfig, default_policy: str
+             ) -> tuple[Policy, np.ndarray | None, tuple[float, float] | None]:
+    policy = parse_policy(req.policy or default_policy, cfg.control.n_actions)
+    start = parse_start(req.start) if req.start else None
+    starts = np.array([start]) if start else None
+    if req.n_starts is not None and req.n_starts < 1:
+        raise EvaluationError(f"--starts {req.n_starts}: must be >= 1")
+    return policy, starts, start
+
+
+def _run_one(req: EvalRequest, cfg: ExperimentConfig, policy: Policy, guide: np.ndarray | None,
+             starts: np.ndarray | None) -> EvaluationResult:
+    trace = "all" if starts is not None else req.trace
+    return evaluate(cfg, policy, guide=guide, starts=starts, n_starts=req.n_starts,
+                    duration=req.duration, lookup=req.lookup, hold_force=req.hold_force,
+                    trace=trace)
+
+
+def _baselines(req: EvalRequest, cfg: ExperimentConfig, starts: np.ndarray | None,
+               main: Policy) -> list[EvaluationResult]:
+    if not req.baselines:
+        return []
+    out = []
+    for text in BASELINES:
+        b = parse_policy(text, cfg.control.n_actions)
+        if b.name != main.name:
+            out.append(_run_one(req, cfg, b, None, starts))
+    return out
+
+
+def run_evaluation(req: EvalRequest) -> EvalReport:
+    """Evaluate what ``req`` names and write the results (see the module docstring)."""
+    from . import groups, storage
+
+    if (req.run_dir is None) == (req.experiment is None):
+        raise EvaluationError("give a RUN_DIR (a run or a seed group) or --experiment FILE, "
+                              "not both or neither")
+    if req.experiment is not None:
+        cfg = load_experiment(req.experiment)
+        policy, starts, start = _options(req, cfg, "constant:0")
+        results = [_run_one(req, cfg, policy, None, starts)]
+        results += _baselines(req, cfg, starts, policy)
+        name = req.name or eval_name(policy, start=start, lookup=results[0].lookup,
+                                     hold_force=req.hold_force)
+        extra = {"experiment": cfg.name, "fingerprint": cfg.fingerprint()}
+        folder = None
+        if req.out_dir is not None:
+            folder = write_evaluation(Path(req.out_dir) / "eval" / name, results, extra)
+        return EvalReport(results=results, labels=[r.policy.name for r in results],
+                          folder=folder, summary=extra | results[0].summary()
+                          | {"baselines": [b.summary() for b in results[1:]]}, config=cfg)
+
+    run_dir = Path(req.run_dir)  # type: ignore[arg-type]
+    if groups.is_group(run_dir):
+        return _evaluate_group(req, run_dir)
+    cfg, agent, info = storage.load_run(run_dir)
+    policy, starts, start = _options(req, cfg, "greedy")
+    guide = agent.guide if policy.kind == "greedy" else None
+    results = [_run_one(req, cfg, policy, guide, starts)]
+    results += _baselines(req, cfg, starts, policy)
+    name = req.name or eval_name(policy, start=start, lookup=results[0].lookup,
+                                 hold_force=req.hold_force)
+    extra = {"run_dir": str(run_dir), "experiment": cfg.name, "seed": cfg.seed,
+             "episodes_done": agent.episodes_done, "fingerprint": cfg.fingerprint()}
+    folder = write_evaluation(run_dir / "eval" / name, results, extra)
+    summary = json.loads((folder / "summary.json").read_text())
+    return EvalReport(results=results, labels=[r.policy.name for r in results], folder=folder,
+                      summary=summary, config=cfg)
+
+
+def _evaluate_group(req: EvalRequest, group: Path) -> EvalReport:
+    from . import storage
+
+    _, runs = _group_runs(group)
+    if req.start:
+        raise EvaluationError("--start evaluates one start; over a seed group use --starts N "
+                              "(or evaluate one seed's folder)")
+    per_seed: dict[int, EvaluationResult] = {}
+    cfg0 = None
+    rows = []
+    for run in runs:
+        cfg, agent, _ = storage.load_run(run)
+        if cfg0 is None:
+            cfg0 = cfg
+        elif cfg.fingerprint() != cfg0.fingerprint():
+            raise CheckpointError(f"{run}: config fingerprint {cfg.fingerprint()} differs from "
+                                  f"the group's first run ({cfg0.fingerprint()}); the seeds do "
+                                  "not share one physics")
+        policy, starts, _ = _options(req, cfg, "greedy")
+        r = _run_one(req, cfg, policy, agent.guide if policy.kind == "greedy" else None, starts)
+        name = req.name or eval_name(policy, lookup=r.lookup, hold_force=req.hold_force)
+        write_evaluation(run / "eval" / name, [r], {"run_dir": str(run), "seed": cfg.seed,
+                                                     "episodes_done": agent.episodes_done})
+        per_seed[cfg.seed] = r
+        rows.append({"seed": cfg.seed, "episodes_done": agent.episodes_done} | {
+            k: r.summary()[k] for k in ("success_rate", "success_ci95", "successes",
+                                        "n_starts", "median_time_to_success_s")})
+    if cfg0 is None:
+        raise CheckpointError(f"{group}: the seed group holds no runs")
+    rates = [r.success_rate for r in per_seed.values()]
+    mean, lo, hi = mean_t_interval(rates)
+    baselines = _baselines(req, cfg0, None, next(iter(per_seed.values())).policy)
+    summary = {"group": str(group), "experiment": cfg0.name, "policy": policy.name,
+               "seeds": rows, "mean_success_rate": mean, "mean_success_ci95": [lo, hi],
+               "success_rate": mean, "n_starts": next(iter(per_seed.values())).n_starts,
+               "n_seeds": len(rates), "baselines": [b.summary() for b in baselines]}
+    folder = Path(group) / "eval" / name
+    folder.mkdir(parents=True, exist_ok=True)
+    storage.write_text_atomic(folder / "summary.json", json.dumps(summary, indent=2) + "\n")
+    results = list(per_seed.values()) + baselines
+    labels = [f"seed {s} {r.policy.name}" for s, r in per_seed.items()]
+    labels += [b.policy.name for b in baselines]
+    return EvalReport(results=results, labels=labels, folder=folder, summary=summary,
+                      config=cfg0, seed_results=per_seed)
+
+
+def _group_runs(group: Path) -> tuple[dict[str, Any], list[Path]]:
+    from .groups import group_runs
+
+    return group_runs(group)

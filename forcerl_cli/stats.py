@@ -1,0 +1,74 @@
+"""Confidence intervals for success rates and for means over training seeds.
+
+Pure numpy-free arithmetic, so it is cheap to import and easy to check by hand.
+
+==================  ===========================================================  =========
+function            what                                                         reference
+==================  ===========================================================  =========
+wilson_interval     95 % interval of a binomial proportion k / n                 Wilson 1927
+t_quantile          two-sided Student-t critical value t_{1 - (1-c)/2, df}       tables
+mean_t_interval     mean of a sample and its t-interval (seeds are few)          -
+==================  ===========================================================  =========
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+# t_{0.975, df} for df = 1 .. 30 (standard tables, 3 decimals).
+_T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179,
+         2.160, 2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064,
+         2.060, 2.056, 2.052, 2.048, 2.045, 2.042)
+Z975 = 1.959963984540054
+
+
+def wilson_interval(successes: int, n: int, z: float = Z975) -> tuple[float, float]:
+    """Wilson score interval of the proportion ``successes / n`` (95 % for the default z).
+
+    (p + z^2/2n -+ z sqrt(p (1 - p) / n + z^2 / 4n^2)) / (1 + z^2 / n), p = k / n.
+    Unlike the normal (Wald) interval it stays inside [0, 1] and is not empty at k = 0.
+    Returns (nan, nan) for n = 0.
+    """
+    if n <= 0:
+        return math.nan, math.nan
+    if not 0 <= successes <= n:
+        raise ValueError(f"successes = {successes}: must be in [0, n = {n}]")
+    p = successes / n
+    z2 = z * z
+    centre = p + z2 / (2 * n)
+    half = z * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n))
+    denom = 1 + z2 / n
+    return max(0.0, (centre - half) / denom), min(1.0, (centre + half) / denom)
+
+
+def t_quantile(df: int) -> float:
+    """Two-sided 95 % Student-t critical value for ``df`` degrees of freedom (df >= 1).
+
+    Table values up to df = 30, then the Cornish-Fisher expansion around the normal
+    quantile (error < 1e-4 there).
+    """
+    if df < 1:
+        raise ValueError(f"df = {df}: must be >= 1")
+    if df <= len(_T975):
+        return _T975[df - 1]
+    z = Z975
+    return (z + (z**3 + z) / (4 * df) + (5 * z**5 + 16 * z**3 + 3 * z) / (96 * df**2)
+            + (3 * z**7 + 19 * z**5 + 17 * z**3 - 15 * z) / (384 * df**3))
+
+
+def mean_t_interval(values: Sequence[float]) -> tuple[float, float, float]:
+    """(mean, low, high): the sample mean with its 95 % Student-t interval.
+
+    mean -+ t_{0.975, n-1} s / sqrt(n), s the sample standard deviation.  One value gives
+    (value, nan, nan); none gives three nans.
+    """
+    n = len(values)
+    if n == 0:
+        return math.nan, math.nan, math.nan
+    mean = sum(values) / n
+    if n == 1:
+        return mean, math.nan, math.nan
+    s = math.sqrt(sum((v - mean) ** 2 for v in values) / (n - 1))
+    half = t_quantile(n - 1) * s / math.sqrt(n)
+    return mean, mean - half, mean + half
