@@ -189,6 +189,7 @@ def _evaluate_group(req: EvalRequest, group: Path) -> EvalReport:
         raise CheckpointError(f"{group}: the seed group holds no runs")
     rates = [r.success_rate for r in per_seed.values()]
     mean, lo, hi = mean_t_interval(rates)
+    lo, hi = max(0.0, lo), min(1.0, hi)  # a rate lies in [0, 1]; the t-interval may not
     baselines = _baselines(req, cfg0, None, next(iter(per_seed.values())).policy)
     summary = {"group": str(group), "experiment": cfg0.name, "policy": policy.name,
                "seeds": rows, "mean_success_rate": mean, "mean_success_ci95": [lo, hi],

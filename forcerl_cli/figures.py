@@ -62,8 +62,8 @@ def guide_heatmap(cfg: ExperimentConfig, guide: np.ndarray, visits: np.ndarray, 
     deg = np.degrees([[action_angle(int(a), cfg.control.n_actions) for a in row] for row in g])
     deg = np.ma.masked_where(v == 0, deg)
     fig, ax = plt.subplots(figsize=(6.4, 5.2))
-    cmap = plt.get_cmap("hsv").copy()  # cyclic: -180 and +180 deg look the same
-    cmap.set_bad("white")
+    # hsv is cyclic: -180 and +180 deg look the same
+    cmap = plt.get_cmap("hsv").with_extremes(bad="white")
     edges = -math.pi + 2 * math.pi * np.arange(n + 1) / n
     im = ax.pcolormesh(edges, edges, deg.T, cmap=cmap, vmin=-180, vmax=180)
     cb = fig.colorbar(im, ax=ax, ticks=range(-180, 181, 45))
