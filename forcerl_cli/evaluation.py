@@ -36,7 +36,6 @@ from typing import Any
 import numpy as np
 
 from .config import ExperimentConfig
-from .contact import wall_force
 from .errors import EvaluationError
 from .model import forward_kinematics, jacobian
 from .simulation import ArmState, reference_substep
@@ -534,4 +533,4 @@ def action_angle_deg(a: int, n_actions: int) -> float:
 
 __all__ = ["BASELINES", "OUTCOMES", "EvaluationResult", "HandoverMetrics", "Policy",
            "StartResult", "Trace", "evaluate", "evaluation_starts", "parse_policy",
-           "reference_regulate", "wall_force", "write_evaluation"]
+           "reference_regulate", "write_evaluation"]
