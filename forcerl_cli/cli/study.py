@@ -1,0 +1,40 @@
+"""``forcerl study``: compare experiments and ablations over training seeds."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from .common import emit_json, user_errors
+
+
+@user_errors
+def study(
+    entries: list[str] = typer.Argument(..., help="Experiment files (or preset names), each "
+                                        "optionally FILE:key=value,key=value for an ablation."),
+    seeds: str = typer.Option("0-9", "--seeds", help="Training seeds, e.g. 0-9 or 1,4,7."),
+    episodes: int = typer.Option(None, "--episodes", "-n", min=1,
+                                 help="Episodes per run (default: each file's episodes.count)."),
+    starts: int = typer.Option(None, "--starts", min=1,
+                               help="Evaluation starts per seed (default: evaluation.starts)."),
+    runs_dir: Path = typer.Option(Path("runs"), "--runs-dir", help="Where run folders go."),
+    json_out: bool = typer.Option(False, "--json", help="Print the rows as one JSON object."),
+) -> None:
+    """Train and evaluate each experiment over seeds; print one comparison table."""
+    from ..groups import parse_seeds
+    from ..study import format_rows, parse_entry, run_study
+
+    parsed = [parse_entry(e) for e in entries]
+    seed_list = parse_seeds(seeds)
+
+    def say(msg: str) -> None:
+        if not json_out:
+            typer.echo(msg, err=True)
+
+    folder, rows = run_study(parsed, seed_list, runs_dir, starts, episodes, progress=say)
+    if json_out:
+        emit_json({"study": str(folder), "rows": rows})
+        return
+    typer.echo(format_rows(rows))
+    typer.echo(f"study: {folder / 'study.json'}")
