@@ -7,6 +7,7 @@ import typer
 from .evaluate import evaluate
 from .report import report
 from .resume import resume
+from .study import study
 from .train import train
 from .validate import validate
 
@@ -24,6 +25,7 @@ app.command("addrun", help="Alias of resume (the thesis's name).")(resume)
 app.command()(validate)
 app.command()(evaluate)
 app.command("report")(report)
+app.command()(study)
 
 
 def main() -> None:
