@@ -6,6 +6,7 @@ from pathlib import Path
 
 import typer
 
+from . import sinks as so
 from .common import emit_json, user_errors
 
 
@@ -27,6 +28,8 @@ def evaluate(
     name: str = typer.Option(None, "--name", help="Folder name under eval/."),
     out_dir: Path = typer.Option(None, "--out", help="With --experiment: write eval/ here."),
     json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
+    trace: str = so.EVAL_TRACE, rerun: bool = so.RERUN, rerun_save: Path = so.RERUN_SAVE,
+    rerun_spawn: bool = so.RERUN_SPAWN,
 ) -> None:
     """Run the test simulation (SPEC section 6) and report success with a 95 % interval."""
     from ..evalrun import EvalRequest, run_evaluation
@@ -34,10 +37,13 @@ def evaluate(
     report = run_evaluation(EvalRequest(
         run_dir=run_dir, experiment=experiment, policy=policy, n_starts=starts, start=start,
         duration=duration, lookup=lookup, baselines=baselines, hold_force=hold_force, name=name,
-        out_dir=out_dir))
+        out_dir=out_dir, trace=so.parse_eval_trace(trace)))
+    outputs = so.evaluation_outputs(report, rerun, rerun_save, rerun_spawn)
     if json_out:
         emit_json(report.summary)
         return
     typer.echo(report.table())
     if report.folder is not None:
         typer.echo(f"written: {report.folder}")
+    for line in outputs:
+        typer.echo(line)

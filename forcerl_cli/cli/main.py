@@ -5,6 +5,7 @@ from __future__ import annotations
 import typer
 
 from .evaluate import evaluate
+from .replay import replay
 from .report import report
 from .resume import resume
 from .study import study
@@ -25,6 +26,7 @@ app.command("addrun", help="Alias of resume (the thesis's name).")(resume)
 app.command()(validate)
 app.command()(evaluate)
 app.command("report")(report)
+app.command()(replay)
 app.command()(study)
 
 

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import typer
 
+from . import sinks as so
 from .common import user_errors
 from .train import report
 
@@ -17,6 +18,8 @@ def resume(
                                  help="Episodes to add (default: episodes.count)."),
     json_out: bool = typer.Option(False, "--json", help="Print the summary as one JSON object."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress output."),
+    trace: bool = so.TRACE, trace_episodes: str = so.TRACE_EPISODES, rerun: bool = so.RERUN,
+    rerun_save: Path = so.RERUN_SAVE, rerun_spawn: bool = so.RERUN_SPAWN,
 ) -> None:
     """Continue a run in place: Q-table, RNG, epsilon schedule and curves carry on."""
     from .. import storage
@@ -27,5 +30,8 @@ def resume(
     n = episodes or cfg.episodes.count
     with (run_dir / storage.COMMAND_FILE).open("a") as f:
         f.write(storage.command_line() + "\n")
-    summary = run_training(cfg, run_dir, agent, n, quiet=quiet or json_out, label="resuming")
+    sinks = so.training_sinks(cfg, run_dir, agent, n, trace, trace_episodes, rerun, rerun_save,
+                              rerun_spawn)
+    summary = run_training(cfg, run_dir, agent, n, sinks=sinks, quiet=quiet or json_out,
+                           label="resuming")
     report(summary, json_out)

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import typer
 
+from . import sinks as so
 from .common import EXPERIMENT_HELP, emit_json, load_from_args, user_errors
 
 
@@ -19,6 +20,8 @@ def train(
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress output."),
     seeds: str = typer.Option(None, "--seeds", help="One run per seed (e.g. 0-9) on all cores, "
                               "in a seed group; forcerl evaluate GROUP reports the spread."),
+    trace: bool = so.TRACE, trace_episodes: str = so.TRACE_EPISODES, rerun: bool = so.RERUN,
+    rerun_save: Path = so.RERUN_SAVE, rerun_spawn: bool = so.RERUN_SPAWN,
 ) -> None:
     """Train tabular Q-learning and write a run folder under runs/<experiment>/."""
     if seeds is not None:
@@ -37,7 +40,10 @@ def train(
     if not quiet and not json_out:
         typer.echo(f"training {cfg.name} (seed {cfg.seed}) for {n} episodes into {run_dir}",
                    err=True)
-    summary = run_training(cfg, run_dir, AgentState.new(cfg), n, quiet=quiet or json_out)
+    agent = AgentState.new(cfg)
+    sinks = so.training_sinks(cfg, run_dir, agent, n, trace, trace_episodes, rerun, rerun_save,
+                              rerun_spawn)
+    summary = run_training(cfg, run_dir, agent, n, sinks=sinks, quiet=quiet or json_out)
     report(summary, json_out)
 
 

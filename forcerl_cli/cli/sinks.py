@@ -1,0 +1,123 @@
+"""Trace and Rerun options shared by ``train``, ``resume`` and ``evaluate``, and the sinks
+they build (``tracing.McapSink``, ``viz.RerunSink``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import typer
+
+
+def _check_trace_episodes(value: str | None) -> str | None:
+    from ..tracing import EpisodeSelection, TraceError
+
+    try:
+        EpisodeSelection.parse(value)
+    except TraceError as exc:
+        raise typer.BadParameter(str(exc).split(": ", 1)[-1]) from None
+    return value
+
+
+TRACE = typer.Option(True, "--trace/--no-trace",
+                     help="Write train.mcap (one message per step and per episode).")
+TRACE_EPISODES = typer.Option(
+    "last", "--trace-episodes", callback=_check_trace_episodes,
+    help="Episodes whose full 1 ms simulation goes into the trace: numbers from 1, ranges "
+    "a-b, last, every:K, all or none, e.g. 1,500,last.")
+RERUN = typer.Option(False, "--rerun", help="Stream to a running Rerun viewer (127.0.0.1:9876)"
+                     "; without one, say so and record to an .rrd in the run folder.")
+RERUN_SAVE = typer.Option(None, "--rerun-save", help="Record the Rerun views to FILE.rrd.",
+                          metavar="FILE.rrd")
+RERUN_SPAWN = typer.Option(False, "--rerun-spawn", help="Start a Rerun viewer and stream to it.")
+
+
+def free_path(folder: Path, stem: str, suffix: str) -> Path:
+    """``folder/stem.suffix``, or ``stem.2.suffix``, ... if taken."""
+    path, i = Path(folder) / f"{stem}{suffix}", 1
+    while path.exists():
+        i += 1
+        path = Path(folder) / f"{stem}.{i}{suffix}"
+    return path
+
+
+def open_rerun(kind: str, folder: Path, rerun: bool, rerun_save: Path | None,
+               rerun_spawn: bool) -> Any:
+    """A Rerun recording stream, or None when no Rerun option is given or ``RERUN=off``."""
+    if not (rerun or rerun_save or rerun_spawn):
+        return None
+    from .. import viz
+
+    if viz.rerun_disabled():
+        typer.echo("rerun: RERUN=off in the environment, no Rerun recording", err=True)
+        return None
+    return viz.open_recording(kind, live=rerun, save=rerun_save, spawn=rerun_spawn,
+                              fallback=free_path(folder, kind, ".rrd"))
+
+
+def training_sinks(cfg: Any, run_dir: Path, agent: Any, n: int, trace: bool,
+                   trace_episodes: str, rerun: bool, rerun_save: Path | None,
+                   rerun_spawn: bool) -> list[Any]:
+    """The sinks ``runner.run_training`` feeds, from the command's options."""
+    from .. import storage
+
+    sinks: list[Any] = []
+    if trace:
+        from ..tracing import McapSink
+
+        sinks.append(McapSink(run_dir, cfg, agent.episodes_done, n, trace_episodes,
+                              command=storage.command_line()))
+    rec = open_rerun("train", run_dir, rerun, rerun_save, rerun_spawn)
+    if rec is not None:
+        from ..viz import RerunSink
+
+        sinks.append(RerunSink(cfg, rec))
+    return sinks
+
+
+EVAL_TRACE = typer.Option(None, "--trace", help="Starts whose 1 ms simulation goes into "
+                          "eval.mcap: indices from 0 (e.g. 0,1,2) or all [default: none; a "
+                          "single --start is always traced].", metavar="STARTS")
+
+
+def parse_eval_trace(text: str | None) -> tuple[int, ...] | str:
+    """``--trace`` of evaluate: 'all', 'none' or comma-separated start indices."""
+    from ..tracing import TraceError
+
+    if text is None or text.strip().lower() in ("", "none"):
+        return ()
+    if text.strip().lower() == "all":
+        return "all"
+    try:
+        out = tuple(int(v) for v in text.split(","))
+    except ValueError:
+        raise TraceError(f"--trace {text!r}: expected start indices such as 0,1,2 or 'all'"
+                         ) from None
+    if any(v < 0 for v in out):
+        raise TraceError(f"--trace {text!r}: start indices count from 0")
+    return out
+
+
+def evaluation_outputs(report: Any, rerun: bool, rerun_save: Path | None,
+                       rerun_spawn: bool) -> list[str]:
+    """Write ``eval.mcap`` beside the evaluation's summary (or in the current folder) and
+    feed the Rerun views from it; returns lines to print."""
+    from .. import storage, tracing, viz
+
+    folder = report.folder if report.folder is not None else Path(".")
+    if report.folder is None and not any(r.traces for r in report.results):
+        if rerun or rerun_save or rerun_spawn:
+            typer.echo("rerun: nothing to show (no traced start); add --trace", err=True)
+        return []
+    path = tracing.write_eval_trace(Path(folder) / tracing.EVAL_FILE, report.config,
+                                    report.results, report.labels, storage.command_line())
+    lines = [f"trace: {path}"]
+    rec = open_rerun("eval", Path(folder), rerun, rerun_save, rerun_spawn)
+    if rec is not None:
+        viz.replay(tracing.read_trace(path), rec)
+        rec.flush()
+        rec.disconnect()
+        target = getattr(rec, "recording_target", None)
+        if target:
+            lines.append(f"rerun recording: {target}")
+    return lines
