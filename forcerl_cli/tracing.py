@@ -823,18 +823,23 @@ def _read_chunk(f: Any, ci: Any) -> np.ndarray:
     pos = 9 + 32 + clen
     rlen = struct.unpack_from("<Q", raw, pos)[0]
     body = raw[pos + 8:pos + 8 + rlen]
-    if comp == "zstd":
-        import zstandard
+    try:
+        if comp == "zstd":
+            import zstandard
 
-        data = zstandard.ZstdDecompressor().decompress(body, max_output_size=usize)
-    elif comp == "lz4":
-        import lz4.frame
+            data = zstandard.ZstdDecompressor().decompress(body, max_output_size=usize)
+        elif comp == "lz4":
+            import lz4.frame
 
-        data = lz4.frame.decompress(body)
-    elif comp == "":
-        data = body
-    else:
-        raise ValueError(f"unknown chunk compression {comp!r}")
+            data = lz4.frame.decompress(body)
+        elif comp == "":
+            data = body
+        else:
+            raise ValueError(f"unknown chunk compression {comp!r}")
+    except ValueError:
+        raise
+    except Exception as exc:  # zstandard.ZstdError, lz4's RuntimeError
+        raise ValueError(f"chunk does not decompress: {exc}") from None
     if len(data) != usize or (crc != 0 and zlib.crc32(data) != crc):
         raise ValueError("chunk CRC mismatch: the file was damaged")
     return np.frombuffer(data, np.uint8)

@@ -1,0 +1,212 @@
+"""MCAP traces and Rerun recordings (issue 4), in tmp_path on tiny budgets."""
+
+import json
+import shutil
+import subprocess
+import time
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from forcerl_cli import kernels, load_experiment, tracing
+from forcerl_cli.cli.main import app
+from forcerl_cli.learning import AgentState
+from forcerl_cli.runner import run_training
+
+runner = CliRunner()
+
+
+class Keep:
+    """A sink that keeps every chunk, to compare the trace with what the run computed."""
+
+    def __init__(self):
+        self.chunks = []
+
+    def chunk(self, cfg, chunk, agent):
+        self.chunks.append(chunk)
+
+    def close(self, status):
+        pass
+
+
+@pytest.fixture
+def cfg(tiny):
+    return load_experiment(tiny)
+
+
+def train_traced(cfg, run_dir, n=20, spec="1,last"):
+    run_dir.mkdir(exist_ok=True)
+    agent = AgentState.new(cfg)
+    keep = Keep()
+    sink = tracing.McapSink(run_dir, cfg, agent.episodes_done, n, spec)
+    run_training(cfg, run_dir, agent, n, sinks=[keep, sink], quiet=True)
+    return keep, sink.path
+
+
+def test_round_trip_counts_values_and_crcs(cfg, tmp_path):
+    from mcap.reader import make_reader
+
+    keep, path = train_traced(cfg, tmp_path / "run")
+    log = np.concatenate([c.step_log for c in keep.chunks])
+    eps = {k: np.concatenate([c.episodes[k] for c in keep.chunks]) for k in keep.chunks[0].episodes}
+    tr = tracing.read_trace(path)
+    assert set(tr.topics) == {"/train/step", "/train/episode", "/train/sim"}
+    assert tr.count("/train/step") == len(log) == eps["steps"].sum()
+    assert tr.count("/train/episode") == 20
+    st = tr.topics["/train/step"]
+    for name, col in (("reward", kernels.L_REWARD), ("q_value", kernels.L_QVALUE),
+                      ("x", kernels.L_X), ("y", kernels.L_Y), ("q1", kernels.L_Q1)):
+        np.testing.assert_array_equal(st[name], log[:, col])
+    np.testing.assert_array_equal(st["action"], log[:, kernels.L_ACTION])
+    np.testing.assert_array_equal(st["episode"], log[:, kernels.L_EPISODE] + 1)
+    np.testing.assert_array_equal(st["sequence"], np.arange(len(log)))
+    ep = tr.topics["/train/episode"]
+    for name in ("episode", "mean_reward", "filtered", "filtered_heavy", "epsilon", "steps"):
+        np.testing.assert_array_equal(ep[name], eps[name])
+    # 1 ms samples of episodes 1 and 20 (last), one per substep
+    nsub = cfg.simulation.substeps_per_step
+    sim = tr.topics["/train/sim"]
+    assert sorted(set(sim["run"].tolist())) == [1, 20]
+    assert len(sim["run"]) == nsub * (eps["steps"][0] + eps["steps"][-1])
+    assert tr.config() == cfg
+    # the official reader with CRC checks agrees, message by message
+    counts = {}
+    with open(path, "rb") as f:
+        reader = make_reader(f, validate_crcs=True)
+        for _, channel, message in reader.iter_messages():
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+            if channel.topic == "/train/step" and message.sequence == 3:
+                msg = tracing.message_class("TrainStep").FromString(message.data)
+                assert msg.reward == log[3, kernels.L_REWARD]
+        stats = reader.get_summary().statistics
+    assert counts == {t: tr.count(t) for t in tr.topics}
+    assert stats.message_count == sum(counts.values())
+    md = tracing.read_trace(path).metadata
+    assert md["forcerl.run"]["kind"] == "train" and md["forcerl.session"]["status"] == "completed"
+    assert md["forcerl.config"]["learning.alpha"] == repr(cfg.learning.alpha)
+
+
+def test_rebuilt_simulation_matches_step_log(thesis):
+    agent = AgentState.new(thesis)
+    from forcerl_cli.learning import train
+
+    chunk = next(train(thesis, agent, 3))
+    log = chunk.step_log
+    first = 0
+    nsub = thesis.simulation.substeps_per_step
+    for steps in chunk.episodes["steps"]:
+        rows = log[first:first + steps]
+        rec, st = tracing.rebuild_episode(thesis, rows)
+        assert len(rec) == steps * nsub
+        # x, y at each step's end = the start of the next step's first substep
+        np.testing.assert_array_equal(rec[nsub::nsub, kernels.R_X], rows[:-1, kernels.L_X])
+        np.testing.assert_array_equal(rec[nsub::nsub, kernels.R_Y], rows[:-1, kernels.L_Y])
+        np.testing.assert_array_equal(rec[::nsub, kernels.R_Q1], rows[:, kernels.L_Q1])
+        x_end = thesis.arm.l1 * np.cos(st[0]) + thesis.arm.l2 * np.cos(st[0] + st[1])
+        np.testing.assert_allclose(x_end, rows[-1, kernels.L_X], rtol=0, atol=1e-12)
+        first += steps
+
+
+def test_corrupt_and_truncated_traces_are_refused(cfg, tmp_path, monkeypatch):
+    _, path = train_traced(cfg, tmp_path / "run")
+    data = bytearray(path.read_bytes())
+    bad = tmp_path / "bad.mcap"
+    i = data.index(b"zstd") + 40  # inside the first chunk's compressed records
+    data[i] ^= 0xFF
+    bad.write_bytes(bytes(data))
+    with pytest.raises(tracing.TraceError, match="corrupt or truncated"):
+        tracing.read_trace(bad)
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(path.read_bytes()[: len(data) // 2])
+    with pytest.raises(tracing.TraceError, match="corrupt or truncated"):
+        tracing.read_trace(cut)
+    monkeypatch.chdir(tmp_path)
+    for f in (bad, cut):
+        result = runner.invoke(app, ["replay", str(f)])
+        assert result.exit_code == 2
+        assert result.output.count("\n") == 1 and "corrupt or truncated" in result.output
+    not_forcerl = tmp_path / "x.mcap"
+    not_forcerl.write_bytes(b"hello")
+    assert runner.invoke(app, ["replay", str(not_forcerl)]).exit_code == 2
+
+
+def test_killed_writer_leaves_no_trace(cfg, tmp_path):
+    w = tracing.TraceWriter(tmp_path / "train.mcap", {"forcerl.run": {"kind": "train"}})
+    w.write_rows("/train/episode", {k: np.zeros(3) for k in
+                                    ("episode", "mean_reward", "filtered", "filtered_heavy",
+                                     "epsilon", "steps", "success")}, np.arange(3))
+    assert not (tmp_path / "train.mcap").exists()  # only the hidden temporary file
+    assert tracing.next_trace_path(tmp_path).name == "train.mcap"
+    assert not list(tmp_path.glob(".train*.tmp"))  # the stale temporary file is cleaned up
+
+
+def test_cli_train_resume_second_file_and_eval_trace(tiny, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    out = runner.invoke(app, ["train", str(tiny), "--json", "--trace-episodes", "2"])
+    assert out.exit_code == 0, out.output
+    run_dir = tmp_path / json.loads(out.stdout)["run_dir"]
+    out = runner.invoke(app, ["resume", str(run_dir), "-n", "5", "--json"])
+    assert out.exit_code == 0, out.output
+    assert [p.name for p in tracing.trace_files(run_dir)] == ["train.mcap", "train.2.mcap"]
+    a, b = (tracing.read_trace(p) for p in tracing.trace_files(run_dir))
+    assert a.count("/train/episode") == 20 and b.count("/train/episode") == 5
+    assert b.topics["/train/step"]["sequence"][0] == a.topics["/train/step"]["sequence"][-1] + 1
+    assert b.metadata["forcerl.run"]["first_episode"] == "21"
+    assert b.topics["/train/episode"]["episode"][0] == 21
+    out = runner.invoke(app, ["evaluate", str(run_dir), "--starts", "3", "--trace", "0,2"])
+    assert out.exit_code == 0, out.output
+    ev = tracing.read_trace(run_dir / "eval" / "greedy" / "eval.mcap")
+    assert ev.kind == "eval" and ev.count("/eval/run") == 3
+    n = round(load_experiment(tiny).evaluation.duration / load_experiment(tiny).simulation.dt)
+    assert ev.count("/eval/sim") == 2 * n
+    assert sorted(set(ev.topics["/eval/sim"]["run"].tolist())) == [0, 2]
+    bad = runner.invoke(app, ["train", str(tiny), "--trace-episodes", "0,x"])
+    assert bad.exit_code == 2
+
+
+@pytest.mark.skipif(shutil.which("rerun") is None, reason="the rerun binary is not installed")
+def test_rerun_recording_verified_and_row_counts(tiny, tmp_path, monkeypatch):
+    from rerun.chunk import RrdReader
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("RERUN", "on")
+    rrd = tmp_path / "live.rrd"
+    out = runner.invoke(app, ["train", str(tiny), "--json", "--rerun-save", str(rrd)])
+    assert out.exit_code == 0, out.output
+    run_dir = tmp_path / json.loads(out.stdout)["run_dir"]
+    tr = tracing.read_trace(run_dir / "train.mcap")
+    replayed = tmp_path / "replay.rrd"
+    out = runner.invoke(app, ["replay", str(run_dir / "train.mcap"), "--rrd", str(replayed)])
+    assert out.exit_code == 0, out.output
+    for f in (rrd, replayed):
+        v = subprocess.run(["rerun", "rrd", "verify", str(f)], capture_output=True, text=True)
+        assert v.returncode == 0, v.stderr
+        rows: dict[str, int] = {}
+        for ch in RrdReader(str(f)).stream().to_chunks():
+            rows[ch.entity_path] = rows.get(ch.entity_path, 0) + ch.num_rows
+        n_steps, n_eps = tr.count("/train/step"), tr.count("/train/episode")
+        assert rows["/train/epsilon"] == n_eps
+        assert rows["/train/curves/mean_reward"] == n_eps + 1  # + the static series style
+        assert rows["/world/arm/links"] >= n_steps + 1
+        assert rows["/world/wall"] == 1
+
+
+def test_no_viewer_means_a_file_at_once(tmp_path, monkeypatch):
+    pytest.importorskip("rerun")
+    import socket
+
+    from forcerl_cli import viz
+
+    monkeypatch.setenv("RERUN", "on")
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]  # closed again: nothing listens there
+    said = []
+    t0 = time.perf_counter()
+    rec = viz.open_recording("train", live=True, port=port, fallback=tmp_path / "f.rrd",
+                             say=said.append)
+    rec.flush()
+    rec.disconnect()
+    assert time.perf_counter() - t0 < 2.0
+    assert said and "no viewer listening" in said[0] and (tmp_path / "f.rrd").exists()
