@@ -31,6 +31,7 @@ import socket
 import sys
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -59,40 +60,60 @@ def _say(msg: str) -> None:
     print(f"rerun: {msg}", file=sys.stderr, flush=True)
 
 
-def open_recording(kind: str, *, live: bool = False, save: Path | None = None,
-                   spawn: bool = False, fallback: Path | None = None,
-                   port: int = DEFAULT_PORT, say: Callable[[str], None] = _say,
-                   recording_id: str | None = None) -> Any:
-    """A ``RecordingStream`` with the forcerl blueprint and the sinks asked for.
+@dataclass
+class SinkPlan:
+    """Where a recording goes, decided without importing rerun (see ``plan_sinks``)."""
+
+    target: Path | None = None  # .rrd file, or None
+    live: bool = False  # stream to the viewer on ``port`` (checked again when opening)
+    spawn: bool = False  # start a viewer first
+    fallback: Path | None = None  # the file to record to if the viewer is not there after all
+    port: int = DEFAULT_PORT
+
+
+def plan_sinks(*, live: bool = False, save: Path | None = None, spawn: bool = False,
+               fallback: Path | None = None, port: int = DEFAULT_PORT,
+               say: Callable[[str], None] = _say) -> SinkPlan:
+    """The sinks asked for, with the cheap checks done at once (no ``import rerun``).
 
     ``live`` streams to a viewer on ``port`` if one listens; otherwise it says so at once
     and records to ``save`` or ``fallback``.  ``spawn`` starts a viewer first (only with a
     display; otherwise the same fallback).  ``save`` always records to that file.
     """
-    import rerun as rr
-
-    sinks: list[Any] = []
     target = save
     if spawn:
         if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
             say("no display to start the viewer on (DISPLAY is not set)")
-            live, spawn = False, False
-            target = target or fallback
-        elif shutil.which("rerun") is None:
+            return SinkPlan(target=target or fallback, port=port)
+        if shutil.which("rerun") is None:
             say("the rerun viewer executable is not on PATH")
-            live, spawn = False, False
-            target = target or fallback
-        else:
-            rr.spawn(port=port, connect=False)
-            deadline = time.monotonic() + 5.0
-            while not viewer_listening(port) and time.monotonic() < deadline:
-                time.sleep(0.05)
-            live = True
-    if live:
+            return SinkPlan(target=target or fallback, port=port)
+        return SinkPlan(target=target, live=True, spawn=True, fallback=fallback, port=port)
+    if live and not viewer_listening(port):
+        target = target or fallback
+        say(f"no viewer listening on 127.0.0.1:{port} (start one with `rerun`); "
+            f"recording to {target} instead")
+        live = False
+    return SinkPlan(target=target, live=live, fallback=fallback, port=port)
+
+
+def open_planned(kind: str, plan: SinkPlan, *, say: Callable[[str], None] = _say,
+                 recording_id: str | None = None) -> Any:
+    """A ``RecordingStream`` with the forcerl blueprint and the sinks of ``plan``."""
+    import rerun as rr
+
+    sinks: list[Any] = []
+    target, port = plan.target, plan.port
+    if plan.spawn:
+        rr.spawn(port=port, connect=False)
+        deadline = time.monotonic() + 5.0
+        while not viewer_listening(port) and time.monotonic() < deadline:
+            time.sleep(0.05)
+    if plan.live:
         if viewer_listening(port):
             sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{port}/proxy"))
         else:
-            target = target or fallback
+            target = target or plan.fallback
             say(f"no viewer listening on 127.0.0.1:{port} (start one with `rerun`); "
                 f"recording to {target} instead")
     if target is not None:
@@ -103,6 +124,15 @@ def open_recording(kind: str, *, live: bool = False, save: Path | None = None,
         rec.set_sinks(*sinks, default_blueprint=blueprint(kind))
     rec.recording_target = target  # type: ignore[attr-defined]
     return rec
+
+
+def open_recording(kind: str, *, live: bool = False, save: Path | None = None,
+                   spawn: bool = False, fallback: Path | None = None,
+                   port: int = DEFAULT_PORT, say: Callable[[str], None] = _say,
+                   recording_id: str | None = None) -> Any:
+    """``open_planned(kind, plan_sinks(...))``: the recording in this process."""
+    plan = plan_sinks(live=live, save=save, spawn=spawn, fallback=fallback, port=port, say=say)
+    return open_planned(kind, plan, say=say, recording_id=recording_id)
 
 
 # -- blueprint ---------------------------------------------------------------------------------
@@ -252,21 +282,33 @@ def log_training(rec: Any, cfg: Any, steps: dict[str, np.ndarray],
     rec.send_columns("/train/success", indexes=index, columns=rr.Scalars.columns(scalars=rate))
 
 
-def log_tables(rec: Any, cfg: Any, step: int, sim_time: float, guide: np.ndarray,
-               visits: np.ndarray, episode: int) -> None:
-    """Guide-action map and visit counts over (q1 bin, q2 bin), at one time."""
-    import rerun as rr
-
+def table_maps(cfg: Any, guide: np.ndarray, visits: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """Guide action (uint8) and visit counts (int32) over (q1 bin, q2 bin)."""
     n = cfg.learning.n_bins
     nv = cfg.learning.velocity_bins
     # with velocity bins, show the guide at the middle velocity bins (near rest)
     g = guide.reshape(n, n, -1)[:, :, (nv // 2) * nv + nv // 2] if nv else guide.reshape(n, n)
     v = visits.reshape(n, n, -1).sum(axis=2)
+    return np.asarray(g, np.uint8), v.astype(np.int32)
+
+
+def log_maps(rec: Any, step: int, sim_time: float, greedy: np.ndarray, visits: np.ndarray,
+             episode: int) -> None:
+    """The two maps of ``table_maps`` at one time."""
+    import rerun as rr
+
     rec.set_time("step", sequence=int(step))
     rec.set_time("sim_time", duration=float(sim_time))
     rec.set_time("episode", sequence=int(episode))
-    rec.log("/train/q/greedy", rr.SegmentationImage(np.asarray(g, np.uint8)))
-    rec.log("/train/q/visits", rr.Tensor(v.astype(np.int32), dim_names=["q1_bin", "q2_bin"]))
+    rec.log("/train/q/greedy", rr.SegmentationImage(greedy))
+    rec.log("/train/q/visits", rr.Tensor(visits, dim_names=["q1_bin", "q2_bin"]))
+
+
+def log_tables(rec: Any, cfg: Any, step: int, sim_time: float, guide: np.ndarray,
+               visits: np.ndarray, episode: int) -> None:
+    """Guide-action map and visit counts over (q1 bin, q2 bin), at one time."""
+    log_maps(rec, step, sim_time, *table_maps(cfg, guide, visits), episode)
 
 
 def log_samples(rec: Any, cfg: Any, cols: dict[str, np.ndarray], prefix: str,
@@ -328,24 +370,54 @@ def log_evaluation(rec: Any, cfg: Any, trace_topics: dict[str, dict[str, np.ndar
 
 
 # -- live sink ---------------------------------------------------------------------------------
+def chunk_payload(cfg: Any, chunk: Any, agent: Any) -> dict[str, Any]:
+    """What ``RerunSink`` logs of a ``learning.TrainingChunk``, as compact numpy arrays.
+
+    Fresh copies (nothing shared with the training buffers), picklable, no rerun needed:
+    the first global step, the joint angles of each step, the episode columns (with
+    ``log_time`` [ns] and ``sequence_step`` as in ``tracing.training_columns``) and the
+    guide / visit maps after the chunk.  ``RerunSink.log_payload`` logs it.
+    """
+    from .kernels import L_Q1, L_Q2
+
+    nsub = cfg.simulation.substeps_per_step
+    step_ns = round(cfg.simulation.step_duration * 1e9)
+    base = (agent.substeps - chunk.substeps) // nsub  # global steps before the chunk
+    ep = chunk.episodes
+    ends = base + np.cumsum(ep["steps"])
+    episodes = {k: np.array(ep[k]) for k in ("episode", "mean_reward", "filtered",
+                                             "filtered_heavy", "epsilon", "success")}
+    episodes |= {"log_time": ends * step_ns, "sequence_step": ends - 1}
+    maps = table_maps(cfg, agent.guide, agent.visits) if chunk.n else None
+    return {"base": int(base), "step_ns": step_ns, "q1": chunk.step_log[:, L_Q1].copy(),
+            "q2": chunk.step_log[:, L_Q2].copy(), "episodes": episodes, "maps": maps}
+
+
 class RerunSink:
-    """``runner.Sink`` streaming each training chunk to Rerun in bulk."""
+    """``runner.Sink`` streaming each training chunk to Rerun in bulk.
+
+    ``chunk`` = ``log_payload(chunk_payload(...))``; ``viz_process`` runs the same sink in a
+    child process and sends it the payloads.
+    """
 
     def __init__(self, cfg: Any, rec: Any):
         self.cfg, self.rec = cfg, rec
         self._history: list[np.ndarray] = []
-        self._select: Any = None
         log_static(rec, cfg, "train")
 
     def chunk(self, cfg: Any, chunk: Any, agent: Any) -> None:
-        from .tracing import training_columns
+        self.log_payload(chunk_payload(cfg, chunk, agent))
 
-        steps, episodes = training_columns(cfg, chunk, agent)
-        log_training(self.rec, cfg, steps, episodes, self._history)
-        if len(episodes["episode"]):
-            log_tables(self.rec, cfg, int(episodes["sequence_step"][-1]),
-                       float(episodes["log_time"][-1]) * 1e-9, agent.guide, agent.visits,
-                       int(episodes["episode"][-1]))
+    def log_payload(self, payload: dict[str, Any]) -> None:
+        seq = payload["base"] + np.arange(len(payload["q1"]), dtype=np.int64)
+        steps = {"sequence": seq, "log_time": (seq + 1) * payload["step_ns"],
+                 "q1": payload["q1"], "q2": payload["q2"]}
+        episodes = payload["episodes"]
+        log_training(self.rec, self.cfg, steps, episodes, self._history)
+        if len(episodes["episode"]) and payload["maps"] is not None:
+            log_maps(self.rec, int(episodes["sequence_step"][-1]),
+                     float(episodes["log_time"][-1]) * 1e-9, *payload["maps"],
+                     int(episodes["episode"][-1]))
 
     def close(self, status: str) -> None:
         import rerun as rr

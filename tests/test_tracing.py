@@ -210,3 +210,97 @@ def test_no_viewer_means_a_file_at_once(tmp_path, monkeypatch):
     rec.disconnect()
     assert time.perf_counter() - t0 < 2.0
     assert said and "no viewer listening" in said[0] and (tmp_path / "f.rrd").exists()
+
+
+def _rrd_rows(path) -> dict[str, int]:
+    from rerun.chunk import RrdReader
+
+    v = subprocess.run(["rerun", "rrd", "verify", str(path)], capture_output=True, text=True)
+    assert v.returncode == 0, v.stderr
+    rows: dict[str, int] = {}
+    for ch in RrdReader(str(path)).stream().to_chunks():
+        rows[ch.entity_path] = rows.get(ch.entity_path, 0) + ch.num_rows
+    return rows
+
+
+@pytest.mark.skipif(shutil.which("rerun") is None, reason="the rerun binary is not installed")
+def test_child_process_recording_equals_in_process(cfg, tmp_path, monkeypatch):
+    """The same chunks through viz_process and through an in-process RerunSink: the child's
+    .rrd is complete (verified) and has the same rows per entity."""
+    from forcerl_cli import viz
+    from forcerl_cli.viz_process import RerunProcess
+
+    monkeypatch.setenv("RERUN", "on")
+    child_rrd, local_rrd = tmp_path / "child.rrd", tmp_path / "local.rrd"
+    proc = RerunProcess.start()
+    proc.open("train", cfg, viz.plan_sinks(save=child_rrd))
+    local = viz.RerunSink(cfg, viz.open_recording("train", save=local_rrd))
+    (tmp_path / "run").mkdir()
+    run_training(cfg, tmp_path / "run", AgentState.new(cfg), 20, sinks=[proc, local],
+                 quiet=True)
+    assert not proc._process.is_alive() and proc._process.exitcode == 0
+    child, ref = _rrd_rows(child_rrd), _rrd_rows(local_rrd)
+    assert child == ref
+    assert child["/train/epsilon"] == 20 and child["/world/wall"] == 1
+
+
+def test_cli_train_and_resume_record_in_a_child_without_importing_rerun(tiny, tmp_path):
+    pytest.importorskip("rerun")
+    import os
+    import sys
+
+    code = (
+        "import json, sys\n"
+        "from forcerl_cli.cli.main import app\n"
+        "args = sys.argv[1:]\n"
+        "app(args, standalone_mode=False)\n"
+        "assert 'rerun' not in sys.modules, 'rerun imported in the parent'\n"
+    )
+    env = os.environ | {"RERUN": "on"}
+    out = subprocess.run([sys.executable, "-c", code, "train", str(tiny), "--json",
+                          "--runs-dir", str(tmp_path / "runs"), "--rerun-save",
+                          str(tmp_path / "a.rrd")], capture_output=True, text=True, env=env,
+                         cwd=tmp_path, timeout=120)
+    assert out.returncode == 0, out.stderr
+    run_dir = json.loads(out.stdout)["run_dir"]
+    out = subprocess.run([sys.executable, "-c", code, "resume", run_dir, "-n", "5", "--json",
+                          "--rerun-save", str(tmp_path / "b.rrd")], capture_output=True,
+                         text=True, env=env, cwd=tmp_path, timeout=120)
+    assert out.returncode == 0, out.stderr
+    if shutil.which("rerun") is not None:
+        assert _rrd_rows(tmp_path / "a.rrd")["/train/epsilon"] == 20
+        assert _rrd_rows(tmp_path / "b.rrd")["/train/epsilon"] == 5
+
+
+def test_dead_child_is_reported_in_one_line_without_a_hang(cfg, tmp_path, monkeypatch):
+    from forcerl_cli import viz
+    from forcerl_cli.learning import train
+    from forcerl_cli.viz_process import RerunProcess
+
+    monkeypatch.setenv("RERUN", "on")
+    said: list[str] = []
+    proc = RerunProcess.start(say=said.append)
+    proc.open("train", cfg, viz.plan_sinks(save=tmp_path / "x.rrd"))
+    proc._process.kill()
+    proc._process.join(10)
+    agent = AgentState.new(cfg)
+    t0 = time.perf_counter()
+    for chunk in train(cfg, agent, 5):
+        proc.chunk(cfg, chunk, agent)
+    proc.close("completed")
+    assert time.perf_counter() - t0 < 5.0
+    assert len(said) == 1 and "recording process died" in said[0]
+
+
+def test_rerun_off_starts_no_child(tiny, tmp_path, monkeypatch):
+    from forcerl_cli import viz_process
+
+    def refuse(*a, **k):
+        raise AssertionError("a child process was started")
+
+    monkeypatch.setattr(viz_process.RerunProcess, "start", classmethod(refuse))
+    monkeypatch.setenv("RERUN", "off")
+    monkeypatch.chdir(tmp_path)
+    out = runner.invoke(app, ["train", str(tiny), "--json", "--rerun-save", "x.rrd"])
+    assert out.exit_code == 0, out.output
+    assert "RERUN=off" in out.stderr and not (tmp_path / "x.rrd").exists()

@@ -22,16 +22,18 @@ def resume(
     rerun_save: Path = so.RERUN_SAVE, rerun_spawn: bool = so.RERUN_SPAWN,
 ) -> None:
     """Continue a run in place: Q-table, RNG, epsilon schedule and curves carry on."""
-    from .. import storage
-    from ..runner import run_training
+    # first of all: a child process starts importing rerun on the second core
+    with so.rerun_process(rerun, rerun_save, rerun_spawn) as rerun_proc:
+        from .. import storage
+        from ..runner import run_training
 
-    cfg, agent, _ = storage.load_run(run_dir)
-    storage.truncate_episodes(run_dir, agent.episodes_done)
-    n = episodes or cfg.episodes.count
-    with (run_dir / storage.COMMAND_FILE).open("a") as f:
-        f.write(storage.command_line() + "\n")
-    sinks = so.training_sinks(cfg, run_dir, agent, n, trace, trace_episodes, rerun, rerun_save,
-                              rerun_spawn)
-    summary = run_training(cfg, run_dir, agent, n, sinks=sinks, quiet=quiet or json_out,
-                           label="resuming")
+        cfg, agent, _ = storage.load_run(run_dir)
+        storage.truncate_episodes(run_dir, agent.episodes_done)
+        n = episodes or cfg.episodes.count
+        with (run_dir / storage.COMMAND_FILE).open("a") as f:
+            f.write(storage.command_line() + "\n")
+        sinks = so.training_sinks(cfg, run_dir, agent, n, trace, trace_episodes, rerun, rerun_save,
+                                  rerun_spawn, rerun_proc)
+        summary = run_training(cfg, run_dir, agent, n, sinks=sinks, quiet=quiet or json_out,
+                               label="resuming")
     report(summary, json_out)

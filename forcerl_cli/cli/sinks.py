@@ -3,6 +3,8 @@ they build (``tracing.McapSink``, ``viz.RerunSink``)."""
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -55,10 +57,34 @@ def open_rerun(kind: str, folder: Path, rerun: bool, rerun_save: Path | None,
                               fallback=free_path(folder, kind, ".rrd"))
 
 
+@contextlib.contextmanager
+def rerun_process(rerun: bool, rerun_save: Path | None, rerun_spawn: bool) -> Iterator[Any]:
+    """A ``viz_process.RerunProcess`` started now (the child imports rerun while this process
+    goes on), or None when no Rerun option is given or ``RERUN=off``.  Closed on the way out
+    if the training loop did not close it."""
+    if not (rerun or rerun_save or rerun_spawn):
+        yield None
+        return
+    from .. import viz
+
+    if viz.rerun_disabled():
+        typer.echo("rerun: RERUN=off in the environment, no Rerun recording", err=True)
+        yield None
+        return
+    from ..viz_process import RerunProcess
+
+    with RerunProcess.start() as proc:
+        yield proc
+
+
 def training_sinks(cfg: Any, run_dir: Path, agent: Any, n: int, trace: bool,
                    trace_episodes: str, rerun: bool, rerun_save: Path | None,
-                   rerun_spawn: bool) -> list[Any]:
-    """The sinks ``runner.run_training`` feeds, from the command's options."""
+                   rerun_spawn: bool, rerun_proc: Any = None) -> list[Any]:
+    """The sinks ``runner.run_training`` feeds, from the command's options.
+
+    With ``rerun_proc`` (from ``rerun_process``) the Rerun views are recorded in that child
+    process; without it, any Rerun option records in this process (``viz.RerunSink``).
+    """
     from .. import storage
 
     sinks: list[Any] = []
@@ -67,6 +93,14 @@ def training_sinks(cfg: Any, run_dir: Path, agent: Any, n: int, trace: bool,
 
         sinks.append(McapSink(run_dir, cfg, agent.episodes_done, n, trace_episodes,
                               command=storage.command_line()))
+    if rerun_proc is not None:
+        from .. import viz
+
+        rerun_proc.open("train", cfg, viz.plan_sinks(
+            live=rerun, save=rerun_save, spawn=rerun_spawn,
+            fallback=free_path(run_dir, "train", ".rrd")))
+        sinks.append(rerun_proc)
+        return sinks
     rec = open_rerun("train", run_dir, rerun, rerun_save, rerun_spawn)
     if rec is not None:
         from ..viz import RerunSink

@@ -28,22 +28,24 @@ def train(
         from .train_group import train_group_command
 
         return train_group_command(args, seeds, episodes, runs_dir, json_out, quiet)
-    from .. import storage
-    from ..learning import AgentState
-    from ..runner import run_training
+    # first of all: a child process starts importing rerun on the second core
+    with so.rerun_process(rerun, rerun_save, rerun_spawn) as rerun_proc:
+        from .. import storage
+        from ..learning import AgentState
+        from ..runner import run_training
 
-    cfg = load_from_args(args)
-    n = episodes or cfg.episodes.count
-    run_dir = storage.new_run_dir(cfg, runs_dir)
-    storage.write_text_atomic(run_dir / storage.CONFIG_FILE, cfg.to_yaml())
-    storage.write_text_atomic(run_dir / storage.COMMAND_FILE, storage.command_line() + "\n")
-    if not quiet and not json_out:
-        typer.echo(f"training {cfg.name} (seed {cfg.seed}) for {n} episodes into {run_dir}",
-                   err=True)
-    agent = AgentState.new(cfg)
-    sinks = so.training_sinks(cfg, run_dir, agent, n, trace, trace_episodes, rerun, rerun_save,
-                              rerun_spawn)
-    summary = run_training(cfg, run_dir, agent, n, sinks=sinks, quiet=quiet or json_out)
+        cfg = load_from_args(args)
+        n = episodes or cfg.episodes.count
+        run_dir = storage.new_run_dir(cfg, runs_dir)
+        storage.write_text_atomic(run_dir / storage.CONFIG_FILE, cfg.to_yaml())
+        storage.write_text_atomic(run_dir / storage.COMMAND_FILE, storage.command_line() + "\n")
+        if not quiet and not json_out:
+            typer.echo(f"training {cfg.name} (seed {cfg.seed}) for {n} episodes into {run_dir}",
+                       err=True)
+        agent = AgentState.new(cfg)
+        sinks = so.training_sinks(cfg, run_dir, agent, n, trace, trace_episodes, rerun, rerun_save,
+                                  rerun_spawn, rerun_proc)
+        summary = run_training(cfg, run_dir, agent, n, sinks=sinks, quiet=quiet or json_out)
     report(summary, json_out)
 
 

@@ -1,0 +1,175 @@
+"""``viz.RerunSink`` in a child process, so that Rerun costs training (almost) nothing.
+
+``import rerun`` alone takes about 0.5 s; the logging itself well under 0.1 s for a
+1000-episode run.  ``RerunProcess.start()`` is called at the very beginning of ``train`` /
+``resume``: a spawned child imports rerun on the second core while this process loads the
+config, numba and trains.  This process never imports rerun; it sends pickled messages over
+a pipe, from a sender thread so that a child still importing never blocks training:
+
+==============================  ======================================================
+``("open", kind, cfg, plan)``   open the recording (``viz.open_planned``), ``RerunSink``
+``("chunk", payload)``          ``RerunSink.log_payload(viz.chunk_payload(...))``
+``("close", status)``           log the status, flush, disconnect, exit
+==============================  ======================================================
+
+The child answers ``("done", target)`` or ``("error", text)`` before it exits.  It ignores
+Ctrl-C (the training loop handles it and closes the sink), and when the pipe ends without a
+close message (this process died) it finishes the recording with the status ``aborted``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import pickle
+import queue
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+CLOSE_TIMEOUT = 30.0  # seconds close() waits for the child to finish the recording
+
+
+def _child(conn: Any) -> None:
+    """The child's main: import rerun first, then serve messages until close or EOF."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent stops training and closes us
+    sink: Any = None
+    status = "aborted"
+    try:
+        import rerun  # noqa: F401  (the point of the process: overlap this import)
+
+        from . import viz
+
+        while True:
+            try:
+                msg = pickle.loads(conn.recv_bytes())
+            except EOFError:
+                break
+            if msg[0] == "open":
+                _, kind, cfg, plan = msg
+                sink = viz.RerunSink(cfg, viz.open_planned(kind, plan))
+            elif msg[0] == "chunk":
+                if sink is not None:
+                    sink.log_payload(msg[1])
+            elif msg[0] == "close":
+                status = msg[1]
+                break
+        target = None
+        if sink is not None:
+            sink.close(status)
+            target = getattr(sink.rec, "recording_target", None)
+        _answer(conn, ("done", None if target is None else str(target)))
+    except BaseException as exc:  # report in one line through the parent, then exit 1
+        _answer(conn, ("error", f"{type(exc).__name__}: {exc}".splitlines()[0]))
+        sys.exit(1)
+    # the recording is flushed and disconnected: skip the interpreter's (and rerun's) teardown
+    sys.stderr.flush()
+    os._exit(0)
+
+
+def _answer(conn: Any, msg: tuple[Any, ...]) -> None:
+    with contextlib.suppress(OSError):
+        conn.send(msg)
+
+
+class RerunProcess:
+    """A ``runner.Sink`` whose Rerun work happens in a child process (see the module doc)."""
+
+    def __init__(self, process: Any, conn: Any, say: Any = None):
+        self._process, self._conn = process, conn
+        self._say = say or (lambda m: print(f"rerun: {m}", file=sys.stderr, flush=True))
+        self._queue: queue.SimpleQueue[bytes | None] = queue.SimpleQueue()
+        self._broken = False
+        self._closed = False
+        self._opened = False
+        self.target: Path | None = None
+        self._sender = threading.Thread(target=self._send_all, name="rerun-sender",
+                                        daemon=True)
+        self._sender.start()
+
+    @classmethod
+    def start(cls, say: Any = None) -> RerunProcess:
+        """Spawn the child now; it starts importing rerun at once."""
+        import multiprocessing
+
+        ctx = multiprocessing.get_context("spawn")
+        parent_end, child_end = ctx.Pipe(duplex=True)
+        process = ctx.Process(target=_child, args=(child_end,), name="forcerl-rerun",
+                              daemon=True)
+        process.start()
+        child_end.close()  # so that the child's death shows as a broken pipe here
+        return cls(process, parent_end, say)
+
+    # -- sending ----------------------------------------------------------------------------
+    def _send_all(self) -> None:
+        while (data := self._queue.get()) is not None:
+            if self._broken:
+                continue
+            try:
+                self._conn.send_bytes(data)
+            except OSError:  # the child is gone; close() says so
+                self._broken = True
+
+    def _put(self, *msg: Any) -> None:
+        if not self._closed:
+            self._queue.put(pickle.dumps(msg, protocol=pickle.HIGHEST_PROTOCOL))
+
+    def open(self, kind: str, cfg: Any, plan: Any) -> None:
+        """Open the recording in the child (``plan``: ``viz.plan_sinks``, done here)."""
+        self.target = plan.target
+        self._opened = True
+        self._put("open", kind, cfg, plan)
+
+    def chunk(self, cfg: Any, chunk: Any, agent: Any) -> None:
+        from .viz import chunk_payload
+
+        self._put("chunk", chunk_payload(cfg, chunk, agent))
+
+    # -- the end ----------------------------------------------------------------------------
+    def close(self, status: str, timeout: float = CLOSE_TIMEOUT) -> None:
+        """Send the close message and wait (at most ``timeout`` s) for the recording."""
+        if self._closed:
+            return
+        if not self._opened:  # nothing recorded yet (the command failed early): just stop it
+            self._closed = True
+            self._queue.put(None)
+            self._process.terminate()
+            self._process.join(1.0)
+            self._conn.close()
+            return
+        self._put("close", status)
+        self._closed = True
+        self._queue.put(None)
+        deadline = time.monotonic() + timeout
+        self._sender.join(max(0.0, deadline - time.monotonic()))
+        answer: tuple[Any, ...] | None = None
+        try:
+            if self._conn.poll(max(0.0, deadline - time.monotonic())):
+                answer = self._conn.recv()
+        except (EOFError, OSError):
+            pass
+        self._process.join(max(0.1, deadline - time.monotonic()))
+        where = f"; {self.target} may be incomplete" if self.target else ""
+        if self._process.is_alive():
+            self._process.terminate()
+            self._process.join(1.0)
+            self._say(f"the recording process did not finish within {timeout:g} s and was "
+                      f"stopped{where}")
+        elif answer is not None and answer[0] == "error":
+            self._say(f"the recording process failed ({answer[1]}){where}")
+        elif answer is None or self._process.exitcode != 0:
+            self._say(f"the recording process died (exit code {self._process.exitcode})"
+                      f"{where}")
+        elif answer[1] is not None:
+            self.target = Path(answer[1])
+        self._conn.close()
+
+    def __enter__(self) -> RerunProcess:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close("aborted")  # a no-op after the training loop's own close
