@@ -127,7 +127,17 @@ class SimParams:
 class LearningParams:
     """Tabular Q-learning (SPEC section 5)."""
 
-    n_bins: int = _f(25, "bins per joint angle over a full turn", AT_LEAST_2)
+    state: str = _f(
+        "joint_angles",
+        "what the position part of the state bins: joint_angles (thesis: q1, q2 over a full "
+        "turn) or tool_position (tool x, y = fk(q) on a square grid of tool_bin_width, whose "
+        "origin is shifted at random per seed so no grid line knows where the wall is)",
+        choices=("joint_angles", "tool_position"),
+    )
+    n_bins: int = _f(25, "bins per joint angle over a full turn (state joint_angles)", AT_LEAST_2)
+    tool_bin_width: float = _f(
+        0.10, "side of a tool-position bin (state tool_position) [m]", POS
+    )
     velocity_bins: int = _f(
         0, "bins per joint velocity; 0 = angles only (thesis), else a 4-D table", NONNEG
     )
@@ -137,8 +147,9 @@ class LearningParams:
     alpha: float = _f(0.1, "learning rate alpha, in (0, 1]", UNIT_OPEN_CLOSED)
     learning_rate: str = _f(
         "constant",
-        "constant (alpha) or count (max(alpha, 1/n(s, a)))",
-        choices=("constant", "count"),
+        "constant (alpha), count (max(alpha, 1/n(s, a))) or mean (1/n(s, a): the sample "
+        "average of the targets)",
+        choices=("constant", "count", "mean"),
     )
     gamma: float = _f(0.9, "discount factor gamma, in [0, 1)", UNIT_CLOSED_OPEN)
     epsilon: float = _f(0.9, "exploration probability at episode 0, in [0, 1]", UNIT_CLOSED)
@@ -146,6 +157,15 @@ class LearningParams:
         0.0, "linear decrease of epsilon per episode; 0 keeps it fixed (thesis)", NONNEG
     )
     epsilon_min: float = _f(0.0, "floor of the decaying epsilon, in [0, 1]", UNIT_CLOSED)
+    success_bonus: float = _f(
+        0.0, "added to the reward of a step that reaches success [m]; the step's max x alone "
+        "pays as much for pressing the corner of recess floor and side wall", NONNEG
+    )
+    replay_sweeps: int = _f(
+        0, "after every episode, this many sweeps over all stored transitions set each "
+        "visited Q(s, a) to the mean of its targets r + gamma max Q(s', .) (Dyna-Q with the "
+        "samples as the model); 0 = off (thesis)", NONNEG
+    )
     terminal: str = _f(
         "skip",
         "success transition: skip (listing: never updated), terminal (target r), "
@@ -219,7 +239,8 @@ TOP_LEVEL_DOC = {
 # Sections whose values decide what a Q-table entry means: a checkpoint trained under
 # one fingerprint must not be continued under another.
 FINGERPRINT_SECTIONS = ("arm", "wall", "control", "simulation")
-FINGERPRINT_LEARNING_KEYS = ("n_bins", "velocity_bins", "velocity_limit")
+FINGERPRINT_LEARNING_KEYS = ("state", "n_bins", "tool_bin_width", "velocity_bins",
+                             "velocity_limit")
 
 
 @dataclass(**_FROZEN)
@@ -331,16 +352,39 @@ class ExperimentConfig:
         return hashlib.sha256(blob).hexdigest()[:16]
 
     @property
+    def position_bins(self) -> int:
+        """Bins per axis of the position part of the state (q1 and q2, or tool x and y)."""
+        lr = self.learning
+        if lr.state == "tool_position":
+            return math.ceil(2 * self.arm.reach / lr.tool_bin_width - 1e-9) + 2
+        return lr.n_bins
+
+    @property
+    def tool_grid_origin(self) -> tuple[float, float]:
+        """Lower-left corner (x0, y0) of the tool-position grid [m].
+
+        x0 = y0 = -(reach + w/2) - U w per axis, U ~ U(0, 1) from a generator seeded by
+        ``seed`` alone (not the training stream), so the grid covers the workspace and its
+        lines fall at a random place relative to the wall: the bins carry no wall knowledge.
+        """
+        import numpy as np
+
+        w = self.learning.tool_bin_width
+        u = np.random.Generator(np.random.PCG64([self.seed, 0x7001])).random(2)
+        base = -(self.arm.reach + w / 2)
+        return float(base - u[0] * w), float(base - u[1] * w)
+
+    @property
     def n_states(self) -> int:
         nv = self.learning.velocity_bins
-        return self.learning.n_bins**2 * (nv * nv if nv else 1)
+        return self.position_bins**2 * (nv * nv if nv else 1)
 
     @property
     def table_shape(self) -> tuple[int, ...]:
-        """Shape of the Q-table: (n_bins, n_bins[, velocity_bins, velocity_bins], n_actions)."""
-        lr = self.learning
+        """Shape of the Q-table: (bins, bins[, velocity_bins, velocity_bins], n_actions)."""
+        lr, n = self.learning, self.position_bins
         vel = (lr.velocity_bins, lr.velocity_bins) if lr.velocity_bins else ()
-        return (lr.n_bins, lr.n_bins, *vel, self.control.n_actions)
+        return (n, n, *vel, self.control.n_actions)
 
 
 # -- helpers ---------------------------------------------------------------------------
@@ -472,13 +516,28 @@ def apply_overrides(raw: dict[str, Any], overrides: Iterable[str]) -> dict[str, 
     return raw
 
 
+def preset_names() -> list[str]:
+    return sorted(p.stem for p in Path(str(resources.files("forcerl_cli") / "presets"))
+                  .glob("*.yaml"))
+
+
+def resolve_experiment(name: str | Path) -> Path:
+    """A file path as given, or a built-in preset's path for a bare preset name."""
+    path = Path(name)
+    bare = path.suffix == "" and len(path.parts) == 1
+    if bare and not path.exists() and path.name in preset_names():
+        return preset_path(path.name)
+    return path
+
+
 def read_yaml(path: str | Path) -> dict[str, Any]:
     """Parse a YAML experiment file; syntax errors name the file and line."""
     path = Path(path)
     try:
         text = path.read_text()
     except FileNotFoundError:
-        raise ConfigError(f"{path}: no such experiment file") from None
+        raise ConfigError(f"{path}: no such experiment file (built-in presets: "
+                          f"{', '.join(preset_names())})") from None
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read: {exc.strerror}") from None
     try:
@@ -520,6 +579,7 @@ def load_experiment(
     if isinstance(path_or_mapping, Mapping):
         raw, source = dict(path_or_mapping), "<mapping>"
     else:
+        path_or_mapping = resolve_experiment(path_or_mapping)
         raw, source = read_yaml(path_or_mapping), str(path_or_mapping)
     raw = apply_overrides(raw, overrides)
     if "name" not in raw and not isinstance(path_or_mapping, Mapping):

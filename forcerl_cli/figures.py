@@ -51,9 +51,13 @@ def _events(ax, trace: Trace) -> None:
 
 def guide_heatmap(cfg: ExperimentConfig, guide: np.ndarray, visits: np.ndarray, path: Path,
                   title: str) -> Path:
-    """Fig. 5.1: the guide action's direction [deg] per (q1, q2) bin; white = never updated."""
+    """Fig. 5.1: the guide action's direction [deg] per (q1, q2) bin; white = never updated.
+
+    With ``learning.state: tool_position`` the bins are tool (x, y) cells, drawn in the plane
+    with both wall stages.
+    """
     plt = _plt()
-    n = cfg.learning.n_bins
+    n = cfg.position_bins
     g = table_view(cfg, guide)
     v = table_view(cfg, visits).sum(axis=-1)
     if g.ndim == 4:  # velocity bins: show the bin of zero velocity
@@ -64,6 +68,29 @@ def guide_heatmap(cfg: ExperimentConfig, guide: np.ndarray, visits: np.ndarray, 
     fig, ax = plt.subplots(figsize=(6.4, 5.2))
     # hsv is cyclic: -180 and +180 deg look the same
     cmap = plt.get_cmap("hsv").with_extremes(bad="white")
+    if cfg.learning.state == "tool_position":
+        x0, y0 = cfg.tool_grid_origin
+        w = cfg.learning.tool_bin_width
+        im = ax.pcolormesh(x0 + w * np.arange(n + 1), y0 + w * np.arange(n + 1), deg.T,
+                           cmap=cmap, vmin=-180, vmax=180)
+        fig.colorbar(im, ax=ax, ticks=range(-180, 181, 45)).set_label(
+            "guide force direction theta [deg] (0 = +x)")
+        wall = cfg.wall
+        reach = cfg.arm.reach
+        for sign in (1, -1):
+            ax.plot([wall.x1, wall.x1], [sign * wall.gap_half, sign * reach], "k-", lw=2)
+            ax.plot([wall.x1, wall.x2], [sign * wall.gap_half] * 2, "k-", lw=2)
+        ax.plot([wall.x2, wall.x2], [-wall.gap_half, wall.gap_half], "k-", lw=2)
+        t = np.linspace(0, 2 * math.pi, 200)
+        ax.plot(reach * np.cos(t), reach * np.sin(t), "k:", lw=0.8)
+        ax.set_aspect("equal")
+        ax.set_xlabel("tool x [m]")
+        ax.set_ylabel("tool y [m]")
+        ax.set_title(f"{title}: guide action per tool cell (white: never updated)", fontsize=10)
+        fig.tight_layout()
+        fig.savefig(path)
+        plt.close(fig)
+        return path
     edges = -math.pi + 2 * math.pi * np.arange(n + 1) / n
     im = ax.pcolormesh(edges, edges, deg.T, cmap=cmap, vmin=-180, vmax=180)
     cb = fig.colorbar(im, ax=ax, ticks=range(-180, 181, 45))

@@ -21,11 +21,17 @@ from .model import COULOMB_SMOOTHING
 # -- packed parameter layout -------------------------------------------------------------
 (P_L1, P_L2, P_LC1, P_LC2, P_M1, P_M2, P_D11C, P_D12C, P_D22, P_H, P_B1, P_B2, P_FC1, P_FC2,
  P_G1A, P_G2A, P_X1, P_GAP, P_X2, P_K, P_B, P_SIDE, P_FORCE, P_NACT, P_DT, P_RK4, P_NSUB,
- P_HOLD, P_VMAX_SIM, P_NBINS, P_NV, P_VLIM, P_START_XMIN, P_STEPS, P_ALPHA, P_COUNT_LR,
- P_GAMMA, P_TERMINAL, P_EPS0, P_EPS_DECAY, P_EPS_MIN) = range(41)
-N_PARAMS = 41
+ P_HOLD, P_VMAX_SIM, P_NBINS, P_NV, P_VLIM, P_START_XMIN, P_STEPS, P_ALPHA, P_LR_MODE,
+ P_GAMMA, P_TERMINAL, P_EPS0, P_EPS_DECAY, P_EPS_MIN, P_TOOL_STATE, P_TOOL_W, P_TOOL_X0,
+ P_TOOL_Y0, P_BONUS, P_REPLAY) = range(47)
+N_PARAMS = 47
 
 TERMINAL_CODES = {"skip": 0, "terminal": 1, "absorb": 2, "continue": 3}
+LR_CODES = {"constant": 0, "count": 1, "mean": 2}
+
+# Columns of the transition store used by replay sweeps (s, a, learning reward, s', done).
+T_S, T_A, T_R, T_S2, T_DONE = range(5)
+N_TRANS = 5
 
 # Status codes returned by the kernels.
 OK, BLOWN_UP = 0, 1
@@ -62,9 +68,13 @@ def pack(cfg: ExperimentConfig) -> np.ndarray:
     p[P_FORCE], p[P_NACT] = c.force, c.n_actions
     p[P_DT], p[P_RK4], p[P_NSUB] = s.dt, float(s.integrator == "rk4"), s.substeps_per_step
     p[P_HOLD], p[P_VMAX_SIM] = s.hold_substeps, s.max_joint_speed
-    p[P_NBINS], p[P_NV], p[P_VLIM] = lr.n_bins, lr.velocity_bins, lr.velocity_limit
+    p[P_NBINS], p[P_NV], p[P_VLIM] = cfg.position_bins, lr.velocity_bins, lr.velocity_limit
+    p[P_TOOL_STATE], p[P_TOOL_W] = float(lr.state == "tool_position"), lr.tool_bin_width
+    if lr.state == "tool_position":
+        p[P_TOOL_X0], p[P_TOOL_Y0] = cfg.tool_grid_origin
+    p[P_BONUS], p[P_REPLAY] = lr.success_bonus, lr.replay_sweeps
     p[P_START_XMIN], p[P_STEPS] = ep.start_x_min, ep.steps
-    p[P_ALPHA], p[P_COUNT_LR], p[P_GAMMA] = lr.alpha, float(lr.learning_rate == "count"), lr.gamma
+    p[P_ALPHA], p[P_LR_MODE], p[P_GAMMA] = lr.alpha, LR_CODES[lr.learning_rate], lr.gamma
     p[P_TERMINAL] = TERMINAL_CODES[lr.terminal]
     p[P_EPS0], p[P_EPS_DECAY], p[P_EPS_MIN] = lr.epsilon, lr.epsilon_decay, lr.epsilon_min
     return p
@@ -239,11 +249,25 @@ def _velocity_bin(dq, n, limit):
     return n - 1 if b > n - 1 else b
 
 
+@njit(cache=True, inline="always")
+def _grid_bin(v, origin, width, n):
+    # mirrors: task.grid_bin
+    b = int(math.floor((v - origin) / width))
+    if b < 0:
+        return 0
+    return n - 1 if b > n - 1 else b
+
+
 @njit(cache=True)
 def state_index(p, st):
     """mirrors: task.state_index."""
     n = int(p[P_NBINS])
-    s = _angle_bin(st[0], n) * n + _angle_bin(st[1], n)
+    if p[P_TOOL_STATE] != 0.0:
+        x, y, _, _, _, _, _, _, _, _ = _kin(p, st[0], st[1])
+        s = _grid_bin(x, p[P_TOOL_X0], p[P_TOOL_W], n) * n + _grid_bin(y, p[P_TOOL_Y0],
+                                                                          p[P_TOOL_W], n)
+    else:
+        s = _angle_bin(st[0], n) * n + _angle_bin(st[1], n)
     nv = int(p[P_NV])
     if nv > 0:
         s = (s * nv + _velocity_bin(st[2], nv, p[P_VLIM])) * nv
@@ -293,7 +317,9 @@ def q_update(p, Q, visits, guide, s, a, r, s_next, success):
         target = r + gamma * Q[s_next, _argmax(Q[s_next])]
     visits[s, a] += 1
     alpha = p[P_ALPHA]
-    if p[P_COUNT_LR] != 0.0:
+    if p[P_LR_MODE] == 2.0:
+        alpha = 1.0 / visits[s, a]
+    elif p[P_LR_MODE] == 1.0:
         inv = 1.0 / visits[s, a]
         if inv > alpha:
             alpha = inv
@@ -303,13 +329,61 @@ def q_update(p, Q, visits, guide, s, a, r, s_next, success):
 
 
 @njit(cache=True)
-def train_episodes(p, Q, visits, guide, rng, first_episode, n_episodes, ep_out, log):
+def _terminal_target(p, r):
+    if p[P_TERMINAL] == 2.0:
+        return r / (1.0 - p[P_GAMMA])
+    return r
+
+
+@njit(cache=True)
+def replay_sweeps(p, Q, guide, trans, n_trans, V, acc, cnt):
+    """Replay sweeps over the stored transitions.  mirrors: learning.replay_sweeps.
+
+    Each sweep sets V(x) = max_a Q(x, a) for every state, then every visited Q(s, a) to the
+    mean over its stored transitions of r + gamma V(s') (the terminal target when done).
+    The guide table of every visited state is refreshed afterwards.
+    """
+    gamma = p[P_GAMMA]
+    n_states, n_act = Q.shape
+    for _ in range(int(p[P_REPLAY])):
+        for x in range(n_states):
+            V[x] = Q[x, _argmax(Q[x])]
+        for i in range(n_trans):
+            acc[int(trans[i, T_S]), int(trans[i, T_A])] = 0.0
+            cnt[int(trans[i, T_S]), int(trans[i, T_A])] = 0.0
+        for i in range(n_trans):
+            s, a = int(trans[i, T_S]), int(trans[i, T_A])
+            if trans[i, T_DONE] != 0.0:
+                acc[s, a] += _terminal_target(p, trans[i, T_R])
+            else:
+                acc[s, a] += trans[i, T_R] + gamma * V[int(trans[i, T_S2])]
+            cnt[s, a] += 1.0
+        for i in range(n_trans):
+            s, a = int(trans[i, T_S]), int(trans[i, T_A])
+            if cnt[s, a] > 0.0:
+                Q[s, a] = acc[s, a] / cnt[s, a]
+                cnt[s, a] = -1.0  # written: later duplicates of (s, a) skip
+    for i in range(n_trans):
+        s = int(trans[i, T_S])
+        guide[s] = _argmax(Q[s])
+
+
+@njit(cache=True)
+def train_episodes(p, Q, visits, guide, rng, first_episode, n_episodes, ep_out, log, trans,
+                   n_trans):
     """Run ``n_episodes`` training episodes in place on Q, visits, guide and rng.
 
     mirrors: learning.reference_train.  ``ep_out[i]`` = (mean reward, steps, success,
     epsilon); ``log[i * steps + t]`` = one row of the per-step log (``L_*`` columns).
-    Returns (status, episodes completed, substeps simulated).
+    With replay sweeps, every updated transition is appended to ``trans`` (from row
+    ``n_trans``; the caller sizes it) and the sweeps run after every episode.
+    Returns (status, episodes completed, substeps simulated, transitions stored).
     """
+    replay = p[P_REPLAY] > 0.0
+    n_s, n_a = Q.shape
+    V = np.zeros(n_s if replay else 0)
+    acc = np.zeros((n_s, n_a) if replay else (0, 0))
+    cnt = np.zeros((n_s, n_a) if replay else (0, 0))
     steps = int(p[P_STEPS])
     n_act = int(p[P_NACT])
     nsub = int(p[P_NSUB])
@@ -337,9 +411,15 @@ def train_episodes(p, Q, visits, guide, rng, first_episode, n_episodes, ep_out, 
             r, success, status = learning_step(p, st, a)
             substeps += nsub
             if status != OK:
-                return status, i, substeps
+                return status, i, substeps, n_trans
             s_next = state_index(p, st)
-            _, done = q_update(p, Q, visits, guide, s, a, r, s_next, success)
+            r_learn = r + p[P_BONUS] if success else r
+            updated, done = q_update(p, Q, visits, guide, s, a, r_learn, s_next, success)
+            if replay and updated:
+                tr = trans[n_trans]
+                tr[T_S], tr[T_A], tr[T_R], tr[T_S2] = s, a, r_learn, s_next
+                tr[T_DONE] = 1.0 if done else 0.0
+                n_trans += 1
             row[L_EPISODE], row[L_STEP], row[L_STATE], row[L_ACTION] = ep, t, s, a
             row[L_REWARD], row[L_QVALUE] = r, Q[s, a]
             row[L_SUCCESS] = 1.0 if success else 0.0
@@ -356,7 +436,9 @@ def train_episodes(p, Q, visits, guide, rng, first_episode, n_episodes, ep_out, 
         ep_out[i, 1] = done_steps
         ep_out[i, 2] = 1.0 if succeeded else 0.0
         ep_out[i, 3] = eps
-    return OK, n_episodes, substeps
+        if replay:
+            replay_sweeps(p, Q, guide, trans, n_trans, V, acc, cnt)
+    return OK, n_episodes, substeps, n_trans
 
 
 # -- evaluation ------------------------------------------------------------------------------

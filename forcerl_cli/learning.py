@@ -15,6 +15,7 @@ from __future__ import annotations
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -39,6 +40,8 @@ class AgentState:
     filtered: float = 0.0
     filtered_heavy: float = 0.0
     substeps: int = 0
+    transitions: np.ndarray = field(default_factory=lambda: np.zeros((0, 5)))
+    """the replay store (kernels.T_* columns), filled only with ``replay_sweeps`` > 0"""
 
     @classmethod
     def new(cls, cfg: ExperimentConfig, seed: int | None = None) -> AgentState:
@@ -93,9 +96,44 @@ def q_update(cfg: ExperimentConfig, agent: AgentState, s: int, a: int, r: float,
     alpha = lr.alpha
     if lr.learning_rate == "count":
         alpha = max(alpha, 1.0 / agent.visits[s, a])
+    elif lr.learning_rate == "mean":
+        alpha = 1.0 / agent.visits[s, a]
     agent.Q[s, a] = (1.0 - alpha) * agent.Q[s, a] + alpha * target
     agent.guide[s] = argmax_first(agent.Q[s])
     return True, done
+
+
+def terminal_target(cfg: ExperimentConfig, r: Any) -> Any:
+    """Target of a success transition that ends the episode (``terminal`` or ``absorb``)."""
+    return r / (1.0 - cfg.learning.gamma) if cfg.learning.terminal == "absorb" else r
+
+
+def replay_sweeps(cfg: ExperimentConfig, agent: AgentState) -> None:
+    """Dyna-Q with the stored samples as the model (``learning.replay_sweeps`` sweeps).
+
+    Each sweep: V(x) = max_a Q(x, a) for all states, then every visited
+    Q(s, a) = mean over its transitions of r + gamma V(s') (the terminal target when the
+    transition ended the episode).  Afterwards the guide of every visited state is its
+    argmax.  Unvisited pairs keep their value.
+    """
+    T = agent.transitions
+    if len(T) == 0:
+        return
+    s, a, s2 = T[:, 0].astype(np.int64), T[:, 1].astype(np.int64), T[:, 3].astype(np.int64)
+    done = T[:, 4] != 0
+    n_a = agent.Q.shape[1]
+    pair = s * n_a + a
+    uniq, inverse, counts = np.unique(pair, return_inverse=True, return_counts=True)
+    for _ in range(cfg.learning.replay_sweeps):
+        V = agent.Q.max(axis=1)
+        target = np.where(done, terminal_target(cfg, T[:, 2]),
+                          T[:, 2] + cfg.learning.gamma * V[s2])
+        sums = np.zeros(len(uniq))
+        for i, t in zip(inverse, target, strict=True):  # in order, like the kernel
+            sums[i] += t
+        agent.Q.reshape(-1)[uniq] = sums / counts
+    for x in np.unique(s):
+        agent.guide[x] = argmax_first(agent.Q[x])
 
 
 def epsilon_greedy(agent: AgentState, s: int, epsilon: float, n_actions: int) -> int:
@@ -120,13 +158,19 @@ def reference_train(cfg: ExperimentConfig, agent: AgentState, n_episodes: int) -
             r, success = reference_step(cfg, state, a)
             _check_state(cfg, state.dq, ep)
             s_next = state_index(cfg, state.q, state.dq)
-            _, done = q_update(cfg, agent, s, a, r, s_next, success)
+            r_learn = r + cfg.learning.success_bonus if success else r
+            updated, done = q_update(cfg, agent, s, a, r_learn, s_next, success)
+            if cfg.learning.replay_sweeps and updated:
+                row = np.array([[s, a, r_learn, s_next, float(done)]])
+                agent.transitions = np.concatenate([agent.transitions, row])
             rewards.append(r)
             succeeded |= success
             s = s_next
             if done:
                 break
         rows.append((float(np.mean(rewards)), len(rewards), float(succeeded), eps))
+        if cfg.learning.replay_sweeps:
+            replay_sweeps(cfg, agent)
         agent.substeps += len(rewards) * cfg.simulation.substeps_per_step
     ep_out = np.array(rows).reshape(-1, 4)
     return _finish_chunk(cfg, agent, ep_out, np.zeros((0, 13)), 0, time.perf_counter() - t0)
@@ -189,15 +233,22 @@ def train(cfg: ExperimentConfig, agent: AgentState, n_episodes: int,
     left = n_episodes
     # load (or compile) the kernel before the clock starts: train_seconds is the loop alone
     kernels.train_episodes(p, agent.Q, agent.visits, agent.guide, agent.rng, 0, 0,
-                           np.zeros((0, 4)), np.zeros((0, kernels.N_LOG)))
+                           np.zeros((0, 4)), np.zeros((0, kernels.N_LOG)), agent.transitions, 0)
+    replay = cfg.learning.replay_sweeps > 0
     while left > 0:
         n = min(chunk, left)
         ep_out = np.zeros((n, 4))
         log = np.zeros((n * steps, kernels.N_LOG))
+        n_trans = len(agent.transitions)
+        trans = agent.transitions
+        if replay:  # room for every transition of the chunk
+            trans = np.concatenate([trans, np.zeros((n * steps, kernels.N_TRANS))])
         t0 = time.perf_counter()
-        status, done, substeps = kernels.train_episodes(
-            p, agent.Q, agent.visits, agent.guide, agent.rng, agent.episodes_done, n, ep_out, log)
+        status, done, substeps, n_trans = kernels.train_episodes(
+            p, agent.Q, agent.visits, agent.guide, agent.rng, agent.episodes_done, n, ep_out, log,
+            trans, n_trans)
         seconds = time.perf_counter() - t0
+        agent.transitions = trans[:n_trans]
         if status != kernels.OK:
             raise SimulationError(_blow_up_message(cfg, agent.episodes_done + done))
         agent.substeps += substeps

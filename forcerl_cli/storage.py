@@ -6,7 +6,8 @@ Layout of ``runs/<experiment>/<YYYYmmdd-HHMMSS>-s<seed>/``:
 config.yaml      the resolved experiment (every key, defaults filled in)
 command.txt      the command lines that produced and extended the run
 run.json         version, seed, episodes done, status, train seconds, substeps
-qtable.npz       Q, visits, guide, episodes done, RNG state, format, fingerprint
+qtable.npz       Q, visits, guide, episodes done, RNG state, format, fingerprint,
+                 and the replay store of transitions (empty without replay)
 episodes.csv     one row per training episode (``learning.EPISODE_COLUMNS``)
 ===============  ===========================================================
 
@@ -96,6 +97,8 @@ def save_checkpoint(run_dir: Path, cfg: ExperimentConfig, agent: AgentState) -> 
         "filtered": np.float64(agent.filtered),
         "filtered_heavy": np.float64(agent.filtered_heavy),
         "substeps": np.int64(agent.substeps),
+        "transitions": agent.transitions,
+        "tool_grid_origin": np.array(cfg.tool_grid_origin),
         "rng_state": np.array(json.dumps(agent.rng.bit_generator.state)),
         "format_version": np.int64(FORMAT_VERSION),
         "forcerl_version": np.array(__version__),
@@ -131,6 +134,11 @@ def load_checkpoint(path: Path, cfg: ExperimentConfig) -> AgentState:
         raise CheckpointError(f"{path}: config fingerprint {found} does not match the run's "
                               f"config.yaml ({want}); the Q-table was trained on other physics "
                               "or bins")
+    if cfg.learning.state == "tool_position" and "tool_grid_origin" in data:
+        found_o, want_o = tuple(data["tool_grid_origin"].tolist()), cfg.tool_grid_origin
+        if found_o != want_o:
+            raise CheckpointError(f"{path}: tool grid origin {found_o} does not match the one "
+                                  f"the run's seed gives ({want_o}); was the seed changed?")
     rng = np.random.Generator(np.random.PCG64())
     try:
         rng.bit_generator.state = json.loads(str(data["rng_state"]))
@@ -146,6 +154,8 @@ def load_checkpoint(path: Path, cfg: ExperimentConfig) -> AgentState:
         filtered=float(data.get("filtered", 0.0)),
         filtered_heavy=float(data.get("filtered_heavy", 0.0)),
         substeps=int(data.get("substeps", 0)),
+        transitions=np.ascontiguousarray(data.get("transitions", np.zeros((0, 5))),
+                                         dtype=np.float64).reshape(-1, 5),
     )
 
 

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from .config import ExperimentConfig, load_experiment, preset_path
+from .config import ExperimentConfig, load_experiment, resolve_experiment
 from .errors import ConfigError
 
 
@@ -33,9 +33,7 @@ class StudyEntry:
 def parse_entry(text: str) -> StudyEntry:
     """``'experiments/fast.yaml:learning.velocity_bins=0'`` -> a labelled entry."""
     file, _, rest = text.partition(":")
-    path = Path(file)
-    if not path.exists() and "/" not in file and preset_path(file).exists():
-        path = preset_path(file)
+    path = resolve_experiment(file)
     if not path.exists():
         raise ConfigError(f"study entry {text!r}: no such experiment file {file!r}")
     overrides = tuple(o for o in rest.split(",") if o) if rest else ()

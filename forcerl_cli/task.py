@@ -7,9 +7,12 @@ quantity               definition                                              S
 =====================  ======================================================  =========
 state                  (bin(q1), bin(q2)[, vbin(dq1), vbin(dq2)])              5
 bin(q)                 floor(((q + pi) mod 2 pi) / (2 pi / n_bins))            5
+state tool_position    (gbin(x), gbin(y)[, ...]), (x, y) = fk(q)               issue 5
+gbin(v)                floor((v - origin) / tool_bin_width), clamped           issue 5
 action a in 0..N-1     theta = (a - m) pi / m, m = (N - 1) / 2                 2
 F_ctrl                 |F| (cos theta, sin theta)                              2
 reward of a step       largest tool x over its substeps [m]                    4
+learning reward        reward + success_bonus on a success step                issue 5
 success                pressing stage 2 for more than ``success_hold``         3
 =====================  ======================================================  =========
 """
@@ -57,10 +60,20 @@ def velocity_bin(dq: float, n_bins: int, limit: float) -> int:
     return min(n_bins - 1, max(0, b))
 
 
+def grid_bin(v: float, origin: float, width: float, n_bins: int) -> int:
+    """Bin of a coordinate on a grid starting at ``origin`` [m], clamped to the end bins."""
+    return min(n_bins - 1, max(0, int(math.floor((v - origin) / width))))
+
+
 def state_index(cfg: ExperimentConfig, q: np.ndarray, dq: np.ndarray) -> int:
     """Flat index of the discrete state into a Q-table of shape (n_states, n_actions)."""
-    lr = cfg.learning
-    s = angle_bin(q[0], lr.n_bins) * lr.n_bins + angle_bin(q[1], lr.n_bins)
+    lr, n = cfg.learning, cfg.position_bins
+    if lr.state == "tool_position":
+        x, y = forward_kinematics(cfg.arm, q)
+        x0, y0 = cfg.tool_grid_origin
+        s = grid_bin(x, x0, lr.tool_bin_width, n) * n + grid_bin(y, y0, lr.tool_bin_width, n)
+    else:
+        s = angle_bin(q[0], n) * n + angle_bin(q[1], n)
     if lr.velocity_bins:
         nv = lr.velocity_bins
         s = (s * nv + velocity_bin(dq[0], nv, lr.velocity_limit)) * nv

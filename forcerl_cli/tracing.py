@@ -631,7 +631,8 @@ def training_columns(cfg: Any, chunk: Any, agent: Any
     m = (cfg.control.n_actions - 1) / 2
     steps = {
         "episode": ep0 + 1, "step": log[:, kernels.L_STEP], "state": state,
-        "q1_bin": pos // lr.n_bins, "q2_bin": pos % lr.n_bins, "action": action,
+        "q1_bin": pos // cfg.position_bins, "q2_bin": pos % cfg.position_bins,
+        "action": action,
         "force_angle": (action - m) * np.pi / m,
         "reward": log[:, kernels.L_REWARD], "epsilon": ep["epsilon"][ep0 - first_ep],
         "q_value": log[:, kernels.L_QVALUE], "success": log[:, kernels.L_SUCCESS] != 0,

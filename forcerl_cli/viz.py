@@ -284,8 +284,9 @@ def log_training(rec: Any, cfg: Any, steps: dict[str, np.ndarray],
 
 def table_maps(cfg: Any, guide: np.ndarray, visits: np.ndarray
                ) -> tuple[np.ndarray, np.ndarray]:
-    """Guide action (uint8) and visit counts (int32) over (q1 bin, q2 bin)."""
-    n = cfg.learning.n_bins
+    """Guide action (uint8) and visit counts (int32) over the position bins (q1, q2 bins,
+    or tool x, y bins with ``learning.state: tool_position``)."""
+    n = cfg.position_bins
     nv = cfg.learning.velocity_bins
     # with velocity bins, show the guide at the middle velocity bins (near rest)
     g = guide.reshape(n, n, -1)[:, :, (nv // 2) * nv + nv // 2] if nv else guide.reshape(n, n)

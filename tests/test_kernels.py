@@ -16,6 +16,8 @@ VARIANTS = {
     "rk4+side": ["simulation.integrator=rk4", "wall.side_walls=true"],
     "friction+gravity": ["arm.Fc1=0.5", "arm.Fc2=0.2", "arm.gravity=0.5"],
     "velocity_bins": ["learning.velocity_bins=5", "learning.velocity_limit=0.8"],
+    "tool_position": ["learning.state=tool_position", "learning.tool_bin_width=0.07",
+                      "seed=11"],
 }
 
 
@@ -69,6 +71,10 @@ def test_learning_step_matches_reference():
     ["episodes.steps=10"],
     ["learning.terminal=absorb", "learning.learning_rate=count", "simulation.step_duration=0.5",
      "episodes.steps=6", "wall.side_walls=true", "learning.epsilon=0.5"],
+    ["learning.state=tool_position", "learning.success_bonus=20", "learning.replay_sweeps=5",
+     "learning.learning_rate=mean", "learning.epsilon_decay=0.1", "learning.epsilon_min=0.2",
+     "learning.terminal=absorb", "simulation.step_duration=0.5", "episodes.steps=6",
+     "wall.side_walls=true"],
 ])
 def test_train_kernel_matches_reference_loop(overrides):
     cfg = load_experiment({"seed": 5}, overrides)
@@ -82,6 +88,7 @@ def test_train_kernel_matches_reference_loop(overrides):
     got = np.concatenate([c.episodes["mean_reward"] for c in chunks])
     np.testing.assert_allclose(got, chunk_ref.episodes["mean_reward"], rtol=1e-9)
     assert fast.substeps == ref.substeps
+    np.testing.assert_allclose(fast.transitions, ref.transitions, rtol=1e-9, atol=1e-12)
 
 
 def test_rollout_always_plus_x_from_thesis_start_succeeds():

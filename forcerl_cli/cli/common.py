@@ -35,7 +35,7 @@ def user_errors(fn: F) -> F:
 def split_experiment_args(args: list[str] | None) -> tuple[str | None, list[str]]:
     """``[FILE] [key=value ...]`` -> (file or None for the built-in default, overrides)."""
     args = list(args or [])
-    if args and ("=" not in args[0] or Path(args[0]).exists()):
+    if args and ("=" not in args[0] or Path(args[0]).exists()):  # a file or a preset name
         return args[0], args[1:]
     return None, args
 
@@ -65,5 +65,6 @@ def _json_default(o: Any) -> Any:
     raise TypeError(type(o))
 
 
-EXPERIMENT_HELP = ("experiment YAML file (default: the built-in 'recommended'), then dotted "
-                   "overrides such as learning.alpha=0.2 seed=3")
+EXPERIMENT_HELP = ("experiment YAML file or built-in preset name (thesis, thesis-appendix, "
+                   "recommended, fast; default: recommended), then dotted overrides such as "
+                   "learning.alpha=0.2 seed=3")
