@@ -5,9 +5,10 @@
 #     (the thesis's reward already measures tool x; no grid line knows where the wall is);
 #   - a success bonus of 20 on top of the step's max x, so that pressing the corner of the
 #     recess floor and a side wall no longer pays as much as a steady push on the floor;
-#   - sample-mean learning rate 1/n(s, a) and 20 replay sweeps over the stored transitions
-#     after every episode (Dyna-Q with the samples as the model);
+#   - sample-mean learning rate 1/n(s, a);
 #   - epsilon decaying linearly from 0.9 to 0.2 over the 1,000 episodes.
+# Replay sweeps (learning.replay_sweeps, Dyna-Q over the stored samples) are offered too but
+# measured no gain on top of these (README), so they stay off here.
 name: fast
 seed: 0
 wall:
@@ -29,7 +30,6 @@ learning:
   epsilon_decay: 0.0007
   epsilon_min: 0.2
   success_bonus: 20.0
-  replay_sweeps: 20
   terminal: absorb
 episodes:
   count: 1000
