@@ -24,9 +24,10 @@ def _check_trace_episodes(value: str | None) -> str | None:
 TRACE = typer.Option(True, "--trace/--no-trace",
                      help="Write train.mcap (one message per step and per episode).")
 TRACE_EPISODES = typer.Option(
-    "last", "--trace-episodes", callback=_check_trace_episodes,
+    "none", "--trace-episodes", callback=_check_trace_episodes,
     help="Episodes whose full 1 ms simulation goes into the trace: numbers from 1, ranges "
-    "a-b, last, every:K, all or none, e.g. 1,500,last.")
+    "a-b, last, every:K, all or none, e.g. 1,500,last (the first use compiles the rollout "
+    "kernel, a few seconds once).")
 RERUN = typer.Option(False, "--rerun", help="Stream to a running Rerun viewer (127.0.0.1:9876)"
                      "; without one, say so and record to an .rrd in the run folder.")
 RERUN_SAVE = typer.Option(None, "--rerun-save", help="Record the Rerun views to FILE.rrd.",
