@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -37,6 +38,13 @@ def _plt():
     plt.rcParams.update({"figure.dpi": 110, "axes.grid": True, "grid.alpha": 0.3,
                          "font.size": 10})
     return plt
+
+
+def _save(plt: Any, fig: Any, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
 
 
 def _events(ax, trace: Trace) -> None:
@@ -87,10 +95,7 @@ def guide_heatmap(cfg: ExperimentConfig, guide: np.ndarray, visits: np.ndarray, 
         ax.set_xlabel("tool x [m]")
         ax.set_ylabel("tool y [m]")
         ax.set_title(f"{title}: guide action per tool cell (white: never updated)", fontsize=10)
-        fig.tight_layout()
-        fig.savefig(path)
-        plt.close(fig)
-        return path
+        return _save(plt, fig, path)
     edges = -math.pi + 2 * math.pi * np.arange(n + 1) / n
     im = ax.pcolormesh(edges, edges, deg.T, cmap=cmap, vmin=-180, vmax=180)
     cb = fig.colorbar(im, ax=ax, ticks=range(-180, 181, 45))
@@ -105,10 +110,7 @@ def guide_heatmap(cfg: ExperimentConfig, guide: np.ndarray, visits: np.ndarray, 
     ax.set_xlabel("q1 [rad]")
     ax.set_ylabel("q2 [rad]")
     ax.set_title(f"{title}: guide action per state (white: never updated)", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 def contact_force(trace: Trace, path: Path, title: str) -> Path:
@@ -125,10 +127,7 @@ def contact_force(trace: Trace, path: Path, title: str) -> Path:
     ax.set_ylabel("contact force [N]")
     ax.set_title(f"{title}: contact force", fontsize=10)
     ax.legend(fontsize=8, loc="upper left")
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 def tool_xy_time(cfg: ExperimentConfig, trace: Trace, path: Path, title: str) -> Path:
@@ -152,10 +151,7 @@ def tool_xy_time(cfg: ExperimentConfig, trace: Trace, path: Path, title: str) ->
     ax2.set_xlabel("time t [s]")
     ax2.legend(fontsize=8, loc="upper right")
     ax1.set_title(f"{title}: tool position", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 def tool_path(cfg: ExperimentConfig, trace: Trace, path: Path, title: str) -> Path:
@@ -189,10 +185,7 @@ def tool_path(cfg: ExperimentConfig, trace: Trace, path: Path, title: str) -> Pa
     ax.set_ylabel("y [m]")
     ax.set_title(f"{title}: tool path", fontsize=10)
     ax.legend(fontsize=8, loc="lower left")
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 def learning_curve(episodes: dict[str, np.ndarray], cfg: ExperimentConfig, path: Path,
@@ -211,10 +204,7 @@ def learning_curve(episodes: dict[str, np.ndarray], cfg: ExperimentConfig, path:
     ax.set_ylabel("mean step reward: largest tool x [m]")
     ax.set_title(f"{title}: learning curve", fontsize=10)
     ax.legend(fontsize=8, loc="lower right")
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 def force_convergence(cfg: ExperimentConfig, trace: Trace, f_ref: float, path: Path,
@@ -240,10 +230,7 @@ def force_convergence(cfg: ExperimentConfig, trace: Trace, f_ref: float, path: P
     ax.set_ylabel("force [N]")
     ax.set_title(f"{title}: force regulation after success", fontsize=10)
     ax.legend(fontsize=8, loc="upper right")
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 def make_figures(run_dir: Path, start: tuple[float, float] = THESIS_START,
