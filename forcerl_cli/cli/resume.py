@@ -18,6 +18,7 @@ def resume(
                                  help="Episodes to add (default: episodes.count)."),
     json_out: bool = typer.Option(False, "--json", help="Print the summary as one JSON object."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress output."),
+    checkpoint_seconds: float = so.CHECKPOINT_SECONDS,
     trace: bool = so.TRACE, trace_episodes: str = so.TRACE_EPISODES, rerun: bool = so.RERUN,
     rerun_save: Path = so.RERUN_SAVE, rerun_spawn: bool = so.RERUN_SPAWN,
 ) -> None:
@@ -35,5 +36,6 @@ def resume(
         sinks = so.training_sinks(cfg, run_dir, agent, n, trace, trace_episodes, rerun, rerun_save,
                                   rerun_spawn, rerun_proc)
         summary = run_training(cfg, run_dir, agent, n, sinks=sinks, quiet=quiet or json_out,
+                               checkpoint_seconds=checkpoint_seconds,
                                label="resuming")
     report(summary, json_out)

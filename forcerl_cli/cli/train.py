@@ -18,6 +18,7 @@ def train(
     runs_dir: Path = typer.Option(Path("runs"), "--runs-dir", help="Where run folders go."),
     json_out: bool = typer.Option(False, "--json", help="Print the summary as one JSON object."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress output."),
+    checkpoint_seconds: float = so.CHECKPOINT_SECONDS,
     seeds: str = typer.Option(None, "--seeds", help="One run per seed (e.g. 0-9) on all cores, "
                               "in a seed group; forcerl evaluate GROUP reports the spread."),
     trace: bool = so.TRACE, trace_episodes: str = so.TRACE_EPISODES, rerun: bool = so.RERUN,
@@ -45,7 +46,8 @@ def train(
         agent = AgentState.new(cfg)
         sinks = so.training_sinks(cfg, run_dir, agent, n, trace, trace_episodes, rerun, rerun_save,
                                   rerun_spawn, rerun_proc)
-        summary = run_training(cfg, run_dir, agent, n, sinks=sinks, quiet=quiet or json_out)
+        summary = run_training(cfg, run_dir, agent, n, sinks=sinks, quiet=quiet or json_out,
+                               checkpoint_seconds=checkpoint_seconds)
     report(summary, json_out)
 
 
