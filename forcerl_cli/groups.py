@@ -40,19 +40,30 @@ def parse_seeds(text: str) -> list[int]:
     return seeds
 
 
-def _train_one(raw: dict[str, Any], run_dir: str, episodes: int) -> dict[str, Any]:
-    """Worker: train one seed into ``run_dir`` (top level, so a process pool can pickle it)."""
+def _train_one(raw: dict[str, Any], run_dir: str, episodes: int,
+               trace_episodes: str | None, command: str) -> dict[str, Any]:
+    """Worker: train one seed into ``run_dir`` (top level, so a process pool can pickle it);
+    with ``trace_episodes`` (not None) the run writes its ``train.mcap`` as a single run does.
+    """
     from .learning import AgentState
     from .runner import run_training
 
     cfg = ExperimentConfig.from_mapping(raw, source=f"{run_dir}/config.yaml")
-    return run_training(cfg, Path(run_dir), AgentState.new(cfg), episodes, quiet=True)
+    agent = AgentState.new(cfg)
+    sinks = []
+    if trace_episodes is not None:
+        from .tracing import McapSink
+
+        sinks.append(McapSink(Path(run_dir), cfg, 0, episodes, trace_episodes, command=command))
+    return run_training(cfg, Path(run_dir), agent, episodes, sinks=sinks, quiet=True)
 
 
 def train_group(cfg: ExperimentConfig, seeds: list[int], runs_dir: Path, episodes: int,
-                workers: int | None = None) -> tuple[Path, list[dict[str, Any]]]:
+                workers: int | None = None, trace_episodes: str | None = None
+                ) -> tuple[Path, list[dict[str, Any]]]:
     """Train one run per seed in a process pool (default: one worker per core, no more
-    than seeds).  Returns the group folder and the run summaries in seed order.
+    than seeds).  Returns the group folder and the run summaries in seed order.  With
+    ``trace_episodes`` every run writes ``train.mcap`` (``tracing.McapSink``).
     """
     from . import storage
     from .runner import stop_on_sigint
@@ -75,7 +86,7 @@ def train_group(cfg: ExperimentConfig, seeds: list[int], runs_dir: Path, episode
         d.mkdir()
         storage.write_text_atomic(d / storage.CONFIG_FILE, c.to_yaml())
         storage.write_text_atomic(d / storage.COMMAND_FILE, storage.command_line() + "\n")
-        jobs.append((c.to_mapping(), str(d), episodes))
+        jobs.append((c.to_mapping(), str(d), episodes, trace_episodes, storage.command_line()))
     manifest = {"experiment": cfg.name, "seeds": seeds, "runs": [f"s{s}" for s in seeds],
                 "episodes": episodes, "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
                 "command": storage.command_line()}

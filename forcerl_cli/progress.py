@@ -16,6 +16,7 @@ class Progress:
         self._bar: Any = None
         self._t0 = time.perf_counter()
         self._next_line = 0.1
+        self._first: int | None = None
 
     def __enter__(self) -> Progress:
         if not self.quiet and sys.stderr.isatty():
@@ -38,12 +39,17 @@ class Progress:
 
     def advance(self, n: int) -> None:
         self.done += n
-        rate = self.done / max(time.perf_counter() - self._t0, 1e-9)
+        # the rate counts from the first report on, so a first (compiling) call is left out
+        if self._first is None:
+            self._first, self._t0 = self.done, time.perf_counter()
+        elapsed = time.perf_counter() - self._t0
+        rate = (self.done - self._first) / elapsed if elapsed > 0 else 0.0
+        shown = f"{rate:,.0f} {self.unit}/s" if rate > 0 else ""
         if self._bar is not None:
-            self._bar.update(self._task, advance=n, rate=f"{rate:,.0f} {self.unit}/s")
+            self._bar.update(self._task, advance=n, rate=shown)
         elif not self.quiet and self.done >= self._next_line * self.total:
-            print(f"{self.label}: {self.done}/{self.total} {self.unit} "
-                  f"({rate:,.0f}/s)", file=sys.stderr, flush=True)
+            print(f"{self.label}: {self.done}/{self.total} {self.unit}"
+                  f"{f' ({shown})' if shown else ''}", file=sys.stderr, flush=True)
             self._next_line = (int(self.done * 10 / self.total) + 1) / 10
 
     def __exit__(self, *exc: object) -> None:

@@ -120,3 +120,17 @@ def test_resume_alias_continues(tiny):
     out = invoke("addrun", run, "--episodes", "5", "--json")
     assert out.exit_code == 0, out.output
     assert json.loads(out.stdout)["episodes_done"] == 25
+
+
+def test_seed_group_runs_write_their_traces(tiny):
+    from forcerl_cli.storage import read_episodes
+    from forcerl_cli.tracing import read_trace
+
+    out = invoke("train", tiny, "--seeds", "0-1", "--json")
+    assert out.exit_code == 0, out.output
+    runs = [r["run_dir"] for r in json.loads(out.stdout)["runs"]]
+    for run in runs:
+        trace = read_trace(__import__("pathlib").Path(run) / "train.mcap")
+        assert trace.count("/train/step") == read_episodes(run)["steps"].sum()
+    refused = invoke("train", tiny, "--seeds", "0-1", "--rerun")
+    assert refused.exit_code == 2 and "single run" in refused.stderr

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import typer
 
+from ..errors import ForcerlError
 from . import sinks as so
 from .common import EXPERIMENT_HELP, emit_json, load_from_args, user_errors
 
@@ -28,7 +29,12 @@ def train(
     if seeds is not None:
         from .train_group import train_group_command
 
-        return train_group_command(args, seeds, episodes, runs_dir, json_out, quiet)
+        if rerun or rerun_save or rerun_spawn:
+            raise ForcerlError("--rerun/--rerun-save/--rerun-spawn record a single run; with "
+                               "--seeds every run writes its train.mcap, which forcerl replay "
+                               "turns into Rerun views")
+        return train_group_command(args, seeds, episodes, runs_dir, json_out, quiet,
+                                   trace_episodes if trace else None)
     # first of all: a child process starts importing rerun on the second core
     with so.rerun_process(rerun, rerun_save, rerun_spawn) as rerun_proc:
         from .. import storage

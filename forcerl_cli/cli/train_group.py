@@ -10,7 +10,8 @@ from .common import emit_json, load_from_args
 
 
 def train_group_command(args: list[str] | None, seeds: str, episodes: int | None,
-                        runs_dir: Path, json_out: bool, quiet: bool) -> None:
+                        runs_dir: Path, json_out: bool, quiet: bool,
+                        trace_episodes: str | None = None) -> None:
     from ..groups import parse_seeds, train_group
 
     cfg = load_from_args(args)
@@ -19,7 +20,7 @@ def train_group_command(args: list[str] | None, seeds: str, episodes: int | None
     if not quiet and not json_out:
         typer.echo(f"training {cfg.name} for {n} episodes, seeds {seeds} "
                    f"({len(seed_list)} runs)", err=True)
-    group, summaries = train_group(cfg, seed_list, runs_dir, n)
+    group, summaries = train_group(cfg, seed_list, runs_dir, n, trace_episodes=trace_episodes)
     if json_out:
         emit_json({"group": str(group), "runs": summaries})
         return
