@@ -71,3 +71,5 @@ def report(summary: dict, json_out: bool) -> None:
     )
     if s["status"] == "interrupted":
         typer.echo(f"checkpoint saved; continue with: forcerl resume {s['run_dir']}")
+    else:  # training success counts exploring episodes; the greedy policy is measured apart
+        typer.echo(f"measure the learned policy with: forcerl evaluate {s['run_dir']}")
