@@ -61,7 +61,6 @@ class TrainingChunk:
     step_log: np.ndarray
     substeps: int
     seconds: float
-    meta: dict = field(default_factory=dict)
 
     @property
     def n(self) -> int:

@@ -14,7 +14,7 @@ class Progress:
         self.total, self.label, self.unit, self.quiet = total, label, unit, quiet
         self.done = 0
         self._bar: Any = None
-        self._t0 = time.perf_counter()
+        self._t0 = 0.0
         self._next_line = 0.1
         self._first: int | None = None
 
