@@ -388,10 +388,13 @@ class ExperimentConfig:
 
 
 # -- helpers ---------------------------------------------------------------------------
-def _suggest(key: str, valid: Iterable[str]) -> str:
-    close = difflib.get_close_matches(str(key), list(valid), n=1, cutoff=0.5)
-    allowed = ", ".join(valid)
-    return f"; did you mean {close[0]!r}?" if close else f"; valid keys: {allowed}"
+def _suggest(key: str, valid: Iterable[str], list_valid: bool = True) -> str:
+    """'; did you mean X?' for the nearest valid name, else the valid names (or nothing)."""
+    valid = list(valid)
+    close = difflib.get_close_matches(str(key), valid, n=1, cutoff=0.5)
+    if close:
+        return f"; did you mean {close[0]!r}?"
+    return f"; valid keys: {', '.join(valid)}" if list_valid else ""
 
 
 def _coerce(kind: type, value: Any) -> Any:
@@ -447,7 +450,7 @@ def _build_section(cls: type, name: str, raw: Any, source: str, problems: list[s
         if choices and v not in choices:
             problems.append(
                 f"{source}: {name}.{key} = {value!r}: must be one of {', '.join(choices)}"
-                f"{_suggest(v, choices) if difflib.get_close_matches(v, choices, 1, 0.5) else ''}"
+                f"{_suggest(v, choices, list_valid=False)}"
             )
             continue
         check = meta.get("check")

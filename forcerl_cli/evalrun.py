@@ -28,6 +28,7 @@ from .evaluation import (
     parse_start,
     write_evaluation,
 )
+from .groups import group_runs, is_group
 from .stats import mean_t_interval
 
 
@@ -120,7 +121,7 @@ def _baselines(req: EvalRequest, cfg: ExperimentConfig, starts: np.ndarray | Non
 
 def run_evaluation(req: EvalRequest) -> EvalReport:
     """Evaluate what ``req`` names and write the results (see the module docstring)."""
-    from . import groups, storage
+    from . import storage
 
     if (req.run_dir is None) == (req.experiment is None):
         raise EvaluationError("give a RUN_DIR (a run or a seed group) or --experiment FILE, "
@@ -141,7 +142,7 @@ def run_evaluation(req: EvalRequest) -> EvalReport:
                           | {"baselines": [b.summary() for b in results[1:]]}, config=cfg)
 
     run_dir = Path(req.run_dir)  # type: ignore[arg-type]
-    if groups.is_group(run_dir):
+    if is_group(run_dir):
         return _evaluate_group(req, run_dir)
     cfg, agent, info = storage.load_run(run_dir)
     policy, starts, start = _options(req, cfg, "greedy")
@@ -161,7 +162,7 @@ def run_evaluation(req: EvalRequest) -> EvalReport:
 def _evaluate_group(req: EvalRequest, group: Path) -> EvalReport:
     from . import storage
 
-    _, runs = _group_runs(group)
+    _, runs = group_runs(group)
     if req.start:
         raise EvaluationError("--start evaluates one start; over a seed group use --starts N "
                               "(or evaluate one seed's folder)")
@@ -203,9 +204,3 @@ def _evaluate_group(req: EvalRequest, group: Path) -> EvalReport:
     labels += [b.policy.name for b in baselines]
     return EvalReport(results=results, labels=labels, folder=folder, summary=summary,
                       config=cfg0, seed_results=per_seed)
-
-
-def _group_runs(group: Path) -> tuple[dict[str, Any], list[Path]]:
-    from .groups import group_runs
-
-    return group_runs(group)

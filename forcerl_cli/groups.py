@@ -15,7 +15,6 @@ import dataclasses
 import json
 import multiprocessing
 import os
-import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
@@ -70,15 +69,7 @@ def train_group(cfg: ExperimentConfig, seeds: list[int], runs_dir: Path, episode
 
     spec = f"{seeds[0]}-{seeds[-1]}" if seeds == list(range(seeds[0], seeds[-1] + 1)) else \
         "_".join(map(str, seeds))
-    base = Path(runs_dir) / cfg.name
-    base.mkdir(parents=True, exist_ok=True)
-    group = base / f"{time.strftime('%Y%m%d-%H%M%S')}-seeds{spec}"
-    for i in range(2, 1000):
-        try:
-            group.mkdir()
-            break
-        except FileExistsError:
-            group = group.with_name(f"{group.name.split('~')[0]}~{i}")
+    group = storage.new_stamped_dir(Path(runs_dir) / cfg.name, f"-seeds{spec}")
     jobs = []
     for seed in seeds:
         c = dataclasses.replace(cfg, seed=seed)
@@ -88,7 +79,7 @@ def train_group(cfg: ExperimentConfig, seeds: list[int], runs_dir: Path, episode
         storage.write_text_atomic(d / storage.COMMAND_FILE, storage.command_line() + "\n")
         jobs.append((c.to_mapping(), str(d), episodes, trace_episodes, storage.command_line()))
     manifest = {"experiment": cfg.name, "seeds": seeds, "runs": [f"s{s}" for s in seeds],
-                "episodes": episodes, "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
+                "episodes": episodes, "created": storage.now(),
                 "command": storage.command_line()}
     storage.write_text_atomic(group / GROUP_FILE, json.dumps(manifest, indent=2) + "\n")
     n = workers or min(len(seeds), os.cpu_count() or 1)

@@ -60,7 +60,7 @@ def run_training(cfg: ExperimentConfig, run_dir: Path, agent: AgentState, n_epis
     info = storage.read_run_json(run_dir) if (run_dir / storage.RUN_FILE).exists() else {}
     info.update(forcerl_version=__version__, experiment=cfg.name, seed=cfg.seed,
                 fingerprint=cfg.fingerprint(), status="running")
-    info.setdefault("created", time.strftime("%Y-%m-%dT%H:%M:%S"))
+    info.setdefault("created", storage.now())
     train_seconds = float(info.get("train_seconds", 0.0))
     storage.write_run_json(run_dir, info | {"episodes_done": agent.episodes_done})
     pending: list[dict[str, np.ndarray]] = []
@@ -74,7 +74,7 @@ def run_training(cfg: ExperimentConfig, run_dir: Path, agent: AgentState, n_epis
         storage.save_checkpoint(run_dir, cfg, agent)
         info.update(status=state, episodes_done=agent.episodes_done,
                     train_seconds=round(train_seconds, 4), substeps=agent.substeps,
-                    updated=time.strftime("%Y-%m-%dT%H:%M:%S"))
+                    updated=storage.now())
         storage.write_run_json(run_dir, info)
 
     last_save = time.monotonic()
@@ -99,7 +99,7 @@ def run_training(cfg: ExperimentConfig, run_dir: Path, agent: AgentState, n_epis
         sink.close(status)
     if status == "failed":
         # the Q-table of the failed chunk is garbage: keep the last checkpoint only
-        info.update(status="failed", error=error, updated=time.strftime("%Y-%m-%dT%H:%M:%S"))
+        info.update(status="failed", error=error, updated=storage.now())
         storage.write_run_json(run_dir, info)
         raise SimulationError(error or "simulation failed")
     checkpoint(status)

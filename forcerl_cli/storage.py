@@ -66,19 +66,29 @@ def write_text_atomic(path: Path, text: str) -> None:
         f.write(text)
 
 
-def new_run_dir(cfg: ExperimentConfig, root: Path = Path("runs")) -> Path:
-    """Create ``root/<name>/<timestamp>-s<seed>`` (suffixed -2, -3, ... if taken)."""
-    base = Path(root) / cfg.name
+def now() -> str:
+    """Local time as written into run files, e.g. 2026-12-12T08:18:36."""
+    return time.strftime("%Y-%m-%dT%H:%M:%S")
+
+
+def new_stamped_dir(base: Path, tag: str = "") -> Path:
+    """Create ``base/<YYYYmmdd-HHMMSS><tag>`` (suffixed -2, -3, ... if taken) and return it."""
+    base = Path(base)
     base.mkdir(parents=True, exist_ok=True)
-    stamp = time.strftime("%Y%m%d-%H%M%S")
+    stamp = time.strftime("%Y%m%d-%H%M%S") + tag
     for i in range(1, 1000):
-        d = base / f"{stamp}-s{cfg.seed}{'' if i == 1 else f'-{i}'}"
+        d = base / (stamp if i == 1 else f"{stamp}-{i}")
         try:
             d.mkdir()
             return d
         except FileExistsError:
             continue
-    raise CheckpointError(f"{base}: cannot create a new run folder")
+    raise CheckpointError(f"{base}: cannot create a new folder for {stamp}")
+
+
+def new_run_dir(cfg: ExperimentConfig, root: Path = Path("runs")) -> Path:
+    """Create ``root/<name>/<timestamp>-s<seed>`` (suffixed -2, -3, ... if taken)."""
+    return new_stamped_dir(Path(root) / cfg.name, f"-s{cfg.seed}")
 
 
 def command_line() -> str:

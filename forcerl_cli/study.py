@@ -87,8 +87,7 @@ def run_study(entries: list[StudyEntry], seeds: list[int], runs_dir: Path,
         if progress:
             progress(f"{e.label}: training {len(seeds)} seeds")
         rows.append(run_entry(e, seeds, runs_dir, n_starts, episodes))
-    folder = Path(runs_dir) / "studies" / time.strftime("%Y%m%d-%H%M%S")
-    folder.mkdir(parents=True, exist_ok=True)
+    folder = storage.new_stamped_dir(Path(runs_dir) / "studies")
     storage.write_text_atomic(folder / "study.json", json.dumps(
         {"seeds": seeds, "command": storage.command_line(), "rows": rows}, indent=2) + "\n")
     return folder, rows
