@@ -26,7 +26,7 @@ THESIS = ROOT / "experiments" / "thesis.yaml"
 
 def loop_figures(repeats: int) -> None:
     from forcerl_cli import load_experiment
-    from forcerl_cli.learning import AgentState, train
+    from forcerl_cli.rl.learning import AgentState, train
 
     cfg = load_experiment(THESIS)
     list(train(cfg, AgentState.new(cfg), 1))  # compile / load the cache
@@ -62,7 +62,7 @@ def end_to_end(repeats: int, cold: bool) -> None:
 
 def four_d_memory() -> None:
     from forcerl_cli import load_experiment
-    from forcerl_cli.learning import AgentState, train
+    from forcerl_cli.rl.learning import AgentState, train
 
     cfg = load_experiment(THESIS, ["learning.velocity_bins=25"])
     agent = AgentState.new(cfg)

@@ -6,7 +6,7 @@ the wall, to find a two-stage wall and push steadily into its recess (see README
 Importing this package is cheap: numba, mcap and rerun load only where they are used.
 """
 
-from .config import ExperimentConfig, load_experiment
+from forcerl_cli.config import ExperimentConfig, load_experiment
 
 __version__ = "0.1.0"
 __all__ = ["ExperimentConfig", "__version__", "load_experiment"]

@@ -25,7 +25,7 @@ from typing import Any, get_type_hints
 
 import yaml
 
-from .errors import ConfigError
+from forcerl_cli.errors import ConfigError
 
 Check = tuple[Callable[[Any], bool], str]
 

@@ -15,8 +15,8 @@ import math
 import numpy as np
 from numba import njit
 
-from .config import ExperimentConfig
-from .model import COULOMB_SMOOTHING
+from forcerl_cli.config import ExperimentConfig
+from forcerl_cli.sim.model import COULOMB_SMOOTHING
 
 # -- packed parameter layout -------------------------------------------------------------
 (P_L1, P_L2, P_LC1, P_LC2, P_M1, P_M2, P_D11C, P_D12C, P_D22, P_H, P_B1, P_B2, P_FC1, P_FC2,

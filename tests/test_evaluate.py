@@ -10,8 +10,13 @@ from typer.testing import CliRunner
 from forcerl_cli import kernels, load_experiment
 from forcerl_cli.cli.main import app
 from forcerl_cli.errors import EvaluationError
-from forcerl_cli.evaluation import evaluate, evaluation_starts, parse_policy, reference_regulate
-from forcerl_cli.simulation import ArmState
+from forcerl_cli.evaluation.protocol import (
+    evaluate,
+    evaluation_starts,
+    parse_policy,
+    reference_regulate,
+)
+from forcerl_cli.sim.simulation import ArmState
 
 runner = CliRunner()
 
@@ -51,7 +56,7 @@ def test_failure_categories(thesis_cfg):
     assert {"success", "stage1_only"} <= outcomes
     # in the recess but pushing along y (no side walls): entered without steady contact
     cfg = load_experiment("experiments/thesis.yaml")
-    from forcerl_cli.model import inverse_kinematics
+    from forcerl_cli.sim.model import inverse_kinematics
     q = inverse_kinematics(cfg.arm, np.array([0.62, 0.0]))
     r = one(cfg, "constant:90", (q[0], q[1]), duration=1.0)
     assert r.starts[0].outcome == "recess_no_hold"
@@ -85,7 +90,7 @@ def test_regulator_kernel_matches_reference(thesis_cfg):
                     18, np.zeros(1, np.int64), False, np.random.default_rng(0), rec, True)
     f0 = rec[-1, kernels.R_FX]
     ref_state = ArmState(st[:2].copy(), st[2:4].copy(), bool(st[4]), int(st[5]))
-    from forcerl_cli.evaluation import regulator_gains
+    from forcerl_cli.evaluation.protocol import regulator_gains
     out = np.zeros((800, kernels.N_REC))
     kernels.regulate(kernels.pack(cfg), st, 800, k, 5.0, regulator_gains(cfg), f0, out, True)
     ref = reference_regulate(cfg, ref_state, 800, 5.0, f0)

@@ -6,11 +6,11 @@ import pytest
 from forcerl_cli import kernels, load_experiment
 from forcerl_cli.config import preset_path
 from forcerl_cli.errors import CheckpointError
-from forcerl_cli.evaluation import evaluate, parse_policy
-from forcerl_cli.learning import AgentState, replay_sweeps, train
-from forcerl_cli.model import inverse_kinematics
-from forcerl_cli.storage import load_checkpoint, save_checkpoint
-from forcerl_cli.task import state_index
+from forcerl_cli.evaluation.protocol import evaluate, parse_policy
+from forcerl_cli.io.storage import load_checkpoint, save_checkpoint
+from forcerl_cli.rl.learning import AgentState, replay_sweeps, train
+from forcerl_cli.rl.task import state_index
+from forcerl_cli.sim.model import inverse_kinematics
 
 FAST = preset_path("fast")
 

@@ -9,7 +9,7 @@ import time
 
 import numpy as np
 
-from forcerl_cli.storage import load_run, read_episodes
+from forcerl_cli.io.storage import load_run, read_episodes
 
 LONG = ["recommended", "episodes.count=100000000", "--quiet", "--no-trace"]
 

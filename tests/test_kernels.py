@@ -6,10 +6,11 @@ import numpy as np
 import pytest
 
 from forcerl_cli import kernels, load_experiment
-from forcerl_cli.learning import AgentState, reference_train, train
-from forcerl_cli.model import inverse_kinematics
-from forcerl_cli.simulation import ArmState, reference_step, reference_substep
-from forcerl_cli.task import action_force, state_index
+from forcerl_cli.rl.learning import AgentState, reference_train, train
+from forcerl_cli.rl.task import state_index
+from forcerl_cli.sim.actions import action_force
+from forcerl_cli.sim.model import inverse_kinematics
+from forcerl_cli.sim.simulation import ArmState, reference_step, reference_substep
 
 VARIANTS = {
     "thesis": [],

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from forcerl_cli import kernels, load_experiment
-from forcerl_cli.learning import AgentState, q_update, train
+from forcerl_cli.rl.learning import AgentState, q_update, train
 
 
 def toy(terminal, learning_rate="constant"):

@@ -7,9 +7,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from forcerl_cli import load_experiment
-from forcerl_cli.contact import wall_force
-from forcerl_cli.integrators import rk4_step, semi_implicit_euler_step
-from forcerl_cli.model import (
+from forcerl_cli.sim.contact import wall_force
+from forcerl_cli.sim.integrators import rk4_step, semi_implicit_euler_step
+from forcerl_cli.sim.model import (
     coriolis_matrix,
     forward_dynamics,
     forward_kinematics,
@@ -18,7 +18,7 @@ from forcerl_cli.model import (
     kinetic_energy,
     mass_matrix,
 )
-from forcerl_cli.simulation import ArmState, reference_step
+from forcerl_cli.sim.simulation import ArmState, reference_step
 
 CFG = load_experiment({})
 ARM = CFG.arm

@@ -4,7 +4,7 @@ import math
 
 import pytest
 
-from forcerl_cli.stats import mean_t_interval, t_quantile, wilson_interval
+from forcerl_cli.evaluation.stats import mean_t_interval, t_quantile, wilson_interval
 
 
 def test_wilson_known_values():

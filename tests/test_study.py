@@ -7,7 +7,7 @@ from typer.testing import CliRunner
 
 from forcerl_cli.cli.main import app
 from forcerl_cli.errors import ConfigError
-from forcerl_cli.study import parse_entry
+from forcerl_cli.experiments.study import parse_entry
 
 
 def test_entry_syntax_with_overrides_and_presets():

@@ -9,10 +9,11 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from forcerl_cli import kernels, load_experiment, tracing
+from forcerl_cli import kernels, load_experiment
 from forcerl_cli.cli.main import app
-from forcerl_cli.learning import AgentState
-from forcerl_cli.runner import run_training
+from forcerl_cli.experiments.runner import run_training
+from forcerl_cli.io import tracing
+from forcerl_cli.rl.learning import AgentState
 
 runner = CliRunner()
 
@@ -89,7 +90,7 @@ def test_round_trip_counts_values_and_crcs(cfg, tmp_path):
 
 def test_rebuilt_simulation_matches_step_log(thesis):
     agent = AgentState.new(thesis)
-    from forcerl_cli.learning import train
+    from forcerl_cli.rl.learning import train
 
     chunk = next(train(thesis, agent, 3))
     log = chunk.step_log
@@ -196,7 +197,7 @@ def test_no_viewer_means_a_file_at_once(tmp_path, monkeypatch):
     pytest.importorskip("rerun")
     import socket
 
-    from forcerl_cli import viz
+    from forcerl_cli.viz import rerun_log as viz
 
     monkeypatch.setenv("RERUN", "on")
     with socket.socket() as s:
@@ -227,8 +228,8 @@ def _rrd_rows(path) -> dict[str, int]:
 def test_child_process_recording_equals_in_process(cfg, tmp_path, monkeypatch):
     """The same chunks through viz_process and through an in-process RerunSink: the child's
     .rrd is complete (verified) and has the same rows per entity."""
-    from forcerl_cli import viz
-    from forcerl_cli.viz_process import RerunProcess
+    from forcerl_cli.viz import rerun_log as viz
+    from forcerl_cli.viz.rerun_process import RerunProcess
 
     monkeypatch.setenv("RERUN", "on")
     child_rrd, local_rrd = tmp_path / "child.rrd", tmp_path / "local.rrd"
@@ -273,9 +274,9 @@ def test_cli_train_and_resume_record_in_a_child_without_importing_rerun(tiny, tm
 
 
 def test_dead_child_is_reported_in_one_line_without_a_hang(cfg, tmp_path, monkeypatch):
-    from forcerl_cli import viz
-    from forcerl_cli.learning import train
-    from forcerl_cli.viz_process import RerunProcess
+    from forcerl_cli.rl.learning import train
+    from forcerl_cli.viz import rerun_log as viz
+    from forcerl_cli.viz.rerun_process import RerunProcess
 
     monkeypatch.setenv("RERUN", "on")
     said: list[str] = []
@@ -293,7 +294,7 @@ def test_dead_child_is_reported_in_one_line_without_a_hang(cfg, tmp_path, monkey
 
 
 def test_rerun_off_starts_no_child(tiny, tmp_path, monkeypatch):
-    from forcerl_cli import viz_process
+    from forcerl_cli.viz import rerun_process as viz_process
 
     def refuse(*a, **k):
         raise AssertionError("a child process was started")

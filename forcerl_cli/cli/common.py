@@ -11,7 +11,7 @@ from typing import Any, TypeVar
 
 import typer
 
-from ..errors import ForcerlError
+from forcerl_cli.errors import ForcerlError
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -41,7 +41,7 @@ def split_experiment_args(args: list[str] | None) -> tuple[str | None, list[str]
 
 
 def load_from_args(args: list[str] | None):  # -> ExperimentConfig
-    from ..config import load_experiment
+    from forcerl_cli.config import load_experiment
 
     path, overrides = split_experiment_args(args)
     return load_experiment(path, overrides)

@@ -32,7 +32,7 @@ def evaluate(
     rerun_spawn: bool = so.RERUN_SPAWN,
 ) -> None:
     """Run the test simulation (SPEC section 6) and report success with a 95 % interval."""
-    from ..evalrun import EvalRequest, run_evaluation
+    from forcerl_cli.experiments.evaluate_runs import EvalRequest, run_evaluation
 
     report = run_evaluation(EvalRequest(
         run_dir=run_dir, experiment=experiment, policy=policy, n_starts=starts, start=start,

@@ -21,7 +21,8 @@ def replay(
     spawn: bool = typer.Option(False, "--spawn", help="Start a viewer and stream to it."),
 ) -> None:
     """Rebuild the arm, learning curves, heatmaps and force plots of a trace in Rerun."""
-    from .. import tracing, viz
+    from forcerl_cli.io import tracing
+    from forcerl_cli.viz import rerun_log as viz
 
     t0 = time.perf_counter()
     trace = tracing.read_trace(trace_file)

@@ -18,8 +18,8 @@ def report(
                                      "regulator at success and plot its convergence [N]."),
 ) -> None:
     """Write the guide heatmap, force, position, path and learning-curve figures."""
-    from ..evaluation import parse_start
-    from ..figures import make_figures
+    from forcerl_cli.evaluation.protocol import parse_start
+    from forcerl_cli.viz.figures import make_figures
 
     files, result = make_figures(run_dir, parse_start(start), hold_force)
     r = result.starts[0]

@@ -25,8 +25,8 @@ def resume(
     """Continue a run in place: Q-table, RNG, epsilon schedule and curves carry on."""
     # first of all: a child process starts importing rerun on the second core
     with so.rerun_process(rerun, rerun_save, rerun_spawn) as rerun_proc:
-        from .. import storage
-        from ..runner import run_training
+        from forcerl_cli.experiments.runner import run_training
+        from forcerl_cli.io import storage
 
         cfg, agent, _ = storage.load_run(run_dir)
         storage.truncate_episodes(run_dir, agent.episodes_done)

@@ -12,7 +12,7 @@ import typer
 
 
 def _check_trace_episodes(value: str | None) -> str | None:
-    from ..tracing import EpisodeSelection, TraceError
+    from forcerl_cli.io.tracing import EpisodeSelection, TraceError
 
     try:
         EpisodeSelection.parse(value)
@@ -53,7 +53,7 @@ def open_rerun(kind: str, folder: Path, rerun: bool, rerun_save: Path | None,
     """A Rerun recording stream, or None when no Rerun option is given or ``RERUN=off``."""
     if not (rerun or rerun_save or rerun_spawn):
         return None
-    from .. import viz
+    from forcerl_cli.viz import rerun_log as viz
 
     if viz.rerun_disabled():
         typer.echo("rerun: RERUN=off in the environment, no Rerun recording", err=True)
@@ -70,13 +70,13 @@ def rerun_process(rerun: bool, rerun_save: Path | None, rerun_spawn: bool) -> It
     if not (rerun or rerun_save or rerun_spawn):
         yield None
         return
-    from .. import viz
+    from forcerl_cli.viz import rerun_log as viz
 
     if viz.rerun_disabled():
         typer.echo("rerun: RERUN=off in the environment, no Rerun recording", err=True)
         yield None
         return
-    from ..viz_process import RerunProcess
+    from forcerl_cli.viz.rerun_process import RerunProcess
 
     with RerunProcess.start() as proc:
         yield proc
@@ -90,16 +90,16 @@ def training_sinks(cfg: Any, run_dir: Path, agent: Any, n: int, trace: bool,
     With ``rerun_proc`` (from ``rerun_process``) the Rerun views are recorded in that child
     process; without it, any Rerun option records in this process (``viz.RerunSink``).
     """
-    from .. import storage
+    from forcerl_cli.io import storage
 
     sinks: list[Any] = []
     if trace:
-        from ..tracing import McapSink
+        from forcerl_cli.io.tracing import McapSink
 
         sinks.append(McapSink(run_dir, cfg, agent.episodes_done, n, trace_episodes,
                               command=storage.command_line()))
     if rerun_proc is not None:
-        from .. import viz
+        from forcerl_cli.viz import rerun_log as viz
 
         rerun_proc.open("train", cfg, viz.plan_sinks(
             live=rerun, save=rerun_save, spawn=rerun_spawn,
@@ -108,7 +108,7 @@ def training_sinks(cfg: Any, run_dir: Path, agent: Any, n: int, trace: bool,
         return sinks
     rec = open_rerun("train", run_dir, rerun, rerun_save, rerun_spawn)
     if rec is not None:
-        from ..viz import RerunSink
+        from forcerl_cli.viz.rerun_log import RerunSink
 
         sinks.append(RerunSink(cfg, rec))
     return sinks
@@ -121,7 +121,7 @@ EVAL_TRACE = typer.Option(None, "--trace", help="Starts whose 1 ms simulation go
 
 def parse_eval_trace(text: str | None) -> tuple[int, ...] | str:
     """``--trace`` of evaluate: 'all', 'none' or comma-separated start indices."""
-    from ..tracing import TraceError
+    from forcerl_cli.io.tracing import TraceError
 
     if text is None or text.strip().lower() in ("", "none"):
         return ()
@@ -141,7 +141,8 @@ def evaluation_outputs(report: Any, rerun: bool, rerun_save: Path | None,
                        rerun_spawn: bool) -> list[str]:
     """Write ``eval.mcap`` beside the evaluation's summary (or in the current folder) and
     feed the Rerun views from it; returns lines to print."""
-    from .. import storage, tracing, viz
+    from forcerl_cli.io import storage, tracing
+    from forcerl_cli.viz import rerun_log as viz
 
     folder = report.folder if report.folder is not None else Path(".")
     if report.folder is None and not any(r.traces for r in report.results):

@@ -22,8 +22,8 @@ def study(
     json_out: bool = typer.Option(False, "--json", help="Print the rows as one JSON object."),
 ) -> None:
     """Train and evaluate each experiment over seeds; print one comparison table."""
-    from ..groups import parse_seeds
-    from ..study import format_rows, parse_entry, run_study
+    from forcerl_cli.experiments.groups import parse_seeds
+    from forcerl_cli.experiments.study import format_rows, parse_entry, run_study
 
     parsed = [parse_entry(e) for e in entries]
     seed_list = parse_seeds(seeds)

@@ -6,7 +6,8 @@ from pathlib import Path
 
 import typer
 
-from ..errors import ForcerlError
+from forcerl_cli.errors import ForcerlError
+
 from . import sinks as so
 from .common import EXPERIMENT_HELP, emit_json, load_from_args, user_errors
 
@@ -37,9 +38,9 @@ def train(
                                    trace_episodes if trace else None)
     # first of all: a child process starts importing rerun on the second core
     with so.rerun_process(rerun, rerun_save, rerun_spawn) as rerun_proc:
-        from .. import storage
-        from ..learning import AgentState
-        from ..runner import run_training
+        from forcerl_cli.experiments.runner import run_training
+        from forcerl_cli.io import storage
+        from forcerl_cli.rl.learning import AgentState
 
         cfg = load_from_args(args)
         n = episodes or cfg.episodes.count

@@ -12,7 +12,7 @@ from .common import emit_json, load_from_args
 def train_group_command(args: list[str] | None, seeds: str, episodes: int | None,
                         runs_dir: Path, json_out: bool, quiet: bool,
                         trace_episodes: str | None = None) -> None:
-    from ..groups import parse_seeds, train_group
+    from forcerl_cli.experiments.groups import parse_seeds, train_group
 
     cfg = load_from_args(args)
     seed_list = parse_seeds(seeds)

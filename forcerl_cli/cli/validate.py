@@ -14,7 +14,7 @@ def validate(
 ) -> None:
     """Check an experiment file and print the resolved config (every default filled in)."""
     if explain:
-        from ..config import explain as explain_text
+        from forcerl_cli.config import explain as explain_text
 
         typer.echo(explain_text())
         return

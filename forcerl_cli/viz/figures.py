@@ -20,11 +20,17 @@ from typing import Any
 
 import numpy as np
 
-from .config import ExperimentConfig
-from .evaluation import THESIS_START, EvaluationResult, Trace, evaluate, parse_policy
-from .learning import table_view
-from .model import forward_kinematics
-from .task import action_angle
+from forcerl_cli.config import ExperimentConfig
+from forcerl_cli.evaluation.protocol import (
+    THESIS_START,
+    EvaluationResult,
+    Trace,
+    evaluate,
+    parse_policy,
+)
+from forcerl_cli.rl.learning import table_view
+from forcerl_cli.sim.actions import action_angle
+from forcerl_cli.sim.model import forward_kinematics
 
 FIGURES_DIR = "figures"
 
@@ -115,7 +121,7 @@ def guide_heatmap(cfg: ExperimentConfig, guide: np.ndarray, visits: np.ndarray, 
 
 def contact_force(trace: Trace, path: Path, title: str) -> Path:
     """Fig. 5.2: contact force components the tool applies to the wall over time."""
-    from . import kernels as kr
+    from forcerl_cli import kernels as kr
 
     plt = _plt()
     r = trace.record
@@ -132,7 +138,7 @@ def contact_force(trace: Trace, path: Path, title: str) -> Path:
 
 def tool_xy_time(cfg: ExperimentConfig, trace: Trace, path: Path, title: str) -> Path:
     """Fig. 5.3: tool x(t) and y(t) with the wall stages and the opening."""
-    from . import kernels as kr
+    from forcerl_cli import kernels as kr
 
     plt = _plt()
     r, w = trace.record, cfg.wall
@@ -156,7 +162,7 @@ def tool_xy_time(cfg: ExperimentConfig, trace: Trace, path: Path, title: str) ->
 
 def tool_path(cfg: ExperimentConfig, trace: Trace, path: Path, title: str) -> Path:
     """Fig. 5.4: the x-y path of the tool, both wall stages and the arm at start and end."""
-    from . import kernels as kr
+    from forcerl_cli import kernels as kr
 
     plt = _plt()
     r, w, a = trace.record, cfg.wall, cfg.arm
@@ -210,7 +216,7 @@ def learning_curve(episodes: dict[str, np.ndarray], cfg: ExperimentConfig, path:
 def force_convergence(cfg: ExperimentConfig, trace: Trace, f_ref: float, path: Path,
                       title: str) -> Path:
     """The normal contact force after the hand-over to the force regulator."""
-    from . import kernels as kr
+    from forcerl_cli import kernels as kr
 
     plt = _plt()
     r = trace.record
@@ -236,7 +242,7 @@ def force_convergence(cfg: ExperimentConfig, trace: Trace, f_ref: float, path: P
 def make_figures(run_dir: Path, start: tuple[float, float] = THESIS_START,
                  hold_force: float | None = None) -> tuple[list[Path], EvaluationResult]:
     """Write every figure of a run into ``run_dir/figures``; returns the files and the test."""
-    from . import storage
+    from forcerl_cli.io import storage
 
     run_dir = Path(run_dir)
     cfg, agent, _ = storage.load_run(run_dir)

@@ -42,7 +42,7 @@ def _child(conn: Any) -> None:
     try:
         import rerun  # noqa: F401  (the point of the process: overlap this import)
 
-        from . import viz
+        from forcerl_cli.viz import rerun_log as viz
 
         while True:
             try:
@@ -125,7 +125,7 @@ class RerunProcess:
         self._put("open", kind, cfg, plan)
 
     def chunk(self, cfg: Any, chunk: Any, agent: Any) -> None:
-        from .viz import chunk_payload
+        from forcerl_cli.viz.rerun_log import chunk_payload
 
         self._put("chunk", chunk_payload(cfg, chunk, agent))
 

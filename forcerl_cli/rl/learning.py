@@ -19,10 +19,10 @@ from typing import Any
 
 import numpy as np
 
-from .config import ExperimentConfig
-from .errors import SimulationError
-from .simulation import ArmState, reference_step
-from .task import sample_start, state_index
+from forcerl_cli.config import ExperimentConfig
+from forcerl_cli.errors import SimulationError
+from forcerl_cli.rl.task import sample_start, state_index
+from forcerl_cli.sim.simulation import ArmState, reference_step
 
 EPISODE_COLUMNS = ("episode", "mean_reward", "filtered", "filtered_heavy", "epsilon", "steps",
                    "success")
@@ -224,7 +224,7 @@ def train(cfg: ExperimentConfig, agent: AgentState, n_episodes: int,
     The state is consistent after every yield.  Raises ``SimulationError`` if the
     integrator blows up; the Q-table is then unusable and must not be saved.
     """
-    from . import kernels
+    from forcerl_cli import kernels
 
     p = kernels.pack(cfg)
     steps = cfg.episodes.steps

@@ -23,29 +23,10 @@ import math
 
 import numpy as np
 
-from .config import ExperimentConfig
-from .model import forward_kinematics
+from forcerl_cli.config import ExperimentConfig
+from forcerl_cli.sim.model import forward_kinematics
 
 TWO_PI = 2.0 * math.pi
-
-
-def action_angle(a: int, n_actions: int) -> float:
-    """Force direction theta of action ``a`` [rad]; the middle action points along +x."""
-    m = (n_actions - 1) / 2.0
-    return (a - m) * math.pi / m
-
-
-def action_force(force: float, a: int, n_actions: int) -> np.ndarray:
-    """Commanded Cartesian tool force F_ctrl of action ``a``, shape (2,) [N]."""
-    theta = action_angle(a, n_actions)
-    return np.array([force * math.cos(theta), force * math.sin(theta)])
-
-
-def nearest_action(angle_rad: float, n_actions: int) -> int:
-    """The action whose direction is closest to ``angle_rad``."""
-    m = (n_actions - 1) / 2.0
-    wrapped = (angle_rad + math.pi) % TWO_PI - math.pi
-    return int(min(n_actions - 1, max(0, round(wrapped * m / math.pi + m))))
 
 
 def angle_bin(q: float, n_bins: int) -> int:

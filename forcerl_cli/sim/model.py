@@ -23,8 +23,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .config import ArmParams
-from .errors import ForcerlError
+from forcerl_cli.config import ArmParams
+from forcerl_cli.errors import ForcerlError
 
 # Width of the smooth sign used for Coulomb friction: tanh(dq / COULOMB_SMOOTHING) [rad/s].
 COULOMB_SMOOTHING = 1e-3

@@ -19,8 +19,8 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
-from .config import ExperimentConfig
-from .errors import CheckpointError, ConfigError
+from forcerl_cli.config import ExperimentConfig
+from forcerl_cli.errors import CheckpointError, ConfigError
 
 GROUP_FILE = "group.json"
 
@@ -44,14 +44,14 @@ def _train_one(raw: dict[str, Any], run_dir: str, episodes: int,
     """Worker: train one seed into ``run_dir`` (top level, so a process pool can pickle it);
     with ``trace_episodes`` (not None) the run writes its ``train.mcap`` as a single run does.
     """
-    from .learning import AgentState
-    from .runner import run_training
+    from forcerl_cli.experiments.runner import run_training
+    from forcerl_cli.rl.learning import AgentState
 
     cfg = ExperimentConfig.from_mapping(raw, source=f"{run_dir}/config.yaml")
     agent = AgentState.new(cfg)
     sinks = []
     if trace_episodes is not None:
-        from .tracing import McapSink
+        from forcerl_cli.io.tracing import McapSink
 
         sinks.append(McapSink(Path(run_dir), cfg, 0, episodes, trace_episodes, command=command))
     return run_training(cfg, Path(run_dir), agent, episodes, sinks=sinks, quiet=True)
@@ -64,8 +64,8 @@ def train_group(cfg: ExperimentConfig, seeds: list[int], runs_dir: Path, episode
     than seeds).  Returns the group folder and the run summaries in seed order.  With
     ``trace_episodes`` every run writes ``train.mcap`` (``tracing.McapSink``).
     """
-    from . import storage
-    from .runner import stop_on_sigint
+    from forcerl_cli.experiments.runner import stop_on_sigint
+    from forcerl_cli.io import storage
 
     spec = f"{seeds[0]}-{seeds[-1]}" if seeds == list(range(seeds[0], seeds[-1] + 1)) else \
         "_".join(map(str, seeds))

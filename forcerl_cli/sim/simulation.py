@@ -18,11 +18,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .config import ExperimentConfig
-from .contact import pressing_stage2, update_latch, wall_force
-from .integrators import INTEGRATORS
-from .model import forward_dynamics, forward_kinematics, jacobian
-from .task import action_force
+from forcerl_cli.config import ExperimentConfig
+from forcerl_cli.sim.actions import action_force
+from forcerl_cli.sim.contact import pressing_stage2, update_latch, wall_force
+from forcerl_cli.sim.integrators import INTEGRATORS
+from forcerl_cli.sim.model import forward_dynamics, forward_kinematics, jacobian
 
 
 @dataclass

@@ -31,10 +31,10 @@ from typing import Any
 
 import numpy as np
 
-from . import __version__
-from .config import ExperimentConfig, load_experiment
-from .errors import CheckpointError, ConfigError
-from .learning import EPISODE_COLUMNS, AgentState
+from forcerl_cli import __version__
+from forcerl_cli.config import ExperimentConfig, load_experiment
+from forcerl_cli.errors import CheckpointError, ConfigError
+from forcerl_cli.rl.learning import EPISODE_COLUMNS, AgentState
 
 FORMAT_VERSION = 1
 _UMASK = os.umask(0)

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .config import WallParams
+from forcerl_cli.config import WallParams
 
 
 def update_latch(wall: WallParams, p: np.ndarray, in_recess: bool) -> bool:

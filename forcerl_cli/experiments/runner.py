@@ -17,11 +17,12 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from . import __version__, storage
-from .config import ExperimentConfig
-from .errors import SimulationError
-from .learning import AgentState, TrainingChunk, train
-from .progress import Progress
+from forcerl_cli import __version__
+from forcerl_cli.config import ExperimentConfig
+from forcerl_cli.errors import SimulationError
+from forcerl_cli.io import storage
+from forcerl_cli.rl.learning import AgentState, TrainingChunk, train
+from forcerl_cli.viz.progress import Progress
 
 
 class Sink(Protocol):

@@ -16,8 +16,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from .config import ExperimentConfig, load_experiment, resolve_experiment
-from .errors import ConfigError
+from forcerl_cli.config import ExperimentConfig, load_experiment, resolve_experiment
+from forcerl_cli.errors import ConfigError
 
 
 @dataclass(frozen=True, slots=True)
@@ -44,8 +44,8 @@ def parse_entry(text: str) -> StudyEntry:
 def run_entry(entry: StudyEntry, seeds: list[int], runs_dir: Path, n_starts: int | None,
               episodes: int | None) -> dict[str, Any]:
     """Train and evaluate one entry over ``seeds``; return its row."""
-    from .evalrun import EvalRequest, run_evaluation
-    from .groups import train_group
+    from forcerl_cli.experiments.evaluate_runs import EvalRequest, run_evaluation
+    from forcerl_cli.experiments.groups import train_group
 
     cfg = entry.config()
     n = episodes or cfg.episodes.count
@@ -78,7 +78,7 @@ def run_study(entries: list[StudyEntry], seeds: list[int], runs_dir: Path,
               n_starts: int | None = None, episodes: int | None = None,
               progress: Any = None) -> tuple[Path, list[dict[str, Any]]]:
     """Run every entry; write ``study.json``; return its folder and the rows."""
-    from . import storage
+    from forcerl_cli.io import storage
 
     for e in entries:  # fail on a bad entry before training anything
         e.config()

@@ -15,9 +15,9 @@ from typing import Any
 
 import numpy as np
 
-from .config import ExperimentConfig, load_experiment
-from .errors import CheckpointError, EvaluationError
-from .evaluation import (
+from forcerl_cli.config import ExperimentConfig, load_experiment
+from forcerl_cli.errors import CheckpointError, EvaluationError
+from forcerl_cli.evaluation.protocol import (
     BASELINES,
     EvaluationResult,
     Policy,
@@ -28,8 +28,8 @@ from .evaluation import (
     parse_start,
     write_evaluation,
 )
-from .groups import group_runs, is_group
-from .stats import mean_t_interval
+from forcerl_cli.evaluation.stats import mean_t_interval
+from forcerl_cli.experiments.groups import group_runs, is_group
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -121,7 +121,7 @@ def _baselines(req: EvalRequest, cfg: ExperimentConfig, starts: np.ndarray | Non
 
 def run_evaluation(req: EvalRequest) -> EvalReport:
     """Evaluate what ``req`` names and write the results (see the module docstring)."""
-    from . import storage
+    from forcerl_cli.io import storage
 
     if (req.run_dir is None) == (req.experiment is None):
         raise EvaluationError("give a RUN_DIR (a run or a seed group) or --experiment FILE, "
@@ -160,7 +160,7 @@ def run_evaluation(req: EvalRequest) -> EvalReport:
 
 
 def _evaluate_group(req: EvalRequest, group: Path) -> EvalReport:
-    from . import storage
+    from forcerl_cli.io import storage
 
     _, runs = group_runs(group)
     if req.start:

@@ -379,7 +379,7 @@ def chunk_payload(cfg: Any, chunk: Any, agent: Any) -> dict[str, Any]:
     ``log_time`` [ns] and ``sequence_step`` as in ``tracing.training_columns``) and the
     guide / visit maps after the chunk.  ``RerunSink.log_payload`` logs it.
     """
-    from .kernels import L_Q1, L_Q2
+    from forcerl_cli.kernels import L_Q1, L_Q2
 
     nsub = cfg.simulation.substeps_per_step
     step_ns = round(cfg.simulation.step_duration * 1e9)
@@ -440,7 +440,7 @@ def replay(trace: Any, rec: Any, snapshots: int = 50) -> dict[str, int]:
         return counts
     steps = trace.topics.get("/train/step")
     episodes = trace.topics.get("/train/episode")
-    from .tracing import _empty
+    from forcerl_cli.io.tracing import _empty
 
     steps = steps if steps is not None else _empty("TrainStep")
     episodes = episodes if episodes is not None else _empty("TrainEpisode")

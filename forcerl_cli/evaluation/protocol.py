@@ -35,12 +35,12 @@ from typing import Any
 
 import numpy as np
 
-from .config import ExperimentConfig
-from .errors import EvaluationError
-from .model import forward_kinematics, jacobian
-from .simulation import ArmState, reference_substep
-from .stats import wilson_interval
-from .task import action_angle, nearest_action
+from forcerl_cli.config import ExperimentConfig
+from forcerl_cli.errors import EvaluationError
+from forcerl_cli.evaluation.stats import wilson_interval
+from forcerl_cli.sim.actions import action_angle, nearest_action
+from forcerl_cli.sim.model import forward_kinematics, jacobian
+from forcerl_cli.sim.simulation import ArmState, reference_substep
 
 OUTCOMES = ("success", "no_contact", "stage1_only", "recess_no_hold", "blown_up")
 OUTCOME_TEXT = {
@@ -251,7 +251,7 @@ def evaluation_starts(cfg: ExperimentConfig, n: int, seed: int | None = None) ->
     The generator is seeded with ``seed`` (default ``evaluation.seed``), so the same
     config always gives the same starts, whatever the policy.
     """
-    from . import kernels
+    from forcerl_cli import kernels
 
     if n < 1:
         raise EvaluationError(f"--starts {n}: must be >= 1")
@@ -326,7 +326,7 @@ def reference_regulate(cfg: ExperimentConfig, state: ArmState, n_substeps: int, 
 def handover_metrics(cfg: ExperimentConfig, record: np.ndarray, f_ref: float,
                      f0: float) -> HandoverMetrics | None:
     """Settling time, overshoot and steady-state error of the regulated part of a record."""
-    from . import kernels
+    from forcerl_cli import kernels
 
     if len(record) == 0:
         return None
@@ -366,7 +366,7 @@ def evaluate(cfg: ExperimentConfig, policy: Policy, *, guide: np.ndarray | None 
     hold_force : regulate the contact force to this value after success [N].
     trace : start indices whose full record is kept, or ``"all"``.
     """
-    from . import kernels
+    from forcerl_cli import kernels
 
     ev = cfg.evaluation
     duration = ev.duration if duration is None else duration
@@ -484,7 +484,7 @@ def write_evaluation(folder: Path, results: list[EvaluationResult],
 
     Every file is written atomically.  Returns the folder.
     """
-    from .storage import write_text_atomic
+    from forcerl_cli.io.storage import write_text_atomic
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)

@@ -53,7 +53,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import ForcerlError
+from forcerl_cli.errors import ForcerlError
 
 TRACE_FORMAT = "1"
 PROFILE = "forcerl"
@@ -274,7 +274,7 @@ class TraceWriter:
         from mcap.data_stream import RecordBuilder
         from mcap.records import Header
 
-        from . import __version__
+        from forcerl_cli import __version__
 
         self.path = Path(path)
         self.tmp = self.path.parent / f".{self.path.name}.{os.getpid()}.tmp"
@@ -581,7 +581,7 @@ def rebuild_episode(cfg: Any, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     substep (state at the substep's start), and the final state [q1, q2, dq1, dq2, in_recess,
     hold] after the last substep.
     """
-    from . import kernels
+    from forcerl_cli import kernels
 
     p = kernels.pack(cfg)
     nsub = cfg.simulation.substeps_per_step
@@ -614,7 +614,7 @@ def training_columns(cfg: Any, chunk: Any, agent: Any
     Both get ``sequence`` (global step, episode number) and ``log_time`` [ns]; the episode
     columns also ``sequence_step``, the global step of the episode's last step.
     """
-    from . import kernels
+    from forcerl_cli import kernels
 
     log = chunk.step_log
     nsub = cfg.simulation.substeps_per_step
@@ -652,7 +652,7 @@ class McapSink:
 
     def __init__(self, run_dir: Path, cfg: Any, first_episode: int, n_episodes: int,
                  trace_episodes: str | EpisodeSelection = "last", command: str = ""):
-        from . import __version__
+        from forcerl_cli import __version__
 
         self.cfg = cfg
         self.select = (trace_episodes if isinstance(trace_episodes, EpisodeSelection)
@@ -733,7 +733,7 @@ class Trace:
         """The experiment config the trace was written under."""
         import yaml
 
-        from .config import ExperimentConfig
+        from forcerl_cli.config import ExperimentConfig
 
         return ExperimentConfig.from_mapping(
             yaml.safe_load(self.metadata["forcerl.config"]["_yaml"]), source=str(self.path))
@@ -906,7 +906,7 @@ def write_eval_trace(path: Path, cfg: Any, results: list[Any], labels: list[str]
 
     ``results`` are ``evaluation.EvaluationResult`` objects (main policy first).
     """
-    from . import __version__
+    from forcerl_cli import __version__
 
     dt_ns = round(cfg.simulation.dt * 1e9)
     run_md = {"trace_format": TRACE_FORMAT, "kind": "eval", "forcerl_version": __version__,

@@ -1,0 +1,1 @@
+"""The evaluation protocol for any policy, outcome classification and statistics."""

@@ -1,0 +1,1 @@
+"""Training runs, seed groups, studies and the evaluation of run folders."""

@@ -1,0 +1,1 @@
+"""The learning task (states, rewards, success) and tabular Q-learning."""

@@ -1,0 +1,1 @@
+"""Progress display, Rerun logging and matplotlib figures."""
