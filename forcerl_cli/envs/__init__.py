@@ -1,0 +1,1 @@
+"""The task as Gymnasium environments: one arm (WallPushEnv) and a compiled vector of arms."""

@@ -1,0 +1,33 @@
+"""The package's layers (pyproject.toml, [tool.importlinter]) hold: physics imports nothing of
+learning, IO, evaluation or the CLI; only ``kernels`` imports numba."""
+
+import ast
+import subprocess
+import sys
+from pathlib import Path
+
+PKG = Path(__file__).resolve().parents[1] / "forcerl_cli"
+
+
+def test_layers_contract_kept():
+    out = subprocess.run([sys.executable, "-c",
+                          "import sys; from importlinter.cli import lint_imports; "
+                          "sys.exit(lint_imports())"],
+                         cwd=PKG.parent, capture_output=True, text=True)
+    assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
+    assert "BROKEN" not in out.stdout
+
+
+def test_only_kernels_imports_numba():
+    importers = []
+    for path in PKG.rglob("*.py"):
+        tree = ast.parse(path.read_text())
+        for node in ast.walk(tree):
+            names = []
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module:
+                names = [node.module]
+            if any(n == "numba" or n.startswith("numba.") for n in names):
+                importers.append(path.relative_to(PKG).as_posix())
+    assert sorted(set(importers)) == ["kernels.py"]
