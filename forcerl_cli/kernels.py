@@ -546,3 +546,122 @@ def regulate(p, st, n_substeps, k0, f_ref, gains, f_meas, rec, record):
         if _blown_up(p, st):
             return BLOWN_UP, k + 1
     return OK, n_substeps
+
+
+# -- environment -----------------------------------------------------------------------------
+# Slots of the per-step event buffer ``ev`` written by ``env_step`` (the Gymnasium env's step).
+# Substep indices count from the step's first substep; -1 = did not happen in this step.
+(E_REWARD, E_SUCCESS, E_STATUS, E_NSIM, E_CONTACT_K, E_RECESS_K, E_SUCCESS_K, E_F_SUCCESS,
+ E_PEAK, E_LAST, E_STAGE1, E_X, E_Y, E_VX, E_VY, E_FX, E_FY, E_LATCH, E_STATE) = range(19)
+N_EV = 19
+# Components of the continuous observation written by ``env_observe``.
+(O_COS1, O_SIN1, O_COS2, O_SIN2, O_DQ1, O_DQ2, O_X, O_Y, O_VX, O_VY, O_FX, O_FY,
+ O_LATCH) = range(13)
+N_OBS = 13
+
+
+@njit(cache=True)
+def env_observe(p, st, ev, obs):
+    """The state ``st`` as the env shows it: ``ev[E_X:]`` and the continuous ``obs``.
+
+    Tool position and velocity, the in-recess latch as the next substep will see it (the
+    latch rule of ``substep``) and the contact force that substep would start with, plus the
+    learner's state index.  ``st`` is not changed.
+    """
+    q1, q2, dq1, dq2 = st[0], st[1], st[2], st[3]
+    finite = (math.isfinite(q1) and math.isfinite(q2) and math.isfinite(dq1)
+              and math.isfinite(dq2))
+    if not finite:
+        q1, q2, dq1, dq2 = 0.0, 0.0, 0.0, 0.0  # a blown-up state: show a harmless one
+    x, y, J11, J12, J21, J22, _, _, _, _ = _kin(p, q1, q2)
+    in_recess = st[4] != 0.0
+    if x <= p[P_X1]:
+        in_recess = False
+    elif abs(y) < p[P_GAP]:
+        in_recess = True
+    vx = J11 * dq1 + J12 * dq2
+    vy = J21 * dq1 + J22 * dq2
+    fx, fy = _wall_force(p, x, y, vx, vy, in_recess)
+    ev[E_X], ev[E_Y], ev[E_VX], ev[E_VY], ev[E_FX], ev[E_FY] = x, y, vx, vy, fx, fy
+    ev[E_LATCH] = 1.0 if in_recess else 0.0
+    ev[E_STATE] = state_index(p, st) if finite else 0.0
+    obs[O_COS1], obs[O_SIN1] = math.cos(q1), math.sin(q1)
+    obs[O_COS2], obs[O_SIN2] = math.cos(q2), math.sin(q2)
+    obs[O_DQ1], obs[O_DQ2], obs[O_X], obs[O_Y], obs[O_VX], obs[O_VY] = dq1, dq2, x, y, vx, vy
+    obs[O_FX], obs[O_FY], obs[O_LATCH] = fx, fy, ev[E_LATCH]
+
+
+@njit(cache=True, inline="always")
+def _env_step(p, st, action, n_substeps, stop_at_success, ev, obs):
+    # mirrors: learning_step (the same reward, success and blow-up rule, bit for bit), with
+    # the events of rollout (first contact, recess, success substep, peak and last |F_ext|)
+    m = (p[P_NACT] - 1.0) / 2.0
+    theta = (action - m) * math.pi / m
+    fcx, fcy = p[P_FORCE] * math.cos(theta), p[P_FORCE] * math.sin(theta)
+    hold = p[P_HOLD]
+    reward = -np.inf
+    success = False
+    status = OK
+    contact_k, recess_k, success_k = -1, -1, -1
+    f_success, peak, last, stage1 = 0.0, 0.0, 0.0, 0
+    n = 0
+    for k in range(n_substeps):
+        x, _, _, _, fx, fy = substep(p, st, fcx, fcy)
+        n = k + 1
+        if k > 0 and x > reward:
+            reward = x
+        f = math.sqrt(fx * fx + fy * fy)
+        if f > 0.0:
+            if contact_k < 0:
+                contact_k = k
+            if st[4] == 0.0:
+                stage1 = 1
+        if f > peak:
+            peak = f
+        last = f
+        if st[4] != 0.0 and recess_k < 0:
+            recess_k = k
+        if st[5] > hold:
+            success = True
+            if success_k < 0:
+                success_k = k
+                f_success = fx
+        if _blown_up(p, st):
+            status = BLOWN_UP
+            break
+        if stop_at_success and success:
+            break
+    if status == OK:
+        x, _, _, _, _, _, _, _, _, _ = _kin(p, st[0], st[1])
+        if x > reward:
+            reward = x
+    ev[E_REWARD], ev[E_STATUS], ev[E_NSIM] = reward, status, n
+    ev[E_SUCCESS] = 1.0 if success else 0.0
+    ev[E_CONTACT_K], ev[E_RECESS_K], ev[E_SUCCESS_K] = contact_k, recess_k, success_k
+    ev[E_F_SUCCESS], ev[E_PEAK], ev[E_LAST], ev[E_STAGE1] = f_success, peak, last, stage1
+    env_observe(p, st, ev, obs)
+
+
+@njit(cache=True)
+def env_step(p, st, action, n_substeps, stop_at_success, ev, obs):
+    """One env step in place on ``st``: hold ``action`` for ``n_substeps`` substeps.
+
+    mirrors: learning_step (a full step gives its reward, success and state bit for bit;
+    the reward stays -inf if the first substep blows up).  ``ev`` gets the ``E_*`` slots,
+    ``obs`` the ``O_*`` components of the state after the step.  With
+    ``stop_at_success`` the step ends after the substep that reaches success.
+    """
+    _env_step(p, st, action, n_substeps, stop_at_success, ev, obs)
+
+
+@njit(cache=True)
+def env_step_many(p, st, actions, step_mask, n_substeps, ev, obs):
+    """``env_step`` for every row i of ``st`` with ``step_mask[i]``; the others are observed.
+
+    The vector env: rows without the mask were just reset and only get ``env_observe``.
+    """
+    for i in range(st.shape[0]):
+        if step_mask[i]:
+            _env_step(p, st[i], actions[i], n_substeps, False, ev[i], obs[i])
+        else:
+            env_observe(p, st[i], ev[i], obs[i])

@@ -1,0 +1,169 @@
+"""``WallPushVectorEnv``: many copies of ``WallPushEnv`` stepped in one compiled call."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from gymnasium.utils import seeding
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from forcerl_cli import kernels
+from forcerl_cli.config import ExperimentConfig
+from forcerl_cli.envs.wallpush import (
+    check_observation,
+    observation_space,
+    resolve_config,
+    start_pose,
+)
+from forcerl_cli.errors import ConfigError
+from forcerl_cli.kernels import (
+    E_FX,
+    E_FY,
+    E_LATCH,
+    E_REWARD,
+    E_STATE,
+    E_STATUS,
+    E_SUCCESS,
+    E_VX,
+    E_VY,
+    E_X,
+    E_Y,
+    N_EV,
+    N_OBS,
+    OK,
+)
+
+INFO_KEYS = {"x": E_X, "y": E_Y, "vx": E_VX, "vy": E_VY, "fx": E_FX, "fy": E_FY}
+
+
+class WallPushVectorEnv(VectorEnv):
+    """``num_envs`` independent arms of ``WallPushEnv``, all stepped by one compiled call.
+
+    Same construction keywords, spaces (batched), rewards, flags and info keys (as arrays,
+    each with its ``_key`` mask) as ``WallPushEnv``; see its docstring for the manual.
+    Gymnasium 1.x next-step autoreset: the step after an episode ends resets that copy
+    (its action is ignored, reward 0, both flags False) and returns its first observation.
+
+    ``reset(seed=s)`` seeds copy i with ``s + i``, as ``gymnasium.vector.SyncVectorEnv``
+    does, so the copies see exactly what ``num_envs`` single envs seeded ``s + i`` see.
+    ``reset(options={"q": (q1, q2)})`` (or one pose per copy, shape (num_envs, 2)) starts
+    at rest at given poses [rad].
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10,
+                "autoreset_mode": AutoresetMode.NEXT_STEP}
+
+    def __init__(self, num_envs: int = 1, cfg: ExperimentConfig | None = None, *,
+                 experiment: str | Path | None = None, overrides: Sequence[str] = (),
+                 observation: str = "discrete", render_mode: str | None = None,
+                 max_episode_steps: int | None = None):
+        if int(num_envs) < 1:
+            raise ConfigError(f"num_envs {num_envs!r}: must be >= 1")
+        self.cfg = resolve_config(cfg, experiment, overrides)
+        self.observation_mode = check_observation(observation)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ConfigError(f"render_mode {render_mode!r}: must be rgb_array or None")
+        if max_episode_steps is not None and max_episode_steps < 1:
+            raise ConfigError(f"max_episode_steps {max_episode_steps!r}: must be >= 1")
+        self.num_envs = n = int(num_envs)
+        self.render_mode = render_mode
+        self.metadata = dict(self.metadata,
+                             render_fps=max(1, round(1.0 / self.cfg.simulation.step_duration)))
+        from gymnasium import spaces
+
+        self.single_action_space = spaces.Discrete(self.cfg.control.n_actions)
+        self.action_space = batch_space(self.single_action_space, n)
+        self.single_observation_space = observation_space(self.cfg, observation)
+        self.observation_space = batch_space(self.single_observation_space, n)
+        self.horizon = self.cfg.episodes.steps if max_episode_steps is None else max_episode_steps
+        self._p = kernels.pack(self.cfg)
+        self._nsub = self.cfg.simulation.substeps_per_step
+        self._n_actions = self.cfg.control.n_actions
+        self._bonus = self.cfg.learning.success_bonus
+        self._end_on_success = self.cfg.learning.terminal != "continue"
+        self._continuous = observation == "continuous"
+        self._st = np.zeros((n, 6))
+        self._ev = np.zeros((n, N_EV))
+        self._obs = np.zeros((n, N_OBS))
+        self._t = np.zeros(n, np.int64)
+        self._autoreset = np.zeros(n, np.bool_)
+        self._rngs: list[np.random.Generator] = [seeding.np_random(None)[0] for _ in range(n)]
+
+    def reset(self, *, seed: int | Sequence[int | None] | None = None,
+              options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
+        n = self.num_envs
+        if seed is not None:
+            seeds = [seed + i for i in range(n)] if isinstance(seed, int) else list(seed)
+            if len(seeds) != n:
+                raise ConfigError(f"reset seed: {len(seeds)} seeds for {n} envs")
+            self._rngs = [seeding.np_random(s)[0] for s in seeds]
+            self._np_random, self._np_random_seed = seeding.np_random(seeds[0])
+        q = None if not options else options.get("q")
+        if q is not None:
+            poses = np.asarray(q, dtype=np.float64)
+            poses = np.broadcast_to(poses.reshape(-1, 2) if poses.size != 2 else poses, (n, 2))
+            for i in range(n):
+                self._st[i] = (*start_pose(self.cfg, poses[i]), 0.0, 0.0, 0.0, 0.0)
+        else:
+            for i in range(n):
+                kernels.sample_start(self._p, self._rngs[i], self._st[i])
+        self._t[:] = 0
+        self._autoreset[:] = False
+        step_none = np.zeros(n, np.bool_)
+        kernels.env_step_many(self._p, self._st, np.zeros(n, np.int64), step_none, 0,
+                              self._ev, self._obs)
+        self._ev[:, E_SUCCESS], self._ev[:, E_STATUS] = 0.0, OK
+        return self._observation(), self._info()
+
+    def step(self, actions: Any) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray,
+                                          dict[str, Any]]:
+        a = np.asarray(actions, dtype=np.int64).reshape(self.num_envs)
+        if a.min() < 0 or a.max() >= self._n_actions:
+            raise ValueError(f"actions must be integers in [0, {self._n_actions})")
+        resetting = self._autoreset
+        for i in np.flatnonzero(resetting):
+            kernels.sample_start(self._p, self._rngs[i], self._st[i])
+        stepping = ~resetting
+        kernels.env_step_many(self._p, self._st, a, stepping, self._nsub, self._ev, self._obs)
+        ev = self._ev
+        self._t[stepping] += 1
+        self._t[resetting] = 0
+        success = ev[:, E_SUCCESS] != 0.0
+        blown_up = ev[:, E_STATUS] != OK
+        reward = ev[:, E_REWARD] + np.where(success, self._bonus, 0.0)
+        reward[blown_up | resetting] = 0.0
+        terminated = blown_up | (success & self._end_on_success)
+        truncated = self._t >= self.horizon
+        terminated[resetting] = False
+        truncated[resetting] = False
+        ev[resetting, E_SUCCESS], ev[resetting, E_STATUS] = 0.0, OK
+        self._autoreset = terminated | truncated
+        return self._observation(), reward, terminated, truncated, self._info()
+
+    def render(self) -> tuple[np.ndarray, ...] | None:
+        if self.render_mode != "rgb_array":
+            return None
+        from forcerl_cli.envs.render import draw
+
+        return tuple(draw(self.cfg, float(s[0]), float(s[1]), e[E_LATCH] != 0.0)
+                     for s, e in zip(self._st, self._ev, strict=True))
+
+    def _observation(self) -> np.ndarray:
+        if self._continuous:
+            return self._obs.astype(np.float32)
+        return self._ev[:, E_STATE].astype(np.int64)
+
+    def _info(self) -> dict[str, Any]:
+        ev, n = self._ev, self.num_envs
+        info: dict[str, Any] = {
+            "success": ev[:, E_SUCCESS] != 0.0, "in_recess": ev[:, E_LATCH] != 0.0,
+            "blown_up": ev[:, E_STATUS] != OK, "state": ev[:, E_STATE].astype(np.int64)}
+        for key, slot in INFO_KEYS.items():
+            info[key] = ev[:, slot].copy()
+        for key in list(info):
+            info["_" + key] = np.ones(n, np.bool_)
+        return info

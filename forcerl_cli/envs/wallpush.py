@@ -1,0 +1,300 @@
+"""``WallPushEnv``: the learner's task as a Gymnasium environment (``forcerl/WallPush-v0``)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from forcerl_cli import kernels
+from forcerl_cli.config import ExperimentConfig, load_experiment
+from forcerl_cli.errors import ConfigError, EvaluationError
+from forcerl_cli.kernels import (
+    E_FX,
+    E_FY,
+    E_LATCH,
+    E_REWARD,
+    E_STATE,
+    E_STATUS,
+    E_SUCCESS,
+    E_VX,
+    E_VY,
+    E_X,
+    E_Y,
+    N_EV,
+    N_OBS,
+    OK,
+)
+from forcerl_cli.sim.model import forward_kinematics
+
+OBSERVATIONS = ("discrete", "continuous")
+OBS_NAMES = ("cos_q1", "sin_q1", "cos_q2", "sin_q2", "dq1_rad_s", "dq2_rad_s", "x_m", "y_m",
+             "vx_m_s", "vy_m_s", "fx_n", "fy_n", "in_recess")
+"""names of the continuous observation's components, in order (``kernels.O_*``)"""
+
+
+def resolve_config(cfg: ExperimentConfig | None, experiment: str | Path | None,
+                   overrides: Sequence[str]) -> ExperimentConfig:
+    """The env's config: ``cfg`` as given, else the experiment (preset name or YAML path;
+    default ``recommended``) with the dotted ``key=value`` overrides applied.  Errors are the
+    CLI's one-line ``ConfigError``s."""
+    if isinstance(overrides, str):
+        overrides = [overrides]
+    if cfg is not None and experiment is not None:
+        raise ConfigError("give the env a config (cfg) or an experiment, not both")
+    if cfg is None:
+        return load_experiment(experiment, overrides)
+    if not isinstance(cfg, ExperimentConfig):
+        raise ConfigError(f"cfg must be an ExperimentConfig, got {type(cfg).__name__}")
+    return load_experiment(cfg.to_mapping(), overrides) if overrides else cfg
+
+
+def check_observation(observation: str) -> str:
+    if observation not in OBSERVATIONS:
+        raise ConfigError(f"observation {observation!r}: must be discrete or continuous")
+    return observation
+
+
+def inside_wall(cfg: ExperimentConfig, q1: float, q2: float) -> str | None:
+    """Why a start pose is refused (the tool inside the wall), or None if it is allowed.
+
+    The same rule as the evaluation's starts: beyond the floor x2, or beyond the face x1
+    outside the opening |y| < gap_half.
+    """
+    x, y = forward_kinematics(cfg.arm, np.array([q1, q2]))
+    w = cfg.wall
+    if x > w.x2 or (x > w.x1 and abs(y) >= w.gap_half):
+        return (f"start q = ({q1:g}, {q2:g}) rad puts the tool at ({x:.3f}, {y:.3f}) m, inside "
+                f"the wall (stage 1 at x = {w.x1:g} m outside |y| < {w.gap_half:g} m, stage 2 "
+                f"at x = {w.x2:g} m); choose angles with the tool in front of it, e.g. (1, 1)")
+    return None
+
+
+def start_pose(cfg: ExperimentConfig, q: Any) -> tuple[float, float]:
+    """``options["q"]`` of ``reset`` checked: two finite angles outside the wall [rad]."""
+    try:
+        q1, q2 = (float(v) for v in np.asarray(q, dtype=np.float64).reshape(2))
+    except (TypeError, ValueError):
+        raise EvaluationError(f"reset option q = {q!r}: must be two joint angles (q1, q2) "
+                              "in rad, e.g. (1, 1)") from None
+    if not (math.isfinite(q1) and math.isfinite(q2)):
+        raise EvaluationError(f"reset option q = {q!r}: the angles must be finite [rad]")
+    reason = inside_wall(cfg, q1, q2)
+    if reason is not None:
+        raise EvaluationError(f"reset option q: {reason}")
+    return q1, q2
+
+
+def observation_space(cfg: ExperimentConfig, observation: str) -> spaces.Space:
+    """``Discrete(n_states)`` or the continuous ``Box`` with bounds no state can leave."""
+    if observation == "discrete":
+        return spaces.Discrete(cfg.n_states)
+    a, w = cfg.arm, cfg.wall
+    vmax = cfg.simulation.max_joint_speed  # faster is a blow-up, which ends the episode
+    vtool = (a.l1 + 2.0 * a.l2) * vmax  # |J dq| <= l1 |dq1| + l2 |dq1 + dq2|
+    depth = a.reach + abs(w.x1) + abs(w.x2) + w.gap_half  # no face is pressed deeper
+    fmax = w.stiffness * depth + w.damping * vtool
+    high = np.array([1, 1, 1, 1, vmax, vmax, a.reach, a.reach, vtool, vtool, fmax, fmax, 1],
+                    dtype=np.float64)
+    low = -high
+    low[10], low[12] = 0.0, 0.0  # the wall never pulls; the latch is 0 or 1
+    return spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
+
+
+class WallPushEnv(gym.Env):
+    """The 2-link elbow arm pushing into the two-stage wall, one learning step per ``step``.
+
+    The task is the learner's, exactly: ``step`` runs the compiled ``kernels.env_step``, which
+    simulates the same substeps as training (``kernels.learning_step``, tested equal bit for
+    bit), and scores them with the learner's reward.  The model is described in
+    ``docs/model.md``.
+
+    Construction
+    ------------
+    ``WallPushEnv(cfg)`` with an ``ExperimentConfig``, or
+    ``WallPushEnv(experiment="fast", overrides=["wall.x1=0.55"])`` with a preset name or a
+    YAML path and the dotted ``key=value`` overrides of the CLI (default experiment:
+    ``recommended``).  A bad experiment or override raises the CLI's one-line
+    ``ConfigError``.  ``env.cfg`` is the resolved config.  Registered as
+    ``forcerl/WallPush-v0`` (``gymnasium.make("forcerl/WallPush-v0", experiment=...)``).
+
+    Action space
+    ------------
+    ``Discrete(control.n_actions)``: action a pushes the tool with the constant Cartesian
+    force |F| = ``control.force`` [N] in the direction theta = (a - m) pi / m,
+    m = (n_actions - 1) / 2 (a = m is +x, towards the wall), applied as tau = J^T F for
+    ``simulation.step_duration`` seconds of ``simulation.dt`` substeps.
+
+    Observation space
+    -----------------
+    ``observation="discrete"`` (default): the learner's state index, ``Discrete(n_states)``
+    (the binned joint angles, or tool position, and optional velocity bins of
+    ``learning.state``; the index into the Q-table rows).
+
+    ``observation="continuous"``: a float32 ``Box`` of 13 components:
+
+    =====  ===========  ========================================================  ======
+    index  name         meaning                                                   unit
+    =====  ===========  ========================================================  ======
+    0, 1   cos, sin q1  joint 1 angle from +x                                     -
+    2, 3   cos, sin q2  joint 2 angle relative to link 1                          -
+    4, 5   dq1, dq2     joint velocities, within +-simulation.max_joint_speed     rad/s
+    6, 7   x, y         tool position, base at the origin, wall normal +x         m
+    8, 9   vx, vy       tool velocity J dq                                        m/s
+    10     Fx           contact force the tool applies to the wall along x (>= 0) N
+    11     Fy           the same along y (side walls only)                        N
+    12     in_recess    the wall latch: 1 once the tool entered the recess        -
+    =====  ===========  ========================================================  ======
+
+    The force and latch are those the next substep starts with (the wall law of
+    ``docs/model.md``).
+
+    Rewards
+    -------
+    The learner's: the largest tool x over the step's substeps [m], plus
+    ``learning.success_bonus`` on the step that reaches success.
+
+    Episode end
+    -----------
+    ``terminated`` when the step reaches success (pressing the recess floor longer than
+    ``simulation.success_hold``), as the learner's episode ends, except with
+    ``learning.terminal: continue``, where success does not end it; and when the integrator
+    blows up (``info["blown_up"]``, reward 0: nothing of that state is physical).
+    ``truncated`` after ``episodes.steps`` steps, or after ``max_episode_steps`` given to the
+    constructor or to ``gymnasium.make``.
+
+    Starts
+    ------
+    ``reset(seed=...)`` seeds ``self.np_random``, which draws the start with the learner's
+    sampler (``kernels.sample_start``: at rest, tool x in [episodes.start_x_min, wall.x1)).
+    ``reset(options={"q": (q1, q2)})`` starts at rest at that pose [rad]; a pose with the
+    tool inside the wall is refused with the reason (an ``EvaluationError``).
+
+    Info
+    ----
+    ``success`` (bool), tool ``x``, ``y`` [m], ``vx``, ``vy`` [m/s], contact force ``fx``,
+    ``fy`` [N], ``in_recess`` (bool), ``blown_up`` (bool), ``state`` (the learner's state
+    index, also with continuous observations).
+
+    Rendering
+    ---------
+    ``render_mode="rgb_array"``: a 256 x 256 RGB image of the arm, both wall stages and the
+    recess floor (red once the tool is in the recess).
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+
+    def __init__(self, cfg: ExperimentConfig | None = None, *,
+                 experiment: str | Path | None = None, overrides: Sequence[str] = (),
+                 observation: str = "discrete", render_mode: str | None = None,
+                 max_episode_steps: int | None = None):
+        self.cfg = resolve_config(cfg, experiment, overrides)
+        self.observation_mode = check_observation(observation)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ConfigError(f"render_mode {render_mode!r}: must be rgb_array or None")
+        if max_episode_steps is not None and max_episode_steps < 1:
+            raise ConfigError(f"max_episode_steps {max_episode_steps!r}: must be >= 1")
+        self.render_mode = render_mode
+        self.metadata = dict(self.metadata,
+                             render_fps=max(1, round(1.0 / self.cfg.simulation.step_duration)))
+        self.action_space = spaces.Discrete(self.cfg.control.n_actions)
+        self.observation_space = observation_space(self.cfg, observation)
+        self._max_steps = max_episode_steps
+        self._p = kernels.pack(self.cfg)
+        self._nsub = self.cfg.simulation.substeps_per_step
+        self._n_actions = self.cfg.control.n_actions
+        self._bonus = self.cfg.learning.success_bonus
+        self._end_on_success = self.cfg.learning.terminal != "continue"
+        self._continuous = observation == "continuous"
+        self._st = np.zeros(6)
+        self._ev = np.zeros(N_EV)
+        self._obs = np.zeros(N_OBS)
+        self._t = 0
+        self._horizon = self.cfg.episodes.steps
+
+    # -- Gymnasium API ------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
+              ) -> tuple[Any, dict[str, Any]]:
+        super().reset(seed=seed)
+        if options and options.get("q") is not None:
+            q1, q2 = start_pose(self.cfg, options["q"])
+            self._st[:] = (q1, q2, 0.0, 0.0, 0.0, 0.0)
+        else:
+            kernels.sample_start(self._p, self.np_random, self._st)
+        self._t = 0
+        self._horizon = self.horizon
+        kernels.env_observe(self._p, self._st, self._ev, self._obs)
+        self._ev[E_SUCCESS], self._ev[E_STATUS] = 0.0, OK
+        return self._observation(), self._info(self._ev.tolist())
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        a = int(action)
+        if not 0 <= a < self._n_actions:
+            raise ValueError(f"action {action!r}: must be an integer in [0, {self._n_actions})")
+        kernels.env_step(self._p, self._st, a, self._nsub, False, self._ev, self._obs)
+        self._t += 1
+        e = self._ev.tolist()
+        success = e[E_SUCCESS] != 0.0
+        blown_up = e[E_STATUS] != OK
+        reward = e[E_REWARD] + self._bonus if success else e[E_REWARD]
+        if blown_up:
+            reward = 0.0
+        terminated = blown_up or (success and self._end_on_success)
+        obs = int(e[E_STATE]) if not self._continuous else self._obs.astype(np.float32)
+        return obs, reward, terminated, self._t >= self._horizon, self._info(e)
+
+    def render(self) -> np.ndarray | None:
+        if self.render_mode != "rgb_array":
+            return None
+        from forcerl_cli.envs.render import draw
+
+        return draw(self.cfg, float(self._st[0]), float(self._st[1]), self._ev[E_LATCH] != 0.0)
+
+    # -- beyond Gymnasium ---------------------------------------------------------------------
+    @property
+    def horizon(self) -> int:
+        """Steps until ``truncated``: the constructor's or ``make``'s ``max_episode_steps``,
+        else ``episodes.steps``."""
+        if self._max_steps is not None:
+            return self._max_steps
+        if self.spec is not None and self.spec.max_episode_steps is not None:
+            return self.spec.max_episode_steps
+        return self.cfg.episodes.steps
+
+    @property
+    def state(self) -> np.ndarray:
+        """A copy of the simulation state (q1, q2 [rad], dq1, dq2 [rad/s], latch, hold
+        counter [substeps])."""
+        return self._st.copy()
+
+    def advance(self, action: int, n_substeps: int, stop_at_success: bool = False
+                ) -> np.ndarray:
+        """Hold ``action`` for ``n_substeps`` substeps, without rewards or episode bookkeeping.
+
+        For the evaluation protocol, which runs to its own horizon past any termination.
+        Returns the step's events (the ``kernels.E_*`` slots; substep indices count from this
+        call's first substep).
+        """
+        kernels.env_step(self._p, self._st, int(action), n_substeps, stop_at_success,
+                         self._ev, self._obs)
+        return self._ev.copy()
+
+    def current_observation(self) -> Any:
+        """The observation of the current state."""
+        return self._observation()
+
+    def _observation(self) -> Any:
+        if self._continuous:
+            return self._obs.astype(np.float32)
+        return int(self._ev[E_STATE])
+
+    @staticmethod
+    def _info(e: list[float]) -> dict[str, Any]:
+        return {"success": e[E_SUCCESS] != 0.0, "x": e[E_X], "y": e[E_Y], "vx": e[E_VX],
+                "vy": e[E_VY], "fx": e[E_FX], "fy": e[E_FY], "in_recess": e[E_LATCH] != 0.0,
+                "blown_up": e[E_STATUS] != OK, "state": int(e[E_STATE])}

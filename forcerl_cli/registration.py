@@ -1,0 +1,58 @@
+"""Registering ``forcerl/WallPush-v0`` with Gymnasium, without making ``import forcerl_cli``
+pay for importing gymnasium (about 90 ms, most of it numpy; the CLI needs neither).
+
+If gymnasium is already imported, ``register_envs`` runs at once; otherwise a one-shot
+import hook runs it right after gymnasium's own import, so
+``import forcerl_cli; import gymnasium; gymnasium.make("forcerl/WallPush-v0")`` works.
+Gymnasium 1.x loads no plugins by itself; ``gymnasium.make("forcerl_cli:forcerl/WallPush-v0")``
+(module prefix) also imports this package first.
+"""
+
+from __future__ import annotations
+
+import importlib.abc
+import importlib.machinery
+import sys
+from typing import Any
+
+ENV_ID = "forcerl/WallPush-v0"
+ENTRY_POINT = "forcerl_cli.envs.wallpush:WallPushEnv"
+VECTOR_ENTRY_POINT = "forcerl_cli.envs.vector:WallPushVectorEnv"
+
+
+def register_envs() -> None:
+    """Register ``forcerl/WallPush-v0`` (single and vector entry point); idempotent."""
+    from gymnasium.envs.registration import register, registry
+
+    if ENV_ID not in registry:
+        # no max_episode_steps here: the horizon is the experiment's episodes.steps
+        register(id=ENV_ID, entry_point=ENTRY_POINT, vector_entry_point=VECTOR_ENTRY_POINT,
+                 disable_env_checker=False)
+
+
+class _AfterGymnasium(importlib.abc.MetaPathFinder):
+    """Finds nothing itself; wraps gymnasium's loader so that registration follows it."""
+
+    def find_spec(self, name: str, path: Any, target: Any = None) -> Any:
+        if name != "gymnasium":
+            return None
+        sys.meta_path.remove(self)  # one shot; also keeps the lookup below from recursing
+        spec = importlib.machinery.PathFinder.find_spec(name, path)
+        if spec is None or spec.loader is None:
+            return spec
+        exec_module = spec.loader.exec_module
+
+        def exec_then_register(module: Any) -> None:
+            exec_module(module)
+            register_envs()
+
+        spec.loader.exec_module = exec_then_register  # type: ignore[method-assign]
+        return spec
+
+
+def register_on_import() -> None:
+    """Register now if gymnasium is loaded, else right after it is imported."""
+    if "gymnasium" in sys.modules:
+        register_envs()
+    elif not any(isinstance(f, _AfterGymnasium) for f in sys.meta_path):
+        sys.meta_path.insert(0, _AfterGymnasium())

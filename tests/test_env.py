@@ -1,0 +1,237 @@
+"""The task as a Gymnasium environment: the learner's task exactly, Gymnasium's conventions."""
+
+import pickle
+import subprocess
+import sys
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import forcerl_cli  # noqa: F401  (registers forcerl/WallPush-v0)
+from forcerl_cli import kernels, load_experiment
+from forcerl_cli.envs import ENV_ID, WallPushEnv, WallPushVectorEnv
+from forcerl_cli.errors import ConfigError, EvaluationError, ForcerlError
+from forcerl_cli.rl.learning import AgentState, train
+from forcerl_cli.sim.model import inverse_kinematics
+
+ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
+
+
+def test_import_registers_without_loading_gymnasium_or_numba():
+    code = ("import sys, forcerl_cli\n"
+            "print(sorted(m for m in ('gymnasium', 'numba', 'mcap', 'rerun', 'numpy') "
+            "if m in sys.modules))\n"
+            "import gymnasium\n"
+            "print('forcerl/WallPush-v0' in gymnasium.registry)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         cwd=ROOT, check=True)
+    assert out.stdout.split("\n")[:2] == ["[]", "True"]
+
+
+def test_make_with_experiment_and_overrides():
+    env = gym.make(ENV_ID, experiment="fast", overrides=["wall.x1=0.55"],
+                   observation="continuous")
+    assert env.unwrapped.cfg.wall.x1 == 0.55
+    assert env.unwrapped.cfg.name == "fast"
+    assert env.action_space == gym.spaces.Discrete(37)
+    obs, info = env.reset(seed=0)
+    assert obs.dtype == np.float32 and obs.shape == (13,)
+    assert env.observation_space.contains(obs)
+    assert set(info) >= {"success", "x", "y", "vx", "vy", "fx", "fy", "in_recess", "blown_up"}
+
+
+def test_bad_experiment_or_override_is_the_cli_error():
+    with pytest.raises(ConfigError, match="did you mean 'alpha'"):
+        gym.make(ENV_ID, experiment="fast", overrides=["learning.aplha=0.2"])
+    with pytest.raises(ConfigError, match="no such experiment file"):
+        WallPushEnv(experiment="no-such-preset")
+    with pytest.raises(ConfigError, match="observation 'pixels'"):
+        WallPushEnv(experiment="fast", observation="pixels")
+
+
+def test_observation_spaces_and_info_describe_the_state():
+    env = WallPushEnv(experiment="fast", observation="continuous")
+    obs, info = env.reset(options={"q": (1.0, 1.0)})
+    q1, q2 = 1.0, 1.0
+    np.testing.assert_allclose(obs[:4], [np.cos(q1), np.sin(q1), np.cos(q2), np.sin(q2)],
+                               rtol=1e-6)
+    assert obs[6] == np.float32(info["x"]) and obs[7] == np.float32(info["y"])
+    always_x = env.cfg.control.n_actions // 2
+    for _ in range(env.horizon):
+        obs, r, terminated, truncated, info = env.step(always_x)
+        assert env.observation_space.contains(obs)
+        if terminated:
+            break
+    assert info["success"] and terminated and info["in_recess"]
+    assert obs[10] == np.float32(info["fx"]) and obs[12] == 1.0
+    assert (info["fx"] > 0) == (info["x"] > env.cfg.wall.x2)  # the floor pushes back only
+    assert r == pytest.approx(info["x"] + env.cfg.learning.success_bonus, abs=0.05)
+    discrete = WallPushEnv(experiment="fast")
+    s, dinfo = discrete.reset(options={"q": (1.0, 1.0)})
+    assert isinstance(s, int) and 0 <= s < env.cfg.n_states and s == dinfo["state"]
+
+
+def test_reset_seed_draws_the_learners_starts():
+    env = WallPushEnv(experiment="thesis")
+    env.reset(seed=5)
+    rng = np.random.Generator(np.random.PCG64(5))
+    st = np.zeros(6)
+    kernels.sample_start(kernels.pack(env.cfg), rng, st)
+    np.testing.assert_array_equal(env.state, st)
+    a, _ = env.reset(seed=5)
+    b, _ = env.reset()
+    c, _ = env.reset(seed=5)
+    assert a == c and env.cfg.episodes.start_x_min <= env.reset()[1]["x"] < env.cfg.wall.x1
+    assert b is not None
+
+
+def test_reset_at_a_pose_inside_the_wall_is_refused():
+    env = WallPushEnv(experiment="thesis")
+    q = inverse_kinematics(env.cfg.arm, np.array([0.62, 0.2]))
+    with pytest.raises(EvaluationError, match="inside the wall"):
+        env.reset(options={"q": tuple(q)})
+    with pytest.raises(ForcerlError, match="two joint angles"):
+        env.reset(options={"q": "up"})
+
+
+def test_truncation_after_episode_steps_or_max_episode_steps():
+    env = WallPushEnv(experiment="thesis")
+    env.reset(seed=0)
+    flags = [env.step(0)[3] for _ in range(30)]
+    assert flags == [False] * 29 + [True]
+    env = gym.make(ENV_ID, experiment="thesis", max_episode_steps=7)
+    env.reset(seed=0)
+    flags = [env.step(0)[3] for _ in range(7)]
+    assert flags == [False] * 6 + [True]
+    assert WallPushEnv(experiment="thesis", max_episode_steps=3).horizon == 3
+
+
+@pytest.mark.parametrize("observation", ["discrete", "continuous"])
+def test_gymnasium_and_sb3_env_checkers(observation):
+    from gymnasium.utils.env_checker import check_env
+
+    env = gym.make(ENV_ID, experiment="fast", observation=observation, render_mode="rgb_array")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_env(env.unwrapped)
+    assert not caught, [str(w.message) for w in caught]
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*different from the unwrapped")
+        check_env(env)
+    sb3 = pytest.importorskip("stable_baselines3.common.env_checker")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        sb3.check_env(WallPushEnv(experiment="fast", observation=observation))
+    assert not [w for w in caught if "forcerl" in str(w.filename)]
+
+
+def test_render_draws_the_arm_and_the_wall():
+    env = WallPushEnv(experiment="fast", render_mode="rgb_array")
+    env.reset(options={"q": (1.0, 1.0)})
+    img = env.render()
+    assert img.shape == (256, 256, 3) and img.dtype == np.uint8
+    colours = {tuple(c) for c in img.reshape(-1, 3)}
+    assert (40, 70, 160) in colours and (90, 90, 90) in colours  # arm and wall
+    env.reset(options={"q": (2.0, 1.0)})
+    assert not np.array_equal(env.render(), img)
+    assert WallPushEnv(experiment="fast").render() is None
+
+
+def test_env_pickles_mid_episode():
+    env = WallPushEnv(experiment="fast", observation="continuous")
+    env.reset(seed=2)
+    env.step(3)
+    twin = pickle.loads(pickle.dumps(env))
+    for a in (5, 18, 30):
+        r1, r2 = env.step(a), twin.step(a)
+        np.testing.assert_array_equal(r1[0], r2[0])
+        assert r1[1:4] == r2[1:4]
+
+
+@pytest.mark.parametrize("preset", ["fast", "thesis"])
+def test_replaying_a_training_episode_gives_its_log_bit_for_bit(preset):
+    cfg = load_experiment(preset)
+    agent = AgentState.new(cfg, seed=4)
+    log = np.concatenate([c.step_log for c in train(cfg, agent, 80 if preset == "fast" else 10)])
+    env = WallPushEnv(cfg)
+    L = kernels
+    bonus = cfg.learning.success_bonus
+    checked_success = False
+    for ep in np.unique(log[:, L.L_EPISODE]):
+        rows = log[log[:, L.L_EPISODE] == ep]
+        s, _ = env.reset(options={"q": (rows[0, L.L_Q1], rows[0, L.L_Q2])})
+        for t, row in enumerate(rows):
+            assert s == row[L.L_STATE]
+            np.testing.assert_array_equal(env.state[:4], row[[L.L_Q1, L.L_Q2, L.L_DQ1,
+                                                               L.L_DQ2]])
+            s, r, terminated, truncated, info = env.step(int(row[L.L_ACTION]))
+            success = row[L.L_SUCCESS] == 1.0
+            assert info["success"] == success
+            assert r == (row[L.L_REWARD] + bonus if success else row[L.L_REWARD])
+            assert (info["x"], info["y"]) == (row[L.L_X], row[L.L_Y])
+            ends = success and cfg.learning.terminal != "continue"
+            assert terminated == ends and terminated == (t == len(rows) - 1 and ends)
+            checked_success |= success
+        assert terminated or truncated
+    if preset == "fast":
+        assert checked_success  # the replay covered a success step
+
+
+def test_env_step_matches_learning_step_on_random_states():
+    cfg = load_experiment({}, ["wall.side_walls=true", "learning.velocity_bins=3"])
+    p = kernels.pack(cfg)
+    rng = np.random.default_rng(1)
+    ev, obs = np.zeros(kernels.N_EV), np.zeros(kernels.N_OBS)
+    for _ in range(200):
+        xy = np.array([rng.uniform(0.5, 0.66), rng.uniform(-0.15, 0.15)])
+        try:
+            q = inverse_kinematics(cfg.arm, xy)
+        except Exception:
+            continue
+        st = np.array([*q, *rng.uniform(-2, 2, 2), float(rng.random() < 0.5),
+                       float(rng.integers(0, 90))])
+        twin = st.copy()
+        a = int(rng.integers(0, 37))
+        r, success, status = kernels.learning_step(p, st, a)
+        kernels.env_step(p, twin, a, cfg.simulation.substeps_per_step, False, ev, obs)
+        np.testing.assert_array_equal(twin, st)
+        assert (ev[kernels.E_REWARD], ev[kernels.E_SUCCESS] != 0, ev[kernels.E_STATUS]) == (
+            r, success, status)
+        assert ev[kernels.E_STATE] == kernels.state_index(p, st)
+
+
+@pytest.mark.parametrize("observation", ["discrete", "continuous"])
+def test_vector_env_equals_single_envs_seeded_alike(observation):
+    n = 16
+    kw = {"experiment": "fast", "observation": observation, "overrides": ["episodes.steps=4"]}
+    vec = gym.make_vec(ENV_ID, num_envs=n, vectorization_mode="vector_entry_point", **kw)
+    assert isinstance(vec, WallPushVectorEnv)
+    sync = gym.make_vec(ENV_ID, num_envs=n, vectorization_mode="sync", **kw)
+    o1, i1 = vec.reset(seed=3)
+    o2, i2 = sync.reset(seed=3)
+    np.testing.assert_array_equal(o1, o2)
+    rng = np.random.default_rng(0)
+    ends = successes = 0
+    for _ in range(40):
+        # mostly +x, so that episodes end by success as well as by truncation
+        a = np.where(rng.random(n) < 0.7, 18, rng.integers(0, 37, n))
+        out1, out2 = vec.step(a), sync.step(a)
+        for k in range(4):
+            np.testing.assert_array_equal(out1[k], out2[k])
+        for key, value in out2[4].items():
+            np.testing.assert_array_equal(out1[4][key], value, err_msg=key)
+        ends += out1[2].sum() + out1[3].sum()
+        successes += out1[2].sum()
+    assert successes > 0 and ends > successes
+
+
+def test_vector_env_reset_at_poses_and_checker():
+    vec = WallPushVectorEnv(4, experiment="fast")
+    obs, info = vec.reset(options={"q": (1.0, 1.0)})
+    assert len(set(obs.tolist())) == 1 and np.all(info["x"] == info["x"][0])
+    q = inverse_kinematics(vec.cfg.arm, np.array([0.62, 0.2]))
+    with pytest.raises(EvaluationError, match="inside the wall"):
+        vec.reset(options={"q": tuple(q)})
+    assert vec.observation_space.contains(obs)
