@@ -235,3 +235,142 @@ def test_vector_env_reset_at_poses_and_checker():
     with pytest.raises(EvaluationError, match="inside the wall"):
         vec.reset(options={"q": tuple(q)})
     assert vec.observation_space.contains(obs)
+
+
+# -- evaluation of any policy ---------------------------------------------------------------
+def _same_starts(a, b, forces_exact=True):
+    assert len(a.starts) == len(b.starts)
+    for x, y in zip(a.starts, b.starts, strict=True):
+        assert (x.index, x.q0, x.outcome, x.first_contact_s, x.recess_s, x.success_s) == (
+            y.index, y.q0, y.outcome, y.first_contact_s, y.recess_s, y.success_s)
+        if forces_exact:
+            assert (x.peak_force_n, x.final_force_n) == (y.peak_force_n, y.final_force_n)
+        else:
+            assert x.peak_force_n == pytest.approx(y.peak_force_n, rel=1e-12)
+            assert x.final_force_n == pytest.approx(y.final_force_n, rel=1e-12)
+        assert (x.handover is None) == (y.handover is None)
+        if x.handover is not None:
+            assert x.handover.settling_s == y.handover.settling_s
+            assert x.handover.steady_state_error_n == pytest.approx(
+                y.handover.steady_state_error_n, rel=1e-9, abs=1e-12)
+
+
+@pytest.fixture(scope="module")
+def learned():
+    cfg = load_experiment("fast")
+    agent = AgentState.new(cfg)
+    for _ in train(cfg, agent, 400):
+        pass
+    return cfg, agent.guide.copy()
+
+
+def test_env_path_and_compiled_path_agree_for_the_table_and_baselines(learned):
+    from forcerl_cli.evaluation.any_policy import evaluate_policy
+    from forcerl_cli.evaluation.protocol import evaluate, parse_policy
+
+    cfg, guide = learned
+    greedy = parse_policy("greedy", 37)
+    compiled = evaluate(cfg, greedy, guide=guide, n_starts=40)
+    via_env = evaluate_policy(cfg, greedy, guide=guide, n_starts=40)
+    _same_starts(compiled, via_env)
+    assert compiled.successes > 0
+    outcomes = {r.outcome for r in compiled.starts}
+    table = evaluate_policy(cfg, lambda s: guide[s], n_starts=40, name="table")
+    _same_starts(compiled, table)
+    assert table.policy.name == "table" and table.success_ci95 == compiled.success_ci95
+    for text in ("random", "constant:0", "constant:45"):
+        b = parse_policy(text, 37)
+        compiled_b = evaluate(cfg, b, n_starts=40)
+        _same_starts(compiled_b, evaluate_policy(cfg, b, n_starts=40))
+        outcomes |= {r.outcome for r in compiled_b.starts}
+    assert len(outcomes) >= 3  # the comparison covers several outcome categories
+
+
+def test_env_path_hand_over_agrees_with_the_compiled_path(learned):
+    from forcerl_cli.evaluation.any_policy import evaluate_policy
+    from forcerl_cli.evaluation.protocol import evaluate, parse_policy
+
+    cfg, guide = learned
+    greedy = parse_policy("greedy", 37)
+    compiled = evaluate(cfg, greedy, guide=guide, n_starts=12, hold_force=5.0)
+    via_env = evaluate_policy(cfg, greedy, guide=guide, n_starts=12, hold_force=5.0)
+    _same_starts(compiled, via_env, forces_exact=False)
+    assert any(r.handover is not None for r in via_env.starts)
+
+
+def test_sb3_style_predict_and_continuous_observations():
+    from forcerl_cli.evaluation.any_policy import evaluate_policy
+    from forcerl_cli.evaluation.protocol import evaluate, parse_policy
+
+    cfg = load_experiment("thesis")
+
+    class TowardsWall:
+        """Pushes +x until the tool is past stage 1, then keeps pushing (SB3's predict)."""
+
+        def predict(self, obs, deterministic=True):
+            assert deterministic and obs.dtype == np.float32 and obs.shape == (13,)
+            return np.array(18), None
+
+    via_env = evaluate_policy(cfg, TowardsWall(), observation="continuous", n_starts=30)
+    compiled = evaluate(cfg, parse_policy("constant:0", 37), n_starts=30)
+    _same_starts(compiled, via_env)
+    assert via_env.policy.name == "TowardsWall"
+    assert via_env.summary()["success_rate"] == compiled.summary()["success_rate"]
+
+
+def test_bad_policies_are_one_line_errors():
+    from forcerl_cli.evaluation.any_policy import evaluate_policy, load_policy
+
+    cfg = load_experiment("fast")
+    with pytest.raises(EvaluationError, match="must be an integer in"):
+        evaluate_policy(cfg, lambda obs: 99, n_starts=1)
+    with pytest.raises(EvaluationError, match="callable obs -> action"):
+        evaluate_policy(cfg, 42, n_starts=1)
+    with pytest.raises(EvaluationError, match="lookup"):
+        evaluate_policy(cfg, lambda obs: 0, n_starts=1, lookup="substep")
+    with pytest.raises(EvaluationError, match="no module named"):
+        load_policy("no_such_module_xyz:act")
+    with pytest.raises(EvaluationError, match="MODULE:ATTR"):
+        load_policy("justaname")
+
+
+def test_cli_evaluates_a_python_policy_without_a_run(tmp_path, monkeypatch):
+    import json
+
+    from typer.testing import CliRunner
+
+    from forcerl_cli.cli.main import app
+
+    (tmp_path / "my_policies.py").write_text(
+        "import numpy as np\n"
+        "def push_right(obs):\n"
+        "    return 18\n"
+        "class Model:\n"
+        "    def predict(self, obs, deterministic=True):\n"
+        "        assert obs.shape == (13,)\n"
+        "        return np.array(18 if obs[6] < 0.7 else 0), None\n"
+        "model = Model()\n")
+    monkeypatch.chdir(tmp_path)
+    runner = CliRunner()
+    exp = ROOT / "experiments" / "thesis.yaml"
+
+    def run(*args):
+        return runner.invoke(app, ["evaluate", "--experiment", str(exp), "--starts", "15",
+                                   *args])
+
+    res = run("--policy", "my_policies:push_right", "--json", "--baselines")
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.stdout)
+    base = json.loads(run("--policy", "constant:0", "--json").stdout)
+    assert out["policy"] == "my_policies.push_right"
+    assert out["outcomes"] == base["outcomes"] and out["successes"] == base["successes"]
+    assert [b["policy"] for b in out["baselines"]] == ["random", "constant:0"]
+    res = run("--policy", f"{tmp_path / 'my_policies.py'}:model", "--observation",
+              "continuous", "--out", str(tmp_path))
+    assert res.exit_code == 0, res.output
+    assert "my_policies.model" in res.output
+    assert list((tmp_path / "eval").iterdir())
+    res = run("--policy", "my_policies:nothing")
+    assert res.exit_code == 2 and "has no 'nothing'" in res.output
+    res = runner.invoke(app, ["evaluate", str(tmp_path), "--policy", "my_policies:push_right"])
+    assert res.exit_code == 2 and "without a run folder" in res.output

@@ -16,7 +16,11 @@ def evaluate(
     experiment: Path = typer.Option(None, "--experiment", "-e",
                                     help="Evaluate a baseline policy on this experiment, no run."),
     policy: str = typer.Option(None, "--policy", "-p", help="greedy (default for a run), random "
-                               "or constant:ANGLE_DEG (default without a run: constant:0 = +x)."),
+                               "or constant:ANGLE_DEG (default without a run: constant:0 = +x); "
+                               "with --experiment also a Python policy MODULE:ATTR or "
+                               "FILE.py:ATTR (a callable obs -> action, or SB3's predict)."),
+    observation: str = typer.Option("discrete", "--observation", help="What a Python policy "
+                                    "sees: discrete (state index) or continuous (float vector)."),
     starts: int = typer.Option(None, "--starts", help="Random starts from the evaluation seed "
                                "[default: evaluation.starts, 200]."),
     start: str = typer.Option(None, "--start", help="One given start Q1,Q2 [rad], e.g. 1,1."),
@@ -35,7 +39,8 @@ def evaluate(
     from forcerl_cli.experiments.evaluate_runs import EvalRequest, run_evaluation
 
     report = run_evaluation(EvalRequest(
-        run_dir=run_dir, experiment=experiment, policy=policy, n_starts=starts, start=start,
+        run_dir=run_dir, experiment=experiment, policy=policy, observation=observation,
+        n_starts=starts, start=start,
         duration=duration, lookup=lookup, baselines=baselines, hold_force=hold_force, name=name,
         out_dir=out_dir, trace=so.parse_eval_trace(trace)))
     outputs = so.evaluation_outputs(report, rerun, rerun_save, rerun_spawn)

@@ -17,6 +17,7 @@ import numpy as np
 
 from forcerl_cli.config import ExperimentConfig, load_experiment
 from forcerl_cli.errors import CheckpointError, EvaluationError
+from forcerl_cli.evaluation.any_policy import evaluate_policy, is_python_policy, load_policy
 from forcerl_cli.evaluation.protocol import (
     BASELINES,
     EvaluationResult,
@@ -39,7 +40,10 @@ class EvalRequest:
     run_dir: Path | None = None
     experiment: Path | None = None
     policy: str | None = None
-    """greedy (default for a run), random or constant:ANGLE_DEG (default without a run: 0)"""
+    """greedy (default for a run), random or constant:ANGLE_DEG (default without a run: 0),
+    or with an experiment a Python policy MODULE:ATTR (``evaluation.any_policy``)"""
+    observation: str = "discrete"
+    """what a Python policy sees: discrete or continuous (``envs.WallPushEnv``)"""
     n_starts: int | None = None
     start: str | None = None
     duration: float | None = None
@@ -91,7 +95,11 @@ def _pct(v: float) -> str:
 
 def _options(req: EvalRequest, cfg: ExperimentConfig, default_policy: str
              ) -> tuple[Policy, np.ndarray | None, tuple[float, float] | None]:
-    policy = parse_policy(req.policy or default_policy, cfg.control.n_actions)
+    text = req.policy or default_policy
+    if is_python_policy(text):  # evaluated through the env by _run_one
+        policy = Policy(kind=_python_kind(text))
+    else:
+        policy = parse_policy(text, cfg.control.n_actions)
     start = parse_start(req.start) if req.start else None
     starts = np.array([start]) if start else None
     if req.n_starts is not None and req.n_starts < 1:
@@ -99,8 +107,21 @@ def _options(req: EvalRequest, cfg: ExperimentConfig, default_policy: str
     return policy, starts, start
 
 
+def _python_kind(text: str) -> str:
+    """The result name of a Python policy MODULE:ATTR or FILE.py:ATTR: ``module.attr``."""
+    module, _, attr = text.rpartition(":")
+    if module.endswith(".py"):
+        module = Path(module).stem
+    return f"{module}.{attr}"
+
+
 def _run_one(req: EvalRequest, cfg: ExperimentConfig, policy: Policy, guide: np.ndarray | None,
              starts: np.ndarray | None) -> EvaluationResult:
+    if req.policy and is_python_policy(req.policy) and policy.kind == _python_kind(req.policy):
+        return evaluate_policy(cfg, load_policy(req.policy), observation=req.observation,
+                               starts=starts, n_starts=req.n_starts, duration=req.duration,
+                               lookup=req.lookup, hold_force=req.hold_force,
+                               name=_python_kind(req.policy))
     trace = "all" if starts is not None else req.trace
     return evaluate(cfg, policy, guide=guide, starts=starts, n_starts=req.n_starts,
                     duration=req.duration, lookup=req.lookup, hold_force=req.hold_force,
@@ -141,6 +162,9 @@ def run_evaluation(req: EvalRequest) -> EvalReport:
                           folder=folder, summary=extra | results[0].summary()
                           | {"baselines": [b.summary() for b in results[1:]]}, config=cfg)
 
+    if req.policy and is_python_policy(req.policy):
+        raise EvaluationError(f"--policy {req.policy}: a Python policy is evaluated on "
+                              "--experiment FILE, without a run folder")
     run_dir = Path(req.run_dir)  # type: ignore[arg-type]
     if is_group(run_dir):
         return _evaluate_group(req, run_dir)

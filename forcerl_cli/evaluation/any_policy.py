@@ -1,0 +1,258 @@
+"""The evaluation protocol through the environment, for any policy.
+
+``evaluate_policy`` drives ``WallPushEnv`` with whatever chooses the actions: a Python
+callable ``obs -> action``, any object with Stable-Baselines3's
+``predict(obs, deterministic=True)``, or the protocol's own ``Policy`` (the learned table,
+the random and constant baselines).  Everything else is the protocol of ``evaluate`` in
+``protocol.py``: the same starts (``evaluation.seed``), horizon, outcome categories,
+Wilson intervals and force hand-over, and the same ``EvaluationResult``.  The compiled
+``evaluate`` stays the fast path for the table and the baselines; a test shows both give the
+same per-start outcomes.
+
+The protocol runs to its horizon (``evaluation.duration``) past the env's own episode end,
+so it steps the unwrapped env with ``WallPushEnv.advance``: one action per step duration
+(``lookup: step``; a policy outside the compiled path cannot be asked every substep).  With
+``hold_force`` the step that reaches success stops at that substep and the force regulator
+takes over from there, on the same state.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from forcerl_cli import kernels
+from forcerl_cli.config import ExperimentConfig
+from forcerl_cli.errors import EvaluationError
+from forcerl_cli.evaluation.protocol import (
+    EvaluationResult,
+    Policy,
+    StartResult,
+    check_start,
+    evaluation_starts,
+    handover_metrics,
+    regulator_gains,
+)
+from forcerl_cli.sim.model import forward_kinematics
+
+Actor = Callable[[Any], Any]
+
+
+def outcome_of(status: int, success_k: int, recess_k: int, contact_k: int) -> str:
+    """The outcome category (``protocol.OUTCOMES``) from a start's first events (-1 = never)."""
+    if status != kernels.OK:
+        return "blown_up"
+    if success_k >= 0:
+        return "success"
+    if recess_k >= 0:
+        return "recess_no_hold"
+    if contact_k >= 0:
+        return "stage1_only"
+    return "no_contact"
+
+
+def policy_label(policy: Any) -> str:
+    """A name for tables and file names: the ``Policy`` name, or the callable's name."""
+    if isinstance(policy, Policy):
+        return policy.name
+    name = getattr(policy, "__name__", None) or type(policy).__name__
+    return str(name)
+
+
+def _actors(cfg: ExperimentConfig, policy: Any, guide: np.ndarray | None,
+            observation: str) -> Callable[[int], Actor]:
+    """Start index -> the function choosing the actions from observations for that start."""
+    n_actions = cfg.control.n_actions
+    if isinstance(policy, Policy):
+        if policy.kind == "greedy":
+            if guide is None:
+                raise EvaluationError("policy greedy needs a learned guide table (guide)")
+            if observation != "discrete":
+                raise EvaluationError("policy greedy reads the learner's state: use "
+                                      "observation='discrete'")
+            table = np.ascontiguousarray(guide, dtype=np.int64).reshape(-1)
+            if table.shape != (cfg.n_states,):
+                raise EvaluationError(f"guide table of {table.shape[0]} states does not fit "
+                                      f"the config's {cfg.n_states}")
+            return lambda i: (lambda s: table[s])
+        if policy.kind == "constant":
+            return lambda i: (lambda obs: policy.action)
+        if policy.kind == "random":
+            def random_actor(i: int) -> Actor:
+                # the compiled path's draws: one uniform per step from its own generator
+                rng = np.random.Generator(np.random.PCG64(
+                    np.random.SeedSequence([cfg.evaluation.seed, 1, i])))
+                return lambda obs: min(n_actions - 1, int(rng.random() * n_actions))
+            return random_actor
+        raise EvaluationError(f"policy {policy.name!r}: greedy, random or constant only")
+    predict = getattr(policy, "predict", None)
+    if callable(predict):
+        return lambda i: (lambda obs: predict(obs, deterministic=True)[0])
+    if callable(policy):
+        return lambda i: policy
+    raise EvaluationError(f"policy {policy_label(policy)!r}: must be a callable obs -> action "
+                          "or have predict(obs, deterministic=True) (Stable-Baselines3)")
+
+
+def _action(raw: Any, n_actions: int, label: str) -> int:
+    a = np.asarray(raw)
+    if a.size != 1:
+        raise EvaluationError(f"policy {label!r} returned {raw!r}: must be one action")
+    value = a.reshape(-1)[0]
+    if not (float(value).is_integer() and 0 <= value < n_actions):
+        raise EvaluationError(f"policy {label!r} returned action {value!r}: must be an "
+                              f"integer in [0, {n_actions})")
+    return int(value)
+
+
+def evaluate_policy(cfg: ExperimentConfig, policy: Any, *, observation: str = "discrete",
+                    guide: np.ndarray | None = None, n_starts: int | None = None,
+                    starts: np.ndarray | None = None, duration: float | None = None,
+                    lookup: str | None = None, hold_force: float | None = None,
+                    name: str | None = None) -> EvaluationResult:
+    """Run the test simulation of any ``policy`` through ``WallPushEnv`` from every start.
+
+    Parameters
+    ----------
+    policy : a callable ``obs -> action``, an object with ``predict(obs,
+        deterministic=True)`` (e.g. a Stable-Baselines3 model), or a ``protocol.Policy``.
+    observation : what the policy sees: ``discrete`` (the learner's state index) or
+        ``continuous`` (the env's float32 vector, see ``WallPushEnv``).
+    guide : flat guide table, shape (n_states,), for ``Policy(kind="greedy")``.
+    starts, n_starts, duration, hold_force : as ``protocol.evaluate``.
+    lookup : ``step`` only (the default); ``substep`` is the compiled path's.
+    name : the policy's name in the result (default: its ``__name__`` or class name).
+    """
+    from forcerl_cli.envs.wallpush import WallPushEnv
+
+    ev = cfg.evaluation
+    duration = ev.duration if duration is None else duration
+    lookup = ev.lookup if lookup is None else lookup
+    if lookup != "step":
+        raise EvaluationError(f"--lookup {lookup!r}: a policy outside the compiled path "
+                              "chooses once per step duration: use step")
+    if not duration > 0:
+        raise EvaluationError(f"--duration {duration!r}: must be > 0 [s]")
+    if hold_force is not None and not 0 < hold_force <= ev.hold_force_limit:
+        raise EvaluationError(f"--hold-force {hold_force!r}: must be in (0, "
+                              f"evaluation.hold_force_limit = {ev.hold_force_limit:g}] [N]")
+    label = name or policy_label(policy)
+    actor_for = _actors(cfg, policy, guide, observation)
+    seed: int | None = None
+    if starts is None:
+        seed = ev.seed
+        starts = evaluation_starts(cfg, ev.starts if n_starts is None else n_starts)
+    starts = np.asarray(starts, dtype=np.float64).reshape(-1, 2)
+    for q in starts:
+        check_start(cfg, (float(q[0]), float(q[1])))
+
+    env = WallPushEnv(cfg, observation=observation)
+    p = kernels.pack(cfg)
+    dt = cfg.simulation.dt
+    nsub = cfg.simulation.substeps_per_step
+    n_total = round(duration / dt)
+    n_actions = cfg.control.n_actions
+    gains = regulator_gains(cfg)
+    E = kernels
+
+    def secs(k: int) -> float | None:
+        return None if k < 0 else round(k * dt, 9)
+
+    rows = []
+    for i, q in enumerate(starts):
+        act = actor_for(i)
+        obs, _ = env.reset(options={"q": (float(q[0]), float(q[1]))})
+        contact_k = recess_k = success_k = -1
+        peak = last = f0 = 0.0
+        status = kernels.OK
+        k0 = 0
+        while k0 < n_total:
+            a = _action(act(obs), n_actions, label)
+            stop = hold_force is not None
+            e = env.advance(a, min(nsub, n_total - k0), stop_at_success=stop)
+            if contact_k < 0 and e[E.E_CONTACT_K] >= 0:
+                contact_k = k0 + int(e[E.E_CONTACT_K])
+            if recess_k < 0 and e[E.E_RECESS_K] >= 0:
+                recess_k = k0 + int(e[E.E_RECESS_K])
+            if success_k < 0 and e[E.E_SUCCESS_K] >= 0:
+                success_k = k0 + int(e[E.E_SUCCESS_K])
+                f0 = float(e[E.E_F_SUCCESS])
+            peak = max(peak, float(e[E.E_PEAK]))
+            last = float(e[E.E_LAST])
+            k0 += int(e[E.E_NSIM])
+            status = int(e[E.E_STATUS])
+            if status != kernels.OK or (stop and success_k >= 0):
+                break
+            obs = env.current_observation()
+        hand = None
+        if hold_force is not None and success_k >= 0 and status == kernels.OK \
+                and success_k + 1 < n_total:
+            k_hand = success_k + 1
+            st = env.state
+            phase2 = np.zeros((n_total - k_hand, kernels.N_REC))
+            status, n2 = kernels.regulate(p, st, n_total - k_hand, k_hand, hold_force, gains,
+                                          f0, phase2, True)
+            if n2 > 0:
+                force = np.hypot(phase2[:n2, kernels.R_FX], phase2[:n2, kernels.R_FY])
+                peak, last = max(peak, float(force.max())), float(force[-1])
+            hand = handover_metrics(cfg, phase2[:n2], hold_force, f0)
+        x0, y0 = forward_kinematics(cfg.arm, q)
+        rows.append(StartResult(
+            index=i, q0=(float(q[0]), float(q[1])), tool0=(float(x0), float(y0)),
+            outcome=outcome_of(status, success_k, recess_k, contact_k),
+            first_contact_s=secs(contact_k), recess_s=secs(recess_k), success_s=secs(success_k),
+            peak_force_n=peak, final_force_n=last, handover=hand))
+    result_policy = policy if isinstance(policy, Policy) else Policy(kind=_slug(label))
+    return EvaluationResult(policy=result_policy, duration_s=n_total * dt, lookup=lookup,
+                            evaluation_seed=seed, hold_force_n=hold_force, starts=tuple(rows))
+
+
+def _slug(label: str) -> str:
+    return label.replace(":", ".").replace("/", "-").replace(" ", "-")
+
+
+def load_policy(spec: str) -> Any:
+    """``module:attr`` or ``path/to/file.py:attr`` -> that object (a policy).
+
+    A module name is looked up from the current directory first, as ``python -m`` does.
+    """
+    module_name, sep, attr = spec.rpartition(":")
+    if not sep or not module_name or not attr:
+        raise EvaluationError(f"--policy {spec!r}: a Python policy is MODULE:ATTR or "
+                              "FILE.py:ATTR, e.g. my_policies:push_right")
+    if module_name.endswith(".py"):
+        path = Path(module_name)
+        if not path.is_file():
+            raise EvaluationError(f"--policy {spec!r}: no such file {path}")
+        mod_spec = importlib.util.spec_from_file_location(path.stem, path)
+        if mod_spec is None or mod_spec.loader is None:
+            raise EvaluationError(f"--policy {spec!r}: cannot load {path} as Python")
+        module = importlib.util.module_from_spec(mod_spec)
+        mod_spec.loader.exec_module(module)
+    else:
+        sys.path.insert(0, str(Path.cwd()))
+        try:
+            module = importlib.import_module(module_name)
+        except ModuleNotFoundError as exc:
+            raise EvaluationError(f"--policy {spec!r}: no module named {exc.name!r} (run from "
+                                  "the folder that holds it, or give FILE.py:ATTR)") from None
+        finally:
+            sys.path.remove(str(Path.cwd()))
+    if not hasattr(module, attr):
+        raise EvaluationError(f"--policy {spec!r}: module {module_name!r} has no {attr!r}")
+    return getattr(module, attr)
+
+
+def is_python_policy(text: str) -> bool:
+    """Whether a ``--policy`` value names Python code (MODULE:ATTR) rather than a built-in."""
+    kind = text.strip().partition(":")[0]
+    return ":" in text and kind not in ("greedy", "random", "constant")
+
+
+__all__ = ["evaluate_policy", "is_python_policy", "load_policy", "outcome_of"]
