@@ -4,7 +4,9 @@ This is the only module that imports numba.  Each kernel mirrors a readable refe
 (named in its comment) and is tested against it.  Kernels assume valid input: the public
 functions in ``learning`` and ``evaluation`` validate first.
 
-Parameters travel in one packed float64 array (``pack``) indexed by the ``P_*`` constants.
+Parameters travel in one packed float64 array (``pack``) indexed by the ``P_*`` constants;
+every array a kernel fills follows a field table of ``layouts`` (``L_*``, ``R_*``, ``T_*``,
+``E_*``), whose int constants numba compiles in.
 ``@njit(cache=True)`` and no fastmath, so results are bit-reproducible on one machine.
 """
 
@@ -16,6 +18,62 @@ import numpy as np
 from numba import njit
 
 from forcerl_cli.config import ExperimentConfig
+from forcerl_cli.layouts import (
+    BLOWN_UP,
+    E_EPSILON,
+    E_MEAN_REWARD,
+    E_STEPS,
+    E_SUCCESS,
+    L_ACTION,
+    L_DQ1,
+    L_DQ2,
+    L_EPISODE,
+    L_Q1,
+    L_Q2,
+    L_QVALUE,
+    L_REWARD,
+    L_STATE,
+    L_STEP,
+    L_SUCCESS,
+    L_X,
+    L_Y,
+    LR_CODES,
+    LR_COUNT,
+    LR_MEAN,
+    N_STATE,
+    OK,
+    POLICY_CONSTANT,
+    POLICY_GUIDE,
+    POLICY_RANDOM,
+    R_ACTION,
+    R_DQ1,
+    R_DQ2,
+    R_FCX,
+    R_FCY,
+    R_FX,
+    R_FY,
+    R_HOLD,
+    R_IN_RECESS,
+    R_Q1,
+    R_Q2,
+    R_T,
+    R_VX,
+    R_VY,
+    R_X,
+    R_Y,
+    S_HOLD,
+    S_IN_RECESS,
+    T_A,
+    T_DONE,
+    T_R,
+    T_S,
+    T_S2,
+    TERMINAL_ABSORB,
+    TERMINAL_CODES,
+    TERMINAL_CONTINUE,
+    TERMINAL_SKIP,
+    TERMINAL_TERMINAL,
+)
 from forcerl_cli.sim.model import COULOMB_SMOOTHING
 
 # -- packed parameter layout -------------------------------------------------------------
@@ -25,29 +83,6 @@ from forcerl_cli.sim.model import COULOMB_SMOOTHING
  P_GAMMA, P_TERMINAL, P_EPS0, P_EPS_DECAY, P_EPS_MIN, P_TOOL_STATE, P_TOOL_W, P_TOOL_X0,
  P_TOOL_Y0, P_BONUS, P_REPLAY) = range(47)
 N_PARAMS = 47
-
-TERMINAL_CODES = {"skip": 0, "terminal": 1, "absorb": 2, "continue": 3}
-LR_CODES = {"constant": 0, "count": 1, "mean": 2}
-
-# Columns of the transition store used by replay sweeps (s, a, learning reward, s', done).
-T_S, T_A, T_R, T_S2, T_DONE = range(5)
-N_TRANS = 5
-
-# Status codes returned by the kernels.
-OK, BLOWN_UP = 0, 1
-
-# Columns of the per-step log written by ``train_episodes``.
-(L_EPISODE, L_STEP, L_STATE, L_ACTION, L_REWARD, L_QVALUE, L_SUCCESS, L_X, L_Y, L_Q1, L_Q2,
- L_DQ1, L_DQ2) = range(13)
-N_LOG = 13
-
-# Columns of the per-substep record written by ``rollout``.
-(R_T, R_Q1, R_Q2, R_DQ1, R_DQ2, R_X, R_Y, R_VX, R_VY, R_FX, R_FY, R_FCX, R_FCY, R_ACTION,
- R_RECESS, R_HOLD) = range(16)
-N_REC = 16
-
-# Policies of ``rollout``.
-POLICY_GUIDE, POLICY_RANDOM, POLICY_CONSTANT, POLICY_SEQUENCE = range(4)
 
 
 def pack(cfg: ExperimentConfig) -> np.ndarray:
@@ -220,7 +255,7 @@ def learning_step(p, st, action):
         x, _, _, _, _, _ = substep(p, st, fcx, fcy)
         if k > 0 and x > reward:
             reward = x
-        if st[5] > hold:
+        if st[S_HOLD] > hold:
             success = True
         if _blown_up(p, st):
             return reward, success, BLOWN_UP
@@ -306,20 +341,20 @@ def q_update(p, Q, visits, guide, s, a, r, s_next, success):
     """
     mode = int(p[P_TERMINAL])
     gamma = p[P_GAMMA]
-    done = success and mode != 3
-    if done and mode == 0:  # skip: the success transition is never updated
+    done = success and mode != TERMINAL_CONTINUE
+    if done and mode == TERMINAL_SKIP:  # the success transition is never updated
         return False, True
-    if done and mode == 1:
+    if done and mode == TERMINAL_TERMINAL:
         target = r
-    elif done and mode == 2:
+    elif done and mode == TERMINAL_ABSORB:
         target = r / (1.0 - gamma)
     else:
         target = r + gamma * Q[s_next, _argmax(Q[s_next])]
     visits[s, a] += 1
     alpha = p[P_ALPHA]
-    if p[P_LR_MODE] == 2.0:
+    if p[P_LR_MODE] == LR_MEAN:
         alpha = 1.0 / visits[s, a]
-    elif p[P_LR_MODE] == 1.0:
+    elif p[P_LR_MODE] == LR_COUNT:
         inv = 1.0 / visits[s, a]
         if inv > alpha:
             alpha = inv
@@ -330,7 +365,7 @@ def q_update(p, Q, visits, guide, s, a, r, s_next, success):
 
 @njit(cache=True)
 def _terminal_target(p, r):
-    if p[P_TERMINAL] == 2.0:
+    if p[P_TERMINAL] == TERMINAL_ABSORB:
         return r / (1.0 - p[P_GAMMA])
     return r
 
@@ -373,8 +408,8 @@ def train_episodes(p, Q, visits, guide, rng, first_episode, n_episodes, ep_out, 
                    n_trans):
     """Run ``n_episodes`` training episodes in place on Q, visits, guide and rng.
 
-    mirrors: learning.reference_train.  ``ep_out[i]`` = (mean reward, steps, success,
-    epsilon); ``log[i * steps + t]`` = one row of the per-step log (``L_*`` columns).
+    mirrors: learning.reference_train.  ``ep_out[i]`` = one row of the episode output
+    (``E_*`` columns); ``log[i * steps + t]`` = one row of the step log (``L_*`` columns).
     With replay sweeps, every updated transition is appended to ``trans`` (from row
     ``n_trans``; the caller sizes it) and the sweeps run after every episode.
     Returns (status, episodes completed, substeps simulated, transitions stored).
@@ -387,7 +422,7 @@ def train_episodes(p, Q, visits, guide, rng, first_episode, n_episodes, ep_out, 
     steps = int(p[P_STEPS])
     n_act = int(p[P_NACT])
     nsub = int(p[P_NSUB])
-    st = np.zeros(6)
+    st = np.zeros(N_STATE)
     substeps = 0
     for i in range(n_episodes):
         ep = first_episode + i
@@ -432,10 +467,10 @@ def train_episodes(p, Q, visits, guide, rng, first_episode, n_episodes, ep_out, 
                 succeeded = True
             if done:
                 break
-        ep_out[i, 0] = total / done_steps
-        ep_out[i, 1] = done_steps
-        ep_out[i, 2] = 1.0 if succeeded else 0.0
-        ep_out[i, 3] = eps
+        ep_out[i, E_MEAN_REWARD] = total / done_steps
+        ep_out[i, E_STEPS] = done_steps
+        ep_out[i, E_SUCCESS] = 1.0 if succeeded else 0.0
+        ep_out[i, E_EPSILON] = eps
         if replay:
             replay_sweeps(p, Q, guide, trans, n_trans, V, acc, cnt)
     return OK, n_episodes, substeps, n_trans
@@ -450,8 +485,7 @@ def rollout(p, st, n_substeps, policy, guide, const_action, actions, lookup_ever
     policy: POLICY_GUIDE (guide table of the current state), POLICY_RANDOM (uniform),
     POLICY_CONSTANT (``const_action``) or POLICY_SEQUENCE (``actions[step]``).  The action
     is chosen once per step duration, or every substep with ``lookup_every_substep``.
-    Returns a summary (status, first contact, recess entered, success substep (-1 = never),
-    peak |F_ext|, final |F_ext|, pressed stage 1 (0/1), substeps simulated).
+    Returns the summary tuple of ``layouts.ROLLOUT`` (``layouts.RolloutSummary`` by name).
     """
     nsub = int(p[P_NSUB])
     n_act = int(p[P_NACT])
@@ -473,7 +507,7 @@ def rollout(p, st, n_substeps, policy, guide, const_action, actions, lookup_ever
                         a = n_act - 1
             elif policy == POLICY_CONSTANT:
                 a = const_action
-            else:
+            else:  # POLICY_SEQUENCE
                 a = actions[min(k // nsub, actions.shape[0] - 1)]
             theta = (a - m) * math.pi / m
             fcx, fcy = p[P_FORCE] * math.cos(theta), p[P_FORCE] * math.sin(theta)
@@ -483,21 +517,21 @@ def rollout(p, st, n_substeps, policy, guide, const_action, actions, lookup_ever
         if f > 0.0:
             if first_contact < 0:
                 first_contact = k
-            if st[4] == 0.0:
+            if st[S_IN_RECESS] == 0.0:
                 stage1 = 1
         if f > peak:
             peak = f
         last = f
-        if st[4] != 0.0 and recess < 0:
+        if st[S_IN_RECESS] != 0.0 and recess < 0:
             recess = k
-        if st[5] > hold and success_at < 0:
+        if st[S_HOLD] > hold and success_at < 0:
             success_at = k
         if record:
             r = rec[k]
             r[R_T], r[R_Q1], r[R_Q2], r[R_DQ1], r[R_DQ2] = k * dt, q1, q2, dq1, dq2
             r[R_X], r[R_Y], r[R_VX], r[R_VY], r[R_FX], r[R_FY] = x, y, vx, vy, fx, fy
             r[R_FCX], r[R_FCY], r[R_ACTION] = fcx, fcy, a
-            r[R_RECESS], r[R_HOLD] = st[4], st[5]
+            r[R_IN_RECESS], r[R_HOLD] = st[S_IN_RECESS], st[S_HOLD]
         if _blown_up(p, st):
             return (BLOWN_UP, first_contact, recess, success_at, peak, last, stage1, k + 1)
     return (OK, first_contact, recess, success_at, peak, last, stage1, n_substeps)
@@ -542,7 +576,7 @@ def regulate(p, st, n_substeps, k0, f_ref, gains, f_meas, rec, record):
             r[R_T], r[R_Q1], r[R_Q2], r[R_DQ1], r[R_DQ2] = (k0 + k) * dt, q1, q2, dq1, dq2
             r[R_X], r[R_Y], r[R_VX], r[R_VY], r[R_FX], r[R_FY] = x, y, vx, vy, fx, fy
             r[R_FCX], r[R_FCY], r[R_ACTION] = ux, uy, -1.0
-            r[R_RECESS], r[R_HOLD] = st[4], st[5]
+            r[R_IN_RECESS], r[R_HOLD] = st[S_IN_RECESS], st[S_HOLD]
         if _blown_up(p, st):
             return BLOWN_UP, k + 1
     return OK, n_substeps

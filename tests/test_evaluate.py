@@ -8,6 +8,7 @@ import pytest
 from typer.testing import CliRunner
 
 from forcerl_cli import kernels, load_experiment
+from forcerl_cli import layouts as lay
 from forcerl_cli.cli.main import app
 from forcerl_cli.errors import EvaluationError
 from forcerl_cli.evaluation.protocol import (
@@ -42,7 +43,7 @@ def test_always_plus_x_from_thesis_start_succeeds(thesis_cfg):
     assert 0 < s.first_contact_s < s.success_s < 6.0 and s.recess_s < s.success_s
     assert s.peak_force_n > 10.0 and s.final_force_n == pytest.approx(10.0, rel=0.05)
     tr = r.traces[0]
-    assert tr.record.shape == (6000, kernels.N_REC)
+    assert tr.record.shape == (6000, lay.N_REC)
     assert tr.events["success_s"] == s.success_s and tr.events["handover_s"] is None
 
 
@@ -85,17 +86,17 @@ def test_regulator_kernel_matches_reference(thesis_cfg):
     r = one(cfg, "constant:0", (1.0, 1.0))
     k = round(r.starts[0].success_s / cfg.simulation.dt) + 1
     st = np.array([1.0, 1.0, 0, 0, 0, 0.0])
-    rec = np.zeros((k, kernels.N_REC))
-    kernels.rollout(kernels.pack(cfg), st, k, kernels.POLICY_CONSTANT, np.zeros(625, np.int64),
+    rec = np.zeros((k, lay.N_REC))
+    kernels.rollout(kernels.pack(cfg), st, k, lay.POLICY_CONSTANT, np.zeros(625, np.int64),
                     18, np.zeros(1, np.int64), False, np.random.default_rng(0), rec, True)
-    f0 = rec[-1, kernels.R_FX]
+    f0 = rec[-1, lay.R_FX]
     ref_state = ArmState(st[:2].copy(), st[2:4].copy(), bool(st[4]), int(st[5]))
     from forcerl_cli.evaluation.protocol import regulator_gains
-    out = np.zeros((800, kernels.N_REC))
+    out = np.zeros((800, lay.N_REC))
     kernels.regulate(kernels.pack(cfg), st, 800, k, 5.0, regulator_gains(cfg), f0, out, True)
     ref = reference_regulate(cfg, ref_state, 800, 5.0, f0)
-    np.testing.assert_allclose(out[:, [kernels.R_FX, kernels.R_FY, kernels.R_FCX,
-                                       kernels.R_FCY]], ref, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(out[:, [lay.R_FX, lay.R_FY, lay.R_FCX,
+                                       lay.R_FCY]], ref, rtol=1e-9, atol=1e-9)
 
 
 def test_hold_force_settles(thesis_cfg):

@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from forcerl_cli import kernels, load_experiment
+from forcerl_cli import layouts as lay
+from forcerl_cli import load_experiment
 from forcerl_cli.config import preset_path
 from forcerl_cli.errors import CheckpointError
 from forcerl_cli.evaluation.protocol import evaluate, parse_policy
@@ -55,9 +56,9 @@ def test_success_bonus_is_paid_only_on_success_steps():
     agent.guide[:] = 18  # always +x
     chunks = list(train(cfg, agent, 10))
     log = np.concatenate([c.step_log for c in chunks])
-    ok = log[:, kernels.L_SUCCESS] != 0
+    ok = log[:, lay.L_SUCCESS] != 0
     assert ok.any()
-    q, r = log[:, kernels.L_QVALUE], log[:, kernels.L_REWARD]
+    q, r = log[:, lay.L_QVALUE], log[:, lay.L_REWARD]
     np.testing.assert_allclose(q[ok], r[ok] + 20)  # Q = r + bonus (alpha 1)
     assert np.all(q[~ok] < 20)
 

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from forcerl_cli import kernels, load_experiment
+from forcerl_cli import layouts as lay
 from forcerl_cli.rl.learning import AgentState, reference_train, train
 from forcerl_cli.rl.task import state_index
 from forcerl_cli.sim.actions import action_force
@@ -63,7 +64,7 @@ def test_learning_step_matches_reference():
         st = as_array(s)
         r_fast, ok_fast, status = kernels.learning_step(p, st, a)
         r_ref, ok_ref = reference_step(cfg, s, a)
-        assert status == kernels.OK and ok_fast == ok_ref
+        assert status == lay.OK and ok_fast == ok_ref
         assert math.isclose(r_fast, r_ref, rel_tol=1e-9)
         np.testing.assert_allclose(st, as_array(s), rtol=1e-8, atol=1e-10)
 
@@ -96,11 +97,11 @@ def test_rollout_always_plus_x_from_thesis_start_succeeds():
     cfg = load_experiment({})
     p = kernels.pack(cfg)
     st = np.array([1.0, 1.0, 0, 0, 0, 0])
-    rec = np.zeros((6000, kernels.N_REC))
-    out = kernels.rollout(p, st, 6000, kernels.POLICY_CONSTANT, np.zeros(625, np.int64), 18,
+    rec = np.zeros((6000, lay.N_REC))
+    out = kernels.rollout(p, st, 6000, lay.POLICY_CONSTANT, np.zeros(625, np.int64), 18,
                           np.zeros(1, np.int64), False, np.random.default_rng(0), rec, True)
     status, first_contact, recess, success_at = out[:4]
-    assert status == kernels.OK and 0 < first_contact < recess < success_at < 6000
+    assert status == lay.OK and 0 < first_contact < recess < success_at < 6000
     # the success counter passed 100 substeps of pressing stage 2 at success_at
-    assert rec[success_at, kernels.R_HOLD] == cfg.simulation.hold_substeps + 1
-    assert rec[success_at, kernels.R_X] > cfg.wall.x2
+    assert rec[success_at, lay.R_HOLD] == cfg.simulation.hold_substeps + 1
+    assert rec[success_at, lay.R_X] > cfg.wall.x2

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from forcerl_cli import kernels, load_experiment
+from forcerl_cli import layouts as lay
+from forcerl_cli import load_experiment
 from forcerl_cli.cli.main import app
 from forcerl_cli.experiments.runner import run_training
 from forcerl_cli.io import tracing
@@ -56,11 +57,11 @@ def test_round_trip_counts_values_and_crcs(cfg, tmp_path):
     assert tr.count("/train/step") == len(log) == eps["steps"].sum()
     assert tr.count("/train/episode") == 20
     st = tr.topics["/train/step"]
-    for name, col in (("reward", kernels.L_REWARD), ("q_value", kernels.L_QVALUE),
-                      ("x", kernels.L_X), ("y", kernels.L_Y), ("q1", kernels.L_Q1)):
+    for name, col in (("reward", lay.L_REWARD), ("q_value", lay.L_QVALUE),
+                      ("x", lay.L_X), ("y", lay.L_Y), ("q1", lay.L_Q1)):
         np.testing.assert_array_equal(st[name], log[:, col])
-    np.testing.assert_array_equal(st["action"], log[:, kernels.L_ACTION])
-    np.testing.assert_array_equal(st["episode"], log[:, kernels.L_EPISODE] + 1)
+    np.testing.assert_array_equal(st["action"], log[:, lay.L_ACTION])
+    np.testing.assert_array_equal(st["episode"], log[:, lay.L_EPISODE] + 1)
     np.testing.assert_array_equal(st["sequence"], np.arange(len(log)))
     ep = tr.topics["/train/episode"]
     for name in ("episode", "mean_reward", "filtered", "filtered_heavy", "epsilon", "steps"):
@@ -79,7 +80,7 @@ def test_round_trip_counts_values_and_crcs(cfg, tmp_path):
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
             if channel.topic == "/train/step" and message.sequence == 3:
                 msg = tracing.message_class("TrainStep").FromString(message.data)
-                assert msg.reward == log[3, kernels.L_REWARD]
+                assert msg.reward == log[3, lay.L_REWARD]
         stats = reader.get_summary().statistics
     assert counts == {t: tr.count(t) for t in tr.topics}
     assert stats.message_count == sum(counts.values())
@@ -101,11 +102,11 @@ def test_rebuilt_simulation_matches_step_log(thesis):
         rec, st = tracing.rebuild_episode(thesis, rows)
         assert len(rec) == steps * nsub
         # x, y at each step's end = the start of the next step's first substep
-        np.testing.assert_array_equal(rec[nsub::nsub, kernels.R_X], rows[:-1, kernels.L_X])
-        np.testing.assert_array_equal(rec[nsub::nsub, kernels.R_Y], rows[:-1, kernels.L_Y])
-        np.testing.assert_array_equal(rec[::nsub, kernels.R_Q1], rows[:, kernels.L_Q1])
+        np.testing.assert_array_equal(rec[nsub::nsub, lay.R_X], rows[:-1, lay.L_X])
+        np.testing.assert_array_equal(rec[nsub::nsub, lay.R_Y], rows[:-1, lay.L_Y])
+        np.testing.assert_array_equal(rec[::nsub, lay.R_Q1], rows[:, lay.L_Q1])
         x_end = thesis.arm.l1 * np.cos(st[0]) + thesis.arm.l2 * np.cos(st[0] + st[1])
-        np.testing.assert_allclose(x_end, rows[-1, kernels.L_X], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(x_end, rows[-1, lay.L_X], rtol=0, atol=1e-12)
         first += steps
 
 

@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from forcerl_cli import layouts as lay
 from forcerl_cli.config import ExperimentConfig
 from forcerl_cli.errors import EvaluationError
 from forcerl_cli.evaluation.stats import wilson_interval
@@ -50,10 +51,6 @@ OUTCOME_TEXT = {
     "recess_no_hold": "entered the recess without steady contact",
     "blown_up": "simulation blew up",
 }
-# Names of the ``kernels.R_*`` columns of a trace record, in order.
-RECORD_COLUMNS = ("t_s", "q1_rad", "q2_rad", "dq1_rad_s", "dq2_rad_s", "x_m", "y_m", "vx_m_s",
-                  "vy_m_s", "fx_n", "fy_n", "fcx_n", "fcy_n", "action", "in_recess",
-                  "hold_substeps")
 THESIS_START = (1.0, 1.0)
 STEADY_STATE_WINDOW = 0.5  # the steady-state error is the mean error over the last 0.5 s [s]
 
@@ -162,12 +159,9 @@ class StartResult:
 class Trace:
     """The full record of one traced start, for figures, MCAP and Rerun.
 
-    ``record`` has shape (n_substeps, ``kernels.N_REC``); its columns are the
-    ``kernels.R_*`` indices (named in ``RECORD_COLUMNS``): time [s] at the start of the
-    substep, q1, q2 [rad], dq1, dq2 [rad/s] and tool x, y [m], vx, vy [m/s] at that time,
-    the contact force Fx, Fy the tool applies to the wall [N], the commanded tool force
-    Fcx, Fcy [N], the action (-1 while the force regulator drives), the in-recess latch
-    (0/1) and the success counter after the substep [substeps].  ``events`` maps
+    ``record`` has one row per substep in the ``layouts.RECORD`` layout (``R_*`` columns:
+    time, joint angles and speeds, tool position and speed, contact and commanded forces,
+    action, latch and success counter, each with its unit in the field table).  ``events`` maps
     ``first_contact_s``, ``recess_s``, ``success_s`` and ``handover_s`` to times [s] or None.
     """
 
@@ -257,11 +251,11 @@ def evaluation_starts(cfg: ExperimentConfig, n: int, seed: int | None = None) ->
         raise EvaluationError(f"--starts {n}: must be >= 1")
     p = kernels.pack(cfg)
     rng = np.random.Generator(np.random.PCG64(cfg.evaluation.seed if seed is None else seed))
-    st = np.zeros(6)
+    st = np.zeros(lay.N_STATE)
     out = np.empty((n, 2))
     for i in range(n):
         kernels.sample_start(p, rng, st)
-        out[i] = st[0], st[1]
+        out[i] = st[lay.S_Q1], st[lay.S_Q2]
     return out
 
 
@@ -326,12 +320,11 @@ def reference_regulate(cfg: ExperimentConfig, state: ArmState, n_substeps: int, 
 def handover_metrics(cfg: ExperimentConfig, record: np.ndarray, f_ref: float,
                      f0: float) -> HandoverMetrics | None:
     """Settling time, overshoot and steady-state error of the regulated part of a record."""
-    from forcerl_cli import kernels
 
     if len(record) == 0:
         return None
-    f = record[:, kernels.R_FX]
-    t = record[:, kernels.R_T]
+    f = record[:, lay.R_FX]
+    t = record[:, lay.R_T]
     t0 = float(t[0])
     band = cfg.evaluation.settle_band * f_ref
     outside = np.flatnonzero(np.abs(f - f_ref) > band)
@@ -400,12 +393,11 @@ def evaluate(cfg: ExperimentConfig, policy: Policy, *, guide: np.ndarray | None 
     p = kernels.pack(cfg)
     dt = cfg.simulation.dt
     n_sub = round(duration / dt)
-    code = {"greedy": kernels.POLICY_GUIDE, "random": kernels.POLICY_RANDOM,
-            "constant": kernels.POLICY_CONSTANT}[policy.kind]
+    code = lay.POLICY_CODES[policy.kind]
     actions = np.zeros(1, np.int64)
     every = lookup == "substep"
-    full = np.zeros((n_sub, kernels.N_REC))
-    dummy = np.zeros((1, kernels.N_REC))
+    full = lay.RECORD.zeros(n_sub)
+    dummy = lay.RECORD.zeros(1)
     gains = regulator_gains(cfg)
     rows, traces = [], {}
 
@@ -428,20 +420,20 @@ def evaluate(cfg: ExperimentConfig, policy: Policy, *, guide: np.ndarray | None 
         hand = None
         rec_out = full[:nsim].copy() if record else None
         handover_k = -1
-        if hold_force is not None and sa >= 0 and status == kernels.OK and sa + 1 < n_sub:
+        if hold_force is not None and sa >= 0 and status == lay.OK and sa + 1 < n_sub:
             handover_k = sa + 1
             (status, *_), st = run(handover_k, full, True)
-            f0 = float(full[sa, kernels.R_FX])
-            phase2 = np.zeros((n_sub - handover_k, kernels.N_REC))
+            f0 = float(full[sa, lay.R_FX])
+            phase2 = lay.RECORD.zeros(n_sub - handover_k)
             status, n2 = kernels.regulate(p, st, n_sub - handover_k, handover_k, hold_force,
                                           gains, f0, phase2, True)
             both = np.concatenate([full[:handover_k], phase2[:n2]])
-            force = np.hypot(both[:, kernels.R_FX], both[:, kernels.R_FY])
+            force = np.hypot(both[:, lay.R_FX], both[:, lay.R_FY])
             peak, last = float(force.max()), float(force[-1])
             hand = handover_metrics(cfg, phase2[:n2], hold_force, f0)
             if record:
                 rec_out = both
-        if status != kernels.OK:
+        if status != lay.OK:
             outcome = "blown_up"
         elif sa >= 0:
             outcome = "success"

@@ -8,7 +8,7 @@ command.txt      the command lines that produced and extended the run
 run.json         version, seed, episodes done, status, train seconds, substeps
 qtable.npz       Q, visits, guide, episodes done, RNG state, format, fingerprint,
                  and the replay store of transitions (empty without replay)
-episodes.csv     one row per training episode (``learning.EPISODE_COLUMNS``)
+episodes.csv     one row per training episode (``layouts.EPISODES``)
 ===============  ===========================================================
 
 Every file is written to a temporary name and renamed, so a crash leaves the previous
@@ -34,7 +34,8 @@ import numpy as np
 from forcerl_cli import __version__
 from forcerl_cli.config import ExperimentConfig, load_experiment
 from forcerl_cli.errors import CheckpointError, ConfigError
-from forcerl_cli.rl.learning import EPISODE_COLUMNS, AgentState
+from forcerl_cli.layouts import EPISODE_COLUMNS, EPISODES
+from forcerl_cli.rl.learning import AgentState
 
 FORMAT_VERSION = 1
 _UMASK = os.umask(0)
@@ -206,10 +207,9 @@ def append_episodes(run_dir: Path, episodes: dict[str, np.ndarray]) -> None:
     cols = [episodes[c] for c in EPISODE_COLUMNS]
     with path.open("a") as f:
         if new:
-            f.write(",".join(EPISODE_COLUMNS) + "\n")
+            f.write(EPISODES.csv_header + "\n")
         for row in zip(*cols, strict=True):
-            f.write(f"{row[0]},{float(row[1])!r},{float(row[2])!r},{float(row[3])!r},"
-                    f"{float(row[4])!r},{row[5]},{row[6]}\n")
+            f.write(EPISODES.csv_line(row) + "\n")
 
 
 def truncate_episodes(run_dir: Path, episodes_done: int) -> None:

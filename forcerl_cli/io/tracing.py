@@ -53,6 +53,7 @@ from typing import Any
 
 import numpy as np
 
+from forcerl_cli import layouts as lay
 from forcerl_cli.errors import ForcerlError
 
 TRACE_FORMAT = "1"
@@ -67,51 +68,26 @@ class TraceError(ForcerlError):
 
 # -- schemas -------------------------------------------------------------------------------
 # (field, kind, doc); kinds: f64 = double, u32 = fixed32, bool, str (variable-size schemas only)
+def _log(name: str) -> tuple[str, str, str]:
+    return lay.STEP_LOG.schema_fields()[lay.STEP_LOG.index(name)]
+
+
 SCHEMAS: dict[str, list[tuple[str, str, str]]] = {
     "TrainStep": [
         ("episode", "u32", "training episode, from 1"),
-        ("step", "u32", "learning step within the episode, from 0"),
-        ("state", "u32", "discrete state index"),
+        _log("step"), _log("state"),
         ("q1_bin", "u32", "first position bin: q1, or tool x with state tool_position"),
         ("q2_bin", "u32", "second position bin: q2, or tool y with state tool_position"),
-        ("action", "u32", "action index"),
+        _log("action"),
         ("force_angle", "f64", "direction of the commanded force [rad]"),
-        ("reward", "f64", "reward of the step: largest tool x over its substeps [m]"),
+        _log("reward"),
         ("epsilon", "f64", "exploration rate of the episode"),
-        ("q_value", "f64", "Q(state, action) after the update"),
-        ("success", "bool", "the step ended in success"),
-        ("x", "f64", "tool x at the step's end [m]"),
-        ("y", "f64", "tool y at the step's end [m]"),
-        ("q1", "f64", "joint 1 angle at the step's start [rad]"),
-        ("q2", "f64", "joint 2 angle at the step's start [rad]"),
+        _log("q_value"), _log("success"), _log("x"), _log("y"), _log("q1"), _log("q2"),
     ],
-    "TrainEpisode": [
-        ("episode", "u32", "training episode, from 1"),
-        ("mean_reward", "f64", "mean reward over the executed steps [m]"),
-        ("filtered", "f64", "exponentially filtered mean reward (filter_lambda)"),
-        ("filtered_heavy", "f64", "heavier filtered mean reward (filter_lambda_heavy)"),
-        ("epsilon", "f64", "exploration rate"),
-        ("steps", "u32", "learning steps executed"),
-        ("success", "bool", "the episode ended in success"),
-    ],
+    "TrainEpisode": lay.EPISODES.schema_fields(),
     "ArmSample": [
         ("run", "u32", "training episode (from 1) or evaluation run number (see /eval/run)"),
-        ("t", "f64", "time since the start of the episode or run [s]"),
-        ("q1", "f64", "joint 1 angle [rad]"),
-        ("q2", "f64", "joint 2 angle [rad]"),
-        ("dq1", "f64", "joint 1 speed [rad/s]"),
-        ("dq2", "f64", "joint 2 speed [rad/s]"),
-        ("x", "f64", "tool x [m]"),
-        ("y", "f64", "tool y [m]"),
-        ("vx", "f64", "tool speed x [m/s]"),
-        ("vy", "f64", "tool speed y [m/s]"),
-        ("fx", "f64", "contact force the tool applies to the wall, x (wall normal, >= 0) [N]"),
-        ("fy", "f64", "contact force the tool applies to the wall, y (side walls) [N]"),
-        ("fcx", "f64", "commanded force x [N]"),
-        ("fcy", "f64", "commanded force y [N]"),
-        ("action", "u32", "action index in force"),
-        ("in_recess", "bool", "the tool is inside the recess"),
-        ("hold", "u32", "success counter: substeps pressed on the recess floor"),
+        *lay.RECORD.schema_fields(),
     ],
     "Event": [
         ("run", "u32", "evaluation run number (see /eval/run)"),
@@ -586,23 +562,22 @@ def rebuild_episode(cfg: Any, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     p = kernels.pack(cfg)
     nsub = cfg.simulation.substeps_per_step
     n = len(rows) * nsub
-    st = np.array([rows[0, kernels.L_Q1], rows[0, kernels.L_Q2], rows[0, kernels.L_DQ1],
-                   rows[0, kernels.L_DQ2], 0.0, 0.0])
-    actions = rows[:, kernels.L_ACTION].astype(np.int64)
-    rec = np.zeros((n, kernels.N_REC))
-    kernels.rollout(p, st, n, kernels.POLICY_SEQUENCE, np.zeros(cfg.n_states, np.int64), 0,
+    st = np.zeros(lay.N_STATE)
+    st[[lay.S_Q1, lay.S_Q2, lay.S_DQ1, lay.S_DQ2]] = rows[0, [lay.L_Q1, lay.L_Q2, lay.L_DQ1,
+                                                                lay.L_DQ2]]
+    actions = rows[:, lay.L_ACTION].astype(np.int64)
+    rec = lay.RECORD.zeros(n)
+    kernels.rollout(p, st, n, lay.POLICY_SEQUENCE, np.zeros(cfg.n_states, np.int64), 0,
                     actions, False, np.random.default_rng(0), rec, True)
     return rec, st
 
 
 def sample_columns(rec: np.ndarray, run: int | np.ndarray) -> dict[str, Any]:
-    """``kernels.rollout`` R_* rows -> ArmSample columns."""
-    from_cols = ("t", "q1", "q2", "dq1", "dq2", "x", "y", "vx", "vy", "fx", "fy", "fcx",
-                 "fcy", "action", "in_recess", "hold")
-    cols: dict[str, Any] = {name: rec[:, i] for i, name in enumerate(from_cols)}
-    cols["action"] = rec[:, 13].astype(np.uint32)
-    cols["in_recess"] = rec[:, 14] != 0
-    cols["hold"] = rec[:, 15].astype(np.uint32)
+    """Substep record rows (``layouts.RECORD``) -> ArmSample columns."""
+    cols: dict[str, Any] = {f.name: rec[:, i] for i, f in enumerate(lay.RECORD.fields)}
+    cols["action"] = rec[:, lay.R_ACTION].astype(np.int64).astype(np.uint32)
+    cols["in_recess"] = rec[:, lay.R_IN_RECESS] != 0
+    cols["hold"] = rec[:, lay.R_HOLD].astype(np.uint32)
     cols["run"] = run
     return cols
 
@@ -614,30 +589,28 @@ def training_columns(cfg: Any, chunk: Any, agent: Any
     Both get ``sequence`` (global step, episode number) and ``log_time`` [ns]; the episode
     columns also ``sequence_step``, the global step of the episode's last step.
     """
-    from forcerl_cli import kernels
-
     log = chunk.step_log
     nsub = cfg.simulation.substeps_per_step
     step_ns = round(cfg.simulation.step_duration * 1e9)
     base = (agent.substeps - chunk.substeps) // nsub  # global steps before the chunk
     seq = np.arange(base, base + len(log), dtype=np.int64)
-    ep0 = log[:, kernels.L_EPISODE].astype(np.int64)  # 0-based
+    ep0 = log[:, lay.L_EPISODE].astype(np.int64)  # 0-based
     ep = chunk.episodes
     first_ep = int(ep["episode"][0]) - 1 if chunk.n else 0
     lr = cfg.learning
-    state = log[:, kernels.L_STATE].astype(np.int64)
+    state = log[:, lay.L_STATE].astype(np.int64)
     pos = state // (lr.velocity_bins ** 2) if lr.velocity_bins else state
-    action = log[:, kernels.L_ACTION]
+    action = log[:, lay.L_ACTION]
     m = (cfg.control.n_actions - 1) / 2
     steps = {
-        "episode": ep0 + 1, "step": log[:, kernels.L_STEP], "state": state,
+        "episode": ep0 + 1, "step": log[:, lay.L_STEP], "state": state,
         "q1_bin": pos // cfg.position_bins, "q2_bin": pos % cfg.position_bins,
         "action": action,
         "force_angle": (action - m) * np.pi / m,
-        "reward": log[:, kernels.L_REWARD], "epsilon": ep["epsilon"][ep0 - first_ep],
-        "q_value": log[:, kernels.L_QVALUE], "success": log[:, kernels.L_SUCCESS] != 0,
-        "x": log[:, kernels.L_X], "y": log[:, kernels.L_Y],
-        "q1": log[:, kernels.L_Q1], "q2": log[:, kernels.L_Q2],
+        "reward": log[:, lay.L_REWARD], "epsilon": ep["epsilon"][ep0 - first_ep],
+        "q_value": log[:, lay.L_QVALUE], "success": log[:, lay.L_SUCCESS] != 0,
+        "x": log[:, lay.L_X], "y": log[:, lay.L_Y],
+        "q1": log[:, lay.L_Q1], "q2": log[:, lay.L_Q2],
         "sequence": seq, "log_time": (seq + 1) * step_ns,
     }
     ends = base + np.cumsum(ep["steps"])
@@ -704,7 +677,7 @@ class McapSink:
     def close(self, status: str) -> None:
         if self.select.last and self._last is not None:
             rows, first_step = self._last
-            self._trace(rows, int(rows[0, 0]) + 1, first_step)
+            self._trace(rows, int(rows[0, lay.L_EPISODE]) + 1, first_step)
         self.writer.add_metadata("forcerl.session", {
             "status": status, "episodes": str(self.episodes_written),
             **{f"messages{t.replace('/', '.')}": str(c) for t, c in self.writer.counts.items()}})
@@ -937,7 +910,7 @@ def write_eval_trace(path: Path, cfg: Any, results: list[Any], labels: list[str]
                     continue
                 rec = tr.record
                 w.write_rows("/eval/sim", sample_columns(rec, this), t0 + np.arange(n) * dt_ns)
-                force = np.hypot(rec[:, 9], rec[:, 10])
+                force = np.hypot(rec[:, lay.R_FX], rec[:, lay.R_FY])
                 for key, kind in EVENT_KINDS:
                     t = tr.events.get(key)
                     if t is None:

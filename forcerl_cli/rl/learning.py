@@ -19,13 +19,11 @@ from typing import Any
 
 import numpy as np
 
+from forcerl_cli import layouts as lay
 from forcerl_cli.config import ExperimentConfig
 from forcerl_cli.errors import SimulationError
 from forcerl_cli.rl.task import sample_start, state_index
 from forcerl_cli.sim.simulation import ArmState, reference_step
-
-EPISODE_COLUMNS = ("episode", "mean_reward", "filtered", "filtered_heavy", "epsilon", "steps",
-                   "success")
 
 
 @dataclass
@@ -40,8 +38,8 @@ class AgentState:
     filtered: float = 0.0
     filtered_heavy: float = 0.0
     substeps: int = 0
-    transitions: np.ndarray = field(default_factory=lambda: np.zeros((0, 5)))
-    """the replay store (kernels.T_* columns), filled only with ``replay_sweeps`` > 0"""
+    transitions: np.ndarray = field(default_factory=lambda: lay.TRANSITIONS.zeros(0))
+    """the replay store (``layouts.TRANSITIONS``), filled only with ``replay_sweeps`` > 0"""
 
     @classmethod
     def new(cls, cfg: ExperimentConfig, seed: int | None = None) -> AgentState:
@@ -55,7 +53,8 @@ class AgentState:
 
 @dataclass
 class TrainingChunk:
-    """Episodes ``first .. first + n - 1`` as columns, plus the per-step log (kernels.L_*)."""
+    """Episodes ``first .. first + n - 1`` as columns (``layouts.EPISODES``), plus the step
+    log (``layouts.STEP_LOG``)."""
 
     episodes: dict[str, np.ndarray]
     step_log: np.ndarray
@@ -118,15 +117,15 @@ def replay_sweeps(cfg: ExperimentConfig, agent: AgentState) -> None:
     T = agent.transitions
     if len(T) == 0:
         return
-    s, a, s2 = T[:, 0].astype(np.int64), T[:, 1].astype(np.int64), T[:, 3].astype(np.int64)
-    done = T[:, 4] != 0
+    s, a = T[:, lay.T_S].astype(np.int64), T[:, lay.T_A].astype(np.int64)
+    s2, r = T[:, lay.T_S2].astype(np.int64), T[:, lay.T_R]
+    done = T[:, lay.T_DONE] != 0
     n_a = agent.Q.shape[1]
     pair = s * n_a + a
     uniq, inverse, counts = np.unique(pair, return_inverse=True, return_counts=True)
     for _ in range(cfg.learning.replay_sweeps):
         V = agent.Q.max(axis=1)
-        target = np.where(done, terminal_target(cfg, T[:, 2]),
-                          T[:, 2] + cfg.learning.gamma * V[s2])
+        target = np.where(done, terminal_target(cfg, r), r + cfg.learning.gamma * V[s2])
         sums = np.zeros(len(uniq))
         for i, t in zip(inverse, target, strict=True):  # in order, like the kernel
             sums[i] += t
@@ -160,19 +159,24 @@ def reference_train(cfg: ExperimentConfig, agent: AgentState, n_episodes: int) -
             r_learn = r + cfg.learning.success_bonus if success else r
             updated, done = q_update(cfg, agent, s, a, r_learn, s_next, success)
             if cfg.learning.replay_sweeps and updated:
-                row = np.array([[s, a, r_learn, s_next, float(done)]])
+                row = lay.TRANSITIONS.zeros(1)
+                row[0, [lay.T_S, lay.T_A, lay.T_R, lay.T_S2, lay.T_DONE]] = (
+                    s, a, r_learn, s_next, float(done))
                 agent.transitions = np.concatenate([agent.transitions, row])
             rewards.append(r)
             succeeded |= success
             s = s_next
             if done:
                 break
-        rows.append((float(np.mean(rewards)), len(rewards), float(succeeded), eps))
+        row_out = lay.EPISODE_OUT.zeros(1)[0]
+        row_out[lay.E_MEAN_REWARD], row_out[lay.E_STEPS] = float(np.mean(rewards)), len(rewards)
+        row_out[lay.E_SUCCESS], row_out[lay.E_EPSILON] = float(succeeded), eps
+        rows.append(row_out)
         if cfg.learning.replay_sweeps:
             replay_sweeps(cfg, agent)
         agent.substeps += len(rewards) * cfg.simulation.substeps_per_step
-    ep_out = np.array(rows).reshape(-1, 4)
-    return _finish_chunk(cfg, agent, ep_out, np.zeros((0, 13)), 0, time.perf_counter() - t0)
+    ep_out = np.array(rows).reshape(-1, lay.N_EP_OUT)
+    return _finish_chunk(cfg, agent, ep_out, lay.STEP_LOG.zeros(0), 0, time.perf_counter() - t0)
 
 
 def _check_state(cfg: ExperimentConfig, dq: np.ndarray, episode: int) -> None:
@@ -198,19 +202,20 @@ def _finish_chunk(cfg: ExperimentConfig, agent: AgentState, ep_out: np.ndarray,
     lam, lam_h = cfg.episodes.filter_lambda, cfg.episodes.filter_lambda_heavy
     filtered, heavy = np.empty(n), np.empty(n)
     f, fh = agent.filtered, agent.filtered_heavy
-    for i, r in enumerate(ep_out[:, 0]):
+    for i, r in enumerate(ep_out[:, lay.E_MEAN_REWARD]):
         f = r * lam + f * (1 - lam)
         fh = r * lam_h + fh * (1 - lam_h)
         filtered[i], heavy[i] = f, fh
     agent.filtered, agent.filtered_heavy = f, fh
+    out = lay.EPISODE_OUT.columns(ep_out)
     episodes = {
         "episode": np.arange(agent.episodes_done, agent.episodes_done + n) + 1,
-        "mean_reward": ep_out[:, 0],
+        "mean_reward": out["mean_reward"],
         "filtered": filtered,
         "filtered_heavy": heavy,
-        "epsilon": ep_out[:, 3],
-        "steps": ep_out[:, 1].astype(np.int64),
-        "success": ep_out[:, 2].astype(np.int64),
+        "epsilon": out["epsilon"],
+        "steps": out["steps"],
+        "success": out["success"].astype(np.int64),
     }
     agent.episodes_done += n
     return TrainingChunk(episodes=episodes, step_log=step_log, substeps=substeps, seconds=seconds)
@@ -232,26 +237,26 @@ def train(cfg: ExperimentConfig, agent: AgentState, n_episodes: int,
     left = n_episodes
     # load (or compile) the kernel before the clock starts: train_seconds is the loop alone
     kernels.train_episodes(p, agent.Q, agent.visits, agent.guide, agent.rng, 0, 0,
-                           np.zeros((0, 4)), np.zeros((0, kernels.N_LOG)), agent.transitions, 0)
+                           lay.EPISODE_OUT.zeros(0), lay.STEP_LOG.zeros(0), agent.transitions, 0)
     replay = cfg.learning.replay_sweeps > 0
     while left > 0:
         n = min(chunk, left)
-        ep_out = np.zeros((n, 4))
-        log = np.zeros((n * steps, kernels.N_LOG))
+        ep_out = lay.EPISODE_OUT.zeros(n)
+        log = lay.STEP_LOG.zeros(n * steps)
         n_trans = len(agent.transitions)
         trans = agent.transitions
         if replay:  # room for every transition of the chunk
-            trans = np.concatenate([trans, np.zeros((n * steps, kernels.N_TRANS))])
+            trans = np.concatenate([trans, lay.TRANSITIONS.zeros(n * steps)])
         t0 = time.perf_counter()
         status, done, substeps, n_trans = kernels.train_episodes(
             p, agent.Q, agent.visits, agent.guide, agent.rng, agent.episodes_done, n, ep_out, log,
             trans, n_trans)
         seconds = time.perf_counter() - t0
         agent.transitions = trans[:n_trans]
-        if status != kernels.OK:
+        if status != lay.OK:
             raise SimulationError(_blow_up_message(cfg, agent.episodes_done + done))
         agent.substeps += substeps
-        used = ep_out[:, 1].astype(np.int64)
+        used = ep_out[:, lay.E_STEPS].astype(np.int64)
         mask = (np.arange(steps)[None, :] < used[:, None]).ravel()
         yield _finish_chunk(cfg, agent, ep_out, log[mask], substeps, seconds)
         left -= n

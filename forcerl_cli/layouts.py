@@ -1,0 +1,254 @@
+"""The array layouts that travel between the kernels, learning, IO and the views.
+
+Every float64 array that leaves a kernel has one field table here: the training step log
+(``L_*``), the per-substep record (``R_*``), the replay transitions (``T_*``), the
+kernel's per-episode output (``E_*``), the summary tuple of ``kernels.rollout`` (``RO_*``),
+and the episode rows of ``episodes.csv`` (``EPISODE_COLUMNS``).  From each table come
+
+- the column indices, as module-level ``int`` constants (numba freezes module globals as
+  compile-time constants, so ``kernels`` imports them and indexes with them),
+- a numpy structured dtype (``Layout.dtype``; ``Layout.structured`` views a float array),
+- the MCAP schema field list (``Layout.schema_fields``: name, wire kind, doc with unit),
+- the CSV header and lines (``Layout.csv_header``, ``Layout.csv_line``).
+
+No other module spells a column number.  Named codes used inside the kernels (terminal
+rules, learning-rate schedules, rollout policies, status) live here too.  The model and
+the meaning of each quantity: ``docs/model.md``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+
+class Field(NamedTuple):
+    """One column: its name, its kind (``f64``, ``u32``, ``i64``, ``bool``; the array itself
+    is float64), its unit (``""`` if none) and what it holds."""
+
+    name: str
+    kind: str
+    unit: str
+    doc: str
+
+
+_NP = {"f64": "<f8", "u32": "<u4", "i64": "<i8", "bool": "?"}
+_UNIT_SUFFIX = {"s": "s", "rad": "rad", "rad/s": "rad_s", "m": "m", "m/s": "m_s", "N": "n"}
+
+
+@dataclass(frozen=True)
+class Layout:
+    """A field table: the columns of one float64 array layout, in order."""
+
+    name: str
+    fields: tuple[Field, ...]
+
+    @property
+    def n(self) -> int:
+        """Number of columns."""
+        return len(self.fields)
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(f.name for f in self.fields)
+
+    def index(self, name: str) -> int:
+        """Column index of ``name``."""
+        return self.names.index(name)
+
+    def zeros(self, rows: int) -> np.ndarray:
+        """A float64 array of ``rows`` rows in this layout."""
+        return np.zeros((rows, self.n))
+
+    @property
+    def dtype(self) -> np.dtype:
+        """Structured dtype with one typed field per column."""
+        return np.dtype([(f.name, _NP[f.kind]) for f in self.fields])
+
+    def structured(self, arr: np.ndarray) -> np.ndarray:
+        """Rows of a float64 array in this layout as a typed structured array."""
+        arr = np.asarray(arr, dtype=np.float64).reshape(-1, self.n)
+        out = np.empty(len(arr), self.dtype)
+        for i, f in enumerate(self.fields):
+            out[f.name] = arr[:, i] != 0 if f.kind == "bool" else arr[:, i]
+        return out
+
+    def columns(self, arr: np.ndarray) -> dict[str, np.ndarray]:
+        """Rows of a float64 array in this layout as typed columns by name."""
+        s = self.structured(arr)
+        return {f.name: s[f.name] for f in self.fields}
+
+    def schema_fields(self, kinds: dict[str, str] | None = None) -> list[tuple[str, str, str]]:
+        """MCAP (protobuf) schema fields: (name, wire kind, doc [unit]); ``i64`` columns go on
+        the wire as ``u32`` unless ``kinds`` says otherwise."""
+        kinds = kinds or {}
+        out = []
+        for f in self.fields:
+            kind = kinds.get(f.name, "u32" if f.kind == "i64" else f.kind)
+            out.append((f.name, kind, f"{f.doc} [{f.unit}]" if f.unit else f.doc))
+        return out
+
+    @property
+    def csv_header(self) -> str:
+        """The CSV header line (no newline): the field names, comma-separated."""
+        return ",".join(self.names)
+
+    def csv_line(self, values: tuple) -> str:
+        """One CSV line (no newline) of a row in this layout: integers and flags as ints,
+        floats with ``repr`` (they read back bit for bit)."""
+        return ",".join(repr(float(v)) if f.kind == "f64" else str(int(v))
+                        for f, v in zip(self.fields, values, strict=True))
+
+    @property
+    def labels(self) -> tuple[str, ...]:
+        """Column names with the unit as a suffix (``q1_rad``, ``fx_n``), for tables."""
+        return tuple(f"{f.name}_{_UNIT_SUFFIX[f.unit]}" if f.unit else f.name
+                     for f in self.fields)
+
+
+def _consts(layout: Layout, prefix: str) -> dict[str, int]:
+    return {f"{prefix}{f.name.upper()}": i for i, f in enumerate(layout.fields)}
+
+
+# -- the training step log (``kernels.train_episodes``: one row per executed step) --------
+STEP_LOG = Layout("step log", (
+    Field("episode", "i64", "", "training episode, from 0"),
+    Field("step", "i64", "", "learning step within the episode, from 0"),
+    Field("state", "i64", "", "discrete state index at the step's start"),
+    Field("action", "i64", "", "action index"),
+    Field("reward", "f64", "m", "reward of the step: largest tool x over its substeps"),
+    Field("q_value", "f64", "", "Q(state, action) after the update"),
+    Field("success", "bool", "", "the step ended in success"),
+    Field("x", "f64", "m", "tool x at the step's end"),
+    Field("y", "f64", "m", "tool y at the step's end"),
+    Field("q1", "f64", "rad", "joint 1 angle at the step's start"),
+    Field("q2", "f64", "rad", "joint 2 angle at the step's start"),
+    Field("dq1", "f64", "rad/s", "joint 1 speed at the step's start"),
+    Field("dq2", "f64", "rad/s", "joint 2 speed at the step's start"),
+))
+(L_EPISODE, L_STEP, L_STATE, L_ACTION, L_REWARD, L_QVALUE, L_SUCCESS, L_X, L_Y, L_Q1, L_Q2,
+ L_DQ1, L_DQ2) = range(STEP_LOG.n)
+N_LOG = STEP_LOG.n
+
+# -- the substep record (``kernels.rollout`` / ``regulate``: one row per 1 ms substep) ----
+RECORD = Layout("substep record", (
+    Field("t", "f64", "s", "time at the substep's start"),
+    Field("q1", "f64", "rad", "joint 1 angle"),
+    Field("q2", "f64", "rad", "joint 2 angle"),
+    Field("dq1", "f64", "rad/s", "joint 1 speed"),
+    Field("dq2", "f64", "rad/s", "joint 2 speed"),
+    Field("x", "f64", "m", "tool x"),
+    Field("y", "f64", "m", "tool y"),
+    Field("vx", "f64", "m/s", "tool speed x"),
+    Field("vy", "f64", "m/s", "tool speed y"),
+    Field("fx", "f64", "N", "contact force the tool applies to the wall, x (wall normal, >= 0)"),
+    Field("fy", "f64", "N", "contact force the tool applies to the wall, y (side walls)"),
+    Field("fcx", "f64", "N", "commanded force x"),
+    Field("fcy", "f64", "N", "commanded force y"),
+    Field("action", "i64", "", "action index in force (-1 while the force regulator drives)"),
+    Field("in_recess", "bool", "", "the tool is inside the recess (after the substep)"),
+    Field("hold", "i64", "", "success counter: substeps pressed on the recess floor "
+          "(after the substep)"),
+))
+(R_T, R_Q1, R_Q2, R_DQ1, R_DQ2, R_X, R_Y, R_VX, R_VY, R_FX, R_FY, R_FCX, R_FCY, R_ACTION,
+ R_IN_RECESS, R_HOLD) = range(RECORD.n)
+N_REC = RECORD.n
+
+# -- the replay transitions (``kernels.train_episodes`` with replay sweeps) ----------------
+TRANSITIONS = Layout("replay transitions", (
+    Field("s", "i64", "", "state index"),
+    Field("a", "i64", "", "action index"),
+    Field("r", "f64", "m", "learning reward (reward plus the success bonus on success)"),
+    Field("s2", "i64", "", "next state index"),
+    Field("done", "bool", "", "the transition ended the episode"),
+))
+T_S, T_A, T_R, T_S2, T_DONE = range(TRANSITIONS.n)
+N_TRANS = TRANSITIONS.n
+
+# -- the kernel's per-episode output (``ep_out`` of ``kernels.train_episodes``) ------------
+EPISODE_OUT = Layout("episode output", (
+    Field("mean_reward", "f64", "m", "mean reward over the executed steps"),
+    Field("steps", "i64", "", "learning steps executed"),
+    Field("success", "bool", "", "the episode ended in success"),
+    Field("epsilon", "f64", "", "exploration rate of the episode"),
+))
+E_MEAN_REWARD, E_STEPS, E_SUCCESS, E_EPSILON = range(EPISODE_OUT.n)
+N_EP_OUT = EPISODE_OUT.n
+
+# -- the episode rows (``episodes.csv``, ``TrainingChunk.episodes``, /train/episode) ------
+EPISODES = Layout("episodes", (
+    Field("episode", "i64", "", "training episode, from 1"),
+    Field("mean_reward", "f64", "m", "mean reward over the executed steps"),
+    Field("filtered", "f64", "m", "exponentially filtered mean reward (filter_lambda)"),
+    Field("filtered_heavy", "f64", "m", "heavier filtered mean reward (filter_lambda_heavy)"),
+    Field("epsilon", "f64", "", "exploration rate"),
+    Field("steps", "i64", "", "learning steps executed"),
+    Field("success", "bool", "", "the episode ended in success"),
+))
+EPISODE_COLUMNS = EPISODES.names
+
+# -- the rollout summary (the tuple ``kernels.rollout`` returns) ---------------------------
+ROLLOUT = Layout("rollout summary", (
+    Field("status", "i64", "", "OK or BLOWN_UP"),
+    Field("first_contact", "i64", "", "substep of the first wall contact, -1 = never"),
+    Field("recess", "i64", "", "substep the tool entered the recess, -1 = never"),
+    Field("success", "i64", "", "substep of success, -1 = never"),
+    Field("peak_force", "f64", "N", "largest |F_ext| over the simulated substeps"),
+    Field("final_force", "f64", "N", "|F_ext| at the last simulated substep"),
+    Field("stage1", "bool", "", "the tool pressed stage 1"),
+    Field("substeps", "i64", "", "substeps simulated"),
+))
+(RO_STATUS, RO_FIRST_CONTACT, RO_RECESS, RO_SUCCESS, RO_PEAK_FORCE, RO_FINAL_FORCE, RO_STAGE1,
+ RO_SUBSTEPS) = range(ROLLOUT.n)
+
+
+class RolloutSummary(NamedTuple):
+    """``kernels.rollout``'s summary tuple by name (field order = ``ROLLOUT``)."""
+
+    status: int
+    first_contact: int
+    recess: int
+    success: int
+    peak_force: float
+    final_force: float
+    stage1: int
+    substeps: int
+
+
+# -- the simulation state ``st`` (kernels, in place) -----------------------------------------
+S_Q1, S_Q2, S_DQ1, S_DQ2, S_IN_RECESS, S_HOLD = range(6)
+N_STATE = 6
+
+# -- named codes of the kernels --------------------------------------------------------------
+OK, BLOWN_UP = 0, 1
+"""status of a kernel: fine, or the integrator diverged"""
+
+TERMINAL_SKIP, TERMINAL_TERMINAL, TERMINAL_ABSORB, TERMINAL_CONTINUE = range(4)
+TERMINAL_CODES = {"skip": TERMINAL_SKIP, "terminal": TERMINAL_TERMINAL,
+                  "absorb": TERMINAL_ABSORB, "continue": TERMINAL_CONTINUE}
+"""``learning.terminal`` -> code"""
+
+LR_CONSTANT, LR_COUNT, LR_MEAN = range(3)
+LR_CODES = {"constant": LR_CONSTANT, "count": LR_COUNT, "mean": LR_MEAN}
+"""``learning.learning_rate`` -> code"""
+
+POLICY_GUIDE, POLICY_RANDOM, POLICY_CONSTANT, POLICY_SEQUENCE = range(4)
+"""policies of ``kernels.rollout``: guide table, uniform random, one action, given actions"""
+POLICY_CODES = {"greedy": POLICY_GUIDE, "random": POLICY_RANDOM, "constant": POLICY_CONSTANT,
+                "sequence": POLICY_SEQUENCE}
+
+
+def _check() -> None:
+    for layout, prefix in ((STEP_LOG, "L_"), (RECORD, "R_"), (TRANSITIONS, "T_"),
+                           (EPISODE_OUT, "E_"), (ROLLOUT, "RO_")):
+        for name, i in _consts(layout, prefix).items():
+            got = globals().get(name.replace("Q_VALUE", "QVALUE"))
+            if got != i:
+                raise RuntimeError(f"layouts: {name} = {got}, its field table says {i}")
+    if RolloutSummary._fields != ROLLOUT.names:
+        raise RuntimeError("layouts: RolloutSummary does not follow ROLLOUT")
+
+
+_check()
