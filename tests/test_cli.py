@@ -123,8 +123,8 @@ def test_resume_alias_continues(tiny):
 
 
 def test_seed_group_runs_write_their_traces(tiny):
+    from forcerl_cli.io.mcap_reader import read_trace
     from forcerl_cli.io.storage import read_episodes
-    from forcerl_cli.io.tracing import read_trace
 
     out = invoke("train", tiny, "--seeds", "0-1", "--json")
     assert out.exit_code == 0, out.output

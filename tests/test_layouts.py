@@ -3,7 +3,7 @@
 import numpy as np
 
 from forcerl_cli import layouts as lay
-from forcerl_cli.io import tracing
+from forcerl_cli.io.trace_schemas import SCHEMAS
 
 
 def test_constants_follow_the_tables():
@@ -25,10 +25,10 @@ def test_structured_view_types_each_column():
 
 
 def test_mcap_schemas_come_from_the_tables():
-    sample = [f[0] for f in tracing.SCHEMAS["ArmSample"]]
+    sample = [f[0] for f in SCHEMAS["ArmSample"]]
     assert sample == ["run", *lay.RECORD.names]
-    assert [f[0] for f in tracing.SCHEMAS["TrainEpisode"]] == list(lay.EPISODE_COLUMNS)
-    assert dict((f[0], f[2]) for f in tracing.SCHEMAS["ArmSample"])["fx"].endswith("[N]")
+    assert [f[0] for f in SCHEMAS["TrainEpisode"]] == list(lay.EPISODE_COLUMNS)
+    assert dict((f[0], f[2]) for f in SCHEMAS["ArmSample"])["fx"].endswith("[N]")
 
 
 def test_csv_line_reads_back_bit_for_bit():

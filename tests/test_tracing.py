@@ -13,7 +13,7 @@ from forcerl_cli import layouts as lay
 from forcerl_cli import load_experiment
 from forcerl_cli.cli.main import app
 from forcerl_cli.experiments.runner import run_training
-from forcerl_cli.io import tracing
+from forcerl_cli.io import mcap_reader, mcap_writer, trace_schemas, trace_sinks
 from forcerl_cli.rl.learning import AgentState
 
 runner = CliRunner()
@@ -41,7 +41,7 @@ def train_traced(cfg, run_dir, n=20, spec="1,last"):
     run_dir.mkdir(exist_ok=True)
     agent = AgentState.new(cfg)
     keep = Keep()
-    sink = tracing.McapSink(run_dir, cfg, agent.episodes_done, n, spec)
+    sink = trace_sinks.McapSink(run_dir, cfg, agent.episodes_done, n, spec)
     run_training(cfg, run_dir, agent, n, sinks=[keep, sink], quiet=True)
     return keep, sink.path
 
@@ -52,7 +52,7 @@ def test_round_trip_counts_values_and_crcs(cfg, tmp_path):
     keep, path = train_traced(cfg, tmp_path / "run")
     log = np.concatenate([c.step_log for c in keep.chunks])
     eps = {k: np.concatenate([c.episodes[k] for c in keep.chunks]) for k in keep.chunks[0].episodes}
-    tr = tracing.read_trace(path)
+    tr = mcap_reader.read_trace(path)
     assert set(tr.topics) == {"/train/step", "/train/episode", "/train/sim"}
     assert tr.count("/train/step") == len(log) == eps["steps"].sum()
     assert tr.count("/train/episode") == 20
@@ -79,12 +79,12 @@ def test_round_trip_counts_values_and_crcs(cfg, tmp_path):
         for _, channel, message in reader.iter_messages():
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
             if channel.topic == "/train/step" and message.sequence == 3:
-                msg = tracing.message_class("TrainStep").FromString(message.data)
+                msg = trace_schemas.message_class("TrainStep").FromString(message.data)
                 assert msg.reward == log[3, lay.L_REWARD]
         stats = reader.get_summary().statistics
     assert counts == {t: tr.count(t) for t in tr.topics}
     assert stats.message_count == sum(counts.values())
-    md = tracing.read_trace(path).metadata
+    md = mcap_reader.read_trace(path).metadata
     assert md["forcerl.run"]["kind"] == "train" and md["forcerl.session"]["status"] == "completed"
     assert md["forcerl.config"]["learning.alpha"] == repr(cfg.learning.alpha)
 
@@ -99,7 +99,7 @@ def test_rebuilt_simulation_matches_step_log(thesis):
     nsub = thesis.simulation.substeps_per_step
     for steps in chunk.episodes["steps"]:
         rows = log[first:first + steps]
-        rec, st = tracing.rebuild_episode(thesis, rows)
+        rec, st = trace_sinks.rebuild_episode(thesis, rows)
         assert len(rec) == steps * nsub
         # x, y at each step's end = the start of the next step's first substep
         np.testing.assert_array_equal(rec[nsub::nsub, lay.R_X], rows[:-1, lay.L_X])
@@ -117,12 +117,12 @@ def test_corrupt_and_truncated_traces_are_refused(cfg, tmp_path, monkeypatch):
     i = data.index(b"zstd") + 40  # inside the first chunk's compressed records
     data[i] ^= 0xFF
     bad.write_bytes(bytes(data))
-    with pytest.raises(tracing.TraceError, match="corrupt or truncated"):
-        tracing.read_trace(bad)
+    with pytest.raises(trace_schemas.TraceError, match="corrupt or truncated"):
+        mcap_reader.read_trace(bad)
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(path.read_bytes()[: len(data) // 2])
-    with pytest.raises(tracing.TraceError, match="corrupt or truncated"):
-        tracing.read_trace(cut)
+    with pytest.raises(trace_schemas.TraceError, match="corrupt or truncated"):
+        mcap_reader.read_trace(cut)
     monkeypatch.chdir(tmp_path)
     for f in (bad, cut):
         result = runner.invoke(app, ["replay", str(f)])
@@ -134,12 +134,12 @@ def test_corrupt_and_truncated_traces_are_refused(cfg, tmp_path, monkeypatch):
 
 
 def test_killed_writer_leaves_no_trace(cfg, tmp_path):
-    w = tracing.TraceWriter(tmp_path / "train.mcap", {"forcerl.run": {"kind": "train"}})
+    w = mcap_writer.TraceWriter(tmp_path / "train.mcap", {"forcerl.run": {"kind": "train"}})
     w.write_rows("/train/episode", {k: np.zeros(3) for k in
                                     ("episode", "mean_reward", "filtered", "filtered_heavy",
                                      "epsilon", "steps", "success")}, np.arange(3))
     assert not (tmp_path / "train.mcap").exists()  # only the hidden temporary file
-    assert tracing.next_trace_path(tmp_path).name == "train.mcap"
+    assert trace_sinks.next_trace_path(tmp_path).name == "train.mcap"
     assert not list(tmp_path.glob(".train*.tmp"))  # the stale temporary file is cleaned up
 
 
@@ -150,15 +150,15 @@ def test_cli_train_resume_second_file_and_eval_trace(tiny, tmp_path, monkeypatch
     run_dir = tmp_path / json.loads(out.stdout)["run_dir"]
     out = runner.invoke(app, ["resume", str(run_dir), "-n", "5", "--json"])
     assert out.exit_code == 0, out.output
-    assert [p.name for p in tracing.trace_files(run_dir)] == ["train.mcap", "train.2.mcap"]
-    a, b = (tracing.read_trace(p) for p in tracing.trace_files(run_dir))
+    assert [p.name for p in trace_sinks.trace_files(run_dir)] == ["train.mcap", "train.2.mcap"]
+    a, b = (mcap_reader.read_trace(p) for p in trace_sinks.trace_files(run_dir))
     assert a.count("/train/episode") == 20 and b.count("/train/episode") == 5
     assert b.topics["/train/step"]["sequence"][0] == a.topics["/train/step"]["sequence"][-1] + 1
     assert b.metadata["forcerl.run"]["first_episode"] == "21"
     assert b.topics["/train/episode"]["episode"][0] == 21
     out = runner.invoke(app, ["evaluate", str(run_dir), "--starts", "3", "--trace", "0,2"])
     assert out.exit_code == 0, out.output
-    ev = tracing.read_trace(run_dir / "eval" / "greedy" / "eval.mcap")
+    ev = mcap_reader.read_trace(run_dir / "eval" / "greedy" / "eval.mcap")
     assert ev.kind == "eval" and ev.count("/eval/run") == 3
     n = round(load_experiment(tiny).evaluation.duration / load_experiment(tiny).simulation.dt)
     assert ev.count("/eval/sim") == 2 * n
@@ -177,7 +177,7 @@ def test_rerun_recording_verified_and_row_counts(tiny, tmp_path, monkeypatch):
     out = runner.invoke(app, ["train", str(tiny), "--json", "--rerun-save", str(rrd)])
     assert out.exit_code == 0, out.output
     run_dir = tmp_path / json.loads(out.stdout)["run_dir"]
-    tr = tracing.read_trace(run_dir / "train.mcap")
+    tr = mcap_reader.read_trace(run_dir / "train.mcap")
     replayed = tmp_path / "replay.rrd"
     out = runner.invoke(app, ["replay", str(run_dir / "train.mcap"), "--rrd", str(replayed)])
     assert out.exit_code == 0, out.output

@@ -21,11 +21,11 @@ def replay(
     spawn: bool = typer.Option(False, "--spawn", help="Start a viewer and stream to it."),
 ) -> None:
     """Rebuild the arm, learning curves, heatmaps and force plots of a trace in Rerun."""
-    from forcerl_cli.io import tracing
+    from forcerl_cli.io.mcap_reader import read_trace
     from forcerl_cli.viz import rerun_log as viz
 
     t0 = time.perf_counter()
-    trace = tracing.read_trace(trace_file)
+    trace = read_trace(trace_file)
     t_read = time.perf_counter() - t0
     if viz.rerun_disabled():
         typer.echo(f"{trace_file}: valid {trace.kind} trace; RERUN=off, nothing recorded")

@@ -1,5 +1,5 @@
 """Trace and Rerun options shared by ``train``, ``resume`` and ``evaluate``, and the sinks
-they build (``tracing.McapSink``, ``viz.RerunSink``)."""
+they build (``trace_sinks.McapSink``, ``viz.RerunSink``)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,8 @@ import typer
 
 
 def _check_trace_episodes(value: str | None) -> str | None:
-    from forcerl_cli.io.tracing import EpisodeSelection, TraceError
+    from forcerl_cli.io.trace_schemas import TraceError
+    from forcerl_cli.io.trace_sinks import EpisodeSelection
 
     try:
         EpisodeSelection.parse(value)
@@ -94,7 +95,7 @@ def training_sinks(cfg: Any, run_dir: Path, agent: Any, n: int, trace: bool,
 
     sinks: list[Any] = []
     if trace:
-        from forcerl_cli.io.tracing import McapSink
+        from forcerl_cli.io.trace_sinks import McapSink
 
         sinks.append(McapSink(run_dir, cfg, agent.episodes_done, n, trace_episodes,
                               command=storage.command_line()))
@@ -121,7 +122,7 @@ EVAL_TRACE = typer.Option(None, "--trace", help="Starts whose 1 ms simulation go
 
 def parse_eval_trace(text: str | None) -> tuple[int, ...] | str:
     """``--trace`` of evaluate: 'all', 'none' or comma-separated start indices."""
-    from forcerl_cli.io.tracing import TraceError
+    from forcerl_cli.io.trace_schemas import TraceError
 
     if text is None or text.strip().lower() in ("", "none"):
         return ()
@@ -141,7 +142,10 @@ def evaluation_outputs(report: Any, rerun: bool, rerun_save: Path | None,
                        rerun_spawn: bool) -> list[str]:
     """Write ``eval.mcap`` beside the evaluation's summary (or in the current folder) and
     feed the Rerun views from it; returns lines to print."""
-    from forcerl_cli.io import storage, tracing
+    from forcerl_cli.io import storage
+    from forcerl_cli.io.mcap_reader import read_trace
+    from forcerl_cli.io.trace_schemas import EVAL_FILE
+    from forcerl_cli.io.trace_sinks import write_eval_trace
     from forcerl_cli.viz import rerun_log as viz
 
     folder = report.folder if report.folder is not None else Path(".")
@@ -149,12 +153,12 @@ def evaluation_outputs(report: Any, rerun: bool, rerun_save: Path | None,
         if rerun or rerun_save or rerun_spawn:
             typer.echo("rerun: nothing to show (no traced start); add --trace", err=True)
         return []
-    path = tracing.write_eval_trace(Path(folder) / tracing.EVAL_FILE, report.config,
+    path = write_eval_trace(Path(folder) / EVAL_FILE, report.config,
                                     report.results, report.labels, storage.command_line())
     lines = [f"trace: {path}"]
     rec = open_rerun("eval", Path(folder), rerun, rerun_save, rerun_spawn)
     if rec is not None:
-        viz.replay(tracing.read_trace(path), rec)
+        viz.replay(read_trace(path), rec)
         rec.flush()
         rec.disconnect()
         target = getattr(rec, "recording_target", None)

@@ -51,7 +51,7 @@ def _train_one(raw: dict[str, Any], run_dir: str, episodes: int,
     agent = AgentState.new(cfg)
     sinks = []
     if trace_episodes is not None:
-        from forcerl_cli.io.tracing import McapSink
+        from forcerl_cli.io.trace_sinks import McapSink
 
         sinks.append(McapSink(Path(run_dir), cfg, 0, episodes, trace_episodes, command=command))
     return run_training(cfg, Path(run_dir), agent, episodes, sinks=sinks, quiet=True)
@@ -62,7 +62,7 @@ def train_group(cfg: ExperimentConfig, seeds: list[int], runs_dir: Path, episode
                 ) -> tuple[Path, list[dict[str, Any]]]:
     """Train one run per seed in a process pool (default: one worker per core, no more
     than seeds).  Returns the group folder and the run summaries in seed order.  With
-    ``trace_episodes`` every run writes ``train.mcap`` (``tracing.McapSink``).
+    ``trace_episodes`` every run writes ``train.mcap`` (``trace_sinks.McapSink``).
     """
     from forcerl_cli.experiments.runner import stop_on_sigint
     from forcerl_cli.io import storage

@@ -26,7 +26,7 @@ from forcerl_cli.viz.progress import Progress
 
 
 class Sink(Protocol):
-    """Consumes training chunks (``tracing.McapSink``, ``viz.RerunSink``)."""
+    """Consumes training chunks (``trace_sinks.McapSink``, ``viz.RerunSink``)."""
 
     def chunk(self, cfg: ExperimentConfig, chunk: TrainingChunk, agent: AgentState) -> None: ...
 

@@ -376,7 +376,7 @@ def chunk_payload(cfg: Any, chunk: Any, agent: Any) -> dict[str, Any]:
 
     Fresh copies (nothing shared with the training buffers), picklable, no rerun needed:
     the first global step, the joint angles of each step, the episode columns (with
-    ``log_time`` [ns] and ``sequence_step`` as in ``tracing.training_columns``) and the
+    ``log_time`` [ns] and ``sequence_step`` as in ``trace_sinks.training_columns``) and the
     guide / visit maps after the chunk.  ``RerunSink.log_payload`` logs it.
     """
     from forcerl_cli.layouts import L_Q1, L_Q2
@@ -430,7 +430,7 @@ class RerunSink:
 
 # -- replay -------------------------------------------------------------------------------------
 def replay(trace: Any, rec: Any, snapshots: int = 50) -> dict[str, int]:
-    """Log a ``tracing.Trace`` (training or evaluation) into ``rec``; returns counts."""
+    """Log a ``mcap_reader.Trace`` (training or evaluation) into ``rec``; returns counts."""
     cfg = trace.config()
     kind = trace.kind
     log_static(rec, cfg, kind)
@@ -440,10 +440,10 @@ def replay(trace: Any, rec: Any, snapshots: int = 50) -> dict[str, int]:
         return counts
     steps = trace.topics.get("/train/step")
     episodes = trace.topics.get("/train/episode")
-    from forcerl_cli.io.tracing import _empty
+    from forcerl_cli.io.mcap_reader import empty_columns
 
-    steps = steps if steps is not None else _empty("TrainStep")
-    episodes = episodes if episodes is not None else _empty("TrainEpisode")
+    steps = steps if steps is not None else empty_columns("TrainStep")
+    episodes = episodes if episodes is not None else empty_columns("TrainEpisode")
     log_training(rec, cfg, steps, episodes, [])
     counts["steps"], counts["episodes"] = len(steps["sequence"]), len(episodes["episode"])
     _replay_tables(rec, cfg, steps, snapshots)

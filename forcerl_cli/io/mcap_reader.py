@@ -1,0 +1,209 @@
+"""The fast reader of forcerl traces (``read_trace``): every chunk CRC checked, fixed-size
+channels decoded in bulk by gathering bytes through the MCAP message indexes."""
+
+from __future__ import annotations
+
+import struct
+import zlib
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from forcerl_cli.io.trace_schemas import (
+    MSG_HDR,
+    NP_KINDS,
+    PROFILE,
+    SCHEMAS,
+    TOPICS,
+    TRACE_FORMAT,
+    TraceError,
+    fixed_dtype,
+    is_fixed,
+    message_class,
+    tags,
+)
+
+
+@dataclass
+class Trace:
+    """A forcerl trace read into numpy columns, per topic (plus ``log_time`` and
+    ``sequence``)."""
+
+    path: Path
+    metadata: dict[str, dict[str, str]]
+    topics: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
+
+    @property
+    def kind(self) -> str:
+        return self.metadata.get("forcerl.run", {}).get("kind", "")
+
+    def count(self, topic: str) -> int:
+        cols = self.topics.get(topic)
+        return 0 if cols is None else len(cols["log_time"])
+
+    def config(self) -> Any:
+        """The experiment config the trace was written under."""
+        import yaml
+
+        from forcerl_cli.config import ExperimentConfig
+
+        return ExperimentConfig.from_mapping(
+            yaml.safe_load(self.metadata["forcerl.config"]["_yaml"]), source=str(self.path))
+
+
+def _corrupt(path: Path, why: object) -> TraceError:
+    return TraceError(f"{path}: corrupt or truncated MCAP trace ({why}); it cannot be read")
+
+
+def read_trace(path: Path, topics: Iterable[str] | None = None) -> Trace:
+    """Read a forcerl trace with every chunk CRC checked.
+
+    Fixed-size channels are decoded in bulk through the message indexes; any message whose
+    layout differs falls back to the protobuf decoder.  Raises ``TraceError`` on a missing,
+    truncated, corrupt or foreign file.
+    """
+    from mcap.exceptions import McapError
+    from mcap.reader import make_reader
+
+    path = Path(path)
+    want = set(topics) if topics is not None else None
+    try:
+        f = open(path, "rb")  # noqa: SIM115
+    except OSError as exc:
+        raise TraceError(f"{path}: cannot open the trace ({exc.strerror})") from None
+    with f:
+        try:
+            reader = make_reader(f, validate_crcs=True)
+            header = reader.get_header()
+            summary = reader.get_summary()
+            if summary is None:
+                raise _corrupt(path, "no summary section: the writer did not finish")
+            metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+        except TraceError:
+            raise
+        except (McapError, struct.error, EOFError, ValueError, OSError, KeyError,
+                IndexError, zlib.error) as exc:
+            raise _corrupt(path, exc) from None
+        if header.profile != PROFILE or "forcerl.run" not in metadata:
+            raise TraceError(f"{path}: not a forcerl trace (profile {header.profile!r}); "
+                             "forcerl replays the train*.mcap and eval.mcap files it writes")
+        fmt = metadata["forcerl.run"].get("trace_format")
+        if fmt != TRACE_FORMAT:
+            raise TraceError(f"{path}: trace format {fmt!r}; this forcerl reads format "
+                             f"{TRACE_FORMAT}")
+        channels = {cid: ch for cid, ch in summary.channels.items()
+                    if ch.topic in TOPICS and (want is None or ch.topic in want)}
+        parts: dict[int, list[dict[str, np.ndarray]]] = {cid: [] for cid in channels}
+        try:
+            for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+                ids = [cid for cid in ci.message_index_offsets if cid in channels]
+                if not ids:
+                    continue
+                data = _read_chunk(f, ci)
+                for cid in ids:
+                    offsets = _message_offsets(f, ci.message_index_offsets[cid])
+                    parts[cid].append(_decode(data, offsets, TOPICS[channels[cid].topic]))
+        except TraceError:
+            raise
+        except (struct.error, EOFError, ValueError, OSError, zlib.error, IndexError) as exc:
+            raise _corrupt(path, exc) from None
+    trace = Trace(path, metadata)
+    for cid, ch in channels.items():
+        got = parts[cid]
+        schema = TOPICS[ch.topic]
+        if got:
+            trace.topics[ch.topic] = {k: np.concatenate([g[k] for g in got]) for k in got[0]}
+        else:
+            trace.topics[ch.topic] = empty_columns(schema)
+    return trace
+
+
+def empty_columns(schema: str) -> dict[str, np.ndarray]:
+    cols = {"log_time": np.zeros(0, np.int64), "sequence": np.zeros(0, np.int64)}
+    for name, kind, _ in SCHEMAS[schema]:
+        cols[name] = np.zeros(0, object if kind == "str" else NP_KINDS[kind])
+    return cols
+
+
+def _read_chunk(f: Any, ci: Any) -> np.ndarray:
+    f.seek(ci.chunk_start_offset)
+    raw = f.read(ci.chunk_length)
+    if len(raw) != ci.chunk_length or raw[0] != 0x06:
+        raise EOFError("chunk cut short")
+    usize, crc = struct.unpack_from("<QI", raw, 9 + 16)
+    clen = struct.unpack_from("<I", raw, 9 + 28)[0]
+    comp = raw[9 + 32:9 + 32 + clen].decode()
+    pos = 9 + 32 + clen
+    rlen = struct.unpack_from("<Q", raw, pos)[0]
+    body = raw[pos + 8:pos + 8 + rlen]
+    try:
+        if comp == "zstd":
+            import zstandard
+
+            data = zstandard.ZstdDecompressor().decompress(body, max_output_size=usize)
+        elif comp == "lz4":
+            import lz4.frame
+
+            data = lz4.frame.decompress(body)
+        elif comp == "":
+            data = body
+        else:
+            raise ValueError(f"unknown chunk compression {comp!r}")
+    except ValueError:
+        raise
+    except Exception as exc:  # zstandard.ZstdError, lz4's RuntimeError
+        raise ValueError(f"chunk does not decompress: {exc}") from None
+    if len(data) != usize or (crc != 0 and zlib.crc32(data) != crc):
+        raise ValueError("chunk CRC mismatch: the file was damaged")
+    return np.frombuffer(data, np.uint8)
+
+
+def _message_offsets(f: Any, offset: int) -> np.ndarray:
+    f.seek(offset)
+    head = f.read(15)
+    if len(head) != 15 or head[0] != 0x07:
+        raise EOFError("message index cut short")
+    n = struct.unpack_from("<I", head, 11)[0]
+    pairs = np.frombuffer(f.read(n), "<u8")
+    if len(pairs) * 8 != n:
+        raise EOFError("message index cut short")
+    return pairs.reshape(-1, 2)[:, 1].astype(np.int64)
+
+
+def _gather(data: np.ndarray, starts: np.ndarray, size: int) -> np.ndarray:
+    return data[starts[:, None] + np.arange(size)]
+
+
+def _decode(data: np.ndarray, offsets: np.ndarray, schema: str) -> dict[str, np.ndarray]:
+    if len(offsets) and (offsets.max() + MSG_HDR > len(data) or offsets.min() < 0):
+        raise ValueError("message index points outside its chunk")
+    hdr = _gather(data, offsets, MSG_HDR)
+    if len(offsets) and not np.all(hdr[:, 0] == 0x05):
+        raise ValueError("message index does not point at messages")
+    length = hdr[:, 1:9].copy().view("<u8").ravel().astype(np.int64)
+    cols: dict[str, np.ndarray] = {
+        "sequence": hdr[:, 11:15].copy().view("<u4").ravel().astype(np.int64),
+        "log_time": hdr[:, 15:23].copy().view("<u8").ravel().astype(np.int64),
+    }
+    size = length - (MSG_HDR - 9)
+    if is_fixed(schema):
+        dt = fixed_dtype(schema)
+        if len(offsets) and np.all(size == dt.itemsize):
+            rows = _gather(data, offsets + MSG_HDR, dt.itemsize).copy().view(dt).ravel()
+            if all(np.all(rows[k] == v) for k, v in tags(schema).items()):
+                for name, kind, _ in SCHEMAS[schema]:
+                    cols[name] = rows[name].astype(bool) if kind == "bool" else rows[name].copy()
+                return cols
+    cls = message_class(schema)
+    msgs = []
+    raw = data.tobytes() if len(offsets) else b""
+    for o, s in zip(offsets.tolist(), size.tolist(), strict=True):
+        msgs.append(cls.FromString(raw[o + MSG_HDR:o + MSG_HDR + s]))
+    for name, kind, _ in SCHEMAS[schema]:
+        vals = [getattr(m, name) for m in msgs]
+        cols[name] = np.array(vals, dtype=object if kind == "str" else
+                              bool if kind == "bool" else NP_KINDS[kind])
+    return cols

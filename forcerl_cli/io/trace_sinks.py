@@ -1,0 +1,278 @@
+"""What forcerl writes as traces: the training sink (``McapSink``), the evaluation trace
+(``write_eval_trace``), the exact 1 ms rebuild of a training episode, the selection of
+traced episodes, and the trace file names of a run folder (``train.mcap``, ``train.2.mcap``
+on resume, ``eval.mcap``).  The format: ``trace_schemas``."""
+
+from __future__ import annotations
+
+import contextlib
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from forcerl_cli import layouts as lay
+from forcerl_cli.io.mcap_writer import TraceWriter
+from forcerl_cli.io.trace_schemas import TRACE_FORMAT, TRAIN_FILE, TraceError, flatten
+
+
+def next_trace_path(run_dir: Path, name: str = TRAIN_FILE) -> Path:
+    """``train.mcap`` if free, else ``train.2.mcap``, ``train.3.mcap``, ...; deletes stale
+    temporary files of killed sessions."""
+    run_dir = Path(run_dir)
+    stem = name.removesuffix(".mcap")
+    for stale in run_dir.glob(f".{stem}*.mcap.*.tmp"):
+        with contextlib.suppress(OSError):
+            stale.unlink()
+    path, i = run_dir / name, 1
+    while path.exists():
+        i += 1
+        path = run_dir / f"{stem}.{i}.mcap"
+    return path
+
+
+def trace_files(run_dir: Path, name: str = TRAIN_FILE) -> list[Path]:
+    """The trace files of a run folder in session order."""
+    stem = name.removesuffix(".mcap")
+    found = [p for p in Path(run_dir).glob(f"{stem}*.mcap")
+             if re.fullmatch(rf"{re.escape(stem)}(\.\d+)?\.mcap", p.name)]
+    return sorted(found, key=lambda p: int(p.name.split(".")[1]) if p.name.count(".") == 2 else 1)
+
+
+# -- which training episodes get a full 1 ms trace ------------------------------------------
+@dataclass(frozen=True)
+class EpisodeSelection:
+    """Parsed ``--trace-episodes``: numbers (from 1), ranges ``a-b``, ``last``, ``every:K``,
+    ``all`` or ``none``, comma-separated; ``last`` is the session's last episode."""
+
+    numbers: frozenset[int] = frozenset()
+    ranges: tuple[tuple[int, int], ...] = ()
+    every: int = 0
+    last: bool = False
+    all: bool = False
+
+    @classmethod
+    def parse(cls, spec: str | None) -> EpisodeSelection:
+        numbers: set[int] = set()
+        ranges: list[tuple[int, int]] = []
+        every, last, all_ = 0, False, False
+        for item in (spec or "none").replace(" ", "").lower().split(","):
+            if item in ("", "none"):
+                continue
+            if item == "last":
+                last = True
+            elif item == "all":
+                all_ = True
+            elif m := re.fullmatch(r"every:?(\d+)", item):
+                every = int(m.group(1))
+            elif m := re.fullmatch(r"(\d+)-(\d+)", item):
+                ranges.append((int(m.group(1)), int(m.group(2))))
+            elif item.isdigit():
+                numbers.add(int(item))
+            else:
+                raise TraceError(
+                    f"--trace-episodes {spec!r}: cannot read {item!r}; expected episode "
+                    "numbers from 1, ranges such as 10-20, 'last', 'every:K', 'all' or 'none' "
+                    "(e.g. 1,500,last)")
+        if every < 0 or 0 in numbers or any(a < 1 or b < a for a, b in ranges) or (
+                spec and "every" in spec and every == 0):
+            raise TraceError(f"--trace-episodes {spec!r}: episodes count from 1 and every:K "
+                             "needs K >= 1")
+        return cls(frozenset(numbers), tuple(ranges), every, last, all_)
+
+    def wants(self, episode: int) -> bool:
+        return (self.all or episode in self.numbers
+                or (self.every > 0 and episode % self.every == 0)
+                or any(a <= episode <= b for a, b in self.ranges))
+
+
+def rebuild_episode(cfg: Any, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The exact 1 ms simulation of one training episode from its step-log rows.
+
+    Physics is deterministic: ``kernels.rollout`` replays the episode's actions from the
+    state at its first step (at rest, outside the recess).  Returns the ``R_*`` rows, one per
+    substep (state at the substep's start), and the final state [q1, q2, dq1, dq2, in_recess,
+    hold] after the last substep.
+    """
+    from forcerl_cli import kernels
+
+    p = kernels.pack(cfg)
+    nsub = cfg.simulation.substeps_per_step
+    n = len(rows) * nsub
+    st = np.zeros(lay.N_STATE)
+    st[[lay.S_Q1, lay.S_Q2, lay.S_DQ1, lay.S_DQ2]] = rows[0, [lay.L_Q1, lay.L_Q2, lay.L_DQ1,
+                                                                lay.L_DQ2]]
+    actions = rows[:, lay.L_ACTION].astype(np.int64)
+    rec = lay.RECORD.zeros(n)
+    kernels.rollout(p, st, n, lay.POLICY_SEQUENCE, np.zeros(cfg.n_states, np.int64), 0,
+                    actions, False, np.random.default_rng(0), rec, True)
+    return rec, st
+
+
+def sample_columns(rec: np.ndarray, run: int | np.ndarray) -> dict[str, Any]:
+    """Substep record rows (``layouts.RECORD``) -> ArmSample columns."""
+    cols: dict[str, Any] = {f.name: rec[:, i] for i, f in enumerate(lay.RECORD.fields)}
+    cols["action"] = rec[:, lay.R_ACTION].astype(np.int64).astype(np.uint32)
+    cols["in_recess"] = rec[:, lay.R_IN_RECESS] != 0
+    cols["hold"] = rec[:, lay.R_HOLD].astype(np.uint32)
+    cols["run"] = run
+    return cols
+
+
+def training_columns(cfg: Any, chunk: Any, agent: Any
+                     ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """A ``learning.TrainingChunk`` as /train/step and /train/episode columns.
+
+    Both get ``sequence`` (global step, episode number) and ``log_time`` [ns]; the episode
+    columns also ``sequence_step``, the global step of the episode's last step.
+    """
+    log = chunk.step_log
+    nsub = cfg.simulation.substeps_per_step
+    step_ns = round(cfg.simulation.step_duration * 1e9)
+    base = (agent.substeps - chunk.substeps) // nsub  # global steps before the chunk
+    seq = np.arange(base, base + len(log), dtype=np.int64)
+    ep0 = log[:, lay.L_EPISODE].astype(np.int64)  # 0-based
+    ep = chunk.episodes
+    first_ep = int(ep["episode"][0]) - 1 if chunk.n else 0
+    lr = cfg.learning
+    state = log[:, lay.L_STATE].astype(np.int64)
+    pos = state // (lr.velocity_bins ** 2) if lr.velocity_bins else state
+    action = log[:, lay.L_ACTION]
+    m = (cfg.control.n_actions - 1) / 2
+    steps = {
+        "episode": ep0 + 1, "step": log[:, lay.L_STEP], "state": state,
+        "q1_bin": pos // cfg.position_bins, "q2_bin": pos % cfg.position_bins,
+        "action": action,
+        "force_angle": (action - m) * np.pi / m,
+        "reward": log[:, lay.L_REWARD], "epsilon": ep["epsilon"][ep0 - first_ep],
+        "q_value": log[:, lay.L_QVALUE], "success": log[:, lay.L_SUCCESS] != 0,
+        "x": log[:, lay.L_X], "y": log[:, lay.L_Y],
+        "q1": log[:, lay.L_Q1], "q2": log[:, lay.L_Q2],
+        "sequence": seq, "log_time": (seq + 1) * step_ns,
+    }
+    ends = base + np.cumsum(ep["steps"])
+    episodes = dict(ep) | {"sequence": ep["episode"].astype(np.int64),
+                           "log_time": ends * step_ns, "sequence_step": ends - 1}
+    return steps, episodes
+
+
+# -- the training sink ---------------------------------------------------------------------------
+class McapSink:
+    """``runner.Sink`` writing ``train.mcap`` (or ``train.N.mcap`` on resume) in the run folder."""
+
+    def __init__(self, run_dir: Path, cfg: Any, first_episode: int, n_episodes: int,
+                 trace_episodes: str | EpisodeSelection = "last", command: str = ""):
+        from forcerl_cli import __version__
+
+        self.cfg = cfg
+        self.select = (trace_episodes if isinstance(trace_episodes, EpisodeSelection)
+                       else EpisodeSelection.parse(trace_episodes))
+        self.first, self.n = first_episode, n_episodes
+        self.path = next_trace_path(run_dir)
+        session = 1 if self.path.name == TRAIN_FILE else int(self.path.name.split(".")[1])
+        sim = cfg.simulation
+        self.nsub = sim.substeps_per_step
+        self.step_ns = round(sim.step_duration * 1e9)
+        self.dt_ns = round(sim.dt * 1e9)
+        run_md = {"trace_format": TRACE_FORMAT, "kind": "train", "forcerl_version": __version__,
+                  "experiment": cfg.name, "seed": str(cfg.seed),
+                  "fingerprint": cfg.fingerprint(), "session": str(session),
+                  "first_episode": str(first_episode + 1),
+                  "planned_episodes": str(n_episodes), "command": command,
+                  "trace_episodes": str(trace_episodes)}
+        config_md = flatten(cfg.to_mapping()) | {"_yaml": cfg.to_yaml()}
+        self.writer = TraceWriter(self.path, {"forcerl.run": run_md, "forcerl.config": config_md})
+        self._last: tuple[np.ndarray, int] | None = None
+        self._traced: set[int] = set()
+        self.episodes_written = 0
+
+    def chunk(self, cfg: Any, chunk: Any, agent: Any) -> None:
+        steps, ep = training_columns(cfg, chunk, agent)
+        self.writer.write_rows("/train/step", steps, steps["log_time"], steps["sequence"])
+        self.writer.write_rows("/train/episode", ep, ep["log_time"], ep["sequence"])
+        self.episodes_written += chunk.n
+        log = chunk.step_log
+        base = int(steps["sequence"][0]) if len(log) else 0
+        ends = ep["sequence_step"] + 1
+        starts = ends - ep["steps"]
+        for i, e in enumerate(ep["episode"].tolist()):
+            if self.select.wants(e):
+                self._trace(log[starts[i] - base:ends[i] - base], e, int(starts[i]))
+        if chunk.n:
+            self._last = (log[starts[-1] - base:].copy(), int(starts[-1]))
+
+    def _trace(self, rows: np.ndarray, episode: int, first_step: int) -> None:
+        if episode in self._traced:
+            return
+        self._traced.add(episode)
+        rec, _ = rebuild_episode(self.cfg, rows)
+        k0 = first_step * self.nsub
+        k = np.arange(k0, k0 + len(rec))
+        self.writer.write_rows("/train/sim", sample_columns(rec, episode),
+                               first_step * self.step_ns + (k - k0) * self.dt_ns, k)
+
+    def close(self, status: str) -> None:
+        if self.select.last and self._last is not None:
+            rows, first_step = self._last
+            self._trace(rows, int(rows[0, lay.L_EPISODE]) + 1, first_step)
+        self.writer.add_metadata("forcerl.session", {
+            "status": status, "episodes": str(self.episodes_written),
+            **{f"messages{t.replace('/', '.')}": str(c) for t, c in self.writer.counts.items()}})
+        self.writer.close()
+
+
+# -- evaluation traces ---------------------------------------------------------------------------
+EVENT_KINDS = (("first_contact_s", "first_contact"), ("recess_s", "recess_entered"),
+               ("success_s", "success"), ("handover_s", "hand_over"))
+
+
+def write_eval_trace(path: Path, cfg: Any, results: list[Any], labels: list[str] | None = None,
+                     command: str = "") -> Path:
+    """Write ``eval.mcap``: per evaluation run an ``/eval/run`` summary; for each traced run
+    its 1 ms samples (``/eval/sim``) and events (``/eval/event``).
+
+    ``results`` are ``evaluation.EvaluationResult`` objects (main policy first).
+    """
+    from forcerl_cli import __version__
+
+    dt_ns = round(cfg.simulation.dt * 1e9)
+    run_md = {"trace_format": TRACE_FORMAT, "kind": "eval", "forcerl_version": __version__,
+              "experiment": cfg.name, "seed": str(cfg.seed), "fingerprint": cfg.fingerprint(),
+              "command": command}
+    config_md = flatten(cfg.to_mapping()) | {"_yaml": cfg.to_yaml()}
+    path = Path(path)
+    with TraceWriter(path, {"forcerl.run": run_md, "forcerl.config": config_md}) as w:
+        run, t0 = 0, 0
+        for k, res in enumerate(results):
+            label = labels[k] if labels else res.policy.name
+            for sr in res.starts:
+                tr = res.traces.get(sr.index)
+                n = 0 if tr is None else len(tr.record)
+
+                def opt(v: float | None) -> float:
+                    return -1.0 if v is None else float(v)
+
+                w.write("/eval/run", {
+                    "run": run, "start": sr.index, "policy": label, "traced": tr is not None,
+                    "success": sr.outcome == "success", "category": sr.outcome,
+                    "first_contact": opt(sr.first_contact_s), "recess_entered": opt(sr.recess_s),
+                    "success_time": opt(sr.success_s), "peak_force": sr.peak_force_n,
+                    "final_force": sr.final_force_n, "q1_start": sr.q0[0],
+                    "q2_start": sr.q0[1]}, t0)
+                this, run = run, run + 1
+                if tr is None:
+                    continue
+                rec = tr.record
+                w.write_rows("/eval/sim", sample_columns(rec, this), t0 + np.arange(n) * dt_ns)
+                force = np.hypot(rec[:, lay.R_FX], rec[:, lay.R_FY])
+                for key, kind in EVENT_KINDS:
+                    t = tr.events.get(key)
+                    if t is None:
+                        continue
+                    i = min(n - 1, max(0, round(t / cfg.simulation.dt)))
+                    w.write("/eval/event", {"run": this, "t": t, "kind": kind,
+                                            "value": float(force[i])}, t0 + round(t * 1e9))
+                t0 += n * dt_ns
+    return path
