@@ -479,12 +479,14 @@ def train_episodes(p, Q, visits, guide, rng, first_episode, n_episodes, ep_out, 
 # -- evaluation ------------------------------------------------------------------------------
 @njit(cache=True)
 def rollout(p, st, n_substeps, policy, guide, const_action, actions, lookup_every_substep,
-            rng, rec, record):
+            rng, rec, record, stop_at_success=False):
     """Simulate ``n_substeps`` from ``st`` under a policy; ``rec`` gets one row per substep.
 
     policy: POLICY_GUIDE (guide table of the current state), POLICY_RANDOM (uniform),
     POLICY_CONSTANT (``const_action``) or POLICY_SEQUENCE (``actions[step]``).  The action
     is chosen once per step duration, or every substep with ``lookup_every_substep``.
+    With ``stop_at_success`` it returns after the substep of success, ``st`` holding the
+    state the force hand-over starts from.
     Returns the summary tuple of ``layouts.ROLLOUT`` (``layouts.RolloutSummary`` by name).
     """
     nsub = int(p[P_NSUB])
@@ -534,6 +536,8 @@ def rollout(p, st, n_substeps, policy, guide, const_action, actions, lookup_ever
             r[R_IN_RECESS], r[R_HOLD] = st[S_IN_RECESS], st[S_HOLD]
         if _blown_up(p, st):
             return (BLOWN_UP, first_contact, recess, success_at, peak, last, stage1, k + 1)
+        if stop_at_success and success_at == k:
+            return (OK, first_contact, recess, success_at, peak, last, stage1, k + 1)
     return (OK, first_contact, recess, success_at, peak, last, stage1, n_substeps)
 
 

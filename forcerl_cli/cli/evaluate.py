@@ -31,14 +31,17 @@ def evaluate(
     trace: str = so.EVAL_TRACE, rerun: bool = so.RERUN, rerun_save: Path = so.RERUN_SAVE,
     rerun_spawn: bool = so.RERUN_SPAWN,
 ) -> None:
-    """Run the test simulation (SPEC section 6) and report success with a 95 % interval."""
+    """Run the test simulation and report success with a 95 % interval."""
     from forcerl_cli.experiments.evaluate_runs import EvalRequest, run_evaluation
+    from forcerl_cli.io.outputs import OutputOptions
 
+    out = OutputOptions(trace=False, eval_trace=so.parse_eval_trace(trace), rerun=rerun,
+                        rerun_save=rerun_save, rerun_spawn=rerun_spawn)
     report = run_evaluation(EvalRequest(
         run_dir=run_dir, experiment=experiment, policy=policy, n_starts=starts, start=start,
         duration=duration, lookup=lookup, baselines=baselines, hold_force=hold_force, name=name,
-        out_dir=out_dir, trace=so.parse_eval_trace(trace)))
-    outputs = so.evaluation_outputs(report, rerun, rerun_save, rerun_spawn)
+        out_dir=out_dir, trace=out.eval_trace))
+    outputs = so.evaluation_outputs(report, out)
     if json_out:
         emit_json(report.summary)
         return

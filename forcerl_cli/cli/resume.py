@@ -23,8 +23,12 @@ def resume(
     rerun_save: Path = so.RERUN_SAVE, rerun_spawn: bool = so.RERUN_SPAWN,
 ) -> None:
     """Continue a run in place: Q-table, RNG, epsilon schedule and curves carry on."""
+    from forcerl_cli.io.outputs import OutputOptions
+
+    out = OutputOptions(trace=trace, trace_episodes=trace_episodes, rerun=rerun,
+                        rerun_save=rerun_save, rerun_spawn=rerun_spawn)
     # first of all: a child process starts importing rerun on the second core
-    with so.rerun_process(rerun, rerun_save, rerun_spawn) as rerun_proc:
+    with so.rerun_process(out) as rerun_proc:
         from forcerl_cli.experiments.runner import run_training
         from forcerl_cli.io import storage
 
@@ -33,8 +37,7 @@ def resume(
         n = episodes or cfg.episodes.count
         with (run_dir / storage.COMMAND_FILE).open("a") as f:
             f.write(storage.command_line() + "\n")
-        sinks = so.training_sinks(cfg, run_dir, agent, n, trace, trace_episodes, rerun, rerun_save,
-                                  rerun_spawn, rerun_proc)
+        sinks = so.training_sinks(cfg, run_dir, agent, n, out, rerun_proc)
         summary = run_training(cfg, run_dir, agent, n, sinks=sinks, quiet=quiet or json_out,
                                checkpoint_seconds=checkpoint_seconds,
                                label="resuming")

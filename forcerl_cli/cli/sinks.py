@@ -10,6 +10,8 @@ from typing import Any
 
 import typer
 
+from forcerl_cli.io.outputs import OutputOptions
+
 
 def _check_trace_episodes(value: str | None) -> str | None:
     from forcerl_cli.io.trace_schemas import TraceError
@@ -49,26 +51,25 @@ def free_path(folder: Path, stem: str, suffix: str) -> Path:
     return path
 
 
-def open_rerun(kind: str, folder: Path, rerun: bool, rerun_save: Path | None,
-               rerun_spawn: bool) -> Any:
+def open_rerun(kind: str, folder: Path, out: OutputOptions) -> Any:
     """A Rerun recording stream, or None when no Rerun option is given or ``RERUN=off``."""
-    if not (rerun or rerun_save or rerun_spawn):
+    if not out.wants_rerun:
         return None
     from forcerl_cli.viz import rerun_log as viz
 
     if viz.rerun_disabled():
         typer.echo("rerun: RERUN=off in the environment, no Rerun recording", err=True)
         return None
-    return viz.open_recording(kind, live=rerun, save=rerun_save, spawn=rerun_spawn,
+    return viz.open_recording(kind, live=out.rerun, save=out.rerun_save, spawn=out.rerun_spawn,
                               fallback=free_path(folder, kind, ".rrd"))
 
 
 @contextlib.contextmanager
-def rerun_process(rerun: bool, rerun_save: Path | None, rerun_spawn: bool) -> Iterator[Any]:
+def rerun_process(out: OutputOptions) -> Iterator[Any]:
     """A ``viz_process.RerunProcess`` started now (the child imports rerun while this process
     goes on), or None when no Rerun option is given or ``RERUN=off``.  Closed on the way out
     if the training loop did not close it."""
-    if not (rerun or rerun_save or rerun_spawn):
+    if not out.wants_rerun:
         yield None
         return
     from forcerl_cli.viz import rerun_log as viz
@@ -83,10 +84,9 @@ def rerun_process(rerun: bool, rerun_save: Path | None, rerun_spawn: bool) -> It
         yield proc
 
 
-def training_sinks(cfg: Any, run_dir: Path, agent: Any, n: int, trace: bool,
-                   trace_episodes: str, rerun: bool, rerun_save: Path | None,
-                   rerun_spawn: bool, rerun_proc: Any = None) -> list[Any]:
-    """The sinks ``runner.run_training`` feeds, from the command's options.
+def training_sinks(cfg: Any, run_dir: Path, agent: Any, n: int, out: OutputOptions,
+                   rerun_proc: Any = None) -> list[Any]:
+    """The sinks ``runner.run_training`` feeds, from the command's output options.
 
     With ``rerun_proc`` (from ``rerun_process``) the Rerun views are recorded in that child
     process; without it, any Rerun option records in this process (``viz.RerunSink``).
@@ -94,20 +94,20 @@ def training_sinks(cfg: Any, run_dir: Path, agent: Any, n: int, trace: bool,
     from forcerl_cli.io import storage
 
     sinks: list[Any] = []
-    if trace:
+    if out.trace:
         from forcerl_cli.io.trace_sinks import McapSink
 
-        sinks.append(McapSink(run_dir, cfg, agent.episodes_done, n, trace_episodes,
+        sinks.append(McapSink(run_dir, cfg, agent.episodes_done, n, out.trace_episodes,
                               command=storage.command_line()))
     if rerun_proc is not None:
         from forcerl_cli.viz import rerun_log as viz
 
         rerun_proc.open("train", cfg, viz.plan_sinks(
-            live=rerun, save=rerun_save, spawn=rerun_spawn,
+            live=out.rerun, save=out.rerun_save, spawn=out.rerun_spawn,
             fallback=free_path(run_dir, "train", ".rrd")))
         sinks.append(rerun_proc)
         return sinks
-    rec = open_rerun("train", run_dir, rerun, rerun_save, rerun_spawn)
+    rec = open_rerun("train", run_dir, out)
     if rec is not None:
         from forcerl_cli.viz.rerun_log import RerunSink
 
@@ -138,8 +138,7 @@ def parse_eval_trace(text: str | None) -> tuple[int, ...] | str:
     return out
 
 
-def evaluation_outputs(report: Any, rerun: bool, rerun_save: Path | None,
-                       rerun_spawn: bool) -> list[str]:
+def evaluation_outputs(report: Any, out: OutputOptions) -> list[str]:
     """Write ``eval.mcap`` beside the evaluation's summary (or in the current folder) and
     feed the Rerun views from it; returns lines to print."""
     from forcerl_cli.io import storage
@@ -150,13 +149,13 @@ def evaluation_outputs(report: Any, rerun: bool, rerun_save: Path | None,
 
     folder = report.folder if report.folder is not None else Path(".")
     if report.folder is None and not any(r.traces for r in report.results):
-        if rerun or rerun_save or rerun_spawn:
+        if out.wants_rerun:
             typer.echo("rerun: nothing to show (no traced start); add --trace", err=True)
         return []
     path = write_eval_trace(Path(folder) / EVAL_FILE, report.config,
                                     report.results, report.labels, storage.command_line())
     lines = [f"trace: {path}"]
-    rec = open_rerun("eval", Path(folder), rerun, rerun_save, rerun_spawn)
+    rec = open_rerun("eval", Path(folder), out)
     if rec is not None:
         viz.replay(read_trace(path), rec)
         rec.flush()

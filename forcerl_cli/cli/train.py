@@ -27,17 +27,20 @@ def train(
     rerun_save: Path = so.RERUN_SAVE, rerun_spawn: bool = so.RERUN_SPAWN,
 ) -> None:
     """Train tabular Q-learning and write a run folder under runs/<experiment>/."""
+    from forcerl_cli.io.outputs import OutputOptions
+
+    out = OutputOptions(trace=trace, trace_episodes=trace_episodes, rerun=rerun,
+                        rerun_save=rerun_save, rerun_spawn=rerun_spawn)
     if seeds is not None:
         from .train_group import train_group_command
 
-        if rerun or rerun_save or rerun_spawn:
+        if out.wants_rerun:
             raise ForcerlError("--rerun/--rerun-save/--rerun-spawn record a single run; with "
                                "--seeds every run writes its train.mcap, which forcerl replay "
                                "turns into Rerun views")
-        return train_group_command(args, seeds, episodes, runs_dir, json_out, quiet,
-                                   trace_episodes if trace else None)
+        return train_group_command(args, seeds, episodes, runs_dir, json_out, quiet, out)
     # first of all: a child process starts importing rerun on the second core
-    with so.rerun_process(rerun, rerun_save, rerun_spawn) as rerun_proc:
+    with so.rerun_process(out) as rerun_proc:
         from forcerl_cli.experiments.runner import run_training
         from forcerl_cli.io import storage
         from forcerl_cli.rl.learning import AgentState
@@ -51,8 +54,7 @@ def train(
             typer.echo(f"training {cfg.name} (seed {cfg.seed}) for {n} episodes into {run_dir}",
                        err=True)
         agent = AgentState.new(cfg)
-        sinks = so.training_sinks(cfg, run_dir, agent, n, trace, trace_episodes, rerun, rerun_save,
-                                  rerun_spawn, rerun_proc)
+        sinks = so.training_sinks(cfg, run_dir, agent, n, out, rerun_proc)
         summary = run_training(cfg, run_dir, agent, n, sinks=sinks, quiet=quiet or json_out,
                                checkpoint_seconds=checkpoint_seconds)
     report(summary, json_out)

@@ -6,12 +6,14 @@ from pathlib import Path
 
 import typer
 
+from forcerl_cli.io.outputs import OutputOptions
+
 from .common import emit_json, load_from_args
 
 
 def train_group_command(args: list[str] | None, seeds: str, episodes: int | None,
                         runs_dir: Path, json_out: bool, quiet: bool,
-                        trace_episodes: str | None = None) -> None:
+                        outputs: OutputOptions) -> None:
     from forcerl_cli.experiments.groups import parse_seeds, train_group
 
     cfg = load_from_args(args)
@@ -20,7 +22,7 @@ def train_group_command(args: list[str] | None, seeds: str, episodes: int | None
     if not quiet and not json_out:
         typer.echo(f"training {cfg.name} for {n} episodes, seeds {seeds} "
                    f"({len(seed_list)} runs)", err=True)
-    group, summaries = train_group(cfg, seed_list, runs_dir, n, trace_episodes=trace_episodes)
+    group, summaries = train_group(cfg, seed_list, runs_dir, n, outputs=outputs)
     if json_out:
         emit_json({"group": str(group), "runs": summaries})
         return

@@ -2,14 +2,18 @@
 
 ``EvalRequest`` holds the command's options; ``run_evaluation`` resolves the target,
 evaluates the main policy (and the baselines on the same starts), writes
-``eval/<name>/summary.json`` and the per-start CSVs, and returns an ``EvalReport`` whose
-``results`` (``evaluation.EvaluationResult``, traces included) other writers may consume.
+``eval/<name>/summary.json`` and the per-start CSVs, and returns an ``EvalReport``: the
+``results`` (``EvaluationResult`` dataclasses, traces included) other writers consume,
+what was evaluated (``EvalContext``) and, for a seed group, the ``GroupSummary``.  The
+JSON summary is built from them (``EvalReport.summary``), never read back from disk.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
-from dataclasses import dataclass, field
+import statistics
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +27,7 @@ from forcerl_cli.evaluation.protocol import (
     Policy,
     eval_name,
     evaluate,
+    evaluation_summary,
     format_table,
     parse_policy,
     parse_start,
@@ -54,16 +59,79 @@ class EvalRequest:
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
+class EvalContext:
+    """What was evaluated (the head of ``summary.json``); None = not applicable."""
+
+    experiment: str
+    fingerprint: str | None = None
+    run_dir: str | None = None
+    seed: int | None = None
+    episodes_done: int | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        return {k: v for k, v in dataclasses.asdict(self).items() if v is not None}
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class SeedRow:
+    """One seed of a seed-group evaluation."""
+
+    seed: int
+    episodes_done: int
+    result: EvaluationResult
+
+    def to_json(self) -> dict[str, Any]:
+        r = self.result
+        lo, hi = r.success_ci95
+        times = [s.success_s for s in r.starts if s.success_s is not None]
+        median = statistics.median(times) if times else None
+        return {"seed": self.seed, "episodes_done": self.episodes_done,
+                "success_rate": r.success_rate, "success_ci95": [lo, hi],
+                "successes": r.successes, "n_starts": r.n_starts,
+                "median_time_to_success_s": median}
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class GroupSummary:
+    """A seed group's evaluation: every seed and the mean success with a t-interval."""
+
+    group: Path
+    experiment: str
+    policy: str
+    seeds: tuple[SeedRow, ...]
+    mean_success_rate: float
+    mean_success_ci95: tuple[float, float]
+    """95 % t-interval of the mean over seeds, clipped to [0, 1]"""
+    n_starts: int
+    baselines: tuple[EvaluationResult, ...] = ()
+
+    def to_json(self) -> dict[str, Any]:
+        return {"group": str(self.group), "experiment": self.experiment, "policy": self.policy,
+                "seeds": [r.to_json() for r in self.seeds],
+                "mean_success_rate": self.mean_success_rate,
+                "mean_success_ci95": list(self.mean_success_ci95),
+                "success_rate": self.mean_success_rate, "n_starts": self.n_starts,
+                "n_seeds": len(self.seeds), "baselines": [b.summary() for b in self.baselines]}
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
 class EvalReport:
-    """What ``run_evaluation`` did: the results, where they went, the summary."""
+    """What ``run_evaluation`` did: the results, where they went, what was evaluated."""
 
     results: list[EvaluationResult]
     """main policy first, then baselines (for a group: one main result per seed)"""
     labels: list[str]
     folder: Path | None
-    summary: dict[str, Any]
     config: ExperimentConfig
-    seed_results: dict[int, EvaluationResult] = field(default_factory=dict)
+    context: EvalContext
+    group: GroupSummary | None = None
+
+    @property
+    def summary(self) -> dict[str, Any]:
+        """The JSON summary (``--json``, ``summary.json``)."""
+        if self.group is not None:
+            return self.group.to_json()
+        return evaluation_summary(self.results, self.context.to_json())
 
     def table(self) -> str:
         text = format_table(self.results, self.labels)
@@ -77,10 +145,10 @@ class EvalReport:
                          f"{100 * self.config.evaluation.settle_band:g} %, median settling "
                          f"{'-' if st is None else f'{st:.3f} s'}, overshoot {ov:.2f} N, "
                          f"steady-state error {e:+.2g} N")
-        s = self.summary
-        if "mean_success_rate" in s:
-            lo, hi = s["mean_success_ci95"]
-            text += (f"\nmean over {len(s['seeds'])} seeds: {s['mean_success_rate']:.1%} "
+        g = self.group
+        if g is not None:
+            lo, hi = g.mean_success_ci95
+            text += (f"\nmean over {len(g.seeds)} seeds: {g.mean_success_rate:.1%} "
                      f"(95% t-interval {_pct(lo)} to {_pct(hi)})")
         return text
 
@@ -95,7 +163,7 @@ def _options(req: EvalRequest, cfg: ExperimentConfig, default_policy: str
     start = parse_start(req.start) if req.start else None
     starts = np.array([start]) if start else None
     if req.n_starts is not None and req.n_starts < 1:
-        raise EvaluationError(f"--starts {req.n_starts}: must be >= 1")
+        raise EvaluationError(f"n_starts = {req.n_starts}: must be >= 1")
     return policy, starts, start
 
 
@@ -133,13 +201,12 @@ def run_evaluation(req: EvalRequest) -> EvalReport:
         results += _baselines(req, cfg, starts, policy)
         name = req.name or eval_name(policy, start=start, lookup=results[0].lookup,
                                      hold_force=req.hold_force)
-        extra = {"experiment": cfg.name, "fingerprint": cfg.fingerprint()}
+        ctx = EvalContext(experiment=cfg.name, fingerprint=cfg.fingerprint())
         folder = None
         if req.out_dir is not None:
-            folder = write_evaluation(Path(req.out_dir) / "eval" / name, results, extra)
+            folder = write_evaluation(Path(req.out_dir) / "eval" / name, results, ctx.to_json())
         return EvalReport(results=results, labels=[r.policy.name for r in results],
-                          folder=folder, summary=extra | results[0].summary()
-                          | {"baselines": [b.summary() for b in results[1:]]}, config=cfg)
+                          folder=folder, config=cfg, context=ctx)
 
     run_dir = Path(req.run_dir)  # type: ignore[arg-type]
     if is_group(run_dir):
@@ -151,12 +218,11 @@ def run_evaluation(req: EvalRequest) -> EvalReport:
     results += _baselines(req, cfg, starts, policy)
     name = req.name or eval_name(policy, start=start, lookup=results[0].lookup,
                                  hold_force=req.hold_force)
-    extra = {"run_dir": str(run_dir), "experiment": cfg.name, "seed": cfg.seed,
-             "episodes_done": agent.episodes_done, "fingerprint": cfg.fingerprint()}
-    folder = write_evaluation(run_dir / "eval" / name, results, extra)
-    summary = json.loads((folder / "summary.json").read_text())
+    ctx = EvalContext(run_dir=str(run_dir), experiment=cfg.name, seed=cfg.seed,
+                      episodes_done=agent.episodes_done, fingerprint=cfg.fingerprint())
+    folder = write_evaluation(run_dir / "eval" / name, results, ctx.to_json())
     return EvalReport(results=results, labels=[r.policy.name for r in results], folder=folder,
-                      summary=summary, config=cfg)
+                      config=cfg, context=ctx)
 
 
 def _evaluate_group(req: EvalRequest, group: Path) -> EvalReport:
@@ -168,7 +234,7 @@ def _evaluate_group(req: EvalRequest, group: Path) -> EvalReport:
                               "(or evaluate one seed's folder)")
     per_seed: dict[int, EvaluationResult] = {}
     cfg0 = None
-    rows = []
+    rows: list[SeedRow] = []
     for run in runs:
         cfg, agent, _ = storage.load_run(run)
         if cfg0 is None:
@@ -183,24 +249,24 @@ def _evaluate_group(req: EvalRequest, group: Path) -> EvalReport:
         write_evaluation(run / "eval" / name, [r], {"run_dir": str(run), "seed": cfg.seed,
                                                      "episodes_done": agent.episodes_done})
         per_seed[cfg.seed] = r
-        rows.append({"seed": cfg.seed, "episodes_done": agent.episodes_done} | {
-            k: r.summary()[k] for k in ("success_rate", "success_ci95", "successes",
-                                        "n_starts", "median_time_to_success_s")})
+        rows.append(SeedRow(seed=cfg.seed, episodes_done=agent.episodes_done, result=r))
     if cfg0 is None:
         raise CheckpointError(f"{group}: the seed group holds no runs")
     rates = [r.success_rate for r in per_seed.values()]
     mean, lo, hi = mean_t_interval(rates)
     lo, hi = max(0.0, lo), min(1.0, hi)  # a rate lies in [0, 1]; the t-interval may not
     baselines = _baselines(req, cfg0, None, next(iter(per_seed.values())).policy)
-    summary = {"group": str(group), "experiment": cfg0.name, "policy": policy.name,
-               "seeds": rows, "mean_success_rate": mean, "mean_success_ci95": [lo, hi],
-               "success_rate": mean, "n_starts": next(iter(per_seed.values())).n_starts,
-               "n_seeds": len(rates), "baselines": [b.summary() for b in baselines]}
+    summary = GroupSummary(group=Path(group), experiment=cfg0.name, policy=policy.name,
+                           seeds=tuple(rows), mean_success_rate=mean, mean_success_ci95=(lo, hi),
+                           n_starts=next(iter(per_seed.values())).n_starts,
+                           baselines=tuple(baselines))
     folder = Path(group) / "eval" / name
     folder.mkdir(parents=True, exist_ok=True)
-    storage.write_text_atomic(folder / "summary.json", json.dumps(summary, indent=2) + "\n")
+    storage.write_text_atomic(folder / "summary.json",
+                              json.dumps(summary.to_json(), indent=2) + "\n")
     results = list(per_seed.values()) + baselines
     labels = [f"seed {s} {r.policy.name}" for s, r in per_seed.items()]
     labels += [b.policy.name for b in baselines]
-    return EvalReport(results=results, labels=labels, folder=folder, summary=summary,
-                      config=cfg0, seed_results=per_seed)
+    return EvalReport(results=results, labels=labels, folder=folder, config=cfg0,
+                      context=EvalContext(experiment=cfg0.name, fingerprint=cfg0.fingerprint()),
+                      group=summary)

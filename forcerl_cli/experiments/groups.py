@@ -21,6 +21,7 @@ from typing import Any
 
 from forcerl_cli.config import ExperimentConfig
 from forcerl_cli.errors import CheckpointError, ConfigError
+from forcerl_cli.io.outputs import NO_OUTPUTS, OutputOptions
 
 GROUP_FILE = "group.json"
 
@@ -39,10 +40,10 @@ def parse_seeds(text: str) -> list[int]:
     return seeds
 
 
-def _train_one(raw: dict[str, Any], run_dir: str, episodes: int,
-               trace_episodes: str | None, command: str) -> dict[str, Any]:
+def _train_one(raw: dict[str, Any], run_dir: str, episodes: int, outputs: OutputOptions,
+               command: str) -> dict[str, Any]:
     """Worker: train one seed into ``run_dir`` (top level, so a process pool can pickle it);
-    with ``trace_episodes`` (not None) the run writes its ``train.mcap`` as a single run does.
+    with ``outputs.trace`` the run writes its ``train.mcap`` as a single run does.
     """
     from forcerl_cli.experiments.runner import run_training
     from forcerl_cli.rl.learning import AgentState
@@ -50,19 +51,21 @@ def _train_one(raw: dict[str, Any], run_dir: str, episodes: int,
     cfg = ExperimentConfig.from_mapping(raw, source=f"{run_dir}/config.yaml")
     agent = AgentState.new(cfg)
     sinks = []
-    if trace_episodes is not None:
+    if outputs.trace:
         from forcerl_cli.io.trace_sinks import McapSink
 
-        sinks.append(McapSink(Path(run_dir), cfg, 0, episodes, trace_episodes, command=command))
+        sinks.append(McapSink(Path(run_dir), cfg, 0, episodes, outputs.trace_episodes,
+                              command=command))
     return run_training(cfg, Path(run_dir), agent, episodes, sinks=sinks, quiet=True)
 
 
 def train_group(cfg: ExperimentConfig, seeds: list[int], runs_dir: Path, episodes: int,
-                workers: int | None = None, trace_episodes: str | None = None
+                workers: int | None = None, outputs: OutputOptions = NO_OUTPUTS
                 ) -> tuple[Path, list[dict[str, Any]]]:
     """Train one run per seed in a process pool (default: one worker per core, no more
     than seeds).  Returns the group folder and the run summaries in seed order.  With
-    ``trace_episodes`` every run writes ``train.mcap`` (``trace_sinks.McapSink``).
+    ``outputs.trace`` every run writes ``train.mcap`` (``trace_sinks.McapSink``); Rerun
+    options do not apply to a group.
     """
     from forcerl_cli.experiments.runner import stop_on_sigint
     from forcerl_cli.io import storage
@@ -77,7 +80,7 @@ def train_group(cfg: ExperimentConfig, seeds: list[int], runs_dir: Path, episode
         d.mkdir()
         storage.write_text_atomic(d / storage.CONFIG_FILE, c.to_yaml())
         storage.write_text_atomic(d / storage.COMMAND_FILE, storage.command_line() + "\n")
-        jobs.append((c.to_mapping(), str(d), episodes, trace_episodes, storage.command_line()))
+        jobs.append((c.to_mapping(), str(d), episodes, outputs, storage.command_line()))
     manifest = {"experiment": cfg.name, "seeds": seeds, "runs": [f"s{s}" for s in seeds],
                 "episodes": episodes, "created": storage.now(),
                 "command": storage.command_line()}

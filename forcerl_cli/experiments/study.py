@@ -52,8 +52,9 @@ def run_entry(entry: StudyEntry, seeds: list[int], runs_dir: Path, n_starts: int
     t0 = time.perf_counter()
     group, summaries = train_group(cfg, seeds, runs_dir, n)
     report = run_evaluation(EvalRequest(run_dir=group, n_starts=n_starts))
-    s = report.summary
-    per_seed = [r["success_rate"] for r in s["seeds"]]
+    g = report.group
+    if g is None:  # run_evaluation of a group folder always gives one
+        raise RuntimeError(f"{group}: not evaluated as a seed group")
     sim_seconds = n * cfg.episodes.steps * cfg.simulation.step_duration
     return {
         "label": entry.label,
@@ -62,10 +63,10 @@ def run_entry(entry: StudyEntry, seeds: list[int], runs_dir: Path, n_starts: int
         "group": str(group),
         "seeds": seeds,
         "episodes": n,
-        "success_mean": s["mean_success_rate"],
-        "success_ci95": s["mean_success_ci95"],
-        "success_per_seed": per_seed,
-        "n_starts": s["n_starts"],
+        "success_mean": g.mean_success_rate,
+        "success_ci95": list(g.mean_success_ci95),
+        "success_per_seed": [r.result.success_rate for r in g.seeds],
+        "n_starts": g.n_starts,
         "simulated_seconds_max": sim_seconds,
         "simulated_seconds": sum(x["substeps"] for x in summaries) / len(summaries)
         * cfg.simulation.dt,

@@ -44,7 +44,7 @@ def trace_files(run_dir: Path, name: str = TRAIN_FILE) -> list[Path]:
 # -- which training episodes get a full 1 ms trace ------------------------------------------
 @dataclass(frozen=True)
 class EpisodeSelection:
-    """Parsed ``--trace-episodes``: numbers (from 1), ranges ``a-b``, ``last``, ``every:K``,
+    """Parsed ``trace_episodes``: numbers (from 1), ranges ``a-b``, ``last``, ``every:K``,
     ``all`` or ``none``, comma-separated; ``last`` is the session's last episode."""
 
     numbers: frozenset[int] = frozenset()
@@ -73,12 +73,12 @@ class EpisodeSelection:
                 numbers.add(int(item))
             else:
                 raise TraceError(
-                    f"--trace-episodes {spec!r}: cannot read {item!r}; expected episode "
+                    f"trace_episodes {spec!r}: cannot read {item!r}; expected episode "
                     "numbers from 1, ranges such as 10-20, 'last', 'every:K', 'all' or 'none' "
                     "(e.g. 1,500,last)")
         if every < 0 or 0 in numbers or any(a < 1 or b < a for a, b in ranges) or (
                 spec and "every" in spec and every == 0):
-            raise TraceError(f"--trace-episodes {spec!r}: episodes count from 1 and every:K "
+            raise TraceError(f"trace_episodes {spec!r}: episodes count from 1 and every:K "
                              "needs K >= 1")
         return cls(frozenset(numbers), tuple(ranges), every, last, all_)
 
