@@ -587,20 +587,48 @@ def regulate(p, st, n_substeps, k0, f_ref, gains, f_meas, rec, record):
 
 
 # -- environment -----------------------------------------------------------------------------
-# Slots of the per-step event buffer ``ev`` written by ``env_step`` (the Gymnasium env's step).
-# Substep indices count from the step's first substep; -1 = did not happen in this step.
-(E_REWARD, E_SUCCESS, E_STATUS, E_NSIM, E_CONTACT_K, E_RECESS_K, E_SUCCESS_K, E_F_SUCCESS,
- E_PEAK, E_LAST, E_STAGE1, E_X, E_Y, E_VX, E_VY, E_FX, E_FY, E_LATCH, E_STATE) = range(19)
-N_EV = 19
-# Components of the continuous observation written by ``env_observe``.
-(O_COS1, O_SIN1, O_COS2, O_SIN2, O_DQ1, O_DQ2, O_X, O_Y, O_VX, O_VY, O_FX, O_FY,
- O_LATCH) = range(13)
-N_OBS = 13
+# The Gymnasium env's step (``envs.WallPushEnv``): ``ev`` rows follow ``layouts.ENV_STEP``
+# (substep indices count from the step's first substep), ``obs`` ``layouts.OBSERVATION``.
+from forcerl_cli.layouts import (  # noqa: E402  (this section's own names)
+    EV_FINAL_FORCE,
+    EV_FIRST_CONTACT,
+    EV_FX,
+    EV_FY,
+    EV_IN_RECESS,
+    EV_PEAK_FORCE,
+    EV_RECESS,
+    EV_REWARD,
+    EV_STAGE1,
+    EV_STATE,
+    EV_STATUS,
+    EV_SUBSTEPS,
+    EV_SUCCESS,
+    EV_SUCCESS_FX,
+    EV_SUCCESS_SUBSTEP,
+    EV_VX,
+    EV_VY,
+    EV_X,
+    EV_Y,
+    O_COS_Q1,
+    O_COS_Q2,
+    O_DQ1,
+    O_DQ2,
+    O_FX,
+    O_FY,
+    O_IN_RECESS,
+    O_SIN_Q1,
+    O_SIN_Q2,
+    O_VX,
+    O_VY,
+    O_X,
+    O_Y,
+)
 
 
 @njit(cache=True)
 def env_observe(p, st, ev, obs):
-    """The state ``st`` as the env shows it: ``ev[E_X:]`` and the continuous ``obs``.
+    """The state ``st`` as the env shows it: the ``EV_X`` .. ``EV_STATE``
+    slots of ``ev`` and the continuous ``obs``.
 
     Tool position and velocity, the in-recess latch as the next substep will see it (the
     latch rule of ``substep``) and the contact force that substep would start with, plus the
@@ -612,7 +640,7 @@ def env_observe(p, st, ev, obs):
     if not finite:
         q1, q2, dq1, dq2 = 0.0, 0.0, 0.0, 0.0  # a blown-up state: show a harmless one
     x, y, J11, J12, J21, J22, _, _, _, _ = _kin(p, q1, q2)
-    in_recess = st[4] != 0.0
+    in_recess = st[S_IN_RECESS] != 0.0
     if x <= p[P_X1]:
         in_recess = False
     elif abs(y) < p[P_GAP]:
@@ -620,13 +648,13 @@ def env_observe(p, st, ev, obs):
     vx = J11 * dq1 + J12 * dq2
     vy = J21 * dq1 + J22 * dq2
     fx, fy = _wall_force(p, x, y, vx, vy, in_recess)
-    ev[E_X], ev[E_Y], ev[E_VX], ev[E_VY], ev[E_FX], ev[E_FY] = x, y, vx, vy, fx, fy
-    ev[E_LATCH] = 1.0 if in_recess else 0.0
-    ev[E_STATE] = state_index(p, st) if finite else 0.0
-    obs[O_COS1], obs[O_SIN1] = math.cos(q1), math.sin(q1)
-    obs[O_COS2], obs[O_SIN2] = math.cos(q2), math.sin(q2)
+    ev[EV_X], ev[EV_Y], ev[EV_VX], ev[EV_VY], ev[EV_FX], ev[EV_FY] = x, y, vx, vy, fx, fy
+    ev[EV_IN_RECESS] = 1.0 if in_recess else 0.0
+    ev[EV_STATE] = state_index(p, st) if finite else 0.0
+    obs[O_COS_Q1], obs[O_SIN_Q1] = math.cos(q1), math.sin(q1)
+    obs[O_COS_Q2], obs[O_SIN_Q2] = math.cos(q2), math.sin(q2)
     obs[O_DQ1], obs[O_DQ2], obs[O_X], obs[O_Y], obs[O_VX], obs[O_VY] = dq1, dq2, x, y, vx, vy
-    obs[O_FX], obs[O_FY], obs[O_LATCH] = fx, fy, ev[E_LATCH]
+    obs[O_FX], obs[O_FY], obs[O_IN_RECESS] = fx, fy, ev[EV_IN_RECESS]
 
 
 @njit(cache=True, inline="always")
@@ -652,14 +680,14 @@ def _env_step(p, st, action, n_substeps, stop_at_success, ev, obs):
         if f > 0.0:
             if contact_k < 0:
                 contact_k = k
-            if st[4] == 0.0:
+            if st[S_IN_RECESS] == 0.0:
                 stage1 = 1
         if f > peak:
             peak = f
         last = f
-        if st[4] != 0.0 and recess_k < 0:
+        if st[S_IN_RECESS] != 0.0 and recess_k < 0:
             recess_k = k
-        if st[5] > hold:
+        if st[S_HOLD] > hold:
             success = True
             if success_k < 0:
                 success_k = k
@@ -673,10 +701,11 @@ def _env_step(p, st, action, n_substeps, stop_at_success, ev, obs):
         x, _, _, _, _, _, _, _, _, _ = _kin(p, st[0], st[1])
         if x > reward:
             reward = x
-    ev[E_REWARD], ev[E_STATUS], ev[E_NSIM] = reward, status, n
-    ev[E_SUCCESS] = 1.0 if success else 0.0
-    ev[E_CONTACT_K], ev[E_RECESS_K], ev[E_SUCCESS_K] = contact_k, recess_k, success_k
-    ev[E_F_SUCCESS], ev[E_PEAK], ev[E_LAST], ev[E_STAGE1] = f_success, peak, last, stage1
+    ev[EV_REWARD], ev[EV_STATUS], ev[EV_SUBSTEPS] = reward, status, n
+    ev[EV_SUCCESS] = 1.0 if success else 0.0
+    ev[EV_FIRST_CONTACT], ev[EV_RECESS], ev[EV_SUCCESS_SUBSTEP] = contact_k, recess_k, success_k
+    ev[EV_SUCCESS_FX], ev[EV_PEAK_FORCE] = f_success, peak
+    ev[EV_FINAL_FORCE], ev[EV_STAGE1] = last, stage1
     env_observe(p, st, ev, obs)
 
 
@@ -685,8 +714,8 @@ def env_step(p, st, action, n_substeps, stop_at_success, ev, obs):
     """One env step in place on ``st``: hold ``action`` for ``n_substeps`` substeps.
 
     mirrors: learning_step (a full step gives its reward, success and state bit for bit;
-    the reward stays -inf if the first substep blows up).  ``ev`` gets the ``E_*`` slots,
-    ``obs`` the ``O_*`` components of the state after the step.  With
+    the reward stays -inf if the first substep blows up).  ``ev`` gets the
+    ``layouts.ENV_STEP`` slots, ``obs`` the ``layouts.OBSERVATION`` of the state after it.  With
     ``stop_at_success`` the step ends after the substep that reaches success.
     """
     _env_step(p, st, action, n_substeps, stop_at_success, ev, obs)

@@ -252,3 +252,62 @@ def _check() -> None:
 
 
 _check()
+
+# -- the environment's step events (``kernels.env_step``: one row per env step) ------------
+ENV_STEP = Layout("env step events", (
+    Field("reward", "f64", "m", "largest tool x over the step's substeps (-inf if the first "
+          "substep blew up)"),
+    Field("success", "bool", "", "the success counter passed success_hold during the step"),
+    Field("status", "i64", "", "OK or BLOWN_UP"),
+    Field("substeps", "i64", "", "substeps simulated"),
+    Field("first_contact", "i64", "", "substep of the step's first wall contact, -1 = none"),
+    Field("recess", "i64", "", "first substep of the step in the recess, -1 = none"),
+    Field("success_substep", "i64", "", "substep of the step reaching success, -1 = none"),
+    Field("success_fx", "f64", "N", "contact force x at that substep"),
+    Field("peak_force", "f64", "N", "largest |F_ext| over the step's substeps"),
+    Field("final_force", "f64", "N", "|F_ext| at the step's last substep"),
+    Field("stage1", "bool", "", "the tool pressed stage 1 during the step"),
+    Field("x", "f64", "m", "tool x after the step"),
+    Field("y", "f64", "m", "tool y after the step"),
+    Field("vx", "f64", "m/s", "tool speed x after the step"),
+    Field("vy", "f64", "m/s", "tool speed y after the step"),
+    Field("fx", "f64", "N", "contact force x the next substep starts with"),
+    Field("fy", "f64", "N", "contact force y the next substep starts with"),
+    Field("in_recess", "bool", "", "the latch the next substep starts with"),
+    Field("state", "i64", "", "the learner's discrete state index after the step"),
+))
+(EV_REWARD, EV_SUCCESS, EV_STATUS, EV_SUBSTEPS, EV_FIRST_CONTACT, EV_RECESS, EV_SUCCESS_SUBSTEP,
+ EV_SUCCESS_FX, EV_PEAK_FORCE, EV_FINAL_FORCE, EV_STAGE1, EV_X, EV_Y, EV_VX, EV_VY, EV_FX, EV_FY,
+ EV_IN_RECESS, EV_STATE) = range(ENV_STEP.n)
+N_ENV_STEP = ENV_STEP.n
+
+# -- the environment's continuous observation (``kernels.env_observe``; float32 in the env) -
+OBSERVATION = Layout("continuous observation", (
+    Field("cos_q1", "f64", "", "cos of joint 1 angle (from +x)"),
+    Field("sin_q1", "f64", "", "sin of joint 1 angle"),
+    Field("cos_q2", "f64", "", "cos of joint 2 angle (relative to link 1)"),
+    Field("sin_q2", "f64", "", "sin of joint 2 angle"),
+    Field("dq1", "f64", "rad/s", "joint 1 speed"),
+    Field("dq2", "f64", "rad/s", "joint 2 speed"),
+    Field("x", "f64", "m", "tool x (base at the origin, wall normal +x)"),
+    Field("y", "f64", "m", "tool y"),
+    Field("vx", "f64", "m/s", "tool speed x, J dq"),
+    Field("vy", "f64", "m/s", "tool speed y"),
+    Field("fx", "f64", "N", "contact force the tool applies to the wall, x (>= 0)"),
+    Field("fy", "f64", "N", "contact force the tool applies to the wall, y (side walls)"),
+    Field("in_recess", "bool", "", "the wall latch: 1 once the tool is in the recess"),
+))
+(O_COS_Q1, O_SIN_Q1, O_COS_Q2, O_SIN_Q2, O_DQ1, O_DQ2, O_X, O_Y, O_VX, O_VY, O_FX, O_FY,
+ O_IN_RECESS) = range(OBSERVATION.n)
+N_OBS = OBSERVATION.n
+
+
+def _check_env_layouts() -> None:
+    for layout, prefix in ((ENV_STEP, "EV_"), (OBSERVATION, "O_")):
+        for name, i in _consts(layout, prefix).items():
+            if globals().get(name) != i:
+                raise RuntimeError(f"layouts: {name} = {globals().get(name)}, its field table "
+                                   f"says {i}")
+
+
+_check_env_layouts()

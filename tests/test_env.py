@@ -11,6 +11,7 @@ import pytest
 
 import forcerl_cli  # noqa: F401  (registers forcerl/WallPush-v0)
 from forcerl_cli import kernels, load_experiment
+from forcerl_cli import layouts as lay
 from forcerl_cli.envs import ENV_ID, WallPushEnv, WallPushVectorEnv
 from forcerl_cli.errors import ConfigError, EvaluationError, ForcerlError
 from forcerl_cli.rl.learning import AgentState, train
@@ -156,7 +157,7 @@ def test_replaying_a_training_episode_gives_its_log_bit_for_bit(preset):
     agent = AgentState.new(cfg, seed=4)
     log = np.concatenate([c.step_log for c in train(cfg, agent, 80 if preset == "fast" else 10)])
     env = WallPushEnv(cfg)
-    L = kernels
+    L = lay
     bonus = cfg.learning.success_bonus
     checked_success = False
     for ep in np.unique(log[:, L.L_EPISODE]):
@@ -183,7 +184,7 @@ def test_env_step_matches_learning_step_on_random_states():
     cfg = load_experiment({}, ["wall.side_walls=true", "learning.velocity_bins=3"])
     p = kernels.pack(cfg)
     rng = np.random.default_rng(1)
-    ev, obs = np.zeros(kernels.N_EV), np.zeros(kernels.N_OBS)
+    ev, obs = np.zeros(lay.N_ENV_STEP), np.zeros(lay.N_OBS)
     for _ in range(200):
         xy = np.array([rng.uniform(0.5, 0.66), rng.uniform(-0.15, 0.15)])
         try:
@@ -197,9 +198,9 @@ def test_env_step_matches_learning_step_on_random_states():
         r, success, status = kernels.learning_step(p, st, a)
         kernels.env_step(p, twin, a, cfg.simulation.substeps_per_step, False, ev, obs)
         np.testing.assert_array_equal(twin, st)
-        assert (ev[kernels.E_REWARD], ev[kernels.E_SUCCESS] != 0, ev[kernels.E_STATUS]) == (
+        assert (ev[lay.EV_REWARD], ev[lay.EV_SUCCESS] != 0, ev[lay.EV_STATUS]) == (
             r, success, status)
-        assert ev[kernels.E_STATE] == kernels.state_index(p, st)
+        assert ev[lay.EV_STATE] == kernels.state_index(p, st)
 
 
 @pytest.mark.parametrize("observation", ["discrete", "continuous"])

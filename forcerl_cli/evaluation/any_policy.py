@@ -27,34 +27,17 @@ from typing import Any
 
 import numpy as np
 
-from forcerl_cli import kernels
+from forcerl_cli import layouts as lay
 from forcerl_cli.config import ExperimentConfig
 from forcerl_cli.errors import EvaluationError
-from forcerl_cli.evaluation.protocol import (
-    EvaluationResult,
-    Policy,
-    StartResult,
-    check_start,
-    evaluation_starts,
-    handover_metrics,
-    regulator_gains,
-)
+from forcerl_cli.evaluation.handover import hand_over, handover_metrics
+from forcerl_cli.evaluation.outcomes import classify
+from forcerl_cli.evaluation.policies import Policy
+from forcerl_cli.evaluation.results import EvaluationResult, StartResult
+from forcerl_cli.evaluation.rollout import check_start, evaluation_starts
 from forcerl_cli.sim.model import forward_kinematics
 
 Actor = Callable[[Any], Any]
-
-
-def outcome_of(status: int, success_k: int, recess_k: int, contact_k: int) -> str:
-    """The outcome category (``protocol.OUTCOMES``) from a start's first events (-1 = never)."""
-    if status != kernels.OK:
-        return "blown_up"
-    if success_k >= 0:
-        return "success"
-    if recess_k >= 0:
-        return "recess_no_hold"
-    if contact_k >= 0:
-        return "stage1_only"
-    return "no_contact"
 
 
 def policy_label(policy: Any) -> str:
@@ -153,13 +136,11 @@ def evaluate_policy(cfg: ExperimentConfig, policy: Any, *, observation: str = "d
         check_start(cfg, (float(q[0]), float(q[1])))
 
     env = WallPushEnv(cfg, observation=observation)
-    p = kernels.pack(cfg)
     dt = cfg.simulation.dt
     nsub = cfg.simulation.substeps_per_step
     n_total = round(duration / dt)
     n_actions = cfg.control.n_actions
-    gains = regulator_gains(cfg)
-    E = kernels
+    hand = hold_force is not None
 
     def secs(k: int) -> float | None:
         return None if k < 0 else round(k * dt, 9)
@@ -168,46 +149,43 @@ def evaluate_policy(cfg: ExperimentConfig, policy: Any, *, observation: str = "d
     for i, q in enumerate(starts):
         act = actor_for(i)
         obs, _ = env.reset(options={"q": (float(q[0]), float(q[1]))})
-        contact_k = recess_k = success_k = -1
+        first_contact = recess = success = -1  # substeps from the start, -1 = never
         peak = last = f0 = 0.0
-        status = kernels.OK
-        k0 = 0
-        while k0 < n_total:
+        status = lay.OK
+        k = 0
+        while k < n_total:
             a = _action(act(obs), n_actions, label)
-            stop = hold_force is not None
-            e = env.advance(a, min(nsub, n_total - k0), stop_at_success=stop)
-            if contact_k < 0 and e[E.E_CONTACT_K] >= 0:
-                contact_k = k0 + int(e[E.E_CONTACT_K])
-            if recess_k < 0 and e[E.E_RECESS_K] >= 0:
-                recess_k = k0 + int(e[E.E_RECESS_K])
-            if success_k < 0 and e[E.E_SUCCESS_K] >= 0:
-                success_k = k0 + int(e[E.E_SUCCESS_K])
-                f0 = float(e[E.E_F_SUCCESS])
-            peak = max(peak, float(e[E.E_PEAK]))
-            last = float(e[E.E_LAST])
-            k0 += int(e[E.E_NSIM])
-            status = int(e[E.E_STATUS])
-            if status != kernels.OK or (stop and success_k >= 0):
+            e = env.advance(a, min(nsub, n_total - k), stop_at_success=hand)
+            if first_contact < 0 and e[lay.EV_FIRST_CONTACT] >= 0:
+                first_contact = k + int(e[lay.EV_FIRST_CONTACT])
+            if recess < 0 and e[lay.EV_RECESS] >= 0:
+                recess = k + int(e[lay.EV_RECESS])
+            if success < 0 and e[lay.EV_SUCCESS_SUBSTEP] >= 0:
+                success = k + int(e[lay.EV_SUCCESS_SUBSTEP])
+                f0 = float(e[lay.EV_SUCCESS_FX])
+            peak = max(peak, float(e[lay.EV_PEAK_FORCE]))
+            last = float(e[lay.EV_FINAL_FORCE])
+            k += int(e[lay.EV_SUBSTEPS])
+            status = int(e[lay.EV_STATUS])
+            if status != lay.OK or (hand and success >= 0):
                 break
             obs = env.current_observation()
-        hand = None
-        if hold_force is not None and success_k >= 0 and status == kernels.OK \
-                and success_k + 1 < n_total:
-            k_hand = success_k + 1
-            st = env.state
-            phase2 = np.zeros((n_total - k_hand, kernels.N_REC))
-            status, n2 = kernels.regulate(p, st, n_total - k_hand, k_hand, hold_force, gains,
-                                          f0, phase2, True)
-            if n2 > 0:
-                force = np.hypot(phase2[:n2, kernels.R_FX], phase2[:n2, kernels.R_FY])
+        metrics = None
+        if hand and status == lay.OK and success >= 0 and k < n_total:
+            # k is the substep after success: the regulator takes over from this state
+            status, phase2 = hand_over(cfg, env.params, env.state, k, n_total - k,
+                                       hold_force, f0)
+            if len(phase2):
+                force = np.hypot(phase2[:, lay.R_FX], phase2[:, lay.R_FY])
                 peak, last = max(peak, float(force.max())), float(force[-1])
-            hand = handover_metrics(cfg, phase2[:n2], hold_force, f0)
+            metrics = handover_metrics(cfg, phase2, hold_force, f0)
         x0, y0 = forward_kinematics(cfg.arm, q)
         rows.append(StartResult(
             index=i, q0=(float(q[0]), float(q[1])), tool0=(float(x0), float(y0)),
-            outcome=outcome_of(status, success_k, recess_k, contact_k),
-            first_contact_s=secs(contact_k), recess_s=secs(recess_k), success_s=secs(success_k),
-            peak_force_n=peak, final_force_n=last, handover=hand))
+            outcome=classify(blown_up=status != lay.OK, success=success >= 0,
+                             recess=recess >= 0, contact=first_contact >= 0),
+            first_contact_s=secs(first_contact), recess_s=secs(recess), success_s=secs(success),
+            peak_force_n=peak, final_force_n=last, handover=metrics))
     result_policy = policy if isinstance(policy, Policy) else Policy(kind=_slug(label))
     return EvaluationResult(policy=result_policy, duration_s=n_total * dt, lookup=lookup,
                             evaluation_seed=seed, hold_force_n=hold_force, starts=tuple(rows))
@@ -255,4 +233,4 @@ def is_python_policy(text: str) -> bool:
     return ":" in text and kind not in ("greedy", "random", "constant")
 
 
-__all__ = ["evaluate_policy", "is_python_policy", "load_policy", "outcome_of"]
+__all__ = ["evaluate_policy", "is_python_policy", "load_policy"]
