@@ -165,8 +165,12 @@ def _ddq(p, dq1, dq2, ux, uy, J11, J12, J21, J22, s2, c2, c1, c12):
     # C dq with C = [[h dq2, h (dq1 + dq2)], [-h dq1, 0]]
     cdq1 = h * dq2 * dq1 + h * (dq1 + dq2) * dq2
     cdq2 = -h * dq1 * dq1
-    fr1 = p[P_B1] * dq1 + p[P_FC1] * math.tanh(dq1 / COULOMB_SMOOTHING)
-    fr2 = p[P_B2] * dq2 + p[P_FC2] * math.tanh(dq2 / COULOMB_SMOOTHING)
+    fr1 = p[P_B1] * dq1
+    fr2 = p[P_B2] * dq2
+    if p[P_FC1] != 0.0:  # Coulomb friction; skipping 0 * tanh keeps every bit (x + 0 = x)
+        fr1 += p[P_FC1] * math.tanh(dq1 / COULOMB_SMOOTHING)
+    if p[P_FC2] != 0.0:
+        fr2 += p[P_FC2] * math.tanh(dq2 / COULOMB_SMOOTHING)
     g2 = p[P_G2A] * c12
     g1 = p[P_G1A] * c1 + g2
     r1 = tau1 - cdq1 - fr1 - g1

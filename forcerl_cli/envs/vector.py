@@ -158,12 +158,13 @@ class WallPushVectorEnv(VectorEnv):
         return self._ev[:, EV_STATE].astype(np.int64)
 
     def _info(self) -> dict[str, Any]:
-        ev, n = self._ev, self.num_envs
+        ev = self._ev
+        every = np.ones(self.num_envs, np.bool_)  # each copy reports every key (the masks)
         info: dict[str, Any] = {
             "success": ev[:, EV_SUCCESS] != 0.0, "in_recess": ev[:, EV_IN_RECESS] != 0.0,
             "blown_up": ev[:, EV_STATUS] != OK, "state": ev[:, EV_STATE].astype(np.int64)}
         for key, slot in INFO_KEYS.items():
             info[key] = ev[:, slot].copy()
         for key in list(info):
-            info["_" + key] = np.ones(n, np.bool_)
+            info["_" + key] = every
         return info
