@@ -11,7 +11,7 @@ Gymnasium 1.x loads no plugins by itself; ``gymnasium.make("forcerl_cli:forcerl/
 from __future__ import annotations
 
 import importlib.abc
-import importlib.machinery
+import importlib.util
 import sys
 from typing import Any
 
@@ -37,7 +37,7 @@ class _AfterGymnasium(importlib.abc.MetaPathFinder):
         if name != "gymnasium":
             return None
         sys.meta_path.remove(self)  # one shot; also keeps the lookup below from recursing
-        spec = importlib.machinery.PathFinder.find_spec(name, path)
+        spec = importlib.util.find_spec(name)  # what the other finders would have found
         if spec is None or spec.loader is None:
             return spec
         exec_module = spec.loader.exec_module
