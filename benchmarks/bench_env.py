@@ -79,6 +79,7 @@ def vector(env, actions: np.ndarray):
 
 def physics(cfg, n_copies: int = 4096):
     p = kernels.pack(cfg)
+    P = np.tile(p, (n_copies, 1))
     rng = np.random.Generator(np.random.PCG64(0))
     st0 = np.zeros((n_copies, lay.N_STATE))
     for i in range(n_copies):
@@ -91,7 +92,7 @@ def physics(cfg, n_copies: int = 4096):
     def run(n: int) -> int:
         st = st0.copy()
         for _ in range(max(1, n // n_copies)):
-            kernels.env_step_many(p, st, acts, mask, nsub, ev, obs)
+            kernels.env_step_many(P, st, acts, mask, nsub, ev, obs)
         return max(1, n // n_copies) * n_copies
     return run
 

@@ -726,13 +726,14 @@ def env_step(p, st, action, n_substeps, stop_at_success, ev, obs):
 
 
 @njit(cache=True)
-def env_step_many(p, st, actions, step_mask, n_substeps, ev, obs):
+def env_step_many(P, st, actions, step_mask, n_substeps, ev, obs):
     """``env_step`` for every row i of ``st`` with ``step_mask[i]``; the others are observed.
 
-    The vector env: rows without the mask were just reset and only get ``env_observe``.
+    The vector env: row i of ``P`` holds copy i's packed parameters (so copies may differ),
+    and rows without the mask were just reset and only get ``env_observe``.
     """
     for i in range(st.shape[0]):
         if step_mask[i]:
-            _env_step(p, st[i], actions[i], n_substeps, False, ev[i], obs[i])
+            _env_step(P[i], st[i], actions[i], n_substeps, False, ev[i], obs[i])
         else:
-            env_observe(p, st[i], ev[i], obs[i])
+            env_observe(P[i], st[i], ev[i], obs[i])

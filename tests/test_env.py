@@ -375,3 +375,18 @@ def test_cli_evaluates_a_python_policy_without_a_run(tmp_path, monkeypatch):
     assert res.exit_code == 2 and "has no 'nothing'" in res.output
     res = runner.invoke(app, ["evaluate", str(tmp_path), "--policy", "my_policies:push_right"])
     assert res.exit_code == 2 and "without a run folder" in res.output
+
+
+def test_vector_env_copies_may_run_their_own_parameters():
+    vec = WallPushVectorEnv(3, experiment="fast")
+    moved = WallPushEnv(experiment="fast", overrides=["wall.x1=0.55"])
+    vec.params[1] = moved.params  # copy 1 gets the moved wall, the others keep theirs
+    vec.reset(options={"q": (1.0, 1.0)})
+    moved.reset(options={"q": (1.0, 1.0)})
+    plain = WallPushEnv(experiment="fast")
+    plain.reset(options={"q": (1.0, 1.0)})
+    for _ in range(3):
+        obs, reward, *_ = vec.step(np.full(3, 18))
+        assert reward[1] == moved.step(18)[1]
+        assert reward[0] == reward[2] == plain.step(18)[1]
+    assert reward[1] != reward[0]

@@ -80,7 +80,7 @@ class WallPushVectorEnv(VectorEnv):
         self.single_observation_space = observation_space(self.cfg, observation)
         self.observation_space = batch_space(self.single_observation_space, n)
         self.horizon = self.cfg.episodes.steps if max_episode_steps is None else max_episode_steps
-        self._p = kernels.pack(self.cfg)
+        self._p = np.tile(kernels.pack(self.cfg), (n, 1))  # one row per copy
         self._nsub = self.cfg.simulation.substeps_per_step
         self._n_actions = self.cfg.control.n_actions
         self._bonus = self.cfg.learning.success_bonus
@@ -110,7 +110,7 @@ class WallPushVectorEnv(VectorEnv):
                 self._st[i] = (*start_pose(self.cfg, poses[i]), 0.0, 0.0, 0.0, 0.0)
         else:
             for i in range(n):
-                kernels.sample_start(self._p, self._rngs[i], self._st[i])
+                kernels.sample_start(self._p[i], self._rngs[i], self._st[i])
         self._t[:] = 0
         self._autoreset[:] = False
         step_none = np.zeros(n, np.bool_)
@@ -126,7 +126,7 @@ class WallPushVectorEnv(VectorEnv):
             raise ValueError(f"actions must be integers in [0, {self._n_actions})")
         resetting = self._autoreset
         for i in np.flatnonzero(resetting):
-            kernels.sample_start(self._p, self._rngs[i], self._st[i])
+            kernels.sample_start(self._p[i], self._rngs[i], self._st[i])
         stepping = ~resetting
         kernels.env_step_many(self._p, self._st, a, stepping, self._nsub, self._ev, self._obs)
         ev = self._ev
@@ -143,6 +143,13 @@ class WallPushVectorEnv(VectorEnv):
         ev[resetting, EV_SUCCESS], ev[resetting, EV_STATUS] = 0.0, OK
         self._autoreset = terminated | truncated
         return self._observation(), reward, terminated, truncated, self._info()
+
+    @property
+    def params(self) -> np.ndarray:
+        """The packed kernel parameters, one row per copy (``kernels.pack``; shape
+        (num_envs, N_PARAMS)).  Writing a row changes that copy's physics from its next step
+        (e.g. a perturbation per episode); the config ``cfg`` stays as it was."""
+        return self._p
 
     def render(self) -> tuple[np.ndarray, ...] | None:
         if self.render_mode != "rgb_array":

@@ -268,7 +268,9 @@ class WallPushEnv(gym.Env):
 
     @property
     def params(self) -> np.ndarray:
-        """The packed kernel parameters of ``cfg`` (``kernels.pack``), as simulated."""
+        """The packed kernel parameters (``kernels.pack`` of ``cfg``), as simulated.  Writing
+        into it changes the physics from the next step (e.g. a perturbation per episode);
+        ``cfg`` stays as it was."""
         return self._p
 
     @property
