@@ -34,6 +34,7 @@ from forcerl_cli.layouts import (
     EV_Y,
     N_ENV_STEP,
     N_OBS,
+    N_STATE,
     OK,
 )
 
@@ -86,7 +87,7 @@ class WallPushVectorEnv(VectorEnv):
         self._bonus = self.cfg.learning.success_bonus
         self._end_on_success = self.cfg.learning.terminal != "continue"
         self._continuous = observation == "continuous"
-        self._st = np.zeros((n, 6))
+        self._st = np.zeros((n, N_STATE))
         self._ev = np.zeros((n, N_ENV_STEP))
         self._obs = np.zeros((n, N_OBS))
         self._t = np.zeros(n, np.int64)

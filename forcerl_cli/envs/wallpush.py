@@ -28,6 +28,7 @@ from forcerl_cli.layouts import (
     EV_Y,
     N_ENV_STEP,
     N_OBS,
+    N_STATE,
     OBSERVATION,
     OK,
 )
@@ -211,7 +212,7 @@ class WallPushEnv(gym.Env):
         self._bonus = self.cfg.learning.success_bonus
         self._end_on_success = self.cfg.learning.terminal != "continue"
         self._continuous = observation == "continuous"
-        self._st = np.zeros(6)
+        self._st = np.zeros(N_STATE)
         self._ev = np.zeros(N_ENV_STEP)
         self._obs = np.zeros(N_OBS)
         self._t = 0
