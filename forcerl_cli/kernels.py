@@ -18,12 +18,31 @@ import numpy as np
 from numba import njit
 
 from forcerl_cli.config import ExperimentConfig
-from forcerl_cli.layouts import (
+from forcerl_cli.layouts import (  # noqa: F401 (EV_*, O_* are used by the envs too)
     BLOWN_UP,
     E_EPSILON,
     E_MEAN_REWARD,
     E_STEPS,
     E_SUCCESS,
+    EV_CONTACT_K,
+    EV_F_SUCCESS,
+    EV_FX,
+    EV_FY,
+    EV_LAST,
+    EV_LATCH,
+    EV_NSIM,
+    EV_PEAK,
+    EV_RECESS_K,
+    EV_REWARD,
+    EV_STAGE1,
+    EV_STATE,
+    EV_STATUS,
+    EV_SUCCESS,
+    EV_SUCCESS_K,
+    EV_VX,
+    EV_VY,
+    EV_X,
+    EV_Y,
     L_ACTION,
     L_DQ1,
     L_DQ2,
@@ -40,7 +59,22 @@ from forcerl_cli.layouts import (
     LR_CODES,
     LR_COUNT,
     LR_MEAN,
+    N_EV,
+    N_OBS,
     N_STATE,
+    O_COS1,
+    O_COS2,
+    O_DQ1,
+    O_DQ2,
+    O_FX,
+    O_FY,
+    O_LATCH,
+    O_SIN1,
+    O_SIN2,
+    O_VX,
+    O_VY,
+    O_X,
+    O_Y,
     OK,
     POLICY_CONSTANT,
     POLICY_GUIDE,
@@ -587,20 +621,12 @@ def regulate(p, st, n_substeps, k0, f_ref, gains, f_meas, rec, record):
 
 
 # -- environment -----------------------------------------------------------------------------
-# Slots of the per-step event buffer ``ev`` written by ``env_step`` (the Gymnasium env's step).
-# Substep indices count from the step's first substep; -1 = did not happen in this step.
-(E_REWARD, E_SUCCESS, E_STATUS, E_NSIM, E_CONTACT_K, E_RECESS_K, E_SUCCESS_K, E_F_SUCCESS,
- E_PEAK, E_LAST, E_STAGE1, E_X, E_Y, E_VX, E_VY, E_FX, E_FY, E_LATCH, E_STATE) = range(19)
-N_EV = 19
-# Components of the continuous observation written by ``env_observe``.
-(O_COS1, O_SIN1, O_COS2, O_SIN2, O_DQ1, O_DQ2, O_X, O_Y, O_VX, O_VY, O_FX, O_FY,
- O_LATCH) = range(13)
-N_OBS = 13
+# Layouts of the event buffer ``ev`` (EV_*) and the observation ``obs`` (O_*): layouts.py.
 
 
 @njit(cache=True)
 def env_observe(p, st, ev, obs):
-    """The state ``st`` as the env shows it: ``ev[E_X:]`` and the continuous ``obs``.
+    """The state ``st`` as the env shows it: ``ev[EV_X:]`` and the continuous ``obs``.
 
     Tool position and velocity, the in-recess latch as the next substep will see it (the
     latch rule of ``substep``) and the contact force that substep would start with, plus the
@@ -620,13 +646,13 @@ def env_observe(p, st, ev, obs):
     vx = J11 * dq1 + J12 * dq2
     vy = J21 * dq1 + J22 * dq2
     fx, fy = _wall_force(p, x, y, vx, vy, in_recess)
-    ev[E_X], ev[E_Y], ev[E_VX], ev[E_VY], ev[E_FX], ev[E_FY] = x, y, vx, vy, fx, fy
-    ev[E_LATCH] = 1.0 if in_recess else 0.0
-    ev[E_STATE] = state_index(p, st) if finite else 0.0
+    ev[EV_X], ev[EV_Y], ev[EV_VX], ev[EV_VY], ev[EV_FX], ev[EV_FY] = x, y, vx, vy, fx, fy
+    ev[EV_LATCH] = 1.0 if in_recess else 0.0
+    ev[EV_STATE] = state_index(p, st) if finite else 0.0
     obs[O_COS1], obs[O_SIN1] = math.cos(q1), math.sin(q1)
     obs[O_COS2], obs[O_SIN2] = math.cos(q2), math.sin(q2)
     obs[O_DQ1], obs[O_DQ2], obs[O_X], obs[O_Y], obs[O_VX], obs[O_VY] = dq1, dq2, x, y, vx, vy
-    obs[O_FX], obs[O_FY], obs[O_LATCH] = fx, fy, ev[E_LATCH]
+    obs[O_FX], obs[O_FY], obs[O_LATCH] = fx, fy, ev[EV_LATCH]
 
 
 @njit(cache=True, inline="always")
@@ -673,10 +699,10 @@ def _env_step(p, st, action, n_substeps, stop_at_success, ev, obs):
         x, _, _, _, _, _, _, _, _, _ = _kin(p, st[0], st[1])
         if x > reward:
             reward = x
-    ev[E_REWARD], ev[E_STATUS], ev[E_NSIM] = reward, status, n
-    ev[E_SUCCESS] = 1.0 if success else 0.0
-    ev[E_CONTACT_K], ev[E_RECESS_K], ev[E_SUCCESS_K] = contact_k, recess_k, success_k
-    ev[E_F_SUCCESS], ev[E_PEAK], ev[E_LAST], ev[E_STAGE1] = f_success, peak, last, stage1
+    ev[EV_REWARD], ev[EV_STATUS], ev[EV_NSIM] = reward, status, n
+    ev[EV_SUCCESS] = 1.0 if success else 0.0
+    ev[EV_CONTACT_K], ev[EV_RECESS_K], ev[EV_SUCCESS_K] = contact_k, recess_k, success_k
+    ev[EV_F_SUCCESS], ev[EV_PEAK], ev[EV_LAST], ev[EV_STAGE1] = f_success, peak, last, stage1
     env_observe(p, st, ev, obs)
 
 

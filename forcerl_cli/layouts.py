@@ -217,6 +217,54 @@ class RolloutSummary(NamedTuple):
     substeps: int
 
 
+# -- one env step (``kernels.env_step``: the events buffer ``ev``) ---------------------------
+ENV_EVENTS = Layout("env step events", (
+    Field("reward", "f64", "m", "largest tool x over the step's substeps (-inf if none)"),
+    Field("success", "bool", "", "the success test passed during the step"),
+    Field("status", "i64", "", "OK or BLOWN_UP"),
+    Field("nsim", "i64", "", "substeps simulated in the step"),
+    Field("contact_k", "i64", "", "substep of the step's first wall contact, -1 = none"),
+    Field("recess_k", "i64", "", "substep the latch was first on in the step, -1 = none"),
+    Field("success_k", "i64", "", "substep of success in the step, -1 = none"),
+    Field("f_success", "f64", "N", "normal contact force at the success substep"),
+    Field("peak", "f64", "N", "largest |F_ext| in the step"),
+    Field("last", "f64", "N", "|F_ext| at the step's last substep"),
+    Field("stage1", "bool", "", "the tool pressed stage 1 in the step"),
+    Field("x", "f64", "m", "tool x after the step"),
+    Field("y", "f64", "m", "tool y after the step"),
+    Field("vx", "f64", "m/s", "tool velocity x after the step"),
+    Field("vy", "f64", "m/s", "tool velocity y after the step"),
+    Field("fx", "f64", "N", "contact force x the next substep starts with (on the wall)"),
+    Field("fy", "f64", "N", "contact force y the next substep starts with (on the wall)"),
+    Field("latch", "bool", "", "the in-recess latch as the next substep sees it"),
+    Field("state", "i64", "", "the learner's discrete state index after the step"),
+))
+(EV_REWARD, EV_SUCCESS, EV_STATUS, EV_NSIM, EV_CONTACT_K, EV_RECESS_K, EV_SUCCESS_K,
+ EV_F_SUCCESS, EV_PEAK, EV_LAST, EV_STAGE1, EV_X, EV_Y, EV_VX, EV_VY, EV_FX, EV_FY, EV_LATCH,
+ EV_STATE) = range(ENV_EVENTS.n)
+N_EV = ENV_EVENTS.n
+
+# -- the env's continuous observation (``kernels.env_observe``; float32 in the env) ---------
+OBSERVATION = Layout("continuous observation", (
+    Field("cos1", "f64", "", "cos q1"),
+    Field("sin1", "f64", "", "sin q1"),
+    Field("cos2", "f64", "", "cos q2"),
+    Field("sin2", "f64", "", "sin q2"),
+    Field("dq1", "f64", "rad/s", "joint 1 velocity"),
+    Field("dq2", "f64", "rad/s", "joint 2 velocity"),
+    Field("x", "f64", "m", "tool x"),
+    Field("y", "f64", "m", "tool y"),
+    Field("vx", "f64", "m/s", "tool velocity x"),
+    Field("vy", "f64", "m/s", "tool velocity y"),
+    Field("fx", "f64", "N", "contact force x on the wall"),
+    Field("fy", "f64", "N", "contact force y on the wall"),
+    Field("latch", "f64", "", "in-recess latch, 0 or 1"),
+))
+(O_COS1, O_SIN1, O_COS2, O_SIN2, O_DQ1, O_DQ2, O_X, O_Y, O_VX, O_VY, O_FX, O_FY,
+ O_LATCH) = range(OBSERVATION.n)
+N_OBS = OBSERVATION.n
+
+
 # -- the simulation state ``st`` (kernels, in place) -----------------------------------------
 S_Q1, S_Q2, S_DQ1, S_DQ2, S_IN_RECESS, S_HOLD = range(6)
 N_STATE = 6
@@ -242,7 +290,8 @@ POLICY_CODES = {"greedy": POLICY_GUIDE, "random": POLICY_RANDOM, "constant": POL
 
 def _check() -> None:
     for layout, prefix in ((STEP_LOG, "L_"), (RECORD, "R_"), (TRANSITIONS, "T_"),
-                           (EPISODE_OUT, "E_"), (ROLLOUT, "RO_")):
+                           (EPISODE_OUT, "E_"), (ROLLOUT, "RO_"), (ENV_EVENTS, "EV_"),
+                           (OBSERVATION, "O_")):
         for name, i in _consts(layout, prefix).items():
             got = globals().get(name.replace("Q_VALUE", "QVALUE"))
             if got != i:

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import forcerl_cli  # noqa: F401  (registers forcerl/WallPush-v0)
-from forcerl_cli import kernels, load_experiment
+from forcerl_cli import kernels, layouts, load_experiment
 from forcerl_cli.envs import ENV_ID, WallPushEnv, WallPushVectorEnv
 from forcerl_cli.errors import ConfigError, EvaluationError, ForcerlError
 from forcerl_cli.rl.learning import AgentState, train
@@ -183,7 +183,7 @@ def test_env_step_matches_learning_step_on_random_states():
     cfg = load_experiment({}, ["wall.side_walls=true", "learning.velocity_bins=3"])
     p = kernels.pack(cfg)
     rng = np.random.default_rng(1)
-    ev, obs = np.zeros(kernels.N_EV), np.zeros(kernels.N_OBS)
+    ev, obs = np.zeros(layouts.N_EV), np.zeros(layouts.N_OBS)
     for _ in range(200):
         xy = np.array([rng.uniform(0.5, 0.66), rng.uniform(-0.15, 0.15)])
         try:
@@ -197,9 +197,9 @@ def test_env_step_matches_learning_step_on_random_states():
         r, success, status = kernels.learning_step(p, st, a)
         kernels.env_step(p, twin, a, cfg.simulation.substeps_per_step, False, ev, obs)
         np.testing.assert_array_equal(twin, st)
-        assert (ev[kernels.E_REWARD], ev[kernels.E_SUCCESS] != 0, ev[kernels.E_STATUS]) == (
+        assert (ev[layouts.EV_REWARD], ev[layouts.EV_SUCCESS] != 0, ev[layouts.EV_STATUS]) == (
             r, success, status)
-        assert ev[kernels.E_STATE] == kernels.state_index(p, st)
+        assert ev[layouts.EV_STATE] == kernels.state_index(p, st)
 
 
 @pytest.mark.parametrize("observation", ["discrete", "continuous"])

@@ -20,24 +20,24 @@ from forcerl_cli.envs.wallpush import (
     start_pose,
 )
 from forcerl_cli.errors import ConfigError
-from forcerl_cli.kernels import (
-    E_FX,
-    E_FY,
-    E_LATCH,
-    E_REWARD,
-    E_STATE,
-    E_STATUS,
-    E_SUCCESS,
-    E_VX,
-    E_VY,
-    E_X,
-    E_Y,
+from forcerl_cli.layouts import (
+    EV_FX,
+    EV_FY,
+    EV_LATCH,
+    EV_REWARD,
+    EV_STATE,
+    EV_STATUS,
+    EV_SUCCESS,
+    EV_VX,
+    EV_VY,
+    EV_X,
+    EV_Y,
     N_EV,
     N_OBS,
     OK,
 )
 
-INFO_KEYS = {"x": E_X, "y": E_Y, "vx": E_VX, "vy": E_VY, "fx": E_FX, "fy": E_FY}
+INFO_KEYS = {"x": EV_X, "y": EV_Y, "vx": EV_VX, "vy": EV_VY, "fx": EV_FX, "fy": EV_FY}
 
 
 class WallPushVectorEnv(VectorEnv):
@@ -116,7 +116,7 @@ class WallPushVectorEnv(VectorEnv):
         step_none = np.zeros(n, np.bool_)
         kernels.env_step_many(self._p, self._st, np.zeros(n, np.int64), step_none, 0,
                               self._ev, self._obs)
-        self._ev[:, E_SUCCESS], self._ev[:, E_STATUS] = 0.0, OK
+        self._ev[:, EV_SUCCESS], self._ev[:, EV_STATUS] = 0.0, OK
         return self._observation(), self._info()
 
     def step(self, actions: Any) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray,
@@ -132,15 +132,15 @@ class WallPushVectorEnv(VectorEnv):
         ev = self._ev
         self._t[stepping] += 1
         self._t[resetting] = 0
-        success = ev[:, E_SUCCESS] != 0.0
-        blown_up = ev[:, E_STATUS] != OK
-        reward = ev[:, E_REWARD] + np.where(success, self._bonus, 0.0)
+        success = ev[:, EV_SUCCESS] != 0.0
+        blown_up = ev[:, EV_STATUS] != OK
+        reward = ev[:, EV_REWARD] + np.where(success, self._bonus, 0.0)
         reward[blown_up | resetting] = 0.0
         terminated = blown_up | (success & self._end_on_success)
         truncated = self._t >= self.horizon
         terminated[resetting] = False
         truncated[resetting] = False
-        ev[resetting, E_SUCCESS], ev[resetting, E_STATUS] = 0.0, OK
+        ev[resetting, EV_SUCCESS], ev[resetting, EV_STATUS] = 0.0, OK
         self._autoreset = terminated | truncated
         return self._observation(), reward, terminated, truncated, self._info()
 
@@ -149,19 +149,19 @@ class WallPushVectorEnv(VectorEnv):
             return None
         from forcerl_cli.envs.render import draw
 
-        return tuple(draw(self.cfg, float(s[0]), float(s[1]), e[E_LATCH] != 0.0)
+        return tuple(draw(self.cfg, float(s[0]), float(s[1]), e[EV_LATCH] != 0.0)
                      for s, e in zip(self._st, self._ev, strict=True))
 
     def _observation(self) -> np.ndarray:
         if self._continuous:
             return self._obs.astype(np.float32)
-        return self._ev[:, E_STATE].astype(np.int64)
+        return self._ev[:, EV_STATE].astype(np.int64)
 
     def _info(self) -> dict[str, Any]:
         ev, n = self._ev, self.num_envs
         info: dict[str, Any] = {
-            "success": ev[:, E_SUCCESS] != 0.0, "in_recess": ev[:, E_LATCH] != 0.0,
-            "blown_up": ev[:, E_STATUS] != OK, "state": ev[:, E_STATE].astype(np.int64)}
+            "success": ev[:, EV_SUCCESS] != 0.0, "in_recess": ev[:, EV_LATCH] != 0.0,
+            "blown_up": ev[:, EV_STATUS] != OK, "state": ev[:, EV_STATE].astype(np.int64)}
         for key, slot in INFO_KEYS.items():
             info[key] = ev[:, slot].copy()
         for key in list(info):

@@ -14,18 +14,18 @@ from gymnasium import spaces
 from forcerl_cli import kernels
 from forcerl_cli.config import ExperimentConfig, load_experiment
 from forcerl_cli.errors import ConfigError, EvaluationError
-from forcerl_cli.kernels import (
-    E_FX,
-    E_FY,
-    E_LATCH,
-    E_REWARD,
-    E_STATE,
-    E_STATUS,
-    E_SUCCESS,
-    E_VX,
-    E_VY,
-    E_X,
-    E_Y,
+from forcerl_cli.layouts import (
+    EV_FX,
+    EV_FY,
+    EV_LATCH,
+    EV_REWARD,
+    EV_STATE,
+    EV_STATUS,
+    EV_SUCCESS,
+    EV_VX,
+    EV_VY,
+    EV_X,
+    EV_Y,
     N_EV,
     N_OBS,
     OK,
@@ -35,7 +35,7 @@ from forcerl_cli.sim.model import forward_kinematics
 OBSERVATIONS = ("discrete", "continuous")
 OBS_NAMES = ("cos_q1", "sin_q1", "cos_q2", "sin_q2", "dq1_rad_s", "dq2_rad_s", "x_m", "y_m",
              "vx_m_s", "vy_m_s", "fx_n", "fy_n", "in_recess")
-"""names of the continuous observation's components, in order (``kernels.O_*``)"""
+"""names of the continuous observation's components, in order (``layouts.O_*``)"""
 
 
 def resolve_config(cfg: ExperimentConfig | None, experiment: str | Path | None,
@@ -229,7 +229,7 @@ class WallPushEnv(gym.Env):
         self._t = 0
         self._horizon = self.horizon
         kernels.env_observe(self._p, self._st, self._ev, self._obs)
-        self._ev[E_SUCCESS], self._ev[E_STATUS] = 0.0, OK
+        self._ev[EV_SUCCESS], self._ev[EV_STATUS] = 0.0, OK
         return self._observation(), self._info(self._ev.tolist())
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
@@ -239,13 +239,13 @@ class WallPushEnv(gym.Env):
         kernels.env_step(self._p, self._st, a, self._nsub, False, self._ev, self._obs)
         self._t += 1
         e = self._ev.tolist()
-        success = e[E_SUCCESS] != 0.0
-        blown_up = e[E_STATUS] != OK
-        reward = e[E_REWARD] + self._bonus if success else e[E_REWARD]
+        success = e[EV_SUCCESS] != 0.0
+        blown_up = e[EV_STATUS] != OK
+        reward = e[EV_REWARD] + self._bonus if success else e[EV_REWARD]
         if blown_up:
             reward = 0.0
         terminated = blown_up or (success and self._end_on_success)
-        obs = int(e[E_STATE]) if not self._continuous else self._obs.astype(np.float32)
+        obs = int(e[EV_STATE]) if not self._continuous else self._obs.astype(np.float32)
         return obs, reward, terminated, self._t >= self._horizon, self._info(e)
 
     def render(self) -> np.ndarray | None:
@@ -253,7 +253,7 @@ class WallPushEnv(gym.Env):
             return None
         from forcerl_cli.envs.render import draw
 
-        return draw(self.cfg, float(self._st[0]), float(self._st[1]), self._ev[E_LATCH] != 0.0)
+        return draw(self.cfg, float(self._st[0]), float(self._st[1]), self._ev[EV_LATCH] != 0.0)
 
     # -- beyond Gymnasium ---------------------------------------------------------------------
     @property
@@ -277,7 +277,7 @@ class WallPushEnv(gym.Env):
         """Hold ``action`` for ``n_substeps`` substeps, without rewards or episode bookkeeping.
 
         For the evaluation protocol, which runs to its own horizon past any termination.
-        Returns the step's events (the ``kernels.E_*`` slots; substep indices count from this
+        Returns the step's events (the ``layouts.EV_*`` slots; substep indices count from this
         call's first substep).
         """
         kernels.env_step(self._p, self._st, int(action), n_substeps, stop_at_success,
@@ -291,10 +291,10 @@ class WallPushEnv(gym.Env):
     def _observation(self) -> Any:
         if self._continuous:
             return self._obs.astype(np.float32)
-        return int(self._ev[E_STATE])
+        return int(self._ev[EV_STATE])
 
     @staticmethod
     def _info(e: list[float]) -> dict[str, Any]:
-        return {"success": e[E_SUCCESS] != 0.0, "x": e[E_X], "y": e[E_Y], "vx": e[E_VX],
-                "vy": e[E_VY], "fx": e[E_FX], "fy": e[E_FY], "in_recess": e[E_LATCH] != 0.0,
-                "blown_up": e[E_STATUS] != OK, "state": int(e[E_STATE])}
+        return {"success": e[EV_SUCCESS] != 0.0, "x": e[EV_X], "y": e[EV_Y], "vx": e[EV_VX],
+                "vy": e[EV_VY], "fx": e[EV_FX], "fy": e[EV_FY], "in_recess": e[EV_LATCH] != 0.0,
+                "blown_up": e[EV_STATUS] != OK, "state": int(e[EV_STATE])}

@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from forcerl_cli import kernels
+from forcerl_cli import kernels, layouts
 from forcerl_cli.config import ExperimentConfig
 from forcerl_cli.errors import EvaluationError
 from forcerl_cli.evaluation.protocol import (
@@ -46,7 +46,7 @@ Actor = Callable[[Any], Any]
 
 def outcome_of(status: int, success_k: int, recess_k: int, contact_k: int) -> str:
     """The outcome category (``protocol.OUTCOMES``) from a start's first events (-1 = never)."""
-    if status != kernels.OK:
+    if status != layouts.OK:
         return "blown_up"
     if success_k >= 0:
         return "success"
@@ -170,36 +170,36 @@ def evaluate_policy(cfg: ExperimentConfig, policy: Any, *, observation: str = "d
         obs, _ = env.reset(options={"q": (float(q[0]), float(q[1]))})
         contact_k = recess_k = success_k = -1
         peak = last = f0 = 0.0
-        status = kernels.OK
+        status = layouts.OK
         k0 = 0
         while k0 < n_total:
             a = _action(act(obs), n_actions, label)
             stop = hold_force is not None
             e = env.advance(a, min(nsub, n_total - k0), stop_at_success=stop)
-            if contact_k < 0 and e[E.E_CONTACT_K] >= 0:
-                contact_k = k0 + int(e[E.E_CONTACT_K])
-            if recess_k < 0 and e[E.E_RECESS_K] >= 0:
-                recess_k = k0 + int(e[E.E_RECESS_K])
-            if success_k < 0 and e[E.E_SUCCESS_K] >= 0:
-                success_k = k0 + int(e[E.E_SUCCESS_K])
-                f0 = float(e[E.E_F_SUCCESS])
-            peak = max(peak, float(e[E.E_PEAK]))
-            last = float(e[E.E_LAST])
-            k0 += int(e[E.E_NSIM])
-            status = int(e[E.E_STATUS])
-            if status != kernels.OK or (stop and success_k >= 0):
+            if contact_k < 0 and e[E.EV_CONTACT_K] >= 0:
+                contact_k = k0 + int(e[E.EV_CONTACT_K])
+            if recess_k < 0 and e[E.EV_RECESS_K] >= 0:
+                recess_k = k0 + int(e[E.EV_RECESS_K])
+            if success_k < 0 and e[E.EV_SUCCESS_K] >= 0:
+                success_k = k0 + int(e[E.EV_SUCCESS_K])
+                f0 = float(e[E.EV_F_SUCCESS])
+            peak = max(peak, float(e[E.EV_PEAK]))
+            last = float(e[E.EV_LAST])
+            k0 += int(e[E.EV_NSIM])
+            status = int(e[E.EV_STATUS])
+            if status != layouts.OK or (stop and success_k >= 0):
                 break
             obs = env.current_observation()
         hand = None
-        if hold_force is not None and success_k >= 0 and status == kernels.OK \
+        if hold_force is not None and success_k >= 0 and status == layouts.OK \
                 and success_k + 1 < n_total:
             k_hand = success_k + 1
             st = env.state
-            phase2 = np.zeros((n_total - k_hand, kernels.N_REC))
+            phase2 = np.zeros((n_total - k_hand, layouts.N_REC))
             status, n2 = kernels.regulate(p, st, n_total - k_hand, k_hand, hold_force, gains,
                                           f0, phase2, True)
             if n2 > 0:
-                force = np.hypot(phase2[:n2, kernels.R_FX], phase2[:n2, kernels.R_FY])
+                force = np.hypot(phase2[:n2, layouts.R_FX], phase2[:n2, layouts.R_FY])
                 peak, last = max(peak, float(force.max())), float(force[-1])
             hand = handover_metrics(cfg, phase2[:n2], hold_force, f0)
         x0, y0 = forward_kinematics(cfg.arm, q)
