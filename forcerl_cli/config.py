@@ -25,6 +25,7 @@ from typing import Any, get_type_hints
 
 import yaml
 
+from forcerl_cli import safe_yaml
 from forcerl_cli.errors import ConfigError
 
 Check = tuple[Callable[[Any], bool], str]
@@ -270,15 +271,16 @@ class ExperimentConfig:
             if key not in valid:
                 problems.append(f"{source}: unknown key {key!r}{_suggest(key, valid)}")
             elif key == "name":
-                if not isinstance(value, str) or not value or "/" in value:
-                    problems.append(f"{source}: name = {value!r}: must be a non-empty string "
-                                    "without '/'")
+                why = name_problem(value)
+                if why:
+                    problems.append(f"{source}: name = {value!r}: {why}")
                 else:
                     kwargs["name"] = value
             elif key == "seed":
                 seed = _coerce(int, value)
-                if seed is None or seed < 0:
-                    problems.append(f"{source}: seed = {value!r}: must be an integer >= 0")
+                if seed is None or not 0 <= seed < MAX_INT:
+                    problems.append(f"{source}: seed = {value!r}: must be an integer >= 0 "
+                                    "and < 2^62")
                 else:
                     kwargs["seed"] = seed
             else:
@@ -388,9 +390,26 @@ class ExperimentConfig:
 
 
 # -- helpers ---------------------------------------------------------------------------
+MAX_INT = 2**62  # integers a kernel's int64 arithmetic holds with room to spare
+
+
+def name_problem(value: Any) -> str | None:
+    """Why ``value`` cannot name a folder under the runs folder (None: it can)."""
+    if not isinstance(value, str) or not value:
+        return "must be a non-empty string"
+    if any(ord(c) < 32 or ord(c) == 127 for c in value):
+        return "control characters are not allowed"
+    if "/" in value or "\\" in value or value in (".", "..") or value.startswith("."):
+        return "must be a plain folder name (no '/', no leading '.')"
+    if len(value.encode()) > 100:
+        return "at most 100 bytes"
+    return None
+
+
 def _suggest(key: str, valid: Iterable[str], list_valid: bool = True) -> str:
-    """'; did you mean X?' for the nearest valid name, else the valid names (or nothing)."""
-    valid = list(valid)
+    """'; did you mean X?' for the nearest valid name, else the valid names (or nothing).
+    Never the key itself (that is valid elsewhere: the caller says where)."""
+    valid = [v for v in valid if v != str(key)]
     close = difflib.get_close_matches(str(key), valid, n=1, cutoff=0.5)
     if close:
         return f"; did you mean {close[0]!r}?"
@@ -446,6 +465,9 @@ def _build_section(cls: type, name: str, raw: Any, source: str, problems: list[s
         if v is None or (kind is float and not math.isfinite(v)):
             problems.append(f"{source}: {name}.{key} = {value!r}: must be {_TYPE_WORD[kind]}")
             continue
+        if kind is int and abs(v) >= MAX_INT:
+            problems.append(f"{source}: {name}.{key} = {value!r}: must be below 2^62")
+            continue
         choices = meta.get("choices")
         if choices and v not in choices:
             problems.append(
@@ -479,8 +501,10 @@ def parse_overrides(overrides: Iterable[str]) -> list[tuple[list[str], Any, str]
             raise ConfigError(f"override {text!r}: must be KEY=VALUE, e.g. learning.alpha=0.2")
         key, _, value = text.partition("=")
         try:
-            parsed = yaml.safe_load(value) if value.strip() else None
-        except yaml.YAMLError:
+            parsed = safe_yaml.loads(value, f"override {text!r}") if value.strip() else None
+        except safe_yaml.YamlRefusedError:
+            raise
+        except ConfigError:
             parsed = value
         out.append((key.strip().split("."), parsed, text))
     return out
@@ -492,6 +516,10 @@ def apply_overrides(raw: dict[str, Any], overrides: Iterable[str]) -> dict[str, 
     problems = []
     for path, value, text in parse_overrides(overrides):
         if len(path) == 1:
+            if path[0] in SECTIONS:
+                problems.append(f"override {text!r}: {path[0]} is a section; give "
+                                f"{path[0]}.KEY=VALUE")
+                continue
             if path[0] not in TOP_LEVEL:
                 problems.append(f"override {text!r}: unknown key {path[0]!r}"
                                 f"{_suggest(path[0], list(TOP_LEVEL) + list(SECTIONS))}")
@@ -537,19 +565,14 @@ def read_yaml(path: str | Path) -> dict[str, Any]:
     """Parse a YAML experiment file; syntax errors name the file and line."""
     path = Path(path)
     try:
-        text = path.read_text()
+        with path.open("rb") as f:
+            data = f.read(safe_yaml.MAX_BYTES + 1)
     except FileNotFoundError:
         raise ConfigError(f"{path}: no such experiment file (built-in presets: "
                           f"{', '.join(preset_names())})") from None
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read: {exc.strerror}") from None
-    try:
-        raw = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        what = getattr(exc, "problem", None) or str(exc).splitlines()[0]
-        raise ConfigError(f"{path}:{where}: YAML syntax error: {what}") from None
+    raw = safe_yaml.loads(safe_yaml.decode(data, str(path)), str(path))
     if raw is None:
         return {}
     if not isinstance(raw, dict):
@@ -584,10 +607,25 @@ def load_experiment(
     else:
         path_or_mapping = resolve_experiment(path_or_mapping)
         raw, source = read_yaml(path_or_mapping), str(path_or_mapping)
+    overrides = list(overrides)
     raw = apply_overrides(raw, overrides)
     if "name" not in raw and not isinstance(path_or_mapping, Mapping):
         raw["name"] = Path(path_or_mapping).stem
-    return ExperimentConfig.from_mapping(raw, source=source)
+    try:
+        return ExperimentConfig.from_mapping(raw, source=source)
+    except ConfigError as exc:
+        raise ConfigError([_blame_override(p, source, overrides) for p in exc.problems]
+                          ) from None
+
+
+def _blame_override(problem: str, source: str, overrides: list[str]) -> str:
+    """A problem with a key an override set names that override, not the file."""
+    rest = problem.removeprefix(f"{source}: ")
+    for text in reversed(overrides):
+        key = text.partition("=")[0].strip()
+        if rest.startswith(f"{key} = "):
+            return f"override {text!r}: {rest}"
+    return problem
 
 
 def explain() -> str:

@@ -29,3 +29,7 @@ class SimulationError(ForcerlError, RuntimeError):
 
 class EvaluationError(ForcerlError, ValueError):
     """An evaluation request is invalid (unknown policy, a start inside the wall, ...)."""
+
+
+class StorageError(CheckpointError):
+    """The operating system refused a read or write (disk full, read-only, permissions...)."""

@@ -12,7 +12,14 @@ episodes.csv     one row per training episode (``learning.EPISODE_COLUMNS``)
 ===============  ===========================================================
 
 Every file is written to a temporary name and renamed, so a crash leaves the previous
-version intact.  ``qtable.npz`` never holds pickled objects.
+version intact.  ``qtable.npz`` never holds pickled objects.  Everything read back is
+checked (``checks``) before a kernel sees it; an operating-system failure (disk full,
+read-only folder, permissions) is one ``StorageError`` line naming the path and the cause.
+
+``resume_config`` is what a resume must not change: the whole resolved experiment except
+``RESUME_FREE`` (``name``, ``episodes.count``, since ``resume -n`` adds episodes, and the
+``evaluation`` section, which training never reads).  The checkpoint stores it, so an edited
+``config.yaml`` is refused with the changed keys named.
 """
 
 from __future__ import annotations
@@ -24,7 +31,6 @@ import shlex
 import sys
 import tempfile
 import time
-import zipfile
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -33,7 +39,8 @@ import numpy as np
 
 from forcerl_cli import __version__
 from forcerl_cli.config import ExperimentConfig, load_experiment
-from forcerl_cli.errors import CheckpointError, ConfigError
+from forcerl_cli.errors import CheckpointError, ConfigError, StorageError
+from forcerl_cli.io import checks
 from forcerl_cli.rl.learning import EPISODE_COLUMNS, AgentState
 
 FORMAT_VERSION = 1
@@ -43,21 +50,38 @@ CONFIG_FILE, RUN_FILE, QTABLE_FILE, EPISODES_FILE, COMMAND_FILE = (
     "config.yaml", "run.json", "qtable.npz", "episodes.csv", "command.txt")
 
 
+def os_error(path: Path | str, exc: OSError, doing: str = "cannot write") -> StorageError:
+    """One line naming the path and the operating system's cause."""
+    where = exc.filename if exc.filename is not None else path
+    cause = exc.strerror or exc.__class__.__name__
+    return StorageError(f"{where}: {doing}: {cause}")
+
+
 @contextlib.contextmanager
 def atomic_open(path: Path, mode: str = "wb") -> Iterator[Any]:
-    """Open a temporary file beside ``path``; rename it over ``path`` only on success."""
+    """Open a temporary file beside ``path``; rename it over ``path`` only on success.
+
+    The temporary name carries this process's PID (``.NAME.pid<PID>.<random>.tmp``), so
+    only a provably dead writer's leftovers are ever swept (``lock.sweep_stale_temporaries``).
+    """
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.chmod(tmp, 0o666 & ~_UMASK)
     try:
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.pid{os.getpid()}.",
+                                   suffix=".tmp")
+    except OSError as exc:
+        raise os_error(path, exc) from None
+    try:
+        os.chmod(tmp, 0o666 & ~_UMASK)
         with os.fdopen(fd, mode) as f:
             yield f
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
+    except BaseException as exc:
+        with contextlib.suppress(OSError):
             os.unlink(tmp)
+        if isinstance(exc, OSError):
+            raise os_error(path, exc) from None
         raise
 
 
@@ -74,7 +98,11 @@ def now() -> str:
 def new_stamped_dir(base: Path, tag: str = "") -> Path:
     """Create ``base/<YYYYmmdd-HHMMSS><tag>`` (suffixed -2, -3, ... if taken) and return it."""
     base = Path(base)
-    base.mkdir(parents=True, exist_ok=True)
+    check_folder_name(base)
+    try:
+        base.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise os_error(base, exc, "cannot create the folder") from None
     stamp = time.strftime("%Y%m%d-%H%M%S") + tag
     for i in range(1, 1000):
         d = base / (stamp if i == 1 else f"{stamp}-{i}")
@@ -83,12 +111,21 @@ def new_stamped_dir(base: Path, tag: str = "") -> Path:
             return d
         except FileExistsError:
             continue
+        except OSError as exc:
+            raise os_error(d, exc, "cannot create the folder") from None
     raise CheckpointError(f"{base}: cannot create a new folder for {stamp}")
 
 
 def new_run_dir(cfg: ExperimentConfig, root: Path = Path("runs")) -> Path:
     """Create ``root/<name>/<timestamp>-s<seed>`` (suffixed -2, -3, ... if taken)."""
     return new_stamped_dir(Path(root) / cfg.name, f"-s{cfg.seed}")
+
+
+def check_folder_name(path: Path) -> None:
+    """Refuse control characters in a folder path given on the command line."""
+    text = str(path)
+    if any(ord(c) < 32 or ord(c) == 127 for c in text):
+        raise StorageError(f"{text!r}: control characters are not allowed in a path")
 
 
 def command_line() -> str:
@@ -113,21 +150,54 @@ def save_checkpoint(run_dir: Path, cfg: ExperimentConfig, agent: AgentState) -> 
         "format_version": np.int64(FORMAT_VERSION),
         "forcerl_version": np.array(__version__),
         "config_fingerprint": np.array(cfg.fingerprint()),
+        "resume_config": np.array(json.dumps(resume_config(cfg), sort_keys=True)),
     }
     with atomic_open(Path(run_dir) / QTABLE_FILE) as f:
         np.savez(f, **arrays)
 
 
+RESUME_FREE = ("name", "episodes.count", "evaluation")
+
+
+def resume_config(cfg: ExperimentConfig) -> dict[str, Any]:
+    """The resolved config as dotted keys, without ``RESUME_FREE`` (module docstring)."""
+    out: dict[str, Any] = {}
+    for section, value in cfg.to_mapping().items():
+        if isinstance(value, dict):
+            for k, v in value.items():
+                out[f"{section}.{k}"] = v
+        else:
+            out[section] = value
+    return {k: v for k, v in out.items()
+            if k not in RESUME_FREE and k.split(".")[0] not in RESUME_FREE}
+
+
+def changed_keys(saved: dict[str, Any], cfg: ExperimentConfig) -> list[str]:
+    """Keys whose value in ``cfg`` differs from the checkpoint's ``saved`` mapping."""
+    now = resume_config(cfg)
+    return sorted(k for k in set(saved) | set(now) if saved.get(k) != now.get(k))
+
+
+_NPZ_SPEC: checks.Spec = {
+    "Q": ("f", None), "visits": ("iu", None), "guide": ("iu", None),
+    "episodes_done": ("iu", 0), "filtered": ("f", 0), "filtered_heavy": ("f", 0),
+    "substeps": ("iu", 0), "transitions": ("f", 2), "tool_grid_origin": ("f", 1),
+    "rng_state": ("U", 0), "format_version": ("iu", 0), "forcerl_version": ("U", 0),
+    "config_fingerprint": ("U", 0), "resume_config": ("U", 0),
+}
+
+
 def load_checkpoint(path: Path, cfg: ExperimentConfig) -> AgentState:
-    """Read ``qtable.npz`` and check it fits ``cfg`` (shape and fingerprint)."""
+    """Read ``qtable.npz`` and check it fits ``cfg``: every member's dtype, shape and range
+    (``checks``), the fingerprint and the resolved config it was trained under."""
+    from forcerl_cli.io import resources
+
     path = Path(path)
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            data = {k: z[k] for k in z.files}
-    except FileNotFoundError:
-        raise CheckpointError(f"{path}: no Q-table in this run folder") from None
-    except (zipfile.BadZipFile, ValueError, OSError, EOFError) as exc:
-        raise CheckpointError(f"{path}: corrupt or truncated Q-table file ({exc})") from None
+    resources.check(resources.training_estimate(cfg, 0), f"{path}: loading the Q-table")
+    shape = cfg.table_shape
+    data = checks.read_npz(path, _NPZ_SPEC, {
+        "Q": shape, "visits": shape, "guide": shape[:-1], "transitions": (-1, 5),
+        "tool_grid_origin": (2,)})
     need = ("Q", "visits", "guide", "episodes_done", "rng_state", "format_version",
             "config_fingerprint")
     missing = [k for k in need if k not in data]
@@ -136,14 +206,25 @@ def load_checkpoint(path: Path, cfg: ExperimentConfig) -> AgentState:
     if int(data["format_version"]) != FORMAT_VERSION:
         raise CheckpointError(f"{path}: format_version = {int(data['format_version'])}, this "
                               f"forcerl reads {FORMAT_VERSION}")
-    if data["Q"].shape != cfg.table_shape:
-        raise CheckpointError(f"{path}: Q-table shape {data['Q'].shape} does not fit the run's "
-                              f"config, which needs {cfg.table_shape}")
+    episodes_done = checks.scalar_int(path, data, "episodes_done")
+    substeps = checks.scalar_int(path, data, "substeps") if "substeps" in data else 0
+    changed: list[str] = []
+    if "resume_config" in data:
+        saved = checks.parse_json(path, str(data["resume_config"]))
+        if not isinstance(saved, dict):
+            raise CheckpointError(f"{path}: resume_config is not a mapping")
+        changed = changed_keys(saved, cfg)
+    shown = ", ".join(changed[:8]) + (" ..." if len(changed) > 8 else "")
     found, want = str(data["config_fingerprint"]), cfg.fingerprint()
     if found != want:
         raise CheckpointError(f"{path}: config fingerprint {found} does not match the run's "
                               f"config.yaml ({want}); the Q-table was trained on other physics "
-                              "or bins")
+                              "or bins" + (f" (changed: {shown})" if changed else ""))
+    if changed:
+        raise CheckpointError(
+            f"{path.parent / CONFIG_FILE}: edited since the checkpoint was written "
+            f"(changed: {shown}); a run continues only under the config it was trained "
+            "with (train a new run for other values)")
     if cfg.learning.state == "tool_position" and "tool_grid_origin" in data:
         found_o, want_o = tuple(data["tool_grid_origin"].tolist()), cfg.tool_grid_origin
         if found_o != want_o:
@@ -151,22 +232,30 @@ def load_checkpoint(path: Path, cfg: ExperimentConfig) -> AgentState:
                                   f"the run's seed gives ({want_o}); was the seed changed?")
     rng = np.random.Generator(np.random.PCG64())
     try:
-        rng.bit_generator.state = json.loads(str(data["rng_state"]))
-    except (ValueError, TypeError, KeyError) as exc:
+        state = checks.parse_json(path, str(data["rng_state"]))
+        if not isinstance(state, dict) or state.get("bit_generator") != "PCG64":
+            raise ValueError("not a PCG64 state")
+        rng.bit_generator.state = state
+    except (ValueError, TypeError, KeyError, OverflowError, CheckpointError) as exc:
         raise CheckpointError(f"{path}: corrupt random-generator state ({exc})") from None
-    n_s = cfg.n_states
-    return AgentState(
+    n_s, n_a = cfg.n_states, cfg.control.n_actions
+    agent = AgentState(
         Q=np.ascontiguousarray(data["Q"].reshape(n_s, -1), dtype=np.float64),
         visits=np.ascontiguousarray(data["visits"].reshape(n_s, -1), dtype=np.int64),
         guide=np.ascontiguousarray(data["guide"].reshape(n_s), dtype=np.int64),
         rng=rng,
-        episodes_done=int(data["episodes_done"]),
-        filtered=float(data.get("filtered", 0.0)),
-        filtered_heavy=float(data.get("filtered_heavy", 0.0)),
-        substeps=int(data.get("substeps", 0)),
+        episodes_done=episodes_done,
+        filtered=checks.scalar_float(path, data, "filtered"),
+        filtered_heavy=checks.scalar_float(path, data, "filtered_heavy"),
+        substeps=substeps,
         transitions=np.ascontiguousarray(data.get("transitions", np.zeros((0, 5))),
                                          dtype=np.float64).reshape(-1, 5),
     )
+    if data["visits"].dtype.kind == "u" and data["visits"].size and \
+            data["visits"].max() > np.iinfo(np.int64).max:
+        raise CheckpointError(f"{path}: visits holds counts beyond int64")
+    checks.check_agent(path, agent.Q, agent.visits, agent.guide, agent.transitions, n_s, n_a)
+    return agent
 
 
 # -- metadata and metrics -------------------------------------------------------------------
@@ -177,11 +266,16 @@ def write_run_json(run_dir: Path, info: dict[str, Any]) -> None:
 def read_run_json(run_dir: Path) -> dict[str, Any]:
     path = Path(run_dir) / RUN_FILE
     try:
-        return json.loads(path.read_text())
+        data = path.read_bytes()
     except FileNotFoundError:
         raise CheckpointError(f"{run_dir}: not a forcerl run folder (no {RUN_FILE})") from None
-    except json.JSONDecodeError as exc:
-        raise CheckpointError(f"{path}: corrupt run file ({exc})") from None
+    except OSError as exc:
+        raise os_error(path, exc, "cannot read") from None
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError:
+        raise CheckpointError(f"{path}: corrupt run file (not UTF-8)") from None
+    return checks.check_run_info(path, checks.parse_json(path, text))
 
 
 def load_run(run_dir: Path) -> tuple[ExperimentConfig, AgentState, dict[str, Any]]:
@@ -195,21 +289,51 @@ def load_run(run_dir: Path) -> tuple[ExperimentConfig, AgentState, dict[str, Any
     try:
         cfg = load_experiment(run_dir / CONFIG_FILE)
     except ConfigError as exc:
-        raise CheckpointError(f"{run_dir / CONFIG_FILE}: invalid: {exc.problems[0]}") from None
-    return cfg, load_checkpoint(run_dir / QTABLE_FILE, cfg), info
+        first = exc.problems[0].removeprefix(f"{run_dir / CONFIG_FILE}: ")
+        raise CheckpointError(f"{run_dir / CONFIG_FILE}: invalid: {first}") from None
+    agent = load_checkpoint(run_dir / QTABLE_FILE, cfg)
+    rows = count_episode_rows(run_dir)
+    if rows < agent.episodes_done:
+        raise CheckpointError(f"{run_dir / EPISODES_FILE}: {rows} episode rows, but the "
+                              f"checkpoint has episodes_done = {agent.episodes_done}")
+    return cfg, agent, info
 
 
 def append_episodes(run_dir: Path, episodes: dict[str, np.ndarray]) -> None:
-    """Append episode rows to ``episodes.csv`` (header written on creation)."""
+    """Append episode rows to ``episodes.csv`` (header written on creation).  A failed
+    append (disk full) is cut back to where it began, so no half row is left."""
     path = Path(run_dir) / EPISODES_FILE
     new = not path.exists()
     cols = [episodes[c] for c in EPISODE_COLUMNS]
-    with path.open("a") as f:
-        if new:
-            f.write(",".join(EPISODE_COLUMNS) + "\n")
-        for row in zip(*cols, strict=True):
-            f.write(f"{row[0]},{float(row[1])!r},{float(row[2])!r},{float(row[3])!r},"
+    text = [",".join(EPISODE_COLUMNS) + "\n"] if new else []
+    for row in zip(*cols, strict=True):
+        text.append(f"{row[0]},{float(row[1])!r},{float(row[2])!r},{float(row[3])!r},"
                     f"{float(row[4])!r},{row[5]},{row[6]}\n")
+    try:
+        with path.open("a") as f:
+            start = f.tell()
+            try:
+                f.write("".join(text))
+                f.flush()
+            except OSError:
+                with contextlib.suppress(OSError):
+                    f.truncate(start)
+                raise
+    except OSError as exc:
+        raise os_error(path, exc) from None
+
+
+def count_episode_rows(run_dir: Path) -> int:
+    """Rows of ``episodes.csv`` after its header (0 without the file)."""
+    path = Path(run_dir) / EPISODES_FILE
+    try:
+        with path.open("rb") as f:
+            n = sum(chunk.count(b"\n") for chunk in iter(lambda: f.read(1 << 20), b""))
+    except FileNotFoundError:
+        return 0
+    except OSError as exc:
+        raise os_error(path, exc, "cannot read") from None
+    return max(n - 1, 0)
 
 
 def truncate_episodes(run_dir: Path, episodes_done: int) -> None:
@@ -217,15 +341,38 @@ def truncate_episodes(run_dir: Path, episodes_done: int) -> None:
     path = Path(run_dir) / EPISODES_FILE
     if not path.exists():
         return
-    lines = path.read_text().splitlines(keepends=True)
+    try:
+        lines = path.read_bytes().decode("ascii", "replace").splitlines(keepends=True)
+    except OSError as exc:
+        raise os_error(path, exc, "cannot read") from None
     if len(lines) - 1 > episodes_done:
         write_text_atomic(path, "".join(lines[: episodes_done + 1]))
 
 
-def read_episodes(run_dir: Path) -> dict[str, np.ndarray]:
-    """``episodes.csv`` as columns."""
+def read_episodes(run_dir: Path, episodes_done: int | None = None) -> dict[str, np.ndarray]:
+    """``episodes.csv`` as columns, checked (``checks.check_episodes``); with
+    ``episodes_done``, the first that many rows (a consistent snapshot of a training run:
+    rows past the last checkpoint are not part of it)."""
     path = Path(run_dir) / EPISODES_FILE
     if not path.exists():
         return {c: np.zeros(0) for c in EPISODE_COLUMNS}
-    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise os_error(path, exc, "cannot read") from None
+    try:
+        lines = raw.decode("ascii").splitlines()
+    except UnicodeDecodeError:
+        raise CheckpointError(f"{path}: not a forcerl episodes file (not ASCII)") from None
+    if not lines:
+        return {c: np.zeros(0) for c in EPISODE_COLUMNS}
+    body = lines[1:] if episodes_done is None else lines[1:episodes_done + 1]
+    try:
+        data = np.array([[float(v) for v in line.split(",")] for line in body],
+                        dtype=np.float64).reshape(len(body), -1)
+    except ValueError as exc:
+        raise CheckpointError(f"{path}: malformed row ({str(exc)[:80]})") from None
+    if not len(body):
+        data = np.zeros((0, len(EPISODE_COLUMNS)))
+    checks.check_episodes(path, lines[0], data, EPISODE_COLUMNS)
     return {c: data[:, i] for i, c in enumerate(EPISODE_COLUMNS)}
