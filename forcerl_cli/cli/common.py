@@ -17,7 +17,11 @@ F = TypeVar("F", bound=Callable[..., Any])
 
 
 def user_errors(fn: F) -> F:
-    """Print a ``ForcerlError`` as one line per problem on stderr and exit with status 2."""
+    """Print a ``ForcerlError`` as one line per problem on stderr and exit with status 2.
+
+    An ``OSError`` that escaped the storage layer's own messages (a path that is a file, a
+    read-only folder, a full disk) is one line too, naming the path and the cause.
+    """
 
     @functools.wraps(fn)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
@@ -26,10 +30,49 @@ def user_errors(fn: F) -> F:
         except ForcerlError as exc:
             problems = getattr(exc, "problems", None) or [str(exc)]
             for line in problems:
-                typer.echo(f"error: {line}", err=True)
+                typer.echo(f"error: {' '.join(str(line).split())}", err=True)
+            raise typer.Exit(code=2) from None
+        except OSError as exc:
+            if exc.errno == 32:  # EPIPE: the reader went away (| head); nothing to say
+                raise typer.Exit(code=1) from None
+            where = exc.filename if exc.filename is not None else "forcerl"
+            typer.echo(f"error: {where}: {exc.strerror or exc}", err=True)
+            raise typer.Exit(code=2) from None
+        except MemoryError:
+            typer.echo("error: out of memory; lower the sizes (forcerl validate shows the "
+                       "estimate) or --memory-limit", err=True)
             raise typer.Exit(code=2) from None
 
     return wrapper  # type: ignore[return-value]
+
+
+def finite(value: float | None) -> float | None:
+    """Typer callback: refuse NaN and infinities for a number option."""
+    import math
+
+    if value is not None and not math.isfinite(value):
+        raise typer.BadParameter(f"{value!r}: must be a finite number")
+    return value
+
+
+def _set_memory_limit(value: str | None) -> str | None:
+    if value is not None:
+        import os
+
+        from forcerl_cli.io.resources import ENV, ResourceError, parse_limit
+
+        try:
+            parse_limit(value)
+        except ResourceError as exc:
+            raise typer.BadParameter(str(exc)) from None
+        os.environ[ENV] = value  # seed-group workers inherit it
+    return value
+
+
+MEMORY_LIMIT = typer.Option(
+    None, "--memory-limit", callback=_set_memory_limit, metavar="SIZE",
+    help="Refuse to start above this much memory (e.g. 8G, or 0.8 of the available memory; "
+    "env FORCERL_MEMORY_LIMIT) [default: half the available memory].")
 
 
 def split_experiment_args(args: list[str] | None) -> tuple[str | None, list[str]]:
@@ -48,7 +91,22 @@ def load_from_args(args: list[str] | None):  # -> ExperimentConfig
 
 
 def emit_json(obj: Any) -> None:
-    sys.stdout.write(json.dumps(obj, indent=None, default=_json_default) + "\n")
+    """One JSON object on stdout; NaN and infinities become null (never invalid JSON)."""
+    clean = json_safe(json.loads(json.dumps(obj, default=_json_default)))
+    sys.stdout.write(json.dumps(clean, indent=None, allow_nan=False) + "\n")
+
+
+def json_safe(o: Any) -> Any:
+    """``o`` with every non-finite float replaced by None."""
+    import math
+
+    if isinstance(o, float):
+        return o if math.isfinite(o) else None
+    if isinstance(o, dict):
+        return {k: json_safe(v) for k, v in o.items()}
+    if isinstance(o, list | tuple):
+        return [json_safe(v) for v in o]
+    return o
 
 
 def _json_default(o: Any) -> Any:

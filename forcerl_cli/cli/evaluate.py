@@ -7,7 +7,7 @@ from pathlib import Path
 import typer
 
 from . import sinks as so
-from .common import emit_json, user_errors
+from .common import MEMORY_LIMIT, emit_json, finite, user_errors
 
 
 @user_errors
@@ -20,16 +20,21 @@ def evaluate(
     starts: int = typer.Option(None, "--starts", help="Random starts from the evaluation seed "
                                "[default: evaluation.starts, 200]."),
     start: str = typer.Option(None, "--start", help="One given start Q1,Q2 [rad], e.g. 1,1."),
-    duration: float = typer.Option(None, "--duration", help="Horizon [s] (default 6)."),
+    duration: float = typer.Option(None, "--duration", callback=finite,
+                                   help="Horizon [s] (default 6)."),
     lookup: str = typer.Option(None, "--lookup", help="step or substep guide-table lookup."),
     baselines: bool = typer.Option(False, "--baselines", help="Add random and always-+x rows."),
-    hold_force: float = typer.Option(None, "--hold-force", help="At success, regulate the "
-                                     "contact force to NEWTONS [N]."),
+    hold_force: float = typer.Option(None, "--hold-force", callback=finite,
+                                     help="At success, regulate the contact force to "
+                                     "NEWTONS [N]."),
     name: str = typer.Option(None, "--name", help="Folder name under eval/."),
     out_dir: Path = typer.Option(None, "--out", help="With --experiment: write eval/ here."),
     json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
     trace: str = so.EVAL_TRACE, rerun: bool = so.RERUN, rerun_save: Path = so.RERUN_SAVE,
-    rerun_spawn: bool = so.RERUN_SPAWN,
+    rerun_spawn: bool = so.RERUN_SPAWN, memory_limit: str = MEMORY_LIMIT,
+    allow_mixed_budgets: bool = typer.Option(
+        False, "--allow-mixed-budgets", help="Average a seed group whose seeds trained "
+        "different numbers of episodes (e.g. after an interrupted group)."),
 ) -> None:
     """Run the test simulation (SPEC section 6) and report success with a 95 % interval."""
     from forcerl_cli.experiments.evaluate_runs import EvalRequest, run_evaluation
@@ -37,7 +42,8 @@ def evaluate(
     report = run_evaluation(EvalRequest(
         run_dir=run_dir, experiment=experiment, policy=policy, n_starts=starts, start=start,
         duration=duration, lookup=lookup, baselines=baselines, hold_force=hold_force, name=name,
-        out_dir=out_dir, trace=so.parse_eval_trace(trace)))
+        out_dir=out_dir, trace=so.parse_eval_trace(trace),
+        allow_mixed_budgets=allow_mixed_budgets))
     outputs = so.evaluation_outputs(report, rerun, rerun_save, rerun_spawn)
     if json_out:
         emit_json(report.summary)

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from .common import user_errors
+from .common import finite, user_errors
 
 
 @user_errors
@@ -14,11 +14,12 @@ def report(
     run_dir: Path = typer.Argument(..., help="Run folder written by forcerl train."),
     start: str = typer.Option("1,1", "--start", help="Start Q1,Q2 [rad] of the test simulation "
                               "(the thesis's is 1,1)."),
-    hold_force: float = typer.Option(None, "--hold-force", help="Hand over to the force "
-                                     "regulator at success and plot its convergence [N]."),
+    hold_force: float = typer.Option(None, "--hold-force", callback=finite,
+                                     help="Hand over to the force regulator at success and "
+                                     "plot its convergence [N]."),
 ) -> None:
     """Write the guide heatmap, force, position, path and learning-curve figures."""
-    from forcerl_cli.evaluation.protocol import parse_start
+    from forcerl_cli.experiments.evaluate_runs import checked_start as parse_start
     from forcerl_cli.viz.figures import make_figures
 
     files, result = make_figures(run_dir, parse_start(start), hold_force)

@@ -7,7 +7,7 @@ from pathlib import Path
 import typer
 
 from . import sinks as so
-from .common import user_errors
+from .common import MEMORY_LIMIT, user_errors
 from .train import report
 
 
@@ -21,21 +21,26 @@ def resume(
     checkpoint_seconds: float = so.CHECKPOINT_SECONDS,
     trace: bool = so.TRACE, trace_episodes: str = so.TRACE_EPISODES, rerun: bool = so.RERUN,
     rerun_save: Path = so.RERUN_SAVE, rerun_spawn: bool = so.RERUN_SPAWN,
+    memory_limit: str = MEMORY_LIMIT,
 ) -> None:
     """Continue a run in place: Q-table, RNG, epsilon schedule and curves carry on."""
     # first of all: a child process starts importing rerun on the second core
     with so.rerun_process(rerun, rerun_save, rerun_spawn) as rerun_proc:
         from forcerl_cli.experiments.runner import run_training
-        from forcerl_cli.io import storage
+        from forcerl_cli.io import resources, storage
+        from forcerl_cli.io.lock import RunLock
 
-        cfg, agent, _ = storage.load_run(run_dir)
-        storage.truncate_episodes(run_dir, agent.episodes_done)
-        n = episodes or cfg.episodes.count
-        with (run_dir / storage.COMMAND_FILE).open("a") as f:
-            f.write(storage.command_line() + "\n")
-        sinks = so.training_sinks(cfg, run_dir, agent, n, trace, trace_episodes, rerun, rerun_save,
-                                  rerun_spawn, rerun_proc)
-        summary = run_training(cfg, run_dir, agent, n, sinks=sinks, quiet=quiet or json_out,
-                               checkpoint_seconds=checkpoint_seconds,
-                               label="resuming")
+        if not Path(run_dir).is_dir():
+            raise storage.CheckpointError(f"{run_dir}: no such run folder")
+        with RunLock(run_dir, storage.command_line()):  # one writer, for the whole session
+            cfg, agent = storage.load_run_or_new(run_dir)
+            n = episodes or cfg.episodes.count
+            resources.check(resources.training_estimate(cfg, agent.episodes_done + n),
+                            f"resuming {run_dir}")
+            storage.truncate_episodes(run_dir, agent.episodes_done)
+            storage.append_command(run_dir)
+            sinks = so.training_sinks(cfg, run_dir, agent, n, trace, trace_episodes, rerun,
+                                      rerun_save, rerun_spawn, rerun_proc)
+            summary = run_training(cfg, run_dir, agent, n, sinks=sinks, quiet=quiet or json_out,
+                                   checkpoint_seconds=checkpoint_seconds, label="resuming")
     report(summary, json_out)

@@ -21,8 +21,14 @@ def _check_trace_episodes(value: str | None) -> str | None:
     return value
 
 
+def _finite(value: float | None) -> float | None:
+    from .common import finite
+
+    return finite(value)
+
+
 CHECKPOINT_SECONDS = typer.Option(
-    10.0, "--checkpoint-seconds", min=0.0,
+    10.0, "--checkpoint-seconds", min=0.0, callback=_finite,
     help="Save qtable.npz, episodes.csv and run.json at least this often while training "
     "(and always at the end and on Ctrl-C); 0 = after every chunk of episodes.")
 TRACE = typer.Option(True, "--trace/--no-trace",

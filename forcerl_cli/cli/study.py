@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from .common import emit_json, user_errors
+from .common import MEMORY_LIMIT, emit_json, user_errors
 
 
 @user_errors
@@ -20,6 +20,7 @@ def study(
                                help="Evaluation starts per seed (default: evaluation.starts)."),
     runs_dir: Path = typer.Option(Path("runs"), "--runs-dir", help="Where run folders go."),
     json_out: bool = typer.Option(False, "--json", help="Print the rows as one JSON object."),
+    memory_limit: str = MEMORY_LIMIT,
 ) -> None:
     """Train and evaluate each experiment over seeds; print one comparison table."""
     from forcerl_cli.experiments.groups import parse_seeds
@@ -34,7 +35,12 @@ def study(
 
     folder, rows = run_study(parsed, seed_list, runs_dir, starts, episodes, progress=say)
     if json_out:
-        emit_json({"study": str(folder), "rows": rows})
+        status = "completed" if len(rows) == len(parsed) and all(
+            r.get("status") == "completed" for r in rows) else "interrupted"
+        emit_json({"study": str(folder), "status": status, "rows": rows})
         return
     typer.echo(format_rows(rows))
+    if len(rows) < len(parsed) or any(r.get("status") == "interrupted" for r in rows):
+        typer.echo(f"interrupted after {len(rows)} of {len(parsed)} entries; the interrupted "
+                   "group's seeds saved their checkpoints (not evaluated)")
     typer.echo(f"study: {folder / 'study.json'}")

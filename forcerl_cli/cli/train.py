@@ -9,7 +9,7 @@ import typer
 from forcerl_cli.errors import ForcerlError
 
 from . import sinks as so
-from .common import EXPERIMENT_HELP, emit_json, load_from_args, user_errors
+from .common import EXPERIMENT_HELP, MEMORY_LIMIT, emit_json, load_from_args, user_errors
 
 
 @user_errors
@@ -25,6 +25,7 @@ def train(
                               "in a seed group; forcerl evaluate GROUP reports the spread."),
     trace: bool = so.TRACE, trace_episodes: str = so.TRACE_EPISODES, rerun: bool = so.RERUN,
     rerun_save: Path = so.RERUN_SAVE, rerun_spawn: bool = so.RERUN_SPAWN,
+    memory_limit: str = MEMORY_LIMIT,
 ) -> None:
     """Train tabular Q-learning and write a run folder under runs/<experiment>/."""
     if seeds is not None:
@@ -39,22 +40,26 @@ def train(
     # first of all: a child process starts importing rerun on the second core
     with so.rerun_process(rerun, rerun_save, rerun_spawn) as rerun_proc:
         from forcerl_cli.experiments.runner import run_training
-        from forcerl_cli.io import storage
+        from forcerl_cli.io import resources, storage
+        from forcerl_cli.io.lock import RunLock
         from forcerl_cli.rl.learning import AgentState
 
         cfg = load_from_args(args)
         n = episodes or cfg.episodes.count
+        resources.check(resources.training_estimate(cfg, n), f"training {cfg.name}")
         run_dir = storage.new_run_dir(cfg, runs_dir)
-        storage.write_text_atomic(run_dir / storage.CONFIG_FILE, cfg.to_yaml())
-        storage.write_text_atomic(run_dir / storage.COMMAND_FILE, storage.command_line() + "\n")
-        if not quiet and not json_out:
-            typer.echo(f"training {cfg.name} (seed {cfg.seed}) for {n} episodes into {run_dir}",
-                       err=True)
-        agent = AgentState.new(cfg)
-        sinks = so.training_sinks(cfg, run_dir, agent, n, trace, trace_episodes, rerun, rerun_save,
-                                  rerun_spawn, rerun_proc)
-        summary = run_training(cfg, run_dir, agent, n, sinks=sinks, quiet=quiet or json_out,
-                               checkpoint_seconds=checkpoint_seconds)
+        with RunLock(run_dir, storage.command_line()):
+            agent = AgentState.new(cfg)
+            storage.write_text_atomic(run_dir / storage.CONFIG_FILE, cfg.to_yaml())
+            storage.write_text_atomic(run_dir / storage.COMMAND_FILE,
+                                      storage.command_line() + "\n")
+            if not quiet and not json_out:
+                typer.echo(f"training {cfg.name} (seed {cfg.seed}) for {n} episodes into "
+                           f"{run_dir}", err=True)
+            sinks = so.training_sinks(cfg, run_dir, agent, n, trace, trace_episodes, rerun,
+                                      rerun_save, rerun_spawn, rerun_proc)
+            summary = run_training(cfg, run_dir, agent, n, sinks=sinks, quiet=quiet or json_out,
+                                   checkpoint_seconds=checkpoint_seconds)
     report(summary, json_out)
 
 

@@ -22,11 +22,18 @@ def train_group_command(args: list[str] | None, seeds: str, episodes: int | None
                    f"({len(seed_list)} runs)", err=True)
     group, summaries = train_group(cfg, seed_list, runs_dir, n, trace_episodes=trace_episodes)
     if json_out:
-        emit_json({"group": str(group), "runs": summaries})
+        status = "completed" if all(s["status"] == "completed" for s in summaries) \
+            else "interrupted"
+        emit_json({"group": str(group), "status": status, "runs": summaries})
         return
     for s in summaries:
         rate = s["training_success_last_100"]
         typer.echo(f"seed {s['seed']}: {s['status']}, {s['episodes_done']} episodes in "
                    f"{s['train_seconds']:.2f} s, training success (last 100) "
                    f"{'-' if rate is None else f'{rate:.0%}'}  {s['run_dir']}")
+    if any(s["status"] != "completed" for s in summaries):
+        typer.echo(f"group: {group}\ninterrupted: every seed saved its checkpoint; continue a "
+                   "seed with: forcerl resume RUN (evaluate GROUP refuses mixed budgets unless "
+                   "--allow-mixed-budgets)")
+        return
     typer.echo(f"group: {group}\nevaluate with: forcerl evaluate {group}")

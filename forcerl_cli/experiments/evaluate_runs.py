@@ -9,13 +9,14 @@ evaluates the main policy (and the baselines on the same starts), writes
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from forcerl_cli.config import ExperimentConfig, load_experiment
+from forcerl_cli.config import ExperimentConfig, load_experiment, name_problem
 from forcerl_cli.errors import CheckpointError, EvaluationError
 from forcerl_cli.evaluation.protocol import (
     BASELINES,
@@ -51,6 +52,8 @@ class EvalRequest:
     """where eval/<name>/ goes without a run (default: nowhere)"""
     trace: tuple[int, ...] | str = ()
     """starts whose full record is kept (a single --start is always traced)"""
+    allow_mixed_budgets: bool = False
+    """average a seed group whose seeds trained different numbers of episodes"""
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -78,10 +81,16 @@ class EvalReport:
                          f"{'-' if st is None else f'{st:.3f} s'}, overshoot {ov:.2f} N, "
                          f"steady-state error {e:+.2g} N")
         s = self.summary
+        if "episodes_done" in s:
+            text += f"\nQ-table of episode {s['episodes_done']} (the run's last checkpoint)"
         if "mean_success_rate" in s:
             lo, hi = s["mean_success_ci95"]
             text += (f"\nmean over {len(s['seeds'])} seeds: {s['mean_success_rate']:.1%} "
                      f"(95% t-interval {_pct(lo)} to {_pct(hi)})")
+            if s.get("mixed_budgets"):
+                done = [r["episodes_done"] for r in s["seeds"]]
+                text += (f"\nmixed budgets (--allow-mixed-budgets): the seeds trained "
+                         f"{min(done)} to {max(done)} episodes")
         return text
 
 
@@ -89,13 +98,32 @@ def _pct(v: float) -> str:
     return "-" if v != v else f"{v:.1%}"
 
 
+def checked_start(text: str) -> tuple[float, float]:
+    """``parse_start`` refusing NaN and infinities."""
+    start = parse_start(text)
+    if not all(math.isfinite(v) for v in start):
+        raise EvaluationError(f"--start {text!r}: the angles must be finite numbers [rad]")
+    return start
+
+
 def _options(req: EvalRequest, cfg: ExperimentConfig, default_policy: str
              ) -> tuple[Policy, np.ndarray | None, tuple[float, float] | None]:
+    from forcerl_cli.io import resources
+
     policy = parse_policy(req.policy or default_policy, cfg.control.n_actions)
-    start = parse_start(req.start) if req.start else None
+    start = checked_start(req.start) if req.start else None
     starts = np.array([start]) if start else None
     if req.n_starts is not None and req.n_starts < 1:
         raise EvaluationError(f"--starts {req.n_starts}: must be >= 1")
+    if req.duration is not None and not math.isfinite(req.duration):
+        raise EvaluationError(f"--duration {req.duration!r}: must be a finite number [s]")
+    if req.hold_force is not None and not math.isfinite(req.hold_force):
+        raise EvaluationError(f"--hold-force {req.hold_force!r}: must be a finite number [N]")
+    n = 1 if start else (cfg.evaluation.starts if req.n_starts is None else req.n_starts)
+    duration = cfg.evaluation.duration if req.duration is None else req.duration
+    traced = n if (start or req.trace == "all") else len(req.trace)
+    resources.check(resources.evaluation_estimate(cfg, n, max(duration, 0.0), traced),
+                    "this evaluation")
     return policy, starts, start
 
 
@@ -123,6 +151,8 @@ def run_evaluation(req: EvalRequest) -> EvalReport:
     """Evaluate what ``req`` names and write the results (see the module docstring)."""
     from forcerl_cli.io import storage
 
+    if req.name is not None and name_problem(req.name):
+        raise EvaluationError(f"--name {req.name!r}: {name_problem(req.name)}")
     if (req.run_dir is None) == (req.experiment is None):
         raise EvaluationError("give a RUN_DIR (a run or a seed group) or --experiment FILE, "
                               "not both or neither")
@@ -169,8 +199,15 @@ def _evaluate_group(req: EvalRequest, group: Path) -> EvalReport:
     per_seed: dict[int, EvaluationResult] = {}
     cfg0 = None
     rows = []
-    for run in runs:
-        cfg, agent, _ = storage.load_run(run)
+    loaded = [(run, *storage.load_run(run)[:2]) for run in runs]
+    budgets = {cfg.seed: agent.episodes_done for _, cfg, agent in loaded}
+    mixed = len(set(budgets.values())) > 1
+    if mixed and not req.allow_mixed_budgets:
+        shown = ", ".join(f"seed {s}: {n}" for s, n in budgets.items())
+        raise EvaluationError(f"{group}: the seeds trained different numbers of episodes "
+                              f"({shown}); resume the short ones, or pass "
+                              "--allow-mixed-budgets to average them anyway")
+    for run, cfg, agent in loaded:
         if cfg0 is None:
             cfg0 = cfg
         elif cfg.fingerprint() != cfg0.fingerprint():
@@ -195,7 +232,8 @@ def _evaluate_group(req: EvalRequest, group: Path) -> EvalReport:
     summary = {"group": str(group), "experiment": cfg0.name, "policy": policy.name,
                "seeds": rows, "mean_success_rate": mean, "mean_success_ci95": [lo, hi],
                "success_rate": mean, "n_starts": next(iter(per_seed.values())).n_starts,
-               "n_seeds": len(rates), "baselines": [b.summary() for b in baselines]}
+               "n_seeds": len(rates), "baselines": [b.summary() for b in baselines],
+               "mixed_budgets": mixed}
     folder = Path(group) / "eval" / name
     folder.mkdir(parents=True, exist_ok=True)
     storage.write_text_atomic(folder / "summary.json", json.dumps(summary, indent=2) + "\n")

@@ -7,15 +7,20 @@ group.json      experiment, seeds, the run folders (relative), command line
 s<seed>/        an ordinary run folder (``storage``), resumable on its own
 eval/<name>/    the group evaluation: every seed and the mean with a t-interval
 ==============  ==============================================================
+
+Ctrl-C, SIGTERM or SIGHUP stops every worker (``workers``): each running seed saves its
+checkpoint, seeds not yet started get their episode-0 checkpoint, and ``group.json`` records
+``status: interrupted`` with each seed's real ``episodes_done``.  Every run folder is
+resumable on its own.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
-import multiprocessing
 import os
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import FIRST_EXCEPTION, wait
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 from typing import Any
 
@@ -44,17 +49,52 @@ def _train_one(raw: dict[str, Any], run_dir: str, episodes: int,
     """Worker: train one seed into ``run_dir`` (top level, so a process pool can pickle it);
     with ``trace_episodes`` (not None) the run writes its ``train.mcap`` as a single run does.
     """
+    from forcerl_cli.experiments import workers
     from forcerl_cli.experiments.runner import run_training
+    from forcerl_cli.io.lock import RunLock
     from forcerl_cli.rl.learning import AgentState
 
+    if workers.stop_requested():
+        return {"run_dir": run_dir, "status": "not started"}
     cfg = ExperimentConfig.from_mapping(raw, source=f"{run_dir}/config.yaml")
-    agent = AgentState.new(cfg)
-    sinks = []
-    if trace_episodes is not None:
-        from forcerl_cli.io.tracing import McapSink
+    with workers.busy(), RunLock(Path(run_dir), command):
+        agent = AgentState.new(cfg)
+        sinks = []
+        if trace_episodes is not None:
+            from forcerl_cli.io.tracing import McapSink
 
-        sinks.append(McapSink(Path(run_dir), cfg, 0, episodes, trace_episodes, command=command))
-    return run_training(cfg, Path(run_dir), agent, episodes, sinks=sinks, quiet=True)
+            sinks.append(McapSink(Path(run_dir), cfg, 0, episodes, trace_episodes,
+                                  command=command))
+        return run_training(cfg, Path(run_dir), agent, episodes, sinks=sinks, quiet=True,
+                            should_stop=workers.stop_requested)
+
+
+def _seed_state(run_dir: Path, cfg: ExperimentConfig, command: str) -> dict[str, Any]:
+    """A seed's summary from its run folder (its worker was stopped before it reported);
+    a seed that never started gets its episode-0 checkpoint, so it is resumable."""
+    from forcerl_cli.errors import ForcerlError
+    from forcerl_cli.io import storage
+    from forcerl_cli.io.lock import RunLock
+    from forcerl_cli.rl.learning import AgentState
+
+    try:
+        info = storage.read_run_json(run_dir)
+    except ForcerlError:
+        info = {}
+    if not (run_dir / storage.QTABLE_FILE).exists():
+        with RunLock(run_dir, command):
+            agent = AgentState.new(cfg)
+            storage.save_checkpoint(run_dir, cfg, agent)
+            info = {"experiment": cfg.name, "seed": cfg.seed, "status": "not started",
+                    "episodes_done": 0, "fingerprint": cfg.fingerprint(),
+                    "created": storage.now()}
+            storage.write_run_json(run_dir, info)
+    return {"run_dir": str(run_dir), "experiment": cfg.name, "seed": cfg.seed,
+            "status": str(info.get("status", "unknown")),
+            "episodes_done": int(info.get("episodes_done", 0)),
+            "train_seconds": float(info.get("train_seconds", 0.0)),
+            "substeps": int(info.get("substeps", 0)), "ns_per_substep": None,
+            "training_success_last_100": None, "final_filtered_reward": None}
 
 
 def train_group(cfg: ExperimentConfig, seeds: list[int], runs_dir: Path, episodes: int,
@@ -64,8 +104,11 @@ def train_group(cfg: ExperimentConfig, seeds: list[int], runs_dir: Path, episode
     than seeds).  Returns the group folder and the run summaries in seed order.  With
     ``trace_episodes`` every run writes ``train.mcap`` (``tracing.McapSink``).
     """
+    from forcerl_cli.experiments import workers as wk
     from forcerl_cli.experiments.runner import stop_on_sigint
-    from forcerl_cli.io import storage
+    from forcerl_cli.io import resources, storage
+
+    resources.check(resources.training_estimate(cfg, episodes), f"training {cfg.name}")
 
     spec = f"{seeds[0]}-{seeds[-1]}" if seeds == list(range(seeds[0], seeds[-1] + 1)) else \
         "_".join(map(str, seeds))
@@ -83,11 +126,40 @@ def train_group(cfg: ExperimentConfig, seeds: list[int], runs_dir: Path, episode
                 "command": storage.command_line()}
     storage.write_text_atomic(group / GROUP_FILE, json.dumps(manifest, indent=2) + "\n")
     n = workers or min(len(seeds), os.cpu_count() or 1)
-    ctx = multiprocessing.get_context("spawn")  # numba and fork do not mix well
-    # Ctrl-C reaches the workers too; each checkpoints its run, and we wait for them
-    with stop_on_sigint(), ProcessPoolExecutor(max_workers=n, mp_context=ctx) as pool:
+    pool, stop_event = wk.pool(n)
+    results: list[dict[str, Any] | None] = [None] * len(jobs)
+    errors: list[BaseException] = []
+    # Ctrl-C, TERM or HUP: the workers stop after their chunk and checkpoint; we wait for them
+    with stop_on_sigint(lambda signum: stop_event.set()) as stop, pool:
         futures = [pool.submit(_train_one, *job) for job in jobs]
-        summaries = [f.result() for f in futures]
+        pending = set(futures)
+        while pending:
+            _, pending = wait(pending, timeout=0.2, return_when=FIRST_EXCEPTION)
+            if stop[0]:
+                stop_event.set()
+                for f in pending:
+                    f.cancel()
+        for i, f in enumerate(futures):
+            if f.cancelled():
+                continue
+            try:
+                results[i] = f.result()
+            except BaseException as exc:  # noqa: BLE001 (its run folder says how far it got)
+                errors.append(exc)
+    summaries = []
+    for (raw, d, *_), r in zip(jobs, results, strict=True):
+        if r is None or r.get("status") == "not started":
+            c = ExperimentConfig.from_mapping(raw, source=f"{d}/config.yaml")
+            r = _seed_state(Path(d), c, storage.command_line())
+        summaries.append(r)
+    interrupted = stop[0] or any(x["status"] != "completed" for x in summaries)
+    manifest.update(status="interrupted" if interrupted else "completed",
+                    episodes_done={f"s{x['seed']}": x["episodes_done"] for x in summaries},
+                    updated=storage.now())
+    storage.write_text_atomic(group / GROUP_FILE, json.dumps(manifest, indent=2) + "\n")
+    real = [e for e in errors if not isinstance(e, KeyboardInterrupt | BrokenProcessPool)]
+    if real and not stop[0]:
+        raise real[0]
     return group, summaries
 
 

@@ -3,7 +3,12 @@
 ``run_training`` drives ``learning.train`` chunk by chunk.  After each chunk the sinks see
 it (MCAP traces, Rerun); every ``checkpoint_seconds`` and at the end the episode rows are
 appended to ``episodes.csv`` and ``qtable.npz`` and ``run.json`` are rewritten atomically.
-Ctrl-C (SIGINT) asks the loop to stop after the current chunk and checkpoint there.
+Ctrl-C (SIGINT), SIGTERM and SIGHUP ask the loop to stop after the current chunk and
+checkpoint there.  A checkpoint is written before the first episode too, so a run killed at
+any moment is resumable.  A failing sink (trace, Rerun) stops the loop the same way: the run
+saves its checkpoint first, then reports the sink's failure (``SinkError``).  A session's
+trace is named in ``run.json`` (``open_trace``) until it is closed; the next session records
+a trace lost to a kill in ``lost_traces``.
 """
 
 from __future__ import annotations
@@ -11,7 +16,7 @@ from __future__ import annotations
 import contextlib
 import signal
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -19,7 +24,7 @@ import numpy as np
 
 from forcerl_cli import __version__
 from forcerl_cli.config import ExperimentConfig
-from forcerl_cli.errors import SimulationError
+from forcerl_cli.errors import ForcerlError, SimulationError, StorageError
 from forcerl_cli.io import storage
 from forcerl_cli.rl.learning import AgentState, TrainingChunk, train
 from forcerl_cli.viz.progress import Progress
@@ -33,51 +38,101 @@ class Sink(Protocol):
     def close(self, status: str) -> None: ...
 
 
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
+class SinkError(ForcerlError):
+    """A trace or Rerun sink failed; the run's checkpoint was saved before this is raised."""
+
+
 @contextlib.contextmanager
-def stop_on_sigint() -> Iterator[list[bool]]:
-    """Turn Ctrl-C into a flag checked between chunks (so state is never half-updated)."""
+def stop_on_sigint(on_stop: Callable[[int], None] | None = None) -> Iterator[list[bool]]:
+    """Turn Ctrl-C, SIGTERM and SIGHUP into a flag checked between chunks (so state is never
+    half-updated); ``on_stop(signum)`` is called at the first one (a group stops its
+    workers there)."""
     flag = [False]
 
     def handler(signum: int, frame: object) -> None:
-        if flag[0]:  # a second Ctrl-C while stopping: stop now
+        if flag[0] and signum == signal.SIGINT:  # a second Ctrl-C while stopping: stop now
             raise KeyboardInterrupt
+        first = not flag[0]
         flag[0] = True
+        if first and on_stop is not None:
+            on_stop(signum)
 
+    previous = {}
     try:
-        previous = signal.signal(signal.SIGINT, handler)
+        for sig in STOP_SIGNALS:
+            previous[sig] = signal.signal(sig, handler)
     except ValueError:  # not in the main thread
         yield flag
         return
     try:
         yield flag
     finally:
-        signal.signal(signal.SIGINT, previous)
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+
+
+def _note_lost_trace(run_dir: Path, info: dict[str, Any]) -> None:
+    """A previous session killed before closing its trace: say so in run.json."""
+    open_trace = info.pop("open_trace", None)
+    if not isinstance(open_trace, dict) or (run_dir / str(open_trace.get("file", ""))).exists():
+        return
+    first = open_trace.get("first_episode")
+    info.setdefault("lost_traces", []).append({
+        "file": open_trace.get("file"), "first_episode": first,
+        "last_checkpointed_episode": info.get("episodes_done"),
+        "reason": "the session was killed before its trace was closed; its episodes are in "
+                  "episodes.csv and the checkpoint, their trace is lost"})
 
 
 def run_training(cfg: ExperimentConfig, run_dir: Path, agent: AgentState, n_episodes: int,
                  sinks: Sequence[Sink] = (), quiet: bool = False,
-                 checkpoint_seconds: float = 10.0, label: str = "training") -> dict[str, Any]:
-    """Train ``n_episodes`` more episodes into ``run_dir``; return the run summary."""
+                 checkpoint_seconds: float = 10.0, label: str = "training",
+                 should_stop: Callable[[], bool] | None = None) -> dict[str, Any]:
+    """Train ``n_episodes`` more episodes into ``run_dir``; return the run summary.
+
+    ``should_stop`` (polled between chunks, like the signal flag) lets a seed group's
+    leader stop its workers.  The caller holds the run's lock (``io.lock.RunLock``).
+    """
     info = storage.read_run_json(run_dir) if (run_dir / storage.RUN_FILE).exists() else {}
+    _note_lost_trace(run_dir, info)
     info.update(forcerl_version=__version__, experiment=cfg.name, seed=cfg.seed,
                 fingerprint=cfg.fingerprint(), status="running")
+    info.pop("error", None)
     info.setdefault("created", storage.now())
+    traces = [str(p.name) for s in sinks if str(p := getattr(s, "path", "")).endswith(".mcap")]
+    if traces:
+        info["open_trace"] = {"file": traces[0], "first_episode": agent.episodes_done + 1}
     train_seconds = float(info.get("train_seconds", 0.0))
-    storage.write_run_json(run_dir, info | {"episodes_done": agent.episodes_done})
     pending: list[dict[str, np.ndarray]] = []
     recent_success: list[np.ndarray] = []
-    status, error = "completed", None
+    status, error, sink_error = "completed", None, None
 
     def checkpoint(state: str) -> None:
-        for rows in pending:
-            storage.append_episodes(run_dir, rows)
-        pending.clear()
-        storage.save_checkpoint(run_dir, cfg, agent)
-        info.update(status=state, episodes_done=agent.episodes_done,
-                    train_seconds=round(train_seconds, 4), substeps=agent.substeps,
-                    updated=storage.now())
-        storage.write_run_json(run_dir, info)
+        try:
+            for rows in pending:
+                storage.append_episodes(run_dir, rows)
+            pending.clear()
+            storage.save_checkpoint(run_dir, cfg, agent)
+            info.update(status=state, episodes_done=agent.episodes_done,
+                        train_seconds=round(train_seconds, 4), substeps=agent.substeps,
+                        updated=storage.now())
+            storage.write_run_json(run_dir, info)
+        except StorageError as exc:  # the previous checkpoint stands (atomic writes)
+            info.update(status="failed", error=str(exc), updated=storage.now())
+            with contextlib.suppress(ForcerlError):
+                storage.write_run_json(run_dir, info)
+            for sink in sinks:
+                with contextlib.suppress(Exception):
+                    sink.close("failed")
+            raise
 
+    if not (run_dir / storage.QTABLE_FILE).exists() or agent.episodes_done == 0:
+        checkpoint("running")  # episode 0: a run killed from here on is resumable
+    else:
+        storage.write_run_json(run_dir, info | {"episodes_done": agent.episodes_done})
     last_save = time.monotonic()
     with stop_on_sigint() as stop, Progress(n_episodes, label, quiet=quiet) as bar:
         try:
@@ -86,9 +141,13 @@ def run_training(cfg: ExperimentConfig, run_dir: Path, agent: AgentState, n_epis
                 pending.append(chunk.episodes)
                 recent_success.append(chunk.episodes["success"])
                 for sink in sinks:
-                    sink.chunk(cfg, chunk, agent)
-                bar.advance(chunk.n)
-                if stop[0]:
+                    try:
+                        sink.chunk(cfg, chunk, agent)
+                    except Exception as exc:  # noqa: BLE001 (reported after the save)
+                        sink_error = _sink_message(sink, exc)
+                with contextlib.suppress(OSError):  # a closed terminal (SIGHUP)
+                    bar.advance(chunk.n)
+                if stop[0] or sink_error or (should_stop is not None and should_stop()):
                     status = "interrupted"
                     break
                 if time.monotonic() - last_save > checkpoint_seconds:
@@ -96,14 +155,28 @@ def run_training(cfg: ExperimentConfig, run_dir: Path, agent: AgentState, n_epis
                     last_save = time.monotonic()
         except SimulationError as exc:
             status, error = "failed", str(exc)
-    for sink in sinks:
-        sink.close(status)
     if status == "failed":
+        for sink in sinks:
+            with contextlib.suppress(Exception):
+                sink.close(status)
         # the Q-table of the failed chunk is garbage: keep the last checkpoint only
         info.update(status="failed", error=error, updated=storage.now())
         storage.write_run_json(run_dir, info)
         raise SimulationError(error or "simulation failed")
-    checkpoint(status)
+    checkpoint(status)  # saved before any sink may fail while closing
+    for sink in sinks:
+        try:
+            sink.close(status)
+        except Exception as exc:  # noqa: BLE001
+            sink_error = sink_error or _sink_message(sink, exc)
+    if traces and not sink_error:
+        info.pop("open_trace", None)
+    if sink_error:
+        info.update(error=sink_error)
+    storage.write_run_json(run_dir, info)
+    if sink_error:
+        raise SinkError(f"{sink_error}; the checkpoint was saved at episode "
+                        f"{agent.episodes_done}, continue with: forcerl resume {run_dir}")
     success = np.concatenate(recent_success)[-100:] if recent_success else np.zeros(0)
     return {
         "run_dir": str(run_dir),
@@ -117,3 +190,11 @@ def run_training(cfg: ExperimentConfig, run_dir: Path, agent: AgentState, n_epis
         "training_success_last_100": float(success.mean()) if len(success) else None,
         "final_filtered_reward": agent.filtered,
     }
+
+
+def _sink_message(sink: Any, exc: Exception) -> str:
+    what = type(sink).__name__
+    if isinstance(exc, OSError):
+        where = exc.filename or getattr(sink, "path", "")
+        return f"{what} failed: {where}: {exc.strerror or exc}"
+    return f"{what} failed: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}"

@@ -6,6 +6,10 @@ entry ``run_study`` trains a seed group (``groups.train_group``), evaluates its 
 policy on the same random starts for every seed (``evalrun.run_evaluation``) and collects
 one row: mean success with a 95 % t-interval over seeds, episodes, simulated training time
 and wall time.  The rows go to ``runs/studies/<timestamp>/study.json``.
+
+Ctrl-C, SIGTERM or SIGHUP stops the study: the seed group in training stops every worker
+(``groups.train_group``), its row records each seed's real ``episodes_done`` and is not
+evaluated, later entries are skipped, and ``study.json`` says ``status: interrupted``.
 """
 
 from __future__ import annotations
@@ -51,6 +55,12 @@ def run_entry(entry: StudyEntry, seeds: list[int], runs_dir: Path, n_starts: int
     n = episodes or cfg.episodes.count
     t0 = time.perf_counter()
     group, summaries = train_group(cfg, seeds, runs_dir, n)
+    if any(x["status"] != "completed" for x in summaries):
+        done = [x["episodes_done"] for x in summaries]
+        return {"label": entry.label, "experiment": cfg.name, "overrides": list(entry.overrides),
+                "group": str(group), "seeds": seeds, "status": "interrupted",
+                "episodes": n, "episodes_done_per_seed": done,
+                "wall_seconds": time.perf_counter() - t0}
     report = run_evaluation(EvalRequest(run_dir=group, n_starts=n_starts))
     s = report.summary
     per_seed = [r["success_rate"] for r in s["seeds"]]
@@ -71,6 +81,7 @@ def run_entry(entry: StudyEntry, seeds: list[int], runs_dir: Path, n_starts: int
         * cfg.simulation.dt,
         "train_seconds_per_seed": sum(x["train_seconds"] for x in summaries) / len(summaries),
         "wall_seconds": time.perf_counter() - t0,
+        "status": "completed",
     }
 
 
@@ -78,18 +89,25 @@ def run_study(entries: list[StudyEntry], seeds: list[int], runs_dir: Path,
               n_starts: int | None = None, episodes: int | None = None,
               progress: Any = None) -> tuple[Path, list[dict[str, Any]]]:
     """Run every entry; write ``study.json``; return its folder and the rows."""
+    from forcerl_cli.experiments.runner import stop_on_sigint
     from forcerl_cli.io import storage
 
     for e in entries:  # fail on a bad entry before training anything
         e.config()
     rows = []
-    for e in entries:
-        if progress:
-            progress(f"{e.label}: training {len(seeds)} seeds")
-        rows.append(run_entry(e, seeds, runs_dir, n_starts, episodes))
+    with stop_on_sigint() as stop:  # a signal between groups (or while evaluating) stops too
+        for e in entries:
+            if progress:
+                progress(f"{e.label}: training {len(seeds)} seeds")
+            rows.append(run_entry(e, seeds, runs_dir, n_starts, episodes))
+            if stop[0] or rows[-1]["status"] != "completed":
+                break
+    status = "completed" if len(rows) == len(entries) and all(
+        r["status"] == "completed" for r in rows) else "interrupted"
     folder = storage.new_stamped_dir(Path(runs_dir) / "studies")
     storage.write_text_atomic(folder / "study.json", json.dumps(
-        {"seeds": seeds, "command": storage.command_line(), "rows": rows}, indent=2) + "\n")
+        {"seeds": seeds, "command": storage.command_line(), "status": status,
+         "entries": [e.label for e in entries], "rows": rows}, indent=2) + "\n")
     return folder, rows
 
 
@@ -99,6 +117,12 @@ def format_rows(rows: list[dict[str, Any]]) -> str:
             "simulated time per run | train time per run | wall time |")
     lines = [head, "|---|---|---|---|---|---|---|"]
     for r in rows:
+        if r.get("status") == "interrupted":
+            done = r["episodes_done_per_seed"]
+            lines.append(f"| {r['label']} | interrupted | - | {min(done):,}-{max(done):,} of "
+                         f"{r['episodes']:,} (per seed: {', '.join(map(str, done))}) | - | - "
+                         f"| {r['wall_seconds']:.1f} s |")
+            continue
         lo, hi = r["success_ci95"]
         lines.append(
             f"| {r['label']} | {r['success_mean']:.1%} | {lo:.1%}-{hi:.1%} | {r['episodes']:,} "

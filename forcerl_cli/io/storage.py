@@ -132,6 +132,16 @@ def command_line() -> str:
     return shlex.join([Path(sys.argv[0]).name, *sys.argv[1:]])
 
 
+def append_command(run_dir: Path) -> None:
+    """Add this process's command line to ``command.txt``."""
+    path = Path(run_dir) / COMMAND_FILE
+    try:
+        with path.open("a") as f:
+            f.write(command_line() + "\n")
+    except OSError as exc:
+        raise os_error(path, exc) from None
+
+
 # -- Q-table ------------------------------------------------------------------------------
 def save_checkpoint(run_dir: Path, cfg: ExperimentConfig, agent: AgentState) -> None:
     """Write ``qtable.npz`` atomically (no pickle)."""
@@ -297,6 +307,23 @@ def load_run(run_dir: Path) -> tuple[ExperimentConfig, AgentState, dict[str, Any
         raise CheckpointError(f"{run_dir / EPISODES_FILE}: {rows} episode rows, but the "
                               f"checkpoint has episodes_done = {agent.episodes_done}")
     return cfg, agent, info
+
+
+def load_run_or_new(run_dir: Path) -> tuple[ExperimentConfig, AgentState]:
+    """``load_run``'s config and agent; a folder whose writer was killed before its first
+    checkpoint (``config.yaml`` only) starts again from episode 0 (nothing was trained)."""
+    run_dir = Path(run_dir)
+    nothing = not (run_dir / RUN_FILE).exists() and not (run_dir / QTABLE_FILE).exists()
+    if nothing and (run_dir / CONFIG_FILE).is_file() and \
+            count_episode_rows(run_dir) == 0:
+        try:
+            cfg = load_experiment(run_dir / CONFIG_FILE)
+        except ConfigError as exc:
+            first = exc.problems[0].removeprefix(f"{run_dir / CONFIG_FILE}: ")
+            raise CheckpointError(f"{run_dir / CONFIG_FILE}: invalid: {first}") from None
+        return cfg, AgentState.new(cfg)
+    cfg, agent, _ = load_run(run_dir)
+    return cfg, agent
 
 
 def append_episodes(run_dir: Path, episodes: dict[str, np.ndarray]) -> None:

@@ -277,7 +277,7 @@ class TraceWriter:
         from forcerl_cli import __version__
 
         self.path = Path(path)
-        self.tmp = self.path.parent / f".{self.path.name}.{os.getpid()}.tmp"
+        self.tmp = self.path.parent / f".{self.path.name}.pid{os.getpid()}.tmp"
         self._f = open(self.tmp, "wb")  # noqa: SIM115 (closed in close/abort)
         self._rb = RecordBuilder()
         self._chunk_size = chunk_size
@@ -504,13 +504,13 @@ _MAGIC = bytes([137, 77, 67, 65, 80, 48, 13, 10])
 
 
 def next_trace_path(run_dir: Path, name: str = TRAIN_FILE) -> Path:
-    """``train.mcap`` if free, else ``train.2.mcap``, ``train.3.mcap``, ...; deletes stale
-    temporary files of killed sessions."""
+    """``train.mcap`` if free, else ``train.2.mcap``, ``train.3.mcap``, ...; deletes the
+    temporary files of sessions whose process is provably dead (never a live one's)."""
+    from forcerl_cli.io.lock import sweep_stale_temporaries
+
     run_dir = Path(run_dir)
     stem = name.removesuffix(".mcap")
-    for stale in run_dir.glob(f".{stem}*.mcap.*.tmp"):
-        with contextlib.suppress(OSError):
-            stale.unlink()
+    sweep_stale_temporaries(run_dir)
     path, i = run_dir / name, 1
     while path.exists():
         i += 1
@@ -731,12 +731,15 @@ class Trace:
 
     def config(self) -> Any:
         """The experiment config the trace was written under."""
-        import yaml
-
+        from forcerl_cli import safe_yaml
         from forcerl_cli.config import ExperimentConfig
 
-        return ExperimentConfig.from_mapping(
-            yaml.safe_load(self.metadata["forcerl.config"]["_yaml"]), source=str(self.path))
+        try:
+            text = self.metadata["forcerl.config"]["_yaml"]
+        except KeyError:
+            raise TraceError(f"{self.path}: the trace holds no experiment config") from None
+        return ExperimentConfig.from_mapping(safe_yaml.loads(text, f"{self.path} (config)"),
+                                             source=str(self.path))
 
 
 def _corrupt(path: Path, why: object) -> TraceError:

@@ -1,0 +1,103 @@
+"""Worker processes of seed groups and studies: stopped together, never outliving the leader.
+
+``pool(n)`` is a ``ProcessPoolExecutor`` (spawn) whose workers run ``init``:
+
+- on Linux, ``prctl(PR_SET_PDEATHSIG, SIGTERM)`` asks the kernel to send the worker SIGTERM
+  when the leader dies, however it dies (SIGKILL included); everywhere, a watch thread
+  polls the parent PID as a fallback and ends an idle worker at once;
+- SIGINT is ignored while idle: a Ctrl-C in the terminal reaches the whole process group,
+  and only the leader decides what stops (a worker dying of it would break the pool);
+- ``stop_requested()`` reads an event the leader sets on Ctrl-C, SIGTERM or SIGHUP
+  (``runner.stop_on_sigint(on_stop)``); a training worker polls it between chunks, so it
+  saves its checkpoint and returns its summary with status ``interrupted``.
+
+``alive_children()`` lists this process's live child PIDs from ``/proc`` (tests use it to
+check that no worker survives).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import os
+import signal
+import sys
+import threading
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+PR_SET_PDEATHSIG = 1
+WATCH_SECONDS = 0.5
+GRACE_SECONDS = 120.0  # a busy worker's time to checkpoint after the leader died
+
+_stop: Any = None
+_busy = threading.Event()
+
+
+def _die_with_parent(parent_pid: int) -> None:
+    if sys.platform.startswith("linux"):
+        with contextlib.suppress(OSError, AttributeError):
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
+    threading.Thread(target=_watch, args=(parent_pid,), daemon=True,
+                     name="forcerl-parent-watch").start()
+
+
+def _watch(parent_pid: int) -> None:
+    while os.getppid() == parent_pid:
+        time.sleep(WATCH_SECONDS)
+    if _busy.is_set():  # training: the SIGTERM makes it checkpoint and stop
+        os.kill(os.getpid(), signal.SIGTERM)
+        deadline = time.monotonic() + GRACE_SECONDS
+        while _busy.is_set() and time.monotonic() < deadline:
+            time.sleep(0.1)
+    os._exit(1)
+
+
+def init(parent_pid: int, stop_event: Any) -> None:
+    """Initializer of every worker process (see the module docstring)."""
+    global _stop
+    _stop = stop_event
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _die_with_parent(parent_pid)
+
+
+def stop_requested() -> bool:
+    return _stop is not None and _stop.is_set()
+
+
+@contextlib.contextmanager
+def busy() -> Any:
+    """Marks the worker as training (the parent watch then lets it checkpoint first)."""
+    _busy.set()
+    try:
+        yield
+    finally:
+        _busy.clear()
+
+
+def pool(n: int) -> tuple[ProcessPoolExecutor, Any]:
+    """A spawn-context pool of ``n`` workers and the stop event they poll."""
+    import multiprocessing
+
+    ctx = multiprocessing.get_context("spawn")  # numba and fork do not mix well
+    stop_event = ctx.Event()
+    return ProcessPoolExecutor(max_workers=n, mp_context=ctx, initializer=init,
+                               initargs=(os.getpid(), stop_event)), stop_event
+
+
+def alive_children(pid: int | None = None) -> list[int]:
+    """PIDs of the live (not zombie) processes whose parent is ``pid`` (default: this one)."""
+    pid = os.getpid() if pid is None else pid
+    out = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        with contextlib.suppress(OSError, ValueError, IndexError):
+            stat = (d / "stat").read_text()
+            fields = stat[stat.rindex(")") + 2:].split()
+            if int(fields[1]) == pid and fields[0] != "Z":
+                out.append(int(d.name))
+    return out
