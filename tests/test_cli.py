@@ -112,7 +112,10 @@ def test_blown_up_integrator_stops_with_advice(tiny):
     assert "wall.stiffness" in result.stderr and "simulation.dt" in result.stderr
     runs = list((__import__("pathlib").Path("runs") / "tiny").iterdir())
     info = json.loads((runs[0] / "run.json").read_text())
-    assert info["status"] == "failed" and not (runs[0] / "qtable.npz").exists()
+    assert info["status"] == "failed" and info["episodes_done"] == 0
+    # only the episode-0 checkpoint written before training: nothing of the failed chunk
+    with np.load(runs[0] / "qtable.npz") as z:
+        assert int(z["episodes_done"]) == 0 and not z["visits"].any()
 
 
 def test_resume_alias_continues(tiny):

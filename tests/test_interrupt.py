@@ -59,9 +59,9 @@ def test_kill_never_leaves_a_corrupt_qtable(tmp_path):
         proc.kill()
         proc.wait(timeout=30)
         cfg, agent, info = load_run(run)  # the last complete checkpoint loads
-        assert np.isfinite(agent.Q).all() and agent.episodes_done > 0
-        assert agent.visits.sum() > 0
-        leftovers = [p for p in run.iterdir() if p.name.startswith(".")]
+        assert np.isfinite(agent.Q).all()  # episode 0 at the earliest: always a checkpoint
+        assert (agent.visits.sum() > 0) == (agent.episodes_done > 0)
+        leftovers = [p for p in run.iterdir() if p.name.startswith(".") and p.name != ".lock"]
         assert all(p.suffix == ".tmp" for p in leftovers)  # temporaries, never a half file
         # resume accepts it and drops episode rows written after the checkpoint
         resumed = subprocess.run([sys.executable, "-m", "forcerl_cli", "resume", str(run), "-n",

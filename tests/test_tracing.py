@@ -138,8 +138,18 @@ def test_killed_writer_leaves_no_trace(cfg, tmp_path):
                                     ("episode", "mean_reward", "filtered", "filtered_heavy",
                                      "epsilon", "steps", "success")}, np.arange(3))
     assert not (tmp_path / "train.mcap").exists()  # only the hidden temporary file
+    # a killed session's temporary file (its PID is dead) is cleaned up; a live one's is not
+    import subprocess
+    import sys
+
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True).stdout.strip()
+    stale = tmp_path / f".train.mcap.pid{dead}.tmp"
+    stale.write_bytes(b"half a trace")
     assert tracing.next_trace_path(tmp_path).name == "train.mcap"
-    assert not list(tmp_path.glob(".train*.tmp"))  # the stale temporary file is cleaned up
+    assert not stale.exists() and w.tmp.exists()
+    w.abort()
+    assert not list(tmp_path.glob(".train*.tmp"))
 
 
 def test_cli_train_resume_second_file_and_eval_trace(tiny, tmp_path, monkeypatch):

@@ -139,7 +139,8 @@ def run_training(cfg: ExperimentConfig, run_dir: Path, agent: AgentState, n_epis
             for chunk in train(cfg, agent, n_episodes):
                 train_seconds += chunk.seconds
                 pending.append(chunk.episodes)
-                recent_success.append(chunk.episodes["success"])
+                recent_success[:] = [np.concatenate(
+                    [*recent_success, chunk.episodes["success"]])[-100:]]  # bounded
                 for sink in sinks:
                     try:
                         sink.chunk(cfg, chunk, agent)

@@ -3,7 +3,7 @@
 ``training_estimate`` adds up what a training process holds at its peak: the Q-table,
 visit counts and guide table, the per-step log of the largest chunk of episodes
 (``learning.train`` caps a chunk at 100,000 episodes), the episode rows pending between two
-checkpoints, the replay store of transitions (``learning.replay_sweeps`` > 0: every
+checkpoints (a million at most), the replay store of transitions (``learning.replay_sweeps`` > 0: every
 transition of the run, copied once as it grows) and the trace buffers.
 ``evaluation_estimate`` does the same for ``forcerl evaluate`` (one 1 ms record per traced
 start).  ``check`` refuses an estimate above the limit with one line giving the size, the
@@ -25,6 +25,7 @@ from forcerl_cli.errors import ForcerlError
 ENV = "FORCERL_MEMORY_LIMIT"
 DEFAULT_FRACTION = 0.5
 MAX_CHUNK_EPISODES = 100_000  # learning.train's cap on one chunk
+PENDING_ROWS = 1_000_000
 N_LOG, N_TRANS, N_REC, N_EPISODE_COLUMNS = 13, 5, 16, 7
 TRACE_BYTES_PER_STEP = 200  # the MCAP sink's columns of one step, encoded and buffered
 RESULT_BYTES_PER_START = 1_000  # one StartResult and its summary row
@@ -115,7 +116,9 @@ def training_estimate(cfg, n_episodes: int) -> Estimate:  # cfg: ExperimentConfi
         # Q (float64) and visits (int64), plus the guide; a checkpoint writes them once more
         "Q-table": (2 * n_s * n_a * 8 * 2 + n_s * 8 * 2, bins_key),
         "step log": (chunk * steps * N_LOG * 8 * 2, "episodes.steps"),
-        "episode rows": (n_episodes * N_EPISODE_COLUMNS * 8 * 2, "episodes.count"),
+        # rows pending between two checkpoints (--checkpoint-seconds; a million at most)
+        "episode rows": (min(n_episodes, PENDING_ROWS) * N_EPISODE_COLUMNS * 8 * 2,
+                         "--checkpoint-seconds"),
         "trace buffers": (chunk * steps * TRACE_BYTES_PER_STEP, "episodes.steps"),
     }
     if lr.replay_sweeps:

@@ -230,16 +230,16 @@ def load_checkpoint(path: Path, cfg: ExperimentConfig) -> AgentState:
         raise CheckpointError(f"{path}: config fingerprint {found} does not match the run's "
                               f"config.yaml ({want}); the Q-table was trained on other physics "
                               "or bins" + (f" (changed: {shown})" if changed else ""))
-    if changed:
-        raise CheckpointError(
-            f"{path.parent / CONFIG_FILE}: edited since the checkpoint was written "
-            f"(changed: {shown}); a run continues only under the config it was trained "
-            "with (train a new run for other values)")
     if cfg.learning.state == "tool_position" and "tool_grid_origin" in data:
         found_o, want_o = tuple(data["tool_grid_origin"].tolist()), cfg.tool_grid_origin
         if found_o != want_o:
             raise CheckpointError(f"{path}: tool grid origin {found_o} does not match the one "
                                   f"the run's seed gives ({want_o}); was the seed changed?")
+    if changed:
+        raise CheckpointError(
+            f"{path.parent / CONFIG_FILE}: edited since the checkpoint was written "
+            f"(changed: {shown}); a run continues only under the config it was trained "
+            "with (train a new run for other values)")
     rng = np.random.Generator(np.random.PCG64())
     try:
         state = checks.parse_json(path, str(data["rng_state"]))
