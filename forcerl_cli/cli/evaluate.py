@@ -16,7 +16,11 @@ def evaluate(
     experiment: Path = typer.Option(None, "--experiment", "-e",
                                     help="Evaluate a baseline policy on this experiment, no run."),
     policy: str = typer.Option(None, "--policy", "-p", help="greedy (default for a run), random "
-                               "or constant:ANGLE_DEG (default without a run: constant:0 = +x)."),
+                               "or constant:ANGLE_DEG (default without a run: constant:0 = +x); "
+                               "with --experiment also a Python policy MODULE:ATTR or "
+                               "FILE.py:ATTR (a callable obs -> action, or SB3's predict)."),
+    observation: str = typer.Option("discrete", "--observation", help="What a Python policy "
+                                    "sees: discrete (state index) or continuous (float vector)."),
     starts: int = typer.Option(None, "--starts", help="Random starts from the evaluation seed "
                                "[default: evaluation.starts, 200]."),
     start: str = typer.Option(None, "--start", help="One given start Q1,Q2 [rad], e.g. 1,1."),
@@ -36,15 +40,18 @@ def evaluate(
         False, "--allow-mixed-budgets", help="Average a seed group whose seeds trained "
         "different numbers of episodes (e.g. after an interrupted group)."),
 ) -> None:
-    """Run the test simulation (SPEC section 6) and report success with a 95 % interval."""
+    """Run the test simulation and report success with a 95 % interval."""
     from forcerl_cli.experiments.evaluate_runs import EvalRequest, run_evaluation
+    from forcerl_cli.io.outputs import OutputOptions
 
+    out = OutputOptions(trace=False, eval_trace=so.parse_eval_trace(trace), rerun=rerun,
+                        rerun_save=rerun_save, rerun_spawn=rerun_spawn)
     report = run_evaluation(EvalRequest(
-        run_dir=run_dir, experiment=experiment, policy=policy, n_starts=starts, start=start,
+        run_dir=run_dir, experiment=experiment, policy=policy, observation=observation,
+        n_starts=starts, start=start,
         duration=duration, lookup=lookup, baselines=baselines, hold_force=hold_force, name=name,
-        out_dir=out_dir, trace=so.parse_eval_trace(trace),
-        allow_mixed_budgets=allow_mixed_budgets))
-    outputs = so.evaluation_outputs(report, rerun, rerun_save, rerun_spawn)
+        out_dir=out_dir, trace=out.eval_trace, allow_mixed_budgets=allow_mixed_budgets))
+    outputs = so.evaluation_outputs(report, out)
     if json_out:
         emit_json(report.summary)
         return

@@ -24,8 +24,12 @@ def resume(
     memory_limit: str = MEMORY_LIMIT,
 ) -> None:
     """Continue a run in place: Q-table, RNG, epsilon schedule and curves carry on."""
+    from forcerl_cli.io.outputs import OutputOptions
+
+    out = OutputOptions(trace=trace, trace_episodes=trace_episodes, rerun=rerun,
+                        rerun_save=rerun_save, rerun_spawn=rerun_spawn)
     # first of all: a child process starts importing rerun on the second core
-    with so.rerun_process(rerun, rerun_save, rerun_spawn) as rerun_proc:
+    with so.rerun_process(out) as rerun_proc:
         from forcerl_cli.experiments.runner import run_training
         from forcerl_cli.io import resources, storage
         from forcerl_cli.io.lock import RunLock
@@ -39,8 +43,7 @@ def resume(
                             f"resuming {run_dir}")
             storage.truncate_episodes(run_dir, agent.episodes_done)
             storage.append_command(run_dir)
-            sinks = so.training_sinks(cfg, run_dir, agent, n, trace, trace_episodes, rerun,
-                                      rerun_save, rerun_spawn, rerun_proc)
+            sinks = so.training_sinks(cfg, run_dir, agent, n, out, rerun_proc)
             summary = run_training(cfg, run_dir, agent, n, sinks=sinks, quiet=quiet or json_out,
                                    checkpoint_seconds=checkpoint_seconds, label="resuming")
     report(summary, json_out)

@@ -2,9 +2,10 @@
 
 ``training_estimate`` adds up what a training process holds at its peak: the Q-table,
 visit counts and guide table, the per-step log of the largest chunk of episodes
-(``learning.train`` caps a chunk at 100,000 episodes), the episode rows pending between two
-checkpoints (a million at most), the replay store of transitions (``learning.replay_sweeps`` > 0: every
-transition of the run, copied once as it grows) and the trace buffers.
+(``learning.train`` caps a chunk at 100,000 episodes), the episode rows pending between
+two checkpoints (a million at most), the replay store of transitions
+(``learning.replay_sweeps`` > 0: every transition of the run, copied once as it grows) and
+the trace buffers.
 ``evaluation_estimate`` does the same for ``forcerl evaluate`` (one 1 ms record per traced
 start).  ``check`` refuses an estimate above the limit with one line giving the size, the
 biggest part and the key that controls it.

@@ -8,7 +8,7 @@ command.txt      the command lines that produced and extended the run
 run.json         version, seed, episodes done, status, train seconds, substeps
 qtable.npz       Q, visits, guide, episodes done, RNG state, format, fingerprint,
                  and the replay store of transitions (empty without replay)
-episodes.csv     one row per training episode (``learning.EPISODE_COLUMNS``)
+episodes.csv     one row per training episode (``layouts.EPISODES``)
 ===============  ===========================================================
 
 Every file is written to a temporary name and renamed, so a crash leaves the previous
@@ -41,7 +41,8 @@ from forcerl_cli import __version__
 from forcerl_cli.config import ExperimentConfig, load_experiment
 from forcerl_cli.errors import CheckpointError, ConfigError, StorageError
 from forcerl_cli.io import checks
-from forcerl_cli.rl.learning import EPISODE_COLUMNS, AgentState
+from forcerl_cli.layouts import EPISODE_COLUMNS, EPISODES
+from forcerl_cli.rl.learning import AgentState
 
 FORMAT_VERSION = 1
 _UMASK = os.umask(0)
@@ -332,10 +333,9 @@ def append_episodes(run_dir: Path, episodes: dict[str, np.ndarray]) -> None:
     path = Path(run_dir) / EPISODES_FILE
     new = not path.exists()
     cols = [episodes[c] for c in EPISODE_COLUMNS]
-    text = [",".join(EPISODE_COLUMNS) + "\n"] if new else []
+    text = [EPISODES.csv_header + "\n"] if new else []
     for row in zip(*cols, strict=True):
-        text.append(f"{row[0]},{float(row[1])!r},{float(row[2])!r},{float(row[3])!r},"
-                    f"{float(row[4])!r},{row[5]},{row[6]}\n")
+        text.append(EPISODES.csv_line(row) + "\n")
     try:
         with path.open("a") as f:
             start = f.tell()
