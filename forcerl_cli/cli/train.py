@@ -50,12 +50,27 @@ def train(
         cfg = load_from_args(args)
         n = episodes or cfg.episodes.count
         resources.check(resources.training_estimate(cfg, n), f"training {cfg.name}")
-        run_dir = storage.new_run_dir(cfg, runs_dir)
-        with RunLock(run_dir, storage.command_line()):
-            agent = AgentState.new(cfg)
-            storage.write_text_atomic(run_dir / storage.CONFIG_FILE, cfg.to_yaml())
-            storage.write_text_atomic(run_dir / storage.COMMAND_FILE,
+        agent = AgentState.new(cfg)
+        lock = RunLock(runs_dir, storage.command_line())
+
+        def prepare(folder: Path) -> None:  # the folder appears with its episode-0 checkpoint
+            lock.run_dir = folder
+            lock.acquire()
+            storage.write_text_atomic(folder / storage.CONFIG_FILE, cfg.to_yaml())
+            storage.write_text_atomic(folder / storage.COMMAND_FILE,
                                       storage.command_line() + "\n")
+            storage.save_checkpoint(folder, cfg, agent)
+            storage.write_run_json(folder, {"experiment": cfg.name, "seed": cfg.seed,
+                                            "status": "created", "episodes_done": 0,
+                                            "created": storage.now()})
+
+        try:
+            run_dir = storage.new_run_dir(cfg, runs_dir, prepare)
+        except BaseException:
+            lock.release()
+            raise
+        lock.run_dir = run_dir
+        with lock:
             if not quiet and not json_out:
                 typer.echo(f"training {cfg.name} (seed {cfg.seed}) for {n} episodes into "
                            f"{run_dir}", err=True)

@@ -50,13 +50,18 @@ def temp_pid(name: str) -> int | None:
 
 def sweep_stale_temporaries(folder: Path) -> list[Path]:
     """Delete the temporary files in ``folder`` whose writer process is dead."""
+    import shutil
+
     removed = []
     with contextlib.suppress(OSError):
         for p in Path(folder).iterdir():
             pid = temp_pid(p.name)
             if pid is not None and pid != os.getpid() and not pid_alive(pid):
                 with contextlib.suppress(OSError):
-                    p.unlink()
+                    if p.is_dir() and not p.is_symlink():
+                        shutil.rmtree(p)
+                    else:
+                        p.unlink()
                     removed.append(p)
     return removed
 
@@ -83,6 +88,8 @@ class RunLock:
         self._fd: int | None = None
 
     def acquire(self) -> RunLock:
+        if self._fd is not None:  # already ours (taken while the folder was prepared)
+            return self
         path = self.run_dir / LOCK_FILE
         try:
             fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)

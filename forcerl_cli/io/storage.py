@@ -28,10 +28,11 @@ import contextlib
 import json
 import os
 import shlex
+import shutil
 import sys
 import tempfile
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -117,9 +118,42 @@ def new_stamped_dir(base: Path, tag: str = "") -> Path:
     raise CheckpointError(f"{base}: cannot create a new folder for {stamp}")
 
 
-def new_run_dir(cfg: ExperimentConfig, root: Path = Path("runs")) -> Path:
-    """Create ``root/<name>/<timestamp>-s<seed>`` (suffixed -2, -3, ... if taken)."""
-    return new_stamped_dir(Path(root) / cfg.name, f"-s{cfg.seed}")
+def new_run_dir(cfg: ExperimentConfig, root: Path = Path("runs"),
+                prepare: Callable[[Path], None] | None = None) -> Path:
+    """Create ``root/<name>/<timestamp>-s<seed>`` (suffixed -2, -3, ... if taken).
+
+    With ``prepare``, the folder is first filled under a hidden temporary name
+    (``prepare(tmp)`` writes config and the episode-0 checkpoint) and then renamed: a run
+    folder never exists without a checkpoint to resume from.
+    """
+    if prepare is None:
+        return new_stamped_dir(Path(root) / cfg.name, f"-s{cfg.seed}")
+    from forcerl_cli.io.lock import sweep_stale_temporaries
+
+    base = Path(root) / cfg.name
+    check_folder_name(base)
+    try:
+        base.mkdir(parents=True, exist_ok=True)
+        sweep_stale_temporaries(base)
+        tmp = Path(tempfile.mkdtemp(dir=base, prefix=f".new.pid{os.getpid()}.", suffix=".tmp"))
+        os.chmod(tmp, 0o777 & ~_UMASK)
+    except OSError as exc:
+        raise os_error(base, exc, "cannot create the folder") from None
+    try:
+        prepare(tmp)
+        stamp = time.strftime("%Y%m%d-%H%M%S") + f"-s{cfg.seed}"
+        for i in range(1, 1000):
+            d = base / (stamp if i == 1 else f"{stamp}-{i}")
+            if d.exists():
+                continue
+            os.rename(tmp, d)
+            return d
+        raise CheckpointError(f"{base}: cannot create a new folder for {stamp}")
+    except BaseException as exc:
+        shutil.rmtree(tmp, ignore_errors=True)
+        if isinstance(exc, OSError):
+            raise os_error(base, exc, "cannot create the run folder") from None
+        raise
 
 
 def check_folder_name(path: Path) -> None:
