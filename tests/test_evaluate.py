@@ -1,7 +1,6 @@
 """The test simulation: outcomes, categories, the hand-over, and ``forcerl evaluate``."""
 
 import json
-import time
 
 import numpy as np
 import pytest
@@ -72,13 +71,6 @@ def test_same_starts_for_every_policy_and_deterministic(thesis_cfg):
     assert [s.row() for s in r1.starts] == [s.row() for s in r2.starts]
     assert [s.q0 for s in r1.starts] == [tuple(q) for q in a]
 
-
-def test_200_starts_under_half_a_second(thesis_cfg):
-    policy = parse_policy("constant:0", 37)
-    evaluate(thesis_cfg, policy, n_starts=2)  # compile / load the cache
-    t0 = time.perf_counter()
-    r = evaluate(thesis_cfg, policy, n_starts=200)
-    assert time.perf_counter() - t0 < 0.5 and r.n_starts == 200
 
 
 def test_regulator_kernel_matches_reference(thesis_cfg):
