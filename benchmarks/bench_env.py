@@ -86,7 +86,7 @@ def physics(cfg, n_copies: int = 4096):
         kernels.sample_start(p, rng, st0[i])
     acts = rng.integers(0, cfg.control.n_actions, n_copies)
     mask = np.ones(n_copies, np.bool_)
-    ev, obs = np.zeros((n_copies, lay.N_ENV_STEP)), np.zeros((n_copies, lay.N_OBS))
+    ev, obs = np.zeros((n_copies, lay.N_EV)), np.zeros((n_copies, lay.N_OBS))
     nsub = cfg.simulation.substeps_per_step
 
     def run(n: int) -> int:

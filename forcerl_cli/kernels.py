@@ -18,12 +18,31 @@ import numpy as np
 from numba import njit
 
 from forcerl_cli.config import ExperimentConfig
-from forcerl_cli.layouts import (
+from forcerl_cli.layouts import (  # noqa: F401 (EV_*, O_* are used by the envs too)
     BLOWN_UP,
     E_EPSILON,
     E_MEAN_REWARD,
     E_STEPS,
     E_SUCCESS,
+    EV_CONTACT_K,
+    EV_F_SUCCESS,
+    EV_FX,
+    EV_FY,
+    EV_LAST,
+    EV_LATCH,
+    EV_NSIM,
+    EV_PEAK,
+    EV_RECESS_K,
+    EV_REWARD,
+    EV_STAGE1,
+    EV_STATE,
+    EV_STATUS,
+    EV_SUCCESS,
+    EV_SUCCESS_K,
+    EV_VX,
+    EV_VY,
+    EV_X,
+    EV_Y,
     L_ACTION,
     L_DQ1,
     L_DQ2,
@@ -40,7 +59,22 @@ from forcerl_cli.layouts import (
     LR_CODES,
     LR_COUNT,
     LR_MEAN,
+    N_EV,
+    N_OBS,
     N_STATE,
+    O_COS1,
+    O_COS2,
+    O_DQ1,
+    O_DQ2,
+    O_FX,
+    O_FY,
+    O_LATCH,
+    O_SIN1,
+    O_SIN2,
+    O_VX,
+    O_VY,
+    O_X,
+    O_Y,
     OK,
     POLICY_CONSTANT,
     POLICY_GUIDE,
@@ -591,48 +625,12 @@ def regulate(p, st, n_substeps, k0, f_ref, gains, f_meas, rec, record):
 
 
 # -- environment -----------------------------------------------------------------------------
-# The Gymnasium env's step (``envs.WallPushEnv``): ``ev`` rows follow ``layouts.ENV_STEP``
-# (substep indices count from the step's first substep), ``obs`` ``layouts.OBSERVATION``.
-from forcerl_cli.layouts import (  # noqa: E402  (this section's own names)
-    EV_FINAL_FORCE,
-    EV_FIRST_CONTACT,
-    EV_FX,
-    EV_FY,
-    EV_IN_RECESS,
-    EV_PEAK_FORCE,
-    EV_RECESS,
-    EV_REWARD,
-    EV_STAGE1,
-    EV_STATE,
-    EV_STATUS,
-    EV_SUBSTEPS,
-    EV_SUCCESS,
-    EV_SUCCESS_FX,
-    EV_SUCCESS_SUBSTEP,
-    EV_VX,
-    EV_VY,
-    EV_X,
-    EV_Y,
-    O_COS_Q1,
-    O_COS_Q2,
-    O_DQ1,
-    O_DQ2,
-    O_FX,
-    O_FY,
-    O_IN_RECESS,
-    O_SIN_Q1,
-    O_SIN_Q2,
-    O_VX,
-    O_VY,
-    O_X,
-    O_Y,
-)
+# Layouts of the event buffer ``ev`` (EV_*) and the observation ``obs`` (O_*): layouts.py.
 
 
 @njit(cache=True)
 def env_observe(p, st, ev, obs):
-    """The state ``st`` as the env shows it: the ``EV_X`` .. ``EV_STATE``
-    slots of ``ev`` and the continuous ``obs``.
+    """The state ``st`` as the env shows it: ``ev[EV_X:]`` and the continuous ``obs``.
 
     Tool position and velocity, the in-recess latch as the next substep will see it (the
     latch rule of ``substep``) and the contact force that substep would start with, plus the
@@ -653,12 +651,12 @@ def env_observe(p, st, ev, obs):
     vy = J21 * dq1 + J22 * dq2
     fx, fy = _wall_force(p, x, y, vx, vy, in_recess)
     ev[EV_X], ev[EV_Y], ev[EV_VX], ev[EV_VY], ev[EV_FX], ev[EV_FY] = x, y, vx, vy, fx, fy
-    ev[EV_IN_RECESS] = 1.0 if in_recess else 0.0
+    ev[EV_LATCH] = 1.0 if in_recess else 0.0
     ev[EV_STATE] = state_index(p, st) if finite else 0.0
-    obs[O_COS_Q1], obs[O_SIN_Q1] = math.cos(q1), math.sin(q1)
-    obs[O_COS_Q2], obs[O_SIN_Q2] = math.cos(q2), math.sin(q2)
+    obs[O_COS1], obs[O_SIN1] = math.cos(q1), math.sin(q1)
+    obs[O_COS2], obs[O_SIN2] = math.cos(q2), math.sin(q2)
     obs[O_DQ1], obs[O_DQ2], obs[O_X], obs[O_Y], obs[O_VX], obs[O_VY] = dq1, dq2, x, y, vx, vy
-    obs[O_FX], obs[O_FY], obs[O_IN_RECESS] = fx, fy, ev[EV_IN_RECESS]
+    obs[O_FX], obs[O_FY], obs[O_LATCH] = fx, fy, ev[EV_LATCH]
 
 
 @njit(cache=True, inline="always")
@@ -705,11 +703,10 @@ def _env_step(p, st, action, n_substeps, stop_at_success, ev, obs):
         x, _, _, _, _, _, _, _, _, _ = _kin(p, st[0], st[1])
         if x > reward:
             reward = x
-    ev[EV_REWARD], ev[EV_STATUS], ev[EV_SUBSTEPS] = reward, status, n
+    ev[EV_REWARD], ev[EV_STATUS], ev[EV_NSIM] = reward, status, n
     ev[EV_SUCCESS] = 1.0 if success else 0.0
-    ev[EV_FIRST_CONTACT], ev[EV_RECESS], ev[EV_SUCCESS_SUBSTEP] = contact_k, recess_k, success_k
-    ev[EV_SUCCESS_FX], ev[EV_PEAK_FORCE] = f_success, peak
-    ev[EV_FINAL_FORCE], ev[EV_STAGE1] = last, stage1
+    ev[EV_CONTACT_K], ev[EV_RECESS_K], ev[EV_SUCCESS_K] = contact_k, recess_k, success_k
+    ev[EV_F_SUCCESS], ev[EV_PEAK], ev[EV_LAST], ev[EV_STAGE1] = f_success, peak, last, stage1
     env_observe(p, st, ev, obs)
 
 
@@ -719,7 +716,7 @@ def env_step(p, st, action, n_substeps, stop_at_success, ev, obs):
 
     mirrors: learning_step (a full step gives its reward, success and state bit for bit;
     the reward stays -inf if the first substep blows up).  ``ev`` gets the
-    ``layouts.ENV_STEP`` slots, ``obs`` the ``layouts.OBSERVATION`` of the state after it.  With
+    ``layouts.ENV_EVENTS`` slots, ``obs`` the ``layouts.OBSERVATION`` of the state after it.  With
     ``stop_at_success`` the step ends after the substep that reaches success.
     """
     _env_step(p, st, action, n_substeps, stop_at_success, ev, obs)

@@ -184,7 +184,7 @@ def test_env_step_matches_learning_step_on_random_states():
     cfg = load_experiment({}, ["wall.side_walls=true", "learning.velocity_bins=3"])
     p = kernels.pack(cfg)
     rng = np.random.default_rng(1)
-    ev, obs = np.zeros(lay.N_ENV_STEP), np.zeros(lay.N_OBS)
+    ev, obs = np.zeros(lay.N_EV), np.zeros(lay.N_OBS)
     for _ in range(200):
         xy = np.array([rng.uniform(0.5, 0.66), rng.uniform(-0.15, 0.15)])
         try:

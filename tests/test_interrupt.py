@@ -20,12 +20,12 @@ def start(tmp_path, extra=(), wait_for="run.json"):
                             cwd=tmp_path, env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 60
-    while not list(tmp_path.glob(f"runs/recommended/*/{wait_for}")):
+    while not list(tmp_path.glob(f"runs/recommended/[!.]*/{wait_for}")):
         assert time.monotonic() < deadline and proc.poll() is None, proc.communicate()
         time.sleep(0.02)
     if wait_for == "run.json":
         time.sleep(1.5)  # compiled and training
-    return proc, next(tmp_path.glob("runs/recommended/*"))
+    return proc, next(tmp_path.glob("runs/recommended/[!.]*"))
 
 
 def test_ctrl_c_saves_a_checkpoint_that_resume_continues(tmp_path):
@@ -59,9 +59,9 @@ def test_kill_never_leaves_a_corrupt_qtable(tmp_path):
         proc.kill()
         proc.wait(timeout=30)
         cfg, agent, info = load_run(run)  # the last complete checkpoint loads
-        assert np.isfinite(agent.Q).all() and agent.episodes_done > 0
-        assert agent.visits.sum() > 0
-        leftovers = [p for p in run.iterdir() if p.name.startswith(".")]
+        assert np.isfinite(agent.Q).all()  # episode 0 at the earliest: always a checkpoint
+        assert (agent.visits.sum() > 0) == (agent.episodes_done > 0)
+        leftovers = [p for p in run.iterdir() if p.name.startswith(".") and p.name != ".lock"]
         assert all(p.suffix == ".tmp" for p in leftovers)  # temporaries, never a half file
         # resume accepts it and drops episode rows written after the checkpoint
         resumed = subprocess.run([sys.executable, "-m", "forcerl_cli", "resume", str(run), "-n",

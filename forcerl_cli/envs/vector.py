@@ -23,7 +23,7 @@ from forcerl_cli.errors import ConfigError
 from forcerl_cli.layouts import (
     EV_FX,
     EV_FY,
-    EV_IN_RECESS,
+    EV_LATCH,
     EV_REWARD,
     EV_STATE,
     EV_STATUS,
@@ -32,7 +32,7 @@ from forcerl_cli.layouts import (
     EV_VY,
     EV_X,
     EV_Y,
-    N_ENV_STEP,
+    N_EV,
     N_OBS,
     N_STATE,
     OK,
@@ -88,7 +88,7 @@ class WallPushVectorEnv(VectorEnv):
         self._end_on_success = self.cfg.learning.terminal != "continue"
         self._continuous = observation == "continuous"
         self._st = np.zeros((n, N_STATE))
-        self._ev = np.zeros((n, N_ENV_STEP))
+        self._ev = np.zeros((n, N_EV))
         self._obs = np.zeros((n, N_OBS))
         self._t = np.zeros(n, np.int64)
         self._autoreset = np.zeros(n, np.bool_)
@@ -157,7 +157,7 @@ class WallPushVectorEnv(VectorEnv):
             return None
         from forcerl_cli.envs.render import draw
 
-        return tuple(draw(self.cfg, float(s[0]), float(s[1]), e[EV_IN_RECESS] != 0.0)
+        return tuple(draw(self.cfg, float(s[0]), float(s[1]), e[EV_LATCH] != 0.0)
                      for s, e in zip(self._st, self._ev, strict=True))
 
     def _observation(self) -> np.ndarray:
@@ -169,7 +169,7 @@ class WallPushVectorEnv(VectorEnv):
         ev = self._ev
         every = np.ones(self.num_envs, np.bool_)  # each copy reports every key (the masks)
         info: dict[str, Any] = {
-            "success": ev[:, EV_SUCCESS] != 0.0, "in_recess": ev[:, EV_IN_RECESS] != 0.0,
+            "success": ev[:, EV_SUCCESS] != 0.0, "in_recess": ev[:, EV_LATCH] != 0.0,
             "blown_up": ev[:, EV_STATUS] != OK, "state": ev[:, EV_STATE].astype(np.int64)}
         for key, slot in INFO_KEYS.items():
             info[key] = ev[:, slot].copy()

@@ -17,7 +17,7 @@ from forcerl_cli.errors import ConfigError, EvaluationError
 from forcerl_cli.layouts import (
     EV_FX,
     EV_FY,
-    EV_IN_RECESS,
+    EV_LATCH,
     EV_REWARD,
     EV_STATE,
     EV_STATUS,
@@ -26,7 +26,7 @@ from forcerl_cli.layouts import (
     EV_VY,
     EV_X,
     EV_Y,
-    N_ENV_STEP,
+    N_EV,
     N_OBS,
     N_STATE,
     OBSERVATION,
@@ -213,7 +213,7 @@ class WallPushEnv(gym.Env):
         self._end_on_success = self.cfg.learning.terminal != "continue"
         self._continuous = observation == "continuous"
         self._st = np.zeros(N_STATE)
-        self._ev = np.zeros(N_ENV_STEP)
+        self._ev = np.zeros(N_EV)
         self._obs = np.zeros(N_OBS)
         self._t = 0
         self._horizon = self.cfg.episodes.steps
@@ -254,7 +254,7 @@ class WallPushEnv(gym.Env):
             return None
         from forcerl_cli.envs.render import draw
 
-        return draw(self.cfg, float(self._st[0]), float(self._st[1]), self._ev[EV_IN_RECESS] != 0.0)
+        return draw(self.cfg, float(self._st[0]), float(self._st[1]), self._ev[EV_LATCH] != 0.0)
 
     # -- beyond Gymnasium ---------------------------------------------------------------------
     @property
@@ -285,7 +285,7 @@ class WallPushEnv(gym.Env):
         """Hold ``action`` for ``n_substeps`` substeps, without rewards or episode bookkeeping.
 
         For the evaluation protocol, which runs to its own horizon past any termination.
-        Returns the step's events (``layouts.ENV_STEP``; substep indices count from this
+        Returns the step's events (``layouts.ENV_EVENTS``; substep indices count from this
         call's first substep).
         """
         kernels.env_step(self._p, self._st, int(action), n_substeps, stop_at_success,
@@ -304,5 +304,5 @@ class WallPushEnv(gym.Env):
     @staticmethod
     def _info(e: list[float]) -> dict[str, Any]:
         return {"success": e[EV_SUCCESS] != 0.0, "x": e[EV_X], "y": e[EV_Y], "vx": e[EV_VX],
-                "vy": e[EV_VY], "fx": e[EV_FX], "fy": e[EV_FY], "in_recess": e[EV_IN_RECESS] != 0.0,
+                "vy": e[EV_VY], "fx": e[EV_FX], "fy": e[EV_FY], "in_recess": e[EV_LATCH] != 0.0,
                 "blown_up": e[EV_STATUS] != OK, "state": int(e[EV_STATE])}

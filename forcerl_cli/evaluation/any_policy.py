@@ -156,16 +156,16 @@ def evaluate_policy(cfg: ExperimentConfig, policy: Any, *, observation: str = "d
         while k < n_total:
             a = _action(act(obs), n_actions, label)
             e = env.advance(a, min(nsub, n_total - k), stop_at_success=hand)
-            if first_contact < 0 and e[lay.EV_FIRST_CONTACT] >= 0:
-                first_contact = k + int(e[lay.EV_FIRST_CONTACT])
-            if recess < 0 and e[lay.EV_RECESS] >= 0:
-                recess = k + int(e[lay.EV_RECESS])
-            if success < 0 and e[lay.EV_SUCCESS_SUBSTEP] >= 0:
-                success = k + int(e[lay.EV_SUCCESS_SUBSTEP])
-                f0 = float(e[lay.EV_SUCCESS_FX])
-            peak = max(peak, float(e[lay.EV_PEAK_FORCE]))
-            last = float(e[lay.EV_FINAL_FORCE])
-            k += int(e[lay.EV_SUBSTEPS])
+            if first_contact < 0 and e[lay.EV_CONTACT_K] >= 0:
+                first_contact = k + int(e[lay.EV_CONTACT_K])
+            if recess < 0 and e[lay.EV_RECESS_K] >= 0:
+                recess = k + int(e[lay.EV_RECESS_K])
+            if success < 0 and e[lay.EV_SUCCESS_K] >= 0:
+                success = k + int(e[lay.EV_SUCCESS_K])
+                f0 = float(e[lay.EV_F_SUCCESS])
+            peak = max(peak, float(e[lay.EV_PEAK]))
+            last = float(e[lay.EV_LAST])
+            k += int(e[lay.EV_NSIM])
             status = int(e[lay.EV_STATUS])
             if status != lay.OK or (hand and success >= 0):
                 break

@@ -62,7 +62,7 @@ class TraceWriter:
         from forcerl_cli import __version__
 
         self.path = Path(path)
-        self.tmp = self.path.parent / f".{self.path.name}.{os.getpid()}.tmp"
+        self.tmp = self.path.parent / f".{self.path.name}.pid{os.getpid()}.tmp"
         self._f = open(self.tmp, "wb")  # noqa: SIM115 (closed in close/abort)
         self._rb = RecordBuilder()
         self._chunk_size = chunk_size
