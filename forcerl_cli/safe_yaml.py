@@ -83,20 +83,23 @@ class _Loader(Reader, Scanner, Parser, _Composer, _Constructor, Resolver):
 
 def loads(text: str, source: str = "<yaml>") -> Any:
     """Parse ``text``; refuse (``ConfigError``, one line) what the module docstring lists."""
-    loader = _Loader(text)
+    loader = None
     try:
+        loader = _Loader(text)
         return loader.get_single_data()
     except RecursionError:
         raise YamlRefusedError(f"{source}: YAML nested too deeply") from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" line {mark.line + 1}, column {mark.column + 1}:" if mark else ""
-        what = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        what = getattr(exc, "problem", None) or getattr(exc, "reason", None) or \
+            " ".join(str(exc).split())
         if isinstance(exc, _Refused):
             raise YamlRefusedError(f"{source}:{where} YAML refused: {what}") from None
         raise ConfigError(f"{source}:{where} YAML syntax error: {what}") from None
     finally:
-        loader.dispose()
+        if loader is not None:
+            loader.dispose()
 
 
 def decode(data: bytes, source: str) -> str:
