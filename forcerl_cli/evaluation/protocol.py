@@ -154,15 +154,26 @@ def write_evaluation(folder: Path, results: list[EvaluationResult],
                      extra: dict[str, Any] | None = None) -> Path:
     """Write ``summary.json`` (main result first, then baselines) and ``starts.csv`` per policy.
 
-    Every file is written atomically.  Returns the folder.
+    Every file is written atomically, and as a unit: the previous summary and trace go
+    first, ``summary.json`` comes last, so a killed evaluation never leaves a summary that
+    disagrees with the files beside it.  Returns the folder.
     """
-    from forcerl_cli.io.storage import write_text_atomic
+    import contextlib
+
+    from forcerl_cli.io.lock import sweep_stale_temporaries
+    from forcerl_cli.io.storage import os_error, write_text_atomic
 
     folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise os_error(folder, exc, "cannot create the folder") from None
+    sweep_stale_temporaries(folder)
+    for old in ("summary.json", "eval.mcap"):
+        with contextlib.suppress(FileNotFoundError):
+            (folder / old).unlink()
     main = results[0]
     summary = evaluation_summary(results, extra)
-    write_text_atomic(folder / "summary.json", json.dumps(summary, indent=2) + "\n")
     for r in results:
         name = "starts.csv" if r is main else f"starts-{r.policy.slug}.csv"
         rows = [s.row() for s in r.starts]
@@ -172,6 +183,7 @@ def write_evaluation(folder: Path, results: list[EvaluationResult],
         for row in rows:
             w.writerow({k: "" if v is None else v for k, v in row.items()})
         write_text_atomic(folder / name, buf.getvalue())
+    write_text_atomic(folder / "summary.json", json.dumps(summary, indent=2) + "\n")
     return folder
 
 

@@ -259,7 +259,7 @@ def make_figures(run_dir: Path, start: tuple[float, float] = THESIS_START,
         tool_xy_time(cfg, trace, out / "tool_xy_time.png", ttl),
         tool_path(cfg, trace, out / "tool_path.png", ttl),
     ]
-    episodes = storage.read_episodes(run_dir)
+    episodes = storage.read_episodes(run_dir, agent.episodes_done)  # the checkpoint's rows
     if len(episodes["episode"]):
         files.append(learning_curve(episodes, cfg, out / "learning_curve.png", title))
     if hold_force is not None and trace.events["handover_s"] is not None:
