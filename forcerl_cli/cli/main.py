@@ -9,6 +9,7 @@ from .replay import replay
 from .report import report
 from .resume import resume
 from .study import study
+from .sweep import sweep
 from .train import train
 from .validate import validate
 
@@ -28,6 +29,7 @@ app.command()(evaluate)
 app.command("report")(report)
 app.command()(replay)
 app.command()(study)
+app.command()(sweep)
 
 
 def main() -> None:

@@ -1,0 +1,149 @@
+"""``forcerl sweep``: hyperparameter search on Optuna; ``sweep show``, ``sweep best``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from .common import emit_json, user_errors
+
+ACTIONS = ("show", "best")
+
+
+@user_errors
+def sweep(
+    args: list[str] = typer.Argument(
+        ..., help="EXPERIMENT [key=value ...] to sweep (a file or preset name); or "
+        "'show NAME' (best trials, importances, figures) or 'best NAME --out best.yaml'."),
+    space: Path = typer.Option(None, "--space", help="Space file: dotted keys with "
+                               "distributions, e.g. 'learning.alpha: {low: 0.05, high: 0.5}'."),
+    trials: int = typer.Option(20, "--trials", min=1, help="Trials of the study in total "
+                               "(shared by every worker on the same storage)."),
+    storage: str = typer.Option(None, "--storage", help="Optuna storage: sqlite:///FILE, "
+                                "postgresql://user@host/db, journal:FILE (default: an SQLite "
+                                "file in the sweep folder)."),
+    study_name: str = typer.Option(None, "--study-name", help="Default: EXPERIMENT-SPACE."),
+    seeds: str = typer.Option("0-4", "--seeds", help="Training seeds every trial runs."),
+    jobs: int = typer.Option(1, "--jobs", "-j", min=1, help="Worker processes here."),
+    objective: str = typer.Option("success", "--objective", help="success (mean greedy "
+                                  "success; ties: fewer episodes to 95 %), lower95 (lower end "
+                                  "of the seeds' t-interval) or episodes95 (fewest episodes "
+                                  "to 95 %)."),
+    pruner: str = typer.Option("median", "--pruner", help="median, halving or none."),
+    rung: int = typer.Option(50, "--rung", min=1, help="Episodes between the evaluations "
+                             "that the pruner sees."),
+    rung_starts: int = typer.Option(100, "--rung-starts", min=1, help="Evaluation starts of "
+                                    "the intermediate rungs (the last: evaluation.starts)."),
+    heartbeat: float = typer.Option(10.0, "--heartbeat", min=1.0, help="Seconds between a "
+                                    "running trial's heartbeats; silent 3x as long = failed."),
+    out: Path = typer.Option(None, "--out", help="sweep best: the experiment file to write."),
+    top: int = typer.Option(10, "--top", min=1, help="sweep show: rows of the best table."),
+    runs_dir: Path = typer.Option(Path("runs"), "--runs-dir",
+                                  help="Sweeps go to RUNS_DIR/sweeps/NAME/."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No line per trial."),
+    json_out: bool = typer.Option(False, "--json", help="Print the summary as one JSON object."),
+) -> None:
+    """Search an experiment's hyperparameters with Optuna over seed groups.
+
+    Several processes (on several machines, with a PostgreSQL --storage) given the same
+    --storage and --study-name share one study; `optuna-dashboard URL` shows it live.
+    """
+    from forcerl_cli.errors import ConfigError
+
+    if args[0] in ACTIONS:
+        if len(args) != 2:
+            raise ConfigError(f"usage: forcerl sweep {args[0]} NAME [--storage URL]")
+        _report(args[0], args[1], storage, runs_dir, out, top, json_out)
+        return
+    if space is None:
+        raise ConfigError("--space FILE is required to run a sweep")
+    from forcerl_cli.config import load_experiment
+    from forcerl_cli.experiments.groups import parse_seeds
+    from forcerl_cli.experiments.optuna_storage import default_url, redact
+    from forcerl_cli.experiments.space import load_space
+    from forcerl_cli.experiments.sweep import OBJECTIVES, PRUNERS, SweepSpec, run_sweep
+    from forcerl_cli.experiments.sweep_report import best_table, summary
+
+    from .common import split_experiment_args
+
+    if objective not in OBJECTIVES:
+        raise ConfigError(f"--objective {objective!r}: must be one of {', '.join(OBJECTIVES)}")
+    if pruner not in PRUNERS:
+        raise ConfigError(f"--pruner {pruner!r}: must be one of {', '.join(PRUNERS)}")
+    path, overrides = split_experiment_args(args)
+    cfg = load_experiment(path, overrides)
+    sp = load_space(space, cfg.to_mapping())
+    seed_list = parse_seeds(seeds)
+    name = study_name or f"{cfg.name}-{Path(space).stem}"
+    if not name or "/" in name:
+        raise ConfigError(f"--study-name {name!r}: must be non-empty, without '/'")
+    folder = Path(runs_dir) / "sweeps" / name
+    folder.mkdir(parents=True, exist_ok=True)
+    url = storage or default_url(folder)
+    spec = SweepSpec(base=cfg.to_mapping(), space=sp, seeds=tuple(seed_list),
+                     objective=objective, pruner=pruner, rung=rung, rung_starts=rung_starts,
+                     trials=trials, folder=str(folder), heartbeat=heartbeat)
+
+    def say(msg: str) -> None:
+        if not quiet and not json_out:
+            typer.echo(msg, err=True)
+
+    say(f"sweep {name!r} in {redact(url)}: {trials} trials of {len(seed_list)} seeds, "
+        f"{jobs} worker{'s' if jobs > 1 else ''} here")
+    study = run_sweep(spec, url, name, jobs=jobs, say=say, quiet=quiet or json_out)
+    if json_out:
+        emit_json(summary(study) | {"storage": redact(url), "folder": str(folder)})
+        return
+    typer.echo(best_table(study, top=5))
+    typer.echo(f"show: forcerl sweep show {name} --storage {redact(url)}\n"
+               f"best: forcerl sweep best {name} --storage {redact(url)} --out best.yaml")
+
+
+def _report(action: str, name: str, storage: str | None, runs_dir: Path, out: Path | None,
+            top: int, json_out: bool) -> None:
+    from forcerl_cli.errors import ConfigError
+    from forcerl_cli.experiments.optuna_storage import default_url, redact
+    from forcerl_cli.experiments.sweep import load_study, state_counts
+    from forcerl_cli.experiments.sweep_report import (
+        best_experiment,
+        best_table,
+        best_yaml,
+        importances,
+        save_figures,
+        summary,
+    )
+    from forcerl_cli.io.storage import write_text_atomic
+
+    folder = Path(runs_dir) / "sweeps" / name
+    if storage is None and not (folder / "sweep.db").exists():
+        raise ConfigError(f"no sweep {name!r} in {folder.parent} (give --storage URL)")
+    url = storage or default_url(folder)
+    study = load_study(url, name)
+    if action == "best":
+        if out is None:
+            raise ConfigError("sweep best: --out FILE.yaml is required")
+        cfg, trial = best_experiment(study)
+        write_text_atomic(out, best_yaml(study, cfg, trial))
+        if json_out:
+            emit_json({"out": str(out), "trial": trial.number, "value": trial.value,
+                       "params": trial.params})
+        else:
+            typer.echo(f"best trial {trial.number} (value {trial.value:.5f}) -> {out}\n"
+                       f"train it: forcerl train {out}")
+        return
+    from forcerl_cli.experiments.optuna_storage import reap_dead_trials
+
+    reap_dead_trials(study)
+    figures = save_figures(study, folder / "figures")
+    if json_out:
+        emit_json(summary(study, top) | {"figures": [str(f) for f in figures]})
+        return
+    counts = ", ".join(f"{k.lower()} {v}" for k, v in sorted(state_counts(study).items()))
+    typer.echo(f"study {name!r} in {redact(url)}: {counts}")
+    typer.echo(best_table(study, top))
+    imp = importances(study)
+    if imp:
+        typer.echo("importances (fANOVA): " + ", ".join(f"{k} {v:.2f}" for k, v in imp.items()))
+    for f in figures:
+        typer.echo(f"figure: {f}")

@@ -1,0 +1,166 @@
+"""Where Optuna studies live: storage URLs, connect timeouts, heartbeats, dead workers.
+
+``open_storage`` takes what ``--storage`` says:
+
+==================================  ===================================================
+(nothing)                           ``sqlite:///<folder>/sweep.db``, embedded, nothing to start
+``sqlite:///PATH``                  an SQLite file (one machine; several processes are fine)
+``postgresql://user@host/db``       PostgreSQL through psycopg 3 (many machines); the
+                                    SQLAlchemy form ``postgresql+psycopg://`` works too
+``mysql+pymysql://...``             any other SQLAlchemy URL Optuna supports
+``journal:PATH`` or ``PATH.log``    Optuna's journal file (a shared filesystem, no server)
+==================================  ===================================================
+
+Relational storages get a heartbeat: every running trial's worker writes one every
+``heartbeat`` seconds, and a trial silent for ``3 heartbeat`` is failed and queued again
+(once) with the same parameters by whichever worker looks next.  On top of that, every
+trial records its host and process id, so a worker on the same host fails and requeues
+the trial of a dead process at once, on any storage (the journal file has no heartbeat).
+A server that cannot be reached is one line after ``CONNECT_TIMEOUT`` seconds.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import warnings
+from pathlib import Path
+from typing import Any
+
+from forcerl_cli.errors import ForcerlError
+
+CONNECT_TIMEOUT = 5  # [s]
+SQLITE_BUSY_TIMEOUT = 60  # [s] an SQLite writer waits this long for another's lock
+MAX_RETRY = 1
+
+
+class StorageError(ForcerlError):
+    """A storage URL is malformed or the database cannot be reached."""
+
+
+def sqlalchemy_url(url: str) -> str:
+    """``postgresql://`` and ``postgres://`` -> ``postgresql+psycopg://`` (psycopg 3)."""
+    for prefix in ("postgresql://", "postgres://"):
+        if url.startswith(prefix):
+            return "postgresql+psycopg://" + url[len(prefix):]
+    return url
+
+
+def default_url(folder: Path) -> str:
+    return f"sqlite:///{Path(folder) / 'sweep.db'}"
+
+
+def redact(url: str) -> str:
+    """The URL without its password, for messages."""
+    if "://" in url and "@" in url:
+        scheme, _, rest = url.partition("://")
+        cred, _, host = rest.rpartition("@")
+        user = cred.split(":", 1)[0]
+        return f"{scheme}://{user}@{host}"
+    return url
+
+
+def _journal_path(url: str) -> Path | None:
+    if url.startswith("journal:"):
+        return Path(url[len("journal:"):])
+    if "://" not in url and (url.endswith(".log") or url.endswith(".journal")):
+        return Path(url)
+    return None
+
+
+def open_storage(url: str, heartbeat: float = 10.0) -> Any:
+    """An Optuna storage for ``url`` (see the module docstring); raises ``StorageError``."""
+    import optuna
+    from optuna.storages import RDBStorage
+
+    journal = _journal_path(url)
+    if journal is not None:
+        from optuna.storages.journal import JournalFileBackend, JournalStorage
+
+        if not journal.parent.is_dir():
+            raise StorageError(f"--storage {url}: no such folder {journal.parent}")
+        return JournalStorage(JournalFileBackend(str(journal)))
+    if "://" not in url:
+        raise StorageError(f"--storage {url!r}: expected a URL such as sqlite:///sweep.db, "
+                           "postgresql://user@host/db or journal:PATH")
+    full = sqlalchemy_url(url)
+    scheme = full.split("://", 1)[0]
+    if scheme.startswith("sqlite"):
+        path = full.split(":///", 1)[-1]
+        if path and not Path(path).parent.is_dir():
+            raise StorageError(f"--storage {url}: no such folder {Path(path).parent}")
+        connect = {"timeout": SQLITE_BUSY_TIMEOUT}
+    elif scheme.startswith("postgresql") or scheme.startswith("mysql"):
+        connect = {"connect_timeout": CONNECT_TIMEOUT}
+    else:
+        connect = {}
+    retry = getattr(optuna.storages, "RetryHeartbeatStaleTrialCallback", None) or \
+        optuna.storages.RetryFailedTrialCallback
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return RDBStorage(full, engine_kwargs={"connect_args": connect, "pool_pre_ping": True},
+                              heartbeat_interval=max(1, round(heartbeat)),
+                              grace_period=max(3, round(3 * heartbeat)),
+                              failed_trial_callback=retry(max_retry=MAX_RETRY))
+    except ModuleNotFoundError as exc:
+        raise StorageError(f"--storage {redact(url)}: the database driver {exc.name!r} is not "
+                           "installed (pip install 'forcerl[sweep]')") from None
+    except Exception as exc:  # SQLAlchemy's OperationalError and friends
+        first = str(getattr(exc, "orig", None) or exc).strip().splitlines()
+        raise StorageError(f"--storage {redact(url)}: cannot open the database: "
+                           f"{first[0] if first else type(exc).__name__}") from None
+
+
+# -- who runs a trial --------------------------------------------------------------------
+def worker_tag(trial_number: int) -> dict[str, Any]:
+    """The ``worker`` user attribute of a trial (a retried copy inherits its original's
+    attributes; the trial number tells whose they are)."""
+    return {"host": socket.gethostname(), "pid": os.getpid(), "trial": trial_number}
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    # a zombie (a dead child not yet reaped) counts as dead
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return True
+
+
+def reap_dead_trials(study: Any) -> list[int]:
+    """Fail (and requeue once, like the heartbeat does) the running trials of this host whose
+    worker process is gone; then let the storage's heartbeat fail stale ones.  Returns the
+    numbers of the trials failed here."""
+    import optuna
+    from optuna.trial import TrialState
+
+    host = socket.gethostname()
+    storage = study._storage
+    failed = []
+    for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
+        w = t.user_attrs.get("worker") or {}
+        if w.get("host") != host or w.get("trial") != t.number or \
+                not isinstance(w.get("pid"), int) or _alive(w["pid"]):
+            continue
+        try:
+            if not storage.set_trial_state_values(t._trial_id, state=TrialState.FAIL):
+                continue
+        except optuna.exceptions.UpdateFinishedTrialError:
+            continue
+        storage.set_trial_user_attr(t._trial_id, "failure",
+                                    f"worker process {w['pid']} on {host} died mid-trial")
+        retry = getattr(optuna.storages, "RetryHeartbeatStaleTrialCallback", None) or \
+            optuna.storages.RetryFailedTrialCallback
+        retry(max_retry=MAX_RETRY)(study, storage.get_trial(t._trial_id))
+        failed.append(t.number)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        optuna.storages.fail_stale_trials(study)
+    return failed

@@ -1,0 +1,199 @@
+"""Search spaces of ``forcerl sweep``: dotted experiment keys with their distributions.
+
+A space file is YAML, one entry per dotted key of the experiment schema (``config.SECTIONS``)::
+
+    learning.tool_bin_width: {low: 0.06, high: 0.16}          # float, uniform
+    learning.success_bonus: {low: 1, high: 100, log: true}    # float, log-uniform
+    episodes.count: {low: 150, high: 300, step: 50}           # int field: integers
+    learning.learning_rate: {choices: [mean, count]}          # any field: categorical
+
+A ``low``/``high`` range takes its kind from the field (int fields give integers, float
+fields floats; ``step`` and ``log`` are optional, not both); strings and booleans need
+``choices``.  Every bound and choice is checked against the field's own rule (and the
+cross-field rules of the base experiment), so a sweep never samples an invalid experiment.
+Every problem is one line naming the key.
+"""
+
+from __future__ import annotations
+
+import difflib
+import json
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any, get_type_hints
+
+from forcerl_cli.config import SECTIONS, TOP_LEVEL, ExperimentConfig, read_yaml
+from forcerl_cli.errors import ConfigError
+
+RANGE_KEYS = ("low", "high", "step", "log")
+
+
+@dataclass(frozen=True, slots=True)
+class Param:
+    """One searched key: a float or int range, or categorical choices."""
+
+    key: str
+    kind: str
+    """float, int or categorical"""
+    low: float | int | None = None
+    high: float | int | None = None
+    step: float | int | None = None
+    log: bool = False
+    choices: tuple[Any, ...] = ()
+
+    def spec(self) -> dict[str, Any]:
+        """JSON-ready description (stored with the study; two spaces agree if specs do)."""
+        if self.kind == "categorical":
+            return {"key": self.key, "choices": list(self.choices)}
+        return {"key": self.key, "kind": self.kind, "low": self.low, "high": self.high,
+                "step": self.step, "log": self.log}
+
+    def distribution(self) -> Any:
+        """The Optuna distribution of this key."""
+        from optuna.distributions import (
+            CategoricalDistribution,
+            FloatDistribution,
+            IntDistribution,
+        )
+
+        if self.kind == "categorical":
+            return CategoricalDistribution(list(self.choices))
+        if self.kind == "int":
+            return IntDistribution(int(self.low), int(self.high), log=self.log,
+                                   step=int(self.step or 1))
+        return FloatDistribution(float(self.low), float(self.high), log=self.log,
+                                 step=self.step)
+
+    def override(self, value: Any) -> str:
+        """``key=value`` as ``load_experiment`` takes it."""
+        return f"{self.key}={json.dumps(value)}"
+
+
+@dataclass(frozen=True, slots=True)
+class Space:
+    params: tuple[Param, ...]
+    source: str
+
+    def spec(self) -> list[dict[str, Any]]:
+        return [p.spec() for p in self.params]
+
+    def fingerprint(self) -> str:
+        return json.dumps(self.spec(), sort_keys=True)
+
+    def overrides(self, values: Mapping[str, Any]) -> list[str]:
+        return [p.override(values[p.key]) for p in self.params]
+
+
+def _field_kinds() -> dict[str, type]:
+    kinds: dict[str, type] = {"seed": int, "name": str}
+    for section, cls in SECTIONS.items():
+        hints = get_type_hints(cls)
+        for f in fields(cls):
+            kinds[f"{section}.{f.name}"] = hints[f.name]
+    return kinds
+
+
+def _number(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _parse_param(key: str, kind: type, body: Any, where: str) -> Param:
+    if not isinstance(body, Mapping):
+        raise ConfigError(f"{where}: {key} = {body!r}: must be a mapping such as "
+                          "{low: 0.1, high: 0.5} or {choices: [a, b]}")
+    if "choices" in body:
+        extra = sorted(set(body) - {"choices"})
+        if extra:
+            raise ConfigError(f"{where}: {key}: 'choices' takes no {', '.join(extra)}")
+        choices = body["choices"]
+        if not isinstance(choices, list) or not choices:
+            raise ConfigError(f"{where}: {key}.choices = {choices!r}: must be a non-empty list")
+        if len({json.dumps(c) for c in choices}) != len(choices):
+            raise ConfigError(f"{where}: {key}.choices = {choices!r}: has a duplicate")
+        return Param(key, "categorical", choices=tuple(choices))
+    unknown = [k for k in body if k not in RANGE_KEYS]
+    if unknown:
+        close = difflib.get_close_matches(str(unknown[0]), (*RANGE_KEYS, "choices"), n=1)
+        hint = f"; did you mean {close[0]!r}?" if close else \
+            "; valid: low, high, step, log, choices"
+        raise ConfigError(f"{where}: {key}: unknown distribution key {unknown[0]!r}{hint}")
+    if "low" not in body or "high" not in body:
+        raise ConfigError(f"{where}: {key}: a range needs low and high (or give choices)")
+    if kind not in (int, float):
+        raise ConfigError(f"{where}: {key} is a {kind.__name__} key: give choices, not a range")
+    low, high, step, log = body["low"], body["high"], body.get("step"), body.get("log", False)
+    for name, v in (("low", low), ("high", high)) + ((("step", step),) if step is not None
+                                                     else ()):
+        if not _number(v):
+            raise ConfigError(f"{where}: {key}.{name} = {v!r}: must be a number")
+        if kind is int and float(v) != int(v):
+            raise ConfigError(f"{where}: {key}.{name} = {v!r}: must be an integer ({key} is "
+                              "an integer key)")
+    if not isinstance(log, bool):
+        raise ConfigError(f"{where}: {key}.log = {log!r}: must be true or false")
+    if not low < high:
+        raise ConfigError(f"{where}: {key}: empty range low = {low!r} >= high = {high!r}")
+    if step is not None and (step <= 0 or step > high - low):
+        raise ConfigError(f"{where}: {key}.step = {step!r}: must be in (0, high - low]")
+    if step is not None and log:
+        raise ConfigError(f"{where}: {key}: step and log cannot be combined")
+    if log and low <= 0:
+        raise ConfigError(f"{where}: {key}: log range needs low > 0, got {low!r}")
+    if kind is int:
+        return Param(key, "int", int(low), int(high), int(step) if step else None, log)
+    return Param(key, "float", float(low), float(high), float(step) if step else None, log)
+
+
+def _check_values(base: Mapping[str, Any], p: Param, where: str) -> None:
+    """Every choice and both ends of a range must give a valid experiment."""
+    values = list(p.choices) if p.kind == "categorical" else [p.low, p.high]
+    for v in values:
+        raw = json.loads(json.dumps(base))
+        section, _, name = p.key.partition(".")
+        if name:
+            raw.setdefault(section, {})
+            raw[section] = dict(raw[section] or {}) | {name: v}
+        else:
+            raw[section] = v
+        try:
+            ExperimentConfig.from_mapping(raw, source=where)
+        except ConfigError as exc:
+            raise ConfigError(f"{where}: {p.key} = {v!r} gives an invalid experiment: "
+                              f"{exc.problems[0].removeprefix(where + ': ')}") from None
+
+
+def parse_space(raw: Any, base: Mapping[str, Any], source: str = "<space>") -> Space:
+    """Validate a parsed space mapping against the schema and the base experiment ``base``
+    (its raw mapping); raise one ``ConfigError`` line for the first problem."""
+    if not isinstance(raw, Mapping) or not raw:
+        raise ConfigError(f"{source}: a space file holds a mapping of dotted keys to "
+                          "distributions, e.g. 'learning.alpha: {low: 0.05, high: 0.5}'")
+    kinds = _field_kinds()
+    params = []
+    for key, body in raw.items():
+        key = str(key)
+        if key in ("name", "seed"):
+            raise ConfigError(f"{source}: {key}: cannot be searched (seeds are the sweep's "
+                              "--seeds)")
+        if key not in kinds:
+            if "." not in key and key not in TOP_LEVEL:
+                hint = difflib.get_close_matches(key, list(kinds), n=1, cutoff=0.5)
+            else:
+                hint = difflib.get_close_matches(key, list(kinds), n=1, cutoff=0.6)
+            tail = f"; did you mean {hint[0]!r}?" if hint else \
+                " (keys are section.key, see forcerl validate --explain)"
+            raise ConfigError(f"{source}: unknown key {key}{tail}")
+        p = _parse_param(key, kinds[key], body, source)
+        _check_values(base, p, source)
+        params.append(p)
+    return Space(tuple(params), source)
+
+
+def load_space(path: str | Path, base: Mapping[str, Any]) -> Space:
+    """Read and validate a space file (see the module docstring)."""
+    path = Path(path)
+    if not path.exists():
+        raise ConfigError(f"{path}: no such space file")
+    return parse_space(read_yaml(path), base, str(path))
