@@ -89,9 +89,10 @@ def sweep(
         if not quiet and not json_out:
             typer.echo(msg, err=True)
 
-    say(f"sweep {name!r} in {redact(url)}: {trials} trials of {len(seed_list)} seeds, "
-        f"{jobs} worker{'s' if jobs > 1 else ''} here")
-    study = run_sweep(spec, url, name, jobs=jobs, say=say, quiet=quiet or json_out)
+    header = (f"sweep {name!r} in {redact(url)}: {trials} trials of {len(seed_list)} seeds, "
+              f"{jobs} worker{'s' if jobs > 1 else ''} here")
+    study = run_sweep(spec, url, name, jobs=jobs, say=say, quiet=quiet or json_out,
+                      header=header)
     if json_out:
         emit_json(summary(study) | {"storage": redact(url), "folder": str(folder)})
         return

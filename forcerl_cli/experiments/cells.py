@@ -148,6 +148,8 @@ def train_in_rungs(cfg: ExperimentConfig, seeds: list[int], folder: Path, *,
                 result.error = str(exc)
                 _write_rungs(Path(folder), result)
                 return result
+            if s["status"] == "interrupted":  # Ctrl-C: the run is checkpointed; stop here
+                raise KeyboardInterrupt
             train_secs[c.seed] = s["train_seconds"]
             result.train_seconds = sum(train_secs.values())
             t0 = time.perf_counter()

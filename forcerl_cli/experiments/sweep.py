@@ -303,10 +303,13 @@ def _child(spec: SweepSpec, url: str, name: str, quiet: bool) -> None:
 
 
 def run_sweep(spec: SweepSpec, url: str, name: str, jobs: int = 1,
-              say: Callable[[str], None] = lambda m: None, quiet: bool = False) -> Any:
+              say: Callable[[str], None] = lambda m: None, quiet: bool = False,
+              header: str | None = None) -> Any:
     """Run ``jobs`` workers on this machine (this process and ``jobs - 1`` spawned ones);
     return the study."""
     study = open_study(spec, url, name)  # errors (storage, space) before anything starts
+    if header:
+        say(header)
     procs = []
     ctx = multiprocessing.get_context("spawn")
     for _ in range(max(0, jobs - 1)):

@@ -1,0 +1,171 @@
+"""forcerl sweep: space files, the SQLite default with two workers, rungs, show and best,
+bad input (one line, exit 2)."""
+
+import subprocess
+import sys
+import time
+
+import numpy as np
+import optuna
+import pytest
+from typer.testing import CliRunner
+
+from forcerl_cli import load_experiment
+from forcerl_cli.cli.main import app
+from forcerl_cli.errors import ConfigError
+from forcerl_cli.experiments.cells import train_in_rungs
+from forcerl_cli.experiments.space import parse_space
+from forcerl_cli.io import storage
+
+BASE = load_experiment("fast").to_mapping()
+SPACE = """\
+learning.success_bonus: {low: 1.0, high: 40.0, log: true}
+learning.learning_rate: {choices: [mean, count]}
+episodes.count: {low: 20, high: 40, step: 10}
+"""
+
+
+@pytest.fixture
+def short(tmp_path):
+    """fast with thesis-like short episodes: each trial takes a fraction of a second."""
+    exp = tmp_path / "short.yaml"
+    exp.write_text("name: short\nlearning: {state: tool_position, success_bonus: 20, "
+                   "epsilon_decay: 0.01, epsilon_min: 0.2, terminal: absorb}\n"
+                   "wall: {side_walls: true}\nsimulation: {step_duration: 0.5}\n"
+                   "episodes: {count: 40, steps: 4}\nevaluation: {starts: 8, duration: 2.0}\n")
+    space = tmp_path / "space.yaml"
+    space.write_text(SPACE)
+    return exp, space
+
+
+def _run(*args):
+    return CliRunner().invoke(app, [str(a) for a in args])
+
+
+@pytest.mark.parametrize("text, message", [
+    ("learning.alpah: {low: 0.1, high: 0.5}", "unknown key learning.alpah; did you mean "
+                                              "'learning.alpha'?"),
+    ("learnin.alpha: {low: 0.1, high: 0.5}", "unknown key learnin.alpha; did you mean "
+                                             "'learning.alpha'?"),
+    ("learning.alpha: {low: 0.5, high: 0.5}", "learning.alpha: empty range low = 0.5 >= "
+                                              "high = 0.5"),
+    ("learning.alpha: {low: fast, high: 0.5}", "learning.alpha.low = 'fast': must be a number"),
+    ("episodes.count: {low: 10.5, high: 20}", "episodes.count.low = 10.5: must be an integer"),
+    ("learning.state: {low: 1, high: 2}", "learning.state is a str key: give choices"),
+    ("learning.alpha: {low: 0.1, high: 2.0}", "learning.alpha = 2.0 gives an invalid "
+                                              "experiment: learning.alpha = 2.0: must be in "
+                                              "(0, 1]"),
+    ("learning.learning_rate: {choices: [mean, often]}", "learning.learning_rate = 'often' "
+                                                         "gives an invalid experiment"),
+    ("learning.alpha: {low: 0.0, high: 0.5, log: true}", "log range needs low > 0"),
+    ("learning.alpha: {lo: 0.1, high: 0.5}", "unknown distribution key 'lo'; did you mean "
+                                             "'low'?"),
+])
+def test_space_errors_name_the_key(text, message):
+    import yaml
+
+    with pytest.raises(ConfigError) as err:
+        parse_space(yaml.safe_load(text), BASE, "s.yaml")
+    assert len(err.value.problems) == 1 and message in err.value.problems[0]
+
+
+def test_space_kinds_follow_the_schema():
+    import yaml
+
+    sp = parse_space(yaml.safe_load(SPACE), BASE, "s.yaml")
+    kinds = {p.key: p.kind for p in sp.params}
+    assert kinds == {"learning.success_bonus": "float", "learning.learning_rate": "categorical",
+                     "episodes.count": "int"}
+    dist = sp.params[2].distribution()
+    assert (dist.low, dist.high, dist.step) == (20, 40, 10)
+
+
+def test_rungs_are_bit_exact_with_one_run(tmp_path):
+    cfg = load_experiment("fast", ["episodes.count=30", "episodes.steps=4",
+                                   "evaluation.starts=4"])
+    seen = []
+    a = train_in_rungs(cfg, [3], tmp_path / "a", rung=7,
+                       on_rung=lambda ep, m, last: seen.append((ep, last)))
+    b = train_in_rungs(cfg, [3], tmp_path / "b")
+    assert seen == [(7, False), (14, False), (21, False), (28, False), (30, True)]
+    qa = np.load(tmp_path / "a" / "s3" / storage.QTABLE_FILE)
+    qb = np.load(tmp_path / "b" / "s3" / storage.QTABLE_FILE)
+    assert np.array_equal(qa["Q"], qb["Q"]) and np.array_equal(qa["visits"], qb["visits"])
+    assert a.success[-1] == b.success[-1]
+    rows = (tmp_path / "a" / "rungs.csv").read_text().splitlines()
+    assert rows[0].startswith("episodes,n_starts,mean_success,s3") and len(rows) == 6
+
+
+def test_sqlite_default_two_jobs_show_and_best(tmp_path, short, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    exp, space = short
+    r = _run("sweep", exp, "--space", space, "--trials", 6, "--seeds", "0-1", "--jobs", 2,
+             "--rung", 10, "--rung-starts", 4, "--json")
+    assert r.exit_code == 0, r.output
+    db = tmp_path / "runs" / "sweeps" / "short-space" / "sweep.db"
+    study = optuna.load_study(study_name="short-space", storage=f"sqlite:///{db}")
+    trials = study.get_trials()
+    done = [t for t in trials if t.state in (optuna.trial.TrialState.COMPLETE,
+                                             optuna.trial.TrialState.PRUNED)]
+    assert len(done) == 6
+    assert all(t.state != optuna.trial.TrialState.RUNNING for t in trials)
+    assert len({t.user_attrs["folder"] for t in done}) == 6
+    for t in done:
+        group = tmp_path / t.user_attrs["folder"]
+        assert (group / "group.json").is_file() and (group / "rungs.csv").is_file()
+        assert (group / "s0" / storage.QTABLE_FILE).is_file()
+    # the same command again: the study already has its trials, nothing more is run
+    r = _run("sweep", exp, "--space", space, "--trials", 6, "--seeds", "0-1", "--rung", 10,
+             "--rung-starts", 4, "-q")
+    assert r.exit_code == 0, r.output
+    assert len(study.get_trials()) == len(trials)
+
+    r = _run("sweep", "show", "short-space")
+    assert r.exit_code == 0, r.output
+    assert "| trial | value |" in r.stdout and "optimisation_history.png" in r.stdout
+    r = _run("sweep", "best", "short-space", "--out", tmp_path / "best.yaml")
+    assert r.exit_code == 0, r.output
+    best = load_experiment(tmp_path / "best.yaml")
+    top = max((t for t in trials if t.value is not None), key=lambda t: (t.value, -t.number))
+    assert best.episodes.count == top.params["episodes.count"]
+    assert best.learning.learning_rate == top.params["learning.learning_rate"]
+    r = _run("train", tmp_path / "best.yaml", "-n", 2, "--no-trace", "-q")
+    assert r.exit_code == 0, r.output
+
+
+def test_same_name_with_another_space_is_refused(tmp_path, short, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    exp, space = short
+    args = ("sweep", exp, "--space", space, "--trials", 1, "--seeds", "0", "--rung", 20,
+            "--study-name", "s", "-q")
+    assert _run(*args).exit_code == 0
+    space.write_text(SPACE.replace("40.0", "50.0"))
+    r = _run(*args)
+    assert r.exit_code == 2
+    assert r.stderr.strip() == ("error: study 's' in sqlite:///runs/sweeps/s/sweep.db was "
+                                "created with another space; pick another --study-name (or "
+                                "delete the study)")
+
+
+def test_bad_space_and_unreachable_storage_are_one_line(tmp_path, short, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    exp, space = short
+    space.write_text("episodes.count: {low: 40, high: 20}\n")
+    r = _run("sweep", exp, "--space", space, "--trials", 1)
+    assert r.exit_code == 2 and r.stderr.count("\n") == 1
+    assert "episodes.count: empty range low = 40 >= high = 20" in r.stderr
+    space.write_text(SPACE)
+    # nothing listens on port 9 of localhost: refused at once; the connect timeout bounds
+    # an unroutable host (a subprocess with a timeout guards against a hang)
+    t0 = time.monotonic()
+    out = subprocess.run([sys.executable, "-m", "forcerl_cli", "sweep", str(exp), "--space",
+                          str(space), "--storage", "postgresql://u:secret@127.0.0.1:9/db"],
+                         capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    assert out.returncode == 2 and out.stderr.count("\n") == 1, out.stderr
+    assert out.stderr.startswith("error: --storage postgresql://u@127.0.0.1:9/db: cannot open")
+    assert "secret" not in out.stderr
+    assert time.monotonic() - t0 < 60
+    r = _run("sweep", exp, "--space", space, "--storage", "ftp://x")
+    assert r.exit_code == 2 and "cannot open the database" in r.stderr
+    r = _run("sweep", "show", "nothere")
+    assert r.exit_code == 2 and "no sweep 'nothere'" in r.stderr
