@@ -149,13 +149,13 @@ def reap_dead_trials(study: Any) -> list[int]:
         if w.get("host") != host or w.get("trial") != t.number or \
                 not isinstance(w.get("pid"), int) or _alive(w["pid"]):
             continue
-        try:
+        try:  # the reason first: a finished trial takes no attributes
+            storage.set_trial_user_attr(t._trial_id, "failure",
+                                        f"worker process {w['pid']} on {host} died mid-trial")
             if not storage.set_trial_state_values(t._trial_id, state=TrialState.FAIL):
                 continue
         except optuna.exceptions.UpdateFinishedTrialError:
             continue
-        storage.set_trial_user_attr(t._trial_id, "failure",
-                                    f"worker process {w['pid']} on {host} died mid-trial")
         retry = getattr(optuna.storages, "RetryHeartbeatStaleTrialCallback", None) or \
             optuna.storages.RetryFailedTrialCallback
         retry(max_retry=MAX_RETRY)(study, storage.get_trial(t._trial_id))

@@ -220,8 +220,9 @@ def _objective(spec: SweepSpec, say: Callable[[str], None]) -> Callable[[Any], f
         trial.set_user_attr("folder", str(folder.resolve()))
         retry_of = trial.study._storage.get_trial(trial._trial_id).system_attrs.get(
             "failed_trial")
-        if retry_of is not None:
+        if retry_of is not None:  # a copy of a failed trial: its attributes came along
             trial.set_user_attr("retry_of", retry_of)
+            trial.set_user_attr("failure", None)
 
         def on_rung(episodes: int, mean: float, last: bool) -> None:
             trial.report(mean, episodes)
