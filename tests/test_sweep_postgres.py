@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import optuna
 import pytest
@@ -19,7 +20,7 @@ EXPERIMENT = ("name: short\nlearning: {state: tool_position, success_bonus: 20, 
               "epsilon_decay: 0.01, epsilon_min: 0.2, terminal: absorb}\n"
               "wall: {side_walls: true}\nsimulation: {step_duration: 0.5}\n"
               "episodes: {count: COUNT, steps: 4}\nevaluation: {starts: 8, duration: 2.0}\n")
-ENV = dict(os.environ, RERUN="off", PYTHONPATH=os.getcwd())
+ENV = dict(os.environ, RERUN="off", PYTHONPATH=str(Path(__file__).resolve().parents[1]))
 
 
 @pytest.fixture(scope="module")
@@ -106,3 +107,21 @@ def test_killed_worker_trial_is_failed_and_retried(tmp_path, pg_url):
     assert retried[0].params == victim.params
     assert sum(t.state == S.COMPLETE for t in trials.values()) == 2
     assert not [t for t in trials.values() if t.state in (S.RUNNING, S.WAITING)]
+
+
+def test_study_cells_shared_over_postgres(tmp_path, pg_url):
+    cmd = [sys.executable, "-m", "forcerl_cli", "study", "thesis", "--seeds", "0-3",
+           "--episodes", "5", "--starts", "4", "--json", "--storage", pg_url,
+           "--study-name", "cells"]
+    workers = [subprocess.Popen(cmd + ["--runs-dir", f"w{i}"], cwd=tmp_path, env=ENV,
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+               for i in range(2)]
+    rows = []
+    for w in workers:
+        out, err = w.communicate(timeout=600)
+        assert w.returncode == 0, err
+        rows.append(__import__("json").loads(out)["rows"])
+    assert rows[0][0]["success_per_seed"] == rows[1][0]["success_per_seed"]
+    assert len(rows[0][0]["success_per_seed"]) == 4
+    done = _study(pg_url, "cells").get_trials(states=(optuna.trial.TrialState.COMPLETE,))
+    assert sorted(t.params["cell"] for t in done) == [0, 1, 2, 3]

@@ -20,10 +20,17 @@ def study(
                                help="Evaluation starts per seed (default: evaluation.starts)."),
     runs_dir: Path = typer.Option(Path("runs"), "--runs-dir", help="Where run folders go."),
     json_out: bool = typer.Option(False, "--json", help="Print the rows as one JSON object."),
+    storage: str = typer.Option(None, "--storage", help="Share the (experiment, seed) cells "
+                                "with every process given the same Optuna storage URL and "
+                                "--study-name (postgresql://..., sqlite:///FILE, journal:FILE)."),
+    study_name: str = typer.Option(None, "--study-name", help="With --storage: the shared "
+                                   "study's name (required)."),
+    jobs: int = typer.Option(None, "--jobs", "-j", min=1, help="Worker processes here "
+                             "(default: one per core; with --storage: 1)."),
 ) -> None:
     """Train and evaluate each experiment over seeds; print one comparison table."""
     from forcerl_cli.experiments.groups import parse_seeds
-    from forcerl_cli.experiments.study import format_rows, parse_entry, run_study
+    from forcerl_cli.experiments.study import format_rows, parse_entry
 
     parsed = [parse_entry(e) for e in entries]
     seed_list = parse_seeds(seeds)
@@ -32,7 +39,19 @@ def study(
         if not json_out:
             typer.echo(msg, err=True)
 
-    folder, rows = run_study(parsed, seed_list, runs_dir, starts, episodes, progress=say)
+    if storage:
+        from forcerl_cli.errors import ConfigError
+        from forcerl_cli.experiments.study_cells import run_cells_distributed
+
+        if not study_name:
+            raise ConfigError("--storage needs --study-name NAME (the same in every worker)")
+        folder, rows = run_cells_distributed(parsed, seed_list, runs_dir, storage, study_name,
+                                             starts, episodes, jobs=jobs or 1, progress=say)
+    else:
+        from forcerl_cli.experiments.study_cells import run_cells_local
+
+        folder, rows = run_cells_local(parsed, seed_list, runs_dir, starts, episodes,
+                                       workers=jobs, progress=say)
     if json_out:
         emit_json({"study": str(folder), "rows": rows})
         return

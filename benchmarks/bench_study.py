@@ -1,0 +1,82 @@
+"""Overhead of ``forcerl study``: wall time against the cells' own work.
+
+Runs ``forcerl study fast --seeds 0-9`` end to end (a fresh interpreter each time, kernels
+cached) and reports the wall time against ideal = (sum over cells of training + evaluation
+time) / cores, the issue's target being <= 1.3 x ideal; then the same for the former path
+(``study.run_study``: a spawned pool per entry, then the group evaluated in the parent).
+Prints the load average too: on a shared machine every figure stretches.
+
+    python benchmarks/bench_study.py [--repeat 3] [--seeds 0-9]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+OLD = """
+import sys, json
+from pathlib import Path
+from forcerl_cli.experiments.groups import parse_seeds
+from forcerl_cli.experiments.study import parse_entry, run_study
+folder, rows = run_study([parse_entry('fast')], parse_seeds(sys.argv[1]), Path(sys.argv[2]))
+print(json.dumps({'study': str(folder), 'rows': rows}))
+"""
+
+
+def once(cmd: list[str], cwd: Path) -> tuple[float, dict]:
+    env = dict(os.environ, PYTHONPATH=str(ROOT), RERUN="off")
+    t0 = time.perf_counter()
+    out = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, check=True)
+    wall = time.perf_counter() - t0
+    return wall, json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def cell_seconds(study: dict) -> float:
+    """Sum over cells of training + evaluation seconds (from the runs' own timings)."""
+    total = 0.0
+    for row in study["rows"]:
+        for run in Path(row["group"]).glob("s*"):
+            info = json.loads((run / "run.json").read_text())
+            total += info["train_seconds"]
+        total += row.get("eval_seconds_per_seed", 0.0) * len(row["seeds"])
+    return total
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--seeds", default="0-9")
+    args = ap.parse_args()
+    cores = os.cpu_count() or 1
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        new = [sys.executable, "-m", "forcerl_cli", "study", "fast", "--seeds", args.seeds,
+               "--json", "--runs-dir", str(tmp / "runs")]
+        once(new, tmp)  # warm the kernel cache
+        best = None
+        for _ in range(args.repeat):
+            wall, study = once(new, tmp)
+            work = cell_seconds(study)
+            if best is None or wall < best[0]:
+                best = (wall, work, study["rows"][0]["wall_seconds"])
+        wall, work, inner = best
+        print(f"load average before: {os.getloadavg()[0]:.2f} on {cores} cores")
+        print(f"forcerl study fast --seeds {args.seeds}: wall {wall:.2f} s (best of "
+              f"{args.repeat}), pool part {inner:.2f} s; cells' train+eval {work:.2f} s, "
+              f"ideal {work / cores:.2f} s; wall / ideal = {wall / (work / cores):.2f} "
+              f"(pool part / ideal = {inner / (work / cores):.2f}; target <= 1.3)")
+        old = [sys.executable, "-c", OLD, args.seeds, str(tmp / "old")]
+        best_old = min(once(old, tmp)[0] for _ in range(args.repeat))
+        print(f"former path (pool per entry, evaluation in the parent): wall {best_old:.2f} s")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,340 @@
+"""Studies as cells: every (experiment, seed) pair trained and evaluated by one worker.
+
+Locally (``run_cells_local``) one process pool runs every cell of every entry: a cell trains
+its run and tests its greedy policy in the worker, so training and evaluation of different
+seeds overlap on all cores and nothing waits for a whole entry.  On Linux the pool forks from
+a parent that has loaded the compiled kernels once (a tiny warm-up), so no worker imports
+numba or reads the kernel cache again; elsewhere it spawns.
+
+With a storage (``run_cells_distributed``) the cells are an Optuna study used as a work
+queue: the process that creates the study enqueues one waiting trial per cell; every
+``forcerl study ... --storage URL --study-name NAME`` process, on any machine, takes waiting
+trials (the storage hands each to one process), runs the cell and stores its result in the
+trial's user attributes.  A worker that dies mid-cell is failed and its cell queued again
+(``optuna_storage``).  When no cell is waiting or running, each process writes the table of
+all cells.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import multiprocessing
+import os
+import sys
+import threading
+import time
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+from forcerl_cli.config import ExperimentConfig
+from forcerl_cli.errors import ConfigError
+from forcerl_cli.experiments.study import StudyEntry
+
+ATTR = "forcerl_study"
+
+
+def run_cell(raw: dict[str, Any], run_dir: str, episodes: int,
+             n_starts: int | None) -> dict[str, Any]:
+    """Train one seed into ``run_dir`` and test its greedy policy; return the cell's row."""
+    from forcerl_cli.evaluation.protocol import eval_name, evaluate, parse_policy, write_evaluation
+    from forcerl_cli.experiments.runner import run_training
+    from forcerl_cli.io import storage
+    from forcerl_cli.rl.learning import AgentState
+
+    cfg = ExperimentConfig.from_mapping(raw, source=f"{run_dir}/config.yaml")
+    run = Path(run_dir)
+    run.mkdir(parents=True, exist_ok=True)
+    storage.write_text_atomic(run / storage.CONFIG_FILE, cfg.to_yaml())
+    storage.write_text_atomic(run / storage.COMMAND_FILE, storage.command_line() + "\n")
+    agent = AgentState.new(cfg)
+    s = run_training(cfg, run, agent, episodes, quiet=True, checkpoint_seconds=math.inf)
+    if s["status"] == "interrupted":
+        raise KeyboardInterrupt
+    policy = parse_policy("greedy", cfg.control.n_actions)
+    t0 = time.perf_counter()
+    r = evaluate(cfg, policy, guide=agent.guide, n_starts=n_starts)
+    eval_seconds = time.perf_counter() - t0
+    write_evaluation(run / "eval" / eval_name(policy, lookup=r.lookup), [r],
+                     {"run_dir": run_dir, "seed": cfg.seed, "episodes_done": agent.episodes_done})
+    return {"seed": cfg.seed, "run_dir": run_dir, "episodes_done": agent.episodes_done,
+            "success_rate": r.success_rate, "success_ci95": list(r.success_ci95),
+            "n_starts": r.n_starts, "train_seconds": s["train_seconds"],
+            "eval_seconds": round(eval_seconds, 4), "substeps": s["substeps"]}
+
+
+def entry_row(entry: StudyEntry, cfg: ExperimentConfig, group: Path, cells: list[dict[str, Any]],
+              wall_seconds: float) -> dict[str, Any]:
+    """The study row of one entry from its cells (the keys of ``study.run_entry``)."""
+    from forcerl_cli.evaluation.stats import mean_t_interval
+
+    cells = sorted(cells, key=lambda c: c["seed"])
+    rates = [c["success_rate"] for c in cells]
+    mean, lo, hi = mean_t_interval(rates)
+    n = cells[0]["episodes_done"]
+    return {
+        "label": entry.label, "experiment": cfg.name, "overrides": list(entry.overrides),
+        "group": str(group), "seeds": [c["seed"] for c in cells], "episodes": n,
+        "success_mean": mean, "success_ci95": [max(0.0, lo), min(1.0, hi)],
+        "success_per_seed": rates, "n_starts": cells[0]["n_starts"],
+        "simulated_seconds_max": n * cfg.episodes.steps * cfg.simulation.step_duration,
+        "simulated_seconds": sum(c["substeps"] for c in cells) / len(cells) * cfg.simulation.dt,
+        "train_seconds_per_seed": sum(c["train_seconds"] for c in cells) / len(cells),
+        "eval_seconds_per_seed": sum(c["eval_seconds"] for c in cells) / len(cells),
+        "wall_seconds": wall_seconds,
+    }
+
+
+def _write_group_summary(group: Path, cfg: ExperimentConfig, row: dict[str, Any],
+                         cells: list[dict[str, Any]]) -> None:
+    from forcerl_cli.io import storage
+
+    folder = group / "eval" / "greedy"
+    folder.mkdir(parents=True, exist_ok=True)
+    summary = {"group": str(group), "experiment": cfg.name, "policy": "greedy",
+               "seeds": [{k: c[k] for k in ("seed", "episodes_done", "success_rate",
+                                            "success_ci95", "n_starts")} for c in cells],
+               "mean_success_rate": row["success_mean"],
+               "mean_success_ci95": row["success_ci95"], "success_rate": row["success_mean"],
+               "n_starts": row["n_starts"], "n_seeds": len(cells)}
+    storage.write_text_atomic(folder / "summary.json", json.dumps(summary, indent=2) + "\n")
+
+
+def _group(cfg: ExperimentConfig, seeds: list[int], runs_dir: Path, episodes: int) -> Path:
+    from forcerl_cli.experiments.groups import GROUP_FILE
+    from forcerl_cli.io import storage
+
+    spec = f"{seeds[0]}-{seeds[-1]}" if seeds == list(range(seeds[0], seeds[-1] + 1)) else \
+        "_".join(map(str, seeds))
+    group = storage.new_stamped_dir(Path(runs_dir) / cfg.name, f"-seeds{spec}")
+    manifest = {"experiment": cfg.name, "seeds": seeds, "runs": [f"s{s}" for s in seeds],
+                "episodes": episodes, "created": storage.now(),
+                "command": storage.command_line()}
+    storage.write_text_atomic(group / GROUP_FILE, json.dumps(manifest, indent=2) + "\n")
+    return group
+
+
+def _warm_kernels() -> None:
+    """Load every compiled kernel a cell uses (one episode, one test start)."""
+    from forcerl_cli.config import load_experiment
+    from forcerl_cli.evaluation.protocol import evaluate, parse_policy
+    from forcerl_cli.rl.learning import AgentState, train
+
+    cfg = load_experiment("fast", ["episodes.steps=1", "evaluation.duration=0.5"])
+    agent = AgentState.new(cfg)
+    for _ in train(cfg, agent, 1):
+        pass
+    evaluate(cfg, parse_policy("greedy", cfg.control.n_actions), guide=agent.guide, n_starts=1)
+
+
+def _pool_context() -> Any:
+    """fork after loading the kernels (Linux, single-threaded parent), else spawn."""
+    if sys.platform.startswith("linux") and threading.active_count() == 1:
+        _warm_kernels()
+        return multiprocessing.get_context("fork")
+    return multiprocessing.get_context("spawn")
+
+
+def _configs(entries: list[StudyEntry], episodes: int | None) -> list[ExperimentConfig]:
+    cfgs = [e.config() for e in entries]  # a bad entry fails before anything is trained
+    if episodes:
+        cfgs = [dataclasses.replace(c, episodes=dataclasses.replace(c.episodes, count=episodes))
+                for c in cfgs]
+    return cfgs
+
+
+def _finish(entries: list[StudyEntry], cfgs: list[ExperimentConfig], groups: list[Path],
+            results: dict[tuple[int, int], dict[str, Any]], seeds: list[int], folder: Path,
+            wall: float, extra: dict[str, Any] | None = None) -> list[dict[str, Any]]:
+    from forcerl_cli.io import storage
+
+    rows = []
+    for i, (e, cfg, group) in enumerate(zip(entries, cfgs, groups, strict=True)):
+        cells = [results[(i, s)] for s in seeds]
+        row = entry_row(e, cfg, group, cells, wall)
+        if group.exists():
+            _write_group_summary(group, cfg, row, cells)
+        rows.append(row)
+    storage.write_text_atomic(folder / "study.json", json.dumps(
+        {"seeds": seeds, "command": storage.command_line(), "rows": rows} | (extra or {}),
+        indent=2) + "\n")
+    return rows
+
+
+def run_cells_local(entries: list[StudyEntry], seeds: list[int], runs_dir: Path,
+                    n_starts: int | None = None, episodes: int | None = None,
+                    workers: int | None = None, progress: Callable[[str], None] | None = None
+                    ) -> tuple[Path, list[dict[str, Any]]]:
+    """Every cell of every entry in one process pool; write ``study.json``."""
+    from forcerl_cli.experiments.runner import stop_on_sigint
+    from forcerl_cli.io import storage
+
+    cfgs = _configs(entries, episodes)
+    t0 = time.perf_counter()
+    groups = [_group(c, seeds, runs_dir, c.episodes.count) for c in cfgs]
+    jobs = [((i, s), (dataclasses.replace(c, seed=s).to_mapping(), str(g / f"s{s}"),
+                      c.episodes.count, n_starts))
+            for i, (c, g) in enumerate(zip(cfgs, groups, strict=True)) for s in seeds]
+    n = max(1, min(workers or os.cpu_count() or 1, len(jobs)))
+    if progress:
+        progress(f"{len(jobs)} cells ({len(entries)} experiments x {len(seeds)} seeds) on "
+                 f"{n} workers")
+    results: dict[tuple[int, int], dict[str, Any]] = {}
+    if n == 1:
+        for key, job in jobs:
+            results[key] = run_cell(*job)
+    else:
+        with stop_on_sigint(), ProcessPoolExecutor(max_workers=n,
+                                                   mp_context=_pool_context()) as pool:
+            futures = {key: pool.submit(run_cell, *job) for key, job in jobs}
+            results = {key: f.result() for key, f in futures.items()}
+    folder = storage.new_stamped_dir(Path(runs_dir) / "studies")
+    rows = _finish(entries, cfgs, groups, results, seeds, folder, time.perf_counter() - t0)
+    return folder, rows
+
+
+# -- distributed ---------------------------------------------------------------------------
+def _identity(entries: list[StudyEntry], cfgs: list[ExperimentConfig], seeds: list[int],
+              n_starts: int | None) -> dict[str, Any]:
+    return {"entries": [e.label for e in entries], "configs": [c.to_mapping() for c in cfgs],
+            "seeds": seeds, "n_starts": n_starts}
+
+
+def _open_queue(url: str, name: str, ident: dict[str, Any], n_cells: int,
+                heartbeat: float) -> Any:
+    import optuna
+
+    from forcerl_cli.experiments.optuna_storage import StorageError, open_storage, redact
+    from forcerl_cli.experiments.sweep import _quiet_optuna
+
+    _quiet_optuna()
+    storage = open_storage(url, heartbeat)
+    try:
+        study = optuna.create_study(study_name=name, storage=storage)
+        for i in range(n_cells):
+            study.enqueue_trial({"cell": i})
+        study.set_user_attr(ATTR, ident)  # the marker: the queue is complete
+        return study
+    except optuna.exceptions.DuplicatedStudyError:
+        study = optuna.load_study(study_name=name, storage=storage)
+    except Exception as exc:
+        raise StorageError(f"--storage {redact(url)}: {str(exc).splitlines()[0]}") from None
+    deadline = time.monotonic() + 60
+    while (theirs := study.user_attrs.get(ATTR)) is None:  # its creator is still enqueueing
+        if time.monotonic() > deadline:
+            raise StorageError(f"study {name!r} in {redact(url)} has no forcerl study cells")
+        time.sleep(0.5)
+    if json.dumps(theirs, sort_keys=True) != json.dumps(ident, sort_keys=True):
+        raise ConfigError(f"study {name!r} in {redact(url)} holds another study (other "
+                          "experiments, seeds or starts); pick another --study-name")
+    return study
+
+
+def _cell_worker(url: str, name: str, ident: dict[str, Any], runs_dir: str,
+                 jobs_meta: list[tuple[dict[str, Any], str, int, int | None]], heartbeat: float,
+                 say: Callable[[str], None]) -> None:
+    """Take waiting cells until none is waiting or running."""
+    from optuna.trial import TrialState
+
+    from forcerl_cli.experiments.optuna_storage import reap_dead_trials, worker_tag
+    from forcerl_cli.experiments.sweep import SurplusTrialError
+
+    study = _open_queue(url, name, ident, len(jobs_meta), heartbeat)
+
+    def objective(trial: Any) -> float:
+        trial.set_user_attr("worker", worker_tag(trial.number))
+        fixed = study._storage.get_trial(trial._trial_id).system_attrs.get("fixed_params", {})
+        if "cell" not in fixed:  # asked when the last waiting cell went to another worker
+            trial.set_user_attr("surplus", True)
+            raise SurplusTrialError("no cell left")
+        i = int(trial.suggest_int("cell", 0, len(jobs_meta) - 1))
+        raw, run_dir, episodes, n_starts = jobs_meta[i]
+        trial.set_user_attr("folder", str(Path(run_dir).resolve()))
+        row = run_cell(raw, run_dir, episodes, n_starts)
+        trial.set_user_attr("cell", row)
+        say(f"cell {i} (seed {row['seed']}): success {row['success_rate']:.1%}")
+        return row["success_rate"]
+
+    def drained(study: Any, _t: Any) -> None:
+        if not study.get_trials(deepcopy=False, states=(TrialState.WAITING,)):
+            study.stop()
+
+    while True:
+        reap_dead_trials(study)
+        if study.get_trials(deepcopy=False, states=(TrialState.WAITING,)):
+            study.optimize(objective, callbacks=[drained], catch=(SurplusTrialError,),
+                           gc_after_trial=False)
+            continue
+        if not study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
+            return
+        time.sleep(1.0)
+
+
+def _cell_child(*args: Any) -> None:
+    from forcerl_cli.experiments.sweep import _die_with_parent
+
+    _die_with_parent()
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _cell_worker(*args, say=lambda m: None)
+
+
+def run_cells_distributed(entries: list[StudyEntry], seeds: list[int], runs_dir: Path,
+                          url: str, name: str, n_starts: int | None = None,
+                          episodes: int | None = None, jobs: int = 1, heartbeat: float = 10.0,
+                          progress: Callable[[str], None] | None = None
+                          ) -> tuple[Path, list[dict[str, Any]]]:
+    """Work on the cells of study ``name`` in ``url`` with ``jobs`` local workers until all
+    are done (by any worker anywhere); write ``runs_dir/studies/NAME/study.json``."""
+    from optuna.trial import TrialState
+
+    from forcerl_cli.experiments.optuna_storage import redact
+
+    if not name or "/" in name:
+        raise ConfigError(f"--study-name {name!r}: must be non-empty, without '/'")
+    cfgs = _configs(entries, episodes)
+    ident = _identity(entries, cfgs, seeds, n_starts)
+    folder = Path(runs_dir) / "studies" / name
+    groups = [folder / f"e{i}-{c.name}" for i, c in enumerate(cfgs)]
+    meta = [(dataclasses.replace(c, seed=s).to_mapping(), str(g / f"s{s}"),
+             c.episodes.count, n_starts) for c, g in zip(cfgs, groups, strict=True)
+            for s in seeds]
+    t0 = time.perf_counter()
+    say = progress or (lambda m: None)
+    _open_queue(url, name, ident, len(meta), heartbeat)  # errors before any worker starts
+    say(f"study {name!r} in {redact(url)}: {len(meta)} cells, {jobs} worker"
+        f"{'s' if jobs > 1 else ''} here")
+    procs = []
+    ctx = multiprocessing.get_context("spawn")
+    for _ in range(max(0, jobs - 1)):
+        p = ctx.Process(target=_cell_child, args=(url, name, ident, str(runs_dir), meta,
+                                                   heartbeat), daemon=True)
+        p.start()
+        procs.append(p)
+    try:
+        _cell_worker(url, name, ident, str(runs_dir), meta, heartbeat, say)
+        for p in procs:
+            p.join()
+    finally:
+        for p in procs:
+            if p.is_alive():
+                p.terminate()
+    study = _open_queue(url, name, ident, len(meta), heartbeat)
+    results = {}
+    for t in study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)):
+        i = t.params["cell"]
+        results[(i // len(seeds), seeds[i % len(seeds)])] = t.user_attrs["cell"]
+    missing = len(meta) - len(results)
+    if missing:
+        raise ConfigError(f"study {name!r}: {missing} cells failed twice (see the failed "
+                          "trials' 'failure' attribute)")
+    for g in groups:
+        g.mkdir(parents=True, exist_ok=True)
+    folder.mkdir(parents=True, exist_ok=True)
+    rows = _finish(entries, cfgs, groups, results, seeds, folder, time.perf_counter() - t0,
+                   {"storage": redact(url), "study_name": name})
+    return folder, rows

@@ -1,0 +1,56 @@
+"""forcerl study over cells: the local pool and workers sharing a storage give one table."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import optuna
+from typer.testing import CliRunner
+
+from forcerl_cli.cli.main import app
+
+ARGS = ["study", "thesis", "thesis:learning.terminal=absorb", "--seeds", "0-2", "--episodes",
+        "6", "--starts", "4", "--json"]
+
+
+def _rows(out):
+    return [(r["label"], r["success_per_seed"], r["episodes"], r["n_starts"]) for r in out["rows"]]
+
+
+def test_workers_on_one_storage_match_the_local_study(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    local = CliRunner().invoke(app, ARGS)
+    assert local.exit_code == 0, local.output
+    local = json.loads(local.stdout)
+    group = local["rows"][0]["group"]
+    summary = json.loads((tmp_path / group / "eval" / "greedy" / "summary.json").read_text())
+    assert summary["mean_success_rate"] == local["rows"][0]["success_mean"]
+
+    env = dict(os.environ, RERUN="off", PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+    url = f"sqlite:///{tmp_path / 'cells.db'}"
+    cmd = [sys.executable, "-m", "forcerl_cli", *ARGS, "--storage", url, "--study-name", "q"]
+    workers = [subprocess.Popen(cmd + ["--runs-dir", f"w{i}"], cwd=tmp_path, env=env,
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+               for i in range(2)]
+    outs = []
+    for w in workers:
+        out, err = w.communicate(timeout=600)
+        assert w.returncode == 0, err
+        outs.append(json.loads(out))
+    # each worker prints the whole table, the same as the local study's, bit for bit
+    assert _rows(outs[0]) == _rows(outs[1]) == _rows(local)
+    trials = optuna.load_study(study_name="q", storage=url).get_trials()
+    done = [t for t in trials if t.state == optuna.trial.TrialState.COMPLETE]
+    assert sorted(t.params["cell"] for t in done) == list(range(6))  # each cell ran once
+    assert all(t.user_attrs.get("surplus") for t in trials if t not in done)
+
+
+def test_storage_needs_a_study_name_and_a_reachable_database(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    r = CliRunner().invoke(app, ARGS + ["--storage", "sqlite:///x.db"])
+    assert r.exit_code == 2 and "--study-name" in r.stderr
+    r = CliRunner().invoke(app, ARGS + ["--storage", "sqlite:///nodir/x.db", "--study-name", "q"])
+    assert r.exit_code == 2 and r.stderr.strip() == \
+        "error: --storage sqlite:///nodir/x.db: no such folder nodir"
