@@ -88,12 +88,14 @@ def summary(study: Any, top: int = 10) -> dict[str, Any]:
             "importances": importances(study)}
 
 
-def best_experiment(study: Any, name: str | None = None) -> tuple[ExperimentConfig, Any]:
-    """The best complete trial's experiment (the base experiment with its values)."""
+def best_experiment(study: Any, name: str | None = None, trial: Any = None
+                    ) -> tuple[ExperimentConfig, Any]:
+    """The best complete trial's experiment (the base experiment with its values), or
+    that of ``trial``."""
     trials = finished(study)
     if not trials:
         raise ConfigError(f"study {study.study_name!r} has no complete trial yet")
-    best = trials[0]
+    best = trial if trial is not None else trials[0]
     ident = study.user_attrs.get(ATTR)
     if not ident:
         raise ConfigError(f"study {study.study_name!r} was not made by forcerl sweep")
@@ -101,7 +103,8 @@ def best_experiment(study: Any, name: str | None = None) -> tuple[ExperimentConf
 
     overrides = [f"{k}={json.dumps(v)}" for k, v in best.params.items()]
     raw = apply_overrides(ident["base"], overrides)
-    raw["name"] = name or f"{study.study_name}-best"
+    raw["name"] = name or (f"{study.study_name}-best" if trial is None
+                           else f"{study.study_name}-trial{best.number}")
     raw["seed"] = 0
     return ExperimentConfig.from_mapping(raw, source=f"study {study.study_name}"), best
 
