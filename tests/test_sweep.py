@@ -169,3 +169,18 @@ def test_bad_space_and_unreachable_storage_are_one_line(tmp_path, short, monkeyp
     assert r.exit_code == 2 and "cannot open the database" in r.stderr
     r = _run("sweep", "show", "nothere")
     assert r.exit_code == 2 and "no sweep 'nothere'" in r.stderr
+
+
+def test_journal_file_storage(tmp_path, short, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    exp, space = short
+    url = f"journal:{tmp_path / 'sweep.log'}"
+    r = _run("sweep", exp, "--space", space, "--trials", 2, "--seeds", "0", "--rung", 20,
+             "--storage", url, "--study-name", "j", "-q")
+    assert r.exit_code == 0, r.output
+    r = _run("sweep", "show", "j", "--storage", url, "--json")
+    assert r.exit_code == 0, r.output
+    import json
+
+    out = json.loads(r.stdout)
+    assert sum(out["states"].get(k, 0) for k in ("COMPLETE", "PRUNED")) == 2
