@@ -91,8 +91,13 @@ def sweep(
 
     header = (f"sweep {name!r} in {redact(url)}: {trials} trials of {len(seed_list)} seeds, "
               f"{jobs} worker{'s' if jobs > 1 else ''} here")
-    study = run_sweep(spec, url, name, jobs=jobs, say=say, quiet=quiet or json_out,
-                      header=header)
+    try:
+        study = run_sweep(spec, url, name, jobs=jobs, say=say, quiet=quiet or json_out,
+                          header=header)
+    except KeyboardInterrupt:
+        typer.echo("interrupted: the running trials are marked failed; the same command "
+                   "continues the sweep", err=True)
+        raise typer.Exit(code=130) from None
     if json_out:
         emit_json(summary(study) | {"storage": redact(url), "folder": str(folder)})
         return
