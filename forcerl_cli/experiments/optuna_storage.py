@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import os
 import socket
+import time
 import warnings
 from pathlib import Path
 from typing import Any
@@ -97,12 +98,21 @@ def open_storage(url: str, heartbeat: float = 10.0) -> Any:
     retry = getattr(optuna.storages, "RetryHeartbeatStaleTrialCallback", None) or \
         optuna.storages.RetryFailedTrialCallback
     try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            return RDBStorage(full, engine_kwargs={"connect_args": connect, "pool_pre_ping": True},
-                              heartbeat_interval=max(1, round(heartbeat)),
-                              grace_period=max(3, round(3 * heartbeat)),
-                              failed_trial_callback=retry(max_retry=MAX_RETRY))
+        for attempt in range(5):
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    return RDBStorage(full, engine_kwargs={"connect_args": connect,
+                                                           "pool_pre_ping": True},
+                                      heartbeat_interval=max(1, round(heartbeat)),
+                                      grace_period=max(3, round(3 * heartbeat)),
+                                      failed_trial_callback=retry(max_retry=MAX_RETRY))
+            except Exception as exc:  # two processes creating the tables of a new database
+                text = str(exc)
+                if attempt == 4 or not ("already exists" in text or "duplicate key" in text):
+                    raise
+                time.sleep(0.2 + 0.3 * attempt)
+        raise AssertionError("unreachable")
     except ModuleNotFoundError as exc:
         raise StorageError(f"--storage {redact(url)}: the database driver {exc.name!r} is not "
                            "installed (pip install 'forcerl[sweep]')") from None

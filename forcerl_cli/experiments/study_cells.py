@@ -41,19 +41,27 @@ def run_cell(raw: dict[str, Any], run_dir: str, episodes: int,
              n_starts: int | None) -> dict[str, Any]:
     """Train one seed into ``run_dir`` and test its greedy policy; return the cell's row."""
     from forcerl_cli.evaluation.protocol import eval_name, evaluate, parse_policy, write_evaluation
+    from forcerl_cli.experiments import workers
     from forcerl_cli.experiments.runner import run_training
     from forcerl_cli.io import storage
+    from forcerl_cli.io.lock import RunLock
     from forcerl_cli.rl.learning import AgentState
 
     cfg = ExperimentConfig.from_mapping(raw, source=f"{run_dir}/config.yaml")
     run = Path(run_dir)
+    if workers.stop_requested():
+        return {"seed": cfg.seed, "run_dir": run_dir, "status": "not started",
+                "episodes_done": 0}
     run.mkdir(parents=True, exist_ok=True)
     storage.write_text_atomic(run / storage.CONFIG_FILE, cfg.to_yaml())
     storage.write_text_atomic(run / storage.COMMAND_FILE, storage.command_line() + "\n")
-    agent = AgentState.new(cfg)
-    s = run_training(cfg, run, agent, episodes, quiet=True, checkpoint_seconds=math.inf)
-    if s["status"] == "interrupted":
-        raise KeyboardInterrupt
+    with workers.busy(), RunLock(run, storage.command_line()):
+        agent = AgentState.new(cfg)
+        s = run_training(cfg, run, agent, episodes, quiet=True, checkpoint_seconds=math.inf,
+                         should_stop=workers.stop_requested)
+    if s["status"] != "completed":  # stopped: checkpointed, not evaluated
+        return {"seed": cfg.seed, "run_dir": run_dir, "status": s["status"],
+                "episodes_done": agent.episodes_done}
     policy = parse_policy("greedy", cfg.control.n_actions)
     t0 = time.perf_counter()
     r = evaluate(cfg, policy, guide=agent.guide, n_starts=n_starts)
@@ -63,7 +71,8 @@ def run_cell(raw: dict[str, Any], run_dir: str, episodes: int,
     return {"seed": cfg.seed, "run_dir": run_dir, "episodes_done": agent.episodes_done,
             "success_rate": r.success_rate, "success_ci95": list(r.success_ci95),
             "n_starts": r.n_starts, "train_seconds": s["train_seconds"],
-            "eval_seconds": round(eval_seconds, 4), "substeps": s["substeps"]}
+            "eval_seconds": round(eval_seconds, 4), "substeps": s["substeps"],
+            "status": "completed"}
 
 
 def entry_row(entry: StudyEntry, cfg: ExperimentConfig, group: Path, cells: list[dict[str, Any]],
@@ -72,6 +81,12 @@ def entry_row(entry: StudyEntry, cfg: ExperimentConfig, group: Path, cells: list
     from forcerl_cli.evaluation.stats import mean_t_interval
 
     cells = sorted(cells, key=lambda c: c["seed"])
+    if any(c["status"] != "completed" for c in cells):
+        return {"label": entry.label, "experiment": cfg.name, "overrides": list(entry.overrides),
+                "group": str(group), "seeds": [c["seed"] for c in cells],
+                "status": "interrupted", "episodes": cfg.episodes.count,
+                "episodes_done_per_seed": [c["episodes_done"] for c in cells],
+                "wall_seconds": wall_seconds}
     rates = [c["success_rate"] for c in cells]
     mean, lo, hi = mean_t_interval(rates)
     n = cells[0]["episodes_done"]
@@ -84,7 +99,7 @@ def entry_row(entry: StudyEntry, cfg: ExperimentConfig, group: Path, cells: list
         "simulated_seconds": sum(c["substeps"] for c in cells) / len(cells) * cfg.simulation.dt,
         "train_seconds_per_seed": sum(c["train_seconds"] for c in cells) / len(cells),
         "eval_seconds_per_seed": sum(c["eval_seconds"] for c in cells) / len(cells),
-        "wall_seconds": wall_seconds,
+        "wall_seconds": wall_seconds, "status": "completed",
     }
 
 
@@ -155,11 +170,13 @@ def _finish(entries: list[StudyEntry], cfgs: list[ExperimentConfig], groups: lis
     for i, (e, cfg, group) in enumerate(zip(entries, cfgs, groups, strict=True)):
         cells = [results[(i, s)] for s in seeds]
         row = entry_row(e, cfg, group, cells, wall)
-        if group.exists():
+        if group.exists() and row["status"] == "completed":
             _write_group_summary(group, cfg, row, cells)
         rows.append(row)
+    status = "completed" if all(r["status"] == "completed" for r in rows) else "interrupted"
     storage.write_text_atomic(folder / "study.json", json.dumps(
-        {"seeds": seeds, "command": storage.command_line(), "rows": rows} | (extra or {}),
+        {"seeds": seeds, "command": storage.command_line(), "status": status,
+         "entries": [e.label for e in entries], "rows": rows} | (extra or {}),
         indent=2) + "\n")
     return rows
 
@@ -187,8 +204,13 @@ def run_cells_local(entries: list[StudyEntry], seeds: list[int], runs_dir: Path,
         for key, job in jobs:
             results[key] = run_cell(*job)
     else:
-        with stop_on_sigint(), ProcessPoolExecutor(max_workers=n,
-                                                   mp_context=_pool_context()) as pool:
+        from forcerl_cli.experiments import workers as wk
+
+        ctx = _pool_context()
+        stop_event = ctx.Event()
+        pool = ProcessPoolExecutor(max_workers=n, mp_context=ctx, initializer=wk.init,
+                                   initargs=(os.getpid(), stop_event))
+        with stop_on_sigint(lambda signum: stop_event.set()), pool:
             futures = {key: pool.submit(run_cell, *job) for key, job in jobs}
             results = {key: f.result() for key, f in futures.items()}
     folder = storage.new_stamped_dir(Path(runs_dir) / "studies")
