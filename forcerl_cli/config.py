@@ -5,9 +5,12 @@ An experiment file has the sections ``arm``, ``wall``, ``control``, ``simulation
 Every field carries its documentation, unit and allowed range in its metadata, so that
 ``forcerl validate --explain`` and the error messages are generated from one place.
 
-``ExperimentConfig.from_mapping`` is the only constructor from raw data; it collects every
+Every section validates itself on construction (``__post_init__``: types, choices,
+ranges; ``ExperimentConfig`` adds the cross-field rules), so a config built in Python, or
+changed with ``dataclasses.replace``, is checked as strictly as a file.
+``ExperimentConfig.from_mapping`` is the constructor from raw data; it collects every
 problem (unknown keys with the nearest valid key, wrong types, out-of-range values,
-cross-field rules) and raises one ``ConfigError`` listing them all.
+cross-field rules) and raises one ``ConfigError`` listing them all, one line each.
 """
 
 from __future__ import annotations
@@ -46,8 +49,33 @@ AT_LEAST_1: Check = (lambda v: v >= 1, "must be >= 1")
 _FROZEN = {"frozen": True, "slots": True, "kw_only": True}
 
 
+class _Section:
+    """Validation on construction for a config section (a frozen dataclass)."""
+
+    __slots__ = ()
+
+    def __post_init__(self) -> None:
+        name = _SECTION_NAME.get(type(self), type(self).__name__)
+        problems = []
+        hints = get_type_hints(type(self))
+        for f in fields(self):  # type: ignore[arg-type]
+            value = getattr(self, f.name)
+            kind = hints[f.name]
+            v = _coerce(kind, value) if not isinstance(value, str) or kind is str else None
+            if v is None or (kind is float and not math.isfinite(v)):
+                problems.append(f"{name}.{f.name} = {value!r}: must be {_TYPE_WORD[kind]}")
+                continue
+            if v is not value:  # an int given for a float field
+                object.__setattr__(self, f.name, v)
+            problem = _value_problem(name, f.name, value, v, f.metadata)
+            if problem:
+                problems.append(problem)
+        if problems:
+            raise ConfigError(problems)
+
+
 @dataclass(**_FROZEN)
-class ArmParams:
+class ArmParams(_Section):
     """The 2-link planar elbow manipulator (thesis Table 3.1 by default)."""
 
     m1: float = _f(17.9, "link 1 mass, elbow motor included [kg]", POS)
@@ -75,7 +103,7 @@ class ArmParams:
 
 
 @dataclass(**_FROZEN)
-class WallParams:
+class WallParams(_Section):
     """The two-stage wall, normal along +x (SPEC section 3)."""
 
     x1: float = _f(0.60, "stage 1 face position [m]")
@@ -87,7 +115,7 @@ class WallParams:
 
 
 @dataclass(**_FROZEN)
-class ControlParams:
+class ControlParams(_Section):
     """The action set: directions of a constant Cartesian tool force (SPEC section 2)."""
 
     force: float = _f(10.0, "magnitude |F| of the commanded tool force [N]", POS)
@@ -97,7 +125,7 @@ class ControlParams:
 
 
 @dataclass(**_FROZEN)
-class SimParams:
+class SimParams(_Section):
     """Fixed-step rigid-body simulation (SPEC section 4)."""
 
     dt: float = _f(1e-3, "integration substep [s]", POS)
@@ -124,7 +152,7 @@ class SimParams:
 
 
 @dataclass(**_FROZEN)
-class LearningParams:
+class LearningParams(_Section):
     """Tabular Q-learning (SPEC section 5)."""
 
     state: str = _f(
@@ -181,7 +209,7 @@ class LearningParams:
 
 
 @dataclass(**_FROZEN)
-class EpisodeParams:
+class EpisodeParams(_Section):
     """Training episodes."""
 
     count: int = _f(1000, "number of training episodes", AT_LEAST_1)
@@ -194,7 +222,7 @@ class EpisodeParams:
 
 
 @dataclass(**_FROZEN)
-class EvaluationParams:
+class EvaluationParams(_Section):
     """Test simulations with the learned guide table (SPEC section 6)."""
 
     duration: float = _f(6.0, "horizon of one test simulation [s]", POS)
@@ -231,6 +259,7 @@ SECTIONS: dict[str, type] = {
     "episodes": EpisodeParams,
     "evaluation": EvaluationParams,
 }
+_SECTION_NAME = {cls: name for name, cls in SECTIONS.items()}
 TOP_LEVEL = ("name", "seed")
 TOP_LEVEL_DOC = {
     "name": "experiment name; runs go to runs/<name>/",
@@ -256,6 +285,20 @@ class ExperimentConfig:
     learning: LearningParams = field(default_factory=LearningParams)
     episodes: EpisodeParams = field(default_factory=EpisodeParams)
     evaluation: EvaluationParams = field(default_factory=EvaluationParams)
+
+    def __post_init__(self) -> None:
+        problems = []
+        if not isinstance(self.name, str) or not self.name or "/" in self.name:
+            problems.append(f"name = {self.name!r}: must be a non-empty string without '/'")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            problems.append(f"seed = {self.seed!r}: must be an integer >= 0")
+        for key, cls in SECTIONS.items():
+            if not isinstance(getattr(self, key), cls):
+                problems.append(f"{key} = {getattr(self, key)!r}: must be a {cls.__name__}")
+        if not problems:
+            problems = self.cross_field_problems()
+        if problems:
+            raise ConfigError(problems)
 
     # -- construction -------------------------------------------------------------------
     @classmethod
@@ -287,11 +330,10 @@ class ExperimentConfig:
                     kwargs[key] = section
         if problems:
             raise ConfigError(problems)
-        config = cls(**kwargs)
-        problems.extend(f"{source}: {p}" for p in config.cross_field_problems())
-        if problems:
-            raise ConfigError(problems)
-        return config
+        try:
+            return cls(**kwargs)
+        except ConfigError as exc:  # the cross-field rules
+            raise ConfigError([f"{source}: {p}" for p in exc.problems]) from None
 
     def cross_field_problems(self) -> list[str]:
         """Rules that tie several fields together."""
@@ -446,22 +488,27 @@ def _build_section(cls: type, name: str, raw: Any, source: str, problems: list[s
         if v is None or (kind is float and not math.isfinite(v)):
             problems.append(f"{source}: {name}.{key} = {value!r}: must be {_TYPE_WORD[kind]}")
             continue
-        choices = meta.get("choices")
-        if choices and v not in choices:
-            problems.append(
-                f"{source}: {name}.{key} = {value!r}: must be one of {', '.join(choices)}"
-                f"{_suggest(v, choices, list_valid=False)}"
-            )
-            continue
-        check = meta.get("check")
-        if check and not check[0](v):
-            unit = _unit(meta["doc"])
-            problems.append(f"{source}: {name}.{key} = {value!r}: {check[1]}{unit}")
+        problem = _value_problem(name, key, value, v, meta)
+        if problem:
+            problems.append(f"{source}: {problem}")
             continue
         kwargs[key] = v
     if len(problems) > before:
         return None
     return cls(**kwargs)
+
+
+def _value_problem(section: str, key: str, shown: Any, v: Any,
+                   meta: Mapping[str, Any]) -> str | None:
+    """The problem with value ``v`` (typed; ``shown`` as given) of ``section.key``, if any."""
+    choices = meta.get("choices")
+    if choices and v not in choices:
+        return (f"{section}.{key} = {shown!r}: must be one of {', '.join(choices)}"
+                f"{_suggest(v, choices, list_valid=False)}")
+    check = meta.get("check")
+    if check and not check[0](v):
+        return f"{section}.{key} = {shown!r}: {check[1]}{_unit(meta['doc'])}"
+    return None
 
 
 def _unit(doc: str) -> str:

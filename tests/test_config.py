@@ -117,3 +117,22 @@ def test_explain_documents_every_key():
     text = explain()
     for key in ("stiffness", "terminal", "velocity_bins", "step_duration", "start_x_min"):
         assert key in text
+
+
+def test_config_built_in_python_is_checked():
+    import dataclasses
+
+    from forcerl_cli.config import LearningParams, WallParams
+
+    with pytest.raises(ConfigError, match=r"learning.alpha = 2.0: must be in \(0, 1\]"):
+        LearningParams(alpha=2.0)
+    with pytest.raises(ConfigError, match="learning.terminal = 'stop': must be one of"):
+        LearningParams(terminal="stop")
+    with pytest.raises(ConfigError, match="wall.stiffness = 'stiff': must be a number"):
+        WallParams(stiffness="stiff")
+    cfg = ExperimentConfig()
+    with pytest.raises(ConfigError, match="wall.x2 = 0.5: must be > wall.x1"):
+        dataclasses.replace(cfg, wall=dataclasses.replace(cfg.wall, x2=0.5))
+    with pytest.raises(ConfigError, match="seed = -1"):
+        dataclasses.replace(cfg, seed=-1)
+    assert WallParams(stiffness=20000).stiffness == 20000.0  # an int for a float is fine

@@ -192,7 +192,7 @@ def run_evaluation(req: EvalRequest) -> EvalReport:
     from forcerl_cli.io import storage
 
     if (req.run_dir is None) == (req.experiment is None):
-        raise EvaluationError("give a RUN_DIR (a run or a seed group) or --experiment FILE, "
+        raise EvaluationError("give run_dir (a run or a seed group) or experiment (a file), "
                               "not both or neither")
     if req.experiment is not None:
         cfg = load_experiment(req.experiment)
@@ -230,7 +230,7 @@ def _evaluate_group(req: EvalRequest, group: Path) -> EvalReport:
 
     _, runs = group_runs(group)
     if req.start:
-        raise EvaluationError("--start evaluates one start; over a seed group use --starts N "
+        raise EvaluationError("start evaluates one start; over a seed group use n_starts "
                               "(or evaluate one seed's folder)")
     per_seed: dict[int, EvaluationResult] = {}
     cfg0 = None

@@ -36,7 +36,7 @@ def parse_seeds(text: str) -> list[int]:
     except ValueError:
         seeds = []
     if not seeds or min(seeds) < 0 or len(set(seeds)) != len(seeds):
-        raise ConfigError(f"--seeds {text!r}: must be distinct seeds >= 0 such as 0-9 or 1,4,7")
+        raise ConfigError(f"seeds {text!r}: must be distinct seeds >= 0 such as 0-9 or 1,4,7")
     return seeds
 
 
