@@ -1,4 +1,4 @@
-# Beyond the thesis (issue 5): learn the chapter 5 task reliably within 1,000 episodes of
+# Beyond the thesis: learn the chapter 5 task reliably within 1,000 episodes of
 # 6 x 0.5 s.  Same arm, wall (side walls on, as in `recommended`), 37 force directions of
 # 10 N.  What changes, each measured in the README's ablation table:
 #   - the state bins the tool position fk(q) on a 0.10 m grid with a random per-seed offset

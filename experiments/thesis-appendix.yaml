@@ -1,7 +1,7 @@
 # The appendix listing's parameters (q_learning_ke_parat.m): a light arm with two equal
 # links, wall at 0.40 with a 0.05 hole (gap_half 0.025); the listing has no second stage,
 # so the recess floor is assumed at 0.45.  The listing's k = 100 N/m is replaced by the
-# SPEC's 1e4 N/m (100 mm of penetration at 10 N would make the recess meaningless).
+# docs/model.md's 1e4 N/m (100 mm of penetration at 10 N would make the recess meaningless).
 name: thesis-appendix
 seed: 0
 arm:

@@ -104,7 +104,7 @@ class ArmParams(_Section):
 
 @dataclass(**_FROZEN)
 class WallParams(_Section):
-    """The two-stage wall, normal along +x (SPEC section 3)."""
+    """The two-stage wall, normal along +x (``docs/model.md``, section "The wall")."""
 
     x1: float = _f(0.60, "stage 1 face position [m]")
     gap_half: float = _f(0.10, "half width of the opening in stage 1, |y| < gap_half [m]", POS)
@@ -116,7 +116,8 @@ class WallParams(_Section):
 
 @dataclass(**_FROZEN)
 class ControlParams(_Section):
-    """The action set: directions of a constant Cartesian tool force (SPEC section 2)."""
+    """The action set: directions of a constant Cartesian tool force (``docs/model.md``,
+    "The control")."""
 
     force: float = _f(10.0, "magnitude |F| of the commanded tool force [N]", POS)
     n_actions: int = _f(
@@ -126,7 +127,7 @@ class ControlParams(_Section):
 
 @dataclass(**_FROZEN)
 class SimParams(_Section):
-    """Fixed-step rigid-body simulation (SPEC section 4)."""
+    """Fixed-step rigid-body simulation (``docs/model.md``, "The simulation")."""
 
     dt: float = _f(1e-3, "integration substep [s]", POS)
     step_duration: float = _f(0.1, "one learning step holds one action this long [s]", POS)
@@ -153,7 +154,7 @@ class SimParams(_Section):
 
 @dataclass(**_FROZEN)
 class LearningParams(_Section):
-    """Tabular Q-learning (SPEC section 5)."""
+    """Tabular Q-learning (``docs/model.md``, "Q-learning")."""
 
     state: str = _f(
         "joint_angles",
@@ -223,7 +224,7 @@ class EpisodeParams(_Section):
 
 @dataclass(**_FROZEN)
 class EvaluationParams(_Section):
-    """Test simulations with the learned guide table (SPEC section 6)."""
+    """Test simulations with the learned guide table (``docs/model.md``, "Evaluation protocol")."""
 
     duration: float = _f(6.0, "horizon of one test simulation [s]", POS)
     starts: int = _f(200, "random starts per evaluation", AT_LEAST_1)

@@ -543,7 +543,6 @@ def rollout(p, st, n_substeps, policy, guide, const_action, actions, lookup_ever
 
 # Gains of ``regulate``, packed like the parameters.
 G_KP, G_KI, G_DN, G_DT, G_UMAX = range(5)
-N_GAINS = 5
 
 
 @njit(cache=True)

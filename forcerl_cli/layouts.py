@@ -35,7 +35,6 @@ class Field(NamedTuple):
 
 
 _NP = {"f64": "<f8", "u32": "<u4", "i64": "<i8", "bool": "?"}
-_UNIT_SUFFIX = {"s": "s", "rad": "rad", "rad/s": "rad_s", "m": "m", "m/s": "m_s", "N": "n"}
 
 
 @dataclass(frozen=True)
@@ -100,12 +99,6 @@ class Layout:
         floats with ``repr`` (they read back bit for bit)."""
         return ",".join(repr(float(v)) if f.kind == "f64" else str(int(v))
                         for f, v in zip(self.fields, values, strict=True))
-
-    @property
-    def labels(self) -> tuple[str, ...]:
-        """Column names with the unit as a suffix (``q1_rad``, ``fx_n``), for tables."""
-        return tuple(f"{f.name}_{_UNIT_SUFFIX[f.unit]}" if f.unit else f.name
-                     for f in self.fields)
 
 
 def _consts(layout: Layout, prefix: str) -> dict[str, int]:

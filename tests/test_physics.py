@@ -1,4 +1,5 @@
-"""Physics invariants of the reference model and the wall (SPEC sections 1-4)."""
+"""Physics invariants of the reference model and the wall (``docs/model.md``: "The arm",
+"The wall", "The simulation")."""
 
 import math
 

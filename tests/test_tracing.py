@@ -1,4 +1,4 @@
-"""MCAP traces and Rerun recordings (issue 4), in tmp_path on tiny budgets."""
+"""MCAP traces and Rerun recordings in tmp_path on tiny budgets."""
 
 import json
 import shutil

@@ -1,6 +1,6 @@
 """The forcerl MCAP trace format: schemas, topics, the protobuf wire layout, file names.
 
-Encoding (the rerun-mcap notes, section 8): **protobuf with a descriptor built at run time**
+Encoding: **protobuf with a descriptor built at run time**
 (proto2, package ``forcerl``, no ``protoc``), zstd chunks, ``index_types = CHUNK | MESSAGE |
 METADATA`` (the set that passes ``pymcap-cli doctor``).  One message per sample, so Foxglove's
 Plot panel plots any field against time and Rerun's MCAP importer decodes every channel

@@ -1,6 +1,6 @@
-# The chapter 5 task with the changes that make it learn (SPEC section 7): side walls on,
-# the `absorb` terminal rule, count-based learning rate, and 6 steps of 0.5 s per episode
-# (the same 3 s), for 10,000 episodes.  The built-in default of `forcerl train`.
+# The chapter 5 task with the changes that make it learn (docs/model.md, "What the thesis
+# setting achieves"): side walls on, the `absorb` terminal rule, count-based learning rate,
+# and 6 steps of 0.5 s per episode (the same 3 s), for 10,000 episodes.  The built-in default of `forcerl train`.
 name: recommended
 seed: 0
 wall:

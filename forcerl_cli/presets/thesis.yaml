@@ -1,6 +1,7 @@
-# The thesis, chapter 5, as written (SPEC section 8): Table 3.1 arm, wall 0.60 / +-0.10 / 0.65,
+# The thesis, chapter 5, as written (docs/model.md): Table 3.1 arm, wall 0.60 / +-0.10 / 0.65,
 # 30 steps of 0.1 s, alpha 0.1, gamma 0.9, epsilon 0.9 fixed, the listing's `skip` terminal
-# rule, no side walls, 1000 episodes.  Run literally it learns little (SPEC section 7).
+# rule, no side walls, 1000 episodes.  Run literally it learns little (docs/model.md,
+# "What the thesis setting achieves").
 name: thesis
 seed: 0
 arm:          # Table 3.1, the direct-drive arm of Sabanci University

@@ -1,4 +1,4 @@
-"""Tabular Q-learning of the contact task (SPEC section 5).
+"""Tabular Q-learning of the contact task (``docs/model.md``, section "Q-learning").
 
 ``AgentState`` holds everything that training changes: the Q-table, visit counts, the
 guide (greedy-action) table, the random-number generator, the episode counter and the

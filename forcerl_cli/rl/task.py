@@ -2,19 +2,19 @@
 
 The task only scores and discretises; forces come from ``contact.py``.
 
-=====================  ======================================================  =========
-quantity               definition                                              SPEC
-=====================  ======================================================  =========
-state                  (bin(q1), bin(q2)[, vbin(dq1), vbin(dq2)])              5
-bin(q)                 floor(((q + pi) mod 2 pi) / (2 pi / n_bins))            5
-state tool_position    (gbin(x), gbin(y)[, ...]), (x, y) = fk(q)               issue 5
-gbin(v)                floor((v - origin) / tool_bin_width), clamped           issue 5
-action a in 0..N-1     theta = (a - m) pi / m, m = (N - 1) / 2                 2
-F_ctrl                 |F| (cos theta, sin theta)                              2
-reward of a step       largest tool x over its substeps [m]                    4
-learning reward        reward + success_bonus on a success step                issue 5
-success                pressing stage 2 for more than ``success_hold``         3
-=====================  ======================================================  =========
+=====================  ======================================================
+quantity               definition (``docs/model.md``, "The learning task")
+=====================  ======================================================
+state                  (bin(q1), bin(q2)[, vbin(dq1), vbin(dq2)])
+bin(q)                 floor(((q + pi) mod 2 pi) / (2 pi / n_bins))
+state tool_position    (gbin(x), gbin(y)[, ...]), (x, y) = fk(q)
+gbin(v)                floor((v - origin) / tool_bin_width), clamped
+action a in 0..N-1     theta = (a - m) pi / m, m = (N - 1) / 2
+F_ctrl                 |F| (cos theta, sin theta)
+reward of a step       largest tool x over its substeps [m]
+learning reward        reward + success_bonus on a success step
+success                pressing stage 2 for more than ``success_hold``
+=====================  ======================================================
 """
 
 from __future__ import annotations
@@ -72,8 +72,3 @@ def sample_start(cfg: ExperimentConfig, rng: np.random.Generator) -> np.ndarray:
         x = forward_kinematics(cfg.arm, q)[0]
         if cfg.episodes.start_x_min <= x < cfg.wall.x1:
             return q
-
-
-def is_success(hold_count: int, cfg: ExperimentConfig) -> bool:
-    """More than ``success_hold`` seconds of uninterrupted pressing on stage 2."""
-    return hold_count > cfg.simulation.hold_substeps

@@ -1,4 +1,5 @@
-"""The two-stage wall: latch, penetration and the spring-damper contact force (SPEC section 3).
+"""The two-stage wall: latch, penetration and the spring-damper contact force
+(``docs/model.md``, section "The wall").
 
 Physics only measures here; scoring (reward, success) lives in ``task.py``.
 

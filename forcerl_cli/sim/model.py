@@ -1,4 +1,5 @@
-"""The 2-link planar elbow manipulator: readable reference dynamics (SPEC section 1).
+"""The 2-link planar elbow manipulator: readable reference dynamics
+(``docs/model.md``, section "The arm").
 
 This module is the specification in matrix form; ``kernels.py`` holds the fused, compiled
 version of the same equations and is tested against these functions.
@@ -13,7 +14,7 @@ symbol     meaning                                                unit
 q          joint angles (q1 from the x axis, q2 relative to link 1) rad
 dq, ddq    joint velocities and accelerations                     rad/s, rad/s^2
 tau        joint torques, here tau = J^T F_ctrl                   N m
-F_ext      force the tool applies to the wall (SPEC section 3)    N
+F_ext      force the tool applies to the wall (see "The wall")    N
 =========  =====================================================  ========
 
 All functions take ``arm`` (a ``config.ArmParams``) and return numpy float64 arrays.

@@ -1,7 +1,7 @@
 """Reference simulation: one 1 ms substep and one learning step, in plain numpy.
 
-This is the readable specification of SPEC section 4 that ``kernels.step_substeps`` and
-``kernels.train_episodes`` are tested against.  Order within a substep (semi-implicit
+This is the readable form of ``docs/model.md``, section "The simulation", that
+``kernels.learning_step`` and ``kernels.train_episodes`` are tested against.  Order within a substep (semi-implicit
 Euler by default):
 
 1. p = fk(q), v = J dq;  update the in-recess latch from p;

@@ -137,7 +137,7 @@ def open_recording(kind: str, *, live: bool = False, save: Path | None = None,
 
 # -- blueprint ---------------------------------------------------------------------------------
 def blueprint(kind: str) -> Any:
-    """The views of the issue: arm and wall, learning curves, heatmaps; evaluation signals."""
+    """The Rerun views: arm and wall, learning curves, heatmaps; evaluation signals."""
     import rerun as rr
     import rerun.blueprint as rrb
 
