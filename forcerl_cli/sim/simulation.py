@@ -1,8 +1,8 @@
 """Reference simulation: one 1 ms substep and one learning step, in plain numpy.
 
 This is the readable form of ``docs/model.md``, section "The simulation", that
-``kernels.learning_step`` and ``kernels.train_episodes`` are tested against.  Order within a substep (semi-implicit
-Euler by default):
+``kernels.learning_step`` and ``kernels.train_episodes`` are tested against.  Order within
+a substep (semi-implicit Euler by default):
 
 1. p = fk(q), v = J dq;  update the in-recess latch from p;
 2. count the substep as pressing stage 2 (success counter) or reset the counter;
