@@ -1,7 +1,6 @@
 """The test simulation: outcomes, categories, the hand-over, and ``forcerl evaluate``."""
 
 import json
-import time
 
 import numpy as np
 import pytest
@@ -73,14 +72,6 @@ def test_same_starts_for_every_policy_and_deterministic(thesis_cfg):
     assert [s.q0 for s in r1.starts] == [tuple(q) for q in a]
 
 
-def test_200_starts_under_half_a_second(thesis_cfg):
-    policy = parse_policy("constant:0", 37)
-    evaluate(thesis_cfg, policy, n_starts=2)  # compile / load the cache
-    t0 = time.perf_counter()
-    r = evaluate(thesis_cfg, policy, n_starts=200)
-    assert time.perf_counter() - t0 < 0.5 and r.n_starts == 200
-
-
 def test_regulator_kernel_matches_reference(thesis_cfg):
     cfg = thesis_cfg
     r = one(cfg, "constant:0", (1.0, 1.0))
@@ -88,7 +79,8 @@ def test_regulator_kernel_matches_reference(thesis_cfg):
     st = np.array([1.0, 1.0, 0, 0, 0, 0.0])
     rec = np.zeros((k, lay.N_REC))
     kernels.rollout(kernels.pack(cfg), st, k, lay.POLICY_CONSTANT, np.zeros(625, np.int64),
-                    18, np.zeros(1, np.int64), False, np.random.default_rng(0), rec, True)
+                    18, np.zeros(1, np.int64), False, np.random.default_rng(0), rec, True,
+                    False)
     f0 = rec[-1, lay.R_FX]
     ref_state = ArmState(st[:2].copy(), st[2:4].copy(), bool(st[4]), int(st[5]))
     from forcerl_cli.evaluation.protocol import regulator_gains

@@ -63,6 +63,7 @@ def test_success_bonus_is_paid_only_on_success_steps():
     assert np.all(q[~ok] < 20)
 
 
+@pytest.mark.slow
 def test_fast_preset_learns_the_task_in_1000_episodes():
     """Learning outcome: one seed of fast.yaml reaches the recess steadily from most starts."""
     cfg = load_experiment(FAST)

@@ -8,8 +8,11 @@ import sys
 import time
 
 import numpy as np
+import pytest
 
 from forcerl_cli.io.storage import load_run, read_episodes
+
+pytestmark = pytest.mark.slow  # real processes, signals and kills
 
 LONG = ["recommended", "episodes.count=100000000", "--quiet", "--no-trace"]
 

@@ -99,7 +99,8 @@ def test_rollout_always_plus_x_from_thesis_start_succeeds():
     st = np.array([1.0, 1.0, 0, 0, 0, 0])
     rec = np.zeros((6000, lay.N_REC))
     out = kernels.rollout(p, st, 6000, lay.POLICY_CONSTANT, np.zeros(625, np.int64), 18,
-                          np.zeros(1, np.int64), False, np.random.default_rng(0), rec, True)
+                          np.zeros(1, np.int64), False, np.random.default_rng(0), rec, True,
+                          False)
     status, first_contact, recess, success_at = out[:4]
     assert status == lay.OK and 0 < first_contact < recess < success_at < 6000
     # the success counter passed 100 substeps of pressing stage 2 at success_at

@@ -19,6 +19,7 @@ def test_entry_syntax_with_overrides_and_presets():
         parse_entry("nothere.yaml")
 
 
+@pytest.mark.slow
 def test_study_trains_evaluates_and_tabulates(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     result = CliRunner().invoke(app, ["study", "thesis", "thesis:learning.terminal=absorb",

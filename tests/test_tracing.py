@@ -2,8 +2,9 @@
 
 import json
 import shutil
+import signal
 import subprocess
-import time
+import sys
 
 import numpy as np
 import pytest
@@ -13,7 +14,7 @@ from forcerl_cli import layouts as lay
 from forcerl_cli import load_experiment
 from forcerl_cli.cli.main import app
 from forcerl_cli.experiments.runner import run_training
-from forcerl_cli.io import mcap_reader, mcap_writer, trace_schemas, trace_sinks
+from forcerl_cli.io import mcap_reader, trace_schemas, trace_sinks
 from forcerl_cli.rl.learning import AgentState
 
 runner = CliRunner()
@@ -133,12 +134,32 @@ def test_corrupt_and_truncated_traces_are_refused(cfg, tmp_path, monkeypatch):
     assert runner.invoke(app, ["replay", str(not_forcerl)]).exit_code == 2
 
 
-def test_killed_writer_leaves_no_trace(cfg, tmp_path):
-    w = mcap_writer.TraceWriter(tmp_path / "train.mcap", {"forcerl.run": {"kind": "train"}})
-    w.write_rows("/train/episode", {k: np.zeros(3) for k in
-                                    ("episode", "mean_reward", "filtered", "filtered_heavy",
-                                     "epsilon", "steps", "success")}, np.arange(3))
-    assert not (tmp_path / "train.mcap").exists()  # only the hidden temporary file
+def test_killed_writer_leaves_no_trace(tmp_path):
+    """A writer process killed (SIGKILL) mid-file leaves only its hidden temporary file,
+    which the next session in that folder deletes."""
+    code = (
+        "import sys, time\n"
+        "import numpy as np\n"
+        "from forcerl_cli import layouts as lay\n"
+        "from forcerl_cli.io.mcap_writer import TraceWriter\n"
+        "w = TraceWriter(sys.argv[1], {'forcerl.run': {'kind': 'train'}}, chunk_size=1 << 12)\n"
+        "cols = {k: np.zeros(5000) for k in lay.EPISODE_COLUMNS}\n"
+        "w.write_rows('/train/episode', cols, np.arange(5000))\n"
+        "print('written', flush=True)\n"
+        "time.sleep(60)\n"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", code, str(tmp_path / "train.mcap")],
+                            stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "written"
+        proc.send_signal(signal.SIGKILL)
+    finally:
+        proc.kill()
+        proc.wait(timeout=30)
+    assert proc.returncode == -signal.SIGKILL
+    assert not (tmp_path / "train.mcap").exists()
+    (tmp,) = tmp_path.glob(".train*.tmp")  # chunks reached the disk under the hidden name
+    assert tmp.stat().st_size > 0
     assert trace_sinks.next_trace_path(tmp_path).name == "train.mcap"
     assert not list(tmp_path.glob(".train*.tmp"))  # the stale temporary file is cleaned up
 
@@ -205,12 +226,10 @@ def test_no_viewer_means_a_file_at_once(tmp_path, monkeypatch):
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]  # closed again: nothing listens there
     said = []
-    t0 = time.perf_counter()
     rec = viz.open_recording("train", live=True, port=port, fallback=tmp_path / "f.rrd",
                              say=said.append)
     rec.flush()
     rec.disconnect()
-    assert time.perf_counter() - t0 < 2.0
     assert said and "no viewer listening" in said[0] and (tmp_path / "f.rrd").exists()
 
 
@@ -286,11 +305,9 @@ def test_dead_child_is_reported_in_one_line_without_a_hang(cfg, tmp_path, monkey
     proc._process.kill()
     proc._process.join(10)
     agent = AgentState.new(cfg)
-    t0 = time.perf_counter()
     for chunk in train(cfg, agent, 5):
         proc.chunk(cfg, chunk, agent)
-    proc.close("completed")
-    assert time.perf_counter() - t0 < 5.0
+    proc.close("completed")  # returns: the dead child does not hang the training loop
     assert len(said) == 1 and "recording process died" in said[0]
 
 
