@@ -175,7 +175,7 @@ def _ddq(p, dq1, dq2, ux, uy, J11, J12, J21, J22, s2, c2, c1, c12):
     return (d22 * r1 - d12 * r2) / det, (d11 * r2 - d12 * r1) / det
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _accel(p, q1, q2, dq1, dq2, fcx, fcy, in_recess):
     # mirrors: simulation.accel
     x, y, J11, J12, J21, J22, s2, c2, c1, c12 = _kin(p, q1, q2)
@@ -183,6 +183,25 @@ def _accel(p, q1, q2, dq1, dq2, fcx, fcy, in_recess):
     vy = J21 * dq1 + J22 * dq2
     fx, fy = _wall_force(p, x, y, vx, vy, in_recess)
     return _ddq(p, dq1, dq2, fcx - fx, fcy - fy, J11, J12, J21, J22, s2, c2, c1, c12)
+
+
+@njit(cache=True)
+def _rk4(p, st, q1, q2, dq1, dq2, fcx, fcy, in_recess):
+    # the RK4 branch of ``substep`` (latch held over the substep), a function of its own so
+    # that the kernels calling ``substep`` compile it once, not inlined into each of them
+    dt = p[P_DT]
+    h = 0.5 * dt
+    k1a, k1b = _accel(p, q1, q2, dq1, dq2, fcx, fcy, in_recess)
+    k2qa, k2qb = dq1 + h * k1a, dq2 + h * k1b
+    k2a, k2b = _accel(p, q1 + h * dq1, q2 + h * dq2, k2qa, k2qb, fcx, fcy, in_recess)
+    k3qa, k3qb = dq1 + h * k2a, dq2 + h * k2b
+    k3a, k3b = _accel(p, q1 + h * k2qa, q2 + h * k2qb, k3qa, k3qb, fcx, fcy, in_recess)
+    k4qa, k4qb = dq1 + dt * k3a, dq2 + dt * k3b
+    k4a, k4b = _accel(p, q1 + dt * k3qa, q2 + dt * k3qb, k4qa, k4qb, fcx, fcy, in_recess)
+    st[0] = q1 + dt / 6.0 * (dq1 + 2.0 * k2qa + 2.0 * k3qa + k4qa)
+    st[1] = q2 + dt / 6.0 * (dq2 + 2.0 * k2qb + 2.0 * k3qb + k4qb)
+    st[2] = dq1 + dt / 6.0 * (k1a + 2.0 * k2a + 2.0 * k3a + k4a)
+    st[3] = dq2 + dt / 6.0 * (k1b + 2.0 * k2b + 2.0 * k3b + k4b)
 
 
 @njit(cache=True, inline="always")
@@ -215,18 +234,7 @@ def substep(p, st, fcx, fcy):
         st[2] = ndq1
         st[3] = ndq2
     else:
-        h = 0.5 * dt
-        k1a, k1b = _accel(p, q1, q2, dq1, dq2, fcx, fcy, in_recess)
-        k2qa, k2qb = dq1 + h * k1a, dq2 + h * k1b
-        k2a, k2b = _accel(p, q1 + h * dq1, q2 + h * dq2, k2qa, k2qb, fcx, fcy, in_recess)
-        k3qa, k3qb = dq1 + h * k2a, dq2 + h * k2b
-        k3a, k3b = _accel(p, q1 + h * k2qa, q2 + h * k2qb, k3qa, k3qb, fcx, fcy, in_recess)
-        k4qa, k4qb = dq1 + dt * k3a, dq2 + dt * k3b
-        k4a, k4b = _accel(p, q1 + dt * k3qa, q2 + dt * k3qb, k4qa, k4qb, fcx, fcy, in_recess)
-        st[0] = q1 + dt / 6.0 * (dq1 + 2.0 * k2qa + 2.0 * k3qa + k4qa)
-        st[1] = q2 + dt / 6.0 * (dq2 + 2.0 * k2qb + 2.0 * k3qb + k4qb)
-        st[2] = dq1 + dt / 6.0 * (k1a + 2.0 * k2a + 2.0 * k3a + k4a)
-        st[3] = dq2 + dt / 6.0 * (k1b + 2.0 * k2b + 2.0 * k3b + k4b)
+        _rk4(p, st, q1, q2, dq1, dq2, fcx, fcy, in_recess)
     st[4] = 1.0 if in_recess else 0.0
     return x, y, vx, vy, fx, fy
 
@@ -486,7 +494,8 @@ def rollout(p, st, n_substeps, policy, guide, const_action, actions, lookup_ever
     POLICY_CONSTANT (``const_action``) or POLICY_SEQUENCE (``actions[step]``).  The action
     is chosen once per step duration, or every substep with ``lookup_every_substep``.
     With ``stop_at_success`` it returns after the substep of success, ``st`` holding the
-    state the force hand-over starts from.
+    state the force hand-over starts from (pass it always: an omitted argument is another
+    signature and compiles the kernel once more).
     Returns the summary tuple of ``layouts.ROLLOUT`` (``layouts.RolloutSummary`` by name).
     """
     nsub = int(p[P_NSUB])

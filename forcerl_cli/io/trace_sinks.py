@@ -107,7 +107,7 @@ def rebuild_episode(cfg: Any, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     actions = rows[:, lay.L_ACTION].astype(np.int64)
     rec = lay.RECORD.zeros(n)
     kernels.rollout(p, st, n, lay.POLICY_SEQUENCE, np.zeros(cfg.n_states, np.int64), 0,
-                    actions, False, np.random.default_rng(0), rec, True)
+                    actions, False, np.random.default_rng(0), rec, True, False)
     return rec, st
 
 
