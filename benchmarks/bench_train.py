@@ -3,9 +3,11 @@
     python benchmarks/bench_train.py [--repeats 5] [--skip-cold]
 
 Prints, for experiments/thesis.yaml (1000 episodes, about 3 million substeps):
-the training loop alone (best and median of the repeats), `forcerl train` end to end with
-the compiled code cached, the first, compiling run (numba cache in an empty folder), and
-the peak memory of a few episodes with the 4-D table (25^4 x 37).
+the training loop alone (best and median of the repeats, in wall time and in CPU time of
+this process, which a busy machine disturbs less), `forcerl train` end to end with the
+compiled code cached, the first, compiling run (numba cache in an empty temporary folder,
+NUMBA_CACHE_DIR) and what compiling adds to it, and the peak memory of a few episodes with
+the 4-D table (25^4 x 37).
 """
 
 from __future__ import annotations
@@ -30,14 +32,17 @@ def loop_figures(repeats: int) -> None:
 
     cfg = load_experiment(THESIS)
     list(train(cfg, AgentState.new(cfg), 1))  # compile / load the cache
-    ns, eps = [], []
+    ns, cpu, eps = [], [], []
     for _ in range(repeats):
         agent = AgentState.new(cfg)
+        c0 = time.process_time()
         seconds = sum(c.seconds for c in train(cfg, agent, 1000))
+        cpu.append(1e9 * (time.process_time() - c0) / agent.substeps)
         ns.append(1e9 * seconds / agent.substeps)
         eps.append(1000 / seconds)
     print(f"training loop, thesis.yaml, 1000 episodes, {agent.substeps:,} substeps:")
     print(f"  ns per substep: best {min(ns):.1f}, median {statistics.median(ns):.1f}")
+    print(f"  CPU ns per substep: best {min(cpu):.1f}, median {statistics.median(cpu):.1f}")
     print(f"  episodes per s: best {max(eps):,.0f}, median {statistics.median(eps):,.0f}")
 
 
@@ -51,6 +56,7 @@ def cli_seconds(env: dict[str, str], cwd: str) -> float:
 def end_to_end(repeats: int, cold: bool) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         env = dict(os.environ)
+        first = None
         if cold:
             env["NUMBA_CACHE_DIR"] = str(Path(tmp) / "numba-cache")
             first = cli_seconds(env, tmp)
@@ -58,6 +64,9 @@ def end_to_end(repeats: int, cold: bool) -> None:
         times = [cli_seconds(env, tmp) for _ in range(repeats)]
         print(f"forcerl train thesis.yaml, cached: best {min(times):.2f} s, "
               f"median {statistics.median(times):.2f} s")
+        if first is not None:
+            print(f"  compiling adds {first - min(times):.2f} s to the first run "
+                  "(target: first run <= 8 s)")
 
 
 def four_d_memory() -> None:
