@@ -6,7 +6,7 @@ functions in ``learning`` and ``evaluation`` validate first.
 
 Parameters travel in one packed float64 array (``pack``) indexed by the ``P_*`` constants;
 every array a kernel fills follows a field table of ``layouts`` (``L_*``, ``R_*``, ``T_*``,
-``E_*``), whose int constants numba compiles in.
+``EO_*``), whose int constants numba compiles in.
 ``@njit(cache=True)`` and no fastmath, so results are bit-reproducible on one machine.
 """
 
@@ -20,10 +20,10 @@ from numba import njit
 from forcerl_cli.config import ExperimentConfig
 from forcerl_cli.layouts import (
     BLOWN_UP,
-    E_EPSILON,
-    E_MEAN_REWARD,
-    E_STEPS,
-    E_SUCCESS,
+    EO_EPSILON,
+    EO_MEAN_REWARD,
+    EO_STEPS,
+    EO_SUCCESS,
     L_ACTION,
     L_DQ1,
     L_DQ2,
@@ -417,7 +417,7 @@ def train_episodes(p, Q, visits, guide, rng, first_episode, n_episodes, ep_out, 
     """Run ``n_episodes`` training episodes in place on Q, visits, guide and rng.
 
     mirrors: learning.reference_train.  ``ep_out[i]`` = one row of the episode output
-    (``E_*`` columns); ``log[i * steps + t]`` = one row of the step log (``L_*`` columns).
+    (``EO_*`` columns); ``log[i * steps + t]`` = one row of the step log (``L_*`` columns).
     With replay sweeps, every updated transition is appended to ``trans`` (from row
     ``n_trans``; the caller sizes it) and the sweeps run after every episode.
     Returns (status, episodes completed, substeps simulated, transitions stored).
@@ -475,10 +475,10 @@ def train_episodes(p, Q, visits, guide, rng, first_episode, n_episodes, ep_out, 
                 succeeded = True
             if done:
                 break
-        ep_out[i, E_MEAN_REWARD] = total / done_steps
-        ep_out[i, E_STEPS] = done_steps
-        ep_out[i, E_SUCCESS] = 1.0 if succeeded else 0.0
-        ep_out[i, E_EPSILON] = eps
+        ep_out[i, EO_MEAN_REWARD] = total / done_steps
+        ep_out[i, EO_STEPS] = done_steps
+        ep_out[i, EO_SUCCESS] = 1.0 if succeeded else 0.0
+        ep_out[i, EO_EPSILON] = eps
         if replay:
             replay_sweeps(p, Q, guide, trans, n_trans, V, acc, cnt)
     return OK, n_episodes, substeps, n_trans

@@ -2,7 +2,7 @@
 
 Every float64 array that leaves a kernel has one field table here: the training step log
 (``L_*``), the per-substep record (``R_*``), the replay transitions (``T_*``), the
-kernel's per-episode output (``E_*``), the summary tuple of ``kernels.rollout`` (``RO_*``),
+kernel's per-episode output (``EO_*``), the summary tuple of ``kernels.rollout`` (``RO_*``),
 and the episode rows of ``episodes.csv`` (``EPISODE_COLUMNS``).  From each table come
 
 - the column indices, as module-level ``int`` constants (numba freezes module globals as
@@ -167,7 +167,7 @@ EPISODE_OUT = Layout("episode output", (
     Field("success", "bool", "", "the episode ended in success"),
     Field("epsilon", "f64", "", "exploration rate of the episode"),
 ))
-E_MEAN_REWARD, E_STEPS, E_SUCCESS, E_EPSILON = range(EPISODE_OUT.n)
+EO_MEAN_REWARD, EO_STEPS, EO_SUCCESS, EO_EPSILON = range(EPISODE_OUT.n)
 N_EP_OUT = EPISODE_OUT.n
 
 # -- the episode rows (``episodes.csv``, ``TrainingChunk.episodes``, /train/episode) ------
@@ -235,7 +235,7 @@ POLICY_CODES = {"greedy": POLICY_GUIDE, "random": POLICY_RANDOM, "constant": POL
 
 def _check() -> None:
     for layout, prefix in ((STEP_LOG, "L_"), (RECORD, "R_"), (TRANSITIONS, "T_"),
-                           (EPISODE_OUT, "E_"), (ROLLOUT, "RO_")):
+                           (EPISODE_OUT, "EO_"), (ROLLOUT, "RO_")):
         for name, i in _consts(layout, prefix).items():
             got = globals().get(name.replace("Q_VALUE", "QVALUE"))
             if got != i:

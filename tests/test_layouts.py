@@ -11,7 +11,7 @@ def test_constants_follow_the_tables():
         lay.L_EPISODE, lay.L_ACTION, lay.L_QVALUE, lay.L_DQ2]
     assert lay.RECORD.index("fx") == lay.R_FX and lay.RECORD.n == lay.N_REC
     assert lay.TRANSITIONS.index("done") == lay.T_DONE
-    assert lay.EPISODE_OUT.index("epsilon") == lay.E_EPSILON
+    assert lay.EPISODE_OUT.index("epsilon") == lay.EO_EPSILON
     assert lay.EPISODES.names == lay.EPISODE_COLUMNS
 
 

@@ -169,8 +169,8 @@ def reference_train(cfg: ExperimentConfig, agent: AgentState, n_episodes: int) -
             if done:
                 break
         row_out = lay.EPISODE_OUT.zeros(1)[0]
-        row_out[lay.E_MEAN_REWARD], row_out[lay.E_STEPS] = float(np.mean(rewards)), len(rewards)
-        row_out[lay.E_SUCCESS], row_out[lay.E_EPSILON] = float(succeeded), eps
+        row_out[lay.EO_MEAN_REWARD], row_out[lay.EO_STEPS] = float(np.mean(rewards)), len(rewards)
+        row_out[lay.EO_SUCCESS], row_out[lay.EO_EPSILON] = float(succeeded), eps
         rows.append(row_out)
         if cfg.learning.replay_sweeps:
             replay_sweeps(cfg, agent)
@@ -202,7 +202,7 @@ def _finish_chunk(cfg: ExperimentConfig, agent: AgentState, ep_out: np.ndarray,
     lam, lam_h = cfg.episodes.filter_lambda, cfg.episodes.filter_lambda_heavy
     filtered, heavy = np.empty(n), np.empty(n)
     f, fh = agent.filtered, agent.filtered_heavy
-    for i, r in enumerate(ep_out[:, lay.E_MEAN_REWARD]):
+    for i, r in enumerate(ep_out[:, lay.EO_MEAN_REWARD]):
         f = r * lam + f * (1 - lam)
         fh = r * lam_h + fh * (1 - lam_h)
         filtered[i], heavy[i] = f, fh
@@ -256,7 +256,7 @@ def train(cfg: ExperimentConfig, agent: AgentState, n_episodes: int,
         if status != lay.OK:
             raise SimulationError(_blow_up_message(cfg, agent.episodes_done + done))
         agent.substeps += substeps
-        used = ep_out[:, lay.E_STEPS].astype(np.int64)
+        used = ep_out[:, lay.EO_STEPS].astype(np.int64)
         mask = (np.arange(steps)[None, :] < used[:, None]).ravel()
         yield _finish_chunk(cfg, agent, ep_out, log[mask], substeps, seconds)
         left -= n
