@@ -14,7 +14,7 @@ from forcerl_cli import layouts as lay
 from forcerl_cli import load_experiment
 from forcerl_cli.cli.main import app
 from forcerl_cli.experiments.runner import run_training
-from forcerl_cli.io import mcap_reader, trace_schemas, trace_sinks
+from forcerl_cli.io import mcap_reader, mcap_writer, trace_schemas, trace_sinks
 from forcerl_cli.rl.learning import AgentState
 
 runner = CliRunner()
@@ -160,8 +160,11 @@ def test_killed_writer_leaves_no_trace(tmp_path):
     assert not (tmp_path / "train.mcap").exists()
     (tmp,) = tmp_path.glob(".train*.tmp")  # chunks reached the disk under the hidden name
     assert tmp.stat().st_size > 0
+    live = mcap_writer.TraceWriter(tmp_path / "train.mcap", {"forcerl.run": {"kind": "train"}})
     assert trace_sinks.next_trace_path(tmp_path).name == "train.mcap"
-    assert not list(tmp_path.glob(".train*.tmp"))  # the stale temporary file is cleaned up
+    assert not tmp.exists() and live.tmp.exists()  # the killed one's goes, a live one's stays
+    live.abort()
+    assert not list(tmp_path.glob(".train*.tmp"))
 
 
 def test_cli_train_resume_second_file_and_eval_trace(tiny, tmp_path, monkeypatch):
