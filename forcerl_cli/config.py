@@ -290,10 +290,12 @@ class ExperimentConfig:
 
     def __post_init__(self) -> None:
         problems = []
-        if not isinstance(self.name, str) or not self.name or "/" in self.name:
-            problems.append(f"name = {self.name!r}: must be a non-empty string without '/'")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
-            problems.append(f"seed = {self.seed!r}: must be an integer >= 0")
+        why = name_problem(self.name)
+        if why:
+            problems.append(f"name = {self.name!r}: {why}")
+        if (isinstance(self.seed, bool) or not isinstance(self.seed, int)
+                or not 0 <= self.seed < MAX_INT):
+            problems.append(f"seed = {self.seed!r}: must be an integer in [0, 2^62)")
         for key, cls in SECTIONS.items():
             if not isinstance(getattr(self, key), cls):
                 problems.append(f"{key} = {getattr(self, key)!r}: must be a {cls.__name__}")

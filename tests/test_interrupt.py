@@ -23,12 +23,12 @@ def start(tmp_path, extra=(), wait_for="run.json"):
                             cwd=tmp_path, env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 60
-    while not list(tmp_path.glob(f"runs/recommended/*/{wait_for}")):
+    while not list(tmp_path.glob(f"runs/recommended/[!.]*/{wait_for}")):
         assert time.monotonic() < deadline and proc.poll() is None, proc.communicate()
         time.sleep(0.02)
     if wait_for == "run.json":
         time.sleep(1.5)  # compiled and training
-    return proc, next(tmp_path.glob("runs/recommended/*"))
+    return proc, next(tmp_path.glob("runs/recommended/[!.]*"))
 
 
 def test_ctrl_c_saves_a_checkpoint_that_resume_continues(tmp_path):
