@@ -13,6 +13,7 @@ from .replay import replay
 from .report import report
 from .resume import resume
 from .study import study
+from .sweep import sweep
 from .train import train
 from .validate import validate
 
@@ -60,6 +61,7 @@ app.command()(evaluate)
 app.command("report")(report)
 app.command()(replay)
 app.command()(study)
+app.command()(sweep)
 
 
 def main() -> None:
