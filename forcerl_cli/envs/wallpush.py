@@ -35,7 +35,7 @@ from forcerl_cli.layouts import (
 from forcerl_cli.sim.model import forward_kinematics
 
 OBSERVATIONS = ("discrete", "continuous")
-OBS_NAMES = OBSERVATION.labels
+OBS_NAMES = OBSERVATION.names
 """names of the continuous observation's components, in order (``layouts.OBSERVATION``)"""
 
 
