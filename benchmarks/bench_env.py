@@ -1,15 +1,19 @@
 """Environment speed: env-steps per second of WallPushEnv and WallPushVectorEnv beside
 Gymnasium's own Acrobot-v1, all measured in the same run.
 
-    python benchmarks/bench_env.py [--seconds 0.3] [--repeats 7] [--experiment thesis]
+    python benchmarks/bench_env.py [--seconds 0.005] [--repeats 100] [--experiment thesis]
 
 One step of ours is one learning step (``thesis``: 0.1 s = 100 substeps of 1 ms); one
-Acrobot-v1 step is one 0.2 s RK4 step of its own.  Prints, best of ``--repeats``:
+Acrobot-v1 step is one 0.2 s RK4 step of its own.  The contenders run in turn, ``--repeats``
+times each; many short runs, and the best rate of each, keep a busy machine's preemptions
+out of the figures.  Prints:
 
-- the physics alone: ``kernels.env_step_many`` over 4096 copies in one compiled call, per
+- the physics alone: ``kernels.env_step_many`` over 256 copies in one compiled call, per
   env-step (no Python in the loop);
 - the single env, unwrapped and through ``gymnasium.make`` (its checker and order wrappers),
-  and its Python overhead per step beyond the physics [us] (target <= 5 us unwrapped);
+  and its Python overhead per step beyond the physics [us] (target <= 5 us unwrapped),
+  measured on steps of one substep (``simulation.step_duration = dt``), where the physics is
+  a small, separately timed part, so that the noise of the physics does not swamp it;
 - the vector env with 64 copies (``make_vec(..., vectorization_mode="vector_entry_point")``);
 - Acrobot-v1 single (``gymnasium.make``) and ``make_vec(..., vectorization_mode="sync")`` x64;
 - the ratio of our vector env to Acrobot's sync vector env (target >= 5).
@@ -39,7 +43,7 @@ def sized(fn, seconds: float) -> int:
         t0 = time.perf_counter()
         fn(n)
         dt = time.perf_counter() - t0
-        if dt > 0.02:
+        if dt > 0.002:
             return max(1, int(n * seconds / dt))
         n *= 4
 
@@ -58,8 +62,9 @@ def best_rates(contenders: dict, seconds: float, repeats: int) -> dict[str, floa
 
 
 def single(env, actions: np.ndarray):
+    env.reset(seed=0)
+
     def run(n: int) -> int:
-        env.reset(seed=0)
         for i in range(n):
             _, _, terminated, truncated, _ = env.step(actions[i % len(actions)])
             if terminated or truncated:
@@ -69,38 +74,46 @@ def single(env, actions: np.ndarray):
 
 
 def vector(env, actions: np.ndarray):
+    env.reset(seed=0)  # then next-step autoreset, as in training
+
     def run(n: int) -> int:
-        env.reset(seed=0)
         for i in range(n):
             env.step(actions[i % len(actions)])
         return n * env.num_envs
     return run
 
 
-def physics(cfg, n_copies: int = 4096):
+def physics(cfg, n_copies: int = 256):
+    """``kernels.env_step_many`` over ``n_copies`` random starts, random actions, episodes of
+    ``episodes.steps`` steps (fresh starts each episode, as the envs reset)."""
     p = kernels.pack(cfg)
     P = np.tile(p, (n_copies, 1))
     rng = np.random.Generator(np.random.PCG64(0))
     st0 = np.zeros((n_copies, lay.N_STATE))
     for i in range(n_copies):
         kernels.sample_start(p, rng, st0[i])
-    acts = rng.integers(0, cfg.control.n_actions, n_copies)
+    horizon = cfg.episodes.steps
+    acts = rng.integers(0, cfg.control.n_actions, (horizon, n_copies))
     mask = np.ones(n_copies, np.bool_)
     ev, obs = np.zeros((n_copies, lay.N_EV)), np.zeros((n_copies, lay.N_OBS))
     nsub = cfg.simulation.substeps_per_step
+    state = {"st": st0.copy(), "t": 0}
 
     def run(n: int) -> int:
-        st = st0.copy()
-        for _ in range(max(1, n // n_copies)):
-            kernels.env_step_many(P, st, acts, mask, nsub, ev, obs)
-        return max(1, n // n_copies) * n_copies
+        rounds = max(1, n // n_copies)
+        for _ in range(rounds):
+            if state["t"] == horizon:
+                state["st"][:], state["t"] = st0, 0
+            kernels.env_step_many(P, state["st"], acts[state["t"]], mask, nsub, ev, obs)
+            state["t"] += 1
+        return rounds * n_copies
     return run
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seconds", type=float, default=0.3, help="length of one timed run [s]")
-    ap.add_argument("--repeats", type=int, default=7)
+    ap.add_argument("--seconds", type=float, default=0.005, help="length of one timed run [s]")
+    ap.add_argument("--repeats", type=int, default=100)
     ap.add_argument("--experiment", default="thesis")
     args = ap.parse_args()
     sec, rep = args.seconds, args.repeats
@@ -111,7 +124,15 @@ def main() -> None:
     vec_acts = rng.integers(0, cfg.control.n_actions, (256, N_VEC))
     nsub = cfg.simulation.substeps_per_step
 
+    # the Python overhead alone: steps of one substep, so that the physics is ~1 % of them
+    tiny = WallPushEnv(experiment=args.experiment,
+                       overrides=[f"simulation.step_duration={cfg.simulation.dt}"])
     r = best_rates({
+        "tiny_phys": physics(tiny.cfg),
+        "tiny": single(tiny, acts),
+        "tiny_made": single(gym.make(ENV_ID, experiment=args.experiment,
+                                     overrides=[f"simulation.step_duration={cfg.simulation.dt}"]),
+                            acts),
         "phys": physics(cfg),
         "raw": single(ours, acts),
         "made": single(gym.make(ENV_ID, experiment=args.experiment), acts),
@@ -125,18 +146,20 @@ def main() -> None:
     }, sec, rep)
     phys, raw, made, vec, acro, acro_vec = (r[k] for k in ("phys", "raw", "made", "vec", "acro",
                                                           "acro_vec"))
-
     us = 1e6
+    over = us / r["tiny"] - us / r["tiny_phys"]
+    over_made = us / r["tiny_made"] - us / r["tiny_phys"]
     print(f"environment speed, experiment {cfg.name} ({nsub} substeps of "
           f"{cfg.simulation.dt * 1e3:g} ms per env-step, {cfg.simulation.integrator}), "
           f"best of {rep}:")
-    print(f"  physics alone (kernel, 4096 copies): {phys:12,.0f} env-steps/s "
+    print(f"  physics alone (kernel, 256 copies) : {phys:12,.0f} env-steps/s "
           f"({us / phys:6.2f} us/step, {1e9 / phys / nsub:.1f} ns/substep)")
     print(f"  WallPushEnv unwrapped              : {raw:12,.0f} env-steps/s "
-          f"({us / raw:6.2f} us/step; Python overhead {us / raw - us / phys:5.2f} us/step, "
-          "target <= 5)")
+          f"({us / raw:6.2f} us/step)")
     print(f"  WallPushEnv via gymnasium.make     : {made:12,.0f} env-steps/s "
-          f"({us / made:6.2f} us/step; overhead {us / made - us / phys:5.2f} us/step)")
+          f"({us / made:6.2f} us/step)")
+    print(f"  Python overhead per step beyond the physics (measured on 1-substep steps): "
+          f"unwrapped {over:.2f} us (target <= 5), via gymnasium.make {over_made:.2f} us")
     print(f"  WallPushVectorEnv x{N_VEC}             : {vec:12,.0f} env-steps/s "
           f"({us / vec * N_VEC:6.1f} us per vector step)")
     print(f"  Acrobot-v1 via gymnasium.make      : {acro:12,.0f} env-steps/s "

@@ -742,3 +742,38 @@ def env_step_many(P, st, actions, step_mask, n_substeps, ev, obs):
             _env_step(P[i], st[i], actions[i], n_substeps, False, ev[i], obs[i])
         else:
             env_observe(P[i], st[i], ev[i], obs[i])
+
+
+@njit(cache=True)
+def env_vector_step(P, st, actions, resetting, n_substeps, t, horizon, bonus, end_on_success,
+                    ev, obs, reward, terminated, truncated):
+    """One step of the vector env with Gymnasium's next-step autoreset, in one call.
+
+    Copies with ``resetting[i]`` were just reset (their start drawn by the caller): they are
+    only observed, with reward 0 and both flags False.  The others take ``env_step`` with
+    ``actions[i]`` and get the single env's reward (plus ``bonus`` on success), flags
+    (terminated on blow-up, and on success if ``end_on_success``; truncated once ``t[i]``
+    reaches ``horizon``) and step count ``t``.  Returns -1, or the index of the first action
+    outside [0, n_actions) (then nothing is stepped).
+    """
+    n_act = P[0, P_NACT]
+    for i in range(st.shape[0]):
+        if not resetting[i] and not 0 <= actions[i] < n_act:
+            return i
+    for i in range(st.shape[0]):
+        e = ev[i]
+        if resetting[i]:
+            env_observe(P[i], st[i], e, obs[i])
+            e[EV_SUCCESS], e[EV_STATUS] = 0.0, OK
+            t[i] = 0
+            reward[i], terminated[i], truncated[i] = 0.0, False, False
+            continue
+        _env_step(P[i], st[i], actions[i], n_substeps, False, e, obs[i])
+        t[i] += 1
+        success = e[EV_SUCCESS] != 0.0
+        blown_up = e[EV_STATUS] != OK
+        r = e[EV_REWARD] + bonus if success else e[EV_REWARD]
+        reward[i] = 0.0 if blown_up else r
+        terminated[i] = blown_up or (success and end_on_success)
+        truncated[i] = t[i] >= horizon
+    return -1

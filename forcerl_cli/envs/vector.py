@@ -24,7 +24,6 @@ from forcerl_cli.layouts import (
     EV_FX,
     EV_FY,
     EV_LATCH,
-    EV_REWARD,
     EV_STATE,
     EV_STATUS,
     EV_SUCCESS,
@@ -122,26 +121,18 @@ class WallPushVectorEnv(VectorEnv):
 
     def step(self, actions: Any) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray,
                                           dict[str, Any]]:
-        a = np.asarray(actions, dtype=np.int64).reshape(self.num_envs)
-        if a.min() < 0 or a.max() >= self._n_actions:
-            raise ValueError(f"actions must be integers in [0, {self._n_actions})")
+        n = self.num_envs
+        a = np.asarray(actions, dtype=np.int64).reshape(n)
         resetting = self._autoreset
         for i in np.flatnonzero(resetting):
             kernels.sample_start(self._p[i], self._rngs[i], self._st[i])
-        stepping = ~resetting
-        kernels.env_step_many(self._p, self._st, a, stepping, self._nsub, self._ev, self._obs)
-        ev = self._ev
-        self._t[stepping] += 1
-        self._t[resetting] = 0
-        success = ev[:, EV_SUCCESS] != 0.0
-        blown_up = ev[:, EV_STATUS] != OK
-        reward = ev[:, EV_REWARD] + np.where(success, self._bonus, 0.0)
-        reward[blown_up | resetting] = 0.0
-        terminated = blown_up | (success & self._end_on_success)
-        truncated = self._t >= self.horizon
-        terminated[resetting] = False
-        truncated[resetting] = False
-        ev[resetting, EV_SUCCESS], ev[resetting, EV_STATUS] = 0.0, OK
+        reward, terminated, truncated = np.empty(n), np.empty(n, np.bool_), np.empty(n, np.bool_)
+        bad = kernels.env_vector_step(self._p, self._st, a, resetting, self._nsub, self._t,
+                                      self.horizon, self._bonus, self._end_on_success,
+                                      self._ev, self._obs, reward, terminated, truncated)
+        if bad >= 0:
+            raise ValueError(f"actions[{bad}] = {a[bad]}: must be an integer in "
+                             f"[0, {self._n_actions})")
         self._autoreset = terminated | truncated
         return self._observation(), reward, terminated, truncated, self._info()
 
@@ -166,13 +157,13 @@ class WallPushVectorEnv(VectorEnv):
         return self._ev[:, EV_STATE].astype(np.int64)
 
     def _info(self) -> dict[str, Any]:
-        ev = self._ev
+        ev = self._ev.copy()  # one copy per step; the values are views into it
         every = np.ones(self.num_envs, np.bool_)  # each copy reports every key (the masks)
         info: dict[str, Any] = {
             "success": ev[:, EV_SUCCESS] != 0.0, "in_recess": ev[:, EV_LATCH] != 0.0,
             "blown_up": ev[:, EV_STATUS] != OK, "state": ev[:, EV_STATE].astype(np.int64)}
         for key, slot in INFO_KEYS.items():
-            info[key] = ev[:, slot].copy()
+            info[key] = ev[:, slot]
         for key in list(info):
             info["_" + key] = every
         return info
