@@ -118,12 +118,12 @@ def evaluate_policy(cfg: ExperimentConfig, policy: Any, *, observation: str = "d
     duration = ev.duration if duration is None else duration
     lookup = ev.lookup if lookup is None else lookup
     if lookup != "step":
-        raise EvaluationError(f"--lookup {lookup!r}: a policy outside the compiled path "
+        raise EvaluationError(f"lookup = {lookup!r}: a policy outside the compiled path "
                               "chooses once per step duration: use step")
     if not duration > 0:
-        raise EvaluationError(f"--duration {duration!r}: must be > 0 [s]")
+        raise EvaluationError(f"duration = {duration!r}: must be > 0 [s]")
     if hold_force is not None and not 0 < hold_force <= ev.hold_force_limit:
-        raise EvaluationError(f"--hold-force {hold_force!r}: must be in (0, "
+        raise EvaluationError(f"hold_force = {hold_force!r}: must be in (0, "
                               f"evaluation.hold_force_limit = {ev.hold_force_limit:g}] [N]")
     label = name or policy_label(policy)
     actor_for = _actors(cfg, policy, guide, observation)
@@ -202,15 +202,15 @@ def load_policy(spec: str) -> Any:
     """
     module_name, sep, attr = spec.rpartition(":")
     if not sep or not module_name or not attr:
-        raise EvaluationError(f"--policy {spec!r}: a Python policy is MODULE:ATTR or "
+        raise EvaluationError(f"policy {spec!r}: a Python policy is MODULE:ATTR or "
                               "FILE.py:ATTR, e.g. my_policies:push_right")
     if module_name.endswith(".py"):
         path = Path(module_name)
         if not path.is_file():
-            raise EvaluationError(f"--policy {spec!r}: no such file {path}")
+            raise EvaluationError(f"policy {spec!r}: no such file {path}")
         mod_spec = importlib.util.spec_from_file_location(path.stem, path)
         if mod_spec is None or mod_spec.loader is None:
-            raise EvaluationError(f"--policy {spec!r}: cannot load {path} as Python")
+            raise EvaluationError(f"policy {spec!r}: cannot load {path} as Python")
         module = importlib.util.module_from_spec(mod_spec)
         mod_spec.loader.exec_module(module)
     else:
@@ -218,12 +218,12 @@ def load_policy(spec: str) -> Any:
         try:
             module = importlib.import_module(module_name)
         except ModuleNotFoundError as exc:
-            raise EvaluationError(f"--policy {spec!r}: no module named {exc.name!r} (run from "
+            raise EvaluationError(f"policy {spec!r}: no module named {exc.name!r} (run from "
                                   "the folder that holds it, or give FILE.py:ATTR)") from None
         finally:
             sys.path.remove(str(Path.cwd()))
     if not hasattr(module, attr):
-        raise EvaluationError(f"--policy {spec!r}: module {module_name!r} has no {attr!r}")
+        raise EvaluationError(f"policy {spec!r}: module {module_name!r} has no {attr!r}")
     return getattr(module, attr)
 
 
