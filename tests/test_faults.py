@@ -52,7 +52,7 @@ def one_error_line(res):
 
 
 def run_folder(root: Path) -> Path:
-    return next(root.glob("runs/*/*-s*"))
+    return next(root.glob("runs/*/[!.]*-s*"))
 
 
 def episodes_after_checkpoint(run: Path) -> int:
@@ -70,7 +70,7 @@ def assert_consistent(run: Path) -> int:
 
 def test_second_writer_is_refused_at_once_naming_the_holder(tmp_path):
     train = spawn("train", *LONG, cwd=tmp_path)
-    wait_for(lambda: list(tmp_path.glob("runs/*/*/run.json")), train)
+    wait_for(lambda: list(tmp_path.glob("runs/*/[!.]*/run.json")), train)
     run = run_folder(tmp_path)
     wait_for(lambda: episodes_after_checkpoint(run) >= 0, train)
     for cmd in (["resume", run, "-n", "5", "--no-trace"], ["addrun", run, "-n", "5"]):
@@ -134,7 +134,7 @@ def test_a_run_killed_at_any_moment_is_resumable(tmp_path, sig, delay):
         delay = float(np.random.default_rng().uniform(0, 2.0))
     proc = spawn("train", "recommended", "episodes.count=100000000", "--quiet",
                  "--checkpoint-seconds", "0", cwd=tmp_path)
-    wait_for(lambda: list(tmp_path.glob("runs/*/*-s*")), proc)
+    wait_for(lambda: list(tmp_path.glob("runs/*/[!.]*-s*")), proc)
     time.sleep(delay)
     proc.send_signal(sig)
     proc.communicate(timeout=60)
