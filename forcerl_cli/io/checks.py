@@ -68,11 +68,15 @@ def _read_header(f: Any, version: tuple[int, int]) -> tuple[tuple[int, ...], boo
 
 def _read_body(f: Any, shape: tuple[int, ...], fortran: bool, dtype: np.dtype) -> np.ndarray:
     count = math.prod(shape)
-    need = count * dtype.itemsize
-    data = f.read(need)
-    if len(data) != need:
-        raise ValueError(f"truncated: {len(data)} of {need} bytes")
-    arr = np.frombuffer(data, dtype=dtype, count=count).copy()
+    arr = np.empty(count, dtype=dtype)  # the header's size, already checked against config
+    flat = arr.view(np.uint8)
+    got, step = 0, 1 << 20  # chunked: one huge zip read concatenates quadratically
+    while got < len(flat):
+        data = f.read(min(step, len(flat) - got))
+        if not data:
+            raise ValueError(f"truncated: {got} of {len(flat)} bytes")
+        flat[got:got + len(data)] = np.frombuffer(data, np.uint8)
+        got += len(data)
     return arr.reshape(shape[::-1]).T if fortran else arr.reshape(shape)
 
 
