@@ -240,9 +240,12 @@ def test_sigterm_stops_a_study_with_real_budgets(tmp_path):
     assert proc.returncode == 0, err
     assert not _gone(pids), "a study worker survived"
     study = json.loads(next(tmp_path.glob("runs/studies/*/study.json")).read_text())
-    assert study["status"] == "interrupted" and len(study["rows"]) == 1  # fast never ran
+    assert study["status"] == "interrupted"
     row = study["rows"][0]
     assert row["status"] == "interrupted" and "success_mean" not in row
+    for later in study["rows"][1:]:  # queued cells that never started report zero episodes
+        assert later["status"] == "interrupted" and "success_mean" not in later
+        assert later["episodes_done_per_seed"] == [0, 0]
     group = Path(row["group"]) if Path(row["group"]).is_absolute() else tmp_path / row["group"]
     real = [json.loads((group / f"s{s}" / "run.json").read_text())["episodes_done"]
             for s in (0, 1)]
