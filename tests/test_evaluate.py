@@ -72,7 +72,6 @@ def test_same_starts_for_every_policy_and_deterministic(thesis_cfg):
     assert [s.q0 for s in r1.starts] == [tuple(q) for q in a]
 
 
-
 def test_regulator_kernel_matches_reference(thesis_cfg):
     cfg = thesis_cfg
     r = one(cfg, "constant:0", (1.0, 1.0))
@@ -80,7 +79,8 @@ def test_regulator_kernel_matches_reference(thesis_cfg):
     st = np.array([1.0, 1.0, 0, 0, 0, 0.0])
     rec = np.zeros((k, lay.N_REC))
     kernels.rollout(kernels.pack(cfg), st, k, lay.POLICY_CONSTANT, np.zeros(625, np.int64),
-                    18, np.zeros(1, np.int64), False, np.random.default_rng(0), rec, True)
+                    18, np.zeros(1, np.int64), False, np.random.default_rng(0), rec, True,
+                    False)
     f0 = rec[-1, lay.R_FX]
     ref_state = ArmState(st[:2].copy(), st[2:4].copy(), bool(st[4]), int(st[5]))
     from forcerl_cli.evaluation.protocol import regulator_gains

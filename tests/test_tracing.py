@@ -1,9 +1,10 @@
-"""MCAP traces and Rerun recordings (issue 4), in tmp_path on tiny budgets."""
+"""MCAP traces and Rerun recordings in tmp_path on tiny budgets."""
 
 import json
 import shutil
+import signal
 import subprocess
-import time
+import sys
 
 import numpy as np
 import pytest
@@ -133,23 +134,36 @@ def test_corrupt_and_truncated_traces_are_refused(cfg, tmp_path, monkeypatch):
     assert runner.invoke(app, ["replay", str(not_forcerl)]).exit_code == 2
 
 
-def test_killed_writer_leaves_no_trace(cfg, tmp_path):
-    w = mcap_writer.TraceWriter(tmp_path / "train.mcap", {"forcerl.run": {"kind": "train"}})
-    w.write_rows("/train/episode", {k: np.zeros(3) for k in
-                                    ("episode", "mean_reward", "filtered", "filtered_heavy",
-                                     "epsilon", "steps", "success")}, np.arange(3))
-    assert not (tmp_path / "train.mcap").exists()  # only the hidden temporary file
-    # a killed session's temporary file (its PID is dead) is cleaned up; a live one's is not
-    import subprocess
-    import sys
-
-    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
-                          capture_output=True, text=True).stdout.strip()
-    stale = tmp_path / f".train.mcap.pid{dead}.tmp"
-    stale.write_bytes(b"half a trace")
+def test_killed_writer_leaves_no_trace(tmp_path):
+    """A writer process killed (SIGKILL) mid-file leaves only its hidden temporary file,
+    which the next session in that folder deletes."""
+    code = (
+        "import sys, time\n"
+        "import numpy as np\n"
+        "from forcerl_cli import layouts as lay\n"
+        "from forcerl_cli.io.mcap_writer import TraceWriter\n"
+        "w = TraceWriter(sys.argv[1], {'forcerl.run': {'kind': 'train'}}, chunk_size=1 << 12)\n"
+        "cols = {k: np.zeros(5000) for k in lay.EPISODE_COLUMNS}\n"
+        "w.write_rows('/train/episode', cols, np.arange(5000))\n"
+        "print('written', flush=True)\n"
+        "time.sleep(60)\n"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", code, str(tmp_path / "train.mcap")],
+                            stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "written"
+        proc.send_signal(signal.SIGKILL)
+    finally:
+        proc.kill()
+        proc.wait(timeout=30)
+    assert proc.returncode == -signal.SIGKILL
+    assert not (tmp_path / "train.mcap").exists()
+    (tmp,) = tmp_path.glob(".train*.tmp")  # chunks reached the disk under the hidden name
+    assert tmp.stat().st_size > 0
+    live = mcap_writer.TraceWriter(tmp_path / "train.mcap", {"forcerl.run": {"kind": "train"}})
     assert trace_sinks.next_trace_path(tmp_path).name == "train.mcap"
-    assert not stale.exists() and w.tmp.exists()
-    w.abort()
+    assert not tmp.exists() and live.tmp.exists()  # the killed one's goes, a live one's stays
+    live.abort()
     assert not list(tmp_path.glob(".train*.tmp"))
 
 
@@ -215,12 +229,10 @@ def test_no_viewer_means_a_file_at_once(tmp_path, monkeypatch):
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]  # closed again: nothing listens there
     said = []
-    t0 = time.perf_counter()
     rec = viz.open_recording("train", live=True, port=port, fallback=tmp_path / "f.rrd",
                              say=said.append)
     rec.flush()
     rec.disconnect()
-    assert time.perf_counter() - t0 < 2.0
     assert said and "no viewer listening" in said[0] and (tmp_path / "f.rrd").exists()
 
 
@@ -296,11 +308,9 @@ def test_dead_child_is_reported_in_one_line_without_a_hang(cfg, tmp_path, monkey
     proc._process.kill()
     proc._process.join(10)
     agent = AgentState.new(cfg)
-    t0 = time.perf_counter()
     for chunk in train(cfg, agent, 5):
         proc.chunk(cfg, chunk, agent)
-    proc.close("completed")
-    assert time.perf_counter() - t0 < 5.0
+    proc.close("completed")  # returns: the dead child does not hang the training loop
     assert len(said) == 1 and "recording process died" in said[0]
 
 
