@@ -222,6 +222,138 @@ class EvaluationParams:
         UNIT_OPEN_CLOSED)
 
 
+class Factor(tuple):
+    """A perturbation factor: one value (lo == hi) or a range [lo, hi] sampled per episode."""
+
+    __slots__ = ()
+
+    @property
+    def lo(self) -> float:
+        return self[0]
+
+    @property
+    def hi(self) -> float:
+        return self[1]
+
+    @property
+    def ranged(self) -> bool:
+        return self[0] != self[1]
+
+    def as_yaml(self) -> float | list[float]:
+        return float(self[0]) if not self.ranged else [float(self[0]), float(self[1])]
+
+
+def _fac(default: float, doc: str, check: Check | None = None) -> Any:
+    note = "; a value or a range [min, max] sampled per training episode"
+    cut = doc.rindex(" [") if doc.endswith("]") else len(doc)
+    return _f(Factor((float(default), float(default))), doc[:cut] + note + doc[cut:], check)
+
+
+SCALE: Check = (lambda v: v > 0, "must be > 0")
+FRACTION: Check = (lambda v: -1 < v < 1, "must be in (-1, 1)")
+
+
+@dataclass(**_FROZEN)
+class PerturbationParams:
+    """Sim-to-real factors, all off by default (docs/model.md, "Perturbations").
+
+    A range is sampled per training episode from the run's generator (domain
+    randomisation); ``forcerl evaluate`` uses fixed values only (a range evaluates at its
+    nominal value: scale 1, offset 0, noise 0; ``forcerl robustness`` sweeps levels).
+    """
+
+    angle_noise: Factor = _fac(
+        0.0, "sensing: std of Gaussian noise on the measured joint angles (what the state bins "
+        "see; the true state is untouched) [rad]", NONNEG)
+    velocity_noise: Factor = _fac(
+        0.0, "sensing: std of Gaussian noise on the measured joint velocities [rad/s]", NONNEG)
+    angle_quantum: Factor = _fac(
+        0.0, "sensing: quantisation step of the measured joint angles; 0 = none [rad]", NONNEG)
+    velocity_quantum: Factor = _fac(
+        0.0, "sensing: quantisation step of the measured joint velocities [rad/s]", NONNEG)
+    force_noise: Factor = _fac(
+        0.0, "sensing: std of Gaussian noise on the measured contact force (what a continuous "
+        "observation sees) [N]", NONNEG)
+    force_quantum: Factor = _fac(
+        0.0, "sensing: quantisation step of the measured contact force [N]", NONNEG)
+    force_error: Factor = _fac(
+        0.0, "actuation: relative error of the applied force magnitude, |F| (1 + e) [-]",
+        FRACTION)
+    force_angle_error: Factor = _fac(
+        0.0, "actuation: error of the applied force direction, added to theta [deg]")
+    delay: Factor = _fac(
+        0.0, "actuation: command delay inside the substep loop, a multiple of simulation.dt "
+        "and at most one step; the arm keeps the previous command until the new one "
+        "arrives [ms]", NONNEG)
+    viscous_scale: Factor = _fac(
+        1.0, "arm: factor on the viscous friction B1, B2 (a range is drawn per joint) [-]",
+        SCALE)
+    coulomb_scale: Factor = _fac(
+        1.0, "arm: factor on the Coulomb friction Fc1, Fc2 (a range is drawn per joint) [-]",
+        SCALE)
+    payload_mass_scale: Factor = _fac(1.0, "arm: factor on the link 2 mass m2 [-]", SCALE)
+    payload_inertia_scale: Factor = _fac(1.0, "arm: factor on the link 2 inertia I2 [-]", SCALE)
+    wall_x_offset: Factor = _fac(
+        0.0, "wall: shift of the whole wall along x (x1 and x2) [m]")
+    wall_tilt: Factor = _fac(
+        0.0, "wall: rotation of the wall normal about z, about the point (x1, 0); stage 1, "
+        "stage 2, the opening and the side walls rotate with it [deg]")
+    wall_opening_scale: Factor = _fac(1.0, "wall: factor on the opening half width gap_half "
+                                      "[-]", SCALE)
+    wall_stiffness_scale: Factor = _fac(1.0, "wall: factor on the contact stiffness k [-]",
+                                        SCALE)
+    wall_damping_scale: Factor = _fac(1.0, "wall: factor on the contact damper b [-]", NONNEG)
+    wall_keep_damping_ratio: bool = _f(
+        False, "wall: the damper follows the stiffness as b sqrt(k' / k), so a stiffer wall "
+        "keeps the nominal damping ratio (the same bounce); wall_damping_scale applies on top")
+    wall_friction: Factor = _fac(
+        0.0, "wall: Coulomb friction coefficient mu on every wall face: a tangential force "
+        "of at most mu times the normal force, opposing the sliding (never adds energy) [-]",
+        NONNEG)
+
+    @property
+    def randomised(self) -> tuple[str, ...]:
+        """Names of the factors given as ranges (sampled per training episode)."""
+        return tuple(f.name for f in fields(self)
+                     if isinstance(getattr(self, f.name), Factor) and getattr(self, f.name).ranged)
+
+
+def perturbation_problems(cfg: Any) -> list[str]:
+    """Rules tying the perturbation to the rest of the experiment (one line each)."""
+    pt, w, sim, arm = cfg.perturbation, cfg.wall, cfg.simulation, cfg.arm
+    out = []
+    for end in (pt.delay.lo, pt.delay.hi):
+        n = end / 1000.0 / sim.dt
+        if abs(n - round(n)) > 1e-9 * max(1.0, n):
+            out.append(f"perturbation.delay = {pt.delay.as_yaml()!r}: {end:g} ms is not a "
+                       f"multiple of simulation.dt = {sim.dt * 1000:g} ms")
+            break
+        if end / 1000.0 > sim.step_duration + 1e-12:
+            out.append(f"perturbation.delay = {pt.delay.as_yaml()!r}: must be <= "
+                       f"simulation.step_duration = {sim.step_duration * 1000:g} ms")
+            break
+    x_min = cfg.episodes.start_x_min
+    if w.x2 + pt.wall_x_offset.hi >= arm.reach:
+        out.append(f"perturbation.wall_x_offset = {pt.wall_x_offset.as_yaml()!r}: moves the "
+                   f"recess floor out of reach; wall.x2 + offset must be < {arm.reach:g} m")
+    elif w.x1 + pt.wall_x_offset.lo <= x_min:
+        out.append(f"perturbation.wall_x_offset = {pt.wall_x_offset.as_yaml()!r}: moves stage "
+                   f"1 onto the start region; wall.x1 + offset must be > episodes.start_x_min "
+                   f"= {x_min:g} m")
+    else:
+        # the tilted stage-1 line, through (x1', 0), must not cross the start region's near
+        # edge x = start_x_min within the arm's reach
+        tilt = math.radians(max(abs(pt.wall_tilt.lo), abs(pt.wall_tilt.hi)))
+        y_max = math.sqrt(max(0.0, arm.reach**2 - x_min**2))
+        x1 = w.x1 + pt.wall_x_offset.lo
+        if (x_min - x1) * math.cos(tilt) + y_max * abs(math.sin(tilt)) >= 0.0 or tilt >= math.pi / 2:
+            out.append(f"perturbation.wall_tilt = {pt.wall_tilt.as_yaml()!r}: the tilted wall "
+                       f"cuts into the start region x >= episodes.start_x_min = {x_min:g} m; "
+                       f"must be below {math.degrees(math.atan2(x1 - x_min, y_max)):.1f} deg "
+                       "here")
+    return out
+
+
 SECTIONS: dict[str, type] = {
     "arm": ArmParams,
     "wall": WallParams,
@@ -230,6 +362,7 @@ SECTIONS: dict[str, type] = {
     "learning": LearningParams,
     "episodes": EpisodeParams,
     "evaluation": EvaluationParams,
+    "perturbation": PerturbationParams,
 }
 TOP_LEVEL = ("name", "seed")
 TOP_LEVEL_DOC = {
@@ -256,6 +389,7 @@ class ExperimentConfig:
     learning: LearningParams = field(default_factory=LearningParams)
     episodes: EpisodeParams = field(default_factory=EpisodeParams)
     evaluation: EvaluationParams = field(default_factory=EvaluationParams)
+    perturbation: PerturbationParams = field(default_factory=PerturbationParams)
 
     # -- construction -------------------------------------------------------------------
     @classmethod
@@ -333,12 +467,16 @@ class ExperimentConfig:
         if self.evaluation.duration < sim.step_duration:
             out.append(f"evaluation.duration = {self.evaluation.duration!r}: must be >= "
                        f"simulation.step_duration = {sim.step_duration!r} [s]")
+        out.extend(perturbation_problems(self))
         return out
 
     # -- export -------------------------------------------------------------------------
     def to_mapping(self) -> dict[str, Any]:
         """Plain nested dict; ``from_mapping(to_mapping())`` round-trips."""
-        return dataclasses.asdict(self)
+        m = dataclasses.asdict(self)
+        m["perturbation"] = {k: v.as_yaml() if isinstance(v, Factor) else v
+                             for k, v in m["perturbation"].items()}
+        return m
 
     def to_yaml(self) -> str:
         return yaml.safe_dump(self.to_mapping(), sort_keys=False)
@@ -420,10 +558,19 @@ def _coerce(kind: type, value: Any) -> Any:
         return None
     if kind is str:
         return value if isinstance(value, str) else None
+    if kind is Factor:
+        if isinstance(value, list | tuple) and len(value) == 2:
+            lo, hi = _coerce(float, value[0]), _coerce(float, value[1])
+        else:
+            lo = hi = _coerce(float, value)
+        if lo is None or hi is None or not (math.isfinite(lo) and math.isfinite(hi)):
+            return None
+        return Factor((lo, hi))
     raise TypeError(kind)
 
 
-_TYPE_WORD = {float: "a number", int: "an integer", bool: "true or false", str: "a string"}
+_TYPE_WORD = {float: "a number", int: "an integer", bool: "true or false", str: "a string",
+              Factor: "a number or a range [min, max]"}
 
 
 def _build_section(cls: type, name: str, raw: Any, source: str, problems: list[str]) -> Any:
@@ -454,7 +601,14 @@ def _build_section(cls: type, name: str, raw: Any, source: str, problems: list[s
             )
             continue
         check = meta.get("check")
-        if check and not check[0](v):
+        if kind is Factor and v.lo > v.hi:
+            problems.append(f"{source}: {name}.{key} = {value!r}: a range [min, max] needs "
+                            "min <= max")
+            continue
+        if kind is Factor and check and not (check[0](v.lo) and check[0](v.hi)):
+            problems.append(f"{source}: {name}.{key} = {value!r}: {check[1]}{_unit(meta['doc'])}")
+            continue
+        if kind is not Factor and check and not check[0](v):
             unit = _unit(meta["doc"])
             problems.append(f"{source}: {name}.{key} = {value!r}: {check[1]}{unit}")
             continue
@@ -601,5 +755,6 @@ def explain() -> str:
         for f in fields(cls):
             choices = f.metadata.get("choices")
             extra = f" (one of: {', '.join(choices)})" if choices else ""
-            lines.append(f"  {f.name}: {f.default!r}\n      {f.metadata['doc']}{extra}")
+            default = f.default.as_yaml() if isinstance(f.default, Factor) else f.default
+            lines.append(f"  {f.name}: {default!r}\n      {f.metadata['doc']}{extra}")
     return "\n".join(lines)

@@ -16,7 +16,9 @@ import numpy as np
 from numba import njit
 
 from forcerl_cli.config import ExperimentConfig
+from forcerl_cli.sim.contact import WALL_SLIP
 from forcerl_cli.sim.model import COULOMB_SMOOTHING
+from forcerl_cli.sim.perturbation import Draw, delay_substeps, effective_config
 
 # -- packed parameter layout -------------------------------------------------------------
 (P_L1, P_L2, P_LC1, P_LC2, P_M1, P_M2, P_D11C, P_D12C, P_D22, P_H, P_B1, P_B2, P_FC1, P_FC2,
@@ -24,7 +26,12 @@ from forcerl_cli.sim.model import COULOMB_SMOOTHING
  P_HOLD, P_VMAX_SIM, P_NBINS, P_NV, P_VLIM, P_START_XMIN, P_STEPS, P_ALPHA, P_LR_MODE,
  P_GAMMA, P_TERMINAL, P_EPS0, P_EPS_DECAY, P_EPS_MIN, P_TOOL_STATE, P_TOOL_W, P_TOOL_X0,
  P_TOOL_Y0, P_BONUS, P_REPLAY) = range(47)
-N_PARAMS = 47
+# perturbation terms (docs/model.md, "Perturbations"); all 0 when off
+(P_TILT_ON, P_TILT_C, P_TILT_S, P_MU, P_FDIR, P_DELAY, P_SENSE, P_QN, P_DQN, P_QQ, P_DQQ,
+ P_FN, P_FQ) = range(47, 60)
+N_PARAMS = 60
+ST_LEN = 8
+"""length of a simulation state: q1, q2, dq1, dq2, in_recess, hold, last command (Fx, Fy)"""
 
 TERMINAL_CODES = {"skip": 0, "terminal": 1, "absorb": 2, "continue": 3}
 LR_CODES = {"constant": 0, "count": 1, "mean": 2}
@@ -50,8 +57,13 @@ N_REC = 16
 POLICY_GUIDE, POLICY_RANDOM, POLICY_CONSTANT, POLICY_SEQUENCE = range(4)
 
 
-def pack(cfg: ExperimentConfig) -> np.ndarray:
-    """All kernel parameters of ``cfg`` in one float64 array (derived constants included)."""
+def pack(cfg: ExperimentConfig, draw: Draw | None = None) -> np.ndarray:
+    """All kernel parameters of ``cfg`` in one float64 array (derived constants included).
+
+    ``draw`` is one sample of the perturbation factors (default: their fixed values, ranges
+    at nominal); see ``perturbation.effective_config``.
+    """
+    cfg = effective_config(cfg, draw)
     a, w, c, s, lr, ep = cfg.arm, cfg.wall, cfg.control, cfg.simulation, cfg.learning, cfg.episodes
     p = np.zeros(N_PARAMS)
     p[P_L1], p[P_L2], p[P_LC1], p[P_LC2], p[P_M1], p[P_M2] = a.l1, a.l2, a.lc1, a.lc2, a.m1, a.m2
@@ -77,6 +89,15 @@ def pack(cfg: ExperimentConfig) -> np.ndarray:
     p[P_ALPHA], p[P_LR_MODE], p[P_GAMMA] = lr.alpha, LR_CODES[lr.learning_rate], lr.gamma
     p[P_TERMINAL] = TERMINAL_CODES[lr.terminal]
     p[P_EPS0], p[P_EPS_DECAY], p[P_EPS_MIN] = lr.epsilon, lr.epsilon_decay, lr.epsilon_min
+    pt = cfg.perturbation
+    tilt = math.radians(pt.wall_tilt.lo)
+    p[P_TILT_ON], p[P_TILT_C], p[P_TILT_S] = float(tilt != 0.0), math.cos(tilt), math.sin(tilt)
+    p[P_MU], p[P_FDIR] = pt.wall_friction.lo, math.radians(pt.force_angle_error.lo)
+    p[P_DELAY] = delay_substeps(pt.delay.lo, s.dt)
+    p[P_QN], p[P_DQN] = pt.angle_noise.lo, pt.velocity_noise.lo
+    p[P_QQ], p[P_DQQ] = pt.angle_quantum.lo, pt.velocity_quantum.lo
+    p[P_FN], p[P_FQ] = pt.force_noise.lo, pt.force_quantum.lo
+    p[P_SENSE] = float(p[P_QN] > 0 or p[P_DQN] > 0 or p[P_QQ] > 0 or p[P_DQQ] > 0)
     return p
 
 
@@ -92,17 +113,46 @@ def _face(k, b, d, v_n):
 
 
 @njit(cache=True, inline="always")
-def _wall_force(p, x, y, vx, vy, in_recess):
-    # mirrors: contact.wall_force
-    k, b = p[P_K], p[P_B]
+def _wall_force_untilted(p, x, y, vx, vy, in_recess):
+    # mirrors: contact.wall_force (tilt 0)
+    k, b, mu = p[P_K], p[P_B], p[P_MU]
     if not in_recess:
-        return _face(k, b, x - p[P_X1], vx), 0.0
+        fx = _face(k, b, x - p[P_X1], vx)
+        fy = 0.0
+        if mu > 0.0 and fx > 0.0:
+            fy = mu * fx * math.tanh(vy / WALL_SLIP)
+        return fx, fy
     fx = _face(k, b, x - p[P_X2], vx)
     fy = 0.0
+    if mu > 0.0 and fx > 0.0:
+        fy = mu * fx * math.tanh(vy / WALL_SLIP)
     if p[P_SIDE] != 0.0:
         side = 1.0 if y >= 0.0 else -1.0
-        fy = side * _face(k, b, abs(y) - p[P_GAP], side * vy)
+        fn = _face(k, b, abs(y) - p[P_GAP], side * vy)
+        fy += side * fn
+        if mu > 0.0 and fn > 0.0:
+            fx += mu * fn * math.tanh(vx / WALL_SLIP)
     return fx, fy
+
+
+@njit(cache=True, inline="always")
+def _to_wall(p, x, y):
+    # mirrors: contact.to_wall_frame
+    if p[P_TILT_ON] == 0.0:
+        return x, y
+    c, s, dx = p[P_TILT_C], p[P_TILT_S], x - p[P_X1]
+    return p[P_X1] + c * dx + s * y, -s * dx + c * y
+
+
+@njit(cache=True, inline="always")
+def _wall_force(p, x, y, vx, vy, in_recess):
+    # mirrors: contact.wall_force
+    if p[P_TILT_ON] == 0.0:
+        return _wall_force_untilted(p, x, y, vx, vy, in_recess)
+    c, s = p[P_TILT_C], p[P_TILT_S]
+    u, w = _to_wall(p, x, y)
+    fu, fw = _wall_force_untilted(p, u, w, c * vx + s * vy, -s * vx + c * vy, in_recess)
+    return c * fu - s * fw, s * fu + c * fw
 
 
 @njit(cache=True, inline="always")
@@ -159,11 +209,12 @@ def substep(p, st, fcx, fcy):
     q1, q2, dq1, dq2 = st[0], st[1], st[2], st[3]
     x, y, J11, J12, J21, J22, s2, c2, c1, c12 = _kin(p, q1, q2)
     in_recess = st[4] != 0.0
-    if x <= p[P_X1]:
+    u, w = _to_wall(p, x, y)  # the latch and the counter live in the wall's frame
+    if u <= p[P_X1]:
         in_recess = False
-    elif abs(y) < p[P_GAP]:
+    elif abs(w) < p[P_GAP]:
         in_recess = True
-    if in_recess and x > p[P_X2] and abs(y) < p[P_GAP]:
+    if in_recess and u > p[P_X2] and abs(w) < p[P_GAP]:
         st[5] += 1.0
     else:
         st[5] = 0.0
@@ -210,14 +261,25 @@ def learning_step(p, st, action):
     Returns (reward, success, status).
     """
     m = (p[P_NACT] - 1.0) / 2.0
-    theta = (action - m) * math.pi / m
+    theta = (action - m) * math.pi / m + p[P_FDIR]
     fcx, fcy = p[P_FORCE] * math.cos(theta), p[P_FORCE] * math.sin(theta)
     n = int(p[P_NSUB])
     hold = p[P_HOLD]
     reward = -np.inf
     success = False
+    # command delay: the previous command (st[6:8]) holds for the first n_delay substeps
+    n_delay = int(p[P_DELAY])
+    if n_delay > 0 and st.shape[0] < ST_LEN:
+        raise ValueError("a command delay needs a state of length ST_LEN")
+    ux, uy = fcx, fcy
+    if n_delay > 0:
+        ux, uy = st[6], st[7]
+    if st.shape[0] >= ST_LEN:
+        st[6], st[7] = fcx, fcy
     for k in range(n):
-        x, _, _, _, _, _ = substep(p, st, fcx, fcy)
+        if k == n_delay:
+            ux, uy = fcx, fcy
+        x, _, _, _, _, _ = substep(p, st, ux, uy)
         if k > 0 and x > reward:
             reward = x
         if st[5] > hold:
@@ -275,6 +337,38 @@ def state_index(p, st):
     return s
 
 
+@njit(cache=True, inline="always")
+def _measure(v, std, quantum, rng):
+    # mirrors: perturbation.measure
+    if std > 0.0:
+        v = v + std * rng.standard_normal()
+    if quantum > 0.0:
+        v = quantum * math.floor(v / quantum + 0.5)
+    return v
+
+
+@njit(cache=True)
+def measured_state_index(p, st, rng, tmp):
+    """The state the bins see under sensor noise and quantisation (``tmp``: scratch, len 4).
+
+    mirrors: perturbation.measured_joints + task.state_index.  Draws q1, q2, dq1, dq2 noise in
+    that order, each only when its std is > 0; never touches ``st``.
+    """
+    if p[P_SENSE] == 0.0:
+        return state_index(p, st)
+    tmp[0] = _measure(st[0], p[P_QN], p[P_QQ], rng)
+    tmp[1] = _measure(st[1], p[P_QN], p[P_QQ], rng)
+    tmp[2] = _measure(st[2], p[P_DQN], p[P_DQQ], rng)
+    tmp[3] = _measure(st[3], p[P_DQN], p[P_DQQ], rng)
+    return state_index(p, tmp)
+
+
+@njit(cache=True)
+def measured_force(p, f, rng):
+    """A contact-force reading [N]: noise and quantisation of ``perturbation.force_*``."""
+    return _measure(f, p[P_FN], p[P_FQ], rng)
+
+
 @njit(cache=True)
 def sample_start(p, rng, st):
     """mirrors: task.sample_start.  Resets ``st`` to a random start at rest."""
@@ -282,10 +376,13 @@ def sample_start(p, rng, st):
     while True:
         q1 = math.pi - 2.0 * math.pi * rng.random()
         q2 = math.pi - 2.0 * math.pi * rng.random()
-        x, _, _, _, _, _, _, _, _, _ = _kin(p, q1, q2)
-        if xmin <= x < x1:
+        x, y, _, _, _, _, _, _, _, _ = _kin(p, q1, q2)
+        u, _ = _to_wall(p, x, y)
+        if xmin <= x and u < x1:
             break
     st[0], st[1], st[2], st[3], st[4], st[5] = q1, q2, 0.0, 0.0, 0.0, 0.0
+    if st.shape[0] >= ST_LEN:
+        st[6], st[7] = 0.0, 0.0  # nothing commanded yet
 
 
 # -- learning --------------------------------------------------------------------------------
@@ -387,7 +484,8 @@ def train_episodes(p, Q, visits, guide, rng, first_episode, n_episodes, ep_out, 
     steps = int(p[P_STEPS])
     n_act = int(p[P_NACT])
     nsub = int(p[P_NSUB])
-    st = np.zeros(6)
+    st = np.zeros(ST_LEN)
+    tmp = np.zeros(4)
     substeps = 0
     for i in range(n_episodes):
         ep = first_episode + i
@@ -395,7 +493,7 @@ def train_episodes(p, Q, visits, guide, rng, first_episode, n_episodes, ep_out, 
         if p[P_EPS_DECAY] > 0.0:
             eps = max(p[P_EPS_MIN], p[P_EPS0] - p[P_EPS_DECAY] * ep)
         sample_start(p, rng, st)
-        s = state_index(p, st)
+        s = measured_state_index(p, st, rng, tmp)
         total = 0.0
         done_steps = 0
         succeeded = False
@@ -412,7 +510,7 @@ def train_episodes(p, Q, visits, guide, rng, first_episode, n_episodes, ep_out, 
             substeps += nsub
             if status != OK:
                 return status, i, substeps, n_trans
-            s_next = state_index(p, st)
+            s_next = measured_state_index(p, st, rng, tmp)
             r_learn = r + p[P_BONUS] if success else r
             updated, done = q_update(p, Q, visits, guide, s, a, r_learn, s_next, success)
             if replay and updated:
@@ -462,10 +560,16 @@ def rollout(p, st, n_substeps, policy, guide, const_action, actions, lookup_ever
     peak, last, stage1 = 0.0, 0.0, 0
     a = 0
     fcx, fcy = 0.0, 0.0
+    tmp = np.zeros(4)
+    # command delay line: the command of substep k is applied at substep k + n_delay
+    n_delay = int(p[P_DELAY])
+    line = np.zeros((max(n_delay, 1), 2))
+    if n_delay > 0 and st.shape[0] >= ST_LEN:
+        line[:, 0], line[:, 1] = st[6], st[7]
     for k in range(n_substeps):
         if k % nsub == 0 or lookup_every_substep:
             if policy == POLICY_GUIDE:
-                a = guide[state_index(p, st)]
+                a = guide[measured_state_index(p, st, rng, tmp)]
             elif policy == POLICY_RANDOM:
                 if k % nsub == 0:
                     a = int(rng.random() * n_act)
@@ -475,10 +579,17 @@ def rollout(p, st, n_substeps, policy, guide, const_action, actions, lookup_ever
                 a = const_action
             else:
                 a = actions[min(k // nsub, actions.shape[0] - 1)]
-            theta = (a - m) * math.pi / m
+            theta = (a - m) * math.pi / m + p[P_FDIR]
             fcx, fcy = p[P_FORCE] * math.cos(theta), p[P_FORCE] * math.sin(theta)
+        ux, uy = fcx, fcy
+        if n_delay > 0:
+            j = k % n_delay
+            ux, uy = line[j, 0], line[j, 1]
+            line[j, 0], line[j, 1] = fcx, fcy
+        if st.shape[0] >= ST_LEN:
+            st[6], st[7] = fcx, fcy
         q1, q2, dq1, dq2 = st[0], st[1], st[2], st[3]
-        x, y, vx, vy, fx, fy = substep(p, st, fcx, fcy)
+        x, y, vx, vy, fx, fy = substep(p, st, ux, uy)
         f = math.sqrt(fx * fx + fy * fy)
         if f > 0.0:
             if first_contact < 0:
@@ -496,7 +607,7 @@ def rollout(p, st, n_substeps, policy, guide, const_action, actions, lookup_ever
             r = rec[k]
             r[R_T], r[R_Q1], r[R_Q2], r[R_DQ1], r[R_DQ2] = k * dt, q1, q2, dq1, dq2
             r[R_X], r[R_Y], r[R_VX], r[R_VY], r[R_FX], r[R_FY] = x, y, vx, vy, fx, fy
-            r[R_FCX], r[R_FCY], r[R_ACTION] = fcx, fcy, a
+            r[R_FCX], r[R_FCY], r[R_ACTION] = ux, uy, a
             r[R_RECESS], r[R_HOLD] = st[4], st[5]
         if _blown_up(p, st):
             return (BLOWN_UP, first_contact, recess, success_at, peak, last, stage1, k + 1)

@@ -22,6 +22,7 @@ import numpy as np
 from forcerl_cli.config import ExperimentConfig
 from forcerl_cli.errors import SimulationError
 from forcerl_cli.rl.task import sample_start, state_index
+from forcerl_cli.sim.perturbation import effective_config, measured_joints, sample
 from forcerl_cli.sim.simulation import ArmState, reference_step
 
 EPISODE_COLUMNS = ("episode", "mean_reward", "filtered", "filtered_heavy", "epsilon", "steps",
@@ -149,14 +150,17 @@ def reference_train(cfg: ExperimentConfig, agent: AgentState, n_episodes: int) -
     for i in range(n_episodes):
         ep = agent.episodes_done + i
         eps = cfg.learning.epsilon_at(ep)
-        state = ArmState(sample_start(cfg, agent.rng), np.zeros(2))
-        s = state_index(cfg, state.q, state.dq)
+        # domain randomisation: one draw of the ranged factors per episode, before the start
+        ecfg = effective_config(cfg, sample(cfg, agent.rng) if cfg.perturbation.randomised
+                                else None)
+        state = ArmState(sample_start(ecfg, agent.rng), np.zeros(2))
+        s = state_index(ecfg, *measured_joints(ecfg, state.q, state.dq, agent.rng))
         rewards, succeeded = [], False
         for _ in range(cfg.episodes.steps):
             a = epsilon_greedy(agent, s, eps, cfg.control.n_actions)
-            r, success = reference_step(cfg, state, a)
+            r, success = reference_step(ecfg, state, a)
             _check_state(cfg, state.dq, ep)
-            s_next = state_index(cfg, state.q, state.dq)
+            s_next = state_index(ecfg, *measured_joints(ecfg, state.q, state.dq, agent.rng))
             r_learn = r + cfg.learning.success_bonus if success else r
             updated, done = q_update(cfg, agent, s, a, r_learn, s_next, success)
             if cfg.learning.replay_sweeps and updated:
@@ -243,9 +247,8 @@ def train(cfg: ExperimentConfig, agent: AgentState, n_episodes: int,
         if replay:  # room for every transition of the chunk
             trans = np.concatenate([trans, np.zeros((n * steps, kernels.N_TRANS))])
         t0 = time.perf_counter()
-        status, done, substeps, n_trans = kernels.train_episodes(
-            p, agent.Q, agent.visits, agent.guide, agent.rng, agent.episodes_done, n, ep_out, log,
-            trans, n_trans)
+        status, done, substeps, n_trans = _run_kernel(cfg, p, agent, n, ep_out, log, trans,
+                                                      n_trans)
         seconds = time.perf_counter() - t0
         agent.transitions = trans[:n_trans]
         if status != kernels.OK:
@@ -258,6 +261,28 @@ def train(cfg: ExperimentConfig, agent: AgentState, n_episodes: int,
         # aim each chunk at ``chunk_seconds`` so progress and Ctrl-C stay responsive
         rate = n / max(seconds, 1e-6)
         chunk = int(min(max(1, rate * chunk_seconds), 10 * chunk + 1, 100_000))
+
+
+def _run_kernel(cfg: ExperimentConfig, p: np.ndarray, agent: AgentState, n: int,
+                ep_out: np.ndarray, log: np.ndarray, trans: np.ndarray,
+                n_trans: int) -> tuple[int, int, int, int]:
+    """``n`` episodes of ``kernels.train_episodes``; with ranged perturbation factors, one
+    call per episode with the parameters of that episode's draw (from ``agent.rng``)."""
+    from forcerl_cli import kernels
+
+    if not cfg.perturbation.randomised:
+        return kernels.train_episodes(p, agent.Q, agent.visits, agent.guide, agent.rng,
+                                      agent.episodes_done, n, ep_out, log, trans, n_trans)
+    steps, total = cfg.episodes.steps, 0
+    for i in range(n):
+        pe = kernels.pack(cfg, sample(cfg, agent.rng))
+        status, _, sub, n_trans = kernels.train_episodes(
+            pe, agent.Q, agent.visits, agent.guide, agent.rng, agent.episodes_done + i, 1,
+            ep_out[i:i + 1], log[i * steps:(i + 1) * steps], trans, n_trans)
+        total += sub
+        if status != kernels.OK:
+            return status, i, total, n_trans
+    return kernels.OK, n, total, n_trans
 
 
 def table_view(cfg: ExperimentConfig, flat: np.ndarray) -> np.ndarray:

@@ -24,6 +24,7 @@ import math
 import numpy as np
 
 from forcerl_cli.config import ExperimentConfig
+from forcerl_cli.sim.contact import to_wall_frame
 from forcerl_cli.sim.model import forward_kinematics
 
 TWO_PI = 2.0 * math.pi
@@ -63,14 +64,17 @@ def state_index(cfg: ExperimentConfig, q: np.ndarray, dq: np.ndarray) -> int:
 
 
 def sample_start(cfg: ExperimentConfig, rng: np.random.Generator) -> np.ndarray:
-    """Random start angles: q1, q2 = pi - 2 pi U until tool x lies in [start_x_min, x1).
+    """Random start angles: q1, q2 = pi - 2 pi U until tool x lies in [start_x_min, x1)
+    (x1 in the frame of a tilted wall).
 
     Draws two uniforms per try, q1 first (the kernels use the same order).
     """
+    tilt = math.radians(cfg.perturbation.wall_tilt.lo)
     while True:
         q = np.array([math.pi - TWO_PI * rng.random(), math.pi - TWO_PI * rng.random()])
-        x = forward_kinematics(cfg.arm, q)[0]
-        if cfg.episodes.start_x_min <= x < cfg.wall.x1:
+        p = forward_kinematics(cfg.arm, q)
+        # in front of stage 1 in the (tilted) wall's frame
+        if cfg.episodes.start_x_min <= p[0] and to_wall_frame(cfg.wall, tilt, p)[0] < cfg.wall.x1:
             return q
 
 

@@ -10,19 +10,25 @@ Euler by default):
 4. ddq = forward_dynamics(q, dq, tau);  integrate (latch held over an RK4 substep).
 
 Velocities, the latch and the success counter carry over between learning steps.
+
+``cfg`` is an effective config (``perturbation.effective_config``; an unperturbed config is
+its own): the latch and the success counter use the tool position in the (tilted) wall's
+frame, and a command delay of n substeps applies the previous command (``ArmState.command``)
+for the first n substeps of a learning step.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from forcerl_cli.config import ExperimentConfig
 from forcerl_cli.sim.actions import action_force
-from forcerl_cli.sim.contact import pressing_stage2, update_latch, wall_force
+from forcerl_cli.sim.contact import pressing_stage2, to_wall_frame, update_latch, wall_force
 from forcerl_cli.sim.integrators import INTEGRATORS
 from forcerl_cli.sim.model import forward_dynamics, forward_kinematics, jacobian
+from forcerl_cli.sim.perturbation import delay_substeps, tilt_rad
 
 
 @dataclass
@@ -33,25 +39,32 @@ class ArmState:
     dq: np.ndarray  # joint velocities [rad/s], shape (2,)
     in_recess: bool = False  # the wall latch
     hold: int = 0  # consecutive substeps pressing stage 2
+    command: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    """the last commanded force [N]; a delayed command line still applies it"""
 
     def copy(self) -> ArmState:
-        return ArmState(self.q.copy(), self.dq.copy(), self.in_recess, self.hold)
+        return ArmState(self.q.copy(), self.dq.copy(), self.in_recess, self.hold,
+                        self.command.copy())
 
 
 def accel(cfg: ExperimentConfig, q: np.ndarray, dq: np.ndarray, F_ctrl: np.ndarray,
           in_recess: bool) -> np.ndarray:
     """ddq of the arm driven by tau = J^T F_ctrl and pushed back by the wall."""
     J = jacobian(cfg.arm, q)
-    F_ext = wall_force(cfg.wall, forward_kinematics(cfg.arm, q), J @ dq, in_recess)
+    F_ext = wall_force(cfg.wall, forward_kinematics(cfg.arm, q), J @ dq, in_recess,
+                       tilt_rad(cfg), cfg.perturbation.wall_friction.lo)
     return forward_dynamics(cfg.arm, q, dq, J.T @ (F_ctrl - F_ext))
 
 
 def reference_substep(cfg: ExperimentConfig, state: ArmState, F_ctrl: np.ndarray) -> np.ndarray:
     """Advance ``state`` in place by one substep; return F_ext at its start [N]."""
     p = forward_kinematics(cfg.arm, state.q)
-    state.in_recess = update_latch(cfg.wall, p, state.in_recess)
-    state.hold = state.hold + 1 if pressing_stage2(cfg.wall, p, state.in_recess) else 0
-    F_ext = wall_force(cfg.wall, p, jacobian(cfg.arm, state.q) @ state.dq, state.in_recess)
+    tilt = tilt_rad(cfg)
+    pw = to_wall_frame(cfg.wall, tilt, p)
+    state.in_recess = update_latch(cfg.wall, pw, state.in_recess)
+    state.hold = state.hold + 1 if pressing_stage2(cfg.wall, pw, state.in_recess) else 0
+    F_ext = wall_force(cfg.wall, p, jacobian(cfg.arm, state.q) @ state.dq, state.in_recess,
+                       tilt, cfg.perturbation.wall_friction.lo)
     latch = state.in_recess
 
     def f(q, dq, u):
@@ -68,10 +81,13 @@ def reference_step(cfg: ExperimentConfig, state: ArmState, action: int) -> tuple
     Returns (reward, success): the largest tool x after any substep [m], and whether the
     success counter passed ``success_hold`` during the step.
     """
-    F_ctrl = action_force(cfg.control.force, action, cfg.control.n_actions)
+    F_ctrl = action_force(cfg.control.force, action, cfg.control.n_actions,
+                          cfg.perturbation.force_angle_error.lo)
+    n_delay = delay_substeps(cfg.perturbation.delay.lo, cfg.simulation.dt)
+    previous, state.command = state.command, F_ctrl
     reward, success = -np.inf, False
-    for _ in range(cfg.simulation.substeps_per_step):
-        reference_substep(cfg, state, F_ctrl)
+    for k in range(cfg.simulation.substeps_per_step):
+        reference_substep(cfg, state, previous if k < n_delay else F_ctrl)
         success = success or state.hold > cfg.simulation.hold_substeps
         reward = max(reward, forward_kinematics(cfg.arm, state.q)[0])
     return float(reward), success
