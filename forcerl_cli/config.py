@@ -346,7 +346,8 @@ def perturbation_problems(cfg: Any) -> list[str]:
         tilt = math.radians(max(abs(pt.wall_tilt.lo), abs(pt.wall_tilt.hi)))
         y_max = math.sqrt(max(0.0, arm.reach**2 - x_min**2))
         x1 = w.x1 + pt.wall_x_offset.lo
-        if (x_min - x1) * math.cos(tilt) + y_max * abs(math.sin(tilt)) >= 0.0 or tilt >= math.pi / 2:
+        cut = (x_min - x1) * math.cos(tilt) + y_max * abs(math.sin(tilt))
+        if cut >= 0.0 or tilt >= math.pi / 2:
             out.append(f"perturbation.wall_tilt = {pt.wall_tilt.as_yaml()!r}: the tilted wall "
                        f"cuts into the start region x >= episodes.start_x_min = {x_min:g} m; "
                        f"must be below {math.degrees(math.atan2(x1 - x_min, y_max)):.1f} deg "

@@ -19,6 +19,8 @@ import math
 
 import numpy as np
 
+from forcerl_cli.config import WallParams
+
 WALL_SLIP = 0.01
 """sliding speed over which the wall's Coulomb friction reaches mu F_n (tanh smoothing) [m/s]"""
 
@@ -41,7 +43,6 @@ def rotate(tilt: float, v: np.ndarray) -> np.ndarray:
     c, s = math.cos(tilt), math.sin(tilt)
     return np.array([c * v[0] - s * v[1], s * v[0] + c * v[1]])
 
-from forcerl_cli.config import WallParams
 
 
 def update_latch(wall: WallParams, p: np.ndarray, in_recess: bool) -> bool:
