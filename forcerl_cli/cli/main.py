@@ -8,6 +8,7 @@ from .evaluate import evaluate
 from .replay import replay
 from .report import report
 from .resume import resume
+from .robustness import robustness
 from .study import study
 from .train import train
 from .validate import validate
@@ -28,6 +29,7 @@ app.command()(evaluate)
 app.command("report")(report)
 app.command()(replay)
 app.command()(study)
+app.command()(robustness)
 
 
 def main() -> None:

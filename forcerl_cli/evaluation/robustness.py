@@ -1,0 +1,254 @@
+"""Robustness: a learned policy under a suite of perturbations (docs/model.md, "Perturbations").
+
+A suite names perturbation factors (keys of the ``perturbation`` section) and, for each, the
+levels to test.  ``evaluate_suite`` runs the usual test simulation (starts from
+``evaluation.seed``, ``evaluation.starts`` of them, ``evaluation.duration``) once per level of
+each factor, the other factors nominal, and once with every factor at once (each start
+draws every factor uniformly between its lowest and highest level).  Sensor noise and the
+"all at once" draws come from a perturbation stream of their own, seeded by the evaluation
+seed and the start index, so every policy sees the same perturbed starts and the same noise.
+
+A policy is anything with ``outcomes(cfg, p_list, starts, streams) -> list[str]``
+(``Evaluator``); ``TableEvaluator`` runs a learned guide table through ``kernels.rollout``.
+Other learners plug in by implementing the same protocol.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+import yaml
+
+from forcerl_cli.config import ExperimentConfig, Factor, PerturbationParams
+from forcerl_cli.errors import ConfigError
+from forcerl_cli.evaluation.protocol import OUTCOMES
+from forcerl_cli.evaluation.stats import wilson_interval
+from forcerl_cli.sim.perturbation import Draw, at_levels, fixed
+
+ALL = "all"
+"""the condition with every factor of the suite at once"""
+STREAM_TAG = 0x70B
+"""mixed into the perturbation stream's seed: [evaluation.seed, STREAM_TAG, start index]"""
+
+
+# -- suites -----------------------------------------------------------------------------------
+@dataclass(frozen=True, slots=True)
+class Suite:
+    """Factors and their levels; ``labels`` maps a factor to a display name and unit."""
+
+    name: str
+    factors: dict[str, tuple[float, ...]]
+
+    def conditions(self) -> list[tuple[str, float | None]]:
+        """(factor, level) for every level of every factor, then (ALL, None)."""
+        out: list[tuple[str, float | None]] = [(f, v) for f, levels in self.factors.items()
+                                               for v in levels]
+        return out + [(ALL, None)]
+
+
+def default_suite_path() -> Path:
+    return Path(str(resources.files("forcerl_cli") / "suites" / "default.yaml"))
+
+
+def _factor_names() -> list[str]:
+    return [f.name for f in dataclasses.fields(PerturbationParams) if f.type in ("Factor", Factor)]
+
+
+def load_suite(path: str | Path | None = None) -> Suite:
+    """Parse and check a suite file (default: the suite shipped with forcerl)."""
+    path = default_suite_path() if path is None else Path(path)
+    try:
+        raw = yaml.safe_load(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such suite file") from None
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: YAML syntax error: {str(exc).splitlines()[0]}") from None
+    if not isinstance(raw, dict) or not isinstance(raw.get("factors"), dict) or not raw["factors"]:
+        raise ConfigError(f"{path}: a suite is a mapping with 'factors': "
+                          "{perturbation_key: [level, ...], ...}")
+    names = _factor_names()
+    factors: dict[str, tuple[float, ...]] = {}
+    for key, levels in raw["factors"].items():
+        if key not in names:
+            close = difflib.get_close_matches(str(key), names, n=1, cutoff=0.5)
+            hint = f"; did you mean {close[0]!r}?" if close else f"; valid: {', '.join(names)}"
+            raise ConfigError(f"{path}: unknown factor {key!r}{hint}")
+        if not isinstance(levels, list) or not levels or not all(
+                isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+                for v in levels):
+            raise ConfigError(f"{path}: factors.{key} = {levels!r}: must be a list of numbers")
+        factors[key] = tuple(float(v) for v in levels)
+    unknown = set(raw) - {"name", "factors"}
+    if unknown:
+        raise ConfigError(f"{path}: unknown key {sorted(unknown)[0]!r}; a suite has name and "
+                          "factors")
+    return Suite(name=str(raw.get("name", path.stem)), factors=factors)
+
+
+def check_suite(cfg: ExperimentConfig, suite: Suite) -> None:
+    """Every level (and the all-at-once ranges) must be a valid perturbation of ``cfg``."""
+    for factor, level in suite.conditions():
+        condition_config(cfg, suite, factor, level)
+
+
+def condition_config(cfg: ExperimentConfig, suite: Suite, factor: str,
+                     level: float | None) -> ExperimentConfig:
+    """``cfg`` without its own perturbation, with ``factor`` at ``level`` (ALL: every factor
+    of the suite as the range of its levels); validated like a config file."""
+    base = dataclasses.replace(cfg, perturbation=PerturbationParams())
+    if factor == ALL:
+        pt = dataclasses.replace(base.perturbation, **{
+            k: Factor((min(v), max(v))) for k, v in suite.factors.items()})
+        out = dataclasses.replace(base, perturbation=pt)
+    else:
+        out = at_levels(base, {factor: float(level)})
+    where = f"suite {suite.name}: {factor}" + ("" if level is None else f" = {level:g}")
+    return ExperimentConfig.from_mapping(out.to_mapping(), source=where)
+
+
+# -- policies ---------------------------------------------------------------------------------
+class Evaluator(Protocol):
+    """What ``evaluate_suite`` needs of a policy."""
+
+    def outcomes(self, cfg: ExperimentConfig, draws: list[Draw], starts: np.ndarray,
+                 streams: list[np.random.Generator]) -> list[str]:
+        """Outcome (``protocol.OUTCOMES``) of one test per start, start i under draws[i]
+        with sensor noise from streams[i]."""
+        ...
+
+
+@dataclass
+class TableEvaluator:
+    """A learned guide table (greedy policy), run by ``kernels.rollout``."""
+
+    guide: np.ndarray
+
+    def outcomes(self, cfg: ExperimentConfig, draws: list[Draw], starts: np.ndarray,
+                 streams: list[np.random.Generator]) -> list[str]:
+        from forcerl_cli import kernels
+
+        guide = np.ascontiguousarray(self.guide, dtype=np.int64).reshape(-1)
+        n_sub = round(cfg.evaluation.duration / cfg.simulation.dt)
+        every = cfg.evaluation.lookup == "substep"
+        rec = np.zeros((1, kernels.N_REC))
+        actions = np.zeros(1, np.int64)
+        out = []
+        for d, q, rng in zip(draws, starts, streams, strict=True):
+            p = kernels.pack(cfg, d)
+            st = np.zeros(kernels.ST_LEN)
+            st[0], st[1] = q
+            status, fc, rc, sa, *_ = kernels.rollout(p, st, n_sub, kernels.POLICY_GUIDE, guide,
+                                                     0, actions, every, rng, rec, False)
+            out.append(outcome_of(status != kernels.OK, fc, rc, sa))
+        return out
+
+
+def outcome_of(blown_up: bool, first_contact: int, recess: int, success: int) -> str:
+    """The outcome category of one test (the ``protocol`` rules)."""
+    if blown_up:
+        return "blown_up"
+    if success >= 0:
+        return "success"
+    if recess >= 0:
+        return "recess_no_hold"
+    return "stage1_only" if first_contact >= 0 else "no_contact"
+
+
+# -- running ----------------------------------------------------------------------------------
+@dataclass(frozen=True, slots=True)
+class ConditionResult:
+    factor: str
+    level: float | None
+    n: int
+    outcomes: dict[str, int]
+
+    @property
+    def successes(self) -> int:
+        return self.outcomes.get("success", 0)
+
+    @property
+    def rate(self) -> float:
+        return self.successes / self.n
+
+    def row(self) -> dict[str, Any]:
+        lo, hi = wilson_interval(self.successes, self.n)
+        return {"factor": self.factor, "level": self.level, "starts": self.n,
+                "successes": self.successes, "success_rate": self.rate,
+                "ci95": [lo, hi], "outcomes": dict(self.outcomes)}
+
+
+def perturbation_streams(cfg: ExperimentConfig, n: int) -> list[np.random.Generator]:
+    """One generator per start, the same for every policy and every condition."""
+    return [np.random.Generator(np.random.PCG64(np.random.SeedSequence(
+        [cfg.evaluation.seed, STREAM_TAG, i]))) for i in range(n)]
+
+
+def condition_starts(ccfg: ExperimentConfig, streams: list[np.random.Generator]
+                     ) -> tuple[list[Draw], np.ndarray]:
+    """Draws (one per start, from its stream) and the usual starts of a condition.
+
+    Starts are sampled like ``protocol.evaluation_starts`` (generator seeded by
+    ``evaluation.seed``), each in front of the wall its draw gives.
+    """
+    from forcerl_cli import kernels
+    from forcerl_cli.sim.perturbation import sample
+
+    draws = [sample(ccfg, rng) if ccfg.perturbation.randomised else fixed(ccfg)
+             for rng in streams]
+    rng = np.random.Generator(np.random.PCG64(ccfg.evaluation.seed))
+    st = np.zeros(kernels.ST_LEN)
+    starts = np.empty((len(draws), 2))
+    p = kernels.pack(ccfg, draws[0]) if not ccfg.perturbation.randomised else None
+    for i, d in enumerate(draws):
+        kernels.sample_start(kernels.pack(ccfg, d) if p is None else p, rng, st)
+        starts[i] = st[0], st[1]
+    return draws, starts
+
+
+def evaluate_suite(cfg: ExperimentConfig, policy: Evaluator, suite: Suite,
+                   progress: Callable[[str, float | None], None] | None = None
+                   ) -> list[ConditionResult]:
+    """Every condition of ``suite`` (one factor at a time, then all at once) for ``policy``."""
+    check_suite(cfg, suite)
+    n = cfg.evaluation.starts
+    results = []
+    for factor, level in [(None, None)] + suite.conditions():
+        if factor is None:  # nominal
+            ccfg = dataclasses.replace(cfg, perturbation=PerturbationParams())
+            name: str = "nominal"
+        else:
+            ccfg = condition_config(cfg, suite, factor, level)
+            name = factor
+        if progress:
+            progress(name, level)
+        streams = perturbation_streams(cfg, n)
+        draws, starts = condition_starts(ccfg, streams)
+        outs = policy.outcomes(ccfg, draws, starts, streams)
+        counts = {o: outs.count(o) for o in OUTCOMES if outs.count(o)}
+        results.append(ConditionResult(name, level, n, counts))
+    return results
+
+
+def format_table(rows: dict[str, list[ConditionResult]]) -> str:
+    """Success per condition, one column per policy (or run)."""
+    names = list(rows)
+    first = rows[names[0]]
+    head = "| condition | " + " | ".join(names) + " |"
+    lines = [head, "|---|" + "---|" * len(names)]
+    for i, c in enumerate(first):
+        label = c.factor if c.level is None else f"{c.factor} = {c.level:g}"
+        cells = []
+        for name in names:
+            r = rows[name][i]
+            lo, hi = wilson_interval(r.successes, r.n)
+            cells.append(f"{100 * r.rate:.1f} % ({100 * lo:.0f}-{100 * hi:.0f})")
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
