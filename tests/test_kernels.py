@@ -10,6 +10,7 @@ from forcerl_cli.rl.learning import AgentState, reference_train, train
 from forcerl_cli.rl.task import state_index
 from forcerl_cli.sim.actions import action_force
 from forcerl_cli.sim.model import inverse_kinematics
+from forcerl_cli.sim.perturbation import effective_config
 from forcerl_cli.sim.simulation import ArmState, reference_step, reference_substep
 
 VARIANTS = {
@@ -19,6 +20,19 @@ VARIANTS = {
     "velocity_bins": ["learning.velocity_bins=5", "learning.velocity_limit=0.8"],
     "tool_position": ["learning.state=tool_position", "learning.tool_bin_width=0.07",
                       "seed=11"],
+    # perturbation terms (the reference runs the effective config)
+    "tilt+friction": ["wall.side_walls=true", "perturbation.wall_tilt=7",
+                      "perturbation.wall_friction=0.3"],
+    "tilt+friction rk4": ["simulation.integrator=rk4", "wall.side_walls=true",
+                          "perturbation.wall_tilt=-9", "perturbation.wall_friction=0.2"],
+    "scaled arm and wall": ["wall.side_walls=true", "arm.Fc1=0.3", "perturbation.viscous_scale=1.7",
+                            "perturbation.coulomb_scale=0.6",
+                            "perturbation.payload_mass_scale=1.3",
+                            "perturbation.payload_inertia_scale=0.8",
+                            "perturbation.wall_x_offset=-0.03",
+                            "perturbation.wall_stiffness_scale=3",
+                            "perturbation.wall_keep_damping_ratio=true",
+                            "perturbation.wall_opening_scale=0.8"],
 }
 
 
@@ -36,8 +50,9 @@ def random_states(cfg, rng, n):
     return out
 
 
-def as_array(s):
-    return np.array([*s.q, *s.dq, float(s.in_recess), float(s.hold)])
+def as_array(s, n=6):
+    out = np.array([*s.q, *s.dq, float(s.in_recess), float(s.hold), *s.command])
+    return out[:n]
 
 
 @pytest.mark.parametrize("variant", VARIANTS)
@@ -49,23 +64,27 @@ def test_substep_matches_reference_on_1000_states(variant):
         F = action_force(10.0, int(rng.integers(0, 37)), 37)
         st = as_array(s)
         kernels.substep(p, st, F[0], F[1])
-        reference_substep(cfg, s, F)
+        reference_substep(effective_config(cfg), s, F)
         np.testing.assert_allclose(st, as_array(s), rtol=1e-10, atol=1e-13)
         assert kernels.state_index(p, st) == state_index(cfg, s.q, s.dq)
 
 
-def test_learning_step_matches_reference():
-    cfg = load_experiment({}, ["wall.side_walls=true"])
+@pytest.mark.parametrize("extra", [[], ["perturbation.delay=20", "perturbation.wall_tilt=5",
+                                         "perturbation.force_angle_error=-4",
+                                         "perturbation.force_error=0.1"]])
+def test_learning_step_matches_reference(extra):
+    cfg = load_experiment({}, ["wall.side_walls=true", *extra])
     p = kernels.pack(cfg)
     rng = np.random.default_rng(3)
     for s in random_states(cfg, rng, 30):
         a = int(rng.integers(0, 37))
-        st = as_array(s)
+        s.command = action_force(10.0, int(rng.integers(0, 37)), 37)  # the previous command
+        st = as_array(s, kernels.ST_LEN)
         r_fast, ok_fast, status = kernels.learning_step(p, st, a)
-        r_ref, ok_ref = reference_step(cfg, s, a)
+        r_ref, ok_ref = reference_step(effective_config(cfg), s, a)
         assert status == kernels.OK and ok_fast == ok_ref
         assert math.isclose(r_fast, r_ref, rel_tol=1e-9)
-        np.testing.assert_allclose(st, as_array(s), rtol=1e-8, atol=1e-10)
+        np.testing.assert_allclose(st, as_array(s, kernels.ST_LEN), rtol=1e-8, atol=1e-10)
 
 
 @pytest.mark.parametrize("overrides", [
@@ -76,6 +95,14 @@ def test_learning_step_matches_reference():
      "learning.learning_rate=mean", "learning.epsilon_decay=0.1", "learning.epsilon_min=0.2",
      "learning.terminal=absorb", "simulation.step_duration=0.5", "episodes.steps=6",
      "wall.side_walls=true"],
+    # domain randomisation and sensor noise: the same draws, in the same order
+    ["learning.state=tool_position", "learning.success_bonus=20", "learning.terminal=absorb",
+     "simulation.step_duration=0.5", "episodes.steps=6", "wall.side_walls=true",
+     "perturbation.wall_tilt=[-10,10]", "perturbation.angle_noise=[0,0.01]",
+     "perturbation.velocity_noise=0.05", "perturbation.angle_quantum=0.002",
+     "perturbation.delay=[0,20]", "perturbation.viscous_scale=[0.5,2]",
+     "perturbation.wall_friction=[0,0.3]", "perturbation.force_angle_error=[-5,5]",
+     "perturbation.wall_x_offset=[-0.05,0.02]", "perturbation.wall_stiffness_scale=[0.5,2]"],
 ])
 def test_train_kernel_matches_reference_loop(overrides):
     cfg = load_experiment({"seed": 5}, overrides)

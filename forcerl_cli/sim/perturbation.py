@@ -69,7 +69,7 @@ def sample(cfg: ExperimentConfig, rng: np.random.Generator) -> Draw:
         elif name == "delay":
             n_lo, n_hi = delay_substeps(f.lo, dt), delay_substeps(f.hi, dt)
             n = min(n_hi, n_lo + int(rng.random() * (n_hi - n_lo + 1)))
-            out[name] = n * dt * 1000.0
+            out[name] = n * (dt * 1000.0)
         elif name in PER_JOINT:
             a = f.lo + (f.hi - f.lo) * rng.random()
             b = f.lo + (f.hi - f.lo) * rng.random()
