@@ -255,7 +255,7 @@ FRACTION: Check = (lambda v: -1 < v < 1, "must be in (-1, 1)")
 
 @dataclass(**_FROZEN)
 class PerturbationParams:
-    """Sim-to-real factors, all off by default (docs/model.md, "Perturbations").
+    """Sim-to-real factors, all off by default (docs/perturbations.md).
 
     A range is sampled per training episode from the run's generator (domain
     randomisation); ``forcerl evaluate`` uses fixed values only (a range evaluates at its

@@ -26,7 +26,7 @@ from forcerl_cli.sim.perturbation import Draw, delay_substeps, effective_config
  P_HOLD, P_VMAX_SIM, P_NBINS, P_NV, P_VLIM, P_START_XMIN, P_STEPS, P_ALPHA, P_LR_MODE,
  P_GAMMA, P_TERMINAL, P_EPS0, P_EPS_DECAY, P_EPS_MIN, P_TOOL_STATE, P_TOOL_W, P_TOOL_X0,
  P_TOOL_Y0, P_BONUS, P_REPLAY) = range(47)
-# perturbation terms (docs/model.md, "Perturbations"); all 0 when off
+# perturbation terms (docs/perturbations.md); all 0 when off
 (P_TILT_ON, P_TILT_C, P_TILT_S, P_MU, P_FDIR, P_DELAY, P_SENSE, P_QN, P_DQN, P_QQ, P_DQQ,
  P_FN, P_FQ) = range(47, 60)
 N_PARAMS = 60

@@ -1,4 +1,4 @@
-"""Robustness: a learned policy under a suite of perturbations (docs/model.md, "Perturbations").
+"""Robustness: a learned policy under a suite of perturbations (docs/perturbations.md).
 
 A suite names perturbation factors (keys of the ``perturbation`` section) and, for each, the
 levels to test.  ``evaluate_suite`` runs the usual test simulation (starts from

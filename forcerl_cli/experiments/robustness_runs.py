@@ -47,8 +47,10 @@ def evaluate_target(target: Path, suite: Suite, label: str | None = None) -> Col
     target = Path(target)
     runs = group_runs(target)[1] if is_group(target) else [target]
     per_run: list[list[ConditionResult]] = []
+    names = []
     for run in runs:
         cfg, policy = _load_policy(run)
+        names.append(cfg.name)
         per_run.append(evaluate_suite(cfg, policy, suite))
     conds = []
     for i, c in enumerate(per_run[0]):
@@ -66,17 +68,7 @@ def evaluate_target(target: Path, suite: Suite, label: str | None = None) -> Col
         conds.append({"factor": c.factor, "level": c.level, "success_rate": mean,
                       "ci95": [lo, hi], "per_seed": rates, "starts": c.n,
                       "outcomes": outcomes})
-    return Column(label or _label(target), conds, len(per_run))
-
-
-def _label(target: Path) -> str:
-    cfg_name = None
-    probe = group_runs(target)[1][0] if is_group(target) else target
-    try:
-        cfg_name = storage.load_run(probe)[0].name
-    except Exception:  # noqa: BLE001 - the folder name is a fine fallback
-        pass
-    return cfg_name or target.name
+    return Column(label or names[0], conds, len(per_run))
 
 
 def format_table(columns: list[Column]) -> str:

@@ -22,7 +22,7 @@ def action_angle(a: int, n_actions: int) -> float:
 def action_force(force: float, a: int, n_actions: int, error_deg: float = 0.0) -> np.ndarray:
     """Commanded Cartesian tool force F_ctrl of action ``a``, shape (2,) [N].
 
-    ``error_deg`` turns the applied direction (an actuation error, docs/model.md).
+    ``error_deg`` turns the applied direction (an actuation error, docs/perturbations.md).
     """
     theta = action_angle(a, n_actions) + math.radians(error_deg)
     return np.array([force * math.cos(theta), force * math.sin(theta)])

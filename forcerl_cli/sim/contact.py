@@ -6,7 +6,7 @@ Geometry, normal along +x: stage 1 at x = x1 with an opening |y| < gap_half; the
 floor (stage 2) at x = x2 > x1.  The returned force ``F_ext`` is the force the tool applies
 to the wall (the listing's sign); the arm feels -J^T F_ext.
 
-Perturbations (docs/model.md, "Perturbations"): a tilted wall is the same wall in a frame
+Perturbations (docs/perturbations.md): a tilted wall is the same wall in a frame
 rotated by ``tilt`` about z at (x1, 0) (``to_wall_frame``): positions and velocities go in,
 the force comes back rotated.  Wall friction adds, on every face in contact, a tangential
 force mu F_n tanh(v_t / WALL_SLIP) along the sliding direction (the arm feels it against

@@ -1,7 +1,7 @@
 """Sim-to-real perturbations: one draw of the factors and the effective experiment it gives.
 
 The ``perturbation`` section of an experiment gives each factor as a value or a range
-[min, max] (docs/model.md, "Perturbations").  ``sample`` draws one concrete set of factors
+[min, max] (docs/perturbations.md).  ``sample`` draws one concrete set of factors
 (a ``Draw``) from a generator: one uniform per ranged factor, in the fixed order of the
 section's fields (two for the per-joint friction scales), nothing for fixed factors, so a
 config without ranges draws nothing and training is bit-identical to an unperturbed run.
