@@ -620,14 +620,16 @@ N_GAINS = 5
 
 
 @njit(cache=True)
-def regulate(p, st, n_substeps, k0, f_ref, gains, f_meas, rec, record):
+def regulate(p, st, n_substeps, k0, f_ref, gains, f_meas, rec, record, rng=None):
     """Force hand-over: PI on the measured normal contact force, damped tangentially.
 
     mirrors: evaluation.reference_regulate.  The wall normal is +x.  Each substep uses the
     contact force measured by the previous substep (``f_meas`` for the first one):
     e = f_ref - f_meas,  u_x = f_ref + Kp e + Ki int(e) - Dn v_x (clamped to [0, umax],
     the integral frozen while saturated),  u_y = -Dt v_y.  ``rec`` rows continue at
-    substep ``k0``; their R_ACTION is -1.  Returns (status, substeps simulated).
+    substep ``k0``; their R_ACTION is -1.  With ``rng``, the measured force carries the
+    sensor noise and quantisation of ``perturbation.force_*`` (``measured_force``); the
+    recorded force stays the true one.  Returns (status, substeps simulated).
     """
     dt = p[P_DT]
     kp, ki, dn, dtan, umax = gains[G_KP], gains[G_KI], gains[G_DN], gains[G_DT], gains[G_UMAX]
@@ -648,6 +650,8 @@ def regulate(p, st, n_substeps, k0, f_ref, gains, f_meas, rec, record):
         uy = -dtan * vy
         x, y, vx, vy, fx, fy = substep(p, st, ux, uy)
         f_meas = fx
+        if rng is not None:
+            f_meas = _measure(fx, p[P_FN], p[P_FQ], rng)
         if record:
             r = rec[k]
             r[R_T], r[R_Q1], r[R_Q2], r[R_DQ1], r[R_DQ2] = (k0 + k) * dt, q1, q2, dq1, dq2

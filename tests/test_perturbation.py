@@ -217,3 +217,24 @@ def test_bad_perturbation_is_one_clear_line(override, message):
     with pytest.raises(ConfigError) as exc:
         load_experiment({}, [override])
     assert len(exc.value.problems) == 1 and message in exc.value.problems[0]
+
+
+def test_force_noise_reaches_the_regulator_only_as_a_measurement():
+    from forcerl_cli.evaluation.protocol import regulator_gains
+
+    def run(cfg, rng):
+        q = inverse_kinematics(cfg.arm, np.array([cfg.wall.x2 + 0.001, 0.0]))
+        st = np.array([q[0], q[1], 0.0, 0.0, 1.0, 0.0])
+        rec = np.zeros((500, kernels.N_REC))
+        args = (kernels.pack(cfg), st, 500, 0, 5.0, regulator_gains(cfg), 10.0, rec, True)
+        kernels.regulate(*args) if rng is None else kernels.regulate(*args, rng)
+        return rec
+
+    clean = load_experiment({}, ["wall.side_walls=true"])
+    noisy = load_experiment({}, ["wall.side_walls=true", "perturbation.force_noise=1"])
+    # without noise the measured force is the true one, with or without a generator
+    np.testing.assert_array_equal(run(clean, None), run(clean, np.random.default_rng(1)))
+    np.testing.assert_array_equal(run(noisy, None), run(clean, None))
+    r = run(noisy, np.random.default_rng(1))
+    assert not np.array_equal(r, run(clean, None))  # the regulator reacts to the noise
+    assert abs(np.mean(r[-200:, kernels.R_FX]) - 5.0) < 0.5  # and still holds 5 N on average
