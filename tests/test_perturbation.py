@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from forcerl_cli import kernels, load_experiment
+from forcerl_cli import layouts as lay
 from forcerl_cli.config import ConfigError
 from forcerl_cli.rl.learning import AgentState, train
 from forcerl_cli.sim.actions import action_force
@@ -114,12 +115,12 @@ def test_delay_line_is_exact():
     nsub = cfg.simulation.substeps_per_step
     actions = np.array([18, 27, 9, 0, 30, 18], np.int64)
     n = nsub * len(actions)
-    rec = np.zeros((n, kernels.N_REC))
+    rec = np.zeros((n, lay.N_REC))
     st = np.array([1.0, 1.0, 0, 0, 0, 0, 0, 0])
-    kernels.rollout(p, st, n, kernels.POLICY_SEQUENCE, np.zeros(1, np.int64), 0, actions, False,
+    kernels.rollout(p, st, n, lay.POLICY_SEQUENCE, np.zeros(1, np.int64), 0, actions, False,
                     np.random.default_rng(0), rec, True)
     commanded = np.array([action_force(10.0, int(actions[k // nsub]), 37) for k in range(n)])
-    applied = rec[:, [kernels.R_FCX, kernels.R_FCY]]
+    applied = rec[:, [lay.R_FCX, lay.R_FCY]]
     np.testing.assert_array_equal(applied[:delay], 0.0)  # nothing commanded before t = 0
     np.testing.assert_array_equal(applied[delay:], commanded[:-delay])
     # the learning step holds the previous command for exactly `delay` substeps
@@ -140,8 +141,8 @@ def test_sensor_noise_never_touches_the_true_state():
     rec = {}
     for name, cfg in (("noisy", noisy), ("clean", clean)):
         st = np.array([1.0, 1.0, 0, 0, 0, 0, 0, 0])
-        r = np.zeros((3000, kernels.N_REC))
-        kernels.rollout(kernels.pack(cfg), st, 3000, kernels.POLICY_CONSTANT,
+        r = np.zeros((3000, lay.N_REC))
+        kernels.rollout(kernels.pack(cfg), st, 3000, lay.POLICY_CONSTANT,
                         np.zeros(625, np.int64), 18, np.zeros(1, np.int64), False,
                         np.random.default_rng(0), r, True)
         rec[name] = r
@@ -225,7 +226,7 @@ def test_force_noise_reaches_the_regulator_only_as_a_measurement():
     def run(cfg, rng):
         q = inverse_kinematics(cfg.arm, np.array([cfg.wall.x2 + 0.001, 0.0]))
         st = np.array([q[0], q[1], 0.0, 0.0, 1.0, 0.0])
-        rec = np.zeros((500, kernels.N_REC))
+        rec = np.zeros((500, lay.N_REC))
         args = (kernels.pack(cfg), st, 500, 0, 5.0, regulator_gains(cfg), 10.0, rec, True)
         kernels.regulate(*args) if rng is None else kernels.regulate(*args, rng)
         return rec
@@ -237,4 +238,4 @@ def test_force_noise_reaches_the_regulator_only_as_a_measurement():
     np.testing.assert_array_equal(run(noisy, None), run(clean, None))
     r = run(noisy, np.random.default_rng(1))
     assert not np.array_equal(r, run(clean, None))  # the regulator reacts to the noise
-    assert abs(np.mean(r[-200:, kernels.R_FX]) - 5.0) < 0.5  # and still holds 5 N on average
+    assert abs(np.mean(r[-200:, lay.R_FX]) - 5.0) < 0.5  # and still holds 5 N on average

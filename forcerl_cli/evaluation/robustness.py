@@ -27,6 +27,7 @@ from typing import Any, Protocol
 import numpy as np
 import yaml
 
+from forcerl_cli import layouts as lay
 from forcerl_cli.config import ExperimentConfig, Factor, PerturbationParams
 from forcerl_cli.errors import ConfigError
 from forcerl_cli.evaluation.protocol import OUTCOMES
@@ -138,16 +139,16 @@ class TableEvaluator:
         guide = np.ascontiguousarray(self.guide, dtype=np.int64).reshape(-1)
         n_sub = round(cfg.evaluation.duration / cfg.simulation.dt)
         every = cfg.evaluation.lookup == "substep"
-        rec = np.zeros((1, kernels.N_REC))
+        rec = np.zeros((1, lay.N_REC))
         actions = np.zeros(1, np.int64)
         out = []
         for d, q, rng in zip(draws, starts, streams, strict=True):
             p = kernels.pack(cfg, d)
-            st = np.zeros(kernels.ST_LEN)
+            st = np.zeros(lay.N_STATE)
             st[0], st[1] = q
-            status, fc, rc, sa, *_ = kernels.rollout(p, st, n_sub, kernels.POLICY_GUIDE, guide,
+            status, fc, rc, sa, *_ = kernels.rollout(p, st, n_sub, lay.POLICY_GUIDE, guide,
                                                      0, actions, every, rng, rec, False)
-            out.append(outcome_of(status != kernels.OK, fc, rc, sa))
+            out.append(outcome_of(status != lay.OK, fc, rc, sa))
         return out
 
 
@@ -204,7 +205,7 @@ def condition_starts(ccfg: ExperimentConfig, streams: list[np.random.Generator]
     draws = [sample(ccfg, rng) if ccfg.perturbation.randomised else fixed(ccfg)
              for rng in streams]
     rng = np.random.Generator(np.random.PCG64(ccfg.evaluation.seed))
-    st = np.zeros(kernels.ST_LEN)
+    st = np.zeros(lay.N_STATE)
     starts = np.empty((len(draws), 2))
     p = kernels.pack(ccfg, draws[0]) if not ccfg.perturbation.randomised else None
     for i, d in enumerate(draws):
