@@ -77,7 +77,7 @@ def test_reset_seed_draws_the_learners_starts():
     env = WallPushEnv(experiment="thesis")
     env.reset(seed=5)
     rng = np.random.Generator(np.random.PCG64(5))
-    st = np.zeros(6)
+    st = np.zeros(kernels.N_STATE)
     kernels.sample_start(kernels.pack(env.cfg), rng, st)
     np.testing.assert_array_equal(env.state, st)
     a, _ = env.reset(seed=5)

@@ -86,7 +86,7 @@ class WallPushVectorEnv(VectorEnv):
         self._bonus = self.cfg.learning.success_bonus
         self._end_on_success = self.cfg.learning.terminal != "continue"
         self._continuous = observation == "continuous"
-        self._st = np.zeros((n, 6))
+        self._st = np.zeros((n, kernels.N_STATE))
         self._ev = np.zeros((n, N_EV))
         self._obs = np.zeros((n, N_OBS))
         self._t = np.zeros(n, np.int64)
@@ -107,7 +107,7 @@ class WallPushVectorEnv(VectorEnv):
             poses = np.asarray(q, dtype=np.float64)
             poses = np.broadcast_to(poses.reshape(-1, 2) if poses.size != 2 else poses, (n, 2))
             for i in range(n):
-                self._st[i] = (*start_pose(self.cfg, poses[i]), 0.0, 0.0, 0.0, 0.0)
+                self._st[i] = (*start_pose(self.cfg, poses[i]), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         else:
             for i in range(n):
                 kernels.sample_start(self._p, self._rngs[i], self._st[i])

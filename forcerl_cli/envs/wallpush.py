@@ -211,7 +211,7 @@ class WallPushEnv(gym.Env):
         self._bonus = self.cfg.learning.success_bonus
         self._end_on_success = self.cfg.learning.terminal != "continue"
         self._continuous = observation == "continuous"
-        self._st = np.zeros(6)
+        self._st = np.zeros(kernels.N_STATE)
         self._ev = np.zeros(N_EV)
         self._obs = np.zeros(N_OBS)
         self._t = 0
@@ -223,7 +223,7 @@ class WallPushEnv(gym.Env):
         super().reset(seed=seed)
         if options and options.get("q") is not None:
             q1, q2 = start_pose(self.cfg, options["q"])
-            self._st[:] = (q1, q2, 0.0, 0.0, 0.0, 0.0)
+            self._st[:] = (q1, q2, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         else:
             kernels.sample_start(self._p, self.np_random, self._st)
         self._t = 0
