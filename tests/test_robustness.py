@@ -113,3 +113,16 @@ def test_default_suite_is_shipped_and_matches_the_experiments_copy():
                                     "wall_friction"}
     root = Path(__file__).resolve().parents[1]
     assert load_suite(root / "experiments" / "suites" / "default.yaml") == shipped
+
+
+def test_any_policy_through_the_env_matches_the_table_path():
+    # always +x, once as a guide table and once as a plain callable through the env
+    cfg = load_experiment("fast", ["evaluation.starts=6", "evaluation.duration=2"])
+    suite = Suite("s", {"wall_x_offset": (-0.03,), "wall_stiffness_scale": (3.0,)})
+    import numpy as np
+
+    from forcerl_cli.evaluation.robustness import EnvEvaluator
+
+    table = evaluate_suite(cfg, TableEvaluator(np.full(cfg.n_states, 18)), suite)
+    env = evaluate_suite(cfg, EnvEvaluator(lambda obs: 18), suite)
+    assert [r.outcomes for r in env] == [r.outcomes for r in table]

@@ -152,6 +152,28 @@ class TableEvaluator:
         return out
 
 
+@dataclass
+class EnvEvaluator:
+    """Any policy ``any_policy.evaluate_policy`` accepts (a callable ``obs -> action``, a
+    Stable-Baselines3 model, ...), run through the Gymnasium env with the effective config
+    of each start's draw.  The env shows the true state: sensor noise is not applied."""
+
+    policy: Any
+    observation: str = "discrete"
+
+    def outcomes(self, cfg: ExperimentConfig, draws: list[Draw], starts: np.ndarray,
+                 streams: list[np.random.Generator]) -> list[str]:
+        from forcerl_cli.evaluation.any_policy import evaluate_policy
+        from forcerl_cli.sim.perturbation import effective_config
+
+        out = []
+        for d, q in zip(draws, starts, strict=True):
+            res = evaluate_policy(effective_config(cfg, d), self.policy,
+                                  observation=self.observation, starts=q.reshape(1, 2))
+            out.append(res.starts[0].outcome)
+        return out
+
+
 def outcome_of(blown_up: bool, first_contact: int, recess: int, success: int) -> str:
     """The outcome category of one test (the ``protocol`` rules)."""
     if blown_up:
