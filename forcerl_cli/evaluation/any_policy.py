@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from forcerl_cli import kernels
+from forcerl_cli import layouts as lay
 from forcerl_cli.config import ExperimentConfig
 from forcerl_cli.errors import EvaluationError
 from forcerl_cli.evaluation.protocol import (
@@ -195,7 +196,7 @@ def evaluate_policy(cfg: ExperimentConfig, policy: Any, *, observation: str = "d
                 and success_k + 1 < n_total:
             k_hand = success_k + 1
             st = env.state
-            phase2 = np.zeros((n_total - k_hand, kernels.N_REC))
+            phase2 = np.zeros((n_total - k_hand, lay.N_REC))
             status, n2 = kernels.regulate(p, st, n_total - k_hand, k_hand, hold_force, gains,
                                           f0, phase2, True)
             if n2 > 0:
