@@ -5,9 +5,12 @@ An experiment file has the sections ``arm``, ``wall``, ``control``, ``simulation
 Every field carries its documentation, unit and allowed range in its metadata, so that
 ``forcerl validate --explain`` and the error messages are generated from one place.
 
-``ExperimentConfig.from_mapping`` is the only constructor from raw data; it collects every
+Every section validates itself on construction (``__post_init__``: types, choices,
+ranges; ``ExperimentConfig`` adds the cross-field rules), so a config built in Python, or
+changed with ``dataclasses.replace``, is checked as strictly as a file.
+``ExperimentConfig.from_mapping`` is the constructor from raw data; it collects every
 problem (unknown keys with the nearest valid key, wrong types, out-of-range values,
-cross-field rules) and raises one ``ConfigError`` listing them all.
+cross-field rules) and raises one ``ConfigError`` listing them all, one line each.
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ from typing import Any, get_type_hints
 
 import yaml
 
+from forcerl_cli import safe_yaml
 from forcerl_cli.errors import ConfigError
 
 Check = tuple[Callable[[Any], bool], str]
@@ -46,8 +50,33 @@ AT_LEAST_1: Check = (lambda v: v >= 1, "must be >= 1")
 _FROZEN = {"frozen": True, "slots": True, "kw_only": True}
 
 
+class _Section:
+    """Validation on construction for a config section (a frozen dataclass)."""
+
+    __slots__ = ()
+
+    def __post_init__(self) -> None:
+        name = _SECTION_NAME.get(type(self), type(self).__name__)
+        problems = []
+        hints = get_type_hints(type(self))
+        for f in fields(self):  # type: ignore[arg-type]
+            value = getattr(self, f.name)
+            kind = hints[f.name]
+            v = _coerce(kind, value) if not isinstance(value, str) or kind is str else None
+            if v is None or (kind is float and not math.isfinite(v)):
+                problems.append(f"{name}.{f.name} = {value!r}: must be {_TYPE_WORD[kind]}")
+                continue
+            if v is not value:  # an int given for a float field
+                object.__setattr__(self, f.name, v)
+            problem = _value_problem(name, f.name, value, v, f.metadata)
+            if problem:
+                problems.append(problem)
+        if problems:
+            raise ConfigError(problems)
+
+
 @dataclass(**_FROZEN)
-class ArmParams:
+class ArmParams(_Section):
     """The 2-link planar elbow manipulator (thesis Table 3.1 by default)."""
 
     m1: float = _f(17.9, "link 1 mass, elbow motor included [kg]", POS)
@@ -75,8 +104,8 @@ class ArmParams:
 
 
 @dataclass(**_FROZEN)
-class WallParams:
-    """The two-stage wall, normal along +x (SPEC section 3)."""
+class WallParams(_Section):
+    """The two-stage wall, normal along +x (``docs/model.md``, section "The wall")."""
 
     x1: float = _f(0.60, "stage 1 face position [m]")
     gap_half: float = _f(0.10, "half width of the opening in stage 1, |y| < gap_half [m]", POS)
@@ -87,8 +116,9 @@ class WallParams:
 
 
 @dataclass(**_FROZEN)
-class ControlParams:
-    """The action set: directions of a constant Cartesian tool force (SPEC section 2)."""
+class ControlParams(_Section):
+    """The action set: directions of a constant Cartesian tool force (``docs/model.md``,
+    "The control")."""
 
     force: float = _f(10.0, "magnitude |F| of the commanded tool force [N]", POS)
     n_actions: int = _f(
@@ -97,8 +127,8 @@ class ControlParams:
 
 
 @dataclass(**_FROZEN)
-class SimParams:
-    """Fixed-step rigid-body simulation (SPEC section 4)."""
+class SimParams(_Section):
+    """Fixed-step rigid-body simulation (``docs/model.md``, "The simulation")."""
 
     dt: float = _f(1e-3, "integration substep [s]", POS)
     step_duration: float = _f(0.1, "one learning step holds one action this long [s]", POS)
@@ -124,8 +154,8 @@ class SimParams:
 
 
 @dataclass(**_FROZEN)
-class LearningParams:
-    """Tabular Q-learning (SPEC section 5)."""
+class LearningParams(_Section):
+    """Tabular Q-learning (``docs/model.md``, "Q-learning")."""
 
     state: str = _f(
         "joint_angles",
@@ -181,7 +211,7 @@ class LearningParams:
 
 
 @dataclass(**_FROZEN)
-class EpisodeParams:
+class EpisodeParams(_Section):
     """Training episodes."""
 
     count: int = _f(1000, "number of training episodes", AT_LEAST_1)
@@ -194,8 +224,8 @@ class EpisodeParams:
 
 
 @dataclass(**_FROZEN)
-class EvaluationParams:
-    """Test simulations with the learned guide table (SPEC section 6)."""
+class EvaluationParams(_Section):
+    """Test simulations with the learned guide table (``docs/model.md``, "Evaluation protocol")."""
 
     duration: float = _f(6.0, "horizon of one test simulation [s]", POS)
     starts: int = _f(200, "random starts per evaluation", AT_LEAST_1)
@@ -365,6 +395,7 @@ SECTIONS: dict[str, type] = {
     "evaluation": EvaluationParams,
     "perturbation": PerturbationParams,
 }
+_SECTION_NAME = {cls: name for name, cls in SECTIONS.items()}
 TOP_LEVEL = ("name", "seed")
 TOP_LEVEL_DOC = {
     "name": "experiment name; runs go to runs/<name>/",
@@ -392,6 +423,22 @@ class ExperimentConfig:
     evaluation: EvaluationParams = field(default_factory=EvaluationParams)
     perturbation: PerturbationParams = field(default_factory=PerturbationParams)
 
+    def __post_init__(self) -> None:
+        problems = []
+        why = name_problem(self.name)
+        if why:
+            problems.append(f"name = {self.name!r}: {why}")
+        if (isinstance(self.seed, bool) or not isinstance(self.seed, int)
+                or not 0 <= self.seed < MAX_INT):
+            problems.append(f"seed = {self.seed!r}: must be an integer in [0, 2^62)")
+        for key, cls in SECTIONS.items():
+            if not isinstance(getattr(self, key), cls):
+                problems.append(f"{key} = {getattr(self, key)!r}: must be a {cls.__name__}")
+        if not problems:
+            problems = self.cross_field_problems()
+        if problems:
+            raise ConfigError(problems)
+
     # -- construction -------------------------------------------------------------------
     @classmethod
     def from_mapping(cls, raw: Mapping[str, Any], source: str = "<config>") -> ExperimentConfig:
@@ -405,15 +452,16 @@ class ExperimentConfig:
             if key not in valid:
                 problems.append(f"{source}: unknown key {key!r}{_suggest(key, valid)}")
             elif key == "name":
-                if not isinstance(value, str) or not value or "/" in value:
-                    problems.append(f"{source}: name = {value!r}: must be a non-empty string "
-                                    "without '/'")
+                why = name_problem(value)
+                if why:
+                    problems.append(f"{source}: name = {value!r}: {why}")
                 else:
                     kwargs["name"] = value
             elif key == "seed":
                 seed = _coerce(int, value)
-                if seed is None or seed < 0:
-                    problems.append(f"{source}: seed = {value!r}: must be an integer >= 0")
+                if seed is None or not 0 <= seed < MAX_INT:
+                    problems.append(f"{source}: seed = {value!r}: must be an integer >= 0 "
+                                    "and < 2^62")
                 else:
                     kwargs["seed"] = seed
             else:
@@ -422,11 +470,10 @@ class ExperimentConfig:
                     kwargs[key] = section
         if problems:
             raise ConfigError(problems)
-        config = cls(**kwargs)
-        problems.extend(f"{source}: {p}" for p in config.cross_field_problems())
-        if problems:
-            raise ConfigError(problems)
-        return config
+        try:
+            return cls(**kwargs)
+        except ConfigError as exc:  # the cross-field rules
+            raise ConfigError([f"{source}: {p}" for p in exc.problems]) from None
 
     def cross_field_problems(self) -> list[str]:
         """Rules that tie several fields together."""
@@ -527,9 +574,26 @@ class ExperimentConfig:
 
 
 # -- helpers ---------------------------------------------------------------------------
+MAX_INT = 2**62  # integers a kernel's int64 arithmetic holds with room to spare
+
+
+def name_problem(value: Any) -> str | None:
+    """Why ``value`` cannot name a folder under the runs folder (None: it can)."""
+    if not isinstance(value, str) or not value:
+        return "must be a non-empty string"
+    if any(ord(c) < 32 or ord(c) == 127 for c in value):
+        return "control characters are not allowed"
+    if "/" in value or "\\" in value or value in (".", "..") or value.startswith("."):
+        return "must be a plain folder name (no '/', no leading '.')"
+    if len(value.encode()) > 100:
+        return "at most 100 bytes"
+    return None
+
+
 def _suggest(key: str, valid: Iterable[str], list_valid: bool = True) -> str:
-    """'; did you mean X?' for the nearest valid name, else the valid names (or nothing)."""
-    valid = list(valid)
+    """'; did you mean X?' for the nearest valid name, else the valid names (or nothing).
+    Never the key itself (that is valid elsewhere: the caller says where)."""
+    valid = [v for v in valid if v != str(key)]
     close = difflib.get_close_matches(str(key), valid, n=1, cutoff=0.5)
     if close:
         return f"; did you mean {close[0]!r}?"
@@ -594,29 +658,35 @@ def _build_section(cls: type, name: str, raw: Any, source: str, problems: list[s
         if v is None or (kind is float and not math.isfinite(v)):
             problems.append(f"{source}: {name}.{key} = {value!r}: must be {_TYPE_WORD[kind]}")
             continue
-        choices = meta.get("choices")
-        if choices and v not in choices:
-            problems.append(
-                f"{source}: {name}.{key} = {value!r}: must be one of {', '.join(choices)}"
-                f"{_suggest(v, choices, list_valid=False)}"
-            )
-            continue
-        check = meta.get("check")
-        if kind is Factor and v.lo > v.hi:
-            problems.append(f"{source}: {name}.{key} = {value!r}: a range [min, max] needs "
-                            "min <= max")
-            continue
-        if kind is Factor and check and not (check[0](v.lo) and check[0](v.hi)):
-            problems.append(f"{source}: {name}.{key} = {value!r}: {check[1]}{_unit(meta['doc'])}")
-            continue
-        if kind is not Factor and check and not check[0](v):
-            unit = _unit(meta["doc"])
-            problems.append(f"{source}: {name}.{key} = {value!r}: {check[1]}{unit}")
+        problem = _value_problem(name, key, value, v, meta)
+        if problem:
+            problems.append(f"{source}: {problem}")
             continue
         kwargs[key] = v
     if len(problems) > before:
         return None
     return cls(**kwargs)
+
+
+def _value_problem(section: str, key: str, shown: Any, v: Any,
+                   meta: Mapping[str, Any]) -> str | None:
+    """The problem with value ``v`` (typed; ``shown`` as given) of ``section.key``, if any."""
+    if isinstance(v, int) and not isinstance(v, bool) and abs(v) >= MAX_INT:
+        return f"{section}.{key} = {shown!r}: must be below 2^62"
+    choices = meta.get("choices")
+    if choices and v not in choices:
+        return (f"{section}.{key} = {shown!r}: must be one of {', '.join(choices)}"
+                f"{_suggest(v, choices, list_valid=False)}")
+    check = meta.get("check")
+    if isinstance(v, Factor):
+        if v.lo > v.hi:
+            return f"{section}.{key} = {shown!r}: a range [min, max] needs min <= max"
+        if check and not (check[0](v.lo) and check[0](v.hi)):
+            return f"{section}.{key} = {shown!r}: {check[1]}{_unit(meta['doc'])}"
+        return None
+    if check and not check[0](v):
+        return f"{section}.{key} = {shown!r}: {check[1]}{_unit(meta['doc'])}"
+    return None
 
 
 def _unit(doc: str) -> str:
@@ -634,8 +704,10 @@ def parse_overrides(overrides: Iterable[str]) -> list[tuple[list[str], Any, str]
             raise ConfigError(f"override {text!r}: must be KEY=VALUE, e.g. learning.alpha=0.2")
         key, _, value = text.partition("=")
         try:
-            parsed = yaml.safe_load(value) if value.strip() else None
-        except yaml.YAMLError:
+            parsed = safe_yaml.loads(value, f"override {text!r}") if value.strip() else None
+        except safe_yaml.YamlRefusedError:
+            raise
+        except ConfigError:
             parsed = value
         out.append((key.strip().split("."), parsed, text))
     return out
@@ -647,6 +719,10 @@ def apply_overrides(raw: dict[str, Any], overrides: Iterable[str]) -> dict[str, 
     problems = []
     for path, value, text in parse_overrides(overrides):
         if len(path) == 1:
+            if path[0] in SECTIONS:
+                problems.append(f"override {text!r}: {path[0]} is a section; give "
+                                f"{path[0]}.KEY=VALUE")
+                continue
             if path[0] not in TOP_LEVEL:
                 problems.append(f"override {text!r}: unknown key {path[0]!r}"
                                 f"{_suggest(path[0], list(TOP_LEVEL) + list(SECTIONS))}")
@@ -692,19 +768,14 @@ def read_yaml(path: str | Path) -> dict[str, Any]:
     """Parse a YAML experiment file; syntax errors name the file and line."""
     path = Path(path)
     try:
-        text = path.read_text()
+        with path.open("rb") as f:
+            data = f.read(safe_yaml.MAX_BYTES + 1)
     except FileNotFoundError:
         raise ConfigError(f"{path}: no such experiment file (built-in presets: "
                           f"{', '.join(preset_names())})") from None
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read: {exc.strerror}") from None
-    try:
-        raw = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        what = getattr(exc, "problem", None) or str(exc).splitlines()[0]
-        raise ConfigError(f"{path}:{where}: YAML syntax error: {what}") from None
+    raw = safe_yaml.loads(safe_yaml.decode(data, str(path)), str(path))
     if raw is None:
         return {}
     if not isinstance(raw, dict):
@@ -739,10 +810,25 @@ def load_experiment(
     else:
         path_or_mapping = resolve_experiment(path_or_mapping)
         raw, source = read_yaml(path_or_mapping), str(path_or_mapping)
+    overrides = list(overrides)
     raw = apply_overrides(raw, overrides)
     if "name" not in raw and not isinstance(path_or_mapping, Mapping):
         raw["name"] = Path(path_or_mapping).stem
-    return ExperimentConfig.from_mapping(raw, source=source)
+    try:
+        return ExperimentConfig.from_mapping(raw, source=source)
+    except ConfigError as exc:
+        raise ConfigError([_blame_override(p, source, overrides) for p in exc.problems]
+                          ) from None
+
+
+def _blame_override(problem: str, source: str, overrides: list[str]) -> str:
+    """A problem with a key an override set names that override, not the file."""
+    rest = problem.removeprefix(f"{source}: ")
+    for text in reversed(overrides):
+        key = text.partition("=")[0].strip()
+        if rest.startswith(f"{key} = "):
+            return f"override {text!r}: {rest}"
+    return problem
 
 
 def explain() -> str:

@@ -6,7 +6,7 @@ functions in ``learning`` and ``evaluation`` validate first.
 
 Parameters travel in one packed float64 array (``pack``) indexed by the ``P_*`` constants;
 every array a kernel fills follows a field table of ``layouts`` (``L_*``, ``R_*``, ``T_*``,
-``E_*``), whose int constants numba compiles in.
+``EO_*``), whose int constants numba compiles in.
 ``@njit(cache=True)`` and no fastmath, so results are bit-reproducible on one machine.
 """
 
@@ -18,11 +18,31 @@ import numpy as np
 from numba import njit
 
 from forcerl_cli.config import ExperimentConfig
-from forcerl_cli.layouts import (
+from forcerl_cli.layouts import (  # noqa: F401 (EV_*, O_* are used by the envs too)
     BLOWN_UP,
-    E_EPSILON,
-    E_MEAN_REWARD,
-    E_STEPS,
+    EO_EPSILON,
+    EO_MEAN_REWARD,
+    EO_STEPS,
+    EO_SUCCESS,
+    EV_CONTACT_K,
+    EV_F_SUCCESS,
+    EV_FX,
+    EV_FY,
+    EV_LAST,
+    EV_LATCH,
+    EV_NSIM,
+    EV_PEAK,
+    EV_RECESS_K,
+    EV_REWARD,
+    EV_STAGE1,
+    EV_STATE,
+    EV_STATUS,
+    EV_SUCCESS,
+    EV_SUCCESS_K,
+    EV_VX,
+    EV_VY,
+    EV_X,
+    EV_Y,
     L_ACTION,
     L_DQ1,
     L_DQ2,
@@ -39,7 +59,22 @@ from forcerl_cli.layouts import (
     LR_CODES,
     LR_COUNT,
     LR_MEAN,
+    N_EV,
+    N_OBS,
     N_STATE,
+    O_COS1,
+    O_COS2,
+    O_DQ1,
+    O_DQ2,
+    O_FX,
+    O_FY,
+    O_LATCH,
+    O_SIN1,
+    O_SIN2,
+    O_VX,
+    O_VY,
+    O_X,
+    O_Y,
     OK,
     POLICY_CONSTANT,
     POLICY_GUIDE,
@@ -74,9 +109,6 @@ from forcerl_cli.layouts import (
     TERMINAL_CONTINUE,
     TERMINAL_SKIP,
     TERMINAL_TERMINAL,
-)
-from forcerl_cli.layouts import (
-    E_SUCCESS as EP_SUCCESS,  # the env section below has an E_SUCCESS slot of its own
 )
 from forcerl_cli.sim.contact import WALL_SLIP
 from forcerl_cli.sim.model import COULOMB_SMOOTHING
@@ -227,7 +259,7 @@ def _ddq(p, dq1, dq2, ux, uy, J11, J12, J21, J22, s2, c2, c1, c12):
     return (d22 * r1 - d12 * r2) / det, (d11 * r2 - d12 * r1) / det
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _accel(p, q1, q2, dq1, dq2, fcx, fcy, in_recess):
     # mirrors: simulation.accel
     x, y, J11, J12, J21, J22, s2, c2, c1, c12 = _kin(p, q1, q2)
@@ -235,6 +267,25 @@ def _accel(p, q1, q2, dq1, dq2, fcx, fcy, in_recess):
     vy = J21 * dq1 + J22 * dq2
     fx, fy = _wall_force(p, x, y, vx, vy, in_recess)
     return _ddq(p, dq1, dq2, fcx - fx, fcy - fy, J11, J12, J21, J22, s2, c2, c1, c12)
+
+
+@njit(cache=True)
+def _rk4(p, st, q1, q2, dq1, dq2, fcx, fcy, in_recess):
+    # the RK4 branch of ``substep`` (latch held over the substep), a function of its own so
+    # that the kernels calling ``substep`` compile it once, not inlined into each of them
+    dt = p[P_DT]
+    h = 0.5 * dt
+    k1a, k1b = _accel(p, q1, q2, dq1, dq2, fcx, fcy, in_recess)
+    k2qa, k2qb = dq1 + h * k1a, dq2 + h * k1b
+    k2a, k2b = _accel(p, q1 + h * dq1, q2 + h * dq2, k2qa, k2qb, fcx, fcy, in_recess)
+    k3qa, k3qb = dq1 + h * k2a, dq2 + h * k2b
+    k3a, k3b = _accel(p, q1 + h * k2qa, q2 + h * k2qb, k3qa, k3qb, fcx, fcy, in_recess)
+    k4qa, k4qb = dq1 + dt * k3a, dq2 + dt * k3b
+    k4a, k4b = _accel(p, q1 + dt * k3qa, q2 + dt * k3qb, k4qa, k4qb, fcx, fcy, in_recess)
+    st[0] = q1 + dt / 6.0 * (dq1 + 2.0 * k2qa + 2.0 * k3qa + k4qa)
+    st[1] = q2 + dt / 6.0 * (dq2 + 2.0 * k2qb + 2.0 * k3qb + k4qb)
+    st[2] = dq1 + dt / 6.0 * (k1a + 2.0 * k2a + 2.0 * k3a + k4a)
+    st[3] = dq2 + dt / 6.0 * (k1b + 2.0 * k2b + 2.0 * k3b + k4b)
 
 
 @njit(cache=True, inline="always")
@@ -268,18 +319,7 @@ def substep(p, st, fcx, fcy):
         st[2] = ndq1
         st[3] = ndq2
     else:
-        h = 0.5 * dt
-        k1a, k1b = _accel(p, q1, q2, dq1, dq2, fcx, fcy, in_recess)
-        k2qa, k2qb = dq1 + h * k1a, dq2 + h * k1b
-        k2a, k2b = _accel(p, q1 + h * dq1, q2 + h * dq2, k2qa, k2qb, fcx, fcy, in_recess)
-        k3qa, k3qb = dq1 + h * k2a, dq2 + h * k2b
-        k3a, k3b = _accel(p, q1 + h * k2qa, q2 + h * k2qb, k3qa, k3qb, fcx, fcy, in_recess)
-        k4qa, k4qb = dq1 + dt * k3a, dq2 + dt * k3b
-        k4a, k4b = _accel(p, q1 + dt * k3qa, q2 + dt * k3qb, k4qa, k4qb, fcx, fcy, in_recess)
-        st[0] = q1 + dt / 6.0 * (dq1 + 2.0 * k2qa + 2.0 * k3qa + k4qa)
-        st[1] = q2 + dt / 6.0 * (dq2 + 2.0 * k2qb + 2.0 * k3qb + k4qb)
-        st[2] = dq1 + dt / 6.0 * (k1a + 2.0 * k2a + 2.0 * k3a + k4a)
-        st[3] = dq2 + dt / 6.0 * (k1b + 2.0 * k2b + 2.0 * k3b + k4b)
+        _rk4(p, st, q1, q2, dq1, dq2, fcx, fcy, in_recess)
     st[4] = 1.0 if in_recess else 0.0
     return x, y, vx, vy, fx, fy
 
@@ -508,7 +548,7 @@ def train_episodes(p, Q, visits, guide, rng, first_episode, n_episodes, ep_out, 
     """Run ``n_episodes`` training episodes in place on Q, visits, guide and rng.
 
     mirrors: learning.reference_train.  ``ep_out[i]`` = one row of the episode output
-    (``E_*`` columns); ``log[i * steps + t]`` = one row of the step log (``L_*`` columns).
+    (``EO_*`` columns); ``log[i * steps + t]`` = one row of the step log (``L_*`` columns).
     With replay sweeps, every updated transition is appended to ``trans`` (from row
     ``n_trans``; the caller sizes it) and the sweeps run after every episode.
     Returns (status, episodes completed, substeps simulated, transitions stored).
@@ -567,10 +607,10 @@ def train_episodes(p, Q, visits, guide, rng, first_episode, n_episodes, ep_out, 
                 succeeded = True
             if done:
                 break
-        ep_out[i, E_MEAN_REWARD] = total / done_steps
-        ep_out[i, E_STEPS] = done_steps
-        ep_out[i, EP_SUCCESS] = 1.0 if succeeded else 0.0
-        ep_out[i, E_EPSILON] = eps
+        ep_out[i, EO_MEAN_REWARD] = total / done_steps
+        ep_out[i, EO_STEPS] = done_steps
+        ep_out[i, EO_SUCCESS] = 1.0 if succeeded else 0.0
+        ep_out[i, EO_EPSILON] = eps
         if replay:
             replay_sweeps(p, Q, guide, trans, n_trans, V, acc, cnt)
     return OK, n_episodes, substeps, n_trans
@@ -586,7 +626,8 @@ def rollout(p, st, n_substeps, policy, guide, const_action, actions, lookup_ever
     POLICY_CONSTANT (``const_action``) or POLICY_SEQUENCE (``actions[step]``).  The action
     is chosen once per step duration, or every substep with ``lookup_every_substep``.
     With ``stop_at_success`` it returns after the substep of success, ``st`` holding the
-    state the force hand-over starts from.
+    state the force hand-over starts from (pass it always: an omitted argument is another
+    signature and compiles the kernel once more).
     Returns the summary tuple of ``layouts.ROLLOUT`` (``layouts.RolloutSummary`` by name).
     """
     nsub = int(p[P_NSUB])
@@ -656,7 +697,6 @@ def rollout(p, st, n_substeps, policy, guide, const_action, actions, lookup_ever
 
 # Gains of ``regulate``, packed like the parameters.
 G_KP, G_KI, G_DN, G_DT, G_UMAX = range(5)
-N_GAINS = 5
 
 
 @njit(cache=True)
@@ -704,20 +744,12 @@ def regulate(p, st, n_substeps, k0, f_ref, gains, f_meas, rec, record, rng=None)
 
 
 # -- environment -----------------------------------------------------------------------------
-# Slots of the per-step event buffer ``ev`` written by ``env_step`` (the Gymnasium env's step).
-# Substep indices count from the step's first substep; -1 = did not happen in this step.
-(E_REWARD, E_SUCCESS, E_STATUS, E_NSIM, E_CONTACT_K, E_RECESS_K, E_SUCCESS_K, E_F_SUCCESS,
- E_PEAK, E_LAST, E_STAGE1, E_X, E_Y, E_VX, E_VY, E_FX, E_FY, E_LATCH, E_STATE) = range(19)
-N_EV = 19
-# Components of the continuous observation written by ``env_observe``.
-(O_COS1, O_SIN1, O_COS2, O_SIN2, O_DQ1, O_DQ2, O_X, O_Y, O_VX, O_VY, O_FX, O_FY,
- O_LATCH) = range(13)
-N_OBS = 13
+# Layouts of the event buffer ``ev`` (EV_*) and the observation ``obs`` (O_*): layouts.py.
 
 
 @njit(cache=True)
 def env_observe(p, st, ev, obs):
-    """The state ``st`` as the env shows it: ``ev[E_X:]`` and the continuous ``obs``.
+    """The state ``st`` as the env shows it: ``ev[EV_X:]`` and the continuous ``obs``.
 
     Tool position and velocity, the in-recess latch as the next substep will see it (the
     latch rule of ``substep``) and the contact force that substep would start with, plus the
@@ -738,13 +770,13 @@ def env_observe(p, st, ev, obs):
     vx = J11 * dq1 + J12 * dq2
     vy = J21 * dq1 + J22 * dq2
     fx, fy = _wall_force(p, x, y, vx, vy, in_recess)
-    ev[E_X], ev[E_Y], ev[E_VX], ev[E_VY], ev[E_FX], ev[E_FY] = x, y, vx, vy, fx, fy
-    ev[E_LATCH] = 1.0 if in_recess else 0.0
-    ev[E_STATE] = state_index(p, st) if finite else 0.0
+    ev[EV_X], ev[EV_Y], ev[EV_VX], ev[EV_VY], ev[EV_FX], ev[EV_FY] = x, y, vx, vy, fx, fy
+    ev[EV_LATCH] = 1.0 if in_recess else 0.0
+    ev[EV_STATE] = state_index(p, st) if finite else 0.0
     obs[O_COS1], obs[O_SIN1] = math.cos(q1), math.sin(q1)
     obs[O_COS2], obs[O_SIN2] = math.cos(q2), math.sin(q2)
     obs[O_DQ1], obs[O_DQ2], obs[O_X], obs[O_Y], obs[O_VX], obs[O_VY] = dq1, dq2, x, y, vx, vy
-    obs[O_FX], obs[O_FY], obs[O_LATCH] = fx, fy, ev[E_LATCH]
+    obs[O_FX], obs[O_FY], obs[O_LATCH] = fx, fy, ev[EV_LATCH]
 
 
 @njit(cache=True, inline="always")
@@ -800,10 +832,10 @@ def _env_step(p, st, action, n_substeps, stop_at_success, ev, obs):
         x, _, _, _, _, _, _, _, _, _ = _kin(p, st[0], st[1])
         if x > reward:
             reward = x
-    ev[E_REWARD], ev[E_STATUS], ev[E_NSIM] = reward, status, n
-    ev[E_SUCCESS] = 1.0 if success else 0.0
-    ev[E_CONTACT_K], ev[E_RECESS_K], ev[E_SUCCESS_K] = contact_k, recess_k, success_k
-    ev[E_F_SUCCESS], ev[E_PEAK], ev[E_LAST], ev[E_STAGE1] = f_success, peak, last, stage1
+    ev[EV_REWARD], ev[EV_STATUS], ev[EV_NSIM] = reward, status, n
+    ev[EV_SUCCESS] = 1.0 if success else 0.0
+    ev[EV_CONTACT_K], ev[EV_RECESS_K], ev[EV_SUCCESS_K] = contact_k, recess_k, success_k
+    ev[EV_F_SUCCESS], ev[EV_PEAK], ev[EV_LAST], ev[EV_STAGE1] = f_success, peak, last, stage1
     env_observe(p, st, ev, obs)
 
 

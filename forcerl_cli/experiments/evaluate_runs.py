@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import statistics
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from forcerl_cli.config import ExperimentConfig, load_experiment
+from forcerl_cli.config import ExperimentConfig, load_experiment, name_problem
 from forcerl_cli.errors import CheckpointError, EvaluationError
 from forcerl_cli.evaluation.any_policy import evaluate_policy, is_python_policy, load_policy
 from forcerl_cli.evaluation.protocol import (
@@ -60,6 +61,8 @@ class EvalRequest:
     """where eval/<name>/ goes without a run (default: nowhere)"""
     trace: tuple[int, ...] | str = ()
     """starts whose full record is kept (a single --start is always traced)"""
+    allow_mixed_budgets: bool = False
+    """average a seed group whose seeds trained different numbers of episodes"""
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -108,6 +111,8 @@ class GroupSummary:
     """95 % t-interval of the mean over seeds, clipped to [0, 1]"""
     n_starts: int
     baselines: tuple[EvaluationResult, ...] = ()
+    mixed_budgets: bool = False
+    """the seeds trained different numbers of episodes (--allow-mixed-budgets)"""
 
     def to_json(self) -> dict[str, Any]:
         return {"group": str(self.group), "experiment": self.experiment, "policy": self.policy,
@@ -115,7 +120,8 @@ class GroupSummary:
                 "mean_success_rate": self.mean_success_rate,
                 "mean_success_ci95": list(self.mean_success_ci95),
                 "success_rate": self.mean_success_rate, "n_starts": self.n_starts,
-                "n_seeds": len(self.seeds), "baselines": [b.summary() for b in self.baselines]}
+                "n_seeds": len(self.seeds), "baselines": [b.summary() for b in self.baselines],
+                "mixed_budgets": self.mixed_budgets}
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -149,11 +155,18 @@ class EvalReport:
                          f"{100 * self.config.evaluation.settle_band:g} %, median settling "
                          f"{'-' if st is None else f'{st:.3f} s'}, overshoot {ov:.2f} N, "
                          f"steady-state error {e:+.2g} N")
+        if self.context.episodes_done is not None:
+            text += (f"\nQ-table of episode {self.context.episodes_done} (the run's last "
+                     "checkpoint)")
         g = self.group
         if g is not None:
             lo, hi = g.mean_success_ci95
             text += (f"\nmean over {len(g.seeds)} seeds: {g.mean_success_rate:.1%} "
                      f"(95% t-interval {_pct(lo)} to {_pct(hi)})")
+            done = [r.episodes_done for r in g.seeds]
+            text += (f"\nQ-tables of episode {done[0]} (every seed)" if not g.mixed_budgets
+                     else f"\nmixed budgets (--allow-mixed-budgets): the seeds trained "
+                     f"{min(done)} to {max(done)} episodes")
         return text
 
 
@@ -161,17 +174,36 @@ def _pct(v: float) -> str:
     return "-" if v != v else f"{v:.1%}"
 
 
+def checked_start(text: str) -> tuple[float, float]:
+    """``parse_start`` refusing NaN and infinities."""
+    start = parse_start(text)
+    if not all(math.isfinite(v) for v in start):
+        raise EvaluationError(f"--start {text!r}: the angles must be finite numbers [rad]")
+    return start
+
+
 def _options(req: EvalRequest, cfg: ExperimentConfig, default_policy: str
              ) -> tuple[Policy, np.ndarray | None, tuple[float, float] | None]:
+    from forcerl_cli.io import resources
+
     text = req.policy or default_policy
     if is_python_policy(text):  # evaluated through the env by _run_one
         policy = Policy(kind=_python_kind(text))
     else:
         policy = parse_policy(text, cfg.control.n_actions)
-    start = parse_start(req.start) if req.start else None
+    start = checked_start(req.start) if req.start else None
     starts = np.array([start]) if start else None
     if req.n_starts is not None and req.n_starts < 1:
         raise EvaluationError(f"n_starts = {req.n_starts}: must be >= 1")
+    if req.duration is not None and not math.isfinite(req.duration):
+        raise EvaluationError(f"--duration {req.duration!r}: must be a finite number [s]")
+    if req.hold_force is not None and not math.isfinite(req.hold_force):
+        raise EvaluationError(f"--hold-force {req.hold_force!r}: must be a finite number [N]")
+    n = 1 if start else (cfg.evaluation.starts if req.n_starts is None else req.n_starts)
+    duration = cfg.evaluation.duration if req.duration is None else req.duration
+    traced = n if (start or req.trace == "all") else len(req.trace)
+    resources.check(resources.evaluation_estimate(cfg, n, max(duration, 0.0), traced),
+                    "this evaluation")
     return policy, starts, start
 
 
@@ -212,8 +244,10 @@ def run_evaluation(req: EvalRequest) -> EvalReport:
     """Evaluate what ``req`` names and write the results (see the module docstring)."""
     from forcerl_cli.io import storage
 
+    if req.name is not None and name_problem(req.name):
+        raise EvaluationError(f"--name {req.name!r}: {name_problem(req.name)}")
     if (req.run_dir is None) == (req.experiment is None):
-        raise EvaluationError("give a RUN_DIR (a run or a seed group) or --experiment FILE, "
+        raise EvaluationError("give run_dir (a run or a seed group) or experiment (a file), "
                               "not both or neither")
     if req.experiment is not None:
         cfg = load_experiment(req.experiment)
@@ -254,13 +288,20 @@ def _evaluate_group(req: EvalRequest, group: Path) -> EvalReport:
 
     _, runs = group_runs(group)
     if req.start:
-        raise EvaluationError("--start evaluates one start; over a seed group use --starts N "
+        raise EvaluationError("start evaluates one start; over a seed group use n_starts "
                               "(or evaluate one seed's folder)")
     per_seed: dict[int, EvaluationResult] = {}
     cfg0 = None
     rows: list[SeedRow] = []
-    for run in runs:
-        cfg, agent, _ = storage.load_run(run)
+    loaded = [(run, *storage.load_run(run)[:2]) for run in runs]
+    budgets = {cfg.seed: agent.episodes_done for _, cfg, agent in loaded}
+    mixed = len(set(budgets.values())) > 1
+    if mixed and not req.allow_mixed_budgets:
+        shown = ", ".join(f"seed {s}: {n}" for s, n in budgets.items())
+        raise EvaluationError(f"{group}: the seeds trained different numbers of episodes "
+                              f"({shown}); resume the short ones, or pass "
+                              "--allow-mixed-budgets to average them anyway")
+    for run, cfg, agent in loaded:
         if cfg0 is None:
             cfg0 = cfg
         elif cfg.fingerprint() != cfg0.fingerprint():
@@ -283,7 +324,7 @@ def _evaluate_group(req: EvalRequest, group: Path) -> EvalReport:
     summary = GroupSummary(group=Path(group), experiment=cfg0.name, policy=policy.name,
                            seeds=tuple(rows), mean_success_rate=mean, mean_success_ci95=(lo, hi),
                            n_starts=next(iter(per_seed.values())).n_starts,
-                           baselines=tuple(baselines))
+                           baselines=tuple(baselines), mixed_budgets=mixed)
     folder = Path(group) / "eval" / name
     folder.mkdir(parents=True, exist_ok=True)
     storage.write_text_atomic(folder / "summary.json",
