@@ -169,11 +169,14 @@ def _finish(entries: list[StudyEntry], cfgs: list[ExperimentConfig], groups: lis
     rows = []
     for i, (e, cfg, group) in enumerate(zip(entries, cfgs, groups, strict=True)):
         cells = [results[(i, s)] for s in seeds]
+        if all(c["status"] == "not started" for c in cells):
+            continue  # stopped before this entry began: no row, as a sequential study
         row = entry_row(e, cfg, group, cells, wall)
         if group.exists() and row["status"] == "completed":
             _write_group_summary(group, cfg, row, cells)
         rows.append(row)
-    status = "completed" if all(r["status"] == "completed" for r in rows) else "interrupted"
+    status = "completed" if len(rows) == len(entries) and all(
+        r["status"] == "completed" for r in rows) else "interrupted"
     storage.write_text_atomic(folder / "study.json", json.dumps(
         {"seeds": seeds, "command": storage.command_line(), "status": status,
          "entries": [e.label for e in entries], "rows": rows} | (extra or {}),
