@@ -6,7 +6,7 @@ functions in ``learning`` and ``evaluation`` validate first.
 
 Parameters travel in one packed float64 array (``pack``) indexed by the ``P_*`` constants;
 every array a kernel fills follows a field table of ``layouts`` (``L_*``, ``R_*``, ``T_*``,
-``E_*``), whose int constants numba compiles in.
+``EO_*``), whose int constants numba compiles in.
 ``@njit(cache=True)`` and no fastmath, so results are bit-reproducible on one machine.
 """
 
@@ -20,10 +20,10 @@ from numba import njit
 from forcerl_cli.config import ExperimentConfig
 from forcerl_cli.layouts import (  # noqa: F401 (EV_*, O_* are used by the envs too)
     BLOWN_UP,
-    E_EPSILON,
-    E_MEAN_REWARD,
-    E_STEPS,
-    E_SUCCESS,
+    EO_EPSILON,
+    EO_MEAN_REWARD,
+    EO_STEPS,
+    EO_SUCCESS,
     EV_CONTACT_K,
     EV_F_SUCCESS,
     EV_FX,
@@ -209,7 +209,7 @@ def _ddq(p, dq1, dq2, ux, uy, J11, J12, J21, J22, s2, c2, c1, c12):
     return (d22 * r1 - d12 * r2) / det, (d11 * r2 - d12 * r1) / det
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _accel(p, q1, q2, dq1, dq2, fcx, fcy, in_recess):
     # mirrors: simulation.accel
     x, y, J11, J12, J21, J22, s2, c2, c1, c12 = _kin(p, q1, q2)
@@ -217,6 +217,25 @@ def _accel(p, q1, q2, dq1, dq2, fcx, fcy, in_recess):
     vy = J21 * dq1 + J22 * dq2
     fx, fy = _wall_force(p, x, y, vx, vy, in_recess)
     return _ddq(p, dq1, dq2, fcx - fx, fcy - fy, J11, J12, J21, J22, s2, c2, c1, c12)
+
+
+@njit(cache=True)
+def _rk4(p, st, q1, q2, dq1, dq2, fcx, fcy, in_recess):
+    # the RK4 branch of ``substep`` (latch held over the substep), a function of its own so
+    # that the kernels calling ``substep`` compile it once, not inlined into each of them
+    dt = p[P_DT]
+    h = 0.5 * dt
+    k1a, k1b = _accel(p, q1, q2, dq1, dq2, fcx, fcy, in_recess)
+    k2qa, k2qb = dq1 + h * k1a, dq2 + h * k1b
+    k2a, k2b = _accel(p, q1 + h * dq1, q2 + h * dq2, k2qa, k2qb, fcx, fcy, in_recess)
+    k3qa, k3qb = dq1 + h * k2a, dq2 + h * k2b
+    k3a, k3b = _accel(p, q1 + h * k2qa, q2 + h * k2qb, k3qa, k3qb, fcx, fcy, in_recess)
+    k4qa, k4qb = dq1 + dt * k3a, dq2 + dt * k3b
+    k4a, k4b = _accel(p, q1 + dt * k3qa, q2 + dt * k3qb, k4qa, k4qb, fcx, fcy, in_recess)
+    st[0] = q1 + dt / 6.0 * (dq1 + 2.0 * k2qa + 2.0 * k3qa + k4qa)
+    st[1] = q2 + dt / 6.0 * (dq2 + 2.0 * k2qb + 2.0 * k3qb + k4qb)
+    st[2] = dq1 + dt / 6.0 * (k1a + 2.0 * k2a + 2.0 * k3a + k4a)
+    st[3] = dq2 + dt / 6.0 * (k1b + 2.0 * k2b + 2.0 * k3b + k4b)
 
 
 @njit(cache=True, inline="always")
@@ -249,18 +268,7 @@ def substep(p, st, fcx, fcy):
         st[2] = ndq1
         st[3] = ndq2
     else:
-        h = 0.5 * dt
-        k1a, k1b = _accel(p, q1, q2, dq1, dq2, fcx, fcy, in_recess)
-        k2qa, k2qb = dq1 + h * k1a, dq2 + h * k1b
-        k2a, k2b = _accel(p, q1 + h * dq1, q2 + h * dq2, k2qa, k2qb, fcx, fcy, in_recess)
-        k3qa, k3qb = dq1 + h * k2a, dq2 + h * k2b
-        k3a, k3b = _accel(p, q1 + h * k2qa, q2 + h * k2qb, k3qa, k3qb, fcx, fcy, in_recess)
-        k4qa, k4qb = dq1 + dt * k3a, dq2 + dt * k3b
-        k4a, k4b = _accel(p, q1 + dt * k3qa, q2 + dt * k3qb, k4qa, k4qb, fcx, fcy, in_recess)
-        st[0] = q1 + dt / 6.0 * (dq1 + 2.0 * k2qa + 2.0 * k3qa + k4qa)
-        st[1] = q2 + dt / 6.0 * (dq2 + 2.0 * k2qb + 2.0 * k3qb + k4qb)
-        st[2] = dq1 + dt / 6.0 * (k1a + 2.0 * k2a + 2.0 * k3a + k4a)
-        st[3] = dq2 + dt / 6.0 * (k1b + 2.0 * k2b + 2.0 * k3b + k4b)
+        _rk4(p, st, q1, q2, dq1, dq2, fcx, fcy, in_recess)
     st[4] = 1.0 if in_recess else 0.0
     return x, y, vx, vy, fx, fy
 
@@ -443,7 +451,7 @@ def train_episodes(p, Q, visits, guide, rng, first_episode, n_episodes, ep_out, 
     """Run ``n_episodes`` training episodes in place on Q, visits, guide and rng.
 
     mirrors: learning.reference_train.  ``ep_out[i]`` = one row of the episode output
-    (``E_*`` columns); ``log[i * steps + t]`` = one row of the step log (``L_*`` columns).
+    (``EO_*`` columns); ``log[i * steps + t]`` = one row of the step log (``L_*`` columns).
     With replay sweeps, every updated transition is appended to ``trans`` (from row
     ``n_trans``; the caller sizes it) and the sweeps run after every episode.
     Returns (status, episodes completed, substeps simulated, transitions stored).
@@ -501,10 +509,10 @@ def train_episodes(p, Q, visits, guide, rng, first_episode, n_episodes, ep_out, 
                 succeeded = True
             if done:
                 break
-        ep_out[i, E_MEAN_REWARD] = total / done_steps
-        ep_out[i, E_STEPS] = done_steps
-        ep_out[i, E_SUCCESS] = 1.0 if succeeded else 0.0
-        ep_out[i, E_EPSILON] = eps
+        ep_out[i, EO_MEAN_REWARD] = total / done_steps
+        ep_out[i, EO_STEPS] = done_steps
+        ep_out[i, EO_SUCCESS] = 1.0 if succeeded else 0.0
+        ep_out[i, EO_EPSILON] = eps
         if replay:
             replay_sweeps(p, Q, guide, trans, n_trans, V, acc, cnt)
     return OK, n_episodes, substeps, n_trans
@@ -520,7 +528,8 @@ def rollout(p, st, n_substeps, policy, guide, const_action, actions, lookup_ever
     POLICY_CONSTANT (``const_action``) or POLICY_SEQUENCE (``actions[step]``).  The action
     is chosen once per step duration, or every substep with ``lookup_every_substep``.
     With ``stop_at_success`` it returns after the substep of success, ``st`` holding the
-    state the force hand-over starts from.
+    state the force hand-over starts from (pass it always: an omitted argument is another
+    signature and compiles the kernel once more).
     Returns the summary tuple of ``layouts.ROLLOUT`` (``layouts.RolloutSummary`` by name).
     """
     nsub = int(p[P_NSUB])
@@ -577,7 +586,6 @@ def rollout(p, st, n_substeps, policy, guide, const_action, actions, lookup_ever
 
 # Gains of ``regulate``, packed like the parameters.
 G_KP, G_KI, G_DN, G_DT, G_UMAX = range(5)
-N_GAINS = 5
 
 
 @njit(cache=True)
