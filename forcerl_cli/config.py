@@ -125,7 +125,21 @@ class SimParams:
 
 @dataclass(**_FROZEN)
 class LearningParams:
-    """Tabular Q-learning (SPEC section 5)."""
+    """Tabular Q-learning (SPEC section 5), or a Stable-Baselines3 agent on the same task."""
+
+    algorithm: str = _f(
+        "q_learning",
+        "the learner: q_learning (the thesis's table) or a Stable-Baselines3 algorithm on the "
+        "Gymnasium environment (dqn, ppo, a2c; pip install -e '.[sb3]'), whose "
+        "hyperparameters come from the sb3 section",
+        choices=("q_learning", "dqn", "ppo", "a2c"),
+    )
+    observation: str = _f(
+        "discrete",
+        "what an SB3 agent observes: discrete (the table's state index, one-hot) or "
+        "continuous (joint angles and speeds as floats)",
+        choices=("discrete", "continuous"),
+    )
 
     state: str = _f(
         "joint_angles",
@@ -220,6 +234,13 @@ class EvaluationParams:
     settle_band: float = _f(
         0.02, "force hand-over: settled once |F - F_ref| stays within this fraction of F_ref",
         UNIT_OPEN_CLOSED)
+    eval_every: int = _f(
+        0, "greedy evaluation during training every this many episodes, written to "
+        "evaluations.csv; 0 = auto (episodes.count / 10, at least 1), -1 = off",
+        (lambda v: v >= -1, "must be >= 1, 0 (auto) or -1 (off)"))
+    eval_starts: int = _f(
+        20, "starts of the evaluation during training: the first ones of the evaluation "
+        "starts (evaluation.seed)", AT_LEAST_1)
 
 
 SECTIONS: dict[str, type] = {
@@ -236,6 +257,7 @@ TOP_LEVEL_DOC = {
     "name": "experiment name; runs go to runs/<name>/",
     "seed": "seed of the training random-number generator (numpy PCG64)",
 }
+SB3_SECTION = "sb3"  # hyperparameters of an SB3 learner, checked by ``sb3_params``
 # Sections whose values decide what a Q-table entry means: a checkpoint trained under
 # one fingerprint must not be continued under another.
 FINGERPRINT_SECTIONS = ("arm", "wall", "control", "simulation")
@@ -256,6 +278,8 @@ class ExperimentConfig:
     learning: LearningParams = field(default_factory=LearningParams)
     episodes: EpisodeParams = field(default_factory=EpisodeParams)
     evaluation: EvaluationParams = field(default_factory=EvaluationParams)
+    sb3: dict[str, Any] = field(default_factory=dict)
+    """hyperparameters of an SB3 learner (constructor keywords), defaults filled in"""
 
     # -- construction -------------------------------------------------------------------
     @classmethod
@@ -264,7 +288,7 @@ class ExperimentConfig:
         problems: list[str] = []
         if not isinstance(raw, Mapping):
             raise ConfigError(f"{source}: the file must hold a mapping of sections, got {raw!r}")
-        valid = list(TOP_LEVEL) + list(SECTIONS)
+        valid = list(TOP_LEVEL) + list(SECTIONS) + [SB3_SECTION]
         kwargs: dict[str, Any] = {}
         for key, value in raw.items():
             if key not in valid:
@@ -275,6 +299,12 @@ class ExperimentConfig:
                                     "without '/'")
                 else:
                     kwargs["name"] = value
+            elif key == SB3_SECTION:
+                if value is not None and not isinstance(value, Mapping):
+                    problems.append(f"{source}: sb3 = {value!r}: must be a mapping of "
+                                    "hyperparameters")
+                else:
+                    kwargs["sb3"] = dict(value or {})
             elif key == "seed":
                 seed = _coerce(int, value)
                 if seed is None or seed < 0:
@@ -287,6 +317,11 @@ class ExperimentConfig:
                     kwargs[key] = section
         if problems:
             raise ConfigError(problems)
+        if "sb3" in kwargs or "learning" in kwargs:
+            from forcerl_cli import sb3_params
+
+            algorithm = kwargs.get("learning", LearningParams()).algorithm
+            kwargs["sb3"] = sb3_params.resolve(algorithm, kwargs.get("sb3", {}), source)
         config = cls(**kwargs)
         problems.extend(f"{source}: {p}" for p in config.cross_field_problems())
         if problems:
@@ -497,11 +532,15 @@ def apply_overrides(raw: dict[str, Any], overrides: Iterable[str]) -> dict[str, 
                                 f"{_suggest(path[0], list(TOP_LEVEL) + list(SECTIONS))}")
                 continue
             raw[path[0]] = value
+        elif len(path) == 2 and path[0] == SB3_SECTION:
+            sec = raw.setdefault(SB3_SECTION, {}) or {}
+            raw[SB3_SECTION] = sec
+            sec[path[1]] = value
         elif len(path) == 2:
             section, key = path
             if section not in SECTIONS:
                 problems.append(f"override {text!r}: unknown section {section!r}"
-                                f"{_suggest(section, SECTIONS)}")
+                                f"{_suggest(section, [*SECTIONS, SB3_SECTION])}")
                 continue
             names = [f.name for f in fields(SECTIONS[section])]
             if key not in names:
@@ -602,4 +641,7 @@ def explain() -> str:
             choices = f.metadata.get("choices")
             extra = f" (one of: {', '.join(choices)})" if choices else ""
             lines.append(f"  {f.name}: {f.default!r}\n      {f.metadata['doc']}{extra}")
+    lines.append("\nsb3:  # hyperparameters of an SB3 learner (learning.algorithm dqn, ppo or "
+                 "a2c): keywords of its constructor; defaults tuned for this task in "
+                 "forcerl_cli/sb3_params.py (DEFAULTS)")
     return "\n".join(lines)

@@ -21,15 +21,18 @@ def resume(
     checkpoint_seconds: float = so.CHECKPOINT_SECONDS,
     trace: bool = so.TRACE, trace_episodes: str = so.TRACE_EPISODES, rerun: bool = so.RERUN,
     rerun_save: Path = so.RERUN_SAVE, rerun_spawn: bool = so.RERUN_SPAWN,
+    eval_every: int = so.EVAL_EVERY, eval_starts: int = so.EVAL_STARTS,
 ) -> None:
     """Continue a run in place: Q-table, RNG, epsilon schedule and curves carry on."""
     # first of all: a child process starts importing rerun on the second core
     with so.rerun_process(rerun, rerun_save, rerun_spawn) as rerun_proc:
-        from forcerl_cli.experiments.runner import run_training
+        from forcerl_cli.experiments.runner import load_for_resume, run_training
         from forcerl_cli.io import storage
+        from forcerl_cli.io.evaluations import truncate_evaluations
 
-        cfg, agent, _ = storage.load_run(run_dir)
-        storage.truncate_episodes(run_dir, agent.episodes_done)
+        cfg, agent, done = load_for_resume(run_dir)
+        storage.truncate_episodes(run_dir, done)
+        truncate_evaluations(run_dir, done)
         n = episodes or cfg.episodes.count
         with (run_dir / storage.COMMAND_FILE).open("a") as f:
             f.write(storage.command_line() + "\n")
@@ -37,5 +40,6 @@ def resume(
                                   rerun_spawn, rerun_proc)
         summary = run_training(cfg, run_dir, agent, n, sinks=sinks, quiet=quiet or json_out,
                                checkpoint_seconds=checkpoint_seconds,
-                               label="resuming")
+                               label="resuming", eval_every=eval_every,
+                               eval_starts=eval_starts)
     report(summary, json_out)

@@ -39,6 +39,26 @@ RERUN_SAVE = typer.Option(None, "--rerun-save", help="Record the Rerun views to 
 RERUN_SPAWN = typer.Option(False, "--rerun-spawn", help="Start a Rerun viewer and stream to it.")
 
 
+EVAL_EVERY = typer.Option(
+    None, "--eval-every", min=-1, help="Greedy evaluation every N episodes into "
+    "evaluations.csv (the override evaluation.eval_every=N; 0 = auto, a tenth of the run; "
+    "-1 = off).")
+EVAL_STARTS = typer.Option(
+    None, "--eval-starts", min=1, help="Starts of that evaluation: the first K evaluation "
+    "starts (evaluation.eval_starts, default 20).")
+
+
+def with_eval_overrides(args: list[str] | None, seed: int | None, eval_every: int | None,
+                        eval_starts: int | None) -> list[str]:
+    """``args`` plus the overrides that --seed, --eval-every and --eval-starts stand for."""
+    from .common import split_experiment_args
+
+    path, overrides = split_experiment_args(args)
+    extra = [f"{k}={v}" for k, v in (("seed", seed), ("evaluation.eval_every", eval_every),
+                                     ("evaluation.eval_starts", eval_starts)) if v is not None]
+    return ([path] if path is not None else []) + overrides + extra
+
+
 def free_path(folder: Path, stem: str, suffix: str) -> Path:
     """``folder/stem.suffix``, or ``stem.2.suffix``, ... if taken."""
     path, i = Path(folder) / f"{stem}{suffix}", 1

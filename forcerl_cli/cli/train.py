@@ -25,8 +25,12 @@ def train(
                               "in a seed group; forcerl evaluate GROUP reports the spread."),
     trace: bool = so.TRACE, trace_episodes: str = so.TRACE_EPISODES, rerun: bool = so.RERUN,
     rerun_save: Path = so.RERUN_SAVE, rerun_spawn: bool = so.RERUN_SPAWN,
+    seed: int = typer.Option(None, "--seed", min=0, help="Training seed: the same as the "
+                             "override seed=N (rl-zoo3's spelling)."),
+    eval_every: int = so.EVAL_EVERY, eval_starts: int = so.EVAL_STARTS,
 ) -> None:
-    """Train tabular Q-learning and write a run folder under runs/<experiment>/."""
+    """Train (tabular Q-learning or an SB3 agent) into a run folder under runs/<experiment>/."""
+    args = so.with_eval_overrides(args, seed, eval_every, eval_starts)
     if seeds is not None:
         from .train_group import train_group_command
 
@@ -50,7 +54,7 @@ def train(
         if not quiet and not json_out:
             typer.echo(f"training {cfg.name} (seed {cfg.seed}) for {n} episodes into {run_dir}",
                        err=True)
-        agent = AgentState.new(cfg)
+        agent = AgentState.new(cfg) if cfg.learning.algorithm == "q_learning" else None
         sinks = so.training_sinks(cfg, run_dir, agent, n, trace, trace_episodes, rerun, rerun_save,
                                   rerun_spawn, rerun_proc)
         summary = run_training(cfg, run_dir, agent, n, sinks=sinks, quiet=quiet or json_out,
@@ -68,8 +72,13 @@ def report(summary: dict, json_out: bool) -> None:
     typer.echo(
         f"{s['status']}: {s['episodes_done']} episodes in {s['train_seconds']:.2f} s "
         f"({s['substeps']:,} substeps, {s['ns_per_substep']} ns each); success in the last "
-        f"100 training episodes: {'-' if rate is None else f'{rate:.0%}'}\nrun: {s['run_dir']}"
+        f"100 training episodes (exploring): {'-' if rate is None else f'{rate:.0%}'}"
+        f"\nrun: {s['run_dir']}"
     )
+    if s.get("greedy_success") is not None:
+        lo, hi = s["greedy_success_ci95"]
+        typer.echo(f"greedy policy: {s['greedy_success']:.0%} success on "
+                   f"{s['greedy_n_starts']} evaluation starts (95 % interval {lo:.0%}-{hi:.0%})")
     if s["status"] == "interrupted":
         typer.echo(f"checkpoint saved; continue with: forcerl resume {s['run_dir']}")
     else:  # training success counts exploring episodes; the greedy policy is measured apart

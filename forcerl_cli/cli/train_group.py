@@ -26,7 +26,9 @@ def train_group_command(args: list[str] | None, seeds: str, episodes: int | None
         return
     for s in summaries:
         rate = s["training_success_last_100"]
+        greedy = s.get("greedy_success")
         typer.echo(f"seed {s['seed']}: {s['status']}, {s['episodes_done']} episodes in "
-                   f"{s['train_seconds']:.2f} s, training success (last 100) "
-                   f"{'-' if rate is None else f'{rate:.0%}'}  {s['run_dir']}")
+                   f"{s['train_seconds']:.2f} s, training success (last 100, exploring) "
+                   f"{'-' if rate is None else f'{rate:.0%}'}, greedy "
+                   f"{'-' if greedy is None else f'{greedy:.0%}'}  {s['run_dir']}")
     typer.echo(f"group: {group}\nevaluate with: forcerl evaluate {group}")

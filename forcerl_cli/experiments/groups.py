@@ -48,9 +48,10 @@ def _train_one(raw: dict[str, Any], run_dir: str, episodes: int,
     from forcerl_cli.rl.learning import AgentState
 
     cfg = ExperimentConfig.from_mapping(raw, source=f"{run_dir}/config.yaml")
-    agent = AgentState.new(cfg)
+    tabular = cfg.learning.algorithm == "q_learning"
+    agent = AgentState.new(cfg) if tabular else None
     sinks = []
-    if trace_episodes is not None:
+    if trace_episodes is not None and tabular:
         from forcerl_cli.io.tracing import McapSink
 
         sinks.append(McapSink(Path(run_dir), cfg, 0, episodes, trace_episodes, command=command))

@@ -1,0 +1,212 @@
+"""Hyperparameters of the Stable-Baselines3 learners (the ``sb3:`` section of an experiment).
+
+The keys are the keyword arguments of the algorithm's constructor (``inspect.signature`` of
+``stable_baselines3.DQN`` / ``PPO`` / ``A2C``), checked against its annotations: an unknown
+key gets the nearest valid one suggested, an ill-typed value one line naming what is
+allowed.  ``n_envs`` (parallel environments of PPO and A2C) is forcerl's own key.  Keys that
+forcerl sets itself (``policy``, ``env``, ``seed``, ``device``, ...) are refused.
+
+``DEFAULTS`` are tuned for this task (6 steps of 0.5 s per episode, budgets of 1,000 to
+10,000 episodes = 6,000 to 60,000 environment steps).  Starting point: the rl-zoo3
+hyperparameters for CartPole-v1 (a short-horizon discrete-action task of similar size), with
+the horizon-dependent keys scaled to our budgets; then a small search on seeds 100-102 (not
+the table's seeds), documented in the README section "Tabular against deep RL".
+
+Importing this module is cheap; Stable-Baselines3 is imported only to check a config that
+chooses one of its algorithms.  Without it installed, that config gets one line saying
+what to install.
+"""
+
+from __future__ import annotations
+
+import collections.abc
+import difflib
+import inspect
+import types
+import typing
+from collections.abc import Mapping
+from typing import Any
+
+from forcerl_cli.errors import ConfigError
+
+ALGORITHMS = ("dqn", "ppo", "a2c")
+INSTALL_HINT = ("pip install -e '.[sb3]' (Stable-Baselines3 and a CPU torch: "
+                "pip install 'stable-baselines3>=2.3' torch==2.13.0)")
+# set by forcerl itself, never from the experiment
+RESERVED = ("policy", "env", "seed", "device", "verbose", "tensorboard_log", "_init_setup_model",
+            "replay_buffer_class", "rollout_buffer_class")
+OWN_KEYS = {"n_envs": int}
+"""forcerl's keys in the sb3 section: n_envs = parallel environments (PPO, A2C)"""
+ACTIVATIONS = ("tanh", "relu", "elu", "leaky_relu")
+"""policy_kwargs.activation_fn may name one of these (torch.nn.Tanh, ReLU, ...)"""
+
+DEFAULTS: dict[str, dict[str, Any]] = {
+    "dqn": {
+        "learning_rate": 1.0e-3,
+        "buffer_size": 50_000,
+        "learning_starts": 500,
+        "batch_size": 64,
+        "gamma": 0.9,
+        "train_freq": 4,
+        "gradient_steps": 1,
+        "target_update_interval": 250,
+        "exploration_fraction": 0.3,
+        "exploration_final_eps": 0.05,
+        "policy_kwargs": {"net_arch": [128, 128]},
+    },
+    "ppo": {
+        "n_envs": 8,
+        "learning_rate": 1.0e-3,
+        "n_steps": 32,
+        "batch_size": 64,
+        "n_epochs": 10,
+        "gamma": 0.9,
+        "gae_lambda": 0.8,
+        "ent_coef": 0.01,
+        "policy_kwargs": {"net_arch": [64, 64]},
+    },
+    "a2c": {
+        "n_envs": 8,
+        "learning_rate": 1.0e-3,
+        "n_steps": 5,
+        "gamma": 0.9,
+        "ent_coef": 0.01,
+        "policy_kwargs": {"net_arch": [64, 64]},
+    },
+}
+
+
+def algorithm_class(algorithm: str) -> type:
+    """The SB3 class of ``algorithm``; without SB3 installed, a one-line ``ConfigError``."""
+    try:
+        import stable_baselines3
+    except ImportError:
+        raise ConfigError(f"learning.algorithm = {algorithm!r} needs Stable-Baselines3, which "
+                          f"is not installed: {INSTALL_HINT}") from None
+    return getattr(stable_baselines3, algorithm.upper())
+
+
+def resolve(algorithm: str, given: Mapping[str, Any], source: str = "<config>"
+            ) -> dict[str, Any]:
+    """The sb3 section with the defaults of ``algorithm`` filled in, or a ``ConfigError``."""
+    if algorithm not in ALGORITHMS:
+        if given:
+            raise ConfigError(f"{source}: sb3 = {dict(given)!r}: hyperparameters of an SB3 "
+                              f"learner; learning.algorithm is {algorithm!r} (choose one of "
+                              f"{', '.join(ALGORITHMS)})")
+        return {}
+    params = inspect.signature(algorithm_class(algorithm).__init__).parameters
+    valid = [n for n in params if n not in RESERVED and n != "self"] + list(OWN_KEYS)
+    problems = []
+    for key, value in given.items():
+        key = str(key)
+        if key in RESERVED:
+            problems.append(f"{source}: sb3.{key}: set by forcerl, not by the experiment")
+        elif key not in valid:
+            close = difflib.get_close_matches(key, valid, n=1, cutoff=0.5)
+            hint = f"; did you mean {close[0]!r}?" if close else ""
+            problems.append(f"{source}: unknown key sb3.{key} for {algorithm}{hint}")
+        else:
+            hint = OWN_KEYS.get(key) or params[key].annotation
+            why = _type_problem(key, value, hint)
+            if why:
+                problems.append(f"{source}: sb3.{key} = {value!r}: {why}")
+    if problems:
+        raise ConfigError(problems)
+    out = {k: v for k, v in DEFAULTS[algorithm].items()}
+    out.update({str(k): v for k, v in given.items()})
+    if out.get("n_envs", 1) < 1:
+        raise ConfigError(f"{source}: sb3.n_envs = {out['n_envs']!r}: must be >= 1")
+    return out
+
+
+# -- type checks ---------------------------------------------------------------------------
+def _type_problem(key: str, value: Any, hint: Any) -> str | None:
+    """None if ``value`` (parsed YAML) fits the annotation ``hint``, else what is allowed."""
+    if key == "policy_kwargs":
+        return _policy_kwargs_problem(value)
+    if _fits(value, hint):
+        return None
+    return f"must be {_describe(hint)}"
+
+
+def _fits(value: Any, hint: Any) -> bool:
+    if hint is inspect.Parameter.empty or hint is Any:
+        return True
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        return any(_fits(value, h) for h in typing.get_args(hint))
+    if hint is type(None):
+        return value is None
+    if hint is bool:
+        return isinstance(value, bool)
+    if hint is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    if hint is float:
+        return isinstance(value, int | float) and not isinstance(value, bool)
+    if hint is str:
+        return isinstance(value, str)
+    if origin is tuple:
+        args = typing.get_args(hint)
+        return (isinstance(value, list | tuple) and len(value) == len(args)
+                and all(_fits(v, h) for v, h in zip(value, args, strict=True)))
+    if origin in (dict, collections.abc.Mapping) or hint is dict:
+        return isinstance(value, Mapping)
+    if origin is list:
+        return isinstance(value, list)
+    return False  # callables, classes, devices: not from a YAML file
+
+
+def _describe(hint: Any) -> str:
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        parts = [_describe(h) for h in typing.get_args(hint)]
+        return " or ".join(p for p in parts if p)
+    if hint is type(None):
+        return "null"
+    words = {bool: "true or false", int: "an integer", float: "a number", str: "a string"}
+    if hint in words:
+        return words[hint]
+    if origin is tuple:
+        return "a list [" + ", ".join(_describe(h) for h in typing.get_args(hint)) + "]"
+    if origin in (dict, collections.abc.Mapping):
+        return "a mapping"
+    return ""
+
+
+def _policy_kwargs_problem(value: Any) -> str | None:
+    if not isinstance(value, Mapping):
+        return "must be a mapping such as {net_arch: [64, 64]}"
+    act = value.get("activation_fn")
+    if act is not None and act not in ACTIVATIONS:
+        return f"activation_fn must be one of {', '.join(ACTIVATIONS)}"
+    arch = value.get("net_arch")
+    if arch is not None and not (
+            (isinstance(arch, list) and all(isinstance(n, int) and n > 0 for n in arch))
+            or (isinstance(arch, Mapping) and all(
+                isinstance(v, list) and all(isinstance(n, int) and n > 0 for n in v)
+                for v in arch.values()))):
+        return "net_arch must be a list of layer widths such as [64, 64] (or {pi: [..], " \
+               "vf: [..]})"
+    return None
+
+
+def constructor_kwargs(sb3: Mapping[str, Any]) -> dict[str, Any]:
+    """The resolved section as keyword arguments of the SB3 class (lists to tuples,
+    activation names to torch classes, forcerl's own keys removed)."""
+    out: dict[str, Any] = {}
+    for key, value in sb3.items():
+        if key in OWN_KEYS:
+            continue
+        if key == "train_freq" and isinstance(value, list):
+            value = tuple(value)
+        if key == "policy_kwargs":
+            value = dict(value)
+            if "activation_fn" in value:
+                import torch
+
+                value["activation_fn"] = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU,
+                                          "elu": torch.nn.ELU, "leaky_relu": torch.nn.LeakyReLU
+                                          }[value["activation_fn"]]
+        out[key] = value
+    return out
