@@ -113,6 +113,8 @@ def training_sinks(cfg: Any, run_dir: Path, agent: Any, n: int, trace: bool,
     from forcerl_cli.io import storage
 
     sinks: list[Any] = []
+    if agent is None:  # an SB3 learner: no step trace; Rerun gets the evaluations only
+        trace = False
     if trace:
         from forcerl_cli.io.tracing import McapSink
 

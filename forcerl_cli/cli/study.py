@@ -20,10 +20,15 @@ def study(
                                help="Evaluation starts per seed (default: evaluation.starts)."),
     runs_dir: Path = typer.Option(Path("runs"), "--runs-dir", help="Where run folders go."),
     json_out: bool = typer.Option(False, "--json", help="Print the rows as one JSON object."),
+    eval_every: int = typer.Option(None, "--eval-every", min=1, help="Greedy evaluation every "
+                                   "N episodes during training [default: a twentieth of the "
+                                   "episodes]."),
+    eval_starts: int = typer.Option(None, "--eval-starts", min=1, help="Starts of that "
+                                    "evaluation [default: evaluation.eval_starts, 20]."),
 ) -> None:
     """Train and evaluate each experiment over seeds; print one comparison table."""
     from forcerl_cli.experiments.groups import parse_seeds
-    from forcerl_cli.experiments.study import format_rows, parse_entry, run_study
+    from forcerl_cli.experiments.study import format_rows, format_speed, parse_entry, run_study
 
     parsed = [parse_entry(e) for e in entries]
     seed_list = parse_seeds(seeds)
@@ -32,9 +37,13 @@ def study(
         if not json_out:
             typer.echo(msg, err=True)
 
-    folder, rows = run_study(parsed, seed_list, runs_dir, starts, episodes, progress=say)
+    folder, rows = run_study(parsed, seed_list, runs_dir, starts, episodes, progress=say,
+                             eval_every=eval_every, eval_starts=eval_starts)
     if json_out:
         emit_json({"study": str(folder), "rows": rows})
         return
     typer.echo(format_rows(rows))
-    typer.echo(f"study: {folder / 'study.json'}")
+    typer.echo("\nlearning speed (greedy evaluation during training; IQM over seeds, 95 % "
+               "bootstrap interval):")
+    typer.echo(format_speed(rows))
+    typer.echo(f"study: {folder / 'study.json'}\ncurves: {folder / 'success_curves.png'}")

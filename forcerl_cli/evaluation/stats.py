@@ -8,13 +8,24 @@ function            what                                                        
 wilson_interval     95 % interval of a binomial proportion k / n                 Wilson 1927
 t_quantile          two-sided Student-t critical value t_{1 - (1-c)/2, df}       tables
 mean_t_interval     mean of a sample and its t-interval (seeds are few)          -
+first_reaching      first episode (or env step) where a curve reaches a level   -
+interquartile_mean  mean of the middle 50 % (IQM), robust to outlier seeds      rliable
+bootstrap_interval  95 % percentile bootstrap interval of a statistic           Efron 1979
 ==================  ===========================================================  =========
+
+The last two follow rliable's practice (Agarwal et al. 2021, "Deep RL at the edge of the
+statistical precipice"): over few seeds report the IQM with a bootstrap interval rather
+than the mean alone.  The bootstrap draws from a ``numpy.random.Generator`` with a fixed
+seed, so a table is reproducible.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+
+BOOTSTRAP_SEED = 20250401
+BOOTSTRAP_SAMPLES = 2000
 
 # t_{0.975, df} for df = 1 .. 30 (standard tables, 3 decimals).
 _T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179,
@@ -72,3 +83,51 @@ def mean_t_interval(values: Sequence[float]) -> tuple[float, float, float]:
     s = math.sqrt(sum((v - mean) ** 2 for v in values) / (n - 1))
     half = t_quantile(n - 1) * s / math.sqrt(n)
     return mean, mean - half, mean + half
+
+
+def first_reaching(x: Sequence[float], y: Sequence[float], level: float) -> float:
+    """The first ``x`` whose ``y`` is >= ``level``; inf if the curve never reaches it.
+
+    ``x`` are the evaluation points (episodes or env steps, increasing), ``y`` the greedy
+    success rates there.  inf keeps a seed that never reached the level in the statistics:
+    it sorts last, so the IQM stays finite while fewer than a quarter of the seeds miss.
+    """
+    for xi, yi in zip(x, y, strict=True):
+        if yi >= level - 1e-12:
+            return float(xi)
+    return math.inf
+
+
+def interquartile_mean(values: Sequence[float]) -> float:
+    """Mean of the middle 50 %: sort, drop floor(n / 4) values at each end, average the rest
+    (``scipy.stats.trim_mean(values, 0.25)``, rliable's IQM).  Values may be inf."""
+    v = sorted(values)
+    n = len(v)
+    if n == 0:
+        return math.nan
+    k = n // 4
+    mid = v[k:n - k]
+    return sum(mid) / len(mid)
+
+
+def bootstrap_interval(values: Sequence[float],
+                       statistic: Callable[[Sequence[float]], float] = interquartile_mean,
+                       samples: int = BOOTSTRAP_SAMPLES, seed: int = BOOTSTRAP_SEED,
+                       confidence: float = 0.95) -> tuple[float, float]:
+    """Percentile bootstrap interval of ``statistic`` over ``values`` (resampled with
+    replacement ``samples`` times from a generator seeded by ``seed``).  inf values stay
+    inf (a bound of inf: "not reached" lies in the interval).  Fewer than 2 values: nans."""
+    import numpy as np
+
+    n = len(values)
+    if n < 2:
+        return math.nan, math.nan
+    rng = np.random.Generator(np.random.PCG64(seed))
+    arr = np.asarray(values, dtype=np.float64)
+    idx = rng.integers(0, n, size=(samples, n))
+    stats = np.sort([statistic(list(arr[i])) for i in idx])
+    lo_q, hi_q = (1 - confidence) / 2, 1 - (1 - confidence) / 2
+    # the order statistics at the quantiles (no interpolation: inf stays inf)
+    lo = stats[min(samples - 1, int(math.floor(lo_q * (samples - 1))))]
+    hi = stats[min(samples - 1, int(math.ceil(hi_q * (samples - 1))))]
+    return float(lo), float(hi)

@@ -121,7 +121,6 @@ def _baselines(req: EvalRequest, cfg: ExperimentConfig, starts: np.ndarray | Non
 
 def run_evaluation(req: EvalRequest) -> EvalReport:
     """Evaluate what ``req`` names and write the results (see the module docstring)."""
-    from forcerl_cli.io import storage
 
     if (req.run_dir is None) == (req.experiment is None):
         raise EvaluationError("give a RUN_DIR (a run or a seed group) or --experiment FILE, "
@@ -144,15 +143,14 @@ def run_evaluation(req: EvalRequest) -> EvalReport:
     run_dir = Path(req.run_dir)  # type: ignore[arg-type]
     if is_group(run_dir):
         return _evaluate_group(req, run_dir)
-    cfg, agent, info = storage.load_run(run_dir)
-    policy, starts, start = _options(req, cfg, "greedy")
-    guide = agent.guide if policy.kind == "greedy" else None
-    results = [_run_one(req, cfg, policy, guide, starts)]
+    cfg, policy, start, results, done = _evaluate_run(req, run_dir)
+    starts = np.array([start]) if start else None
     results += _baselines(req, cfg, starts, policy)
     name = req.name or eval_name(policy, start=start, lookup=results[0].lookup,
                                  hold_force=req.hold_force)
     extra = {"run_dir": str(run_dir), "experiment": cfg.name, "seed": cfg.seed,
-             "episodes_done": agent.episodes_done, "fingerprint": cfg.fingerprint()}
+             "episodes_done": done, "fingerprint": cfg.fingerprint(),
+             "algorithm": cfg.learning.algorithm}
     folder = write_evaluation(run_dir / "eval" / name, results, extra)
     summary = json.loads((folder / "summary.json").read_text())
     return EvalReport(results=results, labels=[r.policy.name for r in results], folder=folder,
@@ -160,8 +158,6 @@ def run_evaluation(req: EvalRequest) -> EvalReport:
 
 
 def _evaluate_group(req: EvalRequest, group: Path) -> EvalReport:
-    from forcerl_cli.io import storage
-
     _, runs = group_runs(group)
     if req.start:
         raise EvaluationError("--start evaluates one start; over a seed group use --starts N "
@@ -170,24 +166,24 @@ def _evaluate_group(req: EvalRequest, group: Path) -> EvalReport:
     cfg0 = None
     rows = []
     for run in runs:
-        cfg, agent, _ = storage.load_run(run)
+        cfg, policy, _, (r,), done = _evaluate_run(req, run)
         if cfg0 is None:
             cfg0 = cfg
         elif cfg.fingerprint() != cfg0.fingerprint():
             raise CheckpointError(f"{run}: config fingerprint {cfg.fingerprint()} differs from "
                                   f"the group's first run ({cfg0.fingerprint()}); the seeds do "
                                   "not share one physics")
-        policy, starts, _ = _options(req, cfg, "greedy")
-        r = _run_one(req, cfg, policy, agent.guide if policy.kind == "greedy" else None, starts)
         name = req.name or eval_name(policy, lookup=r.lookup, hold_force=req.hold_force)
         write_evaluation(run / "eval" / name, [r], {"run_dir": str(run), "seed": cfg.seed,
-                                                     "episodes_done": agent.episodes_done})
+                                                     "episodes_done": done})
         per_seed[cfg.seed] = r
-        rows.append({"seed": cfg.seed, "episodes_done": agent.episodes_done} | {
+        rows.append({"seed": cfg.seed, "episodes_done": done} | {
             k: r.summary()[k] for k in ("success_rate", "success_ci95", "successes",
                                         "n_starts", "median_time_to_success_s")})
     if cfg0 is None:
         raise CheckpointError(f"{group}: the seed group holds no runs")
+    from forcerl_cli.io import storage
+
     rates = [r.success_rate for r in per_seed.values()]
     mean, lo, hi = mean_t_interval(rates)
     lo, hi = max(0.0, lo), min(1.0, hi)  # a rate lies in [0, 1]; the t-interval may not
@@ -204,3 +200,32 @@ def _evaluate_group(req: EvalRequest, group: Path) -> EvalReport:
     labels += [b.policy.name for b in baselines]
     return EvalReport(results=results, labels=labels, folder=folder, summary=summary,
                       config=cfg0, seed_results=per_seed)
+
+
+def _evaluate_run(req: EvalRequest, run_dir: Path
+                  ) -> tuple[ExperimentConfig, Policy, tuple[float, float] | None,
+                             list[EvaluationResult], int]:
+    """The main policy of one run (a table's guide or an SB3 model): the config, the policy,
+    the single start (or None), [its result] and the episodes the run has trained."""
+    from forcerl_cli.io import sb3_files, storage
+
+    if not sb3_files.is_sb3_run(run_dir):
+        cfg, agent, _ = storage.load_run(run_dir)
+        policy, starts, start = _options(req, cfg, "greedy")
+        guide = agent.guide if policy.kind == "greedy" else None
+        return cfg, policy, start, [_run_one(req, cfg, policy, guide, starts)], \
+            agent.episodes_done
+    cfg, info = sb3_files.load_sb3_run(run_dir)
+    policy, starts, start = _options(req, cfg, "greedy")
+    if policy.kind != "greedy":
+        return cfg, policy, start, [_run_one(req, cfg, policy, None, starts)], \
+            int(info.get("episodes_done", 0))
+    if req.hold_force is not None or req.lookup not in (None, "step") or req.duration:
+        raise EvaluationError("an SB3 run is evaluated with the standard protocol only "
+                              "(no --hold-force, --lookup substep or --duration)")
+    from forcerl_cli.evaluation.any_policy import evaluate_policy
+
+    model = sb3_files.load_model(run_dir, cfg, info)
+    result = evaluate_policy(cfg, model, observation=cfg.learning.observation,
+                             n_starts=req.n_starts, starts=starts)
+    return cfg, policy, start, [result], int(info.get("episodes_done", 0))

@@ -178,11 +178,12 @@ def greedy_summary(row: dict[str, Any] | None) -> dict[str, Any]:
 
 def load_for_resume(run_dir: Path) -> tuple[ExperimentConfig, AgentState | None, int]:
     """The config, the table agent (None for an SB3 run) and the episodes done of a run."""
-    if (Path(run_dir) / storage.QTABLE_FILE).exists() or not (Path(run_dir) / "model.zip"
-                                                               ).exists():
+    from forcerl_cli.io.sb3_files import is_sb3_run
+
+    if not is_sb3_run(run_dir):
         cfg, agent, _ = storage.load_run(run_dir)
         return cfg, agent, agent.episodes_done
-    from forcerl_cli.experiments.sb3_runner import load_sb3_run
+    from forcerl_cli.io.sb3_files import load_sb3_run
 
     cfg, info = load_sb3_run(run_dir)
     return cfg, None, int(info.get("episodes_done", 0))

@@ -11,6 +11,7 @@ and wall time.  The rows go to ``runs/studies/<timestamp>/study.json``.
 from __future__ import annotations
 
 import json
+import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -41,14 +42,31 @@ def parse_entry(text: str) -> StudyEntry:
     return StudyEntry(label, path, overrides)
 
 
+THRESHOLDS = (0.5, 0.8, 0.95)
+"""greedy success levels whose first episode the study reports"""
+
+
+def study_eval_every(n: int) -> int:
+    """The study's default evaluation interval: 20 points per run (the curves and the
+    episodes-to-threshold need more points than a single run's default of 10)."""
+    return max(1, n // 20)
+
+
 def run_entry(entry: StudyEntry, seeds: list[int], runs_dir: Path, n_starts: int | None,
-              episodes: int | None) -> dict[str, Any]:
+              episodes: int | None, eval_every: int | None = None,
+              eval_starts: int | None = None) -> dict[str, Any]:
     """Train and evaluate one entry over ``seeds``; return its row."""
+    import dataclasses
+
     from forcerl_cli.experiments.evaluate_runs import EvalRequest, run_evaluation
     from forcerl_cli.experiments.groups import train_group
 
     cfg = entry.config()
     n = episodes or cfg.episodes.count
+    ev = dataclasses.replace(
+        cfg.evaluation, eval_every=eval_every if eval_every is not None else study_eval_every(n),
+        eval_starts=eval_starts or cfg.evaluation.eval_starts)
+    cfg = dataclasses.replace(cfg, evaluation=ev)
     t0 = time.perf_counter()
     group, summaries = train_group(cfg, seeds, runs_dir, n)
     report = run_evaluation(EvalRequest(run_dir=group, n_starts=n_starts))
@@ -71,12 +89,53 @@ def run_entry(entry: StudyEntry, seeds: list[int], runs_dir: Path, n_starts: int
         * cfg.simulation.dt,
         "train_seconds_per_seed": sum(x["train_seconds"] for x in summaries) / len(summaries),
         "wall_seconds": time.perf_counter() - t0,
-    }
+        "algorithm": cfg.learning.algorithm,
+        "observation": cfg.learning.observation if cfg.learning.algorithm != "q_learning"
+        else "table",
+        "env_steps_per_seed": sum(x.get("env_steps", 0) for x in summaries) / len(summaries),
+    } | learning_speed(group, per_seed)
+
+
+def learning_speed(group: Path, final: list[float]) -> dict[str, Any]:
+    """Episodes (and env steps) to first reach each of ``THRESHOLDS`` greedy success, per
+    seed and aggregated (mean with a t-interval when every seed reached it; the IQM with a
+    bootstrap interval), the IQM of the final success, and the mean curve."""
+    from forcerl_cli.evaluation.stats import (
+        bootstrap_interval,
+        first_reaching,
+        interquartile_mean,
+        mean_t_interval,
+    )
+    from forcerl_cli.experiments.groups import group_runs
+    from forcerl_cli.io.evaluations import read_evaluations
+
+    _, runs = group_runs(group)
+    curves = [read_evaluations(r) for r in runs]
+    out: dict[str, Any] = {"success_iqm": interquartile_mean(final),
+                           "success_iqm_ci95": list(bootstrap_interval(final))}
+    for level in THRESHOLDS:
+        key = f"to_{round(100 * level)}"
+        for unit, col in (("episodes", "episode"), ("env_steps", "env_steps")):
+            per = [first_reaching(c[col], c["success_rate"], level) for c in curves]
+            mean, lo, hi = mean_t_interval(per) if all(math.isfinite(v) for v in per) \
+                else (math.inf, math.nan, math.nan)
+            out[f"{unit}_{key}"] = {
+                "per_seed": per, "reached": sum(math.isfinite(v) for v in per),
+                "mean": mean, "mean_ci95": [lo, hi], "iqm": interquartile_mean(per),
+                "iqm_ci95": list(bootstrap_interval(per))}
+    m = min((len(c["episode"]) for c in curves), default=0)
+    out["curve"] = {
+        "episode": [float(sum(c["episode"][i] for c in curves) / len(curves)) for i in range(m)],
+        "success_mean": [float(sum(c["success_rate"][i] for c in curves) / len(curves))
+                         for i in range(m)],
+        "success_per_seed": [[float(v) for v in c["success_rate"][:m]] for c in curves]}
+    return out
 
 
 def run_study(entries: list[StudyEntry], seeds: list[int], runs_dir: Path,
               n_starts: int | None = None, episodes: int | None = None,
-              progress: Any = None) -> tuple[Path, list[dict[str, Any]]]:
+              progress: Any = None, eval_every: int | None = None,
+              eval_starts: int | None = None) -> tuple[Path, list[dict[str, Any]]]:
     """Run every entry; write ``study.json``; return its folder and the rows."""
     from forcerl_cli.io import storage
 
@@ -86,11 +145,49 @@ def run_study(entries: list[StudyEntry], seeds: list[int], runs_dir: Path,
     for e in entries:
         if progress:
             progress(f"{e.label}: training {len(seeds)} seeds")
-        rows.append(run_entry(e, seeds, runs_dir, n_starts, episodes))
+        rows.append(run_entry(e, seeds, runs_dir, n_starts, episodes, eval_every,
+                              eval_starts))
     folder = storage.new_stamped_dir(Path(runs_dir) / "studies")
     storage.write_text_atomic(folder / "study.json", json.dumps(
-        {"seeds": seeds, "command": storage.command_line(), "rows": rows}, indent=2) + "\n")
+        {"seeds": seeds, "command": storage.command_line(), "rows": rows}, indent=2,
+        default=_json_float) + "\n")
+    from forcerl_cli.viz.figures import study_curves
+
+    study_curves(rows, folder / "success_curves.png")
     return folder, rows
+
+
+def _json_float(o: Any) -> Any:
+    return float(o)
+
+
+def _num(v: float) -> str:
+    return f"{v:,.0f}" if math.isfinite(v) else "never"
+
+
+def _cell(d: dict[str, Any]) -> str:
+    """``IQM (low-high)``, or ``never``, and ``[k/n seeds]`` when some seeds never got there."""
+    n, k = len(d["per_seed"]), d["reached"]
+    lo, hi = d["iqm_ci95"]
+    text = _num(d["iqm"])
+    if math.isfinite(d["iqm"]) and lo == lo:
+        text += f" ({_num(lo)}-{_num(hi)})"
+    return text + (f" [{k}/{n} seeds]" if k < n else "")
+
+
+def format_speed(rows: list[dict[str, Any]]) -> str:
+    """Episodes to first reach 50 / 80 / 95 % greedy success: IQM over seeds with its
+    bootstrap interval (and the seeds that reached it), and the IQM of the final success."""
+    head = ("| experiment | final success, IQM (95 % bootstrap) | episodes to 50 % | to 80 % "
+            "| to 95 % | env steps to 95 % |")
+    lines = [head, "|---|---|---|---|---|---|"]
+    for r in rows:
+        lo, hi = r["success_iqm_ci95"]
+        cells = [f"{r['success_iqm']:.1%} ({lo:.1%}-{hi:.1%})"]
+        cells += [_cell(r[f"episodes_{key}"]) for key in ("to_50", "to_80", "to_95")]
+        cells.append(_cell(r["env_steps_to_95"]))
+        lines.append(f"| {r['label']} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
 
 
 def format_rows(rows: list[dict[str, Any]]) -> str:

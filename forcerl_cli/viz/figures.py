@@ -213,6 +213,47 @@ def learning_curve(episodes: dict[str, np.ndarray], cfg: ExperimentConfig, path:
     return _save(plt, fig, path)
 
 
+def eval_curve(evals: dict[str, np.ndarray], path: Path, title: str) -> Path:
+    """Greedy success during training (``evaluations.csv``) against episodes, with the
+    95 % Wilson interval of each evaluation."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 3.8))
+    e = evals
+    ax.fill_between(e["episode"], e["ci_low"], e["ci_high"], alpha=0.2, lw=0,
+                    label="95 % Wilson interval")
+    n = int(e["n_starts"][-1]) if len(e["n_starts"]) else 0
+    ax.plot(e["episode"], e["success_rate"], "o-", ms=3, lw=1.5,
+            label=f"greedy success, {n} starts")
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_xlabel("episode")
+    ax.set_ylabel("greedy success rate")
+    ax.set_title(f"{title}: evaluation during training", fontsize=10)
+    ax.legend(fontsize=8, loc="lower right")
+    return _save(plt, fig, path)
+
+
+def study_curves(rows: list[dict[str, Any]], path: Path) -> Path:
+    """Every study entry's mean greedy success over seeds against episodes, in one figure
+    (thin lines: the seeds)."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for i, r in enumerate(rows):
+        c = r["curve"]
+        color = f"C{i % 10}"
+        for seed_curve in c["success_per_seed"]:
+            ax.plot(c["episode"], seed_curve, color=color, lw=0.5, alpha=0.25)
+        ax.plot(c["episode"], c["success_mean"], color=color, lw=2,
+                label=f"{r['label']} ({len(c['success_per_seed'])} seeds)")
+    for level in (0.5, 0.8, 0.95):
+        ax.axhline(level, color="k", lw=0.6, ls=":")
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_xlabel("episode")
+    ax.set_ylabel("greedy success rate (mean of seeds)")
+    ax.set_title("greedy success during training", fontsize=10)
+    ax.legend(fontsize=7, loc="lower right")
+    return _save(plt, fig, path)
+
+
 def force_convergence(cfg: ExperimentConfig, trace: Trace, f_ref: float, path: Path,
                       title: str) -> Path:
     """The normal contact force after the hand-over to the force regulator."""
@@ -242,9 +283,12 @@ def force_convergence(cfg: ExperimentConfig, trace: Trace, f_ref: float, path: P
 def make_figures(run_dir: Path, start: tuple[float, float] = THESIS_START,
                  hold_force: float | None = None) -> tuple[list[Path], EvaluationResult]:
     """Write every figure of a run into ``run_dir/figures``; returns the files and the test."""
-    from forcerl_cli.io import storage
+    from forcerl_cli.io import sb3_files, storage
+    from forcerl_cli.io.evaluations import read_evaluations
 
     run_dir = Path(run_dir)
+    if sb3_files.is_sb3_run(run_dir):
+        return _sb3_figures(run_dir, start)
     cfg, agent, _ = storage.load_run(run_dir)
     out = run_dir / FIGURES_DIR
     out.mkdir(exist_ok=True)
@@ -262,7 +306,41 @@ def make_figures(run_dir: Path, start: tuple[float, float] = THESIS_START,
     episodes = storage.read_episodes(run_dir)
     if len(episodes["episode"]):
         files.append(learning_curve(episodes, cfg, out / "learning_curve.png", title))
+    evals = read_evaluations(run_dir)
+    if len(evals["episode"]):
+        files.append(eval_curve(evals, out / "eval_curve.png", title))
     if hold_force is not None and trace.events["handover_s"] is not None:
         files.append(force_convergence(cfg, trace, hold_force, out / "force_convergence.png",
                                        ttl))
+    return files, result
+
+
+def _sb3_figures(run_dir: Path, start: tuple[float, float]
+                 ) -> tuple[list[Path], EvaluationResult]:
+    """The figures of an SB3 run: the test from ``start`` (force, x and y, path), the
+    learning curve and the evaluation curve (no guide table to draw)."""
+    from forcerl_cli.evaluation.any_policy import evaluate_policy
+    from forcerl_cli.io import sb3_files, storage
+    from forcerl_cli.io.evaluations import read_evaluations
+
+    cfg, info = sb3_files.load_sb3_run(run_dir)
+    model = sb3_files.load_model(run_dir, cfg, info)
+    out = run_dir / FIGURES_DIR
+    out.mkdir(exist_ok=True)
+    title = f"{cfg.name} {cfg.learning.algorithm} s{cfg.seed}, {info.get('episodes_done', 0)} ep"
+    result = evaluate_policy(cfg, model, observation=cfg.learning.observation,
+                             starts=np.array([start]), trace="all")
+    files = []
+    trace = result.traces.get(0)
+    if trace is not None:
+        ttl = f"{title}, greedy from q = ({start[0]:g}, {start[1]:g})"
+        files += [contact_force(trace, out / "contact_force.png", ttl),
+                  tool_xy_time(cfg, trace, out / "tool_xy_time.png", ttl),
+                  tool_path(cfg, trace, out / "tool_path.png", ttl)]
+    episodes = storage.read_episodes(run_dir)
+    if len(episodes["episode"]):
+        files.append(learning_curve(episodes, cfg, out / "learning_curve.png", title))
+    evals = read_evaluations(run_dir)
+    if len(evals["episode"]):
+        files.append(eval_curve(evals, out / "eval_curve.png", title))
     return files, result

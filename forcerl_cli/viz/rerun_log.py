@@ -163,6 +163,8 @@ def blueprint(kind: str) -> Any:
                                axis_y=rrb.ScalarAxis(range=(0.0, 1.0))),
             rrb.TimeSeriesView(origin="/train/success", name="Success (last 100)",
                                axis_x=whole, axis_y=rrb.ScalarAxis(range=(0.0, 1.0))),
+            rrb.TimeSeriesView(origin="/train/greedy", name="Greedy success (timeline: episode)",
+                               axis_x=whole, axis_y=rrb.ScalarAxis(range=(0.0, 1.0))),
             rrb.TimeSeriesView(origin="/train/sim", name="Traced episodes: force, x, y"))
         maps = rrb.Vertical(
             rrb.Spatial2DView(origin="/train/q/greedy", name="Guide action (q1 bin down)"),
@@ -370,6 +372,19 @@ def log_evaluation(rec: Any, cfg: Any, trace_topics: dict[str, dict[str, np.ndar
     return n
 
 
+def log_evaluation_point(rec: Any, row: dict[str, Any]) -> None:
+    """One greedy evaluation during training (an ``evaluations.csv`` row) on the
+    ``episode`` timeline: the success rate and its 95 % Wilson interval."""
+    import rerun as rr
+
+    index = [rr.TimeColumn("episode", sequence=[int(row["episode"])]),
+             rr.TimeColumn("env_steps", sequence=[int(row["env_steps"])])]
+    for name, key in (("success", "success_rate"), ("ci_low", "ci_low"),
+                      ("ci_high", "ci_high")):
+        rec.send_columns(f"/train/greedy/{name}", indexes=index,
+                         columns=rr.Scalars.columns(scalars=[float(row[key])]))
+
+
 # -- live sink ---------------------------------------------------------------------------------
 def chunk_payload(cfg: Any, chunk: Any, agent: Any) -> dict[str, Any]:
     """What ``RerunSink`` logs of a ``learning.TrainingChunk``, as compact numpy arrays.
@@ -419,6 +434,9 @@ class RerunSink:
             log_maps(self.rec, int(episodes["sequence_step"][-1]),
                      float(episodes["log_time"][-1]) * 1e-9, *payload["maps"],
                      int(episodes["episode"][-1]))
+
+    def evaluation(self, cfg: Any, row: dict[str, Any]) -> None:
+        log_evaluation_point(self.rec, row)
 
     def close(self, status: str) -> None:
         import rerun as rr

@@ -9,6 +9,7 @@ a pipe, from a sender thread so that a child still importing never blocks traini
 ==============================  ======================================================
 ``("open", kind, cfg, plan)``   open the recording (``viz.open_planned``), ``RerunSink``
 ``("chunk", payload)``          ``RerunSink.log_payload(viz.chunk_payload(...))``
+``("eval", row)``               ``viz.log_evaluation_point``: greedy success per episode
 ``("close", status)``           log the status, flush, disconnect, exit
 ==============================  ======================================================
 
@@ -55,6 +56,9 @@ def _child(conn: Any) -> None:
             elif msg[0] == "chunk":
                 if sink is not None:
                     sink.log_payload(msg[1])
+            elif msg[0] == "eval":
+                if sink is not None:
+                    viz.log_evaluation_point(sink.rec, msg[1])
             elif msg[0] == "close":
                 status = msg[1]
                 break
@@ -128,6 +132,10 @@ class RerunProcess:
         from forcerl_cli.viz.rerun_log import chunk_payload
 
         self._put("chunk", chunk_payload(cfg, chunk, agent))
+
+    def evaluation(self, cfg: Any, row: dict[str, Any]) -> None:
+        """A greedy evaluation during training (``evaluations.csv`` row) to the child."""
+        self._put("eval", dict(row))
 
     # -- the end ----------------------------------------------------------------------------
     def close(self, status: str, timeout: float = CLOSE_TIMEOUT) -> None:
