@@ -26,7 +26,7 @@ from forcerl_cli.viz.progress import Progress
 
 
 class Sink(Protocol):
-    """Consumes training chunks (``tracing.McapSink``, ``viz.RerunSink``)."""
+    """Consumes training chunks (``trace_sinks.McapSink``, ``viz.RerunSink``)."""
 
     def chunk(self, cfg: ExperimentConfig, chunk: TrainingChunk, agent: AgentState) -> None: ...
 
@@ -143,6 +143,7 @@ def run_training(cfg: ExperimentConfig, run_dir: Path, agent: AgentState | None,
     checkpoint(status)
     success = np.concatenate(recent_success)[-100:] if recent_success else np.zeros(0)
     return greedy_summary(greedy) | {
+        "peak_rss_mib": peak_rss_mib(),
         "eval_seconds": round(eval_seconds, 4),
         "env_steps": agent.substeps // cfg.simulation.substeps_per_step,
         "run_dir": str(run_dir),
@@ -187,3 +188,15 @@ def load_for_resume(run_dir: Path) -> tuple[ExperimentConfig, AgentState | None,
 
     cfg, info = load_sb3_run(run_dir)
     return cfg, None, int(info.get("episodes_done", 0))
+
+
+def peak_rss_mib() -> float | None:
+    """Peak resident memory of this process so far [MiB] (None where not measurable)."""
+    try:
+        import resource
+    except ImportError:
+        return None
+    import sys
+
+    kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return round(kib / (1024 * 1024 if sys.platform == "darwin" else 1024), 1)

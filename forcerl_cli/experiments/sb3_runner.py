@@ -102,7 +102,7 @@ def run_sb3_training(cfg: ExperimentConfig, run_dir: Path, n_episodes: int,
 
     from forcerl_cli.evaluation.during_training import eval_interval, next_eval, point
     from forcerl_cli.evaluation.protocol import evaluation_starts
-    from forcerl_cli.experiments.runner import greedy_summary, stop_on_sigint
+    from forcerl_cli.experiments.runner import greedy_summary, peak_rss_mib, stop_on_sigint
     from forcerl_cli.io.evaluations import append_evaluations
     from forcerl_cli.viz.progress import Progress
 
@@ -244,6 +244,7 @@ def run_sb3_training(cfg: ExperimentConfig, run_dir: Path, n_episodes: int,
     save(status)
     success = np.array(recent[-100:])
     return greedy_summary(greedy) | {
+        "peak_rss_mib": peak_rss_mib(),
         "eval_seconds": round(state["eval_seconds"], 4),
         "env_steps": int(model.num_timesteps),
         "run_dir": str(run_dir),
