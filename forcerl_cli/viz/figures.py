@@ -317,8 +317,9 @@ def make_figures(run_dir: Path, start: tuple[float, float] = THESIS_START,
 
 def _sb3_figures(run_dir: Path, start: tuple[float, float]
                  ) -> tuple[list[Path], EvaluationResult]:
-    """The figures of an SB3 run: the test from ``start`` (force, x and y, path), the
-    learning curve and the evaluation curve (no guide table to draw)."""
+    """The figures of an SB3 run: the learning curve and the evaluation curve, and the test
+    from ``start`` (force, x and y, path) where the evaluation keeps its trace (no guide
+    table to draw)."""
     from forcerl_cli.evaluation.any_policy import evaluate_policy
     from forcerl_cli.io import sb3_files, storage
     from forcerl_cli.io.evaluations import read_evaluations
@@ -329,9 +330,9 @@ def _sb3_figures(run_dir: Path, start: tuple[float, float]
     out.mkdir(exist_ok=True)
     title = f"{cfg.name} {cfg.learning.algorithm} s{cfg.seed}, {info.get('episodes_done', 0)} ep"
     result = evaluate_policy(cfg, model, observation=cfg.learning.observation,
-                             starts=np.array([start]), trace="all")
+                             starts=np.array([start]), name="greedy")
     files = []
-    trace = result.traces.get(0)
+    trace = (getattr(result, "traces", None) or {}).get(0)
     if trace is not None:
         ttl = f"{title}, greedy from q = ({start[0]:g}, {start[1]:g})"
         files += [contact_force(trace, out / "contact_force.png", ttl),
