@@ -20,11 +20,13 @@ from a run folder whose ``run.json`` names the algorithm and the files' SHA-256,
 forcerl when it saved them (``load_sb3_run`` checks both before anything is unpickled).
 Never resume or evaluate a run folder from an untrusted source.
 
-**Budgets** stay in episodes: ``learn`` gets an upper bound of env steps
-(episodes x ``episodes.steps``: what the schedules, such as DQN's exploration fraction,
-refer to) and a callback stops it after the last episode.  ``resume`` loads the model and
-the replay buffer and calls ``learn(reset_num_timesteps=False)``, so the step counter,
-the exploration schedule and the buffer continue.
+**Budgets** stay in episodes: ``learn`` gets an upper bound of env steps and a callback
+stops it after the last episode.  The schedules (DQN's ``exploration_fraction``) refer to
+the run's planned budget, ``episodes.count`` x ``episodes.steps`` env steps counted from
+the run's first step, whatever ``-n`` a single call has.  ``resume`` loads the model and the
+replay buffer and calls ``learn(reset_num_timesteps=False)``, so the step counter, the
+exploration schedule and the buffer continue where they were (SB3 alone would stretch the
+schedule over the new, longer total).
 
 **Determinism.** torch runs on one thread (``torch.set_num_threads(1)``) on the CPU, and
 the model is seeded with the run's seed (Python, numpy, torch, the env starts), so the
@@ -185,6 +187,11 @@ def run_sb3_training(cfg: ExperimentConfig, run_dir: Path, n_episodes: int,
             self.last_save = time.monotonic()
             self.next_eval = next_eval(done0, every)
 
+        def _on_training_start(self) -> None:
+            # schedules (DQN's exploration) span the planned budget of the run, counted
+            # from its first step, so a resumed run continues them where they were
+            self.model._total_timesteps = schedule_steps
+
         def _on_step(self) -> bool:
             infos, dones = self.locals["infos"], self.locals["dones"]
             rewards = self.locals["rewards"]
@@ -221,7 +228,8 @@ def run_sb3_training(cfg: ExperimentConfig, run_dir: Path, n_episodes: int,
             return state["done"] < target
 
     status = "completed"
-    budget = n_episodes * cfg.episodes.steps
+    budget = n_episodes * cfg.episodes.steps  # an upper bound: the callback ends learn
+    schedule_steps = cfg.episodes.count * cfg.episodes.steps
     with stop_on_sigint() as stop, Progress(n_episodes, label, quiet=quiet) as bar:
         cb = Episodes(stop, bar)
         try:

@@ -1,0 +1,173 @@
+"""Stable-Baselines3 learners through the CLI: training and evaluating each algorithm on a
+tiny budget, the model file round trip, resume continuing the counters, determinism, the
+sb3 section's checks and the one-line error without SB3 installed (simulated)."""
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from forcerl_cli import load_experiment
+from forcerl_cli.cli.main import app
+from forcerl_cli.errors import ConfigError
+from forcerl_cli.io.evaluations import read_evaluations
+
+pytest.importorskip("stable_baselines3")  # the [sb3] extra; CI installs it
+
+runner = CliRunner()
+# tiny budgets that still update the networks: DQN learns from step 20, PPO/A2C roll out
+# 4 envs x 8 steps
+TINY = {"dqn": ["sb3.learning_starts=20", "sb3.buffer_size=2000"],
+        "ppo": ["sb3.n_envs=4", "sb3.n_steps=8", "sb3.batch_size=16", "sb3.n_epochs=2"],
+        "a2c": ["sb3.n_envs=4", "sb3.n_steps=4"]}
+
+
+def invoke(*args):
+    return runner.invoke(app, [str(a) for a in args])
+
+
+def train(tmp_path, algo, n=30, *extra):
+    res = invoke("train", "fast", f"learning.algorithm={algo}", *TINY[algo], *extra, "-n", n,
+                 "--eval-every", 10, "--eval-starts", 5, "--json", "--runs-dir",
+                 tmp_path / "runs")
+    assert res.exit_code == 0, res.output
+    return json.loads(res.stdout)
+
+
+@pytest.mark.parametrize("algo", ["dqn", "ppo", "a2c"])
+def test_train_and_evaluate_each_algorithm(tmp_path, algo):
+    s = train(tmp_path, algo)
+    run = Path(s["run_dir"])
+    assert s["algorithm"] == algo and s["episodes_done"] >= 30 and s["env_steps"] >= 30
+    files = {p.name for p in run.iterdir()}
+    assert {"config.yaml", "run.json", "model.zip", "episodes.csv", "evaluations.csv"} <= files
+    assert ("replay_buffer.pkl" in files) == (algo == "dqn")
+    info = json.loads((run / "run.json").read_text())
+    assert info["algorithm"] == algo and info["env_steps"] == s["env_steps"]
+    ev = read_evaluations(run)
+    # every 10 episodes; with n_envs copies several episodes can end in one step
+    late = ev["episode"] - [10, 20, 30]
+    assert len(late) == 3 and np.all((late >= 0) & (late < len(TINY[algo]) + 4))
+    # model round trip: evaluate loads model.zip and gives the last in-training evaluation
+    res = invoke("evaluate", run, "--starts", 5, "--json")
+    assert res.exit_code == 0, res.output
+    summary = json.loads(res.stdout)
+    assert summary["successes"] == int(ev["successes"][-1])
+    assert summary["n_starts"] == 5 and summary["episodes_done"] == s["episodes_done"]
+    res = invoke("report", run)
+    assert res.exit_code == 0, res.output
+    assert (run / "figures" / "eval_curve.png").exists()
+
+
+def test_continuous_observation(tmp_path):
+    s = train(tmp_path, "dqn", 20, "learning.observation=continuous")
+    cfg = load_experiment(Path(s["run_dir"]) / "config.yaml")
+    assert cfg.learning.observation == "continuous"
+    from forcerl_cli.io import sb3_files
+
+    model = sb3_files.load_model(Path(s["run_dir"]), cfg,
+                                 json.loads((Path(s["run_dir"]) / "run.json").read_text()))
+    assert model.observation_space.shape == (13,)
+
+
+def test_same_seed_same_result(tmp_path):
+    a, b = (Path(train(tmp_path, "dqn", 25, "seed=4")["run_dir"]) for _ in range(2))
+    assert (a / "episodes.csv").read_text() == (b / "episodes.csv").read_text()
+    ea, eb = read_evaluations(a), read_evaluations(b)
+    assert np.array_equal(ea["successes"], eb["successes"])
+    from forcerl_cli.io import sb3_files
+
+    cfg = load_experiment(a / "config.yaml")
+    ma, mb = (sb3_files.load_model(d, cfg, json.loads((d / "run.json").read_text()))
+              for d in (a, b))
+    for (ka, va), (_, vb) in zip(ma.policy.state_dict().items(),
+                                 mb.policy.state_dict().items(), strict=True):
+        assert np.array_equal(va.numpy(), vb.numpy()), ka
+    c = Path(train(tmp_path, "dqn", 25, "seed=5")["run_dir"])
+    assert (a / "episodes.csv").read_text() != (c / "episodes.csv").read_text()
+
+
+def test_resume_continues_counters_schedule_and_buffer(tmp_path):
+    # the schedule spans episodes.count x 6 steps = 300 env steps from 1 down to 0.05
+    s = train(tmp_path, "dqn", 30, "episodes.count=50", "sb3.exploration_fraction=1.0")
+    run = Path(s["run_dir"])
+    res = invoke("resume", run, "-n", 20, "--eval-every", 10, "--eval-starts", 5, "--json")
+    assert res.exit_code == 0, res.output
+    r = json.loads(res.stdout)
+    assert r["episodes_done"] == 50 and r["env_steps"] > s["env_steps"]
+    rows = np.loadtxt(run / "episodes.csv", delimiter=",", skiprows=1)
+    assert list(rows[:, 0]) == list(range(1, 51))
+    eps = rows[:, 4]
+    assert np.all(np.diff(eps) <= 1e-12) and np.all(np.diff(eps) > -0.05)  # no restart
+    # one linear schedule across the resume: the rate of the episode's last step is the
+    # schedule at the env steps before it
+    before = np.cumsum(rows[:, 5]) - 1
+    assert np.allclose(eps, np.maximum(0.05, 1 - 0.95 * before / 300))
+    from forcerl_cli.io import sb3_files
+
+    cfg = load_experiment(run / "config.yaml")
+    info = json.loads((run / "run.json").read_text())
+    from forcerl_cli.experiments.sb3_runner import make_env
+
+    model = sb3_files.load_model(run, cfg, info, env=make_env(cfg, 0))
+    assert model.num_timesteps == r["env_steps"] == info["env_steps"]
+    # kept across the resume; SB3 stops each learn() call (train, resume) before storing
+    # the transition of its last step
+    assert model.replay_buffer.size() == r["env_steps"] - 2
+    assert list(read_evaluations(run)["episode"]) == [10, 20, 30, 40, 50]
+
+
+def test_tampered_model_is_refused(tmp_path):
+    run = Path(train(tmp_path, "dqn", 10)["run_dir"])
+    (run / "model.zip").write_bytes((run / "model.zip").read_bytes() + b"x")
+    for cmd in (["evaluate", run], ["resume", run, "-n", 5]):
+        res = invoke(*cmd)
+        assert res.exit_code == 2
+        assert res.output.strip().splitlines() == [
+            f"error: {run / 'model.zip'}: SHA-256 differs from the one in run.json; the file "
+            "was changed after forcerl wrote it, and it holds pickles: refusing to load it"]
+
+
+@pytest.mark.parametrize("override,needle", [
+    ("sb3.batch_sise=8", "unknown key sb3.batch_sise for dqn; did you mean 'batch_size'?"),
+    ("sb3.batch_size=eight", "sb3.batch_size = 'eight': must be an integer"),
+    ("sb3.train_freq=[4, 2]", "must be an integer or a list [an integer, a string]"),
+    ("sb3.seed=1", "sb3.seed: set by forcerl, not by the experiment"),
+    ("sb3.policy_kwargs={net_arch: 64}", "net_arch must be a list of layer widths"),
+])
+def test_bad_hyperparameters_are_one_line(tmp_path, override, needle):
+    res = invoke("train", "fast", "learning.algorithm=dqn", override, "--runs-dir",
+                 tmp_path / "runs")
+    assert res.exit_code == 2, res.output
+    lines = res.output.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0], lines
+    assert not (tmp_path / "runs").exists()
+
+
+def test_sb3_keys_need_an_sb3_algorithm():
+    with pytest.raises(ConfigError, match="learning.algorithm is 'q_learning'"):
+        load_experiment("fast", ["sb3.gamma=0.9"])
+
+
+def test_defaults_fill_the_section_and_round_trip(tmp_path):
+    cfg = load_experiment("fast", ["learning.algorithm=ppo", "sb3.n_steps=16"])
+    assert cfg.sb3["n_steps"] == 16 and cfg.sb3["n_envs"] == 8
+    again = load_experiment(cfg.to_mapping())
+    assert again.sb3 == cfg.sb3
+
+
+def test_without_sb3_installed_one_line(tmp_path, monkeypatch):
+    """Simulated: importing stable_baselines3 fails (sys.modules entry None)."""
+    monkeypatch.setitem(sys.modules, "stable_baselines3", None)
+    res = invoke("train", "fast", "learning.algorithm=ppo", "--runs-dir", tmp_path / "runs")
+    assert res.exit_code == 2
+    assert res.output.strip().splitlines() == [
+        "error: learning.algorithm = 'ppo' needs Stable-Baselines3, which is not installed: "
+        "pip install -e '.[sb3]' (Stable-Baselines3 and a CPU torch: pip install "
+        "'stable-baselines3>=2.3' torch==2.13.0)"]
+    # the table learner does not need it
+    res = invoke("train", "fast", "-n", 5, "--runs-dir", tmp_path / "runs", "--json")
+    assert res.exit_code == 0, res.output
