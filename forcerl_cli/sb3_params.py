@@ -67,7 +67,7 @@ DEFAULTS: dict[str, dict[str, Any]] = {
     },
     "a2c": {
         "n_envs": 8,
-        "learning_rate": 1.0e-3,
+        "learning_rate": 3.0e-3,
         "n_steps": 5,
         "gamma": 0.9,
         "ent_coef": 0.01,
