@@ -73,7 +73,8 @@ def report(summary: dict, json_out: bool) -> None:
     s = summary
     rate = s["training_success_last_100"]
     typer.echo(
-        f"{s['status']}: {s['episodes_done']} episodes in {s['train_seconds']:.2f} s "
+        f"{s['status']}: {s['episodes_done']} episodes ({s.get('env_steps', 0):,} env steps) "
+        f"in {s['train_seconds']:.2f} s "
         f"({s['substeps']:,} substeps, {s['ns_per_substep']} ns each); success in the last "
         f"100 training episodes (exploring): {'-' if rate is None else f'{rate:.0%}'}"
         f"\nrun: {s['run_dir']}"

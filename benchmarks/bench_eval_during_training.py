@@ -1,0 +1,67 @@
+"""What the greedy evaluation during training costs at its default (a tenth of the run,
+20 starts), for the table presets and the SB3 learners.
+
+Prints, per experiment: the training loop's seconds, the evaluations' seconds, their ratio,
+and for the tables the end-to-end wall time of ``forcerl train`` with the evaluation off and
+at the default (best of 3).  Run from the repository root:
+
+    PYTHONPATH=$PWD python benchmarks/bench_eval_during_training.py [--sb3]
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from forcerl_cli.config import load_experiment
+from forcerl_cli.experiments.runner import run_training
+from forcerl_cli.rl.learning import AgentState
+
+
+def loop(preset: str, overrides: list[str]) -> tuple[float, float]:
+    cfg = load_experiment(preset, overrides)
+    tabular = cfg.learning.algorithm == "q_learning"
+    best = None
+    for _ in range(3 if tabular else 1):
+        with tempfile.TemporaryDirectory() as d:
+            s = run_training(cfg, Path(d), AgentState.new(cfg) if tabular else None,
+                             cfg.episodes.count, quiet=True)
+        pair = (s["train_seconds"], s["eval_seconds"])
+        best = pair if best is None or sum(pair) < sum(best) else best
+    return best
+
+
+def command(preset: str, every: int) -> float:
+    times = []
+    for _ in range(3):
+        with tempfile.TemporaryDirectory() as d:
+            t0 = time.perf_counter()
+            subprocess.run([sys.executable, "-m", "forcerl_cli", "train", preset, "-q",
+                            "--eval-every", str(every), "--runs-dir", d], check=True,
+                           capture_output=True)
+            times.append(time.perf_counter() - t0)
+    return min(times)
+
+
+def main() -> None:
+    print("| experiment | episodes | training loop | evaluations | ratio | `forcerl train`, "
+          "evaluation off -> default |")
+    print("|---|---|---|---|---|---|")
+    for preset in ("thesis", "recommended", "fast"):
+        loop(preset, [])  # compile
+        t, e = loop(preset, [])
+        off, on = command(preset, -1), command(preset, 0)
+        n = load_experiment(preset).episodes.count
+        print(f"| {preset} | {n:,} | {t:.3f} s | {e:.3f} s | {e / t:.0%} | {off:.2f} s -> "
+              f"{on:.2f} s (+{(on - off) / off:.0%}) |")
+    if "--sb3" in sys.argv:
+        for algo in ("dqn", "ppo", "a2c"):
+            t, e = loop("fast", [f"learning.algorithm={algo}"])
+            print(f"| fast, {algo} | 1,000 | {t:.2f} s | {e:.2f} s | {e / t:.0%} | - |")
+
+
+if __name__ == "__main__":
+    main()
