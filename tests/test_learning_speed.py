@@ -83,4 +83,4 @@ def test_learning_speed_known_answer(tmp_path):
     assert np.allclose(out["curve"]["success_mean"], np.mean(curves, axis=0))
     row = {"label": "x", **out}
     table = format_speed([row])
-    assert "| x | 97.5% (" in table and "450" in table and "[3/4 seeds]" in table
+    assert "| x | 97.5% (" in table and "450" in table and "(3/4 seeds reached it)" in table

@@ -168,13 +168,15 @@ def _num(v: float) -> str:
 
 
 def _cell(d: dict[str, Any]) -> str:
-    """``IQM (low-high)``, or ``never``, and ``[k/n seeds]`` when some seeds never got there."""
+    """``IQM (low-high)`` or ``IQM never``, and how many seeds got there when not all."""
     n, k = len(d["per_seed"]), d["reached"]
     lo, hi = d["iqm_ci95"]
+    if not math.isfinite(d["iqm"]):
+        return f"IQM never ({k}/{n} seeds reached it)"
     text = _num(d["iqm"])
-    if math.isfinite(d["iqm"]) and lo == lo:
+    if lo == lo:
         text += f" ({_num(lo)}-{_num(hi)})"
-    return text + (f" [{k}/{n} seeds]" if k < n else "")
+    return text + (f" ({k}/{n} seeds reached it)" if k < n else "")
 
 
 def format_speed(rows: list[dict[str, Any]]) -> str:
