@@ -129,3 +129,25 @@ def test_bad_eval_every_is_one_line(exp, tmp_path):
     assert res.exit_code == 2
     assert res.output.strip().splitlines() == [
         f"error: {exp}: evaluation.eval_every = -3: must be >= 1, 0 (auto) or -1 (off)"]
+
+
+def test_rerun_gets_the_curve_on_the_episode_timeline(exp, tmp_path, monkeypatch):
+    """Each evaluation is one row of /train/greedy/success on the episode timeline."""
+    from rerun.chunk import RrdReader
+
+    from forcerl_cli.experiments.runner import run_training
+    from forcerl_cli.viz import rerun_log as viz
+
+    monkeypatch.setenv("RERUN", "on")
+    cfg = load_experiment(exp)
+    rrd = tmp_path / "t.rrd"
+    sink = viz.RerunSink(cfg, viz.open_recording("train", save=rrd))
+    (tmp_path / "run").mkdir()
+    run_training(cfg, tmp_path / "run", AgentState.new(cfg), 90, sinks=[sink], quiet=True,
+                 eval_every=30)
+    rows, timelines = 0, set()
+    for ch in RrdReader(str(rrd)).stream().to_chunks():
+        if ch.entity_path == "/train/greedy/success":
+            rows += ch.num_rows
+            timelines |= set(ch.timeline_names)
+    assert rows == 3 and "episode" in timelines
