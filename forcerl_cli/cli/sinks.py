@@ -44,8 +44,8 @@ RERUN_SPAWN = typer.Option(False, "--rerun-spawn", help="Start a Rerun viewer an
 
 EVAL_EVERY = typer.Option(
     None, "--eval-every", min=-1, help="Greedy evaluation every N episodes into "
-    "evaluations.csv (the override evaluation.eval_every=N; 0 = auto, a tenth of the run; "
-    "-1 = off).")
+    "evaluations.csv (the override evaluation.eval_every=N; 0 = auto: 10 per run, fewer for "
+    "the table; -1 = off).")
 EVAL_STARTS = typer.Option(
     None, "--eval-starts", min=1, help="Starts of that evaluation: the first K evaluation "
     "starts (evaluation.eval_starts, default 20).")

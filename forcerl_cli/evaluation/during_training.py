@@ -1,9 +1,9 @@
 """Greedy evaluation during training (every learner): the schedule and the fast probe.
 
-Every ``evaluation.eval_every`` episodes (0 = auto: a tenth of ``episodes.count``; -1 =
-off) the learner's greedy policy runs the test simulation of ``protocol.evaluate`` from the
-first ``evaluation.eval_starts`` of the evaluation starts (the same starts for every
-learner and every evaluation).  The row it gives (``point``) goes to ``evaluations.csv``.
+Every ``evaluation.eval_every`` episodes (0 = auto, see ``eval_interval``; -1 = off) the
+learner's greedy policy runs the test simulation of ``protocol.evaluate`` from the first
+``evaluation.eval_starts`` of the evaluation starts (the same starts for every learner and
+every evaluation).  The row it gives (``point``) goes to ``evaluations.csv``.
 
 ``TableProbe`` evaluates a guide table like ``protocol.evaluate`` does, with one saving: a
 start stops simulating once it has succeeded (``kernels.rollout``'s ``stop_at_success``; the
@@ -13,6 +13,7 @@ outcome can no longer change), so a good policy costs a fraction of the 6 s hori
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -24,15 +25,30 @@ from forcerl_cli.evaluation.policies import Policy
 from forcerl_cli.evaluation.rollout import CompiledRollout, evaluation_starts
 from forcerl_cli.evaluation.stats import wilson_interval
 
+AUTO_MAX_EVALUATIONS = 10
+AUTO_SHARE = 0.10
+"""auto: the table's evaluations simulate at most this share of its training's time"""
+
 
 def eval_interval(cfg: ExperimentConfig, override: int | None = None) -> int | None:
-    """Episodes between two evaluations, or None when off."""
+    """Episodes between two evaluations, or None when off.
+
+    ``eval_every: 0`` (auto) spreads 10 evaluations over ``episodes.count``, fewer for the
+    table: its training loop is so fast (~0.2 ms per episode) that an evaluation of 20
+    starts x 6 s costs as much as ~40 training episodes, so auto allows as many as fit in
+    10 % of the simulated training time (counting every start the full horizon).
+    """
     every = cfg.evaluation.eval_every if override is None else override
     if every < 0:
         return None
-    if every == 0:
-        return max(1, cfg.episodes.count // 10)
-    return every
+    if every > 0:
+        return every
+    ep, n = cfg.episodes, AUTO_MAX_EVALUATIONS
+    if cfg.learning.algorithm == "q_learning":
+        train_s = ep.count * ep.steps * cfg.simulation.step_duration
+        eval_s = cfg.evaluation.eval_starts * cfg.evaluation.duration
+        n = max(1, min(n, math.floor(AUTO_SHARE * train_s / eval_s)))
+    return max(1, math.ceil(ep.count / n))
 
 
 def next_eval(done: int, every: int | None) -> int | None:
