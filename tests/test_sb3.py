@@ -171,3 +171,19 @@ def test_without_sb3_installed_one_line(tmp_path, monkeypatch):
     # the table learner does not need it
     res = invoke("train", "fast", "-n", 5, "--runs-dir", tmp_path / "runs", "--json")
     assert res.exit_code == 0, res.output
+
+
+def test_batched_probe_equals_evaluate_policy(tmp_path):
+    """The in-training evaluation (all starts in one predict per step, stopping at success)
+    counts the successes evaluate_policy counts, start by start."""
+    from forcerl_cli.evaluation.any_policy import evaluate_policy
+    from forcerl_cli.evaluation.during_training import ModelProbe
+    from forcerl_cli.io import sb3_files
+
+    for obs in ("discrete", "continuous"):
+        run = Path(train(tmp_path, "dqn", 40, f"learning.observation={obs}")["run_dir"])
+        cfg = load_experiment(run / "config.yaml")
+        model = sb3_files.load_model(run, cfg, json.loads((run / "run.json").read_text()))
+        probe = ModelProbe(cfg, 30)
+        res = evaluate_policy(cfg, model, observation=obs, starts=probe.starts)
+        assert probe.successes(model) == res.successes

@@ -87,3 +87,42 @@ class TableProbe:
 
     def successes(self, guide: np.ndarray) -> int:
         return sum(o == "success" for o in self.outcomes(guide))
+
+
+class ModelProbe:
+    """The fast greedy evaluation of an SB3 model (anything with ``predict``).
+
+    The protocol of ``any_policy.evaluate_policy`` (one action per step duration from the
+    observation, to the evaluation horizon), with all starts stepped together: one batched
+    ``predict(obs, deterministic=True)`` per step for every start still running, instead of
+    one call per start and step, and a start stops once it has succeeded.
+    ``tests/test_sb3.py`` checks its count equals ``evaluate_policy``'s.
+    """
+
+    def __init__(self, cfg: ExperimentConfig, n_starts: int | None = None):
+        from forcerl_cli.envs.wallpush import WallPushEnv
+
+        self.cfg = cfg
+        self.starts = evaluation_starts(cfg, n_starts or cfg.evaluation.eval_starts)
+        self._envs = [WallPushEnv(cfg, observation=cfg.learning.observation)
+                      for _ in self.starts]
+        self._nsub = cfg.simulation.substeps_per_step
+        self._n = round(cfg.evaluation.duration / cfg.simulation.dt)
+
+    def successes(self, model: Any) -> int:
+        obs = [env.reset(options={"q": (float(q[0]), float(q[1]))})[0]
+               for env, q in zip(self._envs, self.starts, strict=True)]
+        active, done, k = list(range(len(self._envs))), 0, 0
+        while k < self._n and active:
+            actions, _ = model.predict(np.array([obs[i] for i in active]), deterministic=True)
+            n = min(self._nsub, self._n - k)
+            still = []
+            for i, a in zip(active, np.asarray(actions).reshape(-1), strict=True):
+                e = self._envs[i].advance(int(a), n, stop_at_success=True)
+                if e[lay.EV_SUCCESS_SUBSTEP] >= 0:
+                    done += 1
+                elif e[lay.EV_STATUS] == lay.OK:
+                    obs[i] = self._envs[i].current_observation()
+                    still.append(i)
+            active, k = still, k + n
+        return done

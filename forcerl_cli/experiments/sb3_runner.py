@@ -86,14 +86,6 @@ def new_model(cfg: ExperimentConfig) -> Any:
                           f"hyperparameters: {str(exc).splitlines()[0]}") from None
 
 
-def greedy_successes(cfg: ExperimentConfig, model: Any, starts: np.ndarray) -> int:
-    """Successes of the model's deterministic policy from ``starts`` (the test protocol)."""
-    from forcerl_cli.evaluation.any_policy import evaluate_policy
-
-    res = evaluate_policy(cfg, model, observation=cfg.learning.observation, starts=starts)
-    return res.successes
-
-
 def run_sb3_training(cfg: ExperimentConfig, run_dir: Path, n_episodes: int,
                      sinks: Sequence[Any] = (), quiet: bool = False,
                      checkpoint_seconds: float = 10.0, label: str = "training",
@@ -102,8 +94,12 @@ def run_sb3_training(cfg: ExperimentConfig, run_dir: Path, n_episodes: int,
     """Train (or, with a model in ``run_dir``, continue) an SB3 agent for ``n_episodes``."""
     from stable_baselines3.common.callbacks import BaseCallback
 
-    from forcerl_cli.evaluation.during_training import eval_interval, next_eval, point
-    from forcerl_cli.evaluation.protocol import evaluation_starts
+    from forcerl_cli.evaluation.during_training import (
+        ModelProbe,
+        eval_interval,
+        next_eval,
+        point,
+    )
     from forcerl_cli.experiments.runner import greedy_summary, peak_rss_mib, stop_on_sigint
     from forcerl_cli.io.evaluations import append_evaluations
     from forcerl_cli.viz.progress import Progress
@@ -126,7 +122,7 @@ def run_sb3_training(cfg: ExperimentConfig, run_dir: Path, n_episodes: int,
     info.setdefault("created", storage.now())
     storage.write_run_json(run_dir, info | {"episodes_done": done0})
     every = eval_interval(cfg, eval_every)
-    starts = evaluation_starts(cfg, eval_starts or cfg.evaluation.eval_starts)
+    probe = ModelProbe(cfg, eval_starts) if every is not None else None
     lam, lam_h = cfg.episodes.filter_lambda, cfg.episodes.filter_lambda_heavy
     bonus = cfg.learning.success_bonus
     target = done0 + n_episodes
@@ -167,9 +163,10 @@ def run_sb3_training(cfg: ExperimentConfig, run_dir: Path, n_episodes: int,
 
     def evaluate_now() -> None:
         t0 = time.perf_counter()
-        k = greedy_successes(cfg, model, starts)
+        assert probe is not None
+        k = probe.successes(model)
         row = point(state["done"], int(model.num_timesteps),
-                    state["train_seconds"] + state["eval_seconds"], k, len(starts))
+                    state["train_seconds"] + state["eval_seconds"], k, len(probe.starts))
         state["eval_seconds"] += time.perf_counter() - t0
         eval_rows.append(row)
         state["last_row"] = row
