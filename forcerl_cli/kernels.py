@@ -18,12 +18,31 @@ import numpy as np
 from numba import njit
 
 from forcerl_cli.config import ExperimentConfig
-from forcerl_cli.layouts import (
+from forcerl_cli.layouts import (  # noqa: F401 (EV_*, O_* are used by the envs too)
     BLOWN_UP,
     E_EPSILON,
     E_MEAN_REWARD,
     E_STEPS,
     E_SUCCESS,
+    EV_CONTACT_K,
+    EV_F_SUCCESS,
+    EV_FX,
+    EV_FY,
+    EV_LAST,
+    EV_LATCH,
+    EV_NSIM,
+    EV_PEAK,
+    EV_RECESS_K,
+    EV_REWARD,
+    EV_STAGE1,
+    EV_STATE,
+    EV_STATUS,
+    EV_SUCCESS,
+    EV_SUCCESS_K,
+    EV_VX,
+    EV_VY,
+    EV_X,
+    EV_Y,
     L_ACTION,
     L_DQ1,
     L_DQ2,
@@ -40,7 +59,22 @@ from forcerl_cli.layouts import (
     LR_CODES,
     LR_COUNT,
     LR_MEAN,
+    N_EV,
+    N_OBS,
     N_STATE,
+    O_COS1,
+    O_COS2,
+    O_DQ1,
+    O_DQ2,
+    O_FX,
+    O_FY,
+    O_LATCH,
+    O_SIN1,
+    O_SIN2,
+    O_VX,
+    O_VY,
+    O_X,
+    O_Y,
     OK,
     POLICY_CONSTANT,
     POLICY_GUIDE,
@@ -165,12 +199,8 @@ def _ddq(p, dq1, dq2, ux, uy, J11, J12, J21, J22, s2, c2, c1, c12):
     # C dq with C = [[h dq2, h (dq1 + dq2)], [-h dq1, 0]]
     cdq1 = h * dq2 * dq1 + h * (dq1 + dq2) * dq2
     cdq2 = -h * dq1 * dq1
-    fr1 = p[P_B1] * dq1
-    fr2 = p[P_B2] * dq2
-    if p[P_FC1] != 0.0:  # Coulomb friction; skipping 0 * tanh keeps every bit (x + 0 = x)
-        fr1 += p[P_FC1] * math.tanh(dq1 / COULOMB_SMOOTHING)
-    if p[P_FC2] != 0.0:
-        fr2 += p[P_FC2] * math.tanh(dq2 / COULOMB_SMOOTHING)
+    fr1 = p[P_B1] * dq1 + p[P_FC1] * math.tanh(dq1 / COULOMB_SMOOTHING)
+    fr2 = p[P_B2] * dq2 + p[P_FC2] * math.tanh(dq2 / COULOMB_SMOOTHING)
     g2 = p[P_G2A] * c12
     g1 = p[P_G1A] * c1 + g2
     r1 = tau1 - cdq1 - fr1 - g1
@@ -591,48 +621,12 @@ def regulate(p, st, n_substeps, k0, f_ref, gains, f_meas, rec, record):
 
 
 # -- environment -----------------------------------------------------------------------------
-# The Gymnasium env's step (``envs.WallPushEnv``): ``ev`` rows follow ``layouts.ENV_STEP``
-# (substep indices count from the step's first substep), ``obs`` ``layouts.OBSERVATION``.
-from forcerl_cli.layouts import (  # noqa: E402  (this section's own names)
-    EV_FINAL_FORCE,
-    EV_FIRST_CONTACT,
-    EV_FX,
-    EV_FY,
-    EV_IN_RECESS,
-    EV_PEAK_FORCE,
-    EV_RECESS,
-    EV_REWARD,
-    EV_STAGE1,
-    EV_STATE,
-    EV_STATUS,
-    EV_SUBSTEPS,
-    EV_SUCCESS,
-    EV_SUCCESS_FX,
-    EV_SUCCESS_SUBSTEP,
-    EV_VX,
-    EV_VY,
-    EV_X,
-    EV_Y,
-    O_COS_Q1,
-    O_COS_Q2,
-    O_DQ1,
-    O_DQ2,
-    O_FX,
-    O_FY,
-    O_IN_RECESS,
-    O_SIN_Q1,
-    O_SIN_Q2,
-    O_VX,
-    O_VY,
-    O_X,
-    O_Y,
-)
+# Layouts of the event buffer ``ev`` (EV_*) and the observation ``obs`` (O_*): layouts.py.
 
 
 @njit(cache=True)
 def env_observe(p, st, ev, obs):
-    """The state ``st`` as the env shows it: the ``EV_X`` .. ``EV_STATE``
-    slots of ``ev`` and the continuous ``obs``.
+    """The state ``st`` as the env shows it: ``ev[EV_X:]`` and the continuous ``obs``.
 
     Tool position and velocity, the in-recess latch as the next substep will see it (the
     latch rule of ``substep``) and the contact force that substep would start with, plus the
@@ -644,7 +638,7 @@ def env_observe(p, st, ev, obs):
     if not finite:
         q1, q2, dq1, dq2 = 0.0, 0.0, 0.0, 0.0  # a blown-up state: show a harmless one
     x, y, J11, J12, J21, J22, _, _, _, _ = _kin(p, q1, q2)
-    in_recess = st[S_IN_RECESS] != 0.0
+    in_recess = st[4] != 0.0
     if x <= p[P_X1]:
         in_recess = False
     elif abs(y) < p[P_GAP]:
@@ -653,12 +647,12 @@ def env_observe(p, st, ev, obs):
     vy = J21 * dq1 + J22 * dq2
     fx, fy = _wall_force(p, x, y, vx, vy, in_recess)
     ev[EV_X], ev[EV_Y], ev[EV_VX], ev[EV_VY], ev[EV_FX], ev[EV_FY] = x, y, vx, vy, fx, fy
-    ev[EV_IN_RECESS] = 1.0 if in_recess else 0.0
+    ev[EV_LATCH] = 1.0 if in_recess else 0.0
     ev[EV_STATE] = state_index(p, st) if finite else 0.0
-    obs[O_COS_Q1], obs[O_SIN_Q1] = math.cos(q1), math.sin(q1)
-    obs[O_COS_Q2], obs[O_SIN_Q2] = math.cos(q2), math.sin(q2)
+    obs[O_COS1], obs[O_SIN1] = math.cos(q1), math.sin(q1)
+    obs[O_COS2], obs[O_SIN2] = math.cos(q2), math.sin(q2)
     obs[O_DQ1], obs[O_DQ2], obs[O_X], obs[O_Y], obs[O_VX], obs[O_VY] = dq1, dq2, x, y, vx, vy
-    obs[O_FX], obs[O_FY], obs[O_IN_RECESS] = fx, fy, ev[EV_IN_RECESS]
+    obs[O_FX], obs[O_FY], obs[O_LATCH] = fx, fy, ev[EV_LATCH]
 
 
 @njit(cache=True, inline="always")
@@ -684,14 +678,14 @@ def _env_step(p, st, action, n_substeps, stop_at_success, ev, obs):
         if f > 0.0:
             if contact_k < 0:
                 contact_k = k
-            if st[S_IN_RECESS] == 0.0:
+            if st[4] == 0.0:
                 stage1 = 1
         if f > peak:
             peak = f
         last = f
-        if st[S_IN_RECESS] != 0.0 and recess_k < 0:
+        if st[4] != 0.0 and recess_k < 0:
             recess_k = k
-        if st[S_HOLD] > hold:
+        if st[5] > hold:
             success = True
             if success_k < 0:
                 success_k = k
@@ -705,11 +699,10 @@ def _env_step(p, st, action, n_substeps, stop_at_success, ev, obs):
         x, _, _, _, _, _, _, _, _, _ = _kin(p, st[0], st[1])
         if x > reward:
             reward = x
-    ev[EV_REWARD], ev[EV_STATUS], ev[EV_SUBSTEPS] = reward, status, n
+    ev[EV_REWARD], ev[EV_STATUS], ev[EV_NSIM] = reward, status, n
     ev[EV_SUCCESS] = 1.0 if success else 0.0
-    ev[EV_FIRST_CONTACT], ev[EV_RECESS], ev[EV_SUCCESS_SUBSTEP] = contact_k, recess_k, success_k
-    ev[EV_SUCCESS_FX], ev[EV_PEAK_FORCE] = f_success, peak
-    ev[EV_FINAL_FORCE], ev[EV_STAGE1] = last, stage1
+    ev[EV_CONTACT_K], ev[EV_RECESS_K], ev[EV_SUCCESS_K] = contact_k, recess_k, success_k
+    ev[EV_F_SUCCESS], ev[EV_PEAK], ev[EV_LAST], ev[EV_STAGE1] = f_success, peak, last, stage1
     env_observe(p, st, ev, obs)
 
 
@@ -718,22 +711,21 @@ def env_step(p, st, action, n_substeps, stop_at_success, ev, obs):
     """One env step in place on ``st``: hold ``action`` for ``n_substeps`` substeps.
 
     mirrors: learning_step (a full step gives its reward, success and state bit for bit;
-    the reward stays -inf if the first substep blows up).  ``ev`` gets the
-    ``layouts.ENV_STEP`` slots, ``obs`` the ``layouts.OBSERVATION`` of the state after it.  With
+    the reward stays -inf if the first substep blows up).  ``ev`` gets the ``E_*`` slots,
+    ``obs`` the ``O_*`` components of the state after the step.  With
     ``stop_at_success`` the step ends after the substep that reaches success.
     """
     _env_step(p, st, action, n_substeps, stop_at_success, ev, obs)
 
 
 @njit(cache=True)
-def env_step_many(P, st, actions, step_mask, n_substeps, ev, obs):
+def env_step_many(p, st, actions, step_mask, n_substeps, ev, obs):
     """``env_step`` for every row i of ``st`` with ``step_mask[i]``; the others are observed.
 
-    The vector env: row i of ``P`` holds copy i's packed parameters (so copies may differ),
-    and rows without the mask were just reset and only get ``env_observe``.
+    The vector env: rows without the mask were just reset and only get ``env_observe``.
     """
     for i in range(st.shape[0]):
         if step_mask[i]:
-            _env_step(P[i], st[i], actions[i], n_substeps, False, ev[i], obs[i])
+            _env_step(p, st[i], actions[i], n_substeps, False, ev[i], obs[i])
         else:
-            env_observe(P[i], st[i], ev[i], obs[i])
+            env_observe(p, st[i], ev[i], obs[i])

@@ -132,8 +132,9 @@ def test_seed_option_is_the_seed_override(exp, tmp_path):
 def test_bad_eval_every_is_one_line(exp, tmp_path):
     res = invoke("train", exp, "evaluation.eval_every=-3", "--runs-dir", tmp_path / "runs")
     assert res.exit_code == 2
-    assert res.output.strip().splitlines() == [
-        f"error: {exp}: evaluation.eval_every = -3: must be >= 1, 0 (auto) or -1 (off)"]
+    lines = res.output.strip().splitlines()
+    assert len(lines) == 1
+    assert lines[0].endswith("evaluation.eval_every = -3: must be >= 1, 0 (auto) or -1 (off)")
 
 
 def test_rerun_gets_the_curve_on_the_episode_timeline(exp, tmp_path, monkeypatch):

@@ -63,7 +63,8 @@ def _group(tmp_path, curves):
 def test_learning_speed_known_answer(tmp_path):
     """Four seeds reach 50 % at 100, 200, 200, 300 episodes; 95 % at 300, 400, 500 and
     never.  Episodes to 50 %: mean 200, IQM (drop one at each end) 200; to 95 %: the IQM of
-    (300, 400, 500, inf) is 450 and the mean is undefined; env steps are 6 per episode."""
+    (300, 400, 500, inf) is 450 and the mean is undefined; env steps are 6 per episode.
+    In the row, never is None (strict JSON)."""
     curves = [[0.5, 0.8, 0.95, 1.0, 1.0],
               [0.3, 0.6, 0.9, 0.95, 1.0],
               [0.2, 0.5, 0.85, 0.9, 0.95],
@@ -75,8 +76,8 @@ def test_learning_speed_known_answer(tmp_path):
     lo, hi = d50["mean_ci95"]
     assert lo < 200 < hi
     d95 = out["episodes_to_95"]
-    assert d95["per_seed"] == [300, 400, 500, math.inf] and d95["reached"] == 3
-    assert d95["iqm"] == 450 and d95["mean"] == math.inf
+    assert d95["per_seed"] == [300, 400, 500, None] and d95["reached"] == 3  # None: never
+    assert d95["iqm"] == 450 and d95["mean"] is None
     assert out["env_steps_to_95"]["iqm"] == 6 * 450
     assert out["episodes_to_80"]["per_seed"] == [200, 300, 300, 400]
     assert out["success_iqm"] == pytest.approx(0.975)

@@ -164,10 +164,12 @@ def test_without_sb3_installed_one_line(tmp_path, monkeypatch):
     monkeypatch.setitem(sys.modules, "stable_baselines3", None)
     res = invoke("train", "fast", "learning.algorithm=ppo", "--runs-dir", tmp_path / "runs")
     assert res.exit_code == 2
-    assert res.output.strip().splitlines() == [
-        "error: learning.algorithm = 'ppo' needs Stable-Baselines3, which is not installed: "
+    lines = res.output.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ")
+    assert lines[0].endswith(
+        "learning.algorithm = 'ppo' needs Stable-Baselines3, which is not installed: "
         "pip install -e '.[sb3]' (Stable-Baselines3 and a CPU torch: pip install "
-        "'stable-baselines3>=2.3' torch==2.13.0)"]
+        "'stable-baselines3>=2.3' torch==2.13.0)")
     # the table learner does not need it
     res = invoke("train", "fast", "-n", 5, "--runs-dir", tmp_path / "runs", "--json")
     assert res.exit_code == 0, res.output

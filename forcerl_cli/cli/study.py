@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from .common import emit_json, user_errors
+from .common import MEMORY_LIMIT, emit_json, user_errors
 
 
 @user_errors
@@ -25,6 +25,7 @@ def study(
                                    "episodes]."),
     eval_starts: int = typer.Option(None, "--eval-starts", min=1, help="Starts of that "
                                     "evaluation [default: evaluation.eval_starts, 20]."),
+    memory_limit: str = MEMORY_LIMIT,
 ) -> None:
     """Train and evaluate each experiment over seeds; print one comparison table."""
     from forcerl_cli.experiments.groups import parse_seeds
@@ -40,10 +41,17 @@ def study(
     folder, rows = run_study(parsed, seed_list, runs_dir, starts, episodes, progress=say,
                              eval_every=eval_every, eval_starts=eval_starts)
     if json_out:
-        emit_json({"study": str(folder), "rows": rows})
+        status = "completed" if len(rows) == len(parsed) and all(
+            r.get("status") == "completed" for r in rows) else "interrupted"
+        emit_json({"study": str(folder), "status": status, "rows": rows})
         return
     typer.echo(format_rows(rows))
-    typer.echo("\nlearning speed (greedy evaluation during training; IQM over seeds, 95 % "
-               "bootstrap interval):")
-    typer.echo(format_speed(rows))
+    done = [r for r in rows if "episodes_to_95" in r]
+    if done:
+        typer.echo("\nlearning speed (greedy evaluation during training; IQM over seeds, 95 % "
+                   "bootstrap interval):")
+        typer.echo(format_speed(done))
+    if len(rows) < len(parsed) or any(r.get("status") == "interrupted" for r in rows):
+        typer.echo(f"interrupted after {len(rows)} of {len(parsed)} entries; the interrupted "
+                   "group's seeds saved their checkpoints (not evaluated)")
     typer.echo(f"study: {folder / 'study.json'}\ncurves: {folder / 'success_curves.png'}")

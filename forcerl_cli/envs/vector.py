@@ -23,7 +23,7 @@ from forcerl_cli.errors import ConfigError
 from forcerl_cli.layouts import (
     EV_FX,
     EV_FY,
-    EV_IN_RECESS,
+    EV_LATCH,
     EV_REWARD,
     EV_STATE,
     EV_STATUS,
@@ -32,9 +32,8 @@ from forcerl_cli.layouts import (
     EV_VY,
     EV_X,
     EV_Y,
-    N_ENV_STEP,
+    N_EV,
     N_OBS,
-    N_STATE,
     OK,
 )
 
@@ -81,14 +80,14 @@ class WallPushVectorEnv(VectorEnv):
         self.single_observation_space = observation_space(self.cfg, observation)
         self.observation_space = batch_space(self.single_observation_space, n)
         self.horizon = self.cfg.episodes.steps if max_episode_steps is None else max_episode_steps
-        self._p = np.tile(kernels.pack(self.cfg), (n, 1))  # one row per copy
+        self._p = kernels.pack(self.cfg)
         self._nsub = self.cfg.simulation.substeps_per_step
         self._n_actions = self.cfg.control.n_actions
         self._bonus = self.cfg.learning.success_bonus
         self._end_on_success = self.cfg.learning.terminal != "continue"
         self._continuous = observation == "continuous"
-        self._st = np.zeros((n, N_STATE))
-        self._ev = np.zeros((n, N_ENV_STEP))
+        self._st = np.zeros((n, 6))
+        self._ev = np.zeros((n, N_EV))
         self._obs = np.zeros((n, N_OBS))
         self._t = np.zeros(n, np.int64)
         self._autoreset = np.zeros(n, np.bool_)
@@ -111,7 +110,7 @@ class WallPushVectorEnv(VectorEnv):
                 self._st[i] = (*start_pose(self.cfg, poses[i]), 0.0, 0.0, 0.0, 0.0)
         else:
             for i in range(n):
-                kernels.sample_start(self._p[i], self._rngs[i], self._st[i])
+                kernels.sample_start(self._p, self._rngs[i], self._st[i])
         self._t[:] = 0
         self._autoreset[:] = False
         step_none = np.zeros(n, np.bool_)
@@ -127,7 +126,7 @@ class WallPushVectorEnv(VectorEnv):
             raise ValueError(f"actions must be integers in [0, {self._n_actions})")
         resetting = self._autoreset
         for i in np.flatnonzero(resetting):
-            kernels.sample_start(self._p[i], self._rngs[i], self._st[i])
+            kernels.sample_start(self._p, self._rngs[i], self._st[i])
         stepping = ~resetting
         kernels.env_step_many(self._p, self._st, a, stepping, self._nsub, self._ev, self._obs)
         ev = self._ev
@@ -145,19 +144,12 @@ class WallPushVectorEnv(VectorEnv):
         self._autoreset = terminated | truncated
         return self._observation(), reward, terminated, truncated, self._info()
 
-    @property
-    def params(self) -> np.ndarray:
-        """The packed kernel parameters, one row per copy (``kernels.pack``; shape
-        (num_envs, N_PARAMS)).  Writing a row changes that copy's physics from its next step
-        (e.g. a perturbation per episode); the config ``cfg`` stays as it was."""
-        return self._p
-
     def render(self) -> tuple[np.ndarray, ...] | None:
         if self.render_mode != "rgb_array":
             return None
         from forcerl_cli.envs.render import draw
 
-        return tuple(draw(self.cfg, float(s[0]), float(s[1]), e[EV_IN_RECESS] != 0.0)
+        return tuple(draw(self.cfg, float(s[0]), float(s[1]), e[EV_LATCH] != 0.0)
                      for s, e in zip(self._st, self._ev, strict=True))
 
     def _observation(self) -> np.ndarray:
@@ -166,13 +158,12 @@ class WallPushVectorEnv(VectorEnv):
         return self._ev[:, EV_STATE].astype(np.int64)
 
     def _info(self) -> dict[str, Any]:
-        ev = self._ev
-        every = np.ones(self.num_envs, np.bool_)  # each copy reports every key (the masks)
+        ev, n = self._ev, self.num_envs
         info: dict[str, Any] = {
-            "success": ev[:, EV_SUCCESS] != 0.0, "in_recess": ev[:, EV_IN_RECESS] != 0.0,
+            "success": ev[:, EV_SUCCESS] != 0.0, "in_recess": ev[:, EV_LATCH] != 0.0,
             "blown_up": ev[:, EV_STATUS] != OK, "state": ev[:, EV_STATE].astype(np.int64)}
         for key, slot in INFO_KEYS.items():
             info[key] = ev[:, slot].copy()
         for key in list(info):
-            info["_" + key] = every
+            info["_" + key] = np.ones(n, np.bool_)
         return info

@@ -17,7 +17,7 @@ from forcerl_cli.errors import ConfigError, EvaluationError
 from forcerl_cli.layouts import (
     EV_FX,
     EV_FY,
-    EV_IN_RECESS,
+    EV_LATCH,
     EV_REWARD,
     EV_STATE,
     EV_STATUS,
@@ -26,17 +26,16 @@ from forcerl_cli.layouts import (
     EV_VY,
     EV_X,
     EV_Y,
-    N_ENV_STEP,
+    N_EV,
     N_OBS,
-    N_STATE,
-    OBSERVATION,
     OK,
 )
 from forcerl_cli.sim.model import forward_kinematics
 
 OBSERVATIONS = ("discrete", "continuous")
-OBS_NAMES = OBSERVATION.labels
-"""names of the continuous observation's components, in order (``layouts.OBSERVATION``)"""
+OBS_NAMES = ("cos_q1", "sin_q1", "cos_q2", "sin_q2", "dq1_rad_s", "dq2_rad_s", "x_m", "y_m",
+             "vx_m_s", "vy_m_s", "fx_n", "fy_n", "in_recess")
+"""names of the continuous observation's components, in order (``layouts.O_*``)"""
 
 
 def resolve_config(cfg: ExperimentConfig | None, experiment: str | Path | None,
@@ -212,8 +211,8 @@ class WallPushEnv(gym.Env):
         self._bonus = self.cfg.learning.success_bonus
         self._end_on_success = self.cfg.learning.terminal != "continue"
         self._continuous = observation == "continuous"
-        self._st = np.zeros(N_STATE)
-        self._ev = np.zeros(N_ENV_STEP)
+        self._st = np.zeros(6)
+        self._ev = np.zeros(N_EV)
         self._obs = np.zeros(N_OBS)
         self._t = 0
         self._horizon = self.cfg.episodes.steps
@@ -254,7 +253,7 @@ class WallPushEnv(gym.Env):
             return None
         from forcerl_cli.envs.render import draw
 
-        return draw(self.cfg, float(self._st[0]), float(self._st[1]), self._ev[EV_IN_RECESS] != 0.0)
+        return draw(self.cfg, float(self._st[0]), float(self._st[1]), self._ev[EV_LATCH] != 0.0)
 
     # -- beyond Gymnasium ---------------------------------------------------------------------
     @property
@@ -268,13 +267,6 @@ class WallPushEnv(gym.Env):
         return self.cfg.episodes.steps
 
     @property
-    def params(self) -> np.ndarray:
-        """The packed kernel parameters (``kernels.pack`` of ``cfg``), as simulated.  Writing
-        into it changes the physics from the next step (e.g. a perturbation per episode);
-        ``cfg`` stays as it was."""
-        return self._p
-
-    @property
     def state(self) -> np.ndarray:
         """A copy of the simulation state (q1, q2 [rad], dq1, dq2 [rad/s], latch, hold
         counter [substeps])."""
@@ -285,7 +277,7 @@ class WallPushEnv(gym.Env):
         """Hold ``action`` for ``n_substeps`` substeps, without rewards or episode bookkeeping.
 
         For the evaluation protocol, which runs to its own horizon past any termination.
-        Returns the step's events (``layouts.ENV_STEP``; substep indices count from this
+        Returns the step's events (the ``layouts.EV_*`` slots; substep indices count from this
         call's first substep).
         """
         kernels.env_step(self._p, self._st, int(action), n_substeps, stop_at_success,
@@ -304,5 +296,5 @@ class WallPushEnv(gym.Env):
     @staticmethod
     def _info(e: list[float]) -> dict[str, Any]:
         return {"success": e[EV_SUCCESS] != 0.0, "x": e[EV_X], "y": e[EV_Y], "vx": e[EV_VX],
-                "vy": e[EV_VY], "fx": e[EV_FX], "fy": e[EV_FY], "in_recess": e[EV_IN_RECESS] != 0.0,
+                "vy": e[EV_VY], "fx": e[EV_FX], "fy": e[EV_FY], "in_recess": e[EV_LATCH] != 0.0,
                 "blown_up": e[EV_STATUS] != OK, "state": int(e[EV_STATE])}

@@ -10,7 +10,7 @@ run.json            as for tables, plus algorithm, observation, env steps and th
 model.zip           ``model.save``: SB3's zip (network weights, optimiser, counters)
 replay_buffer.pkl   DQN only: ``model.save_replay_buffer``
 episodes.csv        one row per training episode, the table's columns (epsilon: DQN's
-                    exploration rate, nan for PPO and A2C)
+                    exploration rate; 0 for PPO and A2C, which sample their policy)
 evaluations.csv     the greedy evaluation during training (``io.evaluations``)
 ==================  ==============================================================
 
@@ -37,7 +37,6 @@ random streams of an uninterrupted one, so it is not bit-identical to a longer r
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -89,8 +88,8 @@ def new_model(cfg: ExperimentConfig) -> Any:
 def run_sb3_training(cfg: ExperimentConfig, run_dir: Path, n_episodes: int,
                      sinks: Sequence[Any] = (), quiet: bool = False,
                      checkpoint_seconds: float = 10.0, label: str = "training",
-                     eval_every: int | None = None, eval_starts: int | None = None
-                     ) -> dict[str, Any]:
+                     eval_every: int | None = None, eval_starts: int | None = None,
+                     should_stop: Any = None) -> dict[str, Any]:
     """Train (or, with a model in ``run_dir``, continue) an SB3 agent for ``n_episodes``."""
     from stable_baselines3.common.callbacks import BaseCallback
 
@@ -153,7 +152,7 @@ def run_sb3_training(cfg: ExperimentConfig, run_dir: Path, n_episodes: int,
             with storage.atomic_open(run_dir / REPLAY_FILE) as f:
                 model.save_replay_buffer(f)
             info["replay_sha256"] = sha256(run_dir / REPLAY_FILE)
-        info.update(status=status, episodes_done=state["done"],
+        info.update(status=status, episodes_done=state["done"], episodes_budget=target,
                     env_steps=int(model.num_timesteps),
                     train_seconds=round(state["train_seconds"], 4),
                     eval_seconds=round(state["eval_seconds"], 4),
@@ -192,7 +191,7 @@ def run_sb3_training(cfg: ExperimentConfig, run_dir: Path, n_episodes: int,
         def _on_step(self) -> bool:
             infos, dones = self.locals["infos"], self.locals["dones"]
             rewards = self.locals["rewards"]
-            eps = float(getattr(self.model, "exploration_rate", math.nan))
+            eps = float(getattr(self.model, "exploration_rate", 0.0))
             for i, d in enumerate(dones):
                 success = bool(infos[i].get("success"))
                 acc_r[i] += rewards[i] - (bonus if success else 0.0)
@@ -216,7 +215,8 @@ def run_sb3_training(cfg: ExperimentConfig, run_dir: Path, n_episodes: int,
             if self.next_eval is not None and state["done"] >= min(self.next_eval, target):
                 evaluate_now()
                 self.next_eval = next_eval(state["done"], every)
-            if self.stop[0]:
+            if self.stop[0] or (should_stop is not None and should_stop()):
+                self.stop[0] = True
                 return False
             if time.monotonic() - self.last_save > checkpoint_seconds:
                 save("running")

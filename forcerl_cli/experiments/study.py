@@ -6,6 +6,10 @@ entry ``run_study`` trains a seed group (``groups.train_group``), evaluates its 
 policy on the same random starts for every seed (``evalrun.run_evaluation``) and collects
 one row: mean success with a 95 % t-interval over seeds, episodes, simulated training time
 and wall time.  The rows go to ``runs/studies/<timestamp>/study.json``.
+
+Ctrl-C, SIGTERM or SIGHUP stops the study: the seed group in training stops every worker
+(``groups.train_group``), its row records each seed's real ``episodes_done`` and is not
+evaluated, later entries are skipped, and ``study.json`` says ``status: interrupted``.
 """
 
 from __future__ import annotations
@@ -69,6 +73,12 @@ def run_entry(entry: StudyEntry, seeds: list[int], runs_dir: Path, n_starts: int
     cfg = dataclasses.replace(cfg, evaluation=ev)
     t0 = time.perf_counter()
     group, summaries = train_group(cfg, seeds, runs_dir, n)
+    if any(x["status"] != "completed" for x in summaries):
+        done = [x["episodes_done"] for x in summaries]
+        return {"label": entry.label, "experiment": cfg.name, "overrides": list(entry.overrides),
+                "group": str(group), "seeds": seeds, "status": "interrupted",
+                "episodes": n, "episodes_done_per_seed": done,
+                "wall_seconds": time.perf_counter() - t0}
     report = run_evaluation(EvalRequest(run_dir=group, n_starts=n_starts))
     g = report.group
     if g is None:  # run_evaluation of a group folder always gives one
@@ -95,6 +105,7 @@ def run_entry(entry: StudyEntry, seeds: list[int], runs_dir: Path, n_starts: int
         else "table",
         "env_steps_per_seed": sum(x.get("env_steps", 0) for x in summaries) / len(summaries),
         "peak_rss_mib": max(x.get("peak_rss_mib") or 0.0 for x in summaries),
+        "status": "completed",
     } | learning_speed(group, [r.result.success_rate for r in g.seeds])
 
 
@@ -114,17 +125,18 @@ def learning_speed(group: Path, final: list[float]) -> dict[str, Any]:
     _, runs = group_runs(group)
     curves = [read_evaluations(r) for r in runs]
     out: dict[str, Any] = {"success_iqm": interquartile_mean(final),
-                           "success_iqm_ci95": list(bootstrap_interval(final))}
+                           "success_iqm_ci95": _finite(bootstrap_interval(final))}
     for level in THRESHOLDS:
         key = f"to_{round(100 * level)}"
         for unit, col in (("episodes", "episode"), ("env_steps", "env_steps")):
             per = [first_reaching(c[col], c["success_rate"], level) for c in curves]
             mean, lo, hi = mean_t_interval(per) if all(math.isfinite(v) for v in per) \
                 else (math.inf, math.nan, math.nan)
-            out[f"{unit}_{key}"] = {
-                "per_seed": per, "reached": sum(math.isfinite(v) for v in per),
-                "mean": mean, "mean_ci95": [lo, hi], "iqm": interquartile_mean(per),
-                "iqm_ci95": list(bootstrap_interval(per))}
+            out[f"{unit}_{key}"] = {  # None: never reached (or undefined), strict JSON
+                "per_seed": _finite(per), "reached": sum(math.isfinite(v) for v in per),
+                "mean": _finite([mean])[0], "mean_ci95": _finite([lo, hi]),
+                "iqm": _finite([interquartile_mean(per)])[0],
+                "iqm_ci95": _finite(bootstrap_interval(per))}
     m = min((len(c["episode"]) for c in curves), default=0)
     out["curve"] = {
         "episode": [float(sum(c["episode"][i] for c in curves) / len(curves)) for i in range(m)],
@@ -139,42 +151,54 @@ def run_study(entries: list[StudyEntry], seeds: list[int], runs_dir: Path,
               progress: Any = None, eval_every: int | None = None,
               eval_starts: int | None = None) -> tuple[Path, list[dict[str, Any]]]:
     """Run every entry; write ``study.json``; return its folder and the rows."""
+    from forcerl_cli.experiments.runner import stop_on_sigint
     from forcerl_cli.io import storage
 
     for e in entries:  # fail on a bad entry before training anything
         e.config()
     rows = []
-    for e in entries:
-        if progress:
-            progress(f"{e.label}: training {len(seeds)} seeds")
-        rows.append(run_entry(e, seeds, runs_dir, n_starts, episodes, eval_every,
-                              eval_starts))
+    with stop_on_sigint() as stop:  # a signal between groups (or while evaluating) stops too
+        for e in entries:
+            if progress:
+                progress(f"{e.label}: training {len(seeds)} seeds")
+            rows.append(run_entry(e, seeds, runs_dir, n_starts, episodes, eval_every,
+                                  eval_starts))
+            if stop[0] or rows[-1]["status"] != "completed":
+                break
+    status = "completed" if len(rows) == len(entries) and all(
+        r["status"] == "completed" for r in rows) else "interrupted"
     folder = storage.new_stamped_dir(Path(runs_dir) / "studies")
     storage.write_text_atomic(folder / "study.json", json.dumps(
-        {"seeds": seeds, "command": storage.command_line(), "rows": rows}, indent=2,
+        {"seeds": seeds, "command": storage.command_line(), "status": status,
+         "entries": [e.label for e in entries], "rows": rows}, indent=2,
         default=_json_float) + "\n")
     from forcerl_cli.viz.figures import study_curves
 
-    study_curves(rows, folder / "success_curves.png")
+    study_curves([r for r in rows if "curve" in r], folder / "success_curves.png")
     return folder, rows
+
+
+def _finite(values: Any) -> list[float | None]:
+    """inf (never reached) and nan (undefined: too few seeds) as None (strict JSON)."""
+    return [float(v) if math.isfinite(v) else None for v in values]
 
 
 def _json_float(o: Any) -> Any:
     return float(o)
 
 
-def _num(v: float) -> str:
-    return f"{v:,.0f}" if math.isfinite(v) else "never"
+def _num(v: float | None) -> str:
+    return "never" if v is None or not math.isfinite(v) else f"{v:,.0f}"
 
 
 def _cell(d: dict[str, Any]) -> str:
     """``IQM (low-high)`` or ``IQM never``, and how many seeds got there when not all."""
     n, k = len(d["per_seed"]), d["reached"]
     lo, hi = d["iqm_ci95"]
-    if not math.isfinite(d["iqm"]):
+    if d["iqm"] is None:
         return f"IQM never ({k}/{n} seeds reached it)"
     text = _num(d["iqm"])
-    if lo == lo:
+    if lo is not None or hi is not None:
         text += f" ({_num(lo)}-{_num(hi)})"
     return text + (f" ({k}/{n} seeds reached it)" if k < n else "")
 
@@ -187,7 +211,7 @@ def format_speed(rows: list[dict[str, Any]]) -> str:
     lines = [head, "|---|---|---|---|---|---|"]
     for r in rows:
         lo, hi = r["success_iqm_ci95"]
-        cells = [f"{r['success_iqm']:.1%} ({lo:.1%}-{hi:.1%})"]
+        cells = [f"{r['success_iqm']:.1%}" + ("" if lo is None else f" ({lo:.1%}-{hi:.1%})")]
         cells += [_cell(r[f"episodes_{key}"]) for key in ("to_50", "to_80", "to_95")]
         cells.append(_cell(r["env_steps_to_95"]))
         lines.append(f"| {r['label']} | " + " | ".join(cells) + " |")
@@ -200,6 +224,12 @@ def format_rows(rows: list[dict[str, Any]]) -> str:
             "simulated time per run | train time per run | wall time |")
     lines = [head, "|---|---|---|---|---|---|---|"]
     for r in rows:
+        if r.get("status") == "interrupted":
+            done = r["episodes_done_per_seed"]
+            lines.append(f"| {r['label']} | interrupted | - | {min(done):,}-{max(done):,} of "
+                         f"{r['episodes']:,} (per seed: {', '.join(map(str, done))}) | - | - "
+                         f"| {r['wall_seconds']:.1f} s |")
+            continue
         lo, hi = r["success_ci95"]
         lines.append(
             f"| {r['label']} | {r['success_mean']:.1%} | {lo:.1%}-{hi:.1%} | {r['episodes']:,} "

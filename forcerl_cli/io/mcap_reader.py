@@ -46,12 +46,16 @@ class Trace:
 
     def config(self) -> Any:
         """The experiment config the trace was written under."""
-        import yaml
-
+        from forcerl_cli import safe_yaml
         from forcerl_cli.config import ExperimentConfig
+        from forcerl_cli.io.trace_schemas import TraceError
 
-        return ExperimentConfig.from_mapping(
-            yaml.safe_load(self.metadata["forcerl.config"]["_yaml"]), source=str(self.path))
+        try:
+            text = self.metadata["forcerl.config"]["_yaml"]
+        except KeyError:
+            raise TraceError(f"{self.path}: the trace holds no experiment config") from None
+        return ExperimentConfig.from_mapping(safe_yaml.loads(text, f"{self.path} (config)"),
+                                             source=str(self.path))
 
 
 def _corrupt(path: Path, why: object) -> TraceError:

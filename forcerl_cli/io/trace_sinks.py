@@ -5,7 +5,6 @@ on resume, ``eval.mcap``).  The format: ``trace_schemas``."""
 
 from __future__ import annotations
 
-import contextlib
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,13 +18,13 @@ from forcerl_cli.io.trace_schemas import TRACE_FORMAT, TRAIN_FILE, TraceError, f
 
 
 def next_trace_path(run_dir: Path, name: str = TRAIN_FILE) -> Path:
-    """``train.mcap`` if free, else ``train.2.mcap``, ``train.3.mcap``, ...; deletes stale
-    temporary files of killed sessions."""
+    """``train.mcap`` if free, else ``train.2.mcap``, ``train.3.mcap``, ...; deletes the
+    temporary files of sessions whose process is provably dead (never a live one's)."""
+    from forcerl_cli.io.lock import sweep_stale_temporaries
+
     run_dir = Path(run_dir)
     stem = name.removesuffix(".mcap")
-    for stale in run_dir.glob(f".{stem}*.mcap.*.tmp"):
-        with contextlib.suppress(OSError):
-            stale.unlink()
+    sweep_stale_temporaries(run_dir)
     path, i = run_dir / name, 1
     while path.exists():
         i += 1
