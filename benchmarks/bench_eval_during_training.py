@@ -1,11 +1,11 @@
 """What the greedy evaluation during training costs at its default (a tenth of the run,
 20 starts), for the table presets and the SB3 learners.
 
-Prints, per experiment: the training loop's seconds, the evaluations' seconds, their ratio,
-and for the tables the end-to-end wall time of ``forcerl train`` with the evaluation off and
-at the default (best of 3).  Run from the repository root:
+Prints, per experiment: the training loop's seconds, the evaluations' seconds and their
+ratio (best of 3 for the tables); with ``--command`` also the end-to-end wall time of
+``forcerl train`` with the evaluation off and at the default.  Run from the repository root:
 
-    PYTHONPATH=$PWD python benchmarks/bench_eval_during_training.py [--sb3]
+    PYTHONPATH=$PWD python benchmarks/bench_eval_during_training.py [--sb3] [--command]
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ import time
 from pathlib import Path
 
 from forcerl_cli.config import load_experiment
+from forcerl_cli.evaluation.during_training import eval_interval
 from forcerl_cli.experiments.runner import run_training
 from forcerl_cli.rl.learning import AgentState
 
@@ -47,20 +48,26 @@ def command(preset: str, every: int) -> float:
 
 
 def main() -> None:
-    print("| experiment | episodes | training loop | evaluations | ratio | `forcerl train`, "
-          "evaluation off -> default |")
-    print("|---|---|---|---|---|---|")
+    whole = "--command" in sys.argv
+    print("| experiment | episodes | evaluations | training loop | evaluating | ratio |"
+          + (" `forcerl train`, evaluation off -> default |" if whole else ""))
+    print("|---|---|---|---|---|---|" + ("---|" if whole else ""))
     for preset in ("thesis", "recommended", "fast"):
         loop(preset, [])  # compile
         t, e = loop(preset, [])
-        off, on = command(preset, -1), command(preset, 0)
-        n = load_experiment(preset).episodes.count
-        print(f"| {preset} | {n:,} | {t:.3f} s | {e:.3f} s | {e / t:.0%} | {off:.2f} s -> "
-              f"{on:.2f} s (+{(on - off) / off:.0%}) |")
+        cfg = load_experiment(preset)
+        k = len(range(eval_interval(cfg), cfg.episodes.count + 1, eval_interval(cfg)))
+        line = (f"| {preset} | {cfg.episodes.count:,} | {k} x 20 starts | {t:.3f} s | "
+                f"{e:.3f} s | {e / t:.0%} |")
+        if whole:
+            off, on = command(preset, -1), command(preset, 0)
+            line += f" {off:.2f} s -> {on:.2f} s (+{(on - off) / off:.0%}) |"
+        print(line, flush=True)
     if "--sb3" in sys.argv:
         for algo in ("dqn", "ppo", "a2c"):
             t, e = loop("fast", [f"learning.algorithm={algo}"])
-            print(f"| fast, {algo} | 1,000 | {t:.2f} s | {e:.2f} s | {e / t:.0%} | - |")
+            print(f"| fast, {algo} | 1,000 | 10 x 20 starts | {t:.2f} s | {e:.2f} s | "
+                  f"{e / t:.0%} |", flush=True)
 
 
 if __name__ == "__main__":
