@@ -238,7 +238,7 @@ class EvaluationParams:
     eval_every: int = _f(
         0, "greedy evaluation during training every this many episodes, written to "
         "evaluations.csv; 0 = auto (10 evaluations per run; for the table fewer, as many as "
-        "fit in 10 % of its simulated training time), -1 = off",
+        "cost <= 10 % of its training loop), -1 = off",
         (lambda v: v >= -1, "must be >= 1, 0 (auto) or -1 (off)"))
     eval_starts: int = _f(
         20, "starts of the evaluation during training: the first ones of the evaluation "

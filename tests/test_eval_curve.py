@@ -53,10 +53,11 @@ def test_probe_outcomes_equal_the_protocol(preset, episodes):
 
 
 def test_auto_interval_and_off():
-    """auto: the table's evaluations (20 starts x 6 s) simulate <= 10 % of its training
-    (1000 x 6 x 0.5 s = 3000 s: 2 evaluations); 10 for an SB3 learner and longer runs."""
+    """auto: the table's evaluations (20 starts x 6 s, at 1.5 x the cost) stay <= 10 % of
+    its training (1000 x 6 x 0.5 s = 3000 s: only the final one); 10 for an SB3 learner and
+    for 10,000 table episodes."""
     cfg = load_experiment("fast")
-    assert eval_interval(cfg) == 500
+    assert eval_interval(cfg) == 1000
     assert eval_interval(load_experiment("recommended")) == 1000  # 30,000 s: capped at 10
     assert eval_interval(load_experiment("fast", ["learning.algorithm=dqn"])) == 100
     assert eval_interval(load_experiment("fast", ["episodes.count=10"])) == 10  # at least 1

@@ -27,7 +27,10 @@ from forcerl_cli.evaluation.stats import wilson_interval
 
 AUTO_MAX_EVALUATIONS = 10
 AUTO_SHARE = 0.10
-"""auto: the table's evaluations simulate at most this share of its training's time"""
+"""auto: the table's evaluations cost at most this share of its training loop"""
+EVAL_COST = 1.5
+"""a simulated second of evaluation costs about this many of training (per-start set-up,
+full 6 s horizons of failing starts; measured 11 % for 8 % of the simulated time)"""
 
 
 def eval_interval(cfg: ExperimentConfig, override: int | None = None) -> int | None:
@@ -36,7 +39,9 @@ def eval_interval(cfg: ExperimentConfig, override: int | None = None) -> int | N
     ``eval_every: 0`` (auto) spreads 10 evaluations over ``episodes.count``, fewer for the
     table: its training loop is so fast (~0.2 ms per episode) that an evaluation of 20
     starts x 6 s costs as much as ~40 training episodes, so auto allows as many as fit in
-    10 % of the simulated training time (counting every start the full horizon).
+    10 % of the training loop's cost (every start counted at the full horizon, a simulated
+    second of evaluation as ``EVAL_COST`` of training): for 1,000-episode tables only the
+    final evaluation, for 10,000 episodes ten.
     """
     every = cfg.evaluation.eval_every if override is None else override
     if every < 0:
@@ -46,7 +51,7 @@ def eval_interval(cfg: ExperimentConfig, override: int | None = None) -> int | N
     ep, n = cfg.episodes, AUTO_MAX_EVALUATIONS
     if cfg.learning.algorithm == "q_learning":
         train_s = ep.count * ep.steps * cfg.simulation.step_duration
-        eval_s = cfg.evaluation.eval_starts * cfg.evaluation.duration
+        eval_s = EVAL_COST * cfg.evaluation.eval_starts * cfg.evaluation.duration
         n = max(1, min(n, math.floor(AUTO_SHARE * train_s / eval_s)))
     return max(1, math.ceil(ep.count / n))
 
