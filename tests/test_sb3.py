@@ -189,3 +189,19 @@ def test_batched_probe_equals_evaluate_policy(tmp_path):
         probe = ModelProbe(cfg, 30)
         res = evaluate_policy(cfg, model, observation=obs, starts=probe.starts)
         assert probe.successes(model) == res.successes
+
+
+def test_study_of_an_sb3_learner(tmp_path, monkeypatch):
+    """forcerl study trains and evaluates SB3 cells like tables: the row has the learning
+    speed, the curves figure is drawn."""
+    monkeypatch.chdir(tmp_path)
+    entry = "fast:learning.algorithm=dqn," + ",".join(TINY["dqn"])
+    res = invoke("study", entry, "--seeds", "0-1", "-n", 20, "--starts", 5, "--eval-every", 10,
+                 "--jobs", 1, "--json")
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.stdout)
+    (row,) = out["rows"]
+    assert row["status"] == "completed" and row["algorithm"] == "dqn"
+    assert row["n_starts"] == 5 and len(row["success_per_seed"]) == 2
+    assert len(row["curve"]["episode"]) == 2 and row["episodes_to_50"]["reached"] <= 2
+    assert (tmp_path / out["study"] / "success_curves.png").exists()

@@ -25,11 +25,23 @@ def study(
                                    "episodes]."),
     eval_starts: int = typer.Option(None, "--eval-starts", min=1, help="Starts of that "
                                     "evaluation [default: evaluation.eval_starts, 20]."),
+    storage: str = typer.Option(None, "--storage", help="Share the (experiment, seed) cells "
+                                "with every process given the same Optuna storage URL and "
+                                "--study-name (postgresql://..., sqlite:///FILE, journal:FILE)."),
+    study_name: str = typer.Option(None, "--study-name", help="With --storage: the shared "
+                                   "study's name (required)."),
+    jobs: int = typer.Option(None, "--jobs", "-j", min=1, help="Worker processes here "
+                             "(default: one per core; with --storage: 1)."),
     memory_limit: str = MEMORY_LIMIT,
 ) -> None:
     """Train and evaluate each experiment over seeds; print one comparison table."""
     from forcerl_cli.experiments.groups import parse_seeds
-    from forcerl_cli.experiments.study import format_rows, format_speed, parse_entry, run_study
+    from forcerl_cli.experiments.study import (
+        format_rows,
+        format_speed,
+        parse_entry,
+        with_eval_overrides,
+    )
 
     parsed = [parse_entry(e) for e in entries]
     seed_list = parse_seeds(seeds)
@@ -38,8 +50,20 @@ def study(
         if not json_out:
             typer.echo(msg, err=True)
 
-    folder, rows = run_study(parsed, seed_list, runs_dir, starts, episodes, progress=say,
-                             eval_every=eval_every, eval_starts=eval_starts)
+    parsed = with_eval_overrides(parsed, eval_every, eval_starts)
+    if storage:
+        from forcerl_cli.errors import ConfigError
+        from forcerl_cli.experiments.study_cells import run_cells_distributed
+
+        if not study_name:
+            raise ConfigError("--storage needs --study-name NAME (the same in every worker)")
+        folder, rows = run_cells_distributed(parsed, seed_list, runs_dir, storage, study_name,
+                                             starts, episodes, jobs=jobs or 1, progress=say)
+    else:
+        from forcerl_cli.experiments.study_cells import run_cells_local
+
+        folder, rows = run_cells_local(parsed, seed_list, runs_dir, starts, episodes,
+                                       workers=jobs, progress=say)
     if json_out:
         status = "completed" if len(rows) == len(parsed) and all(
             r.get("status") == "completed" for r in rows) else "interrupted"

@@ -50,6 +50,17 @@ THRESHOLDS = (0.5, 0.8, 0.95)
 """greedy success levels whose first episode the study reports"""
 
 
+def with_eval_overrides(entries: list[StudyEntry], eval_every: int | None,
+                        eval_starts: int | None) -> list[StudyEntry]:
+    """The entries with ``--eval-every`` / ``--eval-starts`` as overrides (labels unchanged)."""
+    import dataclasses
+
+    extra = tuple(f"evaluation.{k}={v}" for k, v in (("eval_every", eval_every),
+                                                     ("eval_starts", eval_starts))
+                  if v is not None)
+    return [dataclasses.replace(e, overrides=e.overrides + extra) for e in entries]
+
+
 def study_eval_every(n: int) -> int:
     """The study's default evaluation interval: 20 points per run (the curves and the
     episodes-to-threshold need more points than a single run's default of 10)."""
