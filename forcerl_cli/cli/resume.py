@@ -21,6 +21,7 @@ def resume(
     checkpoint_seconds: float = so.CHECKPOINT_SECONDS,
     trace: bool = so.TRACE, trace_episodes: str = so.TRACE_EPISODES, rerun: bool = so.RERUN,
     rerun_save: Path = so.RERUN_SAVE, rerun_spawn: bool = so.RERUN_SPAWN,
+    eval_every: int = so.EVAL_EVERY, eval_starts: int = so.EVAL_STARTS,
     memory_limit: str = MEMORY_LIMIT,
 ) -> None:
     """Continue a run in place: Q-table, RNG, epsilon schedule and curves carry on."""
@@ -30,20 +31,22 @@ def resume(
                         rerun_save=rerun_save, rerun_spawn=rerun_spawn)
     # first of all: a child process starts importing rerun on the second core
     with so.rerun_process(out) as rerun_proc:
-        from forcerl_cli.experiments.runner import run_training
+        from forcerl_cli.experiments.runner import load_for_resume, run_training
         from forcerl_cli.io import resources, storage
+        from forcerl_cli.io.evaluations import truncate_evaluations
         from forcerl_cli.io.lock import RunLock
 
         if not Path(run_dir).is_dir():
             raise storage.CheckpointError(f"{run_dir}: no such run folder")
         with RunLock(run_dir, storage.command_line()):  # one writer, for the whole session
-            cfg, agent = storage.load_run_or_new(run_dir)
+            cfg, agent, done = load_for_resume(run_dir)
             n = episodes or cfg.episodes.count
-            resources.check(resources.training_estimate(cfg, agent.episodes_done + n),
-                            f"resuming {run_dir}")
-            storage.truncate_episodes(run_dir, agent.episodes_done)
+            resources.check(resources.training_estimate(cfg, done + n), f"resuming {run_dir}")
+            storage.truncate_episodes(run_dir, done)
+            truncate_evaluations(run_dir, done)
             storage.append_command(run_dir)
             sinks = so.training_sinks(cfg, run_dir, agent, n, out, rerun_proc)
             summary = run_training(cfg, run_dir, agent, n, sinks=sinks, quiet=quiet or json_out,
-                                   checkpoint_seconds=checkpoint_seconds, label="resuming")
+                                   checkpoint_seconds=checkpoint_seconds, label="resuming",
+                                   eval_every=eval_every, eval_starts=eval_starts)
     report(summary, json_out)

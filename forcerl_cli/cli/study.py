@@ -20,6 +20,11 @@ def study(
                                help="Evaluation starts per seed (default: evaluation.starts)."),
     runs_dir: Path = typer.Option(Path("runs"), "--runs-dir", help="Where run folders go."),
     json_out: bool = typer.Option(False, "--json", help="Print the rows as one JSON object."),
+    eval_every: int = typer.Option(None, "--eval-every", min=1, help="Greedy evaluation every "
+                                   "N episodes during training [default: a twentieth of the "
+                                   "episodes]."),
+    eval_starts: int = typer.Option(None, "--eval-starts", min=1, help="Starts of that "
+                                    "evaluation [default: evaluation.eval_starts, 20]."),
     storage: str = typer.Option(None, "--storage", help="Share the (experiment, seed) cells "
                                 "with every process given the same Optuna storage URL and "
                                 "--study-name (postgresql://..., sqlite:///FILE, journal:FILE)."),
@@ -31,7 +36,12 @@ def study(
 ) -> None:
     """Train and evaluate each experiment over seeds; print one comparison table."""
     from forcerl_cli.experiments.groups import parse_seeds
-    from forcerl_cli.experiments.study import format_rows, parse_entry
+    from forcerl_cli.experiments.study import (
+        format_rows,
+        format_speed,
+        parse_entry,
+        with_eval_overrides,
+    )
 
     parsed = [parse_entry(e) for e in entries]
     seed_list = parse_seeds(seeds)
@@ -40,6 +50,7 @@ def study(
         if not json_out:
             typer.echo(msg, err=True)
 
+    parsed = with_eval_overrides(parsed, eval_every, eval_starts)
     if storage:
         from forcerl_cli.errors import ConfigError
         from forcerl_cli.experiments.study_cells import run_cells_distributed
@@ -59,7 +70,12 @@ def study(
         emit_json({"study": str(folder), "status": status, "rows": rows})
         return
     typer.echo(format_rows(rows))
+    done = [r for r in rows if "episodes_to_95" in r]
+    if done:
+        typer.echo("\nlearning speed (greedy evaluation during training; IQM over seeds, 95 % "
+                   "bootstrap interval):")
+        typer.echo(format_speed(done))
     if len(rows) < len(parsed) or any(r.get("status") == "interrupted" for r in rows):
         typer.echo(f"interrupted after {len(rows)} of {len(parsed)} entries; the interrupted "
                    "group's seeds saved their checkpoints (not evaluated)")
-    typer.echo(f"study: {folder / 'study.json'}")
+    typer.echo(f"study: {folder / 'study.json'}\ncurves: {folder / 'success_curves.png'}")
