@@ -259,8 +259,10 @@ N_OBS = OBSERVATION.n
 
 
 # -- the simulation state ``st`` (kernels, in place) -----------------------------------------
-S_Q1, S_Q2, S_DQ1, S_DQ2, S_IN_RECESS, S_HOLD = range(6)
-N_STATE = 6
+# the last two hold the last commanded force (Fx, Fy) [N], which a command delay still
+# applies (docs/perturbations.md); 0 at the start of an episode
+S_Q1, S_Q2, S_DQ1, S_DQ2, S_IN_RECESS, S_HOLD, S_CMD_X, S_CMD_Y = range(8)
+N_STATE = 8
 
 # -- named codes of the kernels --------------------------------------------------------------
 OK, BLOWN_UP = 0, 1

@@ -52,7 +52,7 @@ def one_error_line(res):
 
 
 def run_folder(root: Path) -> Path:
-    return next(root.glob("runs/*/*-s*"))
+    return next(root.glob("runs/*/[!.]*-s*"))
 
 
 def episodes_after_checkpoint(run: Path) -> int:
@@ -70,7 +70,7 @@ def assert_consistent(run: Path) -> int:
 
 def test_second_writer_is_refused_at_once_naming_the_holder(tmp_path):
     train = spawn("train", *LONG, cwd=tmp_path)
-    wait_for(lambda: list(tmp_path.glob("runs/*/*/run.json")), train)
+    wait_for(lambda: list(tmp_path.glob("runs/*/[!.]*/run.json")), train)
     run = run_folder(tmp_path)
     wait_for(lambda: episodes_after_checkpoint(run) >= 0, train)
     for cmd in (["resume", run, "-n", "5", "--no-trace"], ["addrun", run, "-n", "5"]):
@@ -134,7 +134,7 @@ def test_a_run_killed_at_any_moment_is_resumable(tmp_path, sig, delay):
         delay = float(np.random.default_rng().uniform(0, 2.0))
     proc = spawn("train", "recommended", "episodes.count=100000000", "--quiet",
                  "--checkpoint-seconds", "0", cwd=tmp_path)
-    wait_for(lambda: list(tmp_path.glob("runs/*/*-s*")), proc)
+    wait_for(lambda: list(tmp_path.glob("runs/*/[!.]*-s*")), proc)
     time.sleep(delay)
     proc.send_signal(sig)
     proc.communicate(timeout=60)
@@ -240,9 +240,12 @@ def test_sigterm_stops_a_study_with_real_budgets(tmp_path):
     assert proc.returncode == 0, err
     assert not _gone(pids), "a study worker survived"
     study = json.loads(next(tmp_path.glob("runs/studies/*/study.json")).read_text())
-    assert study["status"] == "interrupted" and len(study["rows"]) == 1  # fast never ran
+    assert study["status"] == "interrupted"
     row = study["rows"][0]
     assert row["status"] == "interrupted" and "success_mean" not in row
+    for later in study["rows"][1:]:  # queued cells that never started report zero episodes
+        assert later["status"] == "interrupted" and "success_mean" not in later
+        assert later["episodes_done_per_seed"] == [0, 0]
     group = Path(row["group"]) if Path(row["group"]).is_absolute() else tmp_path / row["group"]
     real = [json.loads((group / f"s{s}" / "run.json").read_text())["episodes_done"]
             for s in (0, 1)]

@@ -25,10 +25,15 @@ def train(
                               "in a seed group; forcerl evaluate GROUP reports the spread."),
     trace: bool = so.TRACE, trace_episodes: str = so.TRACE_EPISODES, rerun: bool = so.RERUN,
     rerun_save: Path = so.RERUN_SAVE, rerun_spawn: bool = so.RERUN_SPAWN,
+    seed: int = typer.Option(None, "--seed", min=0, help="Training seed: the same as the "
+                             "override seed=N (rl-zoo3's spelling)."),
+    eval_every: int = so.EVAL_EVERY, eval_starts: int = so.EVAL_STARTS,
     memory_limit: str = MEMORY_LIMIT,
 ) -> None:
-    """Train tabular Q-learning and write a run folder under runs/<experiment>/."""
+    """Train (tabular Q-learning or an SB3 agent) into a run folder under runs/<experiment>/."""
     from forcerl_cli.io.outputs import OutputOptions
+
+    args = so.with_eval_overrides(args, seed, eval_every, eval_starts)
 
     out = OutputOptions(trace=trace, trace_episodes=trace_episodes, rerun=rerun,
                         rerun_save=rerun_save, rerun_spawn=rerun_spawn)
@@ -50,7 +55,8 @@ def train(
         cfg = load_from_args(args)
         n = episodes or cfg.episodes.count
         resources.check(resources.training_estimate(cfg, n), f"training {cfg.name}")
-        agent = AgentState.new(cfg)
+        tabular = cfg.learning.algorithm == "q_learning"
+        agent = AgentState.new(cfg) if tabular else None
         lock = RunLock(runs_dir, storage.command_line())
 
         def prepare(folder: Path) -> None:  # the folder appears with its episode-0 checkpoint
@@ -59,7 +65,8 @@ def train(
             storage.write_text_atomic(folder / storage.CONFIG_FILE, cfg.to_yaml())
             storage.write_text_atomic(folder / storage.COMMAND_FILE,
                                       storage.command_line() + "\n")
-            storage.save_checkpoint(folder, cfg, agent)
+            if agent is not None:  # an SB3 run saves model.zip once it has trained
+                storage.save_checkpoint(folder, cfg, agent)
             storage.write_run_json(folder, {"experiment": cfg.name, "seed": cfg.seed,
                                             "status": "created", "episodes_done": 0,
                                             "created": storage.now()})
@@ -88,10 +95,16 @@ def report(summary: dict, json_out: bool) -> None:
     s = summary
     rate = s["training_success_last_100"]
     typer.echo(
-        f"{s['status']}: {s['episodes_done']} episodes in {s['train_seconds']:.2f} s "
+        f"{s['status']}: {s['episodes_done']} episodes ({s.get('env_steps', 0):,} env steps) "
+        f"in {s['train_seconds']:.2f} s "
         f"({s['substeps']:,} substeps, {s['ns_per_substep']} ns each); success in the last "
-        f"100 training episodes: {'-' if rate is None else f'{rate:.0%}'}\nrun: {s['run_dir']}"
+        f"100 training episodes (exploring): {'-' if rate is None else f'{rate:.0%}'}"
+        f"\nrun: {s['run_dir']}"
     )
+    if s.get("greedy_success") is not None:
+        lo, hi = s["greedy_success_ci95"]
+        typer.echo(f"greedy policy: {s['greedy_success']:.0%} success on "
+                   f"{s['greedy_n_starts']} evaluation starts (95 % interval {lo:.0%}-{hi:.0%})")
     if s["status"] == "interrupted":
         typer.echo(f"checkpoint saved; continue with: forcerl resume {s['run_dir']}")
     else:  # training success counts exploring episodes; the greedy policy is measured apart

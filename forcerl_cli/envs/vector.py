@@ -35,6 +35,8 @@ from forcerl_cli.layouts import (
     N_OBS,
     N_STATE,
     OK,
+    S_Q1,
+    S_Q2,
 )
 
 INFO_KEYS = {"x": EV_X, "y": EV_Y, "vx": EV_VX, "vy": EV_VY, "fx": EV_FX, "fy": EV_FY}
@@ -107,7 +109,8 @@ class WallPushVectorEnv(VectorEnv):
             poses = np.asarray(q, dtype=np.float64)
             poses = np.broadcast_to(poses.reshape(-1, 2) if poses.size != 2 else poses, (n, 2))
             for i in range(n):
-                self._st[i] = (*start_pose(self.cfg, poses[i]), 0.0, 0.0, 0.0, 0.0)
+                self._st[i] = 0.0  # at rest, outside the recess, no command yet
+                self._st[i, S_Q1], self._st[i, S_Q2] = start_pose(self.cfg, poses[i])
         else:
             for i in range(n):
                 kernels.sample_start(self._p[i], self._rngs[i], self._st[i])

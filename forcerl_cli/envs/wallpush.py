@@ -31,6 +31,8 @@ from forcerl_cli.layouts import (
     N_STATE,
     OBSERVATION,
     OK,
+    S_Q1,
+    S_Q2,
 )
 from forcerl_cli.sim.model import forward_kinematics
 
@@ -224,7 +226,8 @@ class WallPushEnv(gym.Env):
         super().reset(seed=seed)
         if options and options.get("q") is not None:
             q1, q2 = start_pose(self.cfg, options["q"])
-            self._st[:] = (q1, q2, 0.0, 0.0, 0.0, 0.0)
+            self._st[:] = 0.0  # at rest, outside the recess, no command yet
+            self._st[S_Q1], self._st[S_Q2] = q1, q2
         else:
             kernels.sample_start(self._p, self.np_random, self._st)
         self._t = 0

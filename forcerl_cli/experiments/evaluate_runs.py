@@ -242,7 +242,6 @@ def _baselines(req: EvalRequest, cfg: ExperimentConfig, starts: np.ndarray | Non
 
 def run_evaluation(req: EvalRequest) -> EvalReport:
     """Evaluate what ``req`` names and write the results (see the module docstring)."""
-    from forcerl_cli.io import storage
 
     if req.name is not None and name_problem(req.name):
         raise EvaluationError(f"--name {req.name!r}: {name_problem(req.name)}")
@@ -269,15 +268,13 @@ def run_evaluation(req: EvalRequest) -> EvalReport:
     run_dir = Path(req.run_dir)  # type: ignore[arg-type]
     if is_group(run_dir):
         return _evaluate_group(req, run_dir)
-    cfg, agent, info = storage.load_run(run_dir)
-    policy, starts, start = _options(req, cfg, "greedy")
-    guide = agent.guide if policy.kind == "greedy" else None
-    results = [_run_one(req, cfg, policy, guide, starts)]
+    cfg, policy, start, results, done = _evaluate_run(req, run_dir)
+    starts = np.array([start]) if start else None
     results += _baselines(req, cfg, starts, policy)
     name = req.name or eval_name(policy, start=start, lookup=results[0].lookup,
                                  hold_force=req.hold_force)
     ctx = EvalContext(run_dir=str(run_dir), experiment=cfg.name, seed=cfg.seed,
-                      episodes_done=agent.episodes_done, fingerprint=cfg.fingerprint())
+                      episodes_done=done, fingerprint=cfg.fingerprint())
     folder = write_evaluation(run_dir / "eval" / name, results, ctx.to_json())
     return EvalReport(results=results, labels=[r.policy.name for r in results], folder=folder,
                       config=cfg, context=ctx)
@@ -293,28 +290,31 @@ def _evaluate_group(req: EvalRequest, group: Path) -> EvalReport:
     per_seed: dict[int, EvaluationResult] = {}
     cfg0 = None
     rows: list[SeedRow] = []
-    loaded = [(run, *storage.load_run(run)[:2]) for run in runs]
-    budgets = {cfg.seed: agent.episodes_done for _, cfg, agent in loaded}
+    budgets = {}
+    for run in runs:  # episodes trained per seed, from run.json (tables and SB3 runs alike)
+        info = storage.read_run_json(run)
+        # an SB3 run with n_envs copies may end a few episodes past its budget
+        budgets[int(info.get("seed", len(budgets)))] = int(
+            info.get("episodes_budget", info.get("episodes_done", 0)))
     mixed = len(set(budgets.values())) > 1
     if mixed and not req.allow_mixed_budgets:
         shown = ", ".join(f"seed {s}: {n}" for s, n in budgets.items())
         raise EvaluationError(f"{group}: the seeds trained different numbers of episodes "
                               f"({shown}); resume the short ones, or pass "
                               "--allow-mixed-budgets to average them anyway")
-    for run, cfg, agent in loaded:
+    for run in runs:
+        cfg, policy, _, (r,), done = _evaluate_run(req, run)
         if cfg0 is None:
             cfg0 = cfg
         elif cfg.fingerprint() != cfg0.fingerprint():
             raise CheckpointError(f"{run}: config fingerprint {cfg.fingerprint()} differs from "
                                   f"the group's first run ({cfg0.fingerprint()}); the seeds do "
                                   "not share one physics")
-        policy, starts, _ = _options(req, cfg, "greedy")
-        r = _run_one(req, cfg, policy, agent.guide if policy.kind == "greedy" else None, starts)
         name = req.name or eval_name(policy, lookup=r.lookup, hold_force=req.hold_force)
         write_evaluation(run / "eval" / name, [r], {"run_dir": str(run), "seed": cfg.seed,
-                                                     "episodes_done": agent.episodes_done})
+                                                     "episodes_done": done})
         per_seed[cfg.seed] = r
-        rows.append(SeedRow(seed=cfg.seed, episodes_done=agent.episodes_done, result=r))
+        rows.append(SeedRow(seed=cfg.seed, episodes_done=done, result=r))
     if cfg0 is None:
         raise CheckpointError(f"{group}: the seed group holds no runs")
     rates = [r.success_rate for r in per_seed.values()]
@@ -335,3 +335,28 @@ def _evaluate_group(req: EvalRequest, group: Path) -> EvalReport:
     return EvalReport(results=results, labels=labels, folder=folder, config=cfg0,
                       context=EvalContext(experiment=cfg0.name, fingerprint=cfg0.fingerprint()),
                       group=summary)
+
+
+def _evaluate_run(req: EvalRequest, run_dir: Path
+                  ) -> tuple[ExperimentConfig, Policy, tuple[float, float] | None,
+                             list[EvaluationResult], int]:
+    """The main policy of one run (a table's guide or an SB3 model): the config, the policy,
+    the single start (or None), [its result] and the episodes the run has trained."""
+    from forcerl_cli.io import sb3_files, storage
+
+    if not sb3_files.is_sb3_run(run_dir):
+        cfg, agent, _ = storage.load_run(run_dir)
+        policy, starts, start = _options(req, cfg, "greedy")
+        guide = agent.guide if policy.kind == "greedy" else None
+        return cfg, policy, start, [_run_one(req, cfg, policy, guide, starts)], \
+            agent.episodes_done
+    cfg, info = sb3_files.load_sb3_run(run_dir)
+    policy, starts, start = _options(req, cfg, "greedy")
+    done = int(info.get("episodes_done", 0))
+    if policy.kind != "greedy":
+        return cfg, policy, start, [_run_one(req, cfg, policy, None, starts)], done
+    model = sb3_files.load_model(run_dir, cfg, info)
+    result = evaluate_policy(cfg, model, observation=cfg.learning.observation,
+                             starts=starts, n_starts=req.n_starts, duration=req.duration,
+                             lookup=req.lookup, hold_force=req.hold_force, name="greedy")
+    return cfg, policy, start, [result], done

@@ -58,10 +58,11 @@ def _train_one(raw: dict[str, Any], run_dir: str, episodes: int, outputs: Output
     if workers.stop_requested():
         return {"run_dir": run_dir, "status": "not started"}
     cfg = ExperimentConfig.from_mapping(raw, source=f"{run_dir}/config.yaml")
+    tabular = cfg.learning.algorithm == "q_learning"
     with workers.busy(), RunLock(Path(run_dir), command):
-        agent = AgentState.new(cfg)
+        agent = AgentState.new(cfg) if tabular else None
         sinks = []
-        if outputs.trace:
+        if outputs.trace and tabular:
             from forcerl_cli.io.trace_sinks import McapSink
 
             sinks.append(McapSink(Path(run_dir), cfg, 0, episodes, outputs.trace_episodes,
@@ -82,7 +83,7 @@ def _seed_state(run_dir: Path, cfg: ExperimentConfig, command: str) -> dict[str,
         info = storage.read_run_json(run_dir)
     except ForcerlError:
         info = {}
-    if not (run_dir / storage.QTABLE_FILE).exists():
+    if cfg.learning.algorithm == "q_learning" and not (run_dir / storage.QTABLE_FILE).exists():
         with RunLock(run_dir, command):
             agent = AgentState.new(cfg)
             storage.save_checkpoint(run_dir, cfg, agent)

@@ -87,15 +87,34 @@ def _note_lost_trace(run_dir: Path, info: dict[str, Any]) -> None:
                   "episodes.csv and the checkpoint, their trace is lost"})
 
 
-def run_training(cfg: ExperimentConfig, run_dir: Path, agent: AgentState, n_episodes: int,
-                 sinks: Sequence[Sink] = (), quiet: bool = False,
+def run_training(cfg: ExperimentConfig, run_dir: Path, agent: AgentState | None,
+                 n_episodes: int, sinks: Sequence[Sink] = (), quiet: bool = False,
                  checkpoint_seconds: float = 10.0, label: str = "training",
-                 should_stop: Callable[[], bool] | None = None) -> dict[str, Any]:
+                 should_stop: Callable[[], bool] | None = None,
+                 eval_every: int | None = None, eval_starts: int | None = None
+                 ) -> dict[str, Any]:
     """Train ``n_episodes`` more episodes into ``run_dir``; return the run summary.
 
     ``should_stop`` (polled between chunks, like the signal flag) lets a seed group's
     leader stop its workers.  The caller holds the run's lock (``io.lock.RunLock``).
+    Every ``eval_every`` episodes (default ``evaluation.eval_every``) the greedy policy is
+    evaluated on ``eval_starts`` starts into ``evaluations.csv``, and once more at the end.
+    An SB3 learner (``learning.algorithm``) trains in ``sb3_runner`` (``agent`` unused).
     """
+    if cfg.learning.algorithm != "q_learning":
+        from forcerl_cli.experiments.sb3_runner import run_sb3_training
+
+        return run_sb3_training(cfg, run_dir, n_episodes, sinks=sinks, quiet=quiet,
+                                checkpoint_seconds=checkpoint_seconds, label=label,
+                                eval_every=eval_every, eval_starts=eval_starts,
+                                should_stop=should_stop)
+    assert agent is not None
+    from forcerl_cli.evaluation.during_training import TableProbe, eval_interval, next_eval
+    from forcerl_cli.io.evaluations import append_evaluations
+
+    every = eval_interval(cfg, eval_every)
+    probe = TableProbe(cfg, eval_starts) if every is not None else None
+    eval_rows: list[dict[str, Any]] = []
     info = storage.read_run_json(run_dir) if (run_dir / storage.RUN_FILE).exists() else {}
     _note_lost_trace(run_dir, info)
     info.update(forcerl_version=__version__, experiment=cfg.name, seed=cfg.seed,
@@ -106,6 +125,7 @@ def run_training(cfg: ExperimentConfig, run_dir: Path, agent: AgentState, n_epis
     if traces:
         info["open_trace"] = {"file": traces[0], "first_episode": agent.episodes_done + 1}
     train_seconds = float(info.get("train_seconds", 0.0))
+    eval_seconds = float(info.get("eval_seconds", 0.0))
     pending: list[dict[str, np.ndarray]] = []
     recent_success: list[np.ndarray] = []
     status, error, sink_error = "completed", None, None
@@ -115,10 +135,12 @@ def run_training(cfg: ExperimentConfig, run_dir: Path, agent: AgentState, n_epis
             for rows in pending:
                 storage.append_episodes(run_dir, rows)
             pending.clear()
+            append_evaluations(run_dir, eval_rows)
+            eval_rows.clear()
             storage.save_checkpoint(run_dir, cfg, agent)
             info.update(status=state, episodes_done=agent.episodes_done,
                         train_seconds=round(train_seconds, 4), substeps=agent.substeps,
-                        updated=storage.now())
+                        eval_seconds=round(eval_seconds, 4), updated=storage.now())
             storage.write_run_json(run_dir, info)
         except StorageError as exc:  # the previous checkpoint stands (atomic writes)
             info.update(status="failed", error=str(exc), updated=storage.now())
@@ -134,26 +156,40 @@ def run_training(cfg: ExperimentConfig, run_dir: Path, agent: AgentState, n_epis
     else:
         storage.write_run_json(run_dir, info | {"episodes_done": agent.episodes_done})
     last_save = time.monotonic()
+    greedy: dict[str, Any] | None = None
     with stop_on_sigint() as stop, Progress(n_episodes, label, quiet=quiet) as bar:
         try:
-            for chunk in train(cfg, agent, n_episodes):
-                train_seconds += chunk.seconds
-                pending.append(chunk.episodes)
-                recent_success[:] = [np.concatenate(
-                    [*recent_success, chunk.episodes["success"]])[-100:]]  # bounded
-                for sink in sinks:
-                    try:
-                        sink.chunk(cfg, chunk, agent)
-                    except Exception as exc:  # noqa: BLE001 (reported after the save)
-                        sink_error = _sink_message(sink, exc)
-                with contextlib.suppress(OSError):  # a closed terminal (SIGHUP)
-                    bar.advance(chunk.n)
-                if stop[0] or sink_error or (should_stop is not None and should_stop()):
-                    status = "interrupted"
-                    break
-                if time.monotonic() - last_save > checkpoint_seconds:
-                    checkpoint("running")
-                    last_save = time.monotonic()
+            target = agent.episodes_done + n_episodes
+            while agent.episodes_done < target and status == "completed":
+                at = next_eval(agent.episodes_done, every)  # train up to the next evaluation
+                end = target if at is None else min(target, at)
+                for chunk in train(cfg, agent, end - agent.episodes_done):
+                    train_seconds += chunk.seconds
+                    pending.append(chunk.episodes)
+                    recent_success[:] = [np.concatenate(
+                        [*recent_success, chunk.episodes["success"]])[-100:]]  # bounded
+                    for sink in sinks:
+                        try:
+                            sink.chunk(cfg, chunk, agent)
+                        except Exception as exc:  # noqa: BLE001 (reported after the save)
+                            sink_error = _sink_message(sink, exc)
+                    with contextlib.suppress(OSError):  # a closed terminal (SIGHUP)
+                        bar.advance(chunk.n)
+                    if stop[0] or sink_error or (should_stop is not None and should_stop()):
+                        status = "interrupted"
+                        break
+                    if time.monotonic() - last_save > checkpoint_seconds:
+                        checkpoint("running")
+                        last_save = time.monotonic()
+                if probe is not None and agent.episodes_done in (at, target):
+                    t0 = time.perf_counter()
+                    row = evaluation_point(cfg, probe, agent, train_seconds + eval_seconds)
+                    eval_seconds += time.perf_counter() - t0
+                    eval_rows.append(row)
+                    greedy = row
+                    for sink in sinks:
+                        if hasattr(sink, "evaluation"):
+                            sink.evaluation(cfg, row)
         except SimulationError as exc:
             status, error = "failed", str(exc)
     if status == "failed":
@@ -179,7 +215,10 @@ def run_training(cfg: ExperimentConfig, run_dir: Path, agent: AgentState, n_epis
         raise SinkError(f"{sink_error}; the checkpoint was saved at episode "
                         f"{agent.episodes_done}, continue with: forcerl resume {run_dir}")
     success = np.concatenate(recent_success)[-100:] if recent_success else np.zeros(0)
-    return {
+    return greedy_summary(greedy) | {
+        "peak_rss_mib": peak_rss_mib(),
+        "eval_seconds": round(eval_seconds, 4),
+        "env_steps": agent.substeps // cfg.simulation.substeps_per_step,
         "run_dir": str(run_dir),
         "experiment": cfg.name,
         "status": status,
@@ -199,3 +238,46 @@ def _sink_message(sink: Any, exc: Exception) -> str:
         where = exc.filename or getattr(sink, "path", "")
         return f"{what} failed: {where}: {exc.strerror or exc}"
     return f"{what} failed: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}"
+
+
+def evaluation_point(cfg: ExperimentConfig, probe: Any, agent: AgentState,
+                     wall_seconds: float) -> dict[str, Any]:
+    """The ``evaluations.csv`` row of the table's greedy policy now."""
+    from forcerl_cli.evaluation.during_training import point
+
+    return point(agent.episodes_done, agent.substeps // cfg.simulation.substeps_per_step,
+                 wall_seconds, probe.successes(agent.guide), len(probe.starts))
+
+
+def greedy_summary(row: dict[str, Any] | None) -> dict[str, Any]:
+    """The summary keys of the last greedy evaluation (None when evaluation is off)."""
+    if row is None:
+        return {"greedy_success": None, "greedy_success_ci95": None, "greedy_n_starts": None}
+    return {"greedy_success": row["success_rate"],
+            "greedy_success_ci95": [row["ci_low"], row["ci_high"]],
+            "greedy_n_starts": row["n_starts"]}
+
+
+def load_for_resume(run_dir: Path) -> tuple[ExperimentConfig, AgentState | None, int]:
+    """The config, the table agent (None for an SB3 run) and the episodes done of a run."""
+    from forcerl_cli.io.sb3_files import is_sb3_run
+
+    if not is_sb3_run(run_dir):
+        cfg, agent = storage.load_run_or_new(run_dir)
+        return cfg, agent, agent.episodes_done
+    from forcerl_cli.io.sb3_files import load_sb3_run
+
+    cfg, info = load_sb3_run(run_dir)
+    return cfg, None, int(info.get("episodes_done", 0))
+
+
+def peak_rss_mib() -> float | None:
+    """Peak resident memory of this process so far [MiB] (None where not measurable)."""
+    try:
+        import resource
+    except ImportError:
+        return None
+    import sys
+
+    kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return round(kib / (1024 * 1024 if sys.platform == "darwin" else 1024), 1)
