@@ -31,14 +31,15 @@ def resume(
                         rerun_save=rerun_save, rerun_spawn=rerun_spawn)
     # first of all: a child process starts importing rerun on the second core
     with so.rerun_process(out) as rerun_proc:
-        from forcerl_cli.experiments.runner import load_for_resume, run_training
+        from forcerl_cli.experiments.runner import load_for_resume, run_training, stop_on_sigint
         from forcerl_cli.io import resources, storage
         from forcerl_cli.io.evaluations import truncate_evaluations
         from forcerl_cli.io.lock import RunLock
 
         if not Path(run_dir).is_dir():
             raise storage.CheckpointError(f"{run_dir}: no such run folder")
-        with RunLock(run_dir, storage.command_line()):  # one writer, for the whole session
+        # signals from here on stop the run cleanly, even while it loads and compiles
+        with stop_on_sigint(), RunLock(run_dir, storage.command_line()):  # one writer
             cfg, agent, done = load_for_resume(run_dir)
             n = episodes or cfg.episodes.count
             resources.check(resources.training_estimate(cfg, done + n), f"resuming {run_dir}")

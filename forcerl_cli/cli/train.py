@@ -45,8 +45,11 @@ def train(
                                "--seeds every run writes its train.mcap, which forcerl replay "
                                "turns into Rerun views")
         return train_group_command(args, seeds, episodes, runs_dir, json_out, quiet, out)
-    # first of all: a child process starts importing rerun on the second core
-    with so.rerun_process(out) as rerun_proc:
+    from forcerl_cli.experiments.runner import stop_on_sigint
+
+    # first of all: a child process starts importing rerun on the second core; signals from
+    # here on stop the run cleanly, even while it is created and compiled
+    with so.rerun_process(out) as rerun_proc, stop_on_sigint():
         from forcerl_cli.experiments.runner import run_training
         from forcerl_cli.io import resources, storage
         from forcerl_cli.io.lock import RunLock
