@@ -12,7 +12,7 @@ from forcerl_cli.evaluation.stats import (
     first_reaching,
     interquartile_mean,
 )
-from forcerl_cli.experiments.study import format_speed, learning_speed
+from forcerl_cli.experiments.study import format_speed, group_curves, learning_speed
 from forcerl_cli.io.evaluations import append_evaluations
 
 
@@ -69,7 +69,7 @@ def test_learning_speed_known_answer(tmp_path):
               [0.3, 0.6, 0.9, 0.95, 1.0],
               [0.2, 0.5, 0.85, 0.9, 0.95],
               [0.1, 0.2, 0.5, 0.8, 0.9]]
-    out = learning_speed(_group(tmp_path, curves), [1.0, 1.0, 0.95, 0.9])
+    out = learning_speed(group_curves(_group(tmp_path, curves)), [1.0, 1.0, 0.95, 0.9])
     d50 = out["episodes_to_50"]
     assert d50["per_seed"] == [100, 200, 200, 300] and d50["reached"] == 4
     assert d50["mean"] == 200 and d50["iqm"] == 200

@@ -117,24 +117,30 @@ def run_entry(entry: StudyEntry, seeds: list[int], runs_dir: Path, n_starts: int
         "env_steps_per_seed": sum(x.get("env_steps", 0) for x in summaries) / len(summaries),
         "peak_rss_mib": max(x.get("peak_rss_mib") or 0.0 for x in summaries),
         "status": "completed",
-    } | learning_speed(group, [r.result.success_rate for r in g.seeds])
+    } | learning_speed(group_curves(group), [r.result.success_rate for r in g.seeds])
 
 
-def learning_speed(group: Path, final: list[float]) -> dict[str, Any]:
+def group_curves(group: Path) -> list[dict[str, Any]]:
+    """The evaluation-during-training curve (``evaluations.csv``) of every seed of a group."""
+    from forcerl_cli.experiments.groups import group_runs
+    from forcerl_cli.io.evaluations import read_evaluations
+
+    _, runs = group_runs(group)
+    return [read_evaluations(r) for r in runs]
+
+
+def learning_speed(curves: list[dict[str, Any]], final: list[float]) -> dict[str, Any]:
     """Episodes (and env steps) to first reach each of ``THRESHOLDS`` greedy success, per
     seed and aggregated (mean with a t-interval when every seed reached it; the IQM with a
-    bootstrap interval), the IQM of the final success, and the mean curve."""
+    bootstrap interval), the IQM of the final success, and the mean curve.  ``curves`` are
+    the seeds' evaluation-during-training columns (``episode``, ``env_steps``,
+    ``success_rate``)."""
     from forcerl_cli.evaluation.stats import (
         bootstrap_interval,
         first_reaching,
         interquartile_mean,
         mean_t_interval,
     )
-    from forcerl_cli.experiments.groups import group_runs
-    from forcerl_cli.io.evaluations import read_evaluations
-
-    _, runs = group_runs(group)
-    curves = [read_evaluations(r) for r in runs]
     out: dict[str, Any] = {"success_iqm": interquartile_mean(final),
                            "success_iqm_ci95": _finite(bootstrap_interval(final))}
     for level in THRESHOLDS:

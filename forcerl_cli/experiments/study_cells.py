@@ -78,7 +78,13 @@ def run_cell(raw: dict[str, Any], run_dir: str, episodes: int,
     eval_seconds = time.perf_counter() - t0
     write_evaluation(run / "eval" / eval_name(policy, lookup=r.lookup), [r],
                      {"run_dir": run_dir, "seed": cfg.seed, "episodes_done": s["episodes_done"]})
+    from forcerl_cli.io.evaluations import read_evaluations
+
+    # the curve travels with the cell: a distributed study's rows are built by a process
+    # that may not see this machine's run folders
+    curve = {k: v.tolist() for k, v in read_evaluations(run).items()}
     return {"seed": cfg.seed, "run_dir": run_dir, "episodes_done": s["episodes_done"],
+            "curve": curve,
             "env_steps": s.get("env_steps", 0), "peak_rss_mib": s.get("peak_rss_mib"),
             "success_rate": r.success_rate, "success_ci95": list(r.success_ci95),
             "n_starts": r.n_starts, "train_seconds": s["train_seconds"],
@@ -118,7 +124,7 @@ def entry_row(entry: StudyEntry, cfg: ExperimentConfig, group: Path, cells: list
         else "table",
         "env_steps_per_seed": sum(c.get("env_steps", 0) for c in cells) / len(cells),
         "peak_rss_mib": max(c.get("peak_rss_mib") or 0.0 for c in cells),
-    } | learning_speed(group, rates)
+    } | learning_speed([c["curve"] for c in cells], rates)
 
 
 def _write_group_summary(group: Path, cfg: ExperimentConfig, row: dict[str, Any],
