@@ -34,7 +34,7 @@ from forcerl_cli.layouts import (
     S_Q1,
     S_Q2,
 )
-from forcerl_cli.sim.model import forward_kinematics
+from forcerl_cli.sim.simulation import inside_wall
 
 OBSERVATIONS = ("discrete", "continuous")
 OBS_NAMES = OBSERVATION.names
@@ -61,21 +61,6 @@ def check_observation(observation: str) -> str:
     if observation not in OBSERVATIONS:
         raise ConfigError(f"observation {observation!r}: must be discrete or continuous")
     return observation
-
-
-def inside_wall(cfg: ExperimentConfig, q1: float, q2: float) -> str | None:
-    """Why a start pose is refused (the tool inside the wall), or None if it is allowed.
-
-    The same rule as the evaluation's starts: beyond the floor x2, or beyond the face x1
-    outside the opening |y| < gap_half.
-    """
-    x, y = forward_kinematics(cfg.arm, np.array([q1, q2]))
-    w = cfg.wall
-    if x > w.x2 or (x > w.x1 and abs(y) >= w.gap_half):
-        return (f"start q = ({q1:g}, {q2:g}) rad puts the tool at ({x:.3f}, {y:.3f}) m, inside "
-                f"the wall (stage 1 at x = {w.x1:g} m outside |y| < {w.gap_half:g} m, stage 2 "
-                f"at x = {w.x2:g} m); choose angles with the tool in front of it, e.g. (1, 1)")
-    return None
 
 
 def start_pose(cfg: ExperimentConfig, q: Any) -> tuple[float, float]:

@@ -16,7 +16,7 @@ from forcerl_cli import layouts as lay
 from forcerl_cli.config import ExperimentConfig
 from forcerl_cli.errors import EvaluationError
 from forcerl_cli.evaluation.policies import Policy
-from forcerl_cli.sim.model import forward_kinematics
+from forcerl_cli.sim.simulation import inside_wall
 
 THESIS_START = (1.0, 1.0)
 """the start of the thesis's test simulation, q = (1, 1) rad"""
@@ -43,15 +43,10 @@ def evaluation_starts(cfg: ExperimentConfig, n: int, seed: int | None = None) ->
 
 
 def check_start(cfg: ExperimentConfig, q: tuple[float, float]) -> None:
-    """Refuse a start that puts the tool inside the wall."""
-    x, y = forward_kinematics(cfg.arm, np.array(q))
-    w = cfg.wall
-    q1, q2 = q
-    if x > w.x2 or (x > w.x1 and abs(y) >= w.gap_half):
-        raise EvaluationError(
-            f"start q = ({q1:g}, {q2:g}) rad: the tool starts at ({x:.3f}, {y:.3f}) m, inside "
-            f"the wall (stage 1 at x = {w.x1:g} m outside |y| < {w.gap_half:g} m, stage 2 at "
-            f"x = {w.x2:g} m); choose angles with the tool in front of it, e.g. (1, 1)")
+    """Refuse a start that puts the tool inside the wall (``sim.simulation.inside_wall``)."""
+    reason = inside_wall(cfg, float(q[0]), float(q[1]))
+    if reason:
+        raise EvaluationError(reason)
 
 
 def parse_start(text: str) -> tuple[float, float]:

@@ -91,3 +91,18 @@ def reference_step(cfg: ExperimentConfig, state: ArmState, action: int) -> tuple
         success = success or state.hold > cfg.simulation.hold_substeps
         reward = max(reward, forward_kinematics(cfg.arm, state.q)[0])
     return float(reward), success
+
+
+def inside_wall(cfg: ExperimentConfig, q1: float, q2: float) -> str | None:
+    """Why a start pose is refused (the tool inside the wall), or None if it is allowed.
+
+    The rule for every given start (env reset, evaluation ``--start``): beyond the floor
+    x2, or beyond the face x1 outside the opening |y| < gap_half.
+    """
+    x, y = forward_kinematics(cfg.arm, np.array([q1, q2]))
+    w = cfg.wall
+    if x > w.x2 or (x > w.x1 and abs(y) >= w.gap_half):
+        return (f"start q = ({q1:g}, {q2:g}) rad puts the tool at ({x:.3f}, {y:.3f}) m, inside "
+                f"the wall (stage 1 at x = {w.x1:g} m outside |y| < {w.gap_half:g} m, stage 2 "
+                f"at x = {w.x2:g} m); choose angles with the tool in front of it, e.g. (1, 1)")
+    return None
