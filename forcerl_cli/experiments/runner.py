@@ -113,7 +113,7 @@ def run_training(cfg: ExperimentConfig, run_dir: Path, agent: AgentState | None,
     from forcerl_cli.io.evaluations import append_evaluations
 
     every = eval_interval(cfg, eval_every)
-    probe = TableProbe(cfg, eval_starts) if every is not None else None
+    probe: TableProbe | None = None  # built at the first evaluation, inside the signal guard
     eval_rows: list[dict[str, Any]] = []
     info = storage.read_run_json(run_dir) if (run_dir / storage.RUN_FILE).exists() else {}
     _note_lost_trace(run_dir, info)
@@ -181,8 +181,9 @@ def run_training(cfg: ExperimentConfig, run_dir: Path, agent: AgentState | None,
                     if time.monotonic() - last_save > checkpoint_seconds:
                         checkpoint("running")
                         last_save = time.monotonic()
-                if probe is not None and agent.episodes_done in (at, target):
+                if every is not None and agent.episodes_done in (at, target):
                     t0 = time.perf_counter()
+                    probe = probe or TableProbe(cfg, eval_starts)
                     row = evaluation_point(cfg, probe, agent, train_seconds + eval_seconds)
                     eval_seconds += time.perf_counter() - t0
                     eval_rows.append(row)

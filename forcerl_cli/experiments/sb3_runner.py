@@ -121,7 +121,7 @@ def run_sb3_training(cfg: ExperimentConfig, run_dir: Path, n_episodes: int,
     info.setdefault("created", storage.now())
     storage.write_run_json(run_dir, info | {"episodes_done": done0})
     every = eval_interval(cfg, eval_every)
-    probe = ModelProbe(cfg, eval_starts) if every is not None else None
+    probe: list[ModelProbe] = []  # built at the first evaluation
     lam, lam_h = cfg.episodes.filter_lambda, cfg.episodes.filter_lambda_heavy
     bonus = cfg.learning.success_bonus
     target = done0 + n_episodes
@@ -162,10 +162,11 @@ def run_sb3_training(cfg: ExperimentConfig, run_dir: Path, n_episodes: int,
 
     def evaluate_now() -> None:
         t0 = time.perf_counter()
-        assert probe is not None
-        k = probe.successes(model)
+        if not probe:
+            probe.append(ModelProbe(cfg, eval_starts))
+        k = probe[0].successes(model)
         row = point(state["done"], int(model.num_timesteps),
-                    state["train_seconds"] + state["eval_seconds"], k, len(probe.starts))
+                    state["train_seconds"] + state["eval_seconds"], k, len(probe[0].starts))
         state["eval_seconds"] += time.perf_counter() - t0
         eval_rows.append(row)
         state["last_row"] = row

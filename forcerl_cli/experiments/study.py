@@ -120,10 +120,12 @@ def run_entry(entry: StudyEntry, seeds: list[int], runs_dir: Path, n_starts: int
     } | learning_speed(group, [r.result.success_rate for r in g.seeds])
 
 
-def learning_speed(group: Path, final: list[float]) -> dict[str, Any]:
+def learning_speed(group: Path, final: list[float],
+                   curves: list[dict[str, Any]] | None = None) -> dict[str, Any]:
     """Episodes (and env steps) to first reach each of ``THRESHOLDS`` greedy success, per
     seed and aggregated (mean with a t-interval when every seed reached it; the IQM with a
-    bootstrap interval), the IQM of the final success, and the mean curve."""
+    bootstrap interval), the IQM of the final success, and the mean curve.  ``curves`` (the
+    seeds' ``evaluations.csv`` columns) default to those of the group's runs."""
     from forcerl_cli.evaluation.stats import (
         bootstrap_interval,
         first_reaching,
@@ -133,8 +135,9 @@ def learning_speed(group: Path, final: list[float]) -> dict[str, Any]:
     from forcerl_cli.experiments.groups import group_runs
     from forcerl_cli.io.evaluations import read_evaluations
 
-    _, runs = group_runs(group)
-    curves = [read_evaluations(r) for r in runs]
+    if curves is None:
+        _, runs = group_runs(group)
+        curves = [read_evaluations(r) for r in runs]
     out: dict[str, Any] = {"success_iqm": interquartile_mean(final),
                            "success_iqm_ci95": _finite(bootstrap_interval(final))}
     for level in THRESHOLDS:

@@ -76,10 +76,15 @@ def run_cell(raw: dict[str, Any], run_dir: str, episodes: int,
                             observation=cfg.learning.observation, n_starts=n_starts,
                             name="greedy")
     eval_seconds = time.perf_counter() - t0
+    from forcerl_cli.io.evaluations import read_evaluations
+
+    curve = {k: [float(v) for v in col] for k, col in read_evaluations(run).items()
+             if k in ("episode", "env_steps", "success_rate")}
     write_evaluation(run / "eval" / eval_name(policy, lookup=r.lookup), [r],
                      {"run_dir": run_dir, "seed": cfg.seed, "episodes_done": s["episodes_done"]})
     return {"seed": cfg.seed, "run_dir": run_dir, "episodes_done": s["episodes_done"],
             "env_steps": s.get("env_steps", 0), "peak_rss_mib": s.get("peak_rss_mib"),
+            "curve": curve,
             "success_rate": r.success_rate, "success_ci95": list(r.success_ci95),
             "n_starts": r.n_starts, "train_seconds": s["train_seconds"],
             "eval_seconds": round(eval_seconds, 4), "substeps": s["substeps"],
@@ -118,7 +123,8 @@ def entry_row(entry: StudyEntry, cfg: ExperimentConfig, group: Path, cells: list
         else "table",
         "env_steps_per_seed": sum(c.get("env_steps", 0) for c in cells) / len(cells),
         "peak_rss_mib": max(c.get("peak_rss_mib") or 0.0 for c in cells),
-    } | learning_speed(group, rates)
+    } | learning_speed(group, rates, [c.get("curve") or {"episode": [], "env_steps": [],
+                                                         "success_rate": []} for c in cells])
 
 
 def _write_group_summary(group: Path, cfg: ExperimentConfig, row: dict[str, Any],
