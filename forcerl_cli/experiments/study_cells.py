@@ -76,16 +76,17 @@ def run_cell(raw: dict[str, Any], run_dir: str, episodes: int,
                             observation=cfg.learning.observation, n_starts=n_starts,
                             name="greedy")
     eval_seconds = time.perf_counter() - t0
-    write_evaluation(run / "eval" / eval_name(policy, lookup=r.lookup), [r],
-                     {"run_dir": run_dir, "seed": cfg.seed, "episodes_done": s["episodes_done"]})
     from forcerl_cli.io.evaluations import read_evaluations
 
     # the curve travels with the cell: a distributed study's rows are built by a process
     # that may not see this machine's run folders
-    curve = {k: v.tolist() for k, v in read_evaluations(run).items()}
+    curve = {k: [float(v) for v in col] for k, col in read_evaluations(run).items()
+             if k in ("episode", "env_steps", "success_rate")}
+    write_evaluation(run / "eval" / eval_name(policy, lookup=r.lookup), [r],
+                     {"run_dir": run_dir, "seed": cfg.seed, "episodes_done": s["episodes_done"]})
     return {"seed": cfg.seed, "run_dir": run_dir, "episodes_done": s["episodes_done"],
-            "curve": curve,
             "env_steps": s.get("env_steps", 0), "peak_rss_mib": s.get("peak_rss_mib"),
+            "curve": curve,
             "success_rate": r.success_rate, "success_ci95": list(r.success_ci95),
             "n_starts": r.n_starts, "train_seconds": s["train_seconds"],
             "eval_seconds": round(eval_seconds, 4), "substeps": s["substeps"],
