@@ -126,3 +126,19 @@ def test_any_policy_through_the_env_matches_the_table_path():
     table = evaluate_suite(cfg, TableEvaluator(np.full(cfg.n_states, 18)), suite)
     env = evaluate_suite(cfg, EnvEvaluator(lambda obs: 18), suite)
     assert [r.outcomes for r in env] == [r.outcomes for r in table]
+
+
+def test_robustness_of_an_sb3_run(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    res = invoke("train", "fast", "learning.algorithm=dqn", "sb3.learning_starts=20",
+                 "sb3.buffer_size=2000", "evaluation.starts=4", "evaluation.duration=1",
+                 "-n", 20, "--eval-every", 0, "--json", "--runs-dir", tmp_path / "runs")
+    assert res.exit_code == 0, res.output
+    run = Path(json.loads(res.stdout)["run_dir"])
+    suite = tmp_path / "suite.yaml"
+    suite.write_text("factors:\n  wall_tilt: [-5]\n  delay: [10]\n")
+    result = invoke("robustness", run, "--suite", suite, "--json")
+    assert result.exit_code == 0, result.output
+    rows = json.loads(result.stdout)["columns"][0]["conditions"]
+    assert [r["factor"] for r in rows] == ["nominal", "wall_tilt", "delay", "all"]
+    assert all(sum(r["outcomes"].values()) == 4 for r in rows)

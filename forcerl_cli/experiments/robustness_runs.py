@@ -18,6 +18,7 @@ from typing import Any
 from forcerl_cli.errors import EvaluationError
 from forcerl_cli.evaluation.robustness import (
     ConditionResult,
+    EnvEvaluator,
     Suite,
     TableEvaluator,
     evaluate_suite,
@@ -38,6 +39,13 @@ class Column:
 
 
 def _load_policy(run: Path):  # -> (cfg, evaluator)
+    """A table run's guide (compiled path) or an SB3 run's model (through the env)."""
+    from forcerl_cli.io import sb3_files
+
+    if sb3_files.is_sb3_run(run):
+        cfg, info = sb3_files.load_sb3_run(run)
+        model = sb3_files.load_model(run, cfg, info)
+        return cfg, EnvEvaluator(model, cfg.learning.observation)
     cfg, agent, _ = storage.load_run(run)
     return cfg, TableEvaluator(agent.guide)
 
