@@ -109,7 +109,8 @@ def open_storage(url: str, heartbeat: float = 10.0) -> Any:
                                       failed_trial_callback=retry(max_retry=MAX_RETRY))
             except Exception as exc:  # two processes creating the tables of a new database
                 text = str(exc)
-                if attempt == 4 or not ("already exists" in text or "duplicate key" in text):
+                if attempt == 4 or not any(m in text.lower() for m in (
+                        "already exists", "duplicate key", "unique constraint", "locked")):
                     raise
                 time.sleep(0.2 + 0.3 * attempt)
         raise AssertionError("unreachable")
@@ -168,7 +169,9 @@ def reap_dead_trials(study: Any) -> list[int]:
             continue
         retry = getattr(optuna.storages, "RetryHeartbeatStaleTrialCallback", None) or \
             optuna.storages.RetryFailedTrialCallback
-        retry(max_retry=MAX_RETRY)(study, storage.get_trial(t._trial_id))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            retry(max_retry=MAX_RETRY)(study, storage.get_trial(t._trial_id))
         failed.append(t.number)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
