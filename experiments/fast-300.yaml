@@ -1,7 +1,9 @@
+# Found by forcerl sweep (README "What the sweep found"): held-out seeds 100-109 on other starts
+# reach 95 % mean greedy success at 275 episodes (96.8 %), 94.4 % at 300.
 # best trial 139 of sweep 'fast-300-refined': objective 0.97210, mean greedy success 97.2% over seeds [0, 1, 2, 3, 4, 5, 6, 7, 8, 9]
 # episodes to 95 %: 200; trial folder /tmp/sweep-runs/sweeps/fast-300-refined/trials/0139
 # searched: learning.tool_bin_width=0.1698, learning.success_bonus=8.76, learning.epsilon=0.6048, learning.epsilon_decay=0.001908, learning.epsilon_min=0.2952, learning.learning_rate=mean, learning.alpha=0.5976, simulation.step_duration=0.6, episodes.steps=14
-name: fast-300-refined-trial139
+name: fast-300
 seed: 0
 arm:
   m1: 17.9
