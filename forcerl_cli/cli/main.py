@@ -12,6 +12,7 @@ from .evaluate import evaluate
 from .replay import replay
 from .report import report
 from .resume import resume
+from .robustness import robustness
 from .study import study
 from .sweep import sweep
 from .train import train
@@ -61,6 +62,7 @@ app.command()(evaluate)
 app.command("report")(report)
 app.command()(replay)
 app.command()(study)
+app.command()(robustness)
 app.command()(sweep)
 
 

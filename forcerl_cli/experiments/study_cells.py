@@ -55,20 +55,31 @@ def run_cell(raw: dict[str, Any], run_dir: str, episodes: int,
     run.mkdir(parents=True, exist_ok=True)
     storage.write_text_atomic(run / storage.CONFIG_FILE, cfg.to_yaml())
     storage.write_text_atomic(run / storage.COMMAND_FILE, storage.command_line() + "\n")
+    tabular = cfg.learning.algorithm == "q_learning"
     with workers.busy(), RunLock(run, storage.command_line()):
-        agent = AgentState.new(cfg)
+        agent = AgentState.new(cfg) if tabular else None
         s = run_training(cfg, run, agent, episodes, quiet=True, checkpoint_seconds=math.inf,
                          should_stop=workers.stop_requested)
     if s["status"] != "completed":  # stopped: checkpointed, not evaluated
         return {"seed": cfg.seed, "run_dir": run_dir, "status": s["status"],
-                "episodes_done": agent.episodes_done}
+                "episodes_done": s["episodes_done"]}
     policy = parse_policy("greedy", cfg.control.n_actions)
     t0 = time.perf_counter()
-    r = evaluate(cfg, policy, guide=agent.guide, n_starts=n_starts)
+    if agent is not None:
+        r = evaluate(cfg, policy, guide=agent.guide, n_starts=n_starts)
+    else:  # an SB3 learner: its saved model through the same protocol
+        from forcerl_cli.evaluation.any_policy import evaluate_policy
+        from forcerl_cli.io import sb3_files
+
+        scfg, info = sb3_files.load_sb3_run(run)
+        r = evaluate_policy(scfg, sb3_files.load_model(run, scfg, info),
+                            observation=cfg.learning.observation, n_starts=n_starts,
+                            name="greedy")
     eval_seconds = time.perf_counter() - t0
     write_evaluation(run / "eval" / eval_name(policy, lookup=r.lookup), [r],
-                     {"run_dir": run_dir, "seed": cfg.seed, "episodes_done": agent.episodes_done})
-    return {"seed": cfg.seed, "run_dir": run_dir, "episodes_done": agent.episodes_done,
+                     {"run_dir": run_dir, "seed": cfg.seed, "episodes_done": s["episodes_done"]})
+    return {"seed": cfg.seed, "run_dir": run_dir, "episodes_done": s["episodes_done"],
+            "env_steps": s.get("env_steps", 0), "peak_rss_mib": s.get("peak_rss_mib"),
             "success_rate": r.success_rate, "success_ci95": list(r.success_ci95),
             "n_starts": r.n_starts, "train_seconds": s["train_seconds"],
             "eval_seconds": round(eval_seconds, 4), "substeps": s["substeps"],
@@ -89,7 +100,7 @@ def entry_row(entry: StudyEntry, cfg: ExperimentConfig, group: Path, cells: list
                 "wall_seconds": wall_seconds}
     rates = [c["success_rate"] for c in cells]
     mean, lo, hi = mean_t_interval(rates)
-    n = cells[0]["episodes_done"]
+    n = cfg.episodes.count  # an SB3 run with n_envs copies may end a few episodes past it
     return {
         "label": entry.label, "experiment": cfg.name, "overrides": list(entry.overrides),
         "group": str(group), "seeds": [c["seed"] for c in cells], "episodes": n,
@@ -100,7 +111,23 @@ def entry_row(entry: StudyEntry, cfg: ExperimentConfig, group: Path, cells: list
         "train_seconds_per_seed": sum(c["train_seconds"] for c in cells) / len(cells),
         "eval_seconds_per_seed": sum(c["eval_seconds"] for c in cells) / len(cells),
         "wall_seconds": wall_seconds, "status": "completed",
-    }
+        "algorithm": cfg.learning.algorithm,
+        "observation": cfg.learning.observation if cfg.learning.algorithm != "q_learning"
+        else "table",
+        "env_steps_per_seed": sum(c.get("env_steps", 0) for c in cells) / len(cells),
+        "peak_rss_mib": max(c.get("peak_rss_mib") or 0.0 for c in cells),
+    } | _local_learning_speed(group, [c["seed"] for c in cells], rates)
+
+
+def _local_learning_speed(group: Path, seeds: list[int], rates: list[float]) -> dict[str, Any]:
+    """``study.learning_speed`` when every seed's run folder is on this machine (cells of a
+    distributed study ran wherever a worker took them), else nothing."""
+    from forcerl_cli.experiments.groups import GROUP_FILE
+    from forcerl_cli.experiments.study import learning_speed
+
+    if not (group / GROUP_FILE).is_file() or not all((group / f"s{s}").is_dir() for s in seeds):
+        return {}
+    return learning_speed(group, rates)
 
 
 def _write_group_summary(group: Path, cfg: ExperimentConfig, row: dict[str, Any],
@@ -154,11 +181,17 @@ def _pool_context() -> Any:
 
 
 def _configs(entries: list[StudyEntry], episodes: int | None) -> list[ExperimentConfig]:
+    from forcerl_cli.experiments.study import study_eval_every
+
     cfgs = [e.config() for e in entries]  # a bad entry fails before anything is trained
     if episodes:
         cfgs = [dataclasses.replace(c, episodes=dataclasses.replace(c.episodes, count=episodes))
                 for c in cfgs]
-    return cfgs
+    # the evaluation during training, for the curves and the episodes to 50/80/95 %:
+    # 20 points per run unless the entry says otherwise
+    return [c if c.evaluation.eval_every != 0 else dataclasses.replace(
+        c, evaluation=dataclasses.replace(
+            c.evaluation, eval_every=study_eval_every(c.episodes.count))) for c in cfgs]
 
 
 def _finish(entries: list[StudyEntry], cfgs: list[ExperimentConfig], groups: list[Path],
@@ -177,6 +210,9 @@ def _finish(entries: list[StudyEntry], cfgs: list[ExperimentConfig], groups: lis
         rows.append(row)
     status = "completed" if len(rows) == len(entries) and all(
         r["status"] == "completed" for r in rows) else "interrupted"
+    from forcerl_cli.viz.figures import study_curves
+
+    study_curves([r for r in rows if "curve" in r], folder / "success_curves.png")
     storage.write_text_atomic(folder / "study.json", json.dumps(
         {"seeds": seeds, "command": storage.command_line(), "status": status,
          "entries": [e.label for e in entries], "rows": rows} | (extra or {}),
