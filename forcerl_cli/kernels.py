@@ -249,8 +249,12 @@ def _ddq(p, dq1, dq2, ux, uy, J11, J12, J21, J22, s2, c2, c1, c12):
     # C dq with C = [[h dq2, h (dq1 + dq2)], [-h dq1, 0]]
     cdq1 = h * dq2 * dq1 + h * (dq1 + dq2) * dq2
     cdq2 = -h * dq1 * dq1
-    fr1 = p[P_B1] * dq1 + p[P_FC1] * math.tanh(dq1 / COULOMB_SMOOTHING)
-    fr2 = p[P_B2] * dq2 + p[P_FC2] * math.tanh(dq2 / COULOMB_SMOOTHING)
+    fr1 = p[P_B1] * dq1
+    fr2 = p[P_B2] * dq2
+    if p[P_FC1] != 0.0:  # Coulomb friction; skipping 0 * tanh keeps every bit (x + 0 = x)
+        fr1 += p[P_FC1] * math.tanh(dq1 / COULOMB_SMOOTHING)
+    if p[P_FC2] != 0.0:
+        fr2 += p[P_FC2] * math.tanh(dq2 / COULOMB_SMOOTHING)
     g2 = p[P_G2A] * c12
     g1 = p[P_G1A] * c1 + g2
     r1 = tau1 - cdq1 - fr1 - g1
@@ -844,21 +848,58 @@ def env_step(p, st, action, n_substeps, stop_at_success, ev, obs):
     """One env step in place on ``st``: hold ``action`` for ``n_substeps`` substeps.
 
     mirrors: learning_step (a full step gives its reward, success and state bit for bit;
-    the reward stays -inf if the first substep blows up).  ``ev`` gets the ``E_*`` slots,
-    ``obs`` the ``O_*`` components of the state after the step.  With
+    the reward stays -inf if the first substep blows up).  ``ev`` gets the
+    ``layouts.ENV_EVENTS`` slots, ``obs`` the ``layouts.OBSERVATION`` of the state after it.
+    With
     ``stop_at_success`` the step ends after the substep that reaches success.
     """
     _env_step(p, st, action, n_substeps, stop_at_success, ev, obs)
 
 
 @njit(cache=True)
-def env_step_many(p, st, actions, step_mask, n_substeps, ev, obs):
+def env_step_many(P, st, actions, step_mask, n_substeps, ev, obs):
     """``env_step`` for every row i of ``st`` with ``step_mask[i]``; the others are observed.
 
-    The vector env: rows without the mask were just reset and only get ``env_observe``.
+    The vector env: row i of ``P`` holds copy i's packed parameters (so copies may differ),
+    and rows without the mask were just reset and only get ``env_observe``.
     """
     for i in range(st.shape[0]):
         if step_mask[i]:
-            _env_step(p, st[i], actions[i], n_substeps, False, ev[i], obs[i])
+            _env_step(P[i], st[i], actions[i], n_substeps, False, ev[i], obs[i])
         else:
-            env_observe(p, st[i], ev[i], obs[i])
+            env_observe(P[i], st[i], ev[i], obs[i])
+
+
+@njit(cache=True)
+def env_vector_step(P, st, actions, resetting, n_substeps, t, horizon, bonus, end_on_success,
+                    ev, obs, reward, terminated, truncated):
+    """One step of the vector env with Gymnasium's next-step autoreset, in one call.
+
+    Copies with ``resetting[i]`` were just reset (their start drawn by the caller): they are
+    only observed, with reward 0 and both flags False.  The others take ``env_step`` with
+    ``actions[i]`` and get the single env's reward (plus ``bonus`` on success), flags
+    (terminated on blow-up, and on success if ``end_on_success``; truncated once ``t[i]``
+    reaches ``horizon``) and step count ``t``.  Returns -1, or the index of the first action
+    outside [0, n_actions) (then nothing is stepped).
+    """
+    n_act = P[0, P_NACT]
+    for i in range(st.shape[0]):
+        if not resetting[i] and not 0 <= actions[i] < n_act:
+            return i
+    for i in range(st.shape[0]):
+        e = ev[i]
+        if resetting[i]:
+            env_observe(P[i], st[i], e, obs[i])
+            e[EV_SUCCESS], e[EV_STATUS] = 0.0, OK
+            t[i] = 0
+            reward[i], terminated[i], truncated[i] = 0.0, False, False
+            continue
+        _env_step(P[i], st[i], actions[i], n_substeps, False, e, obs[i])
+        t[i] += 1
+        success = e[EV_SUCCESS] != 0.0
+        blown_up = e[EV_STATUS] != OK
+        r = e[EV_REWARD] + bonus if success else e[EV_REWARD]
+        reward[i] = 0.0 if blown_up else r
+        terminated[i] = blown_up or (success and end_on_success)
+        truncated[i] = t[i] >= horizon
+    return -1

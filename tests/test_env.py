@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 import forcerl_cli  # noqa: F401  (registers forcerl/WallPush-v0)
-from forcerl_cli import kernels, layouts, load_experiment
+from forcerl_cli import kernels, load_experiment
+from forcerl_cli import layouts as lay
 from forcerl_cli.envs import ENV_ID, WallPushEnv, WallPushVectorEnv
 from forcerl_cli.errors import ConfigError, EvaluationError, ForcerlError
 from forcerl_cli.rl.learning import AgentState, train
@@ -77,7 +78,7 @@ def test_reset_seed_draws_the_learners_starts():
     env = WallPushEnv(experiment="thesis")
     env.reset(seed=5)
     rng = np.random.Generator(np.random.PCG64(5))
-    st = np.zeros(kernels.N_STATE)
+    st = np.zeros(lay.N_STATE)
     kernels.sample_start(kernels.pack(env.cfg), rng, st)
     np.testing.assert_array_equal(env.state, st)
     a, _ = env.reset(seed=5)
@@ -156,7 +157,7 @@ def test_replaying_a_training_episode_gives_its_log_bit_for_bit(preset):
     agent = AgentState.new(cfg, seed=4)
     log = np.concatenate([c.step_log for c in train(cfg, agent, 80 if preset == "fast" else 10)])
     env = WallPushEnv(cfg)
-    L = kernels
+    L = lay
     bonus = cfg.learning.success_bonus
     checked_success = False
     for ep in np.unique(log[:, L.L_EPISODE]):
@@ -183,7 +184,7 @@ def test_env_step_matches_learning_step_on_random_states():
     cfg = load_experiment({}, ["wall.side_walls=true", "learning.velocity_bins=3"])
     p = kernels.pack(cfg)
     rng = np.random.default_rng(1)
-    ev, obs = np.zeros(layouts.N_EV), np.zeros(layouts.N_OBS)
+    ev, obs = np.zeros(lay.N_EV), np.zeros(lay.N_OBS)
     for _ in range(200):
         xy = np.array([rng.uniform(0.5, 0.66), rng.uniform(-0.15, 0.15)])
         try:
@@ -197,9 +198,9 @@ def test_env_step_matches_learning_step_on_random_states():
         r, success, status = kernels.learning_step(p, st, a)
         kernels.env_step(p, twin, a, cfg.simulation.substeps_per_step, False, ev, obs)
         np.testing.assert_array_equal(twin, st)
-        assert (ev[layouts.EV_REWARD], ev[layouts.EV_SUCCESS] != 0, ev[layouts.EV_STATUS]) == (
+        assert (ev[lay.EV_REWARD], ev[lay.EV_SUCCESS] != 0, ev[lay.EV_STATUS]) == (
             r, success, status)
-        assert ev[layouts.EV_STATE] == kernels.state_index(p, st)
+        assert ev[lay.EV_STATE] == kernels.state_index(p, st)
 
 
 @pytest.mark.parametrize("observation", ["discrete", "continuous"])
@@ -374,3 +375,18 @@ def test_cli_evaluates_a_python_policy_without_a_run(tmp_path, monkeypatch):
     assert res.exit_code == 2 and "has no 'nothing'" in res.output
     res = runner.invoke(app, ["evaluate", str(tmp_path), "--policy", "my_policies:push_right"])
     assert res.exit_code == 2 and "without a run folder" in res.output
+
+
+def test_vector_env_copies_may_run_their_own_parameters():
+    vec = WallPushVectorEnv(3, experiment="fast")
+    moved = WallPushEnv(experiment="fast", overrides=["wall.x1=0.55"])
+    vec.params[1] = moved.params  # copy 1 gets the moved wall, the others keep theirs
+    vec.reset(options={"q": (1.0, 1.0)})
+    moved.reset(options={"q": (1.0, 1.0)})
+    plain = WallPushEnv(experiment="fast")
+    plain.reset(options={"q": (1.0, 1.0)})
+    for _ in range(3):
+        obs, reward, *_ = vec.step(np.full(3, 18))
+        assert reward[1] == moved.step(18)[1]
+        assert reward[0] == reward[2] == plain.step(18)[1]
+    assert reward[1] != reward[0]

@@ -24,7 +24,6 @@ from forcerl_cli.layouts import (
     EV_FX,
     EV_FY,
     EV_LATCH,
-    EV_REWARD,
     EV_STATE,
     EV_STATUS,
     EV_SUCCESS,
@@ -34,7 +33,10 @@ from forcerl_cli.layouts import (
     EV_Y,
     N_EV,
     N_OBS,
+    N_STATE,
     OK,
+    S_Q1,
+    S_Q2,
 )
 
 INFO_KEYS = {"x": EV_X, "y": EV_Y, "vx": EV_VX, "vy": EV_VY, "fx": EV_FX, "fy": EV_FY}
@@ -80,13 +82,13 @@ class WallPushVectorEnv(VectorEnv):
         self.single_observation_space = observation_space(self.cfg, observation)
         self.observation_space = batch_space(self.single_observation_space, n)
         self.horizon = self.cfg.episodes.steps if max_episode_steps is None else max_episode_steps
-        self._p = kernels.pack(self.cfg)
+        self._p = np.tile(kernels.pack(self.cfg), (n, 1))  # one row per copy
         self._nsub = self.cfg.simulation.substeps_per_step
         self._n_actions = self.cfg.control.n_actions
         self._bonus = self.cfg.learning.success_bonus
         self._end_on_success = self.cfg.learning.terminal != "continue"
         self._continuous = observation == "continuous"
-        self._st = np.zeros((n, kernels.N_STATE))
+        self._st = np.zeros((n, N_STATE))
         self._ev = np.zeros((n, N_EV))
         self._obs = np.zeros((n, N_OBS))
         self._t = np.zeros(n, np.int64)
@@ -107,10 +109,11 @@ class WallPushVectorEnv(VectorEnv):
             poses = np.asarray(q, dtype=np.float64)
             poses = np.broadcast_to(poses.reshape(-1, 2) if poses.size != 2 else poses, (n, 2))
             for i in range(n):
-                self._st[i] = (*start_pose(self.cfg, poses[i]), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+                self._st[i] = 0.0  # at rest, outside the recess, no command yet
+                self._st[i, S_Q1], self._st[i, S_Q2] = start_pose(self.cfg, poses[i])
         else:
             for i in range(n):
-                kernels.sample_start(self._p, self._rngs[i], self._st[i])
+                kernels.sample_start(self._p[i], self._rngs[i], self._st[i])
         self._t[:] = 0
         self._autoreset[:] = False
         step_none = np.zeros(n, np.bool_)
@@ -121,28 +124,27 @@ class WallPushVectorEnv(VectorEnv):
 
     def step(self, actions: Any) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray,
                                           dict[str, Any]]:
-        a = np.asarray(actions, dtype=np.int64).reshape(self.num_envs)
-        if a.min() < 0 or a.max() >= self._n_actions:
-            raise ValueError(f"actions must be integers in [0, {self._n_actions})")
+        n = self.num_envs
+        a = np.asarray(actions, dtype=np.int64).reshape(n)
         resetting = self._autoreset
         for i in np.flatnonzero(resetting):
-            kernels.sample_start(self._p, self._rngs[i], self._st[i])
-        stepping = ~resetting
-        kernels.env_step_many(self._p, self._st, a, stepping, self._nsub, self._ev, self._obs)
-        ev = self._ev
-        self._t[stepping] += 1
-        self._t[resetting] = 0
-        success = ev[:, EV_SUCCESS] != 0.0
-        blown_up = ev[:, EV_STATUS] != OK
-        reward = ev[:, EV_REWARD] + np.where(success, self._bonus, 0.0)
-        reward[blown_up | resetting] = 0.0
-        terminated = blown_up | (success & self._end_on_success)
-        truncated = self._t >= self.horizon
-        terminated[resetting] = False
-        truncated[resetting] = False
-        ev[resetting, EV_SUCCESS], ev[resetting, EV_STATUS] = 0.0, OK
+            kernels.sample_start(self._p[i], self._rngs[i], self._st[i])
+        reward, terminated, truncated = np.empty(n), np.empty(n, np.bool_), np.empty(n, np.bool_)
+        bad = kernels.env_vector_step(self._p, self._st, a, resetting, self._nsub, self._t,
+                                      self.horizon, self._bonus, self._end_on_success,
+                                      self._ev, self._obs, reward, terminated, truncated)
+        if bad >= 0:
+            raise ValueError(f"actions[{bad}] = {a[bad]}: must be an integer in "
+                             f"[0, {self._n_actions})")
         self._autoreset = terminated | truncated
         return self._observation(), reward, terminated, truncated, self._info()
+
+    @property
+    def params(self) -> np.ndarray:
+        """The packed kernel parameters, one row per copy (``kernels.pack``; shape
+        (num_envs, N_PARAMS)).  Writing a row changes that copy's physics from its next step
+        (e.g. a perturbation per episode); the config ``cfg`` stays as it was."""
+        return self._p
 
     def render(self) -> tuple[np.ndarray, ...] | None:
         if self.render_mode != "rgb_array":
@@ -158,12 +160,13 @@ class WallPushVectorEnv(VectorEnv):
         return self._ev[:, EV_STATE].astype(np.int64)
 
     def _info(self) -> dict[str, Any]:
-        ev, n = self._ev, self.num_envs
+        ev = self._ev.copy()  # one copy per step; the values are views into it
+        every = np.ones(self.num_envs, np.bool_)  # each copy reports every key (the masks)
         info: dict[str, Any] = {
             "success": ev[:, EV_SUCCESS] != 0.0, "in_recess": ev[:, EV_LATCH] != 0.0,
             "blown_up": ev[:, EV_STATUS] != OK, "state": ev[:, EV_STATE].astype(np.int64)}
         for key, slot in INFO_KEYS.items():
-            info[key] = ev[:, slot].copy()
+            info[key] = ev[:, slot]
         for key in list(info):
-            info["_" + key] = np.ones(n, np.bool_)
+            info["_" + key] = every
         return info

@@ -28,14 +28,17 @@ from forcerl_cli.layouts import (
     EV_Y,
     N_EV,
     N_OBS,
+    N_STATE,
+    OBSERVATION,
     OK,
+    S_Q1,
+    S_Q2,
 )
-from forcerl_cli.sim.model import forward_kinematics
+from forcerl_cli.sim.simulation import inside_wall
 
 OBSERVATIONS = ("discrete", "continuous")
-OBS_NAMES = ("cos_q1", "sin_q1", "cos_q2", "sin_q2", "dq1_rad_s", "dq2_rad_s", "x_m", "y_m",
-             "vx_m_s", "vy_m_s", "fx_n", "fy_n", "in_recess")
-"""names of the continuous observation's components, in order (``layouts.O_*``)"""
+OBS_NAMES = OBSERVATION.names
+"""names of the continuous observation's components, in order (``layouts.OBSERVATION``)"""
 
 
 def resolve_config(cfg: ExperimentConfig | None, experiment: str | Path | None,
@@ -58,21 +61,6 @@ def check_observation(observation: str) -> str:
     if observation not in OBSERVATIONS:
         raise ConfigError(f"observation {observation!r}: must be discrete or continuous")
     return observation
-
-
-def inside_wall(cfg: ExperimentConfig, q1: float, q2: float) -> str | None:
-    """Why a start pose is refused (the tool inside the wall), or None if it is allowed.
-
-    The same rule as the evaluation's starts: beyond the floor x2, or beyond the face x1
-    outside the opening |y| < gap_half.
-    """
-    x, y = forward_kinematics(cfg.arm, np.array([q1, q2]))
-    w = cfg.wall
-    if x > w.x2 or (x > w.x1 and abs(y) >= w.gap_half):
-        return (f"start q = ({q1:g}, {q2:g}) rad puts the tool at ({x:.3f}, {y:.3f}) m, inside "
-                f"the wall (stage 1 at x = {w.x1:g} m outside |y| < {w.gap_half:g} m, stage 2 "
-                f"at x = {w.x2:g} m); choose angles with the tool in front of it, e.g. (1, 1)")
-    return None
 
 
 def start_pose(cfg: ExperimentConfig, q: Any) -> tuple[float, float]:
@@ -211,7 +199,7 @@ class WallPushEnv(gym.Env):
         self._bonus = self.cfg.learning.success_bonus
         self._end_on_success = self.cfg.learning.terminal != "continue"
         self._continuous = observation == "continuous"
-        self._st = np.zeros(kernels.N_STATE)
+        self._st = np.zeros(N_STATE)
         self._ev = np.zeros(N_EV)
         self._obs = np.zeros(N_OBS)
         self._t = 0
@@ -223,7 +211,8 @@ class WallPushEnv(gym.Env):
         super().reset(seed=seed)
         if options and options.get("q") is not None:
             q1, q2 = start_pose(self.cfg, options["q"])
-            self._st[:] = (q1, q2, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+            self._st[:] = 0.0  # at rest, outside the recess, no command yet
+            self._st[S_Q1], self._st[S_Q2] = q1, q2
         else:
             kernels.sample_start(self._p, self.np_random, self._st)
         self._t = 0
@@ -267,6 +256,13 @@ class WallPushEnv(gym.Env):
         return self.cfg.episodes.steps
 
     @property
+    def params(self) -> np.ndarray:
+        """The packed kernel parameters (``kernels.pack`` of ``cfg``), as simulated.  Writing
+        into it changes the physics from the next step (e.g. a perturbation per episode);
+        ``cfg`` stays as it was."""
+        return self._p
+
+    @property
     def state(self) -> np.ndarray:
         """A copy of the simulation state (q1, q2 [rad], dq1, dq2 [rad/s], latch, hold
         counter [substeps])."""
@@ -277,7 +273,7 @@ class WallPushEnv(gym.Env):
         """Hold ``action`` for ``n_substeps`` substeps, without rewards or episode bookkeeping.
 
         For the evaluation protocol, which runs to its own horizon past any termination.
-        Returns the step's events (the ``layouts.EV_*`` slots; substep indices count from this
+        Returns the step's events (``layouts.ENV_EVENTS``; substep indices count from this
         call's first substep).
         """
         kernels.env_step(self._p, self._st, int(action), n_substeps, stop_at_success,

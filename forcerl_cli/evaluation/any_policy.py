@@ -27,34 +27,17 @@ from typing import Any
 
 import numpy as np
 
-from forcerl_cli import kernels, layouts
+from forcerl_cli import layouts as lay
 from forcerl_cli.config import ExperimentConfig
 from forcerl_cli.errors import EvaluationError
-from forcerl_cli.evaluation.protocol import (
-    EvaluationResult,
-    Policy,
-    StartResult,
-    check_start,
-    evaluation_starts,
-    handover_metrics,
-    regulator_gains,
-)
+from forcerl_cli.evaluation.handover import hand_over, handover_metrics
+from forcerl_cli.evaluation.outcomes import classify
+from forcerl_cli.evaluation.policies import Policy
+from forcerl_cli.evaluation.results import EvaluationResult, StartResult
+from forcerl_cli.evaluation.rollout import check_start, evaluation_starts
 from forcerl_cli.sim.model import forward_kinematics
 
 Actor = Callable[[Any], Any]
-
-
-def outcome_of(status: int, success_k: int, recess_k: int, contact_k: int) -> str:
-    """The outcome category (``protocol.OUTCOMES``) from a start's first events (-1 = never)."""
-    if status != layouts.OK:
-        return "blown_up"
-    if success_k >= 0:
-        return "success"
-    if recess_k >= 0:
-        return "recess_no_hold"
-    if contact_k >= 0:
-        return "stage1_only"
-    return "no_contact"
 
 
 def policy_label(policy: Any) -> str:
@@ -135,12 +118,12 @@ def evaluate_policy(cfg: ExperimentConfig, policy: Any, *, observation: str = "d
     duration = ev.duration if duration is None else duration
     lookup = ev.lookup if lookup is None else lookup
     if lookup != "step":
-        raise EvaluationError(f"--lookup {lookup!r}: a policy outside the compiled path "
+        raise EvaluationError(f"lookup = {lookup!r}: a policy outside the compiled path "
                               "chooses once per step duration: use step")
     if not duration > 0:
-        raise EvaluationError(f"--duration {duration!r}: must be > 0 [s]")
+        raise EvaluationError(f"duration = {duration!r}: must be > 0 [s]")
     if hold_force is not None and not 0 < hold_force <= ev.hold_force_limit:
-        raise EvaluationError(f"--hold-force {hold_force!r}: must be in (0, "
+        raise EvaluationError(f"hold_force = {hold_force!r}: must be in (0, "
                               f"evaluation.hold_force_limit = {ev.hold_force_limit:g}] [N]")
     label = name or policy_label(policy)
     actor_for = _actors(cfg, policy, guide, observation)
@@ -153,13 +136,11 @@ def evaluate_policy(cfg: ExperimentConfig, policy: Any, *, observation: str = "d
         check_start(cfg, (float(q[0]), float(q[1])))
 
     env = WallPushEnv(cfg, observation=observation)
-    p = kernels.pack(cfg)
     dt = cfg.simulation.dt
     nsub = cfg.simulation.substeps_per_step
     n_total = round(duration / dt)
     n_actions = cfg.control.n_actions
-    gains = regulator_gains(cfg)
-    E = kernels
+    hand = hold_force is not None
 
     def secs(k: int) -> float | None:
         return None if k < 0 else round(k * dt, 9)
@@ -168,46 +149,43 @@ def evaluate_policy(cfg: ExperimentConfig, policy: Any, *, observation: str = "d
     for i, q in enumerate(starts):
         act = actor_for(i)
         obs, _ = env.reset(options={"q": (float(q[0]), float(q[1]))})
-        contact_k = recess_k = success_k = -1
+        first_contact = recess = success = -1  # substeps from the start, -1 = never
         peak = last = f0 = 0.0
-        status = layouts.OK
-        k0 = 0
-        while k0 < n_total:
+        status = lay.OK
+        k = 0
+        while k < n_total:
             a = _action(act(obs), n_actions, label)
-            stop = hold_force is not None
-            e = env.advance(a, min(nsub, n_total - k0), stop_at_success=stop)
-            if contact_k < 0 and e[E.EV_CONTACT_K] >= 0:
-                contact_k = k0 + int(e[E.EV_CONTACT_K])
-            if recess_k < 0 and e[E.EV_RECESS_K] >= 0:
-                recess_k = k0 + int(e[E.EV_RECESS_K])
-            if success_k < 0 and e[E.EV_SUCCESS_K] >= 0:
-                success_k = k0 + int(e[E.EV_SUCCESS_K])
-                f0 = float(e[E.EV_F_SUCCESS])
-            peak = max(peak, float(e[E.EV_PEAK]))
-            last = float(e[E.EV_LAST])
-            k0 += int(e[E.EV_NSIM])
-            status = int(e[E.EV_STATUS])
-            if status != layouts.OK or (stop and success_k >= 0):
+            e = env.advance(a, min(nsub, n_total - k), stop_at_success=hand)
+            if first_contact < 0 and e[lay.EV_CONTACT_K] >= 0:
+                first_contact = k + int(e[lay.EV_CONTACT_K])
+            if recess < 0 and e[lay.EV_RECESS_K] >= 0:
+                recess = k + int(e[lay.EV_RECESS_K])
+            if success < 0 and e[lay.EV_SUCCESS_K] >= 0:
+                success = k + int(e[lay.EV_SUCCESS_K])
+                f0 = float(e[lay.EV_F_SUCCESS])
+            peak = max(peak, float(e[lay.EV_PEAK]))
+            last = float(e[lay.EV_LAST])
+            k += int(e[lay.EV_NSIM])
+            status = int(e[lay.EV_STATUS])
+            if status != lay.OK or (hand and success >= 0):
                 break
             obs = env.current_observation()
-        hand = None
-        if hold_force is not None and success_k >= 0 and status == layouts.OK \
-                and success_k + 1 < n_total:
-            k_hand = success_k + 1
-            st = env.state
-            phase2 = np.zeros((n_total - k_hand, layouts.N_REC))
-            status, n2 = kernels.regulate(p, st, n_total - k_hand, k_hand, hold_force, gains,
-                                          f0, phase2, True)
-            if n2 > 0:
-                force = np.hypot(phase2[:n2, layouts.R_FX], phase2[:n2, layouts.R_FY])
+        metrics = None
+        if hand and status == lay.OK and success >= 0 and k < n_total:
+            # k is the substep after success: the regulator takes over from this state
+            status, phase2 = hand_over(cfg, env.params, env.state, k, n_total - k,
+                                       hold_force, f0)
+            if len(phase2):
+                force = np.hypot(phase2[:, lay.R_FX], phase2[:, lay.R_FY])
                 peak, last = max(peak, float(force.max())), float(force[-1])
-            hand = handover_metrics(cfg, phase2[:n2], hold_force, f0)
+            metrics = handover_metrics(cfg, phase2, hold_force, f0)
         x0, y0 = forward_kinematics(cfg.arm, q)
         rows.append(StartResult(
             index=i, q0=(float(q[0]), float(q[1])), tool0=(float(x0), float(y0)),
-            outcome=outcome_of(status, success_k, recess_k, contact_k),
-            first_contact_s=secs(contact_k), recess_s=secs(recess_k), success_s=secs(success_k),
-            peak_force_n=peak, final_force_n=last, handover=hand))
+            outcome=classify(blown_up=status != lay.OK, success=success >= 0,
+                             recess=recess >= 0, contact=first_contact >= 0),
+            first_contact_s=secs(first_contact), recess_s=secs(recess), success_s=secs(success),
+            peak_force_n=peak, final_force_n=last, handover=metrics))
     result_policy = policy if isinstance(policy, Policy) else Policy(kind=_slug(label))
     return EvaluationResult(policy=result_policy, duration_s=n_total * dt, lookup=lookup,
                             evaluation_seed=seed, hold_force_n=hold_force, starts=tuple(rows))
@@ -224,15 +202,15 @@ def load_policy(spec: str) -> Any:
     """
     module_name, sep, attr = spec.rpartition(":")
     if not sep or not module_name or not attr:
-        raise EvaluationError(f"--policy {spec!r}: a Python policy is MODULE:ATTR or "
+        raise EvaluationError(f"policy {spec!r}: a Python policy is MODULE:ATTR or "
                               "FILE.py:ATTR, e.g. my_policies:push_right")
     if module_name.endswith(".py"):
         path = Path(module_name)
         if not path.is_file():
-            raise EvaluationError(f"--policy {spec!r}: no such file {path}")
+            raise EvaluationError(f"policy {spec!r}: no such file {path}")
         mod_spec = importlib.util.spec_from_file_location(path.stem, path)
         if mod_spec is None or mod_spec.loader is None:
-            raise EvaluationError(f"--policy {spec!r}: cannot load {path} as Python")
+            raise EvaluationError(f"policy {spec!r}: cannot load {path} as Python")
         module = importlib.util.module_from_spec(mod_spec)
         mod_spec.loader.exec_module(module)
     else:
@@ -240,12 +218,12 @@ def load_policy(spec: str) -> Any:
         try:
             module = importlib.import_module(module_name)
         except ModuleNotFoundError as exc:
-            raise EvaluationError(f"--policy {spec!r}: no module named {exc.name!r} (run from "
+            raise EvaluationError(f"policy {spec!r}: no module named {exc.name!r} (run from "
                                   "the folder that holds it, or give FILE.py:ATTR)") from None
         finally:
             sys.path.remove(str(Path.cwd()))
     if not hasattr(module, attr):
-        raise EvaluationError(f"--policy {spec!r}: module {module_name!r} has no {attr!r}")
+        raise EvaluationError(f"policy {spec!r}: module {module_name!r} has no {attr!r}")
     return getattr(module, attr)
 
 
@@ -255,4 +233,4 @@ def is_python_policy(text: str) -> bool:
     return ":" in text and kind not in ("greedy", "random", "constant")
 
 
-__all__ = ["evaluate_policy", "is_python_policy", "load_policy", "outcome_of"]
+__all__ = ["evaluate_policy", "is_python_policy", "load_policy"]

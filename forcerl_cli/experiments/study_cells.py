@@ -76,10 +76,17 @@ def run_cell(raw: dict[str, Any], run_dir: str, episodes: int,
                             observation=cfg.learning.observation, n_starts=n_starts,
                             name="greedy")
     eval_seconds = time.perf_counter() - t0
+    from forcerl_cli.io.evaluations import read_evaluations
+
+    # the curve travels with the cell: a distributed study's rows are built by a process
+    # that may not see this machine's run folders
+    curve = {k: [float(v) for v in col] for k, col in read_evaluations(run).items()
+             if k in ("episode", "env_steps", "success_rate")}
     write_evaluation(run / "eval" / eval_name(policy, lookup=r.lookup), [r],
                      {"run_dir": run_dir, "seed": cfg.seed, "episodes_done": s["episodes_done"]})
     return {"seed": cfg.seed, "run_dir": run_dir, "episodes_done": s["episodes_done"],
             "env_steps": s.get("env_steps", 0), "peak_rss_mib": s.get("peak_rss_mib"),
+            "curve": curve,
             "success_rate": r.success_rate, "success_ci95": list(r.success_ci95),
             "n_starts": r.n_starts, "train_seconds": s["train_seconds"],
             "eval_seconds": round(eval_seconds, 4), "substeps": s["substeps"],
@@ -98,6 +105,8 @@ def entry_row(entry: StudyEntry, cfg: ExperimentConfig, group: Path, cells: list
                 "status": "interrupted", "episodes": cfg.episodes.count,
                 "episodes_done_per_seed": [c["episodes_done"] for c in cells],
                 "wall_seconds": wall_seconds}
+    from forcerl_cli.experiments.study import learning_speed
+
     rates = [c["success_rate"] for c in cells]
     mean, lo, hi = mean_t_interval(rates)
     n = cfg.episodes.count  # an SB3 run with n_envs copies may end a few episodes past it
@@ -116,18 +125,7 @@ def entry_row(entry: StudyEntry, cfg: ExperimentConfig, group: Path, cells: list
         else "table",
         "env_steps_per_seed": sum(c.get("env_steps", 0) for c in cells) / len(cells),
         "peak_rss_mib": max(c.get("peak_rss_mib") or 0.0 for c in cells),
-    } | _local_learning_speed(group, [c["seed"] for c in cells], rates)
-
-
-def _local_learning_speed(group: Path, seeds: list[int], rates: list[float]) -> dict[str, Any]:
-    """``study.learning_speed`` when every seed's run folder is on this machine (cells of a
-    distributed study ran wherever a worker took them), else nothing."""
-    from forcerl_cli.experiments.groups import GROUP_FILE
-    from forcerl_cli.experiments.study import learning_speed
-
-    if not (group / GROUP_FILE).is_file() or not all((group / f"s{s}").is_dir() for s in seeds):
-        return {}
-    return learning_speed(group, rates)
+    } | learning_speed([c["curve"] for c in cells], rates)
 
 
 def _write_group_summary(group: Path, cfg: ExperimentConfig, row: dict[str, Any],
