@@ -335,6 +335,22 @@ def _blown_up(p, st):
                 and math.isfinite(st[1]))
 
 
+@njit(cache=True, inline="always")
+def _start_command(p, st, fcx, fcy):
+    """The command delay line (docs/perturbations.md): the previous command (st[S_CMD_*])
+    holds for the first n_delay substeps of a step, and the new one is stored for the next.
+    Returns (ux, uy, n_delay): the force to apply from the first substep on."""
+    n_delay = int(p[P_DELAY])
+    if n_delay > 0 and st.shape[0] < N_STATE:
+        raise ValueError("a command delay needs a state of length N_STATE")
+    ux, uy = fcx, fcy
+    if n_delay > 0:
+        ux, uy = st[S_CMD_X], st[S_CMD_Y]
+    if st.shape[0] >= N_STATE:
+        st[S_CMD_X], st[S_CMD_Y] = fcx, fcy
+    return ux, uy, n_delay
+
+
 @njit(cache=True)
 def learning_step(p, st, action):
     """Hold ``action`` for one step duration.  mirrors: simulation.reference_step.
@@ -348,15 +364,7 @@ def learning_step(p, st, action):
     hold = p[P_HOLD]
     reward = -np.inf
     success = False
-    # command delay: the previous command (st[6:8]) holds for the first n_delay substeps
-    n_delay = int(p[P_DELAY])
-    if n_delay > 0 and st.shape[0] < N_STATE:
-        raise ValueError("a command delay needs a state of length N_STATE")
-    ux, uy = fcx, fcy
-    if n_delay > 0:
-        ux, uy = st[S_CMD_X], st[S_CMD_Y]
-    if st.shape[0] >= N_STATE:
-        st[S_CMD_X], st[S_CMD_Y] = fcx, fcy
+    ux, uy, n_delay = _start_command(p, st, fcx, fcy)
     for k in range(n):
         if k == n_delay:
             ux, uy = fcx, fcy
@@ -797,13 +805,7 @@ def _env_step(p, st, action, n_substeps, stop_at_success, ev, obs):
     contact_k, recess_k, success_k = -1, -1, -1
     f_success, peak, last, stage1 = 0.0, 0.0, 0.0, 0
     n = 0
-    # command delay, as in learning_step: the previous command for the first n_delay substeps
-    n_delay = int(p[P_DELAY])
-    ux, uy = fcx, fcy
-    if n_delay > 0 and st.shape[0] >= N_STATE:
-        ux, uy = st[S_CMD_X], st[S_CMD_Y]
-    if st.shape[0] >= N_STATE:
-        st[S_CMD_X], st[S_CMD_Y] = fcx, fcy
+    ux, uy, n_delay = _start_command(p, st, fcx, fcy)
     for k in range(n_substeps):
         if k == n_delay:
             ux, uy = fcx, fcy
