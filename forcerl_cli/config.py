@@ -867,7 +867,9 @@ def _blame_override(problem: str, source: str, overrides: list[str]) -> str:
     rest = problem.removeprefix(f"{source}: ")
     for text in reversed(overrides):
         key = text.partition("=")[0].strip()
-        if rest.startswith(f"{key} = "):
+        unknown = f"unknown key {key}"
+        if rest.startswith(f"{key} = ") or (
+                rest.startswith(unknown) and rest[len(unknown):][:1] in ("", " ", ";")):
             return f"override {text!r}: {rest}"
     return problem
 

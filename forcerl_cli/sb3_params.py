@@ -101,7 +101,8 @@ def resolve(algorithm: str, given: Mapping[str, Any], source: str = "<config>"
     for key, value in given.items():
         key = str(key)
         if key in RESERVED:
-            problems.append(f"{source}: sb3.{key}: set by forcerl, not by the experiment")
+            problems.append(f"{source}: sb3.{key} = {value!r}: set by forcerl, not by the "
+                            "experiment")
         elif key not in valid:
             close = difflib.get_close_matches(key, valid, n=1, cutoff=0.5)
             hint = f"; did you mean {close[0]!r}?" if close else ""

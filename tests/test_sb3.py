@@ -135,7 +135,7 @@ def test_tampered_model_is_refused(tmp_path):
     ("sb3.batch_sise=8", "unknown key sb3.batch_sise for dqn; did you mean 'batch_size'?"),
     ("sb3.batch_size=eight", "sb3.batch_size = 'eight': must be an integer"),
     ("sb3.train_freq=[4, 2]", "must be an integer or a list [an integer, a string]"),
-    ("sb3.seed=1", "sb3.seed: set by forcerl, not by the experiment"),
+    ("sb3.seed=1", "sb3.seed = 1: set by forcerl, not by the experiment"),
     ("sb3.policy_kwargs={net_arch: 64}", "net_arch must be a list of layer widths"),
 ])
 def test_bad_hyperparameters_are_one_line(tmp_path, override, needle):
@@ -144,6 +144,7 @@ def test_bad_hyperparameters_are_one_line(tmp_path, override, needle):
     assert res.exit_code == 2, res.output
     lines = res.output.strip().splitlines()
     assert len(lines) == 1 and needle in lines[0], lines
+    assert lines[0].startswith(f"error: override {override!r}: "), lines  # not the preset
     assert not (tmp_path / "runs").exists()
 
 
