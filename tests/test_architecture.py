@@ -31,3 +31,21 @@ def test_only_kernels_imports_numba():
             if any(n == "numba" or n.startswith("numba.") for n in names):
                 importers.append(path.relative_to(PKG).as_posix())
     assert sorted(set(importers)) == ["kernels.py"]
+
+
+def test_kernels_never_rebind_a_layout_name():
+    """numba freezes module globals when a kernel compiles: a constant of ``layouts`` bound
+    again in ``kernels.py`` (an env slot named like an episode column, say) silently changes
+    what every kernel indexes."""
+    import forcerl_cli.layouts as layouts
+
+    names = {n for n in dir(layouts) if n.isupper()}
+    tree = ast.parse((PKG / "kernels.py").read_text())
+    rebound = set()
+    for node in tree.body:
+        targets = node.targets if isinstance(node, ast.Assign) else []
+        for t in targets:
+            for n in ast.walk(t):
+                if isinstance(n, ast.Name) and n.id in names:
+                    rebound.add(n.id)
+    assert not rebound, sorted(rebound)
