@@ -42,6 +42,7 @@ def evaluate(
 ) -> None:
     """Run the test simulation and report success with a 95 % interval."""
     from forcerl_cli.experiments.evaluate_runs import EvalRequest, run_evaluation
+    from forcerl_cli.io import storage
     from forcerl_cli.io.outputs import OutputOptions
 
     out = OutputOptions(trace=False, eval_trace=so.parse_eval_trace(trace), rerun=rerun,
@@ -50,7 +51,8 @@ def evaluate(
         run_dir=run_dir, experiment=experiment, policy=policy, observation=observation,
         n_starts=starts, start=start,
         duration=duration, lookup=lookup, baselines=baselines, hold_force=hold_force, name=name,
-        out_dir=out_dir, trace=out.eval_trace, allow_mixed_budgets=allow_mixed_budgets))
+        out_dir=out_dir, trace=out.eval_trace, allow_mixed_budgets=allow_mixed_budgets,
+        trace_file=True, command=storage.command_line()))
     outputs = so.evaluation_outputs(report, out)
     if json_out:
         emit_json(report.summary)

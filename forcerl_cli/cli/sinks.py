@@ -165,8 +165,9 @@ def parse_eval_trace(text: str | None) -> tuple[int, ...] | str:
 
 
 def evaluation_outputs(report: Any, out: OutputOptions) -> list[str]:
-    """Write ``eval.mcap`` beside the evaluation's summary (or in the current folder) and
-    feed the Rerun views from it; returns lines to print."""
+    """Write ``eval.mcap`` beside the evaluation's summary (or in the current folder), unless
+    the evaluation streamed it already (``report.trace_path``), and feed the Rerun views
+    from it; returns lines to print."""
     from forcerl_cli.io import storage
     from forcerl_cli.io.mcap_reader import read_trace
     from forcerl_cli.io.trace_schemas import EVAL_FILE
@@ -174,12 +175,14 @@ def evaluation_outputs(report: Any, out: OutputOptions) -> list[str]:
     from forcerl_cli.viz import rerun_log as viz
 
     folder = report.folder if report.folder is not None else Path(".")
-    if report.folder is None and not any(r.traces for r in report.results):
+    path = report.trace_path
+    if path is None and report.folder is None and not any(r.traces for r in report.results):
         if out.wants_rerun:
             typer.echo("rerun: nothing to show (no traced start); add --trace", err=True)
         return []
-    path = write_eval_trace(Path(folder) / EVAL_FILE, report.config,
-                                    report.results, report.labels, storage.command_line())
+    if path is None:
+        path = write_eval_trace(Path(folder) / EVAL_FILE, report.config,
+                                report.results, report.labels, storage.command_line())
     lines = [f"trace: {path}"]
     rec = open_rerun("eval", Path(folder), out)
     if rec is not None:

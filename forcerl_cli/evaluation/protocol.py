@@ -13,6 +13,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -57,7 +58,8 @@ def _check_guide(cfg: ExperimentConfig, policy: Policy, guide: np.ndarray | None
 def evaluate(cfg: ExperimentConfig, policy: Policy, *, guide: np.ndarray | None = None,
              starts: np.ndarray | None = None, n_starts: int | None = None,
              duration: float | None = None, lookup: str | None = None,
-             hold_force: float | None = None, trace: tuple[int, ...] | str = ()
+             hold_force: float | None = None, trace: tuple[int, ...] | str = (),
+             on_start: Callable[[StartResult, Trace | None], None] | None = None
              ) -> EvaluationResult:
     """Run the test simulation of ``policy`` from every start.
 
@@ -68,6 +70,9 @@ def evaluate(cfg: ExperimentConfig, policy: Policy, *, guide: np.ndarray | None 
     duration, lookup : default ``evaluation.duration`` [s] and ``evaluation.lookup``.
     hold_force : regulate the contact force to this value after success [N].
     trace : start indices whose full record is kept, or ``"all"``.
+    on_start : called with every start's ``StartResult`` and ``Trace`` (None if untraced)
+        as soon as the start is simulated; the traces then go there only (the result keeps
+        none), so ``trace="all"`` holds one start's record at a time.
     """
     ev = cfg.evaluation
     duration = ev.duration if duration is None else duration
@@ -121,10 +126,15 @@ def evaluate(cfg: ExperimentConfig, policy: Policy, *, guide: np.ndarray | None 
             outcome=outcome, first_contact_s=secs(s.first_contact), recess_s=secs(s.recess),
             success_s=secs(s.success), peak_force_n=float(peak), final_force_n=float(last),
             handover=metrics))
+        tr = None
         if keep:
-            traces[i] = Trace(start_index=i, record=record, events={
+            tr = Trace(start_index=i, record=record, events={
                 "first_contact_s": secs(s.first_contact), "recess_s": secs(s.recess),
                 "success_s": secs(s.success), "handover_s": secs(handover_k)})
+        if on_start is not None:
+            on_start(rows[-1], tr)
+        elif tr is not None:
+            traces[i] = tr
     return EvaluationResult(policy=policy, duration_s=n_sub * dt, lookup=lookup,
                             evaluation_seed=seed, hold_force_n=hold_force,
                             starts=tuple(rows), traces=traces)
@@ -151,12 +161,14 @@ def evaluation_summary(results: list[EvaluationResult],
 
 
 def write_evaluation(folder: Path, results: list[EvaluationResult],
-                     extra: dict[str, Any] | None = None) -> Path:
+                     extra: dict[str, Any] | None = None, trace: Any = None) -> Path:
     """Write ``summary.json`` (main result first, then baselines) and ``starts.csv`` per policy.
 
     Every file is written atomically, and as a unit: the previous summary and trace go
     first, ``summary.json`` comes last, so a killed evaluation never leaves a summary that
-    disagrees with the files beside it.  Returns the folder.
+    disagrees with the files beside it.  ``trace``, an open ``io.trace_sinks.EvalTraceWriter``
+    writing ``eval.mcap`` of this folder, is closed (renamed to its final name) after the
+    old files are gone and before the new summary.  Returns the folder.
     """
     import contextlib
 
@@ -183,6 +195,8 @@ def write_evaluation(folder: Path, results: list[EvaluationResult],
         for row in rows:
             w.writerow({k: "" if v is None else v for k, v in row.items()})
         write_text_atomic(folder / name, buf.getvalue())
+    if trace is not None:
+        trace.close()
     write_text_atomic(folder / "summary.json", json.dumps(summary, indent=2) + "\n")
     return folder
 

@@ -11,12 +11,13 @@ JSON summary is built from them (``EvalReport.summary``), never read back from d
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import statistics
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -37,6 +38,9 @@ from forcerl_cli.evaluation.protocol import (
 )
 from forcerl_cli.evaluation.stats import mean_t_interval
 from forcerl_cli.experiments.groups import group_runs, is_group
+
+if TYPE_CHECKING:
+    from forcerl_cli.io.trace_sinks import EvalTraceWriter
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -63,6 +67,12 @@ class EvalRequest:
     """starts whose full record is kept (a single --start is always traced)"""
     allow_mixed_budgets: bool = False
     """average a seed group whose seeds trained different numbers of episodes"""
+    trace_file: bool = False
+    """write ``eval.mcap`` beside the summary (in the current folder without one), start by
+    start while the starts are simulated (``io.trace_sinks.EvalTraceWriter``); a seed
+    group's trace is left to the caller (``write_eval_trace`` of the results)"""
+    command: str = ""
+    """the command line recorded in the trace"""
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -135,6 +145,8 @@ class EvalReport:
     config: ExperimentConfig
     context: EvalContext
     group: GroupSummary | None = None
+    trace_path: Path | None = None
+    """the ``eval.mcap`` written while evaluating (``EvalRequest.trace_file``), else None"""
 
     @property
     def summary(self) -> dict[str, Any]:
@@ -182,8 +194,11 @@ def checked_start(text: str) -> tuple[float, float]:
     return start
 
 
-def _options(req: EvalRequest, cfg: ExperimentConfig, default_policy: str
+def _options(req: EvalRequest, cfg: ExperimentConfig, default_policy: str,
+             streamed: bool = False
              ) -> tuple[Policy, np.ndarray | None, tuple[float, float] | None]:
+    """The policy, the given starts and the single start; refuses an evaluation too big for
+    memory (``streamed``: the traced starts go to the trace file one at a time)."""
     from forcerl_cli.io import resources
 
     text = req.policy or default_policy
@@ -202,8 +217,8 @@ def _options(req: EvalRequest, cfg: ExperimentConfig, default_policy: str
     n = 1 if start else (cfg.evaluation.starts if req.n_starts is None else req.n_starts)
     duration = cfg.evaluation.duration if req.duration is None else req.duration
     traced = n if (start or req.trace == "all") else len(req.trace)
-    resources.check(resources.evaluation_estimate(cfg, n, max(duration, 0.0), traced),
-                    "this evaluation")
+    resources.check(resources.evaluation_estimate(cfg, n, max(duration, 0.0), traced,
+                                                  streamed=streamed), "this evaluation")
     return policy, starts, start
 
 
@@ -216,27 +231,59 @@ def _python_kind(text: str) -> str:
 
 
 def _run_one(req: EvalRequest, cfg: ExperimentConfig, policy: Policy, guide: np.ndarray | None,
-             starts: np.ndarray | None) -> EvaluationResult:
+             starts: np.ndarray | None, stream: EvalTraceWriter | None = None
+             ) -> EvaluationResult:
+    """One policy over the starts; with ``stream`` every start goes to the trace as soon as
+    it is simulated (the result then keeps no trace)."""
     if req.policy and is_python_policy(req.policy) and policy.kind == _python_kind(req.policy):
-        return evaluate_policy(cfg, load_policy(req.policy), observation=req.observation,
-                               starts=starts, n_starts=req.n_starts, duration=req.duration,
-                               lookup=req.lookup, hold_force=req.hold_force,
-                               name=_python_kind(req.policy))
+        r = evaluate_policy(cfg, load_policy(req.policy), observation=req.observation,
+                            starts=starts, n_starts=req.n_starts, duration=req.duration,
+                            lookup=req.lookup, hold_force=req.hold_force,
+                            name=_python_kind(req.policy))
+        if stream is not None:
+            stream.add_result(r.policy.name, r)
+        return r
     trace = "all" if starts is not None else req.trace
+    on_start = None if stream is None else functools.partial(stream.add, policy.name)
     return evaluate(cfg, policy, guide=guide, starts=starts, n_starts=req.n_starts,
                     duration=req.duration, lookup=req.lookup, hold_force=req.hold_force,
-                    trace=trace)
+                    trace=trace, on_start=on_start)
+
+
+def _open_stream(req: EvalRequest, cfg: ExperimentConfig, folder: Path | None
+                 ) -> EvalTraceWriter | None:
+    """The trace written while evaluating into ``folder`` (None: the current folder, and
+    only when a start is traced), or None without ``req.trace_file``."""
+    from forcerl_cli.io import trace_sinks
+    from forcerl_cli.io.storage import os_error
+    from forcerl_cli.io.trace_schemas import EVAL_FILE
+
+    if not req.trace_file or (folder is None and not (req.trace or req.start)):
+        return None
+    folder = Path(".") if folder is None else folder
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        return trace_sinks.EvalTraceWriter(folder / EVAL_FILE, cfg, req.command)
+    except OSError as exc:
+        raise os_error(folder, exc, "cannot write the evaluation trace") from None
+
+
+def _name(req: EvalRequest, cfg: ExperimentConfig, policy: Policy,
+          start: tuple[float, float] | None) -> str:
+    """The folder name under eval/ (``eval_name``), known before evaluating."""
+    lookup = cfg.evaluation.lookup if req.lookup is None else req.lookup
+    return req.name or eval_name(policy, start=start, lookup=lookup, hold_force=req.hold_force)
 
 
 def _baselines(req: EvalRequest, cfg: ExperimentConfig, starts: np.ndarray | None,
-               main: Policy) -> list[EvaluationResult]:
+               main: Policy, stream: EvalTraceWriter | None = None) -> list[EvaluationResult]:
     if not req.baselines:
         return []
     out = []
     for text in BASELINES:
         b = parse_policy(text, cfg.control.n_actions)
         if b.name != main.name:
-            out.append(_run_one(req, cfg, b, None, starts))
+            out.append(_run_one(req, cfg, b, None, starts, stream))
     return out
 
 
@@ -250,17 +297,28 @@ def run_evaluation(req: EvalRequest) -> EvalReport:
                               "not both or neither")
     if req.experiment is not None:
         cfg = load_experiment(req.experiment)
-        policy, starts, start = _options(req, cfg, "constant:0")
-        results = [_run_one(req, cfg, policy, None, starts)]
-        results += _baselines(req, cfg, starts, policy)
-        name = req.name or eval_name(policy, start=start, lookup=results[0].lookup,
-                                     hold_force=req.hold_force)
+        policy, starts, start = _options(req, cfg, "constant:0", streamed=req.trace_file)
+        name = _name(req, cfg, policy, start)
         ctx = EvalContext(experiment=cfg.name, fingerprint=cfg.fingerprint())
-        folder = None
-        if req.out_dir is not None:
-            folder = write_evaluation(Path(req.out_dir) / "eval" / name, results, ctx.to_json())
+        folder = None if req.out_dir is None else Path(req.out_dir) / "eval" / name
+        stream = _open_stream(req, cfg, folder)
+        try:
+            results = [_run_one(req, cfg, policy, None, starts, stream)]
+            results += _baselines(req, cfg, starts, policy, stream)
+            if folder is not None:
+                write_evaluation(folder, results, ctx.to_json(), trace=stream)
+            elif stream is not None and not stream.traced:
+                stream.abort()  # no traced start and no folder: no trace, as before
+                stream = None
+            elif stream is not None:
+                stream.close()
+        except BaseException:
+            if stream is not None:
+                stream.abort()
+            raise
         return EvalReport(results=results, labels=[r.policy.name for r in results],
-                          folder=folder, config=cfg, context=ctx)
+                          folder=folder, config=cfg, context=ctx,
+                          trace_path=None if stream is None else stream.path)
 
     if req.policy and is_python_policy(req.policy):
         raise EvaluationError(f"--policy {req.policy}: a Python policy is evaluated on "
@@ -268,16 +326,31 @@ def run_evaluation(req: EvalRequest) -> EvalReport:
     run_dir = Path(req.run_dir)  # type: ignore[arg-type]
     if is_group(run_dir):
         return _evaluate_group(req, run_dir)
-    cfg, policy, start, results, done = _evaluate_run(req, run_dir)
-    starts = np.array([start]) if start else None
-    results += _baselines(req, cfg, starts, policy)
-    name = req.name or eval_name(policy, start=start, lookup=results[0].lookup,
-                                 hold_force=req.hold_force)
-    ctx = EvalContext(run_dir=str(run_dir), experiment=cfg.name, seed=cfg.seed,
-                      episodes_done=done, fingerprint=cfg.fingerprint())
-    folder = write_evaluation(run_dir / "eval" / name, results, ctx.to_json())
+    opened: list[EvalTraceWriter] = []
+
+    def open_stream(cfg: ExperimentConfig, policy: Policy, start: tuple[float, float] | None
+                    ) -> EvalTraceWriter | None:
+        stream = _open_stream(req, cfg, run_dir / "eval" / _name(req, cfg, policy, start))
+        opened.extend([stream] if stream is not None else [])
+        return stream
+
+    try:
+        cfg, policy, start, results, done = _evaluate_run(
+            req, run_dir, open_stream if req.trace_file else None)
+        stream = opened[0] if opened else None
+        starts = np.array([start]) if start else None
+        results += _baselines(req, cfg, starts, policy, stream)
+        name = _name(req, cfg, policy, start)
+        ctx = EvalContext(run_dir=str(run_dir), experiment=cfg.name, seed=cfg.seed,
+                          episodes_done=done, fingerprint=cfg.fingerprint())
+        folder = write_evaluation(run_dir / "eval" / name, results, ctx.to_json(),
+                                  trace=stream)
+    except BaseException:
+        for w in opened:
+            w.abort()
+        raise
     return EvalReport(results=results, labels=[r.policy.name for r in results], folder=folder,
-                      config=cfg, context=ctx)
+                      config=cfg, context=ctx, trace_path=None if stream is None else stream.path)
 
 
 def _evaluate_group(req: EvalRequest, group: Path) -> EvalReport:
@@ -337,26 +410,32 @@ def _evaluate_group(req: EvalRequest, group: Path) -> EvalReport:
                       group=summary)
 
 
-def _evaluate_run(req: EvalRequest, run_dir: Path
+def _evaluate_run(req: EvalRequest, run_dir: Path, open_stream: Any = None
                   ) -> tuple[ExperimentConfig, Policy, tuple[float, float] | None,
                              list[EvaluationResult], int]:
     """The main policy of one run (a table's guide or an SB3 model): the config, the policy,
-    the single start (or None), [its result] and the episodes the run has trained."""
+    the single start (or None), [its result] and the episodes the run has trained.
+    ``open_stream(cfg, policy, start)`` gives the trace to stream the starts to (or None)."""
     from forcerl_cli.io import sb3_files, storage
 
     if not sb3_files.is_sb3_run(run_dir):
         cfg, agent, _ = storage.load_run(run_dir)
-        policy, starts, start = _options(req, cfg, "greedy")
+        policy, starts, start = _options(req, cfg, "greedy",
+                                         streamed=open_stream is not None)
+        stream = open_stream(cfg, policy, start) if open_stream else None
         guide = agent.guide if policy.kind == "greedy" else None
-        return cfg, policy, start, [_run_one(req, cfg, policy, guide, starts)], \
+        return cfg, policy, start, [_run_one(req, cfg, policy, guide, starts, stream)], \
             agent.episodes_done
     cfg, info = sb3_files.load_sb3_run(run_dir)
-    policy, starts, start = _options(req, cfg, "greedy")
+    policy, starts, start = _options(req, cfg, "greedy", streamed=open_stream is not None)
+    stream = open_stream(cfg, policy, start) if open_stream else None
     done = int(info.get("episodes_done", 0))
     if policy.kind != "greedy":
-        return cfg, policy, start, [_run_one(req, cfg, policy, None, starts)], done
+        return cfg, policy, start, [_run_one(req, cfg, policy, None, starts, stream)], done
     model = sb3_files.load_model(run_dir, cfg, info)
     result = evaluate_policy(cfg, model, observation=cfg.learning.observation,
                              starts=starts, n_starts=req.n_starts, duration=req.duration,
                              lookup=req.lookup, hold_force=req.hold_force, name="greedy")
+    if stream is not None:
+        stream.add_result(result.policy.name, result)
     return cfg, policy, start, [result], done

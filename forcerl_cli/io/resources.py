@@ -128,10 +128,15 @@ def training_estimate(cfg, n_episodes: int) -> Estimate:  # cfg: ExperimentConfi
     return Estimate(parts)
 
 
-def evaluation_estimate(cfg, n_starts: int, duration: float, n_traced: int) -> Estimate:
+def evaluation_estimate(cfg, n_starts: int, duration: float, n_traced: int,
+                        streamed: bool = False) -> Estimate:
+    """``streamed``: each traced start goes to the trace file as soon as it is simulated
+    (``trace_sinks.EvalTraceWriter``), so one start's record (its copy and its MCAP
+    columns) is held at a time, however many starts are traced."""
     n_sub = duration / cfg.simulation.dt
+    held = 2 * min(n_traced, 1) if streamed else n_traced
     return Estimate({
-        "1 ms records": (int(min(n_sub * N_REC * 8 * (2 + n_traced), 2**62)),
+        "1 ms records": (int(min(n_sub * N_REC * 8 * (2 + held), 2**62)),
                          "--duration or --trace (fewer traced starts)"),
         "results": (int(min(n_starts * RESULT_BYTES_PER_START, 2**62)), "--starts"),
     })

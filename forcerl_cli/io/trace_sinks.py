@@ -227,51 +227,84 @@ EVENT_KINDS = (("first_contact_s", "first_contact"), ("recess_s", "recess_entere
                ("success_s", "success"), ("handover_s", "hand_over"))
 
 
+class EvalTraceWriter:
+    """``eval.mcap`` written start by start: ``add`` one start's ``/eval/run`` summary and,
+    for a traced start, its 1 ms samples (``/eval/sim``) and events (``/eval/event``) as
+    soon as it is simulated, so only one start's record is held in memory.  The file is
+    written under a temporary name and renamed on ``close`` (``TraceWriter``); ``abort``
+    drops it.  Call ``add`` in the order of the results (main policy first) and starts."""
+
+    def __init__(self, path: Path, cfg: Any, command: str = ""):
+        from forcerl_cli import __version__
+
+        self.dt = cfg.simulation.dt
+        self.dt_ns = round(self.dt * 1e9)
+        run_md = {"trace_format": TRACE_FORMAT, "kind": "eval", "forcerl_version": __version__,
+                  "experiment": cfg.name, "seed": str(cfg.seed),
+                  "fingerprint": cfg.fingerprint(), "command": command}
+        config_md = flatten(cfg.to_mapping()) | {"_yaml": cfg.to_yaml()}
+        self.path = Path(path)
+        self.writer = TraceWriter(self.path, {"forcerl.run": run_md, "forcerl.config": config_md})
+        self.run, self.t0 = 0, 0
+        self.traced = 0
+        """traced starts written"""
+
+    def add(self, label: str, sr: Any, tr: Any = None) -> None:
+        """One start: ``sr`` an ``evaluation.StartResult``, ``tr`` its ``Trace`` or None."""
+        w, t0 = self.writer, self.t0
+        n = 0 if tr is None else len(tr.record)
+
+        def opt(v: float | None) -> float:
+            return -1.0 if v is None else float(v)
+
+        w.write("/eval/run", {
+            "run": self.run, "start": sr.index, "policy": label, "traced": tr is not None,
+            "success": sr.outcome == "success", "category": sr.outcome,
+            "first_contact": opt(sr.first_contact_s), "recess_entered": opt(sr.recess_s),
+            "success_time": opt(sr.success_s), "peak_force": sr.peak_force_n,
+            "final_force": sr.final_force_n, "q1_start": sr.q0[0],
+            "q2_start": sr.q0[1]}, t0)
+        this, self.run = self.run, self.run + 1
+        if tr is None:
+            return
+        self.traced += 1
+        rec = tr.record
+        w.write_rows("/eval/sim", sample_columns(rec, this), t0 + np.arange(n) * self.dt_ns)
+        force = np.hypot(rec[:, lay.R_FX], rec[:, lay.R_FY])
+        for key, kind in EVENT_KINDS:
+            t = tr.events.get(key)
+            if t is None:
+                continue
+            i = min(n - 1, max(0, round(t / self.dt)))
+            w.write("/eval/event", {"run": this, "t": t, "kind": kind,
+                                    "value": float(force[i])}, t0 + round(t * 1e9))
+        self.t0 += n * self.dt_ns
+
+    def add_result(self, label: str, res: Any) -> None:
+        """Every start of ``res`` (an ``evaluation.EvaluationResult``) with the traces it kept."""
+        for sr in res.starts:
+            self.add(label, sr, res.traces.get(sr.index))
+
+    def close(self) -> Path:
+        return self.writer.close()
+
+    def abort(self) -> None:
+        self.writer.abort()
+
+
 def write_eval_trace(path: Path, cfg: Any, results: list[Any], labels: list[str] | None = None,
                      command: str = "") -> Path:
-    """Write ``eval.mcap``: per evaluation run an ``/eval/run`` summary; for each traced run
-    its 1 ms samples (``/eval/sim``) and events (``/eval/event``).
+    """Write ``eval.mcap`` at once from results held in memory (``EvalTraceWriter``): per
+    evaluation run an ``/eval/run`` summary; for each traced run its 1 ms samples
+    (``/eval/sim``) and events (``/eval/event``).
 
     ``results`` are ``evaluation.EvaluationResult`` objects (main policy first).
     """
-    from forcerl_cli import __version__
-
-    dt_ns = round(cfg.simulation.dt * 1e9)
-    run_md = {"trace_format": TRACE_FORMAT, "kind": "eval", "forcerl_version": __version__,
-              "experiment": cfg.name, "seed": str(cfg.seed), "fingerprint": cfg.fingerprint(),
-              "command": command}
-    config_md = flatten(cfg.to_mapping()) | {"_yaml": cfg.to_yaml()}
-    path = Path(path)
-    with TraceWriter(path, {"forcerl.run": run_md, "forcerl.config": config_md}) as w:
-        run, t0 = 0, 0
+    w = EvalTraceWriter(path, cfg, command)
+    try:
         for k, res in enumerate(results):
-            label = labels[k] if labels else res.policy.name
-            for sr in res.starts:
-                tr = res.traces.get(sr.index)
-                n = 0 if tr is None else len(tr.record)
-
-                def opt(v: float | None) -> float:
-                    return -1.0 if v is None else float(v)
-
-                w.write("/eval/run", {
-                    "run": run, "start": sr.index, "policy": label, "traced": tr is not None,
-                    "success": sr.outcome == "success", "category": sr.outcome,
-                    "first_contact": opt(sr.first_contact_s), "recess_entered": opt(sr.recess_s),
-                    "success_time": opt(sr.success_s), "peak_force": sr.peak_force_n,
-                    "final_force": sr.final_force_n, "q1_start": sr.q0[0],
-                    "q2_start": sr.q0[1]}, t0)
-                this, run = run, run + 1
-                if tr is None:
-                    continue
-                rec = tr.record
-                w.write_rows("/eval/sim", sample_columns(rec, this), t0 + np.arange(n) * dt_ns)
-                force = np.hypot(rec[:, lay.R_FX], rec[:, lay.R_FY])
-                for key, kind in EVENT_KINDS:
-                    t = tr.events.get(key)
-                    if t is None:
-                        continue
-                    i = min(n - 1, max(0, round(t / cfg.simulation.dt)))
-                    w.write("/eval/event", {"run": this, "t": t, "kind": kind,
-                                            "value": float(force[i])}, t0 + round(t * 1e9))
-                t0 += n * dt_ns
-    return path
+            w.add_result(labels[k] if labels else res.policy.name, res)
+    except BaseException:
+        w.abort()
+        raise
+    return w.close()
