@@ -7,7 +7,7 @@ two checkpoints (a million at most), the replay store of transitions
 (``learning.replay_sweeps`` > 0: every transition of the run, copied once as it grows) and
 the trace buffers.
 ``evaluation_estimate`` does the same for ``forcerl evaluate`` (one 1 ms record per traced
-start).  ``check`` refuses an estimate above the limit with one line giving the size, the
+start held in memory, or one at a time when the starts stream to the trace file).  ``check`` refuses an estimate above the limit with one line giving the size, the
 biggest part and the key that controls it.
 
 The limit: ``FORCERL_MEMORY_LIMIT`` (bytes, with an optional K/M/G/T suffix, e.g. ``8G``,
