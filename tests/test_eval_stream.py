@@ -87,3 +87,10 @@ def test_streamed_starts_and_file_equal_the_in_memory_path(run_dir, tmp_path, tr
     for topic, cols in a.topics.items():
         for key, col in cols.items():
             assert np.array_equal(np.asarray(col), np.asarray(b.topics[topic][key])), (topic, key)
+
+
+def test_a_streamed_trace_too_big_for_the_disk_is_refused_before_it_is_written(tmp_path):
+    resources.check_trace_disk(tmp_path / "eval" / "x", 1000)  # a small one fits
+    with pytest.raises(resources.ResourceError, match="of disk.*lower --starts"):
+        resources.check_trace_disk(tmp_path / "eval" / "x", 10**18)
+    assert not (tmp_path / "eval").exists()

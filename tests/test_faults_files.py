@@ -301,8 +301,8 @@ def test_an_edited_config_is_refused_naming_the_changed_keys(run):
     (["train", "thesis", "--memory-limit", "1M"], "--memory-limit"),
     (["evaluate", "--experiment", "thesis", "--starts", "1000000000000"], "--starts"),
     (["evaluate", "--experiment", "thesis", "--duration", "1e9"], "--duration"),
-    (["evaluate", "--experiment", "thesis", "--trace", "all", "--starts", "1000000"],
-     "memory"),
+    (["evaluate", "--experiment", "thesis", "--trace", "all", "--starts", "100000000"],
+     "--starts"),
 ])
 def test_bad_command_lines_are_one_line(tmp_path, monkeypatch, args, needle):
     monkeypatch.chdir(tmp_path)

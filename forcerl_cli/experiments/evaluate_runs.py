@@ -254,13 +254,17 @@ def _open_stream(req: EvalRequest, cfg: ExperimentConfig, folder: Path | None
                  ) -> EvalTraceWriter | None:
     """The trace written while evaluating into ``folder`` (None: the current folder, and
     only when a start is traced), or None without ``req.trace_file``."""
-    from forcerl_cli.io import trace_sinks
+    from forcerl_cli.io import resources, trace_sinks
     from forcerl_cli.io.storage import os_error
     from forcerl_cli.io.trace_schemas import EVAL_FILE
 
     if not req.trace_file or (folder is None and not (req.trace or req.start)):
         return None
     folder = Path(".") if folder is None else folder
+    n = 1 if req.start else (cfg.evaluation.starts if req.n_starts is None else req.n_starts)
+    traced = n if (req.start or req.trace == "all") else len(req.trace)
+    duration = cfg.evaluation.duration if req.duration is None else req.duration
+    resources.check_trace_disk(folder, traced * round(duration / cfg.simulation.dt))
     try:
         folder.mkdir(parents=True, exist_ok=True)
         return trace_sinks.EvalTraceWriter(folder / EVAL_FILE, cfg, req.command)

@@ -7,8 +7,10 @@ two checkpoints (a million at most), the replay store of transitions
 (``learning.replay_sweeps`` > 0: every transition of the run, copied once as it grows) and
 the trace buffers.
 ``evaluation_estimate`` does the same for ``forcerl evaluate`` (one 1 ms record per traced
-start held in memory, or one at a time when the starts stream to the trace file).  ``check`` refuses an estimate above the limit with one line giving the size, the
-biggest part and the key that controls it.
+start held in memory, or one at a time when the starts stream to the trace file, whose
+size ``check_trace_disk`` bounds by the free disk space).  ``check`` refuses an estimate
+above the limit with one line giving the size, the biggest part and the key that controls
+it.
 
 The limit: ``FORCERL_MEMORY_LIMIT`` (bytes, with an optional K/M/G/T suffix, e.g. ``8G``,
 or a fraction of the available memory such as ``0.9``), set by ``--memory-limit`` too;
@@ -152,3 +154,28 @@ def check(estimate: Estimate, what: str) -> None:
         f"{what} needs about {human(estimate.total)} of memory, more than the limit "
         f"{human(cap)} ({source}); the {name} alone takes {human(size)}: lower {key}, or "
         f"raise the limit with --memory-limit or {ENV}")
+
+
+EVAL_SAMPLE_BYTES = 100
+"""bytes of one 1 ms sample in ``eval.mcap`` (zstd chunks; 120 MB for 1.2 million samples)"""
+
+
+def check_trace_disk(folder, n_samples: int) -> None:  # folder: pathlib.Path
+    """Refuse a streamed evaluation trace of ``n_samples`` 1 ms samples that would not fit
+    in the free space of ``folder``'s file system: memory no longer bounds it."""
+    import shutil
+    from pathlib import Path
+
+    need = int(min(n_samples * EVAL_SAMPLE_BYTES, 2**62))
+    where = Path(folder).absolute()
+    while not where.exists() and where != where.parent:
+        where = where.parent
+    try:
+        free = shutil.disk_usage(where).free
+    except OSError:
+        return
+    if need > free:
+        raise ResourceError(
+            f"this evaluation's trace needs about {human(need)} of disk, more than the "
+            f"{human(free)} free in {where}: lower --starts or --duration, or trace fewer "
+            "starts (--trace)")
