@@ -183,19 +183,14 @@ def _face(k, b, d, v_n):
 
 @njit(cache=True, inline="always")
 def _wall_force_untilted(p, x, y, vx, vy, in_recess):
-    # mirrors: contact.wall_force (tilt 0)
+    # mirrors: contact.wall_force (tilt 0); written with one copy of each face so that the
+    # kernels inlining it compile faster (the same operations, bit for bit)
     k, b, mu = p[P_K], p[P_B], p[P_MU]
-    if not in_recess:
-        fx = _face(k, b, x - p[P_X1], vx)
-        fy = 0.0
-        if mu > 0.0 and fx > 0.0:
-            fy = mu * fx * math.tanh(vy / WALL_SLIP)
-        return fx, fy
-    fx = _face(k, b, x - p[P_X2], vx)
+    fx = _face(k, b, x - (p[P_X2] if in_recess else p[P_X1]), vx)
     fy = 0.0
     if mu > 0.0 and fx > 0.0:
         fy = mu * fx * math.tanh(vy / WALL_SLIP)
-    if p[P_SIDE] != 0.0:
+    if in_recess and p[P_SIDE] != 0.0:
         side = 1.0 if y >= 0.0 else -1.0
         fn = _face(k, b, abs(y) - p[P_GAP], side * vy)
         fy += side * fn
@@ -215,12 +210,16 @@ def _to_wall(p, x, y):
 
 @njit(cache=True, inline="always")
 def _wall_force(p, x, y, vx, vy, in_recess):
-    # mirrors: contact.wall_force
-    if p[P_TILT_ON] == 0.0:
-        return _wall_force_untilted(p, x, y, vx, vy, in_recess)
+    # mirrors: contact.wall_force (one inlined copy of the untilted force, for compile time)
+    tilted = p[P_TILT_ON] != 0.0
     c, s = p[P_TILT_C], p[P_TILT_S]
-    u, w = _to_wall(p, x, y)
-    fu, fw = _wall_force_untilted(p, u, w, c * vx + s * vy, -s * vx + c * vy, in_recess)
+    u, w, vu, vw = x, y, vx, vy
+    if tilted:
+        u, w = _to_wall(p, x, y)
+        vu, vw = c * vx + s * vy, -s * vx + c * vy
+    fu, fw = _wall_force_untilted(p, u, w, vu, vw, in_recess)
+    if not tilted:
+        return fu, fw
     return c * fu - s * fw, s * fu + c * fw
 
 
