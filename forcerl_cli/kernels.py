@@ -14,8 +14,9 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from forcerl_cli.config import ExperimentConfig
 from forcerl_cli.layouts import (  # noqa: F401 (EV_*, O_* are used by the envs too)
@@ -871,6 +872,26 @@ def env_step_many(P, st, actions, step_mask, n_substeps, ev, obs):
             env_observe(P[i], st[i], ev[i], obs[i])
 
 
+@njit(cache=True, inline="always")
+def _vector_copy(p, st, action, resetting, n_substeps, t, i, horizon, bonus, end_on_success,
+                 e, obs, reward, terminated, truncated):
+    # copy i of ``env_vector_step`` (row i of t, reward, terminated and truncated)
+    if resetting:
+        env_observe(p, st, e, obs)
+        e[EV_SUCCESS], e[EV_STATUS] = 0.0, OK
+        t[i] = 0
+        reward[i], terminated[i], truncated[i] = 0.0, False, False
+        return
+    _env_step(p, st, action, n_substeps, False, e, obs)
+    t[i] += 1
+    success = e[EV_SUCCESS] != 0.0
+    blown_up = e[EV_STATUS] != OK
+    r = e[EV_REWARD] + bonus if success else e[EV_REWARD]
+    reward[i] = 0.0 if blown_up else r
+    terminated[i] = blown_up or (success and end_on_success)
+    truncated[i] = t[i] >= horizon
+
+
 @njit(cache=True)
 def env_vector_step(P, st, actions, resetting, n_substeps, t, horizon, bonus, end_on_success,
                     ev, obs, reward, terminated, truncated):
@@ -888,19 +909,43 @@ def env_vector_step(P, st, actions, resetting, n_substeps, t, horizon, bonus, en
         if not resetting[i] and not 0 <= actions[i] < n_act:
             return i
     for i in range(st.shape[0]):
-        e = ev[i]
-        if resetting[i]:
-            env_observe(P[i], st[i], e, obs[i])
-            e[EV_SUCCESS], e[EV_STATUS] = 0.0, OK
-            t[i] = 0
-            reward[i], terminated[i], truncated[i] = 0.0, False, False
-            continue
-        _env_step(P[i], st[i], actions[i], n_substeps, False, e, obs[i])
-        t[i] += 1
-        success = e[EV_SUCCESS] != 0.0
-        blown_up = e[EV_STATUS] != OK
-        r = e[EV_REWARD] + bonus if success else e[EV_REWARD]
-        reward[i] = 0.0 if blown_up else r
-        terminated[i] = blown_up or (success and end_on_success)
-        truncated[i] = t[i] >= horizon
+        _vector_copy(P[i], st[i], actions[i], resetting[i], n_substeps, t, i, horizon, bonus,
+                     end_on_success, ev[i], obs[i], reward, terminated, truncated)
     return -1
+
+
+@njit(cache=True)
+def _vector_copy_call(p, st, action, resetting, n_substeps, t, i, horizon, bonus,
+                      end_on_success, e, obs, reward, terminated, truncated):
+    # ``_vector_copy`` compiled once and called, so the parallel kernel does not inline it
+    _vector_copy(p, st, action, resetting, n_substeps, t, i, horizon, bonus, end_on_success,
+                 e, obs, reward, terminated, truncated)
+
+
+# The vector env steps its copies on several threads from this many copies on (and only
+# with more than one numba thread): below it, starting the threads costs more than it saves.
+PARALLEL_MIN_COPIES = 8
+
+
+@njit(cache=True, parallel=True)
+def env_vector_step_parallel(P, st, actions, resetting, n_substeps, t, horizon, bonus,
+                             end_on_success, ev, obs, reward, terminated, truncated):
+    """``env_vector_step`` with the copies spread over numba's threads (``prange``).
+
+    Every copy is independent (its own rows, no random draw), so the result is the serial
+    kernel's bit for bit (tests/test_kernels.py).  Compiled only by the vector env with at
+    least ``PARALLEL_MIN_COPIES`` copies and more than one thread (``use_parallel``).
+    """
+    n_act = P[0, P_NACT]
+    for i in range(st.shape[0]):
+        if not resetting[i] and not 0 <= actions[i] < n_act:
+            return i
+    for i in prange(st.shape[0]):
+        _vector_copy_call(P[i], st[i], actions[i], resetting[i], n_substeps, t, i, horizon,
+                          bonus, end_on_success, ev[i], obs[i], reward, terminated, truncated)
+    return -1
+
+
+def use_parallel(n_copies: int) -> bool:
+    """Whether a vector env of ``n_copies`` steps with ``env_vector_step_parallel``."""
+    return n_copies >= PARALLEL_MIN_COPIES and numba.config.NUMBA_NUM_THREADS > 1

@@ -133,3 +133,38 @@ def test_rollout_always_plus_x_from_thesis_start_succeeds():
     # the success counter passed 100 substeps of pressing stage 2 at success_at
     assert rec[success_at, lay.R_HOLD] == cfg.simulation.hold_substeps + 1
     assert rec[success_at, lay.R_X] > cfg.wall.x2
+
+
+def test_parallel_vector_step_equals_serial_bit_for_bit():
+    """The threaded vector kernel gives the serial one's states, events and flags exactly,
+    with copies of different physics, some resetting, and a bad action rejected alike."""
+    variants = [[], ["wall.side_walls=true", "perturbation.wall_tilt=7",
+                     "perturbation.wall_friction=0.2"],
+                ["perturbation.delay=20", "simulation.integrator=rk4"]]
+    n = 12
+    P = np.array([kernels.pack(load_experiment({}, variants[i % 3])) for i in range(n)])
+    rng = np.random.default_rng(5)
+    st = np.zeros((n, lay.N_STATE))
+    for i in range(n):
+        kernels.sample_start(P[i], rng, st[i])
+    runs = []
+    for kernel in (kernels.env_vector_step, kernels.env_vector_step_parallel):
+        s, t = st.copy(), np.zeros(n, np.int64)
+        ev, obs = np.zeros((n, lay.N_EV)), np.zeros((n, lay.N_OBS))
+        act_rng = np.random.default_rng(9)
+        out = []
+        for k in range(30):
+            a = act_rng.integers(0, 37, n)
+            resetting = act_rng.random(n) < 0.1
+            r, te, tr = np.empty(n), np.empty(n, np.bool_), np.empty(n, np.bool_)
+            bad = kernel(P, s, a, resetting, 100, t, 25, 10.0, k % 2 == 0, ev, obs, r, te, tr)
+            out.append((bad, s.copy(), t.copy(), ev.copy(), obs.copy(), r, te, tr))
+        a[3], resetting[3] = 37, False
+        out.append(kernel(P, s, a, resetting, 100, t, 25, 10.0, True, ev, obs, r, te, tr))
+        runs.append(out)
+    serial, parallel = runs
+    assert serial[-1] == parallel[-1] == 3
+    for a_step, b_step in zip(serial[:-1], parallel[:-1], strict=True):
+        assert a_step[0] == b_step[0] == -1
+        for x, y in zip(a_step[1:], b_step[1:], strict=True):
+            np.testing.assert_array_equal(x, y)

@@ -94,6 +94,9 @@ class WallPushVectorEnv(VectorEnv):
         self._t = np.zeros(n, np.int64)
         self._autoreset = np.zeros(n, np.bool_)
         self._rngs: list[np.random.Generator] = [seeding.np_random(None)[0] for _ in range(n)]
+        # many copies on several CPUs: one thread per CPU, the same result bit for bit
+        self._vector_step = (kernels.env_vector_step_parallel if kernels.use_parallel(n)
+                             else kernels.env_vector_step)
 
     def reset(self, *, seed: int | Sequence[int | None] | None = None,
               options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
@@ -130,9 +133,9 @@ class WallPushVectorEnv(VectorEnv):
         for i in np.flatnonzero(resetting):
             kernels.sample_start(self._p[i], self._rngs[i], self._st[i])
         reward, terminated, truncated = np.empty(n), np.empty(n, np.bool_), np.empty(n, np.bool_)
-        bad = kernels.env_vector_step(self._p, self._st, a, resetting, self._nsub, self._t,
-                                      self.horizon, self._bonus, self._end_on_success,
-                                      self._ev, self._obs, reward, terminated, truncated)
+        bad = self._vector_step(self._p, self._st, a, resetting, self._nsub, self._t,
+                                self.horizon, self._bonus, self._end_on_success,
+                                self._ev, self._obs, reward, terminated, truncated)
         if bad >= 0:
             raise ValueError(f"actions[{bad}] = {a[bad]}: must be an integer in "
                              f"[0, {self._n_actions})")
