@@ -39,15 +39,18 @@ def once(cmd: list[str], cwd: Path) -> tuple[float, dict]:
     return wall, json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def cell_seconds(study: dict) -> float:
-    """Sum over cells of training + evaluation seconds (from the runs' own timings)."""
-    total = 0.0
+def cell_seconds(study: dict) -> tuple[float, float]:
+    """Sum over cells of training + final evaluation seconds (from the runs' own timings),
+    and separately the greedy evaluation during training (run.json's ``eval_seconds``: the
+    20 points of the curves and the episodes to 50/80/95 %, also the cells' work)."""
+    total = during = 0.0
     for row in study["rows"]:
         for run in Path(row["group"]).glob("s*"):
             info = json.loads((run / "run.json").read_text())
             total += info["train_seconds"]
+            during += info.get("eval_seconds", 0.0)
         total += row.get("eval_seconds_per_seed", 0.0) * len(row["seeds"])
-    return total
+    return total, during
 
 
 def main() -> None:
@@ -64,15 +67,19 @@ def main() -> None:
         best = None
         for _ in range(args.repeat):
             wall, study = once(new, tmp)
-            work = cell_seconds(study)
+            work, during = cell_seconds(study)
             if best is None or wall < best[0]:
-                best = (wall, work, study["rows"][0]["wall_seconds"])
-        wall, work, inner = best
+                best = (wall, work, during, study["rows"][0]["wall_seconds"])
+        wall, work, during, inner = best
         print(f"load average before: {os.getloadavg()[0]:.2f} on {cores} cores")
         print(f"forcerl study fast --seeds {args.seeds}: wall {wall:.2f} s (best of "
               f"{args.repeat}), pool part {inner:.2f} s; cells' train+eval {work:.2f} s, "
               f"ideal {work / cores:.2f} s; wall / ideal = {wall / (work / cores):.2f} "
               f"(pool part / ideal = {inner / (work / cores):.2f}; target <= 1.3)")
+        full = work + during
+        print(f"  with the evaluation during training ({during:.2f} s, the curves' 20 points) "
+              f"counted as work: {full:.2f} s, ideal {full / cores:.2f} s; wall / ideal = "
+              f"{wall / (full / cores):.2f} (pool part / ideal = {inner / (full / cores):.2f})")
         old = [sys.executable, "-c", OLD, args.seeds, str(tmp / "old")]
         best_old = min(once(old, tmp)[0] for _ in range(args.repeat))
         print(f"former path (pool per entry, evaluation in the parent): wall {best_old:.2f} s")

@@ -10,6 +10,7 @@ import optuna
 from typer.testing import CliRunner
 
 from forcerl_cli.cli.main import app
+from forcerl_cli.experiments.workers import alive_children
 
 ARGS = ["study", "thesis", "thesis:learning.terminal=absorb", "--seeds", "0-2", "--episodes",
         "6", "--starts", "4", "--json"]
@@ -27,6 +28,10 @@ def test_workers_on_one_storage_match_the_local_study(tmp_path, monkeypatch):
     group = local["rows"][0]["group"]
     summary = json.loads((tmp_path / group / "eval" / "greedy" / "summary.json").read_text())
     assert summary["mean_success_rate"] == local["rows"][0]["success_mean"]
+    # the curves, drawn by the figure process the pool leaves behind no trace of
+    png = tmp_path / local["study"] / "success_curves.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert alive_children() == []
 
     env = dict(os.environ, RERUN="off", PYTHONPATH=str(Path(__file__).resolve().parents[1]))
     url = f"sqlite:///{tmp_path / 'cells.db'}"

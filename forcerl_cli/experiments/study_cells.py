@@ -192,9 +192,63 @@ def _configs(entries: list[StudyEntry], episodes: int | None) -> list[Experiment
             c.evaluation, eval_every=study_eval_every(c.episodes.count))) for c in cfgs]
 
 
+def _draw_curves(rows: list[dict[str, Any]], path: Path) -> None:
+    from forcerl_cli.viz.figures import study_curves
+
+    study_curves(rows, path)
+
+
+def _drawer_main(parent_pid: int, inbox: Any) -> None:
+    """The figure process: imports matplotlib while the parent loads the kernels (on the
+    core that leaves idle), then draws the curves from the rows the parent sends."""
+    import signal
+
+    from forcerl_cli.experiments import workers as wk
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    wk._die_with_parent(parent_pid)
+    from forcerl_cli.viz import figures
+
+    figures._plt()
+    msg = inbox.get()
+    if msg is not None:
+        _draw_curves(msg[0], Path(msg[1]))
+
+
+class _Drawer:
+    """``success_curves.png`` drawn by a process forked before the kernels load, so that the
+    matplotlib import overlaps the warm-up (Linux); elsewhere drawn in this process."""
+
+    def __init__(self) -> None:
+        self.proc: Any = None
+        if sys.platform.startswith("linux") and threading.active_count() == 1:
+            ctx = multiprocessing.get_context("fork")
+            self.inbox = ctx.SimpleQueue()  # no feeder thread: the pool may still fork
+            self.proc = ctx.Process(target=_drawer_main, args=(os.getpid(), self.inbox),
+                                    daemon=True, name="forcerl-figure")
+            self.proc.start()
+
+    def draw(self, rows: list[dict[str, Any]], path: Path) -> None:
+        if self.proc is not None:
+            self.inbox.put((rows, str(path)))
+            self.proc.join()
+            self.proc, ok = None, self.proc.exitcode == 0
+            if ok and path.exists():
+                return
+        _draw_curves(rows, path)  # no drawer, or it failed: draw here
+
+    def close(self) -> None:
+        if self.proc is not None:
+            self.inbox.put(None)
+            self.proc.join()
+            self.proc = None
+
+
 def _finish(entries: list[StudyEntry], cfgs: list[ExperimentConfig], groups: list[Path],
             results: dict[tuple[int, int], dict[str, Any]], seeds: list[int], folder: Path,
-            wall: float, extra: dict[str, Any] | None = None) -> list[dict[str, Any]]:
+            wall: float, extra: dict[str, Any] | None = None,
+            draw: Callable[[list[dict[str, Any]], Path], Any] = _draw_curves
+            ) -> list[dict[str, Any]]:
     from forcerl_cli.io import storage
 
     rows = []
@@ -208,9 +262,7 @@ def _finish(entries: list[StudyEntry], cfgs: list[ExperimentConfig], groups: lis
         rows.append(row)
     status = "completed" if len(rows) == len(entries) and all(
         r["status"] == "completed" for r in rows) else "interrupted"
-    from forcerl_cli.viz.figures import study_curves
-
-    study_curves([r for r in rows if "curve" in r], folder / "success_curves.png")
+    draw([r for r in rows if "curve" in r], folder / "success_curves.png")
     storage.write_text_atomic(folder / "study.json", json.dumps(
         {"seeds": seeds, "command": storage.command_line(), "status": status,
          "entries": [e.label for e in entries], "rows": rows} | (extra or {}),
@@ -240,9 +292,13 @@ def run_cells_local(entries: list[StudyEntry], seeds: list[int], runs_dir: Path,
     if n == 1:
         for key, job in jobs:
             results[key] = run_cell(*job)
-    else:
-        from forcerl_cli.experiments import workers as wk
+        folder = storage.new_stamped_dir(Path(runs_dir) / "studies")
+        return folder, _finish(entries, cfgs, groups, results, seeds, folder,
+                               time.perf_counter() - t0)
+    from forcerl_cli.experiments import workers as wk
 
+    drawer = _Drawer()
+    try:
         ctx = _pool_context()
         stop_event = ctx.Event()
         pool = ProcessPoolExecutor(max_workers=n, mp_context=ctx, initializer=wk.init,
@@ -250,8 +306,11 @@ def run_cells_local(entries: list[StudyEntry], seeds: list[int], runs_dir: Path,
         with stop_on_sigint(lambda signum: stop_event.set()), pool:
             futures = {key: pool.submit(run_cell, *job) for key, job in jobs}
             results = {key: f.result() for key, f in futures.items()}
-    folder = storage.new_stamped_dir(Path(runs_dir) / "studies")
-    rows = _finish(entries, cfgs, groups, results, seeds, folder, time.perf_counter() - t0)
+        folder = storage.new_stamped_dir(Path(runs_dir) / "studies")
+        rows = _finish(entries, cfgs, groups, results, seeds, folder, time.perf_counter() - t0,
+                       draw=drawer.draw)
+    finally:
+        drawer.close()
     return folder, rows
 
 
