@@ -22,6 +22,7 @@ def _rows(out):
 
 def test_workers_on_one_storage_match_the_local_study(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
+    before = set(alive_children())  # e.g. a database server other tests started
     local = CliRunner().invoke(app, ARGS)
     assert local.exit_code == 0, local.output
     local = json.loads(local.stdout)
@@ -31,7 +32,7 @@ def test_workers_on_one_storage_match_the_local_study(tmp_path, monkeypatch):
     # the curves, drawn by the figure process the pool leaves behind no trace of
     png = tmp_path / local["study"] / "success_curves.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert alive_children() == []
+    assert set(alive_children()) <= before
 
     env = dict(os.environ, RERUN="off", PYTHONPATH=str(Path(__file__).resolve().parents[1]))
     url = f"sqlite:///{tmp_path / 'cells.db'}"
