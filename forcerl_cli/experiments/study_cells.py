@@ -201,12 +201,9 @@ def _draw_curves(rows: list[dict[str, Any]], path: Path) -> None:
 def _drawer_main(parent_pid: int, inbox: Any) -> None:
     """The figure process: imports matplotlib while the parent loads the kernels (on the
     core that leaves idle), then draws the curves from the rows the parent sends."""
-    import signal
-
     from forcerl_cli.experiments import workers as wk
 
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    wk._die_with_parent(parent_pid)
+    wk.follow_parent(parent_pid)
     from forcerl_cli.viz import figures
 
     figures._plt()
@@ -353,7 +350,7 @@ def _open_queue(url: str, name: str, ident: dict[str, Any], n_cells: int,
 
 def _cell_worker(url: str, name: str, ident: dict[str, Any], runs_dir: str,
                  jobs_meta: list[tuple[dict[str, Any], str, int, int | None]], heartbeat: float,
-                 say: Callable[[str], None]) -> None:
+                 say: Callable[[str], None] = lambda m: None) -> None:
     """Take waiting cells until none is waiting or running."""
     from optuna.trial import TrialState
 
@@ -391,16 +388,6 @@ def _cell_worker(url: str, name: str, ident: dict[str, Any], runs_dir: str,
         time.sleep(1.0)
 
 
-def _cell_child(*args: Any) -> None:
-    from forcerl_cli.experiments.sweep import _die_with_parent
-
-    _die_with_parent()
-    import signal
-
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    _cell_worker(*args, say=lambda m: None)
-
-
 def run_cells_distributed(entries: list[StudyEntry], seeds: list[int], runs_dir: Path,
                           url: str, name: str, n_starts: int | None = None,
                           episodes: int | None = None, jobs: int = 1, heartbeat: float = 10.0,
@@ -426,21 +413,13 @@ def run_cells_distributed(entries: list[StudyEntry], seeds: list[int], runs_dir:
     _open_queue(url, name, ident, len(meta), heartbeat)  # errors before any worker starts
     say(f"study {name!r} in {redact(url)}: {len(meta)} cells, {jobs} worker"
         f"{'s' if jobs > 1 else ''} here")
-    procs = []
-    ctx = multiprocessing.get_context("spawn")
-    for _ in range(max(0, jobs - 1)):
-        p = ctx.Process(target=_cell_child, args=(url, name, ident, str(runs_dir), meta,
-                                                   heartbeat), daemon=True)
-        p.start()
-        procs.append(p)
-    try:
-        _cell_worker(url, name, ident, str(runs_dir), meta, heartbeat, say)
-        for p in procs:
-            p.join()
-    finally:
-        for p in procs:
-            if p.is_alive():
-                p.terminate()
+    from forcerl_cli.experiments import workers
+
+    args = (url, name, ident, str(runs_dir), meta, heartbeat)
+    bad = workers.run_alongside(jobs, _cell_worker, args,
+                                lambda: _cell_worker(*args, say=say))
+    if bad:
+        raise ConfigError(f"a study worker exited with status {bad[0]}")
     study = _open_queue(url, name, ident, len(meta), heartbeat)
     results = {}
     for t in study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)):

@@ -25,12 +25,9 @@ is ``<sweep folder>/trials/<number>/`` (user attribute ``folder``, with the host
 
 from __future__ import annotations
 
-import contextlib
 import json
 import logging
 import math
-import multiprocessing
-import signal
 import sys
 import time
 from collections.abc import Callable
@@ -283,18 +280,7 @@ def run_worker(spec: SweepSpec, url: str, name: str, say: Callable[[str], None],
         time.sleep(poll)
 
 
-def _die_with_parent() -> None:
-    """Linux: this process gets SIGTERM when its parent dies (no orphaned workers)."""
-    if sys.platform.startswith("linux"):
-        with contextlib.suppress(OSError, AttributeError):
-            import ctypes
-
-            ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-
-
 def _child(spec: SweepSpec, url: str, name: str, quiet: bool) -> None:
-    _die_with_parent()
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent stops us (SIGTERM)
     say = (lambda m: None) if quiet else (lambda m: print(m, file=sys.stderr, flush=True))
     try:
         run_worker(spec, url, name, say)
@@ -311,22 +297,10 @@ def run_sweep(spec: SweepSpec, url: str, name: str, jobs: int = 1,
     study = open_study(spec, url, name)  # errors (storage, space) before anything starts
     if header:
         say(header)
-    procs = []
-    ctx = multiprocessing.get_context("spawn")
-    for _ in range(max(0, jobs - 1)):
-        p = ctx.Process(target=_child, args=(spec, url, name, quiet), daemon=True)
-        p.start()
-        procs.append(p)
-    try:
-        run_worker(spec, url, name, say)
-        for p in procs:
-            p.join()
-    finally:
-        for p in procs:
-            if p.is_alive():
-                p.terminate()
-                p.join(5)
-    bad = [p.exitcode for p in procs if p.exitcode not in (0, -signal.SIGTERM)]
+    from forcerl_cli.experiments import workers
+
+    bad = workers.run_alongside(jobs, _child, (spec, url, name, quiet),
+                                lambda: run_worker(spec, url, name, say))
     if bad:
         raise ForcerlError(f"a sweep worker exited with status {bad[0]}")
     return study

@@ -11,6 +11,9 @@
   (``runner.stop_on_sigint(on_stop)``); a training worker polls it between chunks, so it
   saves its checkpoint and returns its summary with status ``interrupted``.
 
+``follow_parent()`` is the same for a process started by hand (``run_alongside``: the extra
+workers of ``forcerl sweep --jobs`` and of a distributed study, or a helper process).
+
 ``alive_children()`` lists this process's live child PIDs from ``/proc`` (tests use it to
 check that no worker survives).
 """
@@ -60,8 +63,41 @@ def init(parent_pid: int, stop_event: Any) -> None:
     """Initializer of every worker process (see the module docstring)."""
     global _stop
     _stop = stop_event
+    follow_parent(parent_pid)
+
+
+def follow_parent(parent_pid: int) -> None:
+    """In a child: ignore Ctrl-C (the leader decides what stops) and die with the leader."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     _die_with_parent(parent_pid)
+
+
+def _alongside_main(parent_pid: int, target: Any, args: tuple) -> None:
+    follow_parent(parent_pid)
+    target(*args)
+
+
+def run_alongside(jobs: int, target: Any, args: tuple, here: Any) -> list[int]:
+    """Run ``here()`` in this process and ``target(*args)`` in ``jobs - 1`` spawned children
+    that follow this process (``follow_parent``); wait for all of them, terminate those left
+    when ``here`` fails.  Returns the children's exit codes other than 0 and -SIGTERM."""
+    import multiprocessing
+
+    ctx = multiprocessing.get_context("spawn")  # numba and fork do not mix well
+    procs = [ctx.Process(target=_alongside_main, args=(os.getpid(), target, args), daemon=True)
+             for _ in range(max(0, jobs - 1))]
+    for p in procs:
+        p.start()
+    try:
+        here()
+        for p in procs:
+            p.join()
+    finally:
+        for p in procs:
+            if p.is_alive():
+                p.terminate()
+                p.join(5)
+    return [p.exitcode for p in procs if p.exitcode not in (0, -signal.SIGTERM)]
 
 
 def stop_requested() -> bool:
