@@ -32,7 +32,7 @@ from forcerl_cli.config import ExperimentConfig
 from forcerl_cli.errors import EvaluationError
 from forcerl_cli.evaluation.handover import hand_over, handover_metrics
 from forcerl_cli.evaluation.outcomes import classify
-from forcerl_cli.evaluation.policies import Policy
+from forcerl_cli.evaluation.policies import Policy, check_guide
 from forcerl_cli.evaluation.results import EvaluationResult, StartResult
 from forcerl_cli.evaluation.rollout import check_start, evaluation_starts
 from forcerl_cli.sim.model import forward_kinematics
@@ -54,15 +54,10 @@ def _actors(cfg: ExperimentConfig, policy: Any, guide: np.ndarray | None,
     n_actions = cfg.control.n_actions
     if isinstance(policy, Policy):
         if policy.kind == "greedy":
-            if guide is None:
-                raise EvaluationError("policy greedy needs a learned guide table (guide)")
             if observation != "discrete":
                 raise EvaluationError("policy greedy reads the learner's state: use "
                                       "observation='discrete'")
-            table = np.ascontiguousarray(guide, dtype=np.int64).reshape(-1)
-            if table.shape != (cfg.n_states,):
-                raise EvaluationError(f"guide table of {table.shape[0]} states does not fit "
-                                      f"the config's {cfg.n_states}")
+            table = check_guide(cfg, policy, guide)
             return lambda i: (lambda s: table[s])
         if policy.kind == "constant":
             return lambda i: (lambda obs: policy.action)

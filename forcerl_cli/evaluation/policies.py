@@ -7,6 +7,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
+from forcerl_cli.config import ExperimentConfig
 from forcerl_cli.errors import EvaluationError
 from forcerl_cli.sim.actions import action_angle, nearest_action
 
@@ -54,3 +57,17 @@ def parse_policy(text: str, n_actions: int) -> Policy:
 def action_angle_deg(a: int, n_actions: int) -> float:
     """Direction of action ``a`` [deg]."""
     return math.degrees(action_angle(a, n_actions))
+
+
+def check_guide(cfg: ExperimentConfig, policy: Policy, guide: np.ndarray | None) -> np.ndarray:
+    """The guide table a greedy policy reads, flat int64 of ``n_states`` (zeros otherwise)."""
+    if policy.kind != "greedy":
+        return np.zeros(cfg.n_states, np.int64)
+    if guide is None:
+        raise EvaluationError("policy greedy needs a learned guide table: evaluate a run "
+                              "folder, or choose the policy random or constant:ANGLE_DEG")
+    guide = np.ascontiguousarray(guide, dtype=np.int64).reshape(-1)
+    if guide.shape != (cfg.n_states,):
+        raise EvaluationError(f"guide table of {guide.shape[0]} states does not fit the "
+                              f"config's {cfg.n_states}")
+    return guide

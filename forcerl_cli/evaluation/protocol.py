@@ -30,7 +30,13 @@ from forcerl_cli.evaluation.handover import (
     regulator_gains,
 )
 from forcerl_cli.evaluation.outcomes import OUTCOME_TEXT, OUTCOMES, classify
-from forcerl_cli.evaluation.policies import BASELINES, Policy, action_angle_deg, parse_policy
+from forcerl_cli.evaluation.policies import (
+    BASELINES,
+    Policy,
+    action_angle_deg,
+    check_guide,
+    parse_policy,
+)
 from forcerl_cli.evaluation.results import EvaluationResult, StartResult, Trace
 from forcerl_cli.evaluation.rollout import (
     THESIS_START,
@@ -40,19 +46,6 @@ from forcerl_cli.evaluation.rollout import (
     parse_start,
 )
 from forcerl_cli.sim.model import forward_kinematics
-
-
-def _check_guide(cfg: ExperimentConfig, policy: Policy, guide: np.ndarray | None) -> np.ndarray:
-    if policy.kind != "greedy":
-        return np.zeros(cfg.n_states, np.int64)
-    if guide is None:
-        raise EvaluationError("policy greedy needs a learned guide table: evaluate a run "
-                              "folder, or choose the policy random or constant:ANGLE_DEG")
-    guide = np.ascontiguousarray(guide, dtype=np.int64).reshape(-1)
-    if guide.shape != (cfg.n_states,):
-        raise EvaluationError(f"guide table of {guide.shape[0]} states does not fit the "
-                              f"config's {cfg.n_states}")
-    return guide
 
 
 def evaluate(cfg: ExperimentConfig, policy: Policy, *, guide: np.ndarray | None = None,
@@ -84,7 +77,7 @@ def evaluate(cfg: ExperimentConfig, policy: Policy, *, guide: np.ndarray | None 
     if hold_force is not None and not 0 < hold_force <= ev.hold_force_limit:
         raise EvaluationError(f"hold_force = {hold_force!r}: must be in (0, "
                               f"evaluation.hold_force_limit = {ev.hold_force_limit:g}] [N]")
-    guide = _check_guide(cfg, policy, guide)
+    guide = check_guide(cfg, policy, guide)
     seed: int | None = None
     if starts is None:
         seed = ev.seed
