@@ -33,3 +33,8 @@ class EvaluationError(ForcerlError, ValueError):
 
 class StorageError(CheckpointError):
     """The operating system refused a read or write (disk full, read-only, permissions...)."""
+
+
+class TraceError(ForcerlError):
+    """A trace file is missing, corrupt, truncated or not a forcerl trace, or a trace option
+    is invalid."""

@@ -31,7 +31,8 @@ def train_json(*args):
 def test_help_does_not_import_heavy_modules():
     code = ("import sys; from forcerl_cli.cli.main import app; import typer.main as m;"
             "m.get_command(app); import forcerl_cli;"
-            "print([x for x in ('numba', 'mcap', 'rerun', 'matplotlib') if x in sys.modules])")
+            "print([x for x in ('numba', 'mcap', 'rerun', 'matplotlib', 'numpy', 'gymnasium',"
+            " 'torch', 'optuna') if x in sys.modules])")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
     help_out = subprocess.run([sys.executable, "-m", "forcerl_cli", "train", "--help"],

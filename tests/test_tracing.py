@@ -13,6 +13,7 @@ from typer.testing import CliRunner
 from forcerl_cli import layouts as lay
 from forcerl_cli import load_experiment
 from forcerl_cli.cli.main import app
+from forcerl_cli.errors import TraceError
 from forcerl_cli.experiments.runner import run_training
 from forcerl_cli.io import mcap_reader, mcap_writer, trace_schemas, trace_sinks
 from forcerl_cli.rl.learning import AgentState
@@ -118,11 +119,11 @@ def test_corrupt_and_truncated_traces_are_refused(cfg, tmp_path, monkeypatch):
     i = data.index(b"zstd") + 40  # inside the first chunk's compressed records
     data[i] ^= 0xFF
     bad.write_bytes(bytes(data))
-    with pytest.raises(trace_schemas.TraceError, match="corrupt or truncated"):
+    with pytest.raises(TraceError, match="corrupt or truncated"):
         mcap_reader.read_trace(bad)
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(path.read_bytes()[: len(data) // 2])
-    with pytest.raises(trace_schemas.TraceError, match="corrupt or truncated"):
+    with pytest.raises(TraceError, match="corrupt or truncated"):
         mcap_reader.read_trace(cut)
     monkeypatch.chdir(tmp_path)
     for f in (bad, cut):

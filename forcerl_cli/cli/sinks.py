@@ -14,8 +14,8 @@ from forcerl_cli.io.outputs import OutputOptions
 
 
 def _check_trace_episodes(value: str | None) -> str | None:
-    from forcerl_cli.io.trace_schemas import TraceError
-    from forcerl_cli.io.trace_sinks import EpisodeSelection
+    from forcerl_cli.errors import TraceError
+    from forcerl_cli.io.outputs import EpisodeSelection
 
     try:
         EpisodeSelection.parse(value)
@@ -148,7 +148,7 @@ EVAL_TRACE = typer.Option(None, "--trace", help="Starts whose 1 ms simulation go
 
 def parse_eval_trace(text: str | None) -> tuple[int, ...] | str:
     """``--trace`` of evaluate: 'all', 'none' or comma-separated start indices."""
-    from forcerl_cli.io.trace_schemas import TraceError
+    from forcerl_cli.errors import TraceError
 
     if text is None or text.strip().lower() in ("", "none"):
         return ()

@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from forcerl_cli.errors import TraceError
 from forcerl_cli.io.trace_schemas import (
     MSG_HDR,
     NP_KINDS,
@@ -19,7 +20,6 @@ from forcerl_cli.io.trace_schemas import (
     SCHEMAS,
     TOPICS,
     TRACE_FORMAT,
-    TraceError,
     fixed_dtype,
     is_fixed,
     message_class,
@@ -48,7 +48,6 @@ class Trace:
         """The experiment config the trace was written under."""
         from forcerl_cli import safe_yaml
         from forcerl_cli.config import ExperimentConfig
-        from forcerl_cli.io.trace_schemas import TraceError
 
         try:
             text = self.metadata["forcerl.config"]["_yaml"]

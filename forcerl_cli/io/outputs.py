@@ -3,10 +3,58 @@ object that travels from the command line to the sinks (MCAP traces, Rerun recor
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
-from forcerl_cli.io.trace_sinks import EpisodeSelection
+from forcerl_cli.errors import TraceError
+
+
+# -- which training episodes get a full 1 ms trace ------------------------------------------
+@dataclass(frozen=True)
+class EpisodeSelection:
+    """Parsed ``trace_episodes``: numbers (from 1), ranges ``a-b``, ``last``, ``every:K``,
+    ``all`` or ``none``, comma-separated; ``last`` is the session's last episode."""
+
+    numbers: frozenset[int] = frozenset()
+    ranges: tuple[tuple[int, int], ...] = ()
+    every: int = 0
+    last: bool = False
+    all: bool = False
+
+    @classmethod
+    def parse(cls, spec: str | None) -> EpisodeSelection:
+        numbers: set[int] = set()
+        ranges: list[tuple[int, int]] = []
+        every, last, all_ = 0, False, False
+        for item in (spec or "none").replace(" ", "").lower().split(","):
+            if item in ("", "none"):
+                continue
+            if item == "last":
+                last = True
+            elif item == "all":
+                all_ = True
+            elif m := re.fullmatch(r"every:?(\d+)", item):
+                every = int(m.group(1))
+            elif m := re.fullmatch(r"(\d+)-(\d+)", item):
+                ranges.append((int(m.group(1)), int(m.group(2))))
+            elif item.isdigit():
+                numbers.add(int(item))
+            else:
+                raise TraceError(
+                    f"trace_episodes {spec!r}: cannot read {item!r}; expected episode "
+                    "numbers from 1, ranges such as 10-20, 'last', 'every:K', 'all' or 'none' "
+                    "(e.g. 1,500,last)")
+        if every < 0 or 0 in numbers or any(a < 1 or b < a for a, b in ranges) or (
+                spec and "every" in spec and every == 0):
+            raise TraceError(f"trace_episodes {spec!r}: episodes count from 1 and every:K "
+                             "needs K >= 1")
+        return cls(frozenset(numbers), tuple(ranges), every, last, all_)
+
+    def wants(self, episode: int) -> bool:
+        return (self.all or episode in self.numbers
+                or (self.every > 0 and episode % self.every == 0)
+                or any(a <= episode <= b for a, b in self.ranges))
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -28,7 +76,7 @@ class OutputOptions:
     """start a Rerun viewer and stream to it"""
 
     def __post_init__(self) -> None:
-        EpisodeSelection.parse(self.trace_episodes)  # raises TraceError naming the value
+        self.episodes  # noqa: B018 (parsing raises TraceError naming the value)
 
     @property
     def wants_rerun(self) -> bool:

@@ -47,7 +47,6 @@ from typing import Any
 import numpy as np
 
 from forcerl_cli import layouts as lay
-from forcerl_cli.errors import ForcerlError
 
 TRACE_FORMAT = "1"
 PROFILE = "forcerl"
@@ -57,11 +56,6 @@ MAGIC = bytes([137, 77, 67, 65, 80, 48, 13, 10])
 MSG_HDR = 1 + 8 + 2 + 4 + 8 + 8
 """bytes of a Message record before its data: opcode, length, channel, sequence, log_time,
 publish_time"""
-
-
-class TraceError(ForcerlError):
-    """A trace file is missing, corrupt, truncated or not a forcerl trace, or a trace option
-    is invalid."""
 
 
 # -- schemas -------------------------------------------------------------------------------

@@ -6,7 +6,6 @@ on resume, ``eval.mcap``).  The format: ``trace_schemas``."""
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -14,7 +13,8 @@ import numpy as np
 
 from forcerl_cli import layouts as lay
 from forcerl_cli.io.mcap_writer import TraceWriter
-from forcerl_cli.io.trace_schemas import TRACE_FORMAT, TRAIN_FILE, TraceError, flatten
+from forcerl_cli.io.outputs import EpisodeSelection
+from forcerl_cli.io.trace_schemas import TRACE_FORMAT, TRAIN_FILE, flatten
 
 
 def next_trace_path(run_dir: Path, name: str = TRAIN_FILE) -> Path:
@@ -38,53 +38,6 @@ def trace_files(run_dir: Path, name: str = TRAIN_FILE) -> list[Path]:
     found = [p for p in Path(run_dir).glob(f"{stem}*.mcap")
              if re.fullmatch(rf"{re.escape(stem)}(\.\d+)?\.mcap", p.name)]
     return sorted(found, key=lambda p: int(p.name.split(".")[1]) if p.name.count(".") == 2 else 1)
-
-
-# -- which training episodes get a full 1 ms trace ------------------------------------------
-@dataclass(frozen=True)
-class EpisodeSelection:
-    """Parsed ``trace_episodes``: numbers (from 1), ranges ``a-b``, ``last``, ``every:K``,
-    ``all`` or ``none``, comma-separated; ``last`` is the session's last episode."""
-
-    numbers: frozenset[int] = frozenset()
-    ranges: tuple[tuple[int, int], ...] = ()
-    every: int = 0
-    last: bool = False
-    all: bool = False
-
-    @classmethod
-    def parse(cls, spec: str | None) -> EpisodeSelection:
-        numbers: set[int] = set()
-        ranges: list[tuple[int, int]] = []
-        every, last, all_ = 0, False, False
-        for item in (spec or "none").replace(" ", "").lower().split(","):
-            if item in ("", "none"):
-                continue
-            if item == "last":
-                last = True
-            elif item == "all":
-                all_ = True
-            elif m := re.fullmatch(r"every:?(\d+)", item):
-                every = int(m.group(1))
-            elif m := re.fullmatch(r"(\d+)-(\d+)", item):
-                ranges.append((int(m.group(1)), int(m.group(2))))
-            elif item.isdigit():
-                numbers.add(int(item))
-            else:
-                raise TraceError(
-                    f"trace_episodes {spec!r}: cannot read {item!r}; expected episode "
-                    "numbers from 1, ranges such as 10-20, 'last', 'every:K', 'all' or 'none' "
-                    "(e.g. 1,500,last)")
-        if every < 0 or 0 in numbers or any(a < 1 or b < a for a, b in ranges) or (
-                spec and "every" in spec and every == 0):
-            raise TraceError(f"trace_episodes {spec!r}: episodes count from 1 and every:K "
-                             "needs K >= 1")
-        return cls(frozenset(numbers), tuple(ranges), every, last, all_)
-
-    def wants(self, episode: int) -> bool:
-        return (self.all or episode in self.numbers
-                or (self.every > 0 and episode % self.every == 0)
-                or any(a <= episode <= b for a, b in self.ranges))
 
 
 def rebuild_episode(cfg: Any, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
