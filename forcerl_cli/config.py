@@ -302,7 +302,6 @@ def _fac(default: float, doc: str, check: Check | None = None) -> Any:
     return _f(Factor((float(default), float(default))), doc[:cut] + note + doc[cut:], check)
 
 
-SCALE: Check = (lambda v: v > 0, "must be > 0")
 FRACTION: Check = (lambda v: -1 < v < 1, "must be in (-1, 1)")
 
 
@@ -340,21 +339,21 @@ class PerturbationParams:
         "arrives [ms]", NONNEG)
     viscous_scale: Factor = _fac(
         1.0, "arm: factor on the viscous friction B1, B2 (a range is drawn per joint) [-]",
-        SCALE)
+        POS)
     coulomb_scale: Factor = _fac(
         1.0, "arm: factor on the Coulomb friction Fc1, Fc2 (a range is drawn per joint) [-]",
-        SCALE)
-    payload_mass_scale: Factor = _fac(1.0, "arm: factor on the link 2 mass m2 [-]", SCALE)
-    payload_inertia_scale: Factor = _fac(1.0, "arm: factor on the link 2 inertia I2 [-]", SCALE)
+        POS)
+    payload_mass_scale: Factor = _fac(1.0, "arm: factor on the link 2 mass m2 [-]", POS)
+    payload_inertia_scale: Factor = _fac(1.0, "arm: factor on the link 2 inertia I2 [-]", POS)
     wall_x_offset: Factor = _fac(
         0.0, "wall: shift of the whole wall along x (x1 and x2) [m]")
     wall_tilt: Factor = _fac(
         0.0, "wall: rotation of the wall normal about z, about the point (x1, 0); stage 1, "
         "stage 2, the opening and the side walls rotate with it [deg]")
     wall_opening_scale: Factor = _fac(1.0, "wall: factor on the opening half width gap_half "
-                                      "[-]", SCALE)
+                                      "[-]", POS)
     wall_stiffness_scale: Factor = _fac(1.0, "wall: factor on the contact stiffness k [-]",
-                                        SCALE)
+                                        POS)
     wall_damping_scale: Factor = _fac(1.0, "wall: factor on the contact damper b [-]", NONNEG)
     wall_keep_damping_ratio: bool = _f(
         False, "wall: the damper follows the stiffness as b sqrt(k' / k), so a stiffer wall "
