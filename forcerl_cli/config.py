@@ -20,6 +20,7 @@ import difflib
 import hashlib
 import json
 import math
+import re
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field, fields
 from importlib import resources
@@ -866,9 +867,8 @@ def _blame_override(problem: str, source: str, overrides: list[str]) -> str:
     rest = problem.removeprefix(f"{source}: ")
     for text in reversed(overrides):
         key = text.partition("=")[0].strip()
-        unknown = f"unknown key {key}"
-        if rest.startswith(f"{key} = ") or (
-                rest.startswith(unknown) and rest[len(unknown):][:1] in ("", " ", ";")):
+        # the key's own problem, or a rule between keys that names it ("x2 must be > x1")
+        if re.search(rf"(^|[\s(]){re.escape(key)}( = |[;\s]|$)", rest):
             return f"override {text!r}: {rest}"
     return problem
 
