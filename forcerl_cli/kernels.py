@@ -707,6 +707,36 @@ def rollout(p, st, n_substeps, policy, guide, const_action, actions, lookup_ever
     return (OK, first_contact, recess, success_at, peak, last, stage1, n_substeps)
 
 
+
+@njit(cache=True)
+def greedy_success(p, st, guide, n_substeps, rng):
+    """The greedy policy of ``guide`` from ``st`` until success, for at most ``n_substeps``.
+
+    The outcome of ``rollout(POLICY_GUIDE, lookup per step, stop_at_success=True)`` in its
+    (status, success) part, stepped by ``learning_step``: the end-of-training probe then
+    reuses the training kernel's compiled step, and a command that trains never compiles
+    ``rollout``.  A horizon that is not a whole number of steps ends with a shorter step.
+    A start that succeeds and blows up within one step counts as blown up.
+    Returns (status, success).
+    """
+    nsub = int(p[P_NSUB])
+    tmp = np.zeros(4)
+    k = 0
+    while k < n_substeps:
+        a = guide[measured_state_index(p, st, rng, tmp)]
+        if n_substeps - k >= nsub:
+            _, success, status = learning_step(p, st, a)
+        else:  # the last, partial step
+            short = p.copy()
+            short[P_NSUB] = n_substeps - k
+            _, success, status = learning_step(short, st, a)
+        if status != OK:
+            return status, False
+        if success:
+            return OK, True
+        k += nsub
+    return OK, False
+
 # Gains of ``regulate``, packed like the parameters.
 G_KP, G_KI, G_DN, G_DT, G_UMAX = range(5)
 

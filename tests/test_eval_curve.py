@@ -52,6 +52,27 @@ def test_probe_outcomes_equal_the_protocol(preset, episodes):
     assert "success" in got or preset == "thesis"
 
 
+@pytest.mark.parametrize("preset,episodes,overrides", [
+    ("fast", 150, []),
+    ("thesis", 40, []),
+    # sensor noise (the same draws), a command delay, and a horizon that ends mid-step
+    ("fast", 150, ["perturbation.angle_noise=0.02", "perturbation.delay=30",
+                   "evaluation.duration=5.75"]),
+])
+def test_probe_success_count_equals_the_protocol(preset, episodes, overrides):
+    """The count training records (kernels.greedy_success, stepped by learning_step) is
+    the number of starts evaluate() calls a success."""
+    cfg = load_experiment(preset, overrides)
+    agent = AgentState.new(cfg)
+    for _ in train(cfg, agent, episodes):
+        pass
+    probe = TableProbe(cfg, 40)
+    want = evaluate(cfg, Policy(kind="greedy"), guide=agent.guide, starts=probe.starts)
+    n_success = sum(s.outcome == "success" for s in want.starts)
+    assert probe.successes(agent.guide) == n_success
+    assert n_success > 0 or preset == "thesis"
+
+
 def test_auto_interval_and_off():
     """auto: the table's evaluations (20 starts x 6 s, at 1.5 x the cost) stay <= 10 % of
     its training (1000 x 6 x 0.5 s = 3000 s: only the final one); 10 for an SB3 learner and

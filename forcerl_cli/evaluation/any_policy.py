@@ -34,7 +34,7 @@ from forcerl_cli.evaluation.handover import hand_over, handover_metrics
 from forcerl_cli.evaluation.outcomes import classify
 from forcerl_cli.evaluation.policies import Policy, check_guide
 from forcerl_cli.evaluation.results import EvaluationResult, StartResult
-from forcerl_cli.evaluation.rollout import check_start, evaluation_starts
+from forcerl_cli.evaluation.rollout import check_start, evaluation_starts, start_rng
 from forcerl_cli.sim.model import forward_kinematics
 
 Actor = Callable[[Any], Any]
@@ -64,8 +64,7 @@ def _actors(cfg: ExperimentConfig, policy: Any, guide: np.ndarray | None,
         if policy.kind == "random":
             def random_actor(i: int) -> Actor:
                 # the compiled path's draws: one uniform per step from its own generator
-                rng = np.random.Generator(np.random.PCG64(
-                    np.random.SeedSequence([cfg.evaluation.seed, 1, i])))
+                rng = start_rng(cfg, i)
                 return lambda obs: min(n_actions - 1, int(rng.random() * n_actions))
             return random_actor
         raise EvaluationError(f"policy {policy.name!r}: greedy, random or constant only")

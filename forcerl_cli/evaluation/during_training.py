@@ -6,9 +6,12 @@ learner's greedy policy runs the test simulation of ``protocol.evaluate`` from t
 every evaluation).  The row it gives (``point``) goes to ``evaluations.csv``.
 
 ``TableProbe`` evaluates a guide table like ``protocol.evaluate`` does, with one saving: a
-start stops simulating once it has succeeded (``kernels.rollout``'s ``stop_at_success``; the
-outcome can no longer change), so a good policy costs a fraction of the 6 s horizon.
-``tests/test_eval_curve.py`` checks that its outcomes equal ``protocol.evaluate``'s.
+start stops simulating once it has succeeded (the outcome can no longer change), so a good
+policy costs a fraction of the 6 s horizon.  Its success count (what training records)
+comes from ``kernels.greedy_success``, which steps with the training kernel's compiled
+``learning_step``, so that ``train`` compiles no evaluation kernel; the full outcome
+categories (and a lookup every substep) take ``kernels.rollout``.
+``tests/test_eval_curve.py`` checks both against ``protocol.evaluate``.
 """
 
 from __future__ import annotations
@@ -22,7 +25,7 @@ from forcerl_cli import layouts as lay
 from forcerl_cli.config import ExperimentConfig
 from forcerl_cli.evaluation.outcomes import classify
 from forcerl_cli.evaluation.policies import Policy
-from forcerl_cli.evaluation.rollout import CompiledRollout, evaluation_starts
+from forcerl_cli.evaluation.rollout import CompiledRollout, evaluation_starts, start_rng
 from forcerl_cli.evaluation.stats import wilson_interval
 
 AUTO_MAX_EVALUATIONS = 10
@@ -91,7 +94,20 @@ class TableProbe:
         return out
 
     def successes(self, guide: np.ndarray) -> int:
-        return sum(o == "success" for o in self.outcomes(guide))
+        """How many starts succeed under the greedy ``guide``."""
+        if self.cfg.evaluation.lookup != "step":
+            return sum(o == "success" for o in self.outcomes(guide))
+        from forcerl_cli import kernels
+
+        guide = np.ascontiguousarray(guide, dtype=np.int64).reshape(-1)
+        p = kernels.pack(self.cfg)
+        done = 0
+        for i, q in enumerate(self.starts):
+            st = np.zeros(lay.N_STATE)
+            st[lay.S_Q1], st[lay.S_Q2] = q[0], q[1]
+            _, success = kernels.greedy_success(p, st, guide, self._n, start_rng(self.cfg, i))
+            done += bool(success)
+        return done
 
 
 class ModelProbe:

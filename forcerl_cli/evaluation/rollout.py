@@ -42,6 +42,12 @@ def evaluation_starts(cfg: ExperimentConfig, n: int, seed: int | None = None) ->
     return out
 
 
+def start_rng(cfg: ExperimentConfig, index: int) -> np.random.Generator:
+    """The generator of start number ``index``'s rollout (sensor noise, the random policy)."""
+    return np.random.Generator(np.random.PCG64(np.random.SeedSequence(
+        [cfg.evaluation.seed, 1, index])))
+
+
 def check_start(cfg: ExperimentConfig, q: tuple[float, float]) -> None:
     """Refuse a start that puts the tool inside the wall (``sim.simulation.inside_wall``)."""
     reason = inside_wall(cfg, float(q[0]), float(q[1]))
@@ -96,8 +102,7 @@ class CompiledRollout:
 
         st = np.zeros(lay.N_STATE)
         st[lay.S_Q1], st[lay.S_Q2] = q[0], q[1]
-        seq = np.random.SeedSequence([self.cfg.evaluation.seed, 1, index])
-        rng = np.random.Generator(np.random.PCG64(seq))
+        rng = start_rng(self.cfg, index)
         rec = self._rec if record else self._none
         out = lay.RolloutSummary(*kernels.rollout(
             self.p, st, self.n, self.code, self.guide, self.policy.action, self._actions,
