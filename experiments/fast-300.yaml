@@ -1,8 +1,10 @@
-# Found by forcerl sweep (README "What the sweep found"): held-out seeds 100-109 on other starts
-# reach 95 % mean greedy success at 275 episodes (96.8 %), 94.4 % at 300.
-# best trial 139 of sweep 'fast-300-refined': objective 0.97210, mean greedy success 97.2% over seeds [0, 1, 2, 3, 4, 5, 6, 7, 8, 9]
-# episodes to 95 %: 200; trial folder /tmp/sweep-runs/sweeps/fast-300-refined/trials/0139
-# searched: learning.tool_bin_width=0.1698, learning.success_bonus=8.76, learning.epsilon=0.6048, learning.epsilon_decay=0.001908, learning.epsilon_min=0.2952, learning.learning_rate=mean, learning.alpha=0.5976, simulation.step_duration=0.6, episodes.steps=14
+# Found by forcerl sweep (README "What the sweep found", sweep 3): on held-out seeds 100-109,
+# evaluated on other starts (evaluation.seed=777), 98.4 % mean greedy success after its 300
+# episodes (95 % t-interval 97.2-99.7 %, per seed 94.0-100 %); 95 % first reached at 150
+# episodes, and at least 97.6 % at every 25 episodes from 200 on.
+# best trial 53 of sweep 'fast-300-robust': objective 0.96658, mean greedy success 97.9% over seeds [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14]
+# episodes to 95 %: 200; trial folder /tmp/sweep3-runs/sweeps/fast-300-robust/trials/0053
+# searched: learning.tool_bin_width=0.1674, learning.success_bonus=13.85, learning.epsilon=0.5509, learning.epsilon_decay=0.00345, learning.epsilon_min=0.05386, learning.learning_rate=mean, learning.alpha=0.6203, learning.gamma=0.7782, learning.replay_sweeps=26, learning.terminal=absorb, simulation.step_duration=0.5, episodes.steps=17
 name: fast-300
 seed: 0
 arm:
@@ -33,28 +35,28 @@ control:
   n_actions: 37
 simulation:
   dt: 0.001
-  step_duration: 0.6
+  step_duration: 0.5
   integrator: semi_implicit_euler
   success_hold: 0.1
   max_joint_speed: 200.0
 learning:
   state: tool_position
   n_bins: 25
-  tool_bin_width: 0.16976978247059676
+  tool_bin_width: 0.1674221853420033
   velocity_bins: 0
   velocity_limit: 1.0
-  alpha: 0.5975906169531429
+  alpha: 0.620333904042553
   learning_rate: mean
-  gamma: 0.9
-  epsilon: 0.604816219638369
-  epsilon_decay: 0.0019082061389592358
-  epsilon_min: 0.2952103776808831
-  success_bonus: 8.759607985519628
-  replay_sweeps: 0
+  gamma: 0.7782373785789326
+  epsilon: 0.5508501587505857
+  epsilon_decay: 0.0034504988305325505
+  epsilon_min: 0.053857150171662135
+  success_bonus: 13.846029512344444
+  replay_sweeps: 26
   terminal: absorb
 episodes:
   count: 300
-  steps: 14
+  steps: 17
   start_x_min: 0.1
   filter_lambda: 0.01
   filter_lambda_heavy: 0.001
@@ -69,3 +71,5 @@ evaluation:
   hold_tangential_damping: 100.0
   hold_force_limit: 30.0
   settle_band: 0.02
+  eval_every: 0
+  eval_starts: 20
