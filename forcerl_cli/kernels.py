@@ -13,6 +13,7 @@ every array a kernel fills follows a field table of ``layouts`` (``L_*``, ``R_*`
 from __future__ import annotations
 
 import math
+import sys
 
 import numba
 import numpy as np
@@ -114,6 +115,28 @@ from forcerl_cli.layouts import (  # noqa: F401 (EV_*, O_* are used by the envs 
 from forcerl_cli.sim.contact import WALL_SLIP
 from forcerl_cli.sim.model import COULOMB_SMOOTHING
 from forcerl_cli.sim.perturbation import Draw, delay_substeps, effective_config
+
+
+def _load_numba_without_blas_check() -> None:
+    """Import numba's array-math registry with scipy's BLAS check failing at once.
+
+    numba's first compile or cache load imports ``scipy.linalg`` (0.25-0.3 s here, in every
+    process, when scipy is installed) only to learn whether ``np.dot`` and ``np.linalg`` can
+    call BLAS.  No kernel uses them, so while the registry loads, a scipy not yet imported
+    reads as absent; it imports normally afterwards.
+    """
+    blocked = next((m for m in ("scipy", "scipy.linalg") if m not in sys.modules), None)
+    if blocked is None:
+        return
+    sys.modules[blocked] = None  # type: ignore[assignment]  (import raises ImportError)
+    try:
+        import numba.np.arraymath  # noqa: F401
+    finally:
+        if sys.modules.get(blocked, 0) is None:
+            del sys.modules[blocked]
+
+
+_load_numba_without_blas_check()
 
 # -- packed parameter layout -------------------------------------------------------------
 (P_L1, P_L2, P_LC1, P_LC2, P_M1, P_M2, P_D11C, P_D12C, P_D22, P_H, P_B1, P_B2, P_FC1, P_FC2,

@@ -6,6 +6,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 PKG = Path(__file__).resolve().parents[1] / "forcerl_cli"
 
 
@@ -49,3 +51,21 @@ def test_kernels_never_rebind_a_layout_name():
                 if isinstance(n, ast.Name) and n.id in names:
                     rebound.add(n.id)
     assert not rebound, sorted(rebound)
+
+
+def test_kernels_leave_scipy_importable():
+    """kernels skips numba's scipy BLAS check at start-up (no kernel uses BLAS): the kernels
+    run without importing scipy.linalg, and a later ``import scipy.linalg`` still works."""
+    pytest.importorskip("scipy")
+    code = ("import sys\n"
+            "from forcerl_cli import kernels, load_experiment\n"
+            "import numpy as np\n"
+            "p = kernels.pack(load_experiment('fast'))\n"
+            "st = np.zeros(8); st[0], st[1] = 1.0, 1.0\n"
+            "kernels.learning_step(p, st, 3)\n"
+            "assert 'scipy.linalg' not in sys.modules, 'numba imported scipy.linalg'\n"
+            "import scipy.linalg\n"
+            "assert scipy.linalg.det(np.eye(2)) == 1.0\n")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         cwd=Path(__file__).resolve().parents[1])
+    assert res.returncode == 0, res.stderr

@@ -43,6 +43,16 @@ def test_bootstrap_is_seeded_and_covers_the_statistic():
     assert all(math.isnan(b) for b in bootstrap_interval([1.0]))
 
 
+@pytest.mark.parametrize("n", [2, 5, 10, 17, 40])
+def test_bootstrap_of_the_iqm_is_the_generic_bootstrap(n):
+    """The IQM's all-resamples-at-once path gives the generic path's interval, bit for bit
+    (inf included: episodes to a level that some seeds never reach)."""
+    rng = np.random.default_rng(n)
+    for v in (list(rng.random(n)), [math.inf, *rng.random(n - 1)], [math.inf] * n):
+        assert bootstrap_interval(v) == bootstrap_interval(
+            v, statistic=lambda x: interquartile_mean(x))
+
+
 def _group(tmp_path, curves):
     """A seed group whose runs hold the given evaluations.csv curves."""
     group = tmp_path / "g"

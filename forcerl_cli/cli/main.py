@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import sys
 from typing import Any
 
@@ -67,4 +68,11 @@ app.command()(sweep)
 
 
 def main() -> None:
-    app()
+    """The console entry point: run one command, then exit the process."""
+    try:
+        app()
+    finally:
+        # the process ends here: exempt what the command built (numba's compiled code, the
+        # imported libraries) from the garbage collections of interpreter shutdown, which
+        # cost 0.1-0.2 s; at-exit handlers and finalizers run as usual
+        gc.freeze()

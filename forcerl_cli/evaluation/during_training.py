@@ -80,6 +80,7 @@ class TableProbe:
         self.cfg = cfg
         self.starts = evaluation_starts(cfg, n_starts or cfg.evaluation.eval_starts)
         self._n = round(cfg.evaluation.duration / cfg.simulation.dt)
+        self._p: np.ndarray | None = None  # packed on first use (it imports the kernels)
 
     def outcomes(self, guide: np.ndarray) -> list[str]:
         """The outcome (``outcomes.OUTCOMES``) of each start under the greedy ``guide``."""
@@ -100,7 +101,9 @@ class TableProbe:
         from forcerl_cli import kernels
 
         guide = np.ascontiguousarray(guide, dtype=np.int64).reshape(-1)
-        p = kernels.pack(self.cfg)
+        if self._p is None:
+            self._p = kernels.pack(self.cfg)
+        p = self._p
         done = 0
         for i, q in enumerate(self.starts):
             st = np.zeros(lay.N_STATE)

@@ -125,7 +125,12 @@ def bootstrap_interval(values: Sequence[float],
     rng = np.random.Generator(np.random.PCG64(seed))
     arr = np.asarray(values, dtype=np.float64)
     idx = rng.integers(0, n, size=(samples, n))
-    stats = np.sort([statistic(list(arr[i])) for i in idx])
+    if statistic is interquartile_mean:  # all resamples at once, the same arithmetic
+        k = n // 4
+        mid = np.sort(arr[idx], axis=1)[:, k:n - k]
+        stats = np.sort(np.cumsum(mid, axis=1)[:, -1] / mid.shape[1])  # summed in order
+    else:
+        stats = np.sort([statistic(list(arr[i])) for i in idx])
     lo_q, hi_q = (1 - confidence) / 2, 1 - (1 - confidence) / 2
     # the order statistics at the quantiles (no interpolation: inf stays inf)
     lo = stats[min(samples - 1, int(math.floor(lo_q * (samples - 1))))]

@@ -158,8 +158,9 @@ def _group(cfg: ExperimentConfig, seeds: list[int], runs_dir: Path, episodes: in
 
 
 def _warm_kernels() -> None:
-    """Load every compiled kernel a cell uses (one episode, one test start)."""
+    """Load every compiled kernel a cell uses (one episode, one probe start, one test start)."""
     from forcerl_cli.config import load_experiment
+    from forcerl_cli.evaluation.during_training import TableProbe
     from forcerl_cli.evaluation.protocol import evaluate, parse_policy
     from forcerl_cli.rl.learning import AgentState, train
 
@@ -167,6 +168,7 @@ def _warm_kernels() -> None:
     agent = AgentState.new(cfg)
     for _ in train(cfg, agent, 1):
         pass
+    TableProbe(cfg, 1).successes(agent.guide)
     evaluate(cfg, parse_policy("greedy", cfg.control.n_actions), guide=agent.guide, n_starts=1)
 
 
