@@ -6,7 +6,13 @@ time) / cores, the issue's target being <= 1.3 x ideal; then the same for the fo
 (``study.run_study``: a spawned pool per entry, then the group evaluated in the parent).
 Prints the load average too: on a shared machine every figure stretches.
 
-    python benchmarks/bench_study.py [--repeat 3] [--seeds 0-9]
+    python benchmarks/bench_study.py [--repeat 3] [--seeds 0-9] [--entries fast ...]
+    python benchmarks/bench_study.py --entries fast fast:learning.success_bonus=10 \
+        fast:learning.epsilon_min=0.1 --skip-former      # 30 cells: the fixed costs amortised
+
+The fixed costs of one command (interpreter and CLI start, numba's start-up and the kernel
+cache, the table and the figure at the end: about 0.8 s here) weigh less the more cells a
+study has, so the ratio falls with its size.
 """
 
 from __future__ import annotations
@@ -57,11 +63,14 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--seeds", default="0-9")
+    ap.add_argument("--entries", nargs="+", default=["fast"],
+                    help="study entries (default: fast)")
+    ap.add_argument("--skip-former", action="store_true", help="skip the former path")
     args = ap.parse_args()
     cores = os.cpu_count() or 1
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        new = [sys.executable, "-m", "forcerl_cli", "study", "fast", "--seeds", args.seeds,
+        new = [sys.executable, "-m", "forcerl_cli", "study", *args.entries, "--seeds", args.seeds,
                "--json", "--runs-dir", str(tmp / "runs")]
         once(new, tmp)  # warm the kernel cache
         best = None
@@ -72,7 +81,8 @@ def main() -> None:
                 best = (wall, work, during, study["rows"][0]["wall_seconds"])
         wall, work, during, inner = best
         print(f"load average before: {os.getloadavg()[0]:.2f} on {cores} cores")
-        print(f"forcerl study fast --seeds {args.seeds}: wall {wall:.2f} s (best of "
+        print(f"forcerl study {' '.join(args.entries)} --seeds {args.seeds}: "
+              f"wall {wall:.2f} s (best of "
               f"{args.repeat}), pool part {inner:.2f} s; cells' train+eval {work:.2f} s, "
               f"ideal {work / cores:.2f} s; wall / ideal = {wall / (work / cores):.2f} "
               f"(pool part / ideal = {inner / (work / cores):.2f}; target <= 1.3)")
@@ -80,6 +90,8 @@ def main() -> None:
         print(f"  with the evaluation during training ({during:.2f} s, the curves' 20 points) "
               f"counted as work: {full:.2f} s, ideal {full / cores:.2f} s; wall / ideal = "
               f"{wall / (full / cores):.2f} (pool part / ideal = {inner / (full / cores):.2f})")
+        if args.skip_former or args.entries != ["fast"]:
+            return
         old = [sys.executable, "-c", OLD, args.seeds, str(tmp / "old")]
         best_old = min(once(old, tmp)[0] for _ in range(args.repeat))
         print(f"former path (pool per entry, evaluation in the parent): wall {best_old:.2f} s")

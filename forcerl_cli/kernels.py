@@ -585,14 +585,11 @@ def train_episodes(p, Q, visits, guide, rng, first_episode, n_episodes, ep_out, 
     mirrors: learning.reference_train.  ``ep_out[i]`` = one row of the episode output
     (``EO_*`` columns); ``log[i * steps + t]`` = one row of the step log (``L_*`` columns).
     With replay sweeps, every updated transition is appended to ``trans`` (from row
-    ``n_trans``; the caller sizes it) and the sweeps run after every episode.
+    ``n_trans``; the caller sizes it); the caller runs ``replay_sweeps`` after every episode
+    (so a run without them never compiles that kernel).
     Returns (status, episodes completed, substeps simulated, transitions stored).
     """
     replay = p[P_REPLAY] > 0.0
-    n_s, n_a = Q.shape
-    V = np.zeros(n_s if replay else 0)
-    acc = np.zeros((n_s, n_a) if replay else (0, 0))
-    cnt = np.zeros((n_s, n_a) if replay else (0, 0))
     steps = int(p[P_STEPS])
     n_act = int(p[P_NACT])
     nsub = int(p[P_NSUB])
@@ -646,8 +643,6 @@ def train_episodes(p, Q, visits, guide, rng, first_episode, n_episodes, ep_out, 
         ep_out[i, EO_STEPS] = done_steps
         ep_out[i, EO_SUCCESS] = 1.0 if succeeded else 0.0
         ep_out[i, EO_EPSILON] = eps
-        if replay:
-            replay_sweeps(p, Q, guide, trans, n_trans, V, acc, cnt)
     return OK, n_episodes, substeps, n_trans
 
 

@@ -271,22 +271,28 @@ def train(cfg: ExperimentConfig, agent: AgentState, n_episodes: int,
 def _run_kernel(cfg: ExperimentConfig, p: np.ndarray, agent: AgentState, n: int,
                 ep_out: np.ndarray, log: np.ndarray, trans: np.ndarray,
                 n_trans: int) -> tuple[int, int, int, int]:
-    """``n`` episodes of ``kernels.train_episodes``; with ranged perturbation factors, one
-    call per episode with the parameters of that episode's draw (from ``agent.rng``)."""
+    """``n`` episodes of ``kernels.train_episodes``; one call per episode with ranged
+    perturbation factors (with the parameters of that episode's draw, from ``agent.rng``)
+    or with replay sweeps (``kernels.replay_sweeps`` after each episode)."""
     from forcerl_cli import kernels
 
-    if not cfg.perturbation.randomised:
+    replay = cfg.learning.replay_sweeps > 0
+    if not (cfg.perturbation.randomised or replay):
         return kernels.train_episodes(p, agent.Q, agent.visits, agent.guide, agent.rng,
                                       agent.episodes_done, n, ep_out, log, trans, n_trans)
+    if replay:  # the sweeps' scratch: V(x), and the sum and count of each (s, a)'s targets
+        V, acc, cnt = np.zeros(len(agent.Q)), np.zeros_like(agent.Q), np.zeros_like(agent.Q)
     steps, total = cfg.episodes.steps, 0
     for i in range(n):
-        pe = kernels.pack(cfg, sample(cfg, agent.rng))
+        pe = kernels.pack(cfg, sample(cfg, agent.rng)) if cfg.perturbation.randomised else p
         status, _, sub, n_trans = kernels.train_episodes(
             pe, agent.Q, agent.visits, agent.guide, agent.rng, agent.episodes_done + i, 1,
             ep_out[i:i + 1], log[i * steps:(i + 1) * steps], trans, n_trans)
         total += sub
         if status != kernels.OK:
             return status, i, total, n_trans
+        if replay:
+            kernels.replay_sweeps(pe, agent.Q, agent.guide, trans, n_trans, V, acc, cnt)
     return kernels.OK, n, total, n_trans
 
 
