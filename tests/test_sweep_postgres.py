@@ -74,16 +74,21 @@ def test_two_workers_share_the_trials(tmp_path, pg_url):
             "sweep_trial"] == t.number
 
 
-def test_killed_worker_trial_is_failed_and_retried(tmp_path, pg_url):
+@pytest.mark.parametrize("where", ["this host", "another host"])
+def test_killed_worker_trial_is_failed_and_retried(tmp_path, pg_url, where):
+    """A worker killed mid-trial: on this host the next worker sees its process is gone; on
+    another host (its trial tagged with another host name) only the storage's heartbeat
+    tells, once the trial's heartbeat is older than the grace period."""
+    name = "killed-" + where.split()[0]
     _setup(tmp_path, 3000, "learning.learning_rate: {choices: [mean, count]}\n")
     args = ("--rung", 100, "--rung-starts", 4, "--pruner", "none", "--heartbeat", 1, "-q")
-    a = _worker(tmp_path, pg_url, "killed", 2, *args)
+    a = _worker(tmp_path, pg_url, name, 2, *args)
     study, victim = None, None
     deadline = time.monotonic() + 300
     while victim is None and time.monotonic() < deadline:
         time.sleep(0.5)
         try:
-            study = study or _study(pg_url, "killed")
+            study = study or _study(pg_url, name)
         except Exception:  # not created yet
             continue
         running = study.get_trials(states=(optuna.trial.TrialState.RUNNING,))
@@ -95,13 +100,17 @@ def test_killed_worker_trial_is_failed_and_retried(tmp_path, pg_url):
         time.sleep(0.2)
     a.send_signal(signal.SIGKILL)
     a.wait()
-    b = _worker(tmp_path, pg_url, "killed", 2, *args)
+    if where == "another host":
+        study._storage.set_trial_user_attr(victim._trial_id, "worker", {
+            "host": "another-machine.invalid", "pid": 1, "trial": victim.number})
+    b = _worker(tmp_path, pg_url, name, 2, *args)
     _, err = b.communicate(timeout=600)
     assert b.returncode == 0, err
     trials = {t.number: t for t in study.get_trials()}
     S = optuna.trial.TrialState
     assert trials[victim.number].state == S.FAIL
-    assert "died mid-trial" in trials[victim.number].user_attrs["failure"]
+    if where == "this host":
+        assert "died mid-trial" in trials[victim.number].user_attrs["failure"]
     retried = [t for t in trials.values() if t.user_attrs.get("retry_of") == victim.number]
     assert len(retried) == 1 and retried[0].state == S.COMPLETE
     assert retried[0].params == victim.params
