@@ -243,6 +243,10 @@ def train(cfg: ExperimentConfig, agent: AgentState, n_episodes: int,
     kernels.train_episodes(p, agent.Q, agent.visits, agent.guide, agent.rng, 0, 0,
                            lay.EPISODE_OUT.zeros(0), lay.STEP_LOG.zeros(0), agent.transitions, 0)
     replay = cfg.learning.replay_sweeps > 0
+    if replay:  # over no transitions: changes nothing
+        kernels.replay_sweeps(p, agent.Q, agent.guide, agent.transitions, 0,
+                              np.zeros(len(agent.Q)), np.zeros_like(agent.Q),
+                              np.zeros_like(agent.Q))
     while left > 0:
         n = min(chunk, left)
         ep_out = lay.EPISODE_OUT.zeros(n)
