@@ -2,19 +2,23 @@
 test the pick on seeds and evaluation starts that the sweep never saw.
 
 1. the ``--top`` best complete trials of the study are retrained on the validation seeds
-   (``--validate``, default 10-19; the sweep's evaluation starts);
+   (``--validate``, default 10-19; the sweep's evaluation starts; seeds the sweep scored on
+   are refused, so a sweep on seeds 0-14 needs e.g. ``--validate 20-39``);
 2. the best of them on validation (mean greedy success) is retrained on the test seeds
    (``--test``, default 100-109) and evaluated on other starts (``evaluation.seed`` =
    ``--eval-seed``, default 777) every ``--every`` episodes, which gives its episodes to
    95 % mean greedy success.
 
     python benchmarks/sweep_heldout.py fast-300 --storage sqlite:///runs/sweeps/fast-300/sweep.db
+    python benchmarks/sweep_heldout.py fast-300-robust --validate 20-39 \
+        --storage sqlite:///runs/sweeps/fast-300-robust/sweep.db
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -22,7 +26,7 @@ from pathlib import Path
 from forcerl_cli.evaluation.stats import mean_t_interval
 from forcerl_cli.experiments.cells import train_in_rungs
 from forcerl_cli.experiments.groups import parse_seeds
-from forcerl_cli.experiments.sweep import finished, load_study
+from forcerl_cli.experiments.sweep import ATTR, finished, load_study
 from forcerl_cli.experiments.sweep_report import best_experiment, best_yaml
 
 
@@ -38,6 +42,12 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=None, help="write the pick as an experiment")
     args = ap.parse_args()
     study = load_study(args.storage, args.study)
+    scored = set(study.user_attrs.get(ATTR, {}).get("seeds", []))
+    for flag, seeds in (("--validate", args.validate), ("--test", args.test)):
+        if shared := scored & set(parse_seeds(seeds)):
+            print(f"error: {flag} {seeds}: seeds {sorted(shared)} are the sweep's own (not "
+                  "held out); pick others", file=sys.stderr)
+            sys.exit(2)
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
         picks = []
