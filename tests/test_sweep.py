@@ -184,3 +184,66 @@ def test_journal_file_storage(tmp_path, short, monkeypatch):
 
     out = json.loads(r.stdout)
     assert sum(out["states"].get(k, 0) for k in ("COMPLETE", "PRUNED")) == 2
+
+
+POP = """
+import sys, time, warnings
+import optuna
+warnings.simplefilter("ignore")
+from forcerl_cli.experiments.optuna_storage import open_storage
+study = optuna.load_study(study_name="queue", storage=open_storage(sys.argv[1]))
+start = float(sys.argv[2])
+while time.time() < start:
+    pass
+got = []
+while (tid := study._pop_waiting_trial_id()) is not None:
+    got.append(tid)
+print(" ".join(map(str, got)))
+"""
+
+
+def test_sqlite_hands_each_waiting_trial_to_one_process(tmp_path):
+    """Four processes take waiting trials from one SQLite study at once: each trial goes to
+    exactly one of them (SQLite ignores FOR UPDATE; without the storage's BEGIN IMMEDIATE
+    about a fifth of the trials went to two processes)."""
+    from forcerl_cli.experiments.optuna_storage import open_storage
+
+    url = f"sqlite:///{tmp_path / 'queue.db'}"
+    study = optuna.create_study(study_name="queue", storage=open_storage(url))
+    for i in range(100):
+        study.enqueue_trial({"cell": i})
+    start = time.time() + 3.0  # every process popping from the same moment on
+    procs = [subprocess.Popen([sys.executable, "-c", POP, url, str(start)],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for _ in range(4)]
+    popped = []
+    for p in procs:
+        out, err = p.communicate(timeout=300)
+        assert p.returncode == 0, err
+        popped += [int(t) for t in out.split()]
+    assert sorted(popped) == sorted(t._trial_id for t in study.get_trials())
+
+
+def test_a_trial_ended_by_another_worker_meanwhile_is_survived(tmp_path):
+    """The worker whose trial was failed as stale while it ran (another worker's heartbeat
+    check) drops its result and goes on with the next waiting trial, without a traceback."""
+    from forcerl_cli.experiments.optuna_storage import open_storage, optimize
+
+    study = optuna.create_study(study_name="q", storage=open_storage(
+        f"sqlite:///{tmp_path / 'q.db'}"))
+    for i in range(2):
+        study.enqueue_trial({"cell": i})
+    said = []
+
+    def objective(trial):
+        cell = trial.suggest_int("cell", 0, 1)
+        if cell == 0:  # as if another worker failed this trial as stale meanwhile
+            study._storage.set_trial_state_values(trial._trial_id,
+                                                  optuna.trial.TrialState.FAIL)
+        return float(cell)
+
+    for _ in range(2):  # the worker loop: optimize until no trial is waiting
+        optimize(study, objective, said.append, n_trials=1)
+    S = optuna.trial.TrialState
+    assert [t.state for t in study.get_trials()] == [S.FAIL, S.COMPLETE]
+    assert len(said) == 1 and "ended by another worker" in said[0]

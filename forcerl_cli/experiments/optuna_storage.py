@@ -25,6 +25,7 @@ import os
 import socket
 import time
 import warnings
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -69,6 +70,29 @@ def _journal_path(url: str) -> Path | None:
     return None
 
 
+def _serialise_sqlite_transactions(engine: Any) -> None:
+    """Make every transaction on an SQLite storage take the write lock when it begins.
+
+    Optuna hands a waiting trial to one process by reading it ``FOR UPDATE``, checking it
+    is still waiting and marking it running; SQLite has no row locks and ignores ``FOR
+    UPDATE``, so two processes could both read "waiting" and both run the trial (about one
+    trial in five with four workers popping at once).  ``BEGIN IMMEDIATE`` (SQLAlchemy's
+    recipe for SQLite transactions) serialises the read with the write.  PostgreSQL and
+    MySQL lock the row and need none of this.
+    """
+    from sqlalchemy import event
+
+    @event.listens_for(engine, "connect")
+    def _no_driver_begin(dbapi_connection: Any, _record: Any) -> None:
+        dbapi_connection.isolation_level = None  # the driver's own deferred BEGIN: off
+
+    @event.listens_for(engine, "begin")
+    def _begin_immediate(connection: Any) -> None:
+        connection.exec_driver_sql("BEGIN IMMEDIATE")
+
+    engine.dispose()  # the connections opened while creating the storage lack the hook
+
+
 def open_storage(url: str, heartbeat: float = 10.0) -> Any:
     """An Optuna storage for ``url`` (see the module docstring); raises ``StorageError``."""
     import optuna
@@ -102,11 +126,14 @@ def open_storage(url: str, heartbeat: float = 10.0) -> Any:
             try:
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
-                    return RDBStorage(full, engine_kwargs={"connect_args": connect,
-                                                           "pool_pre_ping": True},
-                                      heartbeat_interval=max(1, round(heartbeat)),
-                                      grace_period=max(3, round(3 * heartbeat)),
-                                      failed_trial_callback=retry(max_retry=MAX_RETRY))
+                    storage = RDBStorage(full, engine_kwargs={"connect_args": connect,
+                                                              "pool_pre_ping": True},
+                                         heartbeat_interval=max(1, round(heartbeat)),
+                                         grace_period=max(3, round(3 * heartbeat)),
+                                         failed_trial_callback=retry(max_retry=MAX_RETRY))
+                if scheme.startswith("sqlite"):
+                    _serialise_sqlite_transactions(storage.engine)
+                return storage
             except Exception as exc:  # two processes creating the tables of a new database
                 text = str(exc)
                 if attempt == 4 or not any(m in text.lower() for m in (
@@ -143,6 +170,36 @@ def _alive(pid: int) -> bool:
             return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
     except OSError:
         return True
+
+
+def optimize(study: Any, objective: Callable[[Any], float], say: Callable[[str], None],
+             **kwargs: Any) -> None:
+    """``study.optimize(objective, **kwargs)``, going on when a trial this worker ran was
+    ended meanwhile by another worker (failed as stale when this worker's heartbeat stalled
+    past the grace period, e.g. on a suspended machine): Optuna then cannot store the
+    result and raises; the result is dropped, and the retry that failing queued runs the
+    trial again."""
+    returned: list[int] = []  # the trial whose objective returned last
+
+    def tracked(trial: Any) -> float:
+        returned.clear()
+        value = objective(trial)
+        returned.append(trial._trial_id)
+        return value
+
+    try:
+        study.optimize(tracked, **kwargs)
+    except (ValueError, AssertionError) as exc:
+        # storing the result failed: "Cannot tell a COMPLETE trial." (or, for a failed one,
+        # the assertion Optuna's logging of it trips over)
+        told = str(exc).startswith("Cannot tell a") or str(exc) == "Should not reach."
+        if not (told and returned):
+            raise
+        t = study._storage.get_trial(returned[0])
+        if not t.state.is_finished():
+            raise
+        say(f"trial {t.number} was ended by another worker while this one ran it "
+            f"(now {t.state.name.lower()}); its result is dropped, the retry runs it")
 
 
 def reap_dead_trials(study: Any) -> list[int]:

@@ -356,7 +356,7 @@ def _cell_worker(url: str, name: str, ident: dict[str, Any], runs_dir: str,
     """Take waiting cells until none is waiting or running."""
     from optuna.trial import TrialState
 
-    from forcerl_cli.experiments.optuna_storage import reap_dead_trials, worker_tag
+    from forcerl_cli.experiments.optuna_storage import optimize, reap_dead_trials, worker_tag
     from forcerl_cli.experiments.sweep import SurplusTrialError
 
     study = _open_queue(url, name, ident, len(jobs_meta), heartbeat)
@@ -382,8 +382,8 @@ def _cell_worker(url: str, name: str, ident: dict[str, Any], runs_dir: str,
     while True:
         reap_dead_trials(study)
         if study.get_trials(deepcopy=False, states=(TrialState.WAITING,)):
-            study.optimize(objective, callbacks=[drained], catch=(SurplusTrialError,),
-                           gc_after_trial=False)
+            optimize(study, objective, say, callbacks=[drained], catch=(SurplusTrialError,),
+                     gc_after_trial=False)
             continue
         if not study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
             return

@@ -257,7 +257,7 @@ def run_worker(spec: SweepSpec, url: str, name: str, say: Callable[[str], None],
                poll: float = 1.0) -> None:
     """Work on study ``name`` until it holds ``spec.trials`` finished trials and none is
     running or waiting (a dead worker's trial is failed and requeued, then run here)."""
-    from forcerl_cli.experiments.optuna_storage import reap_dead_trials
+    from forcerl_cli.experiments.optuna_storage import optimize, reap_dead_trials
 
     study = open_study(spec, url, name)
     objective = _objective(spec, say)
@@ -272,8 +272,8 @@ def run_worker(spec: SweepSpec, url: str, name: str, say: Callable[[str], None],
             say(f"trial {n}: its worker died; marked failed and queued again")
         active, waiting, running = _active(study)
         if waiting or active < spec.trials:
-            study.optimize(objective, callbacks=[enough],
-                           catch=(SurplusTrialError, InvalidTrialError), gc_after_trial=False)
+            optimize(study, objective, say, callbacks=[enough],
+                     catch=(SurplusTrialError, InvalidTrialError), gc_after_trial=False)
             continue
         if not running:
             return
