@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import functools
 import hashlib
 import json
 import math
@@ -51,6 +52,13 @@ AT_LEAST_1: Check = (lambda v: v >= 1, "must be >= 1")
 _FROZEN = {"frozen": True, "slots": True, "kw_only": True}
 
 
+@functools.cache
+def field_types(cls: type) -> dict[str, Any]:
+    """The resolved annotation of each field of a config section (resolved once per class:
+    ``typing.get_type_hints`` costs more than the rest of a section's validation)."""
+    return get_type_hints(cls)
+
+
 class _Section:
     """Validation on construction for a config section (a frozen dataclass)."""
 
@@ -59,7 +67,7 @@ class _Section:
     def __post_init__(self) -> None:
         name = _SECTION_NAME.get(type(self), type(self).__name__)
         problems = []
-        hints = get_type_hints(type(self))
+        hints = field_types(type(self))
         for f in fields(self):  # type: ignore[arg-type]
             value = getattr(self, f.name)
             kind = hints[f.name]
@@ -681,7 +689,7 @@ def _build_section(cls: type, name: str, raw: Any, source: str, problems: list[s
     if not isinstance(raw, Mapping):
         problems.append(f"{source}: {name} = {raw!r}: must be a mapping of keys")
         return None
-    hints = get_type_hints(cls)
+    hints = field_types(cls)
     names = [f.name for f in fields(cls)]
     kwargs = {}
     before = len(problems)

@@ -22,9 +22,9 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Any, get_type_hints
+from typing import Any
 
-from forcerl_cli.config import SECTIONS, TOP_LEVEL, ExperimentConfig, read_yaml
+from forcerl_cli.config import SECTIONS, TOP_LEVEL, ExperimentConfig, field_types, read_yaml
 from forcerl_cli.errors import ConfigError
 
 RANGE_KEYS = ("low", "high", "step", "log")
@@ -89,7 +89,7 @@ class Space:
 def _field_kinds() -> dict[str, type]:
     kinds: dict[str, type] = {"seed": int, "name": str}
     for section, cls in SECTIONS.items():
-        hints = get_type_hints(cls)
+        hints = field_types(cls)
         for f in fields(cls):
             kinds[f"{section}.{f.name}"] = hints[f.name]
     return kinds
