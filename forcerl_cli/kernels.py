@@ -316,10 +316,14 @@ def _rk4(p, st, q1, q2, dq1, dq2, fcx, fcy, in_recess):
 
 
 @njit(cache=True, inline="always")
-def substep(p, st, fcx, fcy):
+def substep(p, st, fcx, fcy, rk4):
     """One substep in place on ``st`` = [q1, q2, dq1, dq2, in_recess, hold].
 
     mirrors: simulation.reference_substep.  Returns (x, y, vx, vy, Fx, Fy) at its start.
+    ``rk4`` picks the integrator: True for RK4, False for semi-implicit Euler, or None for
+    semi-implicit Euler with the RK4 branch compiled out (numba drops a branch on ``is
+    None`` of a None argument before compiling it), which is how the training kernels get
+    it from ``integrator_arg``: an Euler run never compiles ``_rk4``.
     """
     q1, q2, dq1, dq2 = st[0], st[1], st[2], st[3]
     x, y, J11, J12, J21, J22, s2, c2, c1, c12 = _kin(p, q1, q2)
@@ -337,7 +341,7 @@ def substep(p, st, fcx, fcy):
     vy = J21 * dq1 + J22 * dq2
     fx, fy = _wall_force(p, x, y, vx, vy, in_recess)
     dt = p[P_DT]
-    if p[P_RK4] == 0.0:
+    if rk4 is None or not rk4:
         a1, a2 = _ddq(p, dq1, dq2, fcx - fx, fcy - fy, J11, J12, J21, J22, s2, c2, c1, c12)
         ndq1 = dq1 + dt * a1
         ndq2 = dq2 + dt * a2
@@ -375,10 +379,10 @@ def _start_command(p, st, fcx, fcy):
 
 
 @njit(cache=True)
-def learning_step(p, st, action):
+def learning_step(p, st, action, rk4):
     """Hold ``action`` for one step duration.  mirrors: simulation.reference_step.
 
-    Returns (reward, success, status).
+    ``rk4``: ``integrator_arg(p)`` (see ``substep``).  Returns (reward, success, status).
     """
     m = (p[P_NACT] - 1.0) / 2.0
     theta = (action - m) * math.pi / m + p[P_FDIR]
@@ -391,7 +395,7 @@ def learning_step(p, st, action):
     for k in range(n):
         if k == n_delay:
             ux, uy = fcx, fcy
-        x, _, _, _, _, _ = substep(p, st, ux, uy)
+        x, _, _, _, _, _ = substep(p, st, ux, uy, rk4)
         if k > 0 and x > reward:
             reward = x
         if st[S_HOLD] > hold:
@@ -579,14 +583,14 @@ def replay_sweeps(p, Q, guide, trans, n_trans, V, acc, cnt):
 
 @njit(cache=True)
 def train_episodes(p, Q, visits, guide, rng, first_episode, n_episodes, ep_out, log, trans,
-                   n_trans):
+                   n_trans, rk4):
     """Run ``n_episodes`` training episodes in place on Q, visits, guide and rng.
 
     mirrors: learning.reference_train.  ``ep_out[i]`` = one row of the episode output
     (``EO_*`` columns); ``log[i * steps + t]`` = one row of the step log (``L_*`` columns).
     With replay sweeps, every updated transition is appended to ``trans`` (from row
     ``n_trans``; the caller sizes it); the caller runs ``replay_sweeps`` after every episode
-    (so a run without them never compiles that kernel).
+    (so a run without them never compiles that kernel).  ``rk4``: ``integrator_arg(p)``.
     Returns (status, episodes completed, substeps simulated, transitions stored).
     """
     replay = p[P_REPLAY] > 0.0
@@ -615,7 +619,7 @@ def train_episodes(p, Q, visits, guide, rng, first_episode, n_episodes, ep_out, 
                 a = int(rng.random() * n_act)
                 if a > n_act - 1:
                     a = n_act - 1
-            r, success, status = learning_step(p, st, a)
+            r, success, status = learning_step(p, st, a, rk4)
             substeps += nsub
             if status != OK:
                 return status, i, substeps, n_trans
@@ -698,7 +702,7 @@ def rollout(p, st, n_substeps, policy, guide, const_action, actions, lookup_ever
         if st.shape[0] >= N_STATE:
             st[S_CMD_X], st[S_CMD_Y] = fcx, fcy
         q1, q2, dq1, dq2 = st[0], st[1], st[2], st[3]
-        x, y, vx, vy, fx, fy = substep(p, st, ux, uy)
+        x, y, vx, vy, fx, fy = substep(p, st, ux, uy, p[P_RK4] != 0.0)
         f = math.sqrt(fx * fx + fy * fy)
         if f > 0.0:
             if first_contact < 0:
@@ -727,7 +731,7 @@ def rollout(p, st, n_substeps, policy, guide, const_action, actions, lookup_ever
 
 
 @njit(cache=True)
-def greedy_success(p, st, guide, n_substeps, rng):
+def greedy_success(p, st, guide, n_substeps, rng, rk4):
     """The greedy policy of ``guide`` from ``st`` until success, for at most ``n_substeps``.
 
     The outcome of ``rollout(POLICY_GUIDE, lookup per step, stop_at_success=True)`` in its
@@ -735,7 +739,7 @@ def greedy_success(p, st, guide, n_substeps, rng):
     reuses the training kernel's compiled step, and a command that trains never compiles
     ``rollout``.  A horizon that is not a whole number of steps ends with a shorter step.
     A start that succeeds and blows up within one step counts as blown up.
-    Returns (status, success).
+    ``rk4``: ``integrator_arg(p)``.  Returns (status, success).
     """
     nsub = int(p[P_NSUB])
     tmp = np.zeros(4)
@@ -743,11 +747,11 @@ def greedy_success(p, st, guide, n_substeps, rng):
     while k < n_substeps:
         a = guide[measured_state_index(p, st, rng, tmp)]
         if n_substeps - k >= nsub:
-            _, success, status = learning_step(p, st, a)
+            _, success, status = learning_step(p, st, a, rk4)
         else:  # the last, partial step
             short = p.copy()
             short[P_NSUB] = n_substeps - k
-            _, success, status = learning_step(short, st, a)
+            _, success, status = learning_step(short, st, a, rk4)
         if status != OK:
             return status, False
         if success:
@@ -788,7 +792,7 @@ def regulate(p, st, n_substeps, k0, f_ref, gains, f_meas, rec, record, rng=None)
         else:
             integral += e * dt
         uy = -dtan * vy
-        x, y, vx, vy, fx, fy = substep(p, st, ux, uy)
+        x, y, vx, vy, fx, fy = substep(p, st, ux, uy, p[P_RK4] != 0.0)
         f_meas = fx
         if rng is not None:
             f_meas = _measure(fx, p[P_FN], p[P_FQ], rng)
@@ -857,7 +861,7 @@ def _env_step(p, st, action, n_substeps, stop_at_success, ev, obs):
     for k in range(n_substeps):
         if k == n_delay:
             ux, uy = fcx, fcy
-        x, _, _, _, fx, fy = substep(p, st, ux, uy)
+        x, _, _, _, fx, fy = substep(p, st, ux, uy, p[P_RK4] != 0.0)
         n = k + 1
         if k > 0 and x > reward:
             reward = x
@@ -992,6 +996,13 @@ def env_vector_step_parallel(P, st, actions, resetting, n_substeps, t, horizon, 
         _vector_copy_call(P[i], st[i], actions[i], resetting[i], n_substeps, t, i, horizon,
                           bonus, end_on_success, ev[i], obs[i], reward, terminated, truncated)
     return -1
+
+
+def integrator_arg(p: np.ndarray) -> bool | None:
+    """The ``rk4`` argument of ``learning_step``, ``train_episodes`` and ``greedy_success``
+    for the packed parameters ``p``: True for RK4, None for semi-implicit Euler (so that
+    numba compiles no RK4 code for it; see ``substep``)."""
+    return True if p[P_RK4] != 0.0 else None
 
 
 def use_parallel(n_copies: int) -> bool:

@@ -62,7 +62,7 @@ def test_kernels_leave_scipy_importable():
             "import numpy as np\n"
             "p = kernels.pack(load_experiment('fast'))\n"
             "st = np.zeros(8); st[0], st[1] = 1.0, 1.0\n"
-            "kernels.learning_step(p, st, 3)\n"
+            "kernels.learning_step(p, st, 3, None)\n"
             "assert 'scipy.linalg' not in sys.modules, 'numba imported scipy.linalg'\n"
             "import scipy.linalg\n"
             "assert scipy.linalg.det(np.eye(2)) == 1.0\n")

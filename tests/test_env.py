@@ -180,8 +180,12 @@ def test_replaying_a_training_episode_gives_its_log_bit_for_bit(preset):
         assert checked_success  # the replay covered a success step
 
 
-def test_env_step_matches_learning_step_on_random_states():
-    cfg = load_experiment({}, ["wall.side_walls=true", "learning.velocity_bins=3"])
+@pytest.mark.parametrize("integrator", ["semi_implicit_euler", "rk4"])
+def test_env_step_matches_learning_step_on_random_states(integrator):
+    """env_step (integrator chosen at run time) equals learning_step (chosen when it is
+    compiled, kernels.integrator_arg) bit for bit."""
+    cfg = load_experiment({}, ["wall.side_walls=true", "learning.velocity_bins=3",
+                               f"simulation.integrator={integrator}"])
     p = kernels.pack(cfg)
     rng = np.random.default_rng(1)
     ev, obs = np.zeros(lay.N_EV), np.zeros(lay.N_OBS)
@@ -195,7 +199,7 @@ def test_env_step_matches_learning_step_on_random_states():
                        float(rng.integers(0, 90))])
         twin = st.copy()
         a = int(rng.integers(0, 37))
-        r, success, status = kernels.learning_step(p, st, a)
+        r, success, status = kernels.learning_step(p, st, a, kernels.integrator_arg(p))
         kernels.env_step(p, twin, a, cfg.simulation.substeps_per_step, False, ev, obs)
         np.testing.assert_array_equal(twin, st)
         assert (ev[lay.EV_REWARD], ev[lay.EV_SUCCESS] != 0, ev[lay.EV_STATUS]) == (

@@ -64,7 +64,7 @@ def test_substep_matches_reference_on_1000_states(variant):
     for s in random_states(cfg, rng, 1000):
         F = action_force(10.0, int(rng.integers(0, 37)), 37)
         st = as_array(s)
-        kernels.substep(p, st, F[0], F[1])
+        kernels.substep(p, st, F[0], F[1], kernels.integrator_arg(p))
         reference_substep(effective_config(cfg), s, F)
         np.testing.assert_allclose(st, as_array(s), rtol=1e-10, atol=1e-13)
         assert kernels.state_index(p, st) == state_index(cfg, s.q, s.dq)
@@ -72,7 +72,8 @@ def test_substep_matches_reference_on_1000_states(variant):
 
 @pytest.mark.parametrize("extra", [[], ["perturbation.delay=20", "perturbation.wall_tilt=5",
                                          "perturbation.force_angle_error=-4",
-                                         "perturbation.force_error=0.1"]])
+                                         "perturbation.force_error=0.1"],
+                                   ["simulation.integrator=rk4"]])
 def test_learning_step_matches_reference(extra):
     cfg = load_experiment({}, ["wall.side_walls=true", *extra])
     p = kernels.pack(cfg)
@@ -81,7 +82,7 @@ def test_learning_step_matches_reference(extra):
         a = int(rng.integers(0, 37))
         s.command = action_force(10.0, int(rng.integers(0, 37)), 37)  # the previous command
         st = as_array(s, lay.N_STATE)
-        r_fast, ok_fast, status = kernels.learning_step(p, st, a)
+        r_fast, ok_fast, status = kernels.learning_step(p, st, a, kernels.integrator_arg(p))
         r_ref, ok_ref = reference_step(effective_config(cfg), s, a)
         assert status == lay.OK and ok_fast == ok_ref
         assert math.isclose(r_fast, r_ref, rel_tol=1e-9)
@@ -90,6 +91,7 @@ def test_learning_step_matches_reference(extra):
 
 @pytest.mark.parametrize("overrides", [
     ["episodes.steps=10"],
+    ["episodes.steps=10", "simulation.integrator=rk4"],  # the RK4 build of the kernel
     ["learning.terminal=absorb", "learning.learning_rate=count", "simulation.step_duration=0.5",
      "episodes.steps=6", "wall.side_walls=true", "learning.epsilon=0.5"],
     ["learning.state=tool_position", "learning.success_bonus=20", "learning.replay_sweeps=5",

@@ -49,13 +49,14 @@ def test_tilted_wall_kernel_latch_and_success_follow_the_rotated_recess():
     q = inverse_kinematics(cfg.arm, floor)
     p = kernels.pack(cfg)
     st = np.array([q[0], q[1], 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
-    *_, fx, fy = kernels.substep(p, st, 0.0, 0.0)
+    *_, fx, fy = kernels.substep(p, st, 0.0, 0.0, kernels.integrator_arg(p))
     assert st[4] == 1.0 and st[5] == 1.0  # in the recess, pressing its floor
     # the floor pushes back along the tilted normal
     assert math.isclose(math.atan2(fy, fx), a, abs_tol=1e-12) and fx > 0
     # the same point is inside the untilted stage 1 only by tilt: untilted, it is past x2 too
     st0 = np.array([q[0], q[1], 0.0, 0.0, 1.0, 0.0])
-    kernels.substep(kernels.pack(load_experiment({}, ["wall.side_walls=true"])), st0, 0.0, 0.0)
+    kernels.substep(kernels.pack(load_experiment({}, ["wall.side_walls=true"])), st0, 0.0, 0.0,
+                    None)
     assert floor[0] < w.x2 and st0[5] == 0.0
 
 
@@ -82,7 +83,7 @@ def slide_along_wall(mu, tilt=0.0):
     st = np.array([q[0], q[1], dq[0], dq[1], 0.0, 0.0])
     out = []
     for _ in range(600):
-        x, y, vx, vy, fx, fy = kernels.substep(p, st, 0.0, 0.0)
+        x, y, vx, vy, fx, fy = kernels.substep(p, st, 0.0, 0.0, kernels.integrator_arg(p))
         out.append((energy(cfg, st[:2], st[2:4]), fx, fy, vx, vy))
     return np.array(out)
 
@@ -126,10 +127,10 @@ def test_delay_line_is_exact():
     # the learning step holds the previous command for exactly `delay` substeps
     st = np.array([1.0, 1.0, 0, 0, 0, 0, 3.0, -4.0])
     ref = st.copy()
-    kernels.learning_step(p, st, 27)
+    kernels.learning_step(p, st, 27, kernels.integrator_arg(p))
     F = action_force(10.0, 27, 37)
     for k in range(nsub):
-        kernels.substep(p, ref, *((3.0, -4.0) if k < delay else F))
+        kernels.substep(p, ref, *((3.0, -4.0) if k < delay else F), kernels.integrator_arg(p))
     np.testing.assert_array_equal(st[:6], ref[:6])
     np.testing.assert_array_equal(st[6:], F)
 

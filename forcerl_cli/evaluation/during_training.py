@@ -108,7 +108,8 @@ class TableProbe:
         for i, q in enumerate(self.starts):
             st = np.zeros(lay.N_STATE)
             st[lay.S_Q1], st[lay.S_Q2] = q[0], q[1]
-            _, success = kernels.greedy_success(p, st, guide, self._n, start_rng(self.cfg, i))
+            _, success = kernels.greedy_success(p, st, guide, self._n, start_rng(self.cfg, i),
+                                                kernels.integrator_arg(p))
             done += bool(success)
         return done
 

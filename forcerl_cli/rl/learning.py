@@ -241,7 +241,8 @@ def train(cfg: ExperimentConfig, agent: AgentState, n_episodes: int,
     left = n_episodes
     # load (or compile) the kernel before the clock starts: train_seconds is the loop alone
     kernels.train_episodes(p, agent.Q, agent.visits, agent.guide, agent.rng, 0, 0,
-                           lay.EPISODE_OUT.zeros(0), lay.STEP_LOG.zeros(0), agent.transitions, 0)
+                           lay.EPISODE_OUT.zeros(0), lay.STEP_LOG.zeros(0), agent.transitions, 0,
+                           kernels.integrator_arg(p))
     replay = cfg.learning.replay_sweeps > 0
     if replay:  # over no transitions: changes nothing
         kernels.replay_sweeps(p, agent.Q, agent.guide, agent.transitions, 0,
@@ -283,7 +284,8 @@ def _run_kernel(cfg: ExperimentConfig, p: np.ndarray, agent: AgentState, n: int,
     replay = cfg.learning.replay_sweeps > 0
     if not (cfg.perturbation.randomised or replay):
         return kernels.train_episodes(p, agent.Q, agent.visits, agent.guide, agent.rng,
-                                      agent.episodes_done, n, ep_out, log, trans, n_trans)
+                                      agent.episodes_done, n, ep_out, log, trans, n_trans,
+                                      kernels.integrator_arg(p))
     if replay:  # the sweeps' scratch: V(x), and the sum and count of each (s, a)'s targets
         V, acc, cnt = np.zeros(len(agent.Q)), np.zeros_like(agent.Q), np.zeros_like(agent.Q)
     steps, total = cfg.episodes.steps, 0
@@ -291,7 +293,8 @@ def _run_kernel(cfg: ExperimentConfig, p: np.ndarray, agent: AgentState, n: int,
         pe = kernels.pack(cfg, sample(cfg, agent.rng)) if cfg.perturbation.randomised else p
         status, _, sub, n_trans = kernels.train_episodes(
             pe, agent.Q, agent.visits, agent.guide, agent.rng, agent.episodes_done + i, 1,
-            ep_out[i:i + 1], log[i * steps:(i + 1) * steps], trans, n_trans)
+            ep_out[i:i + 1], log[i * steps:(i + 1) * steps], trans, n_trans,
+            kernels.integrator_arg(pe))
         total += sub
         if status != kernels.OK:
             return status, i, total, n_trans
