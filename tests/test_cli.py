@@ -6,20 +6,13 @@ import sys
 
 import numpy as np
 import pytest
-from typer.testing import CliRunner
-
-from forcerl_cli.cli.main import app
-
-runner = CliRunner()
+from clirun import invoke
 
 
 @pytest.fixture(autouse=True)
 def in_tmp(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
 
-
-def invoke(*args):
-    return runner.invoke(app, [str(a) for a in args])
 
 
 def train_json(*args):

@@ -6,20 +6,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from typer.testing import CliRunner
+from clirun import invoke
 
 from forcerl_cli import load_experiment
-from forcerl_cli.cli.main import app
 from forcerl_cli.evaluation.during_training import TableProbe, eval_interval
 from forcerl_cli.evaluation.protocol import Policy, evaluate
 from forcerl_cli.io.evaluations import EVAL_COLUMNS, read_evaluations, truncate_evaluations
 from forcerl_cli.rl.learning import AgentState, train
-
-runner = CliRunner()
-
-
-def invoke(*args):
-    return runner.invoke(app, [str(a) for a in args])
 
 
 @pytest.fixture

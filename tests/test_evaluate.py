@@ -4,11 +4,10 @@ import json
 
 import numpy as np
 import pytest
-from typer.testing import CliRunner
+from clirun import invoke
 
 from forcerl_cli import kernels, load_experiment
 from forcerl_cli import layouts as lay
-from forcerl_cli.cli.main import app
 from forcerl_cli.errors import EvaluationError
 from forcerl_cli.evaluation.protocol import (
     evaluate,
@@ -17,12 +16,6 @@ from forcerl_cli.evaluation.protocol import (
     reference_regulate,
 )
 from forcerl_cli.sim.simulation import ArmState
-
-runner = CliRunner()
-
-
-def invoke(*args):
-    return runner.invoke(app, [str(a) for a in args])
 
 
 @pytest.fixture

@@ -12,25 +12,20 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from clirun import invoke
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from typer.testing import CliRunner
 
-from forcerl_cli.cli.main import app
 from forcerl_cli.errors import CheckpointError, ForcerlError
 from forcerl_cli.experiments.runner import SinkError, run_training
 from forcerl_cli.io import storage
 from forcerl_cli.io.mcap_reader import read_trace
 from forcerl_cli.rl.learning import AgentState
 
-runner = CliRunner()
 SETTINGS = settings(max_examples=25, deadline=None, derandomize=True,
                     suppress_health_check=[HealthCheck.function_scoped_fixture,
                                            HealthCheck.too_slow])
 
-
-def invoke(*args):
-    return runner.invoke(app, [str(a) for a in args])
 
 
 def exit_2_one_line(res, lines=1):

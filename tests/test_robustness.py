@@ -4,10 +4,9 @@ import json
 from pathlib import Path
 
 import pytest
-from typer.testing import CliRunner
+from clirun import invoke
 
 from forcerl_cli import load_experiment
-from forcerl_cli.cli.main import app
 from forcerl_cli.evaluation.robustness import (
     ALL,
     Suite,
@@ -17,16 +16,11 @@ from forcerl_cli.evaluation.robustness import (
 )
 from forcerl_cli.rl.learning import AgentState, train
 
-runner = CliRunner()
-
 
 @pytest.fixture(autouse=True)
 def in_tmp(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
 
-
-def invoke(*args):
-    return runner.invoke(app, [str(a) for a in args])
 
 
 TINY = ["fast", "episodes.count=40", "evaluation.starts=8", "evaluation.duration=2",

@@ -8,25 +8,20 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from typer.testing import CliRunner
+from clirun import invoke
 
 from forcerl_cli import load_experiment
-from forcerl_cli.cli.main import app
 from forcerl_cli.errors import ConfigError
 from forcerl_cli.io.evaluations import read_evaluations
 
 pytest.importorskip("stable_baselines3")  # the [sb3] extra; CI installs it
 
-runner = CliRunner()
 # tiny budgets that still update the networks: DQN learns from step 20, PPO/A2C roll out
 # 4 envs x 8 steps
 TINY = {"dqn": ["sb3.learning_starts=20", "sb3.buffer_size=2000"],
         "ppo": ["sb3.n_envs=4", "sb3.n_steps=8", "sb3.batch_size=16", "sb3.n_epochs=2"],
         "a2c": ["sb3.n_envs=4", "sb3.n_steps=4"]}
 
-
-def invoke(*args):
-    return runner.invoke(app, [str(a) for a in args])
 
 
 def train(tmp_path, algo, n=30, *extra):

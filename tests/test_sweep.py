@@ -8,10 +8,9 @@ import time
 import numpy as np
 import optuna
 import pytest
-from typer.testing import CliRunner
+from clirun import invoke
 
 from forcerl_cli import load_experiment
-from forcerl_cli.cli.main import app
 from forcerl_cli.errors import ConfigError
 from forcerl_cli.experiments.cells import train_in_rungs
 from forcerl_cli.experiments.space import parse_space
@@ -37,9 +36,6 @@ def short(tmp_path):
     space.write_text(SPACE)
     return exp, space
 
-
-def _run(*args):
-    return CliRunner().invoke(app, [str(a) for a in args])
 
 
 @pytest.mark.parametrize("text, message", [
@@ -80,7 +76,7 @@ def test_space_kinds_follow_the_schema():
     assert (dist.low, dist.high, dist.step) == (20, 40, 10)
 
 
-def test_rungs_are_bit_exact_with_one_run(tmp_path):
+def test_rungs_are_bit_exact_with_oneinvoke(tmp_path):
     cfg = load_experiment("fast", ["episodes.count=30", "episodes.steps=4",
                                    "evaluation.starts=4"])
     seen = []
@@ -99,7 +95,7 @@ def test_rungs_are_bit_exact_with_one_run(tmp_path):
 def test_sqlite_default_two_jobs_show_and_best(tmp_path, short, monkeypatch):
     monkeypatch.chdir(tmp_path)
     exp, space = short
-    r = _run("sweep", exp, "--space", space, "--trials", 6, "--seeds", "0-1", "--jobs", 2,
+    r = invoke("sweep", exp, "--space", space, "--trials", 6, "--seeds", "0-1", "--jobs", 2,
              "--rung", 10, "--rung-starts", 4, "--json")
     assert r.exit_code == 0, r.output
     db = tmp_path / "runs" / "sweeps" / "short-space" / "sweep.db"
@@ -115,21 +111,21 @@ def test_sqlite_default_two_jobs_show_and_best(tmp_path, short, monkeypatch):
         assert (group / "group.json").is_file() and (group / "rungs.csv").is_file()
         assert (group / "s0" / storage.QTABLE_FILE).is_file()
     # the same command again: the study already has its trials, nothing more is run
-    r = _run("sweep", exp, "--space", space, "--trials", 6, "--seeds", "0-1", "--rung", 10,
+    r = invoke("sweep", exp, "--space", space, "--trials", 6, "--seeds", "0-1", "--rung", 10,
              "--rung-starts", 4, "-q")
     assert r.exit_code == 0, r.output
     assert len(study.get_trials()) == len(trials)
 
-    r = _run("sweep", "show", "short-space")
+    r = invoke("sweep", "show", "short-space")
     assert r.exit_code == 0, r.output
     assert "| trial | value |" in r.stdout and "optimisation_history.png" in r.stdout
-    r = _run("sweep", "best", "short-space", "--out", tmp_path / "best.yaml")
+    r = invoke("sweep", "best", "short-space", "--out", tmp_path / "best.yaml")
     assert r.exit_code == 0, r.output
     best = load_experiment(tmp_path / "best.yaml")
     top = max((t for t in trials if t.value is not None), key=lambda t: (t.value, -t.number))
     assert best.episodes.count == top.params["episodes.count"]
     assert best.learning.learning_rate == top.params["learning.learning_rate"]
-    r = _run("train", tmp_path / "best.yaml", "-n", 2, "--no-trace", "-q")
+    r = invoke("train", tmp_path / "best.yaml", "-n", 2, "--no-trace", "-q")
     assert r.exit_code == 0, r.output
 
 
@@ -138,9 +134,9 @@ def test_same_name_with_another_space_is_refused(tmp_path, short, monkeypatch):
     exp, space = short
     args = ("sweep", exp, "--space", space, "--trials", 1, "--seeds", "0", "--rung", 20,
             "--study-name", "s", "-q")
-    assert _run(*args).exit_code == 0
+    assert invoke(*args).exit_code == 0
     space.write_text(SPACE.replace("40.0", "50.0"))
-    r = _run(*args)
+    r = invoke(*args)
     assert r.exit_code == 2
     assert r.stderr.strip() == ("error: study 's' in sqlite:///runs/sweeps/s/sweep.db was "
                                 "created with another space; pick another --study-name (or "
@@ -151,7 +147,7 @@ def test_bad_space_and_unreachable_storage_are_one_line(tmp_path, short, monkeyp
     monkeypatch.chdir(tmp_path)
     exp, space = short
     space.write_text("episodes.count: {low: 40, high: 20}\n")
-    r = _run("sweep", exp, "--space", space, "--trials", 1)
+    r = invoke("sweep", exp, "--space", space, "--trials", 1)
     assert r.exit_code == 2 and r.stderr.count("\n") == 1
     assert "episodes.count: empty range low = 40 >= high = 20" in r.stderr
     space.write_text(SPACE)
@@ -165,9 +161,9 @@ def test_bad_space_and_unreachable_storage_are_one_line(tmp_path, short, monkeyp
     assert out.stderr.startswith("error: --storage postgresql://u@127.0.0.1:9/db: cannot open")
     assert "secret" not in out.stderr
     assert time.monotonic() - t0 < 60
-    r = _run("sweep", exp, "--space", space, "--storage", "ftp://x")
+    r = invoke("sweep", exp, "--space", space, "--storage", "ftp://x")
     assert r.exit_code == 2 and "cannot open the database" in r.stderr
-    r = _run("sweep", "show", "nothere")
+    r = invoke("sweep", "show", "nothere")
     assert r.exit_code == 2 and "no sweep 'nothere'" in r.stderr
 
 
@@ -175,10 +171,10 @@ def test_journal_file_storage(tmp_path, short, monkeypatch):
     monkeypatch.chdir(tmp_path)
     exp, space = short
     url = f"journal:{tmp_path / 'sweep.log'}"
-    r = _run("sweep", exp, "--space", space, "--trials", 2, "--seeds", "0", "--rung", 20,
+    r = invoke("sweep", exp, "--space", space, "--trials", 2, "--seeds", "0", "--rung", 20,
              "--storage", url, "--study-name", "j", "-q")
     assert r.exit_code == 0, r.output
-    r = _run("sweep", "show", "j", "--storage", url, "--json")
+    r = invoke("sweep", "show", "j", "--storage", url, "--json")
     assert r.exit_code == 0, r.output
     import json
 
