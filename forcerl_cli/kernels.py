@@ -356,6 +356,16 @@ def substep(p, st, fcx, fcy, rk4):
 
 
 @njit(cache=True, inline="always")
+def _check_integrator(p, rk4):
+    # the integrator argument must say what the packed parameters say (integrator_arg)
+    if rk4 is None:
+        if p[P_RK4] != 0.0:
+            raise ValueError("rk4 = None for an RK4 experiment: pass integrator_arg(p)")
+    elif rk4 != (p[P_RK4] != 0.0):
+        raise ValueError("rk4 disagrees with the packed integrator: pass integrator_arg(p)")
+
+
+@njit(cache=True, inline="always")
 def _blown_up(p, st):
     vmax = p[P_VMAX_SIM]
     return not (abs(st[2]) <= vmax and abs(st[3]) <= vmax and math.isfinite(st[0])
@@ -593,6 +603,7 @@ def train_episodes(p, Q, visits, guide, rng, first_episode, n_episodes, ep_out, 
     (so a run without them never compiles that kernel).  ``rk4``: ``integrator_arg(p)``.
     Returns (status, episodes completed, substeps simulated, transitions stored).
     """
+    _check_integrator(p, rk4)
     replay = p[P_REPLAY] > 0.0
     steps = int(p[P_STEPS])
     n_act = int(p[P_NACT])
@@ -741,6 +752,7 @@ def greedy_success(p, st, guide, n_substeps, rng, rk4):
     A start that succeeds and blows up within one step counts as blown up.
     ``rk4``: ``integrator_arg(p)``.  Returns (status, success).
     """
+    _check_integrator(p, rk4)
     nsub = int(p[P_NSUB])
     tmp = np.zeros(4)
     k = 0

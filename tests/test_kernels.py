@@ -170,3 +170,16 @@ def test_parallel_vector_step_equals_serial_bit_for_bit():
         assert a_step[0] == b_step[0] == -1
         for x, y in zip(a_step[1:], b_step[1:], strict=True):
             np.testing.assert_array_equal(x, y)
+
+
+def test_training_kernels_refuse_an_integrator_argument_that_disagrees():
+    """The compile-time integrator choice must match the packed one (kernels.integrator_arg):
+    an RK4 experiment stepped as Euler would be a silent wrong result."""
+    p = kernels.pack(load_experiment({}, ["simulation.integrator=rk4"]))
+    st = np.zeros(lay.N_STATE)
+    st[0], st[1] = 1.0, 1.0
+    guide = np.zeros(625, np.int64)
+    with pytest.raises(ValueError, match="integrator_arg"):
+        kernels.greedy_success(p, st, guide, 100, np.random.default_rng(0), None)
+    assert kernels.greedy_success(p, st, guide, 100, np.random.default_rng(0),
+                                  kernels.integrator_arg(p))[0] == lay.OK

@@ -103,13 +103,13 @@ class TableProbe:
         guide = np.ascontiguousarray(guide, dtype=np.int64).reshape(-1)
         if self._p is None:
             self._p = kernels.pack(self.cfg)
-        p = self._p
+        p, rk4 = self._p, kernels.integrator_arg(self._p)
         done = 0
         for i, q in enumerate(self.starts):
             st = np.zeros(lay.N_STATE)
             st[lay.S_Q1], st[lay.S_Q2] = q[0], q[1]
             _, success = kernels.greedy_success(p, st, guide, self._n, start_rng(self.cfg, i),
-                                                kernels.integrator_arg(p))
+                                                rk4)
             done += bool(success)
         return done
 
