@@ -40,6 +40,9 @@ from forcerl_cli.layouts import (
 )
 
 INFO_KEYS = {"x": EV_X, "y": EV_Y, "vx": EV_VX, "vy": EV_VY, "fx": EV_FX, "fy": EV_FY}
+"""the float ``info`` keys and their event slots; the single env writes the same keys as a
+dict literal (a table there costs 0.6 us more per step), and
+``tests/test_env.py`` checks every key of 16 single envs against this env's"""
 
 
 class WallPushVectorEnv(VectorEnv):
