@@ -1,4 +1,9 @@
-"""Running forcerl commands in the test process, as a user types them."""
+"""Running forcerl commands as a user types them: in the test process (``invoke``) or as
+their own process (``cli``)."""
+
+import os
+import subprocess
+import sys
 
 from typer.testing import CliRunner
 
@@ -10,3 +15,21 @@ runner = CliRunner()
 def invoke(*args):
     """``forcerl ARGS...`` (each argument turned into text); a click ``Result``."""
     return runner.invoke(app, [str(a) for a in args])
+
+
+ENV = dict(os.environ, RERUN="off")
+"""the environment of a command run as its own process (no Rerun viewer)"""
+
+
+def cli(*args, cwd, timeout=180):
+    """``forcerl ARGS...`` as its own process in ``cwd``; a ``CompletedProcess`` with text."""
+    return subprocess.run([sys.executable, "-m", "forcerl_cli", *map(str, args)], cwd=cwd,
+                          env=ENV, capture_output=True, text=True, timeout=timeout)
+
+
+def one_error_line(res):
+    """The one ``error: ...`` line on stderr of a command that exited 2 (asserted)."""
+    lines = res.stderr.strip().splitlines()
+    assert res.returncode == 2, (res.returncode, res.stderr)
+    assert len(lines) == 1 and lines[0].startswith("error: "), res.stderr
+    return lines[0]

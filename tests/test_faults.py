@@ -7,7 +7,6 @@ tests/test_faults*.py``; the longer cases are marked slow.
 """
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -16,18 +15,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from clirun import ENV, cli, one_error_line
 
 from forcerl_cli.experiments.workers import alive_children
 from forcerl_cli.io.lock import pid_alive
 from forcerl_cli.io.storage import count_episode_rows, load_run, read_episodes
 
-ENV = dict(os.environ, RERUN="off")
 LONG = ["recommended", "episodes.count=100000000", "--quiet", "--no-trace"]
-
-
-def cli(*args, cwd, timeout=120):
-    return subprocess.run([sys.executable, "-m", "forcerl_cli", *map(str, args)], cwd=cwd,
-                          env=ENV, capture_output=True, text=True, timeout=timeout)
 
 
 def spawn(*args, cwd):
@@ -42,13 +36,6 @@ def wait_for(pred, proc=None, timeout=90.0):
         if proc is not None and proc.poll() is not None:
             raise AssertionError(proc.communicate())
         time.sleep(0.02)
-
-
-def one_error_line(res):
-    lines = res.stderr.strip().splitlines()
-    assert res.returncode == 2, (res.returncode, res.stderr)
-    assert len(lines) == 1 and lines[0].startswith("error: "), res.stderr
-    return lines[0]
 
 
 def run_folder(root: Path) -> Path:

@@ -9,24 +9,10 @@ import hashlib
 import json
 import os
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
-
-ENV = dict(os.environ, RERUN="off")
-
-
-def cli(*args, cwd):
-    return subprocess.run([sys.executable, "-m", "forcerl_cli", *map(str, args)], cwd=cwd,
-                          env=ENV, capture_output=True, text=True, timeout=180)
-
-
-def one_error_line(res):
-    lines = res.stderr.strip().splitlines()
-    assert res.returncode == 2, (res.returncode, res.stderr)
-    assert len(lines) == 1 and lines[0].startswith("error: "), res.stderr
-    return lines[0]
+from clirun import cli, one_error_line
 
 
 def digest(path: Path) -> str:
