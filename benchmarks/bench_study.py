@@ -6,19 +6,25 @@ time) / cores, the issue's target being <= 1.3 x ideal; then the same for the fo
 (``study.run_study``: a spawned pool per entry, then the group evaluated in the parent).
 Prints the load average too: on a shared machine every figure stretches.
 
-    python benchmarks/bench_study.py [--repeat 3] [--seeds 0-9] [--entries fast ...]
+    python benchmarks/bench_study.py [--repeat 3] [--seeds 0-9] [--entries fast ...] [--floor]
     python benchmarks/bench_study.py --entries fast fast:learning.success_bonus=10 \
         fast:learning.epsilon_min=0.1 --skip-former      # 30 cells: the fixed costs amortised
 
-The fixed costs of one command (interpreter and CLI start, numba's start-up and the kernel
-cache, the table and the figure at the end: about 0.8 s here) weigh less the more cells a
-study has, so the ratio falls with its size.
+The fixed costs of one command weigh less the more cells a study has, so the ratio falls with
+its size.  ``--floor`` measures them in fresh interpreters (best of ``--repeat``): the command
+up to its first check (interpreter, CLI imports, argument parsing: ``study`` of a missing
+file); numba's start-up with the cached kernels loaded (the warm-up the pool forks after,
+timed in its process); the rest outside the pool (entries, table, figure and exit: the wall
+time less the pool part and the start).  With them it prints the lowest ratio a study of this
+size could reach if its cells were packed onto the cores at exactly their work, and the
+number of such cells from which the target can hold.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import subprocess
 import sys
@@ -45,6 +51,32 @@ def once(cmd: list[str], cwd: Path) -> tuple[float, dict]:
     return wall, json.loads(out.stdout.strip().splitlines()[-1])
 
 
+def best_of(cmd: list[str], cwd: Path, repeat: int, ok: tuple[int, ...] = (0,)) -> float:
+    env = dict(os.environ, PYTHONPATH=str(ROOT), RERUN="off")
+    best = math.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        rc = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True).returncode
+        best = min(best, time.perf_counter() - t0)
+        if rc not in ok:
+            raise SystemExit(f"{' '.join(cmd)}: exit {rc}")
+    return best
+
+
+def fixed_costs(cwd: Path, repeat: int) -> tuple[float, float]:
+    """(the command up to its first check, numba's start-up with the kernels loaded)."""
+    py = sys.executable
+    start = best_of([py, "-m", "forcerl_cli", "study", "no-such-file.yaml", "--seeds", "0-9"],
+                    cwd, repeat, ok=(2,))
+    env = dict(os.environ, PYTHONPATH=str(ROOT), RERUN="off")
+    warm = min(float(subprocess.run(
+        [py, "-c", "import time; from forcerl_cli.experiments import study_cells as s; "
+         "t = time.perf_counter(); s._warm_kernels(); print(time.perf_counter() - t)"],
+        cwd=cwd, env=env, capture_output=True, text=True, check=True).stdout)
+        for _ in range(repeat))
+    return start, warm
+
+
 def cell_seconds(study: dict) -> tuple[float, float]:
     """Sum over cells of training + final evaluation seconds (from the runs' own timings),
     and separately the greedy evaluation during training (run.json's ``eval_seconds``: the
@@ -66,6 +98,8 @@ def main() -> None:
     ap.add_argument("--entries", nargs="+", default=["fast"],
                     help="study entries (default: fast)")
     ap.add_argument("--skip-former", action="store_true", help="skip the former path")
+    ap.add_argument("--floor", action="store_true",
+                    help="also measure the fixed costs and the lowest reachable ratio")
     args = ap.parse_args()
     cores = os.cpu_count() or 1
     with tempfile.TemporaryDirectory() as tmp:
@@ -90,6 +124,21 @@ def main() -> None:
         print(f"  with the evaluation during training ({during:.2f} s, the curves' 20 points) "
               f"counted as work: {full:.2f} s, ideal {full / cores:.2f} s; wall / ideal = "
               f"{wall / (full / cores):.2f} (pool part / ideal = {inner / (full / cores):.2f})")
+        if args.floor:
+            start, numba = fixed_costs(tmp, args.repeat)
+            after = max(0.0, wall - inner - start)
+            fixed = start + numba + after
+            n_cells = sum(len(r["seeds"]) for r in study["rows"])
+            ideal = full / cores
+            print(f"  fixed costs: command up to its first check {start:.2f} s, numba start-up "
+                  f"and kernel loading {numba:.2f} s, the rest outside the pool (entries, table, "
+                  f"figure, exit) {after:.2f} s: "
+                  f"{fixed:.2f} s; the cells' part {inner - numba:.2f} s = "
+                  f"{(inner - numba) / ideal:.2f} x ideal")
+            print(f"  lowest reachable with cells packed at exactly their work: "
+                  f"{(ideal + fixed) / ideal:.2f} x (1.3 x allows {0.3 * ideal:.2f} s of fixed "
+                  f"cost here); the target can hold from "
+                  f"{math.ceil(n_cells * fixed / (0.3 * ideal))} such cells")
         if args.skip_former or args.entries != ["fast"]:
             return
         old = [sys.executable, "-c", OLD, args.seeds, str(tmp / "old")]
