@@ -60,3 +60,16 @@ def test_storage_needs_a_study_name_and_a_reachable_database(tmp_path, monkeypat
     r = CliRunner().invoke(app, ARGS + ["--storage", "sqlite:///nodir/x.db", "--study-name", "q"])
     assert r.exit_code == 2 and r.stderr.strip() == \
         "error: --storage sqlite:///nodir/x.db: no such folder nodir"
+
+
+def test_cells_are_taken_longest_first_and_each_once():
+    from forcerl_cli.config import load_experiment
+    from forcerl_cli.experiments.study_cells import cell_order
+
+    short = load_experiment("fast", ["episodes.count=50"])
+    long = load_experiment("fast", ["episodes.count=400"])
+    sb3 = load_experiment("fast", ["learning.algorithm=dqn", "episodes.count=10"])
+    # entries listed short, long, SB3 with 3 seeds each: SB3 first, then the long table, each
+    # entry's seeds in their order
+    assert cell_order([short, long, sb3], 3) == [6, 7, 8, 3, 4, 5, 0, 1, 2]
+    assert cell_order([long, long], 2) == [0, 1, 2, 3]

@@ -4,7 +4,8 @@ Locally (``run_cells_local``) one process pool runs every cell of every entry: a
 its run and tests its greedy policy in the worker, so training and evaluation of different
 seeds overlap on all cores and nothing waits for a whole entry.  On Linux the pool forks from
 a parent that has loaded the compiled kernels once (a tiny warm-up), so no worker imports
-numba or reads the kernel cache again; elsewhere it spawns.
+numba or reads the kernel cache again; elsewhere it spawns.  Workers take the cells longest
+first (``cell_order``), locally and from a storage alike.
 
 With a storage (``run_cells_distributed``) the cells are an Optuna study used as a work
 queue: the process that creates the study enqueues one waiting trial per cell; every
@@ -194,6 +195,21 @@ def _configs(entries: list[StudyEntry], episodes: int | None) -> list[Experiment
             c.evaluation, eval_every=study_eval_every(c.episodes.count))) for c in cfgs]
 
 
+def cell_order(cfgs: list[ExperimentConfig], n_seeds: int) -> list[int]:
+    """The flat cell indices (entry-major) in the order workers should take them: longest
+    first (an SB3 learner before the table, then by the most substeps an entry can simulate),
+    so that short cells fill the cores at the end rather than one long cell running alone
+    (longest-processing-time-first scheduling).  Results do not depend on the order."""
+
+    def cost(i: int) -> tuple[bool, float]:
+        c = cfgs[i // n_seeds]
+        substeps = c.episodes.count * c.episodes.steps * c.simulation.step_duration \
+            / c.simulation.dt
+        return c.learning.algorithm != "q_learning", substeps
+
+    return sorted(range(len(cfgs) * n_seeds), key=cost, reverse=True)
+
+
 def _draw_curves(rows: list[dict[str, Any]], path: Path) -> None:
     from forcerl_cli.viz.figures import study_curves
 
@@ -283,6 +299,7 @@ def run_cells_local(entries: list[StudyEntry], seeds: list[int], runs_dir: Path,
     jobs = [((i, s), (dataclasses.replace(c, seed=s).to_mapping(), str(g / f"s{s}"),
                       c.episodes.count, n_starts))
             for i, (c, g) in enumerate(zip(cfgs, groups, strict=True)) for s in seeds]
+    jobs = [jobs[k] for k in cell_order(cfgs, len(seeds))]
     n = max(1, min(workers or os.cpu_count() or 1, len(jobs)))
     if progress:
         progress(f"{len(jobs)} cells ({len(entries)} experiments x {len(seeds)} seeds) on "
@@ -320,7 +337,7 @@ def _identity(entries: list[StudyEntry], cfgs: list[ExperimentConfig], seeds: li
             "seeds": seeds, "n_starts": n_starts}
 
 
-def _open_queue(url: str, name: str, ident: dict[str, Any], n_cells: int,
+def _open_queue(url: str, name: str, ident: dict[str, Any], order: list[int],
                 heartbeat: float) -> Any:
     import optuna
 
@@ -331,7 +348,7 @@ def _open_queue(url: str, name: str, ident: dict[str, Any], n_cells: int,
     storage = open_storage(url, heartbeat)
     try:
         study = optuna.create_study(study_name=name, storage=storage)
-        for i in range(n_cells):
+        for i in order:
             study.enqueue_trial({"cell": i})
         study.set_user_attr(ATTR, ident)  # the marker: the queue is complete
         return study
@@ -351,15 +368,16 @@ def _open_queue(url: str, name: str, ident: dict[str, Any], n_cells: int,
 
 
 def _cell_worker(url: str, name: str, ident: dict[str, Any], runs_dir: str,
-                 jobs_meta: list[tuple[dict[str, Any], str, int, int | None]], heartbeat: float,
-                 say: Callable[[str], None] = lambda m: None) -> None:
-    """Take waiting cells until none is waiting or running."""
+                 jobs_meta: list[tuple[dict[str, Any], str, int, int | None]], order: list[int],
+                 heartbeat: float, say: Callable[[str], None] = lambda m: None) -> None:
+    """Take waiting cells until none is waiting or running (``order``: ``cell_order``, in
+    which the creator of the study enqueues them)."""
     from optuna.trial import TrialState
 
     from forcerl_cli.experiments.optuna_storage import optimize, reap_dead_trials, worker_tag
     from forcerl_cli.experiments.sweep import SurplusTrialError
 
-    study = _open_queue(url, name, ident, len(jobs_meta), heartbeat)
+    study = _open_queue(url, name, ident, order, heartbeat)
 
     def objective(trial: Any) -> float:
         trial.set_user_attr("worker", worker_tag(trial.number))
@@ -410,19 +428,20 @@ def run_cells_distributed(entries: list[StudyEntry], seeds: list[int], runs_dir:
     meta = [(dataclasses.replace(c, seed=s).to_mapping(), str(g / f"s{s}"),
              c.episodes.count, n_starts) for c, g in zip(cfgs, groups, strict=True)
             for s in seeds]
+    order = cell_order(cfgs, len(seeds))
     t0 = time.perf_counter()
     say = progress or (lambda m: None)
-    _open_queue(url, name, ident, len(meta), heartbeat)  # errors before any worker starts
+    _open_queue(url, name, ident, order, heartbeat)  # errors before any worker starts
     say(f"study {name!r} in {redact(url)}: {len(meta)} cells, {jobs} worker"
         f"{'s' if jobs > 1 else ''} here")
     from forcerl_cli.experiments import workers
 
-    args = (url, name, ident, str(runs_dir), meta, heartbeat)
+    args = (url, name, ident, str(runs_dir), meta, order, heartbeat)
     bad = workers.run_alongside(jobs, _cell_worker, args,
                                 lambda: _cell_worker(*args, say=say))
     if bad:
         raise ConfigError(f"a study worker exited with status {bad[0]}")
-    study = _open_queue(url, name, ident, len(meta), heartbeat)
+    study = _open_queue(url, name, ident, order, heartbeat)
     results = {}
     for t in study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)):
         i = t.params["cell"]
