@@ -16,8 +16,9 @@ up to its first check (interpreter, CLI imports, argument parsing: ``study`` of 
 file); numba's start-up with the cached kernels loaded (the warm-up the pool forks after,
 timed in its process); the rest outside the pool (entries, table, figure and exit: the wall
 time less the pool part and the start).  With them it prints the lowest ratio a study of this
-size could reach if its cells were packed onto the cores at exactly their work, and the
-number of such cells from which the target can hold.
+size could reach if its cells were packed onto the cores at exactly their work, the number
+of such cells from which the target can hold, and the ratio if numba's start-up could
+overlap the command's own start entirely.
 """
 
 from __future__ import annotations
@@ -139,6 +140,10 @@ def main() -> None:
                   f"{(ideal + fixed) / ideal:.2f} x (1.3 x allows {0.3 * ideal:.2f} s of fixed "
                   f"cost here); the target can hold from "
                   f"{math.ceil(n_cells * fixed / (0.3 * ideal))} such cells")
+            overlapped = max(start, numba) + after
+            print(f"  even with numba's start-up wholly overlapping the command's own (a warm-up "
+                  f"process started before the arguments are parsed): "
+                  f"{(ideal + overlapped) / ideal:.2f} x")
         if args.skip_former or args.entries != ["fast"]:
             return
         old = [sys.executable, "-c", OLD, args.seeds, str(tmp / "old")]
