@@ -73,3 +73,29 @@ def test_cells_are_taken_longest_first_and_each_once():
     # entry's seeds in their order
     assert cell_order([short, long, sb3], 3) == [6, 7, 8, 3, 4, 5, 0, 1, 2]
     assert cell_order([long, long], 2) == [0, 1, 2, 3]
+
+
+def test_a_sweep_and_a_study_queue_are_not_mistaken_for_each_other(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    url = "sqlite:///m.db"
+    cells = ["study", "thesis", "--seeds", "0", "--episodes", "2", "--starts", "2",
+             "--storage", url, "--study-name", "cells", "--json"]
+    r = CliRunner().invoke(app, cells)
+    assert r.exit_code == 0, r.output
+    (tmp_path / "space.yaml").write_text("learning.alpha: {low: 0.1, high: 0.5}\n")
+    sweep = ["sweep", "thesis", "episodes.count=4", "evaluation.starts=2", "--space",
+             "space.yaml", "--trials", "1", "--seeds", "0", "--storage", url, "-q"]
+    not_a_sweep = ("error: study 'cells' in sqlite:///m.db was not made by forcerl sweep (it "
+                   "holds the cells of a forcerl study); pick another --study-name")
+    for args in (["sweep", "show", "cells", "--storage", url],
+                 ["sweep", "best", "cells", "--storage", url, "--out", "b.yaml"],
+                 sweep + ["--study-name", "cells"]):
+        r = CliRunner().invoke(app, args)
+        assert r.exit_code == 2 and r.stderr.strip() == not_a_sweep, r.output
+    assert not (tmp_path / "b.yaml").exists()
+    r = CliRunner().invoke(app, sweep + ["--study-name", "sw"])
+    assert r.exit_code == 0, r.output
+    r = CliRunner().invoke(app, cells[:-2] + ["sw", "--json"])
+    assert r.exit_code == 2 and r.stderr.strip() == (
+        "error: study 'sw' in sqlite:///m.db is a forcerl sweep, not a study's cells; pick "
+        "another --study-name")

@@ -354,6 +354,11 @@ def _open_queue(url: str, name: str, ident: dict[str, Any], order: list[int],
         return study
     except optuna.exceptions.DuplicatedStudyError:
         study = optuna.load_study(study_name=name, storage=storage)
+        from forcerl_cli.experiments.sweep import ATTR as SWEEP_ATTR
+
+        if SWEEP_ATTR in study.user_attrs:
+            raise ConfigError(f"study {name!r} in {redact(url)} is a forcerl sweep, not a "
+                              "study's cells; pick another --study-name") from None
     except Exception as exc:
         raise StorageError(f"--storage {redact(url)}: {str(exc).splitlines()[0]}") from None
     deadline = time.monotonic() + 60

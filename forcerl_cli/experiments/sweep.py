@@ -138,6 +138,8 @@ def open_study(spec: SweepSpec, url: str, name: str, create: bool = True) -> Any
         raise StorageError(f"--storage {redact(url)}: {str(exc).splitlines()[0]}") from None
     mine = spec.identity()
     theirs = study.user_attrs.get(ATTR)
+    if theirs is None and (study.user_attrs or study.get_trials(deepcopy=False)):
+        raise _not_a_sweep(study, url)  # another tool's, or a forcerl study's cells
     if theirs is None:
         study.set_user_attr(ATTR, mine)
     elif json.dumps(theirs, sort_keys=True) != json.dumps(mine, sort_keys=True):
@@ -151,7 +153,7 @@ def open_study(spec: SweepSpec, url: str, name: str, create: bool = True) -> Any
 
 
 def load_study(url: str, name: str) -> Any:
-    """An existing study, for ``show`` and ``best`` (no identity check)."""
+    """An existing sweep, for ``show`` and ``best`` (made by ``forcerl sweep``, any space)."""
     import optuna
 
     from forcerl_cli.experiments.optuna_storage import StorageError, open_storage, redact
@@ -159,11 +161,23 @@ def load_study(url: str, name: str) -> Any:
     _quiet_optuna()
     storage = open_storage(url)
     try:
-        return optuna.load_study(study_name=name, storage=storage)
+        study = optuna.load_study(study_name=name, storage=storage)
     except KeyError:
         names = [s.study_name for s in optuna.get_all_study_summaries(storage)]
         hint = f" (studies there: {', '.join(names)})" if names else ""
         raise StorageError(f"no study {name!r} in {redact(url)}{hint}") from None
+    if ATTR not in study.user_attrs:
+        raise _not_a_sweep(study, url)
+    return study
+
+
+def _not_a_sweep(study: Any, url: str) -> ConfigError:
+    from forcerl_cli.experiments.optuna_storage import redact
+    from forcerl_cli.experiments.study_cells import ATTR as STUDY_ATTR
+
+    what = " (it holds the cells of a forcerl study)" if STUDY_ATTR in study.user_attrs else ""
+    return ConfigError(f"study {study.study_name!r} in {redact(url)} was not made by forcerl "
+                       f"sweep{what}; pick another --study-name")
 
 
 def _states(study: Any) -> dict[str, int]:
