@@ -86,12 +86,12 @@ def test_a_sweep_and_a_study_queue_are_not_mistaken_for_each_other(tmp_path, mon
     sweep = ["sweep", "thesis", "episodes.count=4", "evaluation.starts=2", "--space",
              "space.yaml", "--trials", "1", "--seeds", "0", "--storage", url, "-q"]
     not_a_sweep = ("error: study 'cells' in sqlite:///m.db was not made by forcerl sweep (it "
-                   "holds the cells of a forcerl study); pick another --study-name")
-    for args in (["sweep", "show", "cells", "--storage", url],
-                 ["sweep", "best", "cells", "--storage", url, "--out", "b.yaml"],
-                 sweep + ["--study-name", "cells"]):
+                   "holds the cells of a forcerl study)")
+    for args, hint in ((["sweep", "show", "cells", "--storage", url], ""),
+                       (["sweep", "best", "cells", "--storage", url, "--out", "b.yaml"], ""),
+                       (sweep + ["--study-name", "cells"], "; pick another --study-name")):
         r = CliRunner().invoke(app, args)
-        assert r.exit_code == 2 and r.stderr.strip() == not_a_sweep, r.output
+        assert r.exit_code == 2 and r.stderr.strip() == not_a_sweep + hint, r.output
     assert not (tmp_path / "b.yaml").exists()
     r = CliRunner().invoke(app, sweep + ["--study-name", "sw"])
     assert r.exit_code == 0, r.output

@@ -139,7 +139,8 @@ def open_study(spec: SweepSpec, url: str, name: str, create: bool = True) -> Any
     mine = spec.identity()
     theirs = study.user_attrs.get(ATTR)
     if theirs is None and (study.user_attrs or study.get_trials(deepcopy=False)):
-        raise _not_a_sweep(study, url)  # another tool's, or a forcerl study's cells
+        # another tool's, or a forcerl study's cells
+        raise _not_a_sweep(study, url, "; pick another --study-name")
     if theirs is None:
         study.set_user_attr(ATTR, mine)
     elif json.dumps(theirs, sort_keys=True) != json.dumps(mine, sort_keys=True):
@@ -171,13 +172,13 @@ def load_study(url: str, name: str) -> Any:
     return study
 
 
-def _not_a_sweep(study: Any, url: str) -> ConfigError:
+def _not_a_sweep(study: Any, url: str, hint: str = "") -> ConfigError:
     from forcerl_cli.experiments.optuna_storage import redact
     from forcerl_cli.experiments.study_cells import ATTR as STUDY_ATTR
 
     what = " (it holds the cells of a forcerl study)" if STUDY_ATTR in study.user_attrs else ""
     return ConfigError(f"study {study.study_name!r} in {redact(url)} was not made by forcerl "
-                       f"sweep{what}; pick another --study-name")
+                       f"sweep{what}{hint}")
 
 
 def _states(study: Any) -> dict[str, int]:
