@@ -4,6 +4,7 @@ their own process (``cli``)."""
 import os
 import subprocess
 import sys
+import time
 
 from typer.testing import CliRunner
 
@@ -33,3 +34,19 @@ def one_error_line(res):
     assert res.returncode == 2, (res.returncode, res.stderr)
     assert len(lines) == 1 and lines[0].startswith("error: "), res.stderr
     return lines[0]
+
+
+def spawn(*args, cwd):
+    """``forcerl ARGS...`` started as its own process in ``cwd`` (a ``Popen``, text pipes)."""
+    return subprocess.Popen([sys.executable, "-m", "forcerl_cli", *map(str, args)], cwd=cwd,
+                            env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def wait_for(pred, proc=None, timeout=90.0):
+    """Poll ``pred()`` until true; fail on ``timeout`` s or when ``proc`` exits first."""
+    deadline = time.monotonic() + timeout
+    while not pred():
+        assert time.monotonic() < deadline, "timed out"
+        if proc is not None and proc.poll() is not None:
+            raise AssertionError(proc.communicate())
+        time.sleep(0.02)

@@ -15,27 +15,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from clirun import ENV, cli, one_error_line
+from clirun import cli, one_error_line, spawn, wait_for
 
 from forcerl_cli.experiments.workers import alive_children
 from forcerl_cli.io.lock import pid_alive
 from forcerl_cli.io.storage import count_episode_rows, load_run, read_episodes
 
 LONG = ["recommended", "episodes.count=100000000", "--quiet", "--no-trace"]
-
-
-def spawn(*args, cwd):
-    return subprocess.Popen([sys.executable, "-m", "forcerl_cli", *map(str, args)], cwd=cwd,
-                            env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-
-
-def wait_for(pred, proc=None, timeout=90.0):
-    deadline = time.monotonic() + timeout
-    while not pred():
-        assert time.monotonic() < deadline, "timed out"
-        if proc is not None and proc.poll() is not None:
-            raise AssertionError(proc.communicate())
-        time.sleep(0.02)
 
 
 def run_folder(root: Path) -> Path:

@@ -57,8 +57,14 @@ def study(
 
         if not study_name:
             raise ConfigError("--storage needs --study-name NAME (the same in every worker)")
-        folder, rows = run_cells_distributed(parsed, seed_list, runs_dir, storage, study_name,
-                                             starts, episodes, jobs=jobs or 1, progress=say)
+        try:
+            folder, rows = run_cells_distributed(parsed, seed_list, runs_dir, storage,
+                                                 study_name, starts, episodes, jobs=jobs or 1,
+                                                 progress=say)
+        except KeyboardInterrupt:
+            typer.echo("interrupted: the running cells are queued again (their runs kept "
+                       "their checkpoints); the same command continues the study", err=True)
+            raise typer.Exit(code=130) from None
     else:
         from forcerl_cli.experiments.study_cells import run_cells_local
 

@@ -34,6 +34,7 @@ from forcerl_cli.errors import ForcerlError
 CONNECT_TIMEOUT = 5  # [s]
 SQLITE_BUSY_TIMEOUT = 60  # [s] an SQLite writer waits this long for another's lock
 MAX_RETRY = 1
+INTERRUPTED = "interrupted by a signal (Ctrl-C, SIGTERM or SIGHUP); its runs kept their checkpoints"
 
 
 class StorageError(ForcerlError):

@@ -199,15 +199,19 @@ def _active(study: Any) -> tuple[int, int, int]:
     return active, waiting, running
 
 
-def _objective(spec: SweepSpec, say: Callable[[str], None]) -> Callable[[Any], float]:
+def _objective(spec: SweepSpec, say: Callable[[str], None],
+               stop: list[bool]) -> Callable[[Any], float]:
     import optuna
     from optuna.trial import TrialState
 
     from forcerl_cli.experiments.cells import StopCellError, train_in_rungs
-    from forcerl_cli.experiments.optuna_storage import worker_tag
+    from forcerl_cli.experiments.optuna_storage import INTERRUPTED, worker_tag
 
     def objective(trial: Any) -> float:
         trial.set_user_attr("worker", worker_tag(trial.number))
+        if stop[0]:  # a signal since the last trial: this one fails unstarted
+            trial.set_user_attr("failure", INTERRUPTED)
+            raise KeyboardInterrupt
         earlier = [t for t in trial.study.get_trials(deepcopy=False)
                    if t.number < trial.number and t.state != TrialState.FAIL]
         if len(earlier) >= spec.trials:
@@ -242,9 +246,13 @@ def _objective(spec: SweepSpec, say: Callable[[str], None]) -> Callable[[Any], f
                 raise StopCellError
 
         t0 = time.perf_counter()
-        result = train_in_rungs(cfg, list(spec.seeds), folder, rung=spec.rung,
-                                rung_starts=spec.rung_starts, on_rung=on_rung,
-                                extra={"sweep_trial": trial.number, "params": values})
+        try:
+            result = train_in_rungs(cfg, list(spec.seeds), folder, rung=spec.rung,
+                                    rung_starts=spec.rung_starts, on_rung=on_rung,
+                                    extra={"sweep_trial": trial.number, "params": values})
+        except KeyboardInterrupt:  # the runs saved their checkpoints; the trial fails
+            trial.set_user_attr("failure", INTERRUPTED)
+            raise
         s = result.summary()
         for k in ("mean_success", "success_per_seed", "episodes_done", "episodes_to_95",
                   "train_seconds", "eval_seconds"):
@@ -271,28 +279,36 @@ def _objective(spec: SweepSpec, say: Callable[[str], None]) -> Callable[[Any], f
 def run_worker(spec: SweepSpec, url: str, name: str, say: Callable[[str], None],
                poll: float = 1.0) -> None:
     """Work on study ``name`` until it holds ``spec.trials`` finished trials and none is
-    running or waiting (a dead worker's trial is failed and requeued, then run here)."""
+    running or waiting (a dead worker's trial is failed and requeued, then run here).
+
+    Ctrl-C, SIGTERM and SIGHUP stop it (``runner.stop_on_sigint``): the running trial's runs
+    stop at their next chunk with their checkpoints saved, the trial is failed (user
+    attribute ``failure``), and ``KeyboardInterrupt`` is raised; running the command again
+    continues the sweep."""
     from forcerl_cli.experiments.optuna_storage import optimize, reap_dead_trials
+    from forcerl_cli.experiments.runner import stop_on_sigint
 
-    study = open_study(spec, url, name)
-    objective = _objective(spec, say)
+    with stop_on_sigint() as stop:
+        study = open_study(spec, url, name)
+        objective = _objective(spec, say, stop)
 
-    def enough(study: Any, _trial: Any) -> None:
-        active, waiting, _ = _active(study)
-        if active >= spec.trials and not waiting:
-            study.stop()
+        def enough(study: Any, _trial: Any) -> None:
+            active, waiting, _ = _active(study)
+            if stop[0] or (active >= spec.trials and not waiting):
+                study.stop()
 
-    while True:
-        for n in reap_dead_trials(study):
-            say(f"trial {n}: its worker died; marked failed and queued again")
-        active, waiting, running = _active(study)
-        if waiting or active < spec.trials:
-            optimize(study, objective, say, callbacks=[enough],
-                     catch=(SurplusTrialError, InvalidTrialError), gc_after_trial=False)
-            continue
-        if not running:
-            return
-        time.sleep(poll)
+        while not stop[0]:
+            for n in reap_dead_trials(study):
+                say(f"trial {n}: its worker died; marked failed and queued again")
+            active, waiting, running = _active(study)
+            if waiting or active < spec.trials:
+                optimize(study, objective, say, callbacks=[enough],
+                         catch=(SurplusTrialError, InvalidTrialError), gc_after_trial=False)
+                continue
+            if not running:
+                return
+            time.sleep(poll)
+    raise KeyboardInterrupt
 
 
 def _child(spec: SweepSpec, url: str, name: str, quiet: bool) -> None:

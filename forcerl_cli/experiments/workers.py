@@ -72,15 +72,22 @@ def follow_parent(parent_pid: int) -> None:
     _die_with_parent(parent_pid)
 
 
+INTERRUPTED_EXIT = 130  # a worker stopped by a signal, its trial failed or queued again
+
+
 def _alongside_main(parent_pid: int, target: Any, args: tuple) -> None:
     follow_parent(parent_pid)
-    target(*args)
+    try:
+        target(*args)
+    except KeyboardInterrupt:  # stopped by a signal (the target saved what it had)
+        sys.exit(INTERRUPTED_EXIT)
 
 
 def run_alongside(jobs: int, target: Any, args: tuple, here: Any) -> list[int]:
     """Run ``here()`` in this process and ``target(*args)`` in ``jobs - 1`` spawned children
     that follow this process (``follow_parent``); wait for all of them, terminate those left
-    when ``here`` fails.  Returns the children's exit codes other than 0 and -SIGTERM."""
+    when ``here`` fails.  Returns the children's exit codes other than 0, -SIGTERM and
+    ``INTERRUPTED_EXIT`` (a child that a signal stopped: it failed or requeued its trial)."""
     import multiprocessing
 
     ctx = multiprocessing.get_context("spawn")  # numba and fork do not mix well
@@ -97,7 +104,8 @@ def run_alongside(jobs: int, target: Any, args: tuple, here: Any) -> list[int]:
             if p.is_alive():
                 p.terminate()
                 p.join(5)
-    return [p.exitcode for p in procs if p.exitcode not in (0, -signal.SIGTERM)]
+    return [p.exitcode for p in procs
+            if p.exitcode not in (0, -signal.SIGTERM, INTERRUPTED_EXIT)]
 
 
 def stop_requested() -> bool:
