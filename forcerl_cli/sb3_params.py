@@ -22,9 +22,10 @@ from __future__ import annotations
 import collections.abc
 import difflib
 import inspect
+import math
 import types
 import typing
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 from forcerl_cli.errors import ConfigError
@@ -37,6 +38,21 @@ RESERVED = ("policy", "env", "seed", "device", "verbose", "tensorboard_log", "_i
             "replay_buffer_class", "rollout_buffer_class")
 OWN_KEYS = {"n_envs": int}
 """forcerl's keys in the sb3 section: n_envs = parallel environments (PPO, A2C)"""
+_POSITIVE = (lambda v: v > 0, "must be > 0")
+_NONNEGATIVE = (lambda v: v >= 0, "must be >= 0")
+_FRACTION = (lambda v: 0 <= v <= 1, "must be in [0, 1]")
+_COUNT = (lambda v: v >= 1, "must be >= 1")
+BOUNDS: dict[str, tuple[Callable[[float], bool], str]] = {
+    "learning_rate": _POSITIVE, "max_grad_norm": _POSITIVE, "clip_range": _POSITIVE,
+    "gamma": _FRACTION, "gae_lambda": _FRACTION, "exploration_fraction": _FRACTION,
+    "exploration_initial_eps": _FRACTION, "exploration_final_eps": _FRACTION,
+    "tau": (lambda v: 0 < v <= 1, "must be in (0, 1]"),
+    "ent_coef": _NONNEGATIVE, "vf_coef": _NONNEGATIVE, "learning_starts": _NONNEGATIVE,
+    "batch_size": _COUNT, "n_steps": _COUNT, "n_epochs": _COUNT, "buffer_size": _COUNT,
+    "target_update_interval": _COUNT, "train_freq": _COUNT, "n_envs": _COUNT,
+    "gradient_steps": (lambda v: v >= 1 or v == -1, "must be >= 1 or -1 (as many as steps)"),
+}
+"""the allowed values of the numeric hyperparameters (a number given for them is checked)"""
 ACTIVATIONS = ("tanh", "relu", "elu", "leaky_relu")
 """policy_kwargs.activation_fn may name one of these (torch.nn.Tanh, ReLU, ...)"""
 
@@ -95,30 +111,72 @@ def resolve(algorithm: str, given: Mapping[str, Any], source: str = "<config>"
                               f"learner; learning.algorithm is {algorithm!r} (choose one of "
                               f"{', '.join(ALGORITHMS)})")
         return {}
-    params = inspect.signature(algorithm_class(algorithm).__init__).parameters
-    valid = [n for n in params if n not in RESERVED and n != "self"] + list(OWN_KEYS)
+    _constructor_parameters(algorithm)  # SB3 installed, or the one line saying so
     problems = []
     for key, value in given.items():
         key = str(key)
-        if key in RESERVED:
-            problems.append(f"{source}: sb3.{key} = {value!r}: set by forcerl, not by the "
-                            "experiment")
-        elif key not in valid:
-            close = difflib.get_close_matches(key, valid, n=1, cutoff=0.5)
-            hint = f"; did you mean {close[0]!r}?" if close else ""
-            problems.append(f"{source}: unknown key sb3.{key} for {algorithm}{hint}")
+        hint, unknown = _annotation(algorithm, key)
+        if unknown:
+            problems.append(f"{source}: sb3.{key} = {value!r}: {unknown}" if key in RESERVED
+                            else f"{source}: {unknown}")
         else:
-            hint = OWN_KEYS.get(key) or params[key].annotation
-            why = _type_problem(key, value, hint)
+            why = _type_problem(key, value, hint) or _bound_problem(key, value)
             if why:
                 problems.append(f"{source}: sb3.{key} = {value!r}: {why}")
     if problems:
         raise ConfigError(problems)
     out = {k: v for k, v in DEFAULTS[algorithm].items()}
     out.update({str(k): v for k, v in given.items()})
-    if out.get("n_envs", 1) < 1:
-        raise ConfigError(f"{source}: sb3.n_envs = {out['n_envs']!r}: must be >= 1")
     return out
+
+
+def _bound_problem(key: str, value: Any) -> str | None:
+    number = isinstance(value, int | float) and not isinstance(value, bool)
+    if not number or key not in BOUNDS:
+        return None
+    ok, allowed = BOUNDS[key]
+    return None if math.isfinite(value) and ok(value) else allowed
+
+
+def _constructor_parameters(algorithm: str) -> Mapping[str, inspect.Parameter]:
+    return inspect.signature(algorithm_class(algorithm).__init__).parameters
+
+
+def _annotation(algorithm: str, key: str) -> tuple[Any, str | None]:
+    """(the annotation of ``algorithm``'s keyword ``key``, None) or (None, why it is not one
+    the experiment may set)."""
+    if key in RESERVED:
+        return None, "set by forcerl, not by the experiment"
+    if key in OWN_KEYS:
+        return OWN_KEYS[key], None
+    params = _constructor_parameters(algorithm)
+    if key in params and key != "self":
+        return params[key].annotation, None
+    valid = [n for n in params if n not in RESERVED and n != "self"] + list(OWN_KEYS)
+    close = difflib.get_close_matches(key, valid, n=1, cutoff=0.5)
+    return None, f"unknown key sb3.{key} for {algorithm}" + (
+        f"; did you mean {close[0]!r}?" if close else "")
+
+
+def key_kind(algorithm: str, key: str, source: str = "<space>") -> type:
+    """What a search space may sample for ``sb3.KEY`` of ``algorithm``: ``float`` when the
+    constructor takes any number there, ``int`` when only integers, else ``bool``, ``str``
+    or ``object`` (categorical choices only).  A key it does not take: one ``ConfigError``
+    line."""
+    if algorithm not in ALGORITHMS:
+        raise ConfigError(f"{source}: sb3.{key}: hyperparameter of an SB3 learner, but the "
+                          f"experiment's learning.algorithm is {algorithm!r} (choose one of "
+                          f"{', '.join(ALGORITHMS)})")
+    hint, unknown = _annotation(algorithm, key)
+    if unknown:
+        raise ConfigError(f"{source}: sb3.{key}: {unknown}" if key in RESERVED
+                          else f"{source}: {unknown}")
+    if key == "policy_kwargs":
+        return object
+    for probe, kind in ((0.5, float), (1, int), (True, bool), ("a", str)):
+        if _fits(probe, hint):
+            return kind
+    return object
 
 
 # -- type checks ---------------------------------------------------------------------------

@@ -132,6 +132,9 @@ def test_tampered_model_is_refused(tmp_path):
     ("sb3.train_freq=[4, 2]", "must be an integer or a list [an integer, a string]"),
     ("sb3.seed=1", "sb3.seed = 1: set by forcerl, not by the experiment"),
     ("sb3.policy_kwargs={net_arch: 64}", "net_arch must be a list of layer widths"),
+    ("sb3.gamma=1.5", "sb3.gamma = 1.5: must be in [0, 1]"),
+    ("sb3.learning_rate=0", "sb3.learning_rate = 0: must be > 0"),
+    ("sb3.gradient_steps=0", "sb3.gradient_steps = 0: must be >= 1 or -1 (as many as steps)"),
 ])
 def test_bad_hyperparameters_are_one_line(tmp_path, override, needle):
     res = invoke("train", "fast", "learning.algorithm=dqn", override, "--runs-dir",

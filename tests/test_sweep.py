@@ -4,10 +4,12 @@ bad input (one line, exit 2)."""
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import optuna
 import pytest
+import yaml
 from clirun import invoke
 
 from forcerl_cli import load_experiment
@@ -63,6 +65,41 @@ def test_space_errors_name_the_key(text, message):
     with pytest.raises(ConfigError) as err:
         parse_space(yaml.safe_load(text), BASE, "s.yaml")
     assert len(err.value.problems) == 1 and message in err.value.problems[0]
+
+
+DQN = load_experiment("fast", ["learning.algorithm=dqn"]).to_mapping()
+
+
+@pytest.mark.parametrize("text, message", [
+    ("sb3.lerning_rate: {low: 0.1, high: 0.5}", "unknown key sb3.lerning_rate for dqn; did "
+                                                "you mean 'learning_rate'?"),
+    ("sb3.seed: {choices: [1, 2]}", "sb3.seed: set by forcerl, not by the experiment"),
+    ("sb3.gamma: {low: 0.5, high: 2.0}", "sb3.gamma = 2.0 gives an invalid experiment: "
+                                         "sb3.gamma = 2.0: must be in [0, 1]"),
+    ("sb3.optimize_memory_usage: {low: 0, high: 1}", "sb3.optimize_memory_usage is a bool "
+                                                     "key: give choices, not a range"),
+    ("sb3.policy_kwargs: {choices: [{net_arch: [64]}]}", "sb3.policy_kwargs.choices = "
+                                                          "[{'net_arch': [64]}]: each choice "
+                                                          "must be a number, string, boolean "
+                                                          "or null"),
+    ("sb3.policy_kwargs.net_arch: {choices: [1]}", "sb3.policy_kwargs.net_arch: give one "
+                                                   "hyperparameter, sb3.NAME (values inside "
+                                                   "policy_kwargs cannot be searched)"),
+])
+def test_sb3_space_errors_name_the_key(text, message):
+    with pytest.raises(ConfigError) as exc:
+        parse_space(yaml.safe_load(text), DQN, "s.yaml")
+    (line,) = exc.value.problems
+    assert line.startswith(f"s.yaml: {message}"), line
+
+
+def test_sb3_keys_need_an_sb3_base_and_take_their_constructors_kinds():
+    with pytest.raises(ConfigError, match="learning.algorithm is 'q_learning'"):
+        parse_space({"sb3.gamma": {"low": 0.8, "high": 0.99}}, BASE)
+    sp = parse_space({"sb3.learning_rate": {"low": 1e-4, "high": 1e-2, "log": True},
+                      "sb3.batch_size": {"low": 16, "high": 64, "step": 16},
+                      "sb3.optimize_memory_usage": {"choices": [False]}}, DQN)
+    assert [p.kind for p in sp.params] == ["float", "int", "categorical"]
 
 
 def test_space_kinds_follow_the_schema():
@@ -243,3 +280,37 @@ def test_a_trial_ended_by_another_worker_meanwhile_is_survived(tmp_path):
     S = optuna.trial.TrialState
     assert [t.state for t in study.get_trials()] == [S.FAIL, S.COMPLETE]
     assert len(said) == 1 and "ended by another worker" in said[0]
+
+
+def test_a_sweep_over_sb3_hyperparameters_trains_real_agents(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "sb3.yaml").write_text("sb3.learning_rate: {low: 1.0e-4, high: 1.0e-2, log: "
+                                       "true}\nsb3.gamma: {low: 0.8, high: 0.99}\n")
+    r = invoke("sweep", "fast", "learning.algorithm=dqn", "episodes.count=10",
+               "evaluation.starts=4", "sb3.learning_starts=20", "sb3.buffer_size=2000",
+               "--space", "sb3.yaml", "--trials", 2, "--seeds", "0", "--study-name", "d", "-q")
+    assert r.exit_code == 0, r.output
+    r = invoke("sweep", "best", "d", "--out", tmp_path / "best.yaml")
+    assert r.exit_code == 0, r.output
+    db = tmp_path / "runs" / "sweeps" / "d" / "sweep.db"
+    best = optuna.load_study(study_name="d", storage=f"sqlite:///{db}").best_trial
+    cfg = load_experiment(tmp_path / "best.yaml")
+    assert cfg.learning.algorithm == "dqn"
+    assert cfg.sb3["learning_rate"] == best.params["sb3.learning_rate"]
+    assert cfg.sb3["gamma"] == best.params["sb3.gamma"]
+    assert cfg.sb3["buffer_size"] == 2000  # the base experiment's own values are kept
+    model = Path(best.user_attrs["folder"]) / "s0" / "model.zip"
+    assert model.is_file()  # a real SB3 agent was trained and saved
+
+
+@pytest.mark.parametrize("name, overrides", [
+    ("fast-learning", []), ("fast-refined", []), ("fast-robust", []),
+    ("dqn", ["learning.algorithm=dqn"]),
+])
+def test_the_shipped_space_files_are_valid(name, overrides):
+    from forcerl_cli.experiments.space import load_space
+
+    root = Path(__file__).resolve().parents[1]
+    space = load_space(root / "experiments" / "spaces" / f"{name}.yaml",
+                       load_experiment("fast", overrides).to_mapping())
+    assert space.params

@@ -9,7 +9,13 @@ A space file is YAML, one entry per dotted key of the experiment schema (``confi
 
 A ``low``/``high`` range takes its kind from the field (int fields give integers, float
 fields floats; ``step`` and ``log`` are optional, not both); strings and booleans need
-``choices``.  Every bound and choice is checked against the field's own rule (and the
+``choices``, which are numbers, strings, booleans or null.  ``sb3.NAME`` searches a
+hyperparameter of the base experiment's SB3 learner (``learning.algorithm`` dqn, ppo or
+a2c), its kind taken from the learner's constructor (``sb3_params.key_kind``)::
+
+    sb3.learning_rate: {low: 1.0e-4, high: 3.0e-3, log: true}
+    sb3.batch_size: {choices: [32, 64, 128]}
+  Every bound and choice is checked against the field's own rule (and the
 cross-field rules of the base experiment), so a sweep never samples an invalid experiment.
 Every problem is one line naming the key.
 """
@@ -24,7 +30,14 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
-from forcerl_cli.config import SECTIONS, TOP_LEVEL, ExperimentConfig, field_types, read_yaml
+from forcerl_cli.config import (
+    SB3_SECTION,
+    SECTIONS,
+    TOP_LEVEL,
+    ExperimentConfig,
+    field_types,
+    read_yaml,
+)
 from forcerl_cli.errors import ConfigError
 
 RANGE_KEYS = ("low", "high", "step", "log")
@@ -95,6 +108,18 @@ def _field_kinds() -> dict[str, type]:
     return kinds
 
 
+def _sb3_kind(base: Mapping[str, Any], key: str, source: str) -> type:
+    """The kind of an SB3 hyperparameter ``sb3.NAME`` for the base experiment's learner."""
+    from forcerl_cli import sb3_params
+
+    name = key.removeprefix(SB3_SECTION + ".")
+    if not name or "." in name:
+        raise ConfigError(f"{source}: {key}: give one hyperparameter, sb3.NAME (values "
+                          "inside policy_kwargs cannot be searched)")
+    algorithm = (base.get("learning") or {}).get("algorithm", "q_learning")
+    return sb3_params.key_kind(algorithm, name, source)
+
+
 def _number(v: Any) -> bool:
     return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
 
@@ -110,6 +135,9 @@ def _parse_param(key: str, kind: type, body: Any, where: str) -> Param:
         choices = body["choices"]
         if not isinstance(choices, list) or not choices:
             raise ConfigError(f"{where}: {key}.choices = {choices!r}: must be a non-empty list")
+        if not all(c is None or isinstance(c, bool | int | float | str) for c in choices):
+            raise ConfigError(f"{where}: {key}.choices = {choices!r}: each choice must be a "
+                              "number, string, boolean or null")
         if len({json.dumps(c) for c in choices}) != len(choices):
             raise ConfigError(f"{where}: {key}.choices = {choices!r}: has a duplicate")
         return Param(key, "categorical", choices=tuple(choices))
@@ -122,7 +150,8 @@ def _parse_param(key: str, kind: type, body: Any, where: str) -> Param:
     if "low" not in body or "high" not in body:
         raise ConfigError(f"{where}: {key}: a range needs low and high (or give choices)")
     if kind not in (int, float):
-        raise ConfigError(f"{where}: {key} is a {kind.__name__} key: give choices, not a range")
+        what = "takes no number range" if kind is object else f"is a {kind.__name__} key"
+        raise ConfigError(f"{where}: {key} {what}: give choices, not a range")
     low, high, step, log = body["low"], body["high"], body.get("step"), body.get("log", False)
     for name, v in (("low", low), ("high", high)) + ((("step", step),) if step is not None
                                                      else ()):
@@ -177,6 +206,8 @@ def parse_space(raw: Any, base: Mapping[str, Any], source: str = "<space>") -> S
         if key in ("name", "seed"):
             raise ConfigError(f"{source}: {key}: cannot be searched (seeds are the sweep's "
                               "--seeds)")
+        if key.startswith(SB3_SECTION + "."):
+            kinds[key] = _sb3_kind(base, key, source)
         if key not in kinds:
             if "." not in key and key not in TOP_LEVEL:
                 hint = difflib.get_close_matches(key, list(kinds), n=1, cutoff=0.5)
