@@ -9,15 +9,16 @@ A space file is YAML, one entry per dotted key of the experiment schema (``confi
 
 A ``low``/``high`` range takes its kind from the field (int fields give integers, float
 fields floats; ``step`` and ``log`` are optional, not both); strings and booleans need
-``choices``, which are numbers, strings, booleans or null.  ``sb3.NAME`` searches a
-hyperparameter of the base experiment's SB3 learner (``learning.algorithm`` dqn, ppo or
-a2c), its kind taken from the learner's constructor (``sb3_params.key_kind``)::
+``choices``, which are numbers, strings, booleans or null.  Every bound and choice is
+checked against the field's own rule (and the cross-field rules of the base experiment), so
+a sweep never samples an invalid experiment.  Every problem is one line naming the key.
+
+``sb3.NAME`` searches a hyperparameter of the base experiment's SB3 learner
+(``learning.algorithm`` dqn, ppo or a2c), its kind taken from the learner's constructor
+(``sb3_params.key_kind``) and its values checked like an experiment file's ``sb3:`` section::
 
     sb3.learning_rate: {low: 1.0e-4, high: 3.0e-3, log: true}
     sb3.batch_size: {choices: [32, 64, 128]}
-  Every bound and choice is checked against the field's own rule (and the
-cross-field rules of the base experiment), so a sweep never samples an invalid experiment.
-Every problem is one line naming the key.
 """
 
 from __future__ import annotations
