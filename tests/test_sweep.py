@@ -314,3 +314,20 @@ def test_the_shipped_space_files_are_valid(name, overrides):
     space = load_space(root / "experiments" / "spaces" / f"{name}.yaml",
                        load_experiment("fast", overrides).to_mapping())
     assert space.params
+
+
+def test_importances_are_ped_anova_and_quiet():
+    import warnings
+
+    from forcerl_cli.experiments.sweep_report import IMPORTANCE, importances
+
+    optuna.logging.set_verbosity(optuna.logging.ERROR)
+    study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0),
+                                direction="maximize")
+    study.optimize(lambda t: t.suggest_float("x", 0, 1) + 0 * t.suggest_float("y", 0, 1),
+                   n_trials=12)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        imp = importances(study)
+    assert IMPORTANCE == "PED-ANOVA" and not caught
+    assert set(imp) == {"x", "y"} and imp["x"] > imp["y"]

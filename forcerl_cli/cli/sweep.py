@@ -112,6 +112,7 @@ def _report(action: str, name: str, storage: str | None, runs_dir: Path, out: Pa
     from forcerl_cli.experiments.optuna_storage import default_url, redact
     from forcerl_cli.experiments.sweep import load_study, state_counts
     from forcerl_cli.experiments.sweep_report import (
+        IMPORTANCE,
         best_experiment,
         best_table,
         best_yaml,
@@ -150,6 +151,7 @@ def _report(action: str, name: str, storage: str | None, runs_dir: Path, out: Pa
     typer.echo(best_table(study, top))
     imp = importances(study)
     if imp:
-        typer.echo("importances (fANOVA): " + ", ".join(f"{k} {v:.2f}" for k, v in imp.items()))
+        typer.echo(f"importances ({IMPORTANCE}): "
+                   + ", ".join(f"{k} {v:.2f}" for k, v in imp.items()))
     for f in figures:
         typer.echo(f"figure: {f}")

@@ -2,7 +2,7 @@
 
 ``show`` tabulates the best complete trials (objective value, mean greedy success, episodes,
 episodes to 95 %, every searched value, the trial's seed-group folder), the trial states,
-the parameter importances (Optuna's fANOVA) and saves the optimisation history and the
+the parameter importances (Optuna's PED-ANOVA) and saves the optimisation history and the
 importances as PNGs.  ``best_experiment`` rebuilds the best trial's experiment from the base
 experiment stored in the study, as a file ``forcerl train`` takes.
 """
@@ -39,14 +39,30 @@ def best_table(study: Any, top: int = 10) -> str:
     return "\n".join(lines)
 
 
+IMPORTANCE = "PED-ANOVA"
+"""the importance measure: Optuna's PedAnovaImportanceEvaluator, named explicitly so that it
+does not change with Optuna's default (fANOVA, the alternative, needs scikit-learn)"""
+
+
+def _evaluator() -> Any:
+    from optuna.importance import PedAnovaImportanceEvaluator
+
+    return PedAnovaImportanceEvaluator()
+
+
 def importances(study: Any) -> dict[str, float]:
-    """fANOVA importances of the searched keys over complete trials ({} with too few)."""
+    """PED-ANOVA importances of the searched keys over complete trials ({} with too few)."""
+    import warnings
+
     import optuna
 
     if len(finished(study)) < 3:
         return {}
     try:
-        return dict(optuna.importance.get_param_importances(study))
+        with warnings.catch_warnings():  # e.g. "quantiles select the same set of trials"
+            warnings.simplefilter("ignore")
+            return dict(optuna.importance.get_param_importances(study,
+                                                                evaluator=_evaluator()))
     except (RuntimeError, ValueError, ZeroDivisionError):
         return {}
 
@@ -65,7 +81,8 @@ def save_figures(study: Any, folder: Path) -> list[Path]:
     out = []
     plots = [("optimisation_history.png", ovm.plot_optimization_history)]
     if importances(study):
-        plots.append(("param_importances.png", ovm.plot_param_importances))
+        plots.append(("param_importances.png",
+                      lambda st: ovm.plot_param_importances(st, evaluator=_evaluator())))
     for name, plot in plots:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
