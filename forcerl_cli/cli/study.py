@@ -47,8 +47,9 @@ def study(
     seed_list = parse_seeds(seeds)
 
     def say(msg: str) -> None:
-        if not json_out:
-            typer.echo(msg, err=True)
+        typer.echo(msg, err=True)
+
+    progress = None if json_out else say  # progress lines on stderr, none with --json
 
     parsed = with_eval_overrides(parsed, eval_every, eval_starts)
     if storage:
@@ -60,7 +61,7 @@ def study(
         try:
             folder, rows = run_cells_distributed(parsed, seed_list, runs_dir, storage,
                                                  study_name, starts, episodes, jobs=jobs or 1,
-                                                 progress=say)
+                                                 progress=progress)
         except KeyboardInterrupt:
             typer.echo("interrupted: the running cells are queued again (their runs kept "
                        "their checkpoints); the same command continues the study", err=True)
@@ -69,7 +70,7 @@ def study(
         from forcerl_cli.experiments.study_cells import run_cells_local
 
         folder, rows = run_cells_local(parsed, seed_list, runs_dir, starts, episodes,
-                                       workers=jobs, progress=say)
+                                       workers=jobs, progress=progress)
     if json_out:
         status = "completed" if len(rows) == len(parsed) and all(
             r.get("status") == "completed" for r in rows) else "interrupted"

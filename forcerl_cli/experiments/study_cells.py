@@ -428,6 +428,19 @@ def _cell_worker(url: str, name: str, ident: dict[str, Any], runs_dir: str,
     raise KeyboardInterrupt
 
 
+def _cell_child(loud: bool, *args: Any) -> None:
+    """A ``--jobs`` worker process: ``_cell_worker`` with its progress lines on stderr (unless
+    the command prints JSON) and a user error as one line, exit status 2."""
+    from forcerl_cli.errors import ForcerlError
+
+    say = (lambda m: print(m, file=sys.stderr, flush=True)) if loud else (lambda m: None)
+    try:
+        _cell_worker(*args, say=say)
+    except ForcerlError as exc:
+        print(f"error: {exc}", file=sys.stderr, flush=True)
+        sys.exit(2)
+
+
 def run_cells_distributed(entries: list[StudyEntry], seeds: list[int], runs_dir: Path,
                           url: str, name: str, n_starts: int | None = None,
                           episodes: int | None = None, jobs: int = 1, heartbeat: float = 10.0,
@@ -457,7 +470,7 @@ def run_cells_distributed(entries: list[StudyEntry], seeds: list[int], runs_dir:
     from forcerl_cli.experiments import workers
 
     args = (url, name, ident, str(runs_dir), meta, order, heartbeat)
-    bad = workers.run_alongside(jobs, _cell_worker, args,
+    bad = workers.run_alongside(jobs, _cell_child, (progress is not None, *args),
                                 lambda: _cell_worker(*args, say=say))
     if bad:
         raise ConfigError(f"a study worker exited with status {bad[0]}")
