@@ -14,7 +14,7 @@ import shutil
 import socket
 import subprocess
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 BIN = Path(os.environ.get("FORCERL_PG_BIN", "/usr/lib/postgresql/15/bin"))
@@ -28,6 +28,14 @@ def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+_stops: dict[str, Callable[[], object]] = {}
+
+
+def stop(url: str) -> None:
+    """Stop the server of ``url`` now (immediate mode), as a crash or an operator would."""
+    _stops[url]()
 
 
 @contextlib.contextmanager
@@ -54,8 +62,12 @@ def postgres_server(db: str = "sweeps") -> Iterator[str]:
         with psycopg.connect(f"host=127.0.0.1 port={port} user=forcerl dbname=postgres",
                              autocommit=True, connect_timeout=10) as conn:
             conn.execute(f"CREATE DATABASE {db}")
-        yield f"postgresql://forcerl@127.0.0.1:{port}/{db}"
+        url = f"postgresql://forcerl@127.0.0.1:{port}/{db}"
+        _stops[url] = lambda: subprocess.run([BIN / "pg_ctl", "-D", data, "-m", "immediate",
+                                              "stop"], **run)
+        yield url
     finally:
+        _stops.pop(f"postgresql://forcerl@127.0.0.1:{port}/{db}", None)
         with contextlib.suppress(subprocess.CalledProcessError, FileNotFoundError):
             subprocess.run([BIN / "pg_ctl", "-D", data, "-m", "immediate", "stop"], **run)
         shutil.rmtree(root, ignore_errors=True)

@@ -11,7 +11,8 @@ from pathlib import Path
 
 import optuna
 import pytest
-from pgserver import available, postgres_server
+from clirun import spawn, wait_for
+from pgserver import available, postgres_server, stop
 
 pytestmark = [pytest.mark.slow,
               pytest.mark.skipif(not available(), reason="PostgreSQL binaries not found")]
@@ -134,3 +135,19 @@ def test_study_cells_shared_over_postgres(tmp_path, pg_url):
     assert len(rows[0][0]["success_per_seed"]) == 4
     done = _study(pg_url, "cells").get_trials(states=(optuna.trial.TrialState.COMPLETE,))
     assert sorted(t.params["cell"] for t in done) == [0, 1, 2, 3]
+
+
+def test_a_database_lost_mid_sweep_is_one_line(tmp_path):
+    (tmp_path / "space.yaml").write_text("learning.alpha: {low: 0.1, high: 0.5}\n")
+    with postgres_server("lost") as url:
+        proc = spawn("sweep", "recommended", "evaluation.starts=4", "--space", "space.yaml",
+                     "--trials", "3", "--seeds", "0", "--storage", url, "--study-name", "l",
+                     cwd=tmp_path)
+        wait_for(lambda: list(tmp_path.glob("runs/sweeps/l/trials/0000/s0/run.json")), proc)
+        stop(url)
+        out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 2, err
+    last = err.strip().splitlines()[-1]
+    assert last.startswith(f"error: --storage {url}: lost the database (") and last.endswith(
+        "the runs keep their checkpoints, and the same command continues once it is back")
+    assert "Traceback" not in err

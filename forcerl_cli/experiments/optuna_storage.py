@@ -21,11 +21,12 @@ A server that cannot be reached is one line after ``CONNECT_TIMEOUT`` seconds.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import socket
 import time
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -149,6 +150,42 @@ def open_storage(url: str, heartbeat: float = 10.0) -> Any:
         first = str(getattr(exc, "orig", None) or exc).strip().splitlines()
         raise StorageError(f"--storage {redact(url)}: cannot open the database: "
                            f"{first[0] if first else type(exc).__name__}") from None
+
+
+def _database_error(exc: BaseException) -> BaseException | None:
+    """The database error behind ``exc`` (Optuna may re-raise another exception while
+    handling it), or None."""
+    from sqlalchemy.exc import SQLAlchemyError
+
+    seen: set[int] = set()
+    e: BaseException | None = exc
+    while e is not None and id(e) not in seen:
+        if isinstance(e, SQLAlchemyError):
+            return e
+        seen.add(id(e))
+        e = e.__cause__ or e.__context__
+    return None
+
+
+@contextlib.contextmanager
+def database_lost(url: str) -> Iterator[None]:
+    """A worker's storage calls: a database that goes away mid-sweep (a stopped server, a
+    dropped connection) is one ``StorageError`` line instead of a traceback.  The running
+    trial stays RUNNING in the database; once it is back, the heartbeat (or this host's
+    dead-process check) fails it and queues it again."""
+    try:
+        yield
+    except ForcerlError:
+        raise
+    except Exception as exc:
+        lost = _database_error(exc)
+        if lost is None:
+            raise
+        first = str(getattr(lost, "orig", None) or lost).strip().splitlines()
+        raise StorageError(f"--storage {redact(url)}: lost the database "
+                           f"({first[0] if first else type(lost).__name__}); the runs keep "
+                           "their checkpoints, and the same command continues once it is "
+                           "back") from None
 
 
 # -- who runs a trial --------------------------------------------------------------------

@@ -385,6 +385,7 @@ def _cell_worker(url: str, name: str, ident: dict[str, Any], runs_dir: str,
 
     from forcerl_cli.experiments.optuna_storage import (
         INTERRUPTED,
+        database_lost,
         optimize,
         reap_dead_trials,
         worker_tag,
@@ -414,7 +415,7 @@ def _cell_worker(url: str, name: str, ident: dict[str, Any], runs_dir: str,
         if stop[0] or not study.get_trials(deepcopy=False, states=(TrialState.WAITING,)):
             study.stop()
 
-    with stop_on_sigint() as stop:
+    with stop_on_sigint() as stop, database_lost(url):
         study = _open_queue(url, name, ident, order, heartbeat)
         while not stop[0]:
             reap_dead_trials(study)

@@ -285,10 +285,10 @@ def run_worker(spec: SweepSpec, url: str, name: str, say: Callable[[str], None],
     stop at their next chunk with their checkpoints saved, the trial is failed (user
     attribute ``failure``), and ``KeyboardInterrupt`` is raised; running the command again
     continues the sweep."""
-    from forcerl_cli.experiments.optuna_storage import optimize, reap_dead_trials
+    from forcerl_cli.experiments.optuna_storage import database_lost, optimize, reap_dead_trials
     from forcerl_cli.experiments.runner import stop_on_sigint
 
-    with stop_on_sigint() as stop:
+    with stop_on_sigint() as stop, database_lost(url):
         study = open_study(spec, url, name)
         objective = _objective(spec, say, stop)
 
