@@ -38,3 +38,16 @@ class StorageError(CheckpointError):
 class TraceError(ForcerlError):
     """A trace file is missing, corrupt, truncated or not a forcerl trace, or a trace option
     is invalid."""
+
+
+def error_lines(exc: BaseException) -> list[str] | None:
+    """What the CLI prints for a user error (``error: ...`` lines, exit status 2): a
+    ``ForcerlError``'s problems, or an ``OSError`` naming its path and cause; None for any
+    other exception (a bug: its traceback shows)."""
+    if isinstance(exc, ForcerlError):
+        problems = getattr(exc, "problems", None) or [str(exc)]
+        return [f"error: {' '.join(str(line).split())}" for line in problems]
+    if isinstance(exc, OSError):
+        where = exc.filename if exc.filename is not None else "forcerl"
+        return [f"error: {where}: {exc.strerror or exc}"]
+    return None

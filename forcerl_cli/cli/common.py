@@ -11,7 +11,7 @@ from typing import Any, TypeVar
 
 import typer
 
-from forcerl_cli.errors import ForcerlError
+from forcerl_cli.errors import ForcerlError, error_lines
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -27,16 +27,11 @@ def user_errors(fn: F) -> F:
     def wrapper(*args: Any, **kwargs: Any) -> Any:
         try:
             return fn(*args, **kwargs)
-        except ForcerlError as exc:
-            problems = getattr(exc, "problems", None) or [str(exc)]
-            for line in problems:
-                typer.echo(f"error: {' '.join(str(line).split())}", err=True)
-            raise typer.Exit(code=2) from None
-        except OSError as exc:
-            if exc.errno == 32:  # EPIPE: the reader went away (| head); nothing to say
+        except (ForcerlError, OSError) as exc:
+            if isinstance(exc, OSError) and exc.errno == 32:  # EPIPE: the reader went away
                 raise typer.Exit(code=1) from None
-            where = exc.filename if exc.filename is not None else "forcerl"
-            typer.echo(f"error: {where}: {exc.strerror or exc}", err=True)
+            for line in error_lines(exc) or []:
+                typer.echo(line, err=True)
             raise typer.Exit(code=2) from None
         except MemoryError:
             typer.echo("error: out of memory; lower the sizes (forcerl validate shows the "

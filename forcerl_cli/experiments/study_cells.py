@@ -430,16 +430,10 @@ def _cell_worker(url: str, name: str, ident: dict[str, Any], runs_dir: str,
 
 
 def _cell_child(loud: bool, *args: Any) -> None:
-    """A ``--jobs`` worker process: ``_cell_worker`` with its progress lines on stderr (unless
-    the command prints JSON) and a user error as one line, exit status 2."""
-    from forcerl_cli.errors import ForcerlError
-
+    """A ``--jobs`` worker process (``workers.run_alongside``): ``_cell_worker`` with its
+    progress lines on stderr unless the command prints JSON."""
     say = (lambda m: print(m, file=sys.stderr, flush=True)) if loud else (lambda m: None)
-    try:
-        _cell_worker(*args, say=say)
-    except ForcerlError as exc:
-        print(f"error: {exc}", file=sys.stderr, flush=True)
-        sys.exit(2)
+    _cell_worker(*args, say=say)
 
 
 def run_cells_distributed(entries: list[StudyEntry], seeds: list[int], runs_dir: Path,

@@ -312,12 +312,9 @@ def run_worker(spec: SweepSpec, url: str, name: str, say: Callable[[str], None],
 
 
 def _child(spec: SweepSpec, url: str, name: str, quiet: bool) -> None:
+    """A ``--jobs`` worker process (``workers.run_alongside``), its progress on stderr."""
     say = (lambda m: None) if quiet else (lambda m: print(m, file=sys.stderr, flush=True))
-    try:
-        run_worker(spec, url, name, say)
-    except ForcerlError as exc:
-        print(f"error: {exc}", file=sys.stderr, flush=True)
-        sys.exit(2)
+    run_worker(spec, url, name, say)
 
 
 def run_sweep(spec: SweepSpec, url: str, name: str, jobs: int = 1,

@@ -76,11 +76,21 @@ INTERRUPTED_EXIT = 130  # a worker stopped by a signal, its trial failed or queu
 
 
 def _alongside_main(parent_pid: int, target: Any, args: tuple) -> None:
+    """A ``run_alongside`` child: a user error (``errors.error_lines``: a storage lost, a full
+    disk) is its one line on stderr and exit status 2, as in the leader."""
+    from forcerl_cli.errors import error_lines
+
     follow_parent(parent_pid)
     try:
         target(*args)
     except KeyboardInterrupt:  # stopped by a signal (the target saved what it had)
         sys.exit(INTERRUPTED_EXIT)
+    except Exception as exc:
+        lines = error_lines(exc)
+        if lines is None:
+            raise
+        print("\n".join(lines), file=sys.stderr, flush=True)
+        sys.exit(2)
 
 
 def run_alongside(jobs: int, target: Any, args: tuple, here: Any) -> list[int]:
