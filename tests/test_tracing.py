@@ -135,6 +135,23 @@ def test_corrupt_and_truncated_traces_are_refused(cfg, tmp_path, monkeypatch):
     assert runner.invoke(app, ["replay", str(not_forcerl)]).exit_code == 2
 
 
+def test_replay_takes_a_folder_with_one_trace(cfg, tmp_path, monkeypatch):
+    monkeypatch.setenv("RERUN", "off")
+    _, path = train_traced(cfg, tmp_path / "run")
+    result = runner.invoke(app, ["replay", str(path.parent)])
+    assert result.exit_code == 0, result.output
+    assert result.output.startswith(f"{path}: valid train trace")
+    (path.parent / "train.2.mcap").write_bytes(path.read_bytes())
+    result = runner.invoke(app, ["replay", str(path.parent)])
+    assert result.exit_code == 2 and result.output == (
+        f"error: {path.parent}: a folder with 2 traces (train.mcap, train.2.mcap); give one "
+        "of them\n")
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    result = runner.invoke(app, ["replay", str(empty)])
+    assert result.exit_code == 2 and "a folder without a trace" in result.output
+
+
 def test_killed_writer_leaves_no_trace(tmp_path):
     """A writer process killed (SIGKILL) mid-file leaves only its hidden temporary file,
     which the next session in that folder deletes."""

@@ -10,10 +10,27 @@ import typer
 from .common import user_errors
 
 
+def _the_trace(path: Path) -> Path:
+    """``path``, or the one trace in the folder ``path`` (a ``TraceError`` if it holds none
+    or several)."""
+    from forcerl_cli.errors import TraceError
+
+    if not path.is_dir():
+        return path
+    found = sorted(path.glob("*.mcap"), key=lambda f: (len(f.name), f.name))
+    if len(found) == 1:
+        return found[0]
+    if not found:
+        raise TraceError(f"{path}: a folder without a trace (*.mcap); give a trace file")
+    names = ", ".join(f.name for f in found)
+    raise TraceError(f"{path}: a folder with {len(found)} traces ({names}); give one of them")
+
+
 @user_errors
 def replay(
     trace_file: Path = typer.Argument(..., help="A trace written by forcerl (train.mcap, "
-                                      "train.2.mcap, eval.mcap).", metavar="FILE.mcap"),
+                                      "train.2.mcap, eval.mcap), or a folder holding one "
+                                      "(a run, an evaluation).", metavar="FILE.mcap"),
     rrd: Path = typer.Option(None, "--rrd", help="Write the recording here [default: "
                              "FILE.replay.rrd "
                              "beside the trace].", metavar="OUT.rrd"),
@@ -24,6 +41,7 @@ def replay(
     from forcerl_cli.io.mcap_reader import read_trace
     from forcerl_cli.viz import rerun_log as viz
 
+    trace_file = _the_trace(trace_file)
     t0 = time.perf_counter()
     trace = read_trace(trace_file)
     t_read = time.perf_counter() - t0
