@@ -35,7 +35,9 @@ from forcerl_cli.errors import ForcerlError
 CONNECT_TIMEOUT = 5  # [s]
 SQLITE_BUSY_TIMEOUT = 60  # [s] an SQLite writer waits this long for another's lock
 MAX_RETRY = 1
-INTERRUPTED = "interrupted by a signal (Ctrl-C, SIGTERM or SIGHUP); its runs kept their checkpoints"
+INTERRUPTED = ("interrupted by a signal (Ctrl-C, SIGTERM or SIGHUP); its runs kept their "
+               "checkpoints")
+"""the ``failure`` attribute of a trial a signal stopped"""
 
 
 class StorageError(ForcerlError):
