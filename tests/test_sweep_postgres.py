@@ -148,6 +148,7 @@ def test_a_database_lost_mid_sweep_is_one_line(tmp_path):
         out, err = proc.communicate(timeout=120)
     assert proc.returncode == 2, err
     last = err.strip().splitlines()[-1]
-    assert last.startswith(f"error: --storage {url}: lost the database (") and last.endswith(
-        "the runs keep their checkpoints, and the same command continues once it is back")
+    assert last.startswith(f"error: --storage {url}: the database failed mid-run (") and \
+        last.endswith("the runs keep their checkpoints, and the same command continues once "
+                      "it works again")
     assert "Traceback" not in err

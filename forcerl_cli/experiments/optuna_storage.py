@@ -171,10 +171,10 @@ def _database_error(exc: BaseException) -> BaseException | None:
 
 @contextlib.contextmanager
 def database_lost(url: str) -> Iterator[None]:
-    """A worker's storage calls: a database that goes away mid-sweep (a stopped server, a
-    dropped connection) is one ``StorageError`` line instead of a traceback.  The running
-    trial stays RUNNING in the database; once it is back, the heartbeat (or this host's
-    dead-process check) fails it and queues it again."""
+    """A worker's storage calls: a database that fails mid-sweep (a stopped server, a
+    dropped connection, a full disk) is one ``StorageError`` line instead of a traceback.
+    The running trial stays RUNNING in the database; once it works again, the heartbeat (or
+    this host's dead-process check) fails it and queues it again."""
     try:
         yield
     except ForcerlError:
@@ -184,10 +184,10 @@ def database_lost(url: str) -> Iterator[None]:
         if lost is None:
             raise
         first = str(getattr(lost, "orig", None) or lost).strip().splitlines()
-        raise StorageError(f"--storage {redact(url)}: lost the database "
+        raise StorageError(f"--storage {redact(url)}: the database failed mid-run "
                            f"({first[0] if first else type(lost).__name__}); the runs keep "
-                           "their checkpoints, and the same command continues once it is "
-                           "back") from None
+                           "their checkpoints, and the same command continues once it works "
+                           "again") from None
 
 
 # -- who runs a trial --------------------------------------------------------------------
