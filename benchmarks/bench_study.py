@@ -2,8 +2,9 @@
 
 Runs ``forcerl study fast --seeds 0-9`` end to end (a fresh interpreter each time, kernels
 cached) and reports the wall time against ideal = (sum over cells of training + evaluation
-time) / cores, the issue's target being <= 1.3 x ideal; then the same for the former path
-(``study.run_study``: a spawned pool per entry, then the group evaluated in the parent).
+time) / cores, the target being <= 1.3 x ideal (README, "Study overhead"); then the same
+for the former path (``study.run_study``: a spawned pool per entry, then the group evaluated
+in the parent).
 Prints the load average too: on a shared machine every figure stretches.
 
     python benchmarks/bench_study.py [--repeat 3] [--seeds 0-9] [--entries fast ...] [--floor]
