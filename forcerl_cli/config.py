@@ -813,8 +813,9 @@ def resolve_experiment(name: str | Path) -> Path:
     return path
 
 
-def read_yaml(path: str | Path) -> dict[str, Any]:
-    """Parse a YAML experiment file; syntax errors name the file and line."""
+def read_yaml(path: str | Path, holds: str = "a mapping of sections") -> dict[str, Any]:
+    """Parse a YAML experiment file (or another mapping: ``holds`` says what it must hold);
+    syntax errors name the file and line."""
     path = Path(path)
     try:
         with path.open("rb") as f:
@@ -828,7 +829,7 @@ def read_yaml(path: str | Path) -> dict[str, Any]:
     if raw is None:
         return {}
     if not isinstance(raw, dict):
-        raise ConfigError(f"{path}: the file must hold a mapping of sections, got {raw!r}")
+        raise ConfigError(f"{path}: the file must hold {holds}, got {raw!r}")
     return raw
 
 

@@ -331,3 +331,15 @@ def test_importances_are_ped_anova_and_quiet():
         imp = importances(study)
     assert IMPORTANCE == "PED-ANOVA" and not caught
     assert set(imp) == {"x", "y"} and imp["x"] > imp["y"]
+
+
+def test_a_space_file_that_is_not_a_mapping_says_what_it_must_hold(tmp_path):
+    from forcerl_cli.experiments.space import load_space
+
+    f = tmp_path / "s.yaml"
+    f.write_text("- learning.alpha\n")
+    with pytest.raises(ConfigError) as exc:
+        load_space(f, BASE)
+    assert exc.value.problems == [
+        f"{f}: the file must hold a mapping of dotted keys to distributions, e.g. "
+        "'learning.alpha: {low: 0.05, high: 0.5}', got ['learning.alpha']"]

@@ -42,6 +42,8 @@ from forcerl_cli.config import (
 from forcerl_cli.errors import ConfigError
 
 RANGE_KEYS = ("low", "high", "step", "log")
+SPACE_HOLDS = ("a mapping of dotted keys to distributions, e.g. 'learning.alpha: {low: 0.05, "
+               "high: 0.5}'")
 
 
 @dataclass(frozen=True, slots=True)
@@ -198,8 +200,7 @@ def parse_space(raw: Any, base: Mapping[str, Any], source: str = "<space>") -> S
     """Validate a parsed space mapping against the schema and the base experiment ``base``
     (its raw mapping); raise one ``ConfigError`` line for the first problem."""
     if not isinstance(raw, Mapping) or not raw:
-        raise ConfigError(f"{source}: a space file holds a mapping of dotted keys to "
-                          "distributions, e.g. 'learning.alpha: {low: 0.05, high: 0.5}'")
+        raise ConfigError(f"{source}: the file must hold {SPACE_HOLDS}")
     kinds = _field_kinds()
     params = []
     for key, body in raw.items():
@@ -228,4 +229,4 @@ def load_space(path: str | Path, base: Mapping[str, Any]) -> Space:
     path = Path(path)
     if not path.exists():
         raise ConfigError(f"{path}: no such space file")
-    return parse_space(read_yaml(path), base, str(path))
+    return parse_space(read_yaml(path, SPACE_HOLDS), base, str(path))
