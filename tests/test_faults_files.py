@@ -376,3 +376,15 @@ def test_forcerl_errors_are_single_lines(run):
     with pytest.raises(ForcerlError) as exc:
         storage.load_run(run)
     assert "\n" not in str(exc.value) and "non-finite" in str(exc.value)
+
+
+def test_an_output_path_that_cannot_be_written_names_it_not_its_temporary(tmp_path):
+    with pytest.raises(ForcerlError) as exc:
+        storage.write_text_atomic(tmp_path / "nodir" / "best.yaml", "x: 1\n")
+    assert str(exc.value) == (f"{tmp_path / 'nodir' / 'best.yaml'}: cannot write: no such "
+                              f"folder {tmp_path / 'nodir'}")
+    (tmp_path / "out").mkdir()
+    with pytest.raises(ForcerlError) as exc:
+        storage.write_text_atomic(tmp_path / "out", "x: 1\n")
+    assert str(exc.value) == f"{tmp_path / 'out'}: cannot write: it is a folder; give a file name"
+    assert sorted(p.name for p in tmp_path.rglob("*")) == ["out"]  # no temporary left

@@ -67,11 +67,15 @@ def atomic_open(path: Path, mode: str = "wb") -> Iterator[Any]:
     only a provably dead writer's leftovers are ever swept (``lock.sweep_stale_temporaries``).
     """
     path = Path(path)
+    if path.is_dir():
+        raise StorageError(f"{path}: cannot write: it is a folder; give a file name")
     try:
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.pid{os.getpid()}.",
                                    suffix=".tmp")
     except OSError as exc:
-        raise os_error(path, exc) from None
+        if not path.parent.is_dir():
+            raise StorageError(f"{path}: cannot write: no such folder {path.parent}") from None
+        raise _write_error(path, exc) from None
     try:
         os.chmod(tmp, 0o666 & ~_UMASK)
         with os.fdopen(fd, mode) as f:
@@ -83,8 +87,13 @@ def atomic_open(path: Path, mode: str = "wb") -> Iterator[Any]:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
         if isinstance(exc, OSError):
-            raise os_error(path, exc) from None
+            raise _write_error(path, exc) from None
         raise
+
+
+def _write_error(path: Path, exc: OSError) -> StorageError:
+    """``os_error`` naming ``path`` itself, never its temporary file."""
+    return StorageError(f"{path}: cannot write: {exc.strerror or exc.__class__.__name__}")
 
 
 def write_text_atomic(path: Path, text: str) -> None:
