@@ -344,3 +344,17 @@ def test_rerun_off_starts_no_child(tiny, tmp_path, monkeypatch):
     out = runner.invoke(app, ["train", str(tiny), "--json", "--rerun-save", "x.rrd"])
     assert out.exit_code == 0, out.output
     assert "RERUN=off" in out.stderr and not (tmp_path / "x.rrd").exists()
+
+
+def test_a_recording_that_cannot_be_written_is_refused_before_the_run(tiny, tmp_path,
+                                                                      monkeypatch):
+    monkeypatch.setenv("RERUN", "on")
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "out").mkdir()
+    out = runner.invoke(app, ["train", str(tiny), "--rerun-save", "out"])
+    assert out.exit_code == 2
+    assert out.output == "error: out: cannot record: it is a folder; give a file.rrd\n"
+    assert not (tmp_path / "runs").exists()  # nothing was started
+    _, trace = train_traced(load_experiment(tiny), tmp_path / "run")
+    out = runner.invoke(app, ["replay", str(trace), "--rrd", "out"])
+    assert out.exit_code == 2 and out.output.startswith("error: out: cannot record")

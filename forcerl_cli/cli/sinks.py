@@ -104,6 +104,8 @@ def rerun_process(out: OutputOptions) -> Iterator[Any]:
         typer.echo("rerun: RERUN=off in the environment, no Rerun recording", err=True)
         yield None
         return
+    if out.rerun_save is not None:  # a file that cannot be written: refused before the run
+        viz.check_target(out.rerun_save)
     from forcerl_cli.viz.rerun_process import RerunProcess
 
     with RerunProcess.start() as proc:

@@ -37,6 +37,8 @@ from typing import Any
 
 import numpy as np
 
+from forcerl_cli.errors import StorageError
+
 DEFAULT_PORT = 9876
 APP_ID = "forcerl"
 
@@ -71,6 +73,20 @@ class SinkPlan:
     port: int = DEFAULT_PORT
 
 
+def check_target(target: Path) -> None:
+    """Make sure a recording can be written to ``target`` (its folder is created), before
+    anything is recorded: otherwise one ``StorageError`` line."""
+    target = Path(target)
+    if target.is_dir():
+        raise StorageError(f"{target}: cannot record: it is a folder; give a file.rrd")
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        with target.open("ab"):
+            pass
+    except OSError as exc:
+        raise StorageError(f"{target}: cannot record: {exc.strerror}") from None
+
+
 def plan_sinks(*, live: bool = False, save: Path | None = None, spawn: bool = False,
                fallback: Path | None = None, port: int = DEFAULT_PORT,
                say: Callable[[str], None] = _say) -> SinkPlan:
@@ -81,6 +97,8 @@ def plan_sinks(*, live: bool = False, save: Path | None = None, spawn: bool = Fa
     display; otherwise the same fallback).  ``save`` always records to that file.
     """
     target = save
+    if save is not None:
+        check_target(save)
     if spawn:
         if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
             say("no display to start the viewer on (DISPLAY is not set)")
@@ -117,11 +135,14 @@ def open_planned(kind: str, plan: SinkPlan, *, say: Callable[[str], None] = _say
             say(f"no viewer listening on 127.0.0.1:{port} (start one with `rerun`); "
                 f"recording to {target} instead")
     if target is not None:
-        Path(target).parent.mkdir(parents=True, exist_ok=True)
+        check_target(target)
         sinks.append(rr.FileSink(str(target)))
     rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
     if sinks:
-        rec.set_sinks(*sinks, default_blueprint=blueprint(kind))
+        try:
+            rec.set_sinks(*sinks, default_blueprint=blueprint(kind))
+        except RuntimeError as exc:  # Rerun's own: "Failed to create file: ..."
+            raise StorageError(f"{target}: cannot record: {str(exc).split(',')[0]}") from None
     rec.recording_target = target  # type: ignore[attr-defined]
     return rec
 
