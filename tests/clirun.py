@@ -50,3 +50,14 @@ def wait_for(pred, proc=None, timeout=90.0):
         if proc is not None and proc.poll() is not None:
             raise AssertionError(proc.communicate())
         time.sleep(0.02)
+
+
+def all_succeed(procs, timeout=600):
+    """Wait for every process of ``procs`` (``Popen``, text pipes); assert each exited 0;
+    their standard outputs."""
+    outs = []
+    for p in procs:
+        out, err = p.communicate(timeout=timeout)
+        assert p.returncode == 0, err
+        outs.append(out)
+    return outs

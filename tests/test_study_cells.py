@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 import optuna
+from clirun import all_succeed
 from typer.testing import CliRunner
 
 from forcerl_cli.cli.main import app
@@ -40,11 +41,7 @@ def test_workers_on_one_storage_match_the_local_study(tmp_path, monkeypatch):
     workers = [subprocess.Popen(cmd + ["--runs-dir", f"w{i}"], cwd=tmp_path, env=env,
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
                for i in range(2)]
-    outs = []
-    for w in workers:
-        out, err = w.communicate(timeout=600)
-        assert w.returncode == 0, err
-        outs.append(json.loads(out))
+    outs = [json.loads(out) for out in all_succeed(workers)]
     # each worker prints the whole table, the same as the local study's, bit for bit
     assert _rows(outs[0]) == _rows(outs[1]) == _rows(local)
     trials = optuna.load_study(study_name="q", storage=url).get_trials()

@@ -10,7 +10,7 @@ import numpy as np
 import optuna
 import pytest
 import yaml
-from clirun import invoke
+from clirun import all_succeed, invoke
 
 from forcerl_cli import load_experiment
 from forcerl_cli.errors import ConfigError
@@ -249,11 +249,7 @@ def test_sqlite_hands_each_waiting_trial_to_one_process(tmp_path):
     procs = [subprocess.Popen([sys.executable, "-c", POP, url, str(start)],
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
              for _ in range(4)]
-    popped = []
-    for p in procs:
-        out, err = p.communicate(timeout=300)
-        assert p.returncode == 0, err
-        popped += [int(t) for t in out.split()]
+    popped = [int(t) for out in all_succeed(procs, timeout=300) for t in out.split()]
     assert sorted(popped) == sorted(t._trial_id for t in study.get_trials())
 
 

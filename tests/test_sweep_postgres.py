@@ -2,6 +2,7 @@
 two worker processes share one study; a worker killed mid-trial has its trial failed and
 run again."""
 
+import json
 import os
 import signal
 import subprocess
@@ -11,7 +12,7 @@ from pathlib import Path
 
 import optuna
 import pytest
-from clirun import spawn, wait_for
+from clirun import all_succeed, spawn, wait_for
 from pgserver import available, postgres_server, stop
 
 pytestmark = [pytest.mark.slow,
@@ -54,9 +55,7 @@ def test_two_workers_share_the_trials(tmp_path, pg_url):
                          "episodes.count: {low: 20, high: 60, step: 10}\n")
     workers = [_worker(tmp_path, pg_url, "shared", 10, "--rung", 10, "--rung-starts", 4, "-q")
                for _ in range(2)]
-    for w in workers:
-        _, err = w.communicate(timeout=600)
-        assert w.returncode == 0, err
+    all_succeed(workers)
     trials = _study(pg_url, "shared").get_trials()
     S = optuna.trial.TrialState
     done = [t for t in trials if t.state in (S.COMPLETE, S.PRUNED)]
@@ -67,9 +66,6 @@ def test_two_workers_share_the_trials(tmp_path, pg_url):
     assert all(t.user_attrs.get("surplus") for t in extra)
     folders = [t.user_attrs["folder"] for t in done]
     assert len(set(folders)) == 10  # no trial ran twice
-    import json
-    from pathlib import Path
-
     for t in done:
         assert json.loads((Path(t.user_attrs["folder"]) / "group.json").read_text())[
             "sweep_trial"] == t.number
@@ -126,11 +122,7 @@ def test_study_cells_shared_over_postgres(tmp_path, pg_url):
     workers = [subprocess.Popen(cmd + ["--runs-dir", f"w{i}"], cwd=tmp_path, env=ENV,
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
                for i in range(2)]
-    rows = []
-    for w in workers:
-        out, err = w.communicate(timeout=600)
-        assert w.returncode == 0, err
-        rows.append(__import__("json").loads(out)["rows"])
+    rows = [json.loads(out)["rows"] for out in all_succeed(workers)]
     assert rows[0][0]["success_per_seed"] == rows[1][0]["success_per_seed"]
     assert len(rows[0][0]["success_per_seed"]) == 4
     done = _study(pg_url, "cells").get_trials(states=(optuna.trial.TrialState.COMPLETE,))
