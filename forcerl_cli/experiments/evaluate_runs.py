@@ -214,12 +214,18 @@ def _options(req: EvalRequest, cfg: ExperimentConfig, default_policy: str,
         raise EvaluationError(f"--duration {req.duration!r}: must be a finite number [s]")
     if req.hold_force is not None and not math.isfinite(req.hold_force):
         raise EvaluationError(f"--hold-force {req.hold_force!r}: must be a finite number [N]")
-    n = 1 if start else (cfg.evaluation.starts if req.n_starts is None else req.n_starts)
-    duration = cfg.evaluation.duration if req.duration is None else req.duration
-    traced = n if (start or req.trace == "all") else len(req.trace)
+    n, duration, traced = _sizes(req, cfg)
     resources.check(resources.evaluation_estimate(cfg, n, max(duration, 0.0), traced,
                                                   streamed=streamed), "this evaluation")
     return policy, starts, start
+
+
+def _sizes(req: EvalRequest, cfg: ExperimentConfig) -> tuple[int, float, int]:
+    """(starts, duration [s], traced starts) of the evaluation ``req`` asks of ``cfg``."""
+    n = 1 if req.start else (cfg.evaluation.starts if req.n_starts is None else req.n_starts)
+    duration = cfg.evaluation.duration if req.duration is None else req.duration
+    traced = n if (req.start or req.trace == "all") else len(req.trace)
+    return n, duration, traced
 
 
 def _python_kind(text: str) -> str:
@@ -261,9 +267,7 @@ def _open_stream(req: EvalRequest, cfg: ExperimentConfig, folder: Path | None
     if not req.trace_file or (folder is None and not (req.trace or req.start)):
         return None
     folder = Path(".") if folder is None else folder
-    n = 1 if req.start else (cfg.evaluation.starts if req.n_starts is None else req.n_starts)
-    traced = n if (req.start or req.trace == "all") else len(req.trace)
-    duration = cfg.evaluation.duration if req.duration is None else req.duration
+    _, duration, traced = _sizes(req, cfg)
     resources.check_trace_disk(folder, traced * round(duration / cfg.simulation.dt))
     try:
         folder.mkdir(parents=True, exist_ok=True)
