@@ -956,6 +956,16 @@ def _vector_copy(p, st, action, resetting, n_substeps, t, i, horizon, bonus, end
     truncated[i] = t[i] >= horizon
 
 
+@njit(cache=True, inline="always")
+def _first_bad_action(P, actions, resetting):
+    # the first copy stepping with an action outside [0, n_actions), or -1
+    n_act = P[0, P_NACT]
+    for i in range(actions.shape[0]):
+        if not resetting[i] and not 0 <= actions[i] < n_act:
+            return i
+    return -1
+
+
 @njit(cache=True)
 def env_vector_step(P, st, actions, resetting, n_substeps, t, horizon, bonus, end_on_success,
                     ev, obs, reward, terminated, truncated):
@@ -968,10 +978,9 @@ def env_vector_step(P, st, actions, resetting, n_substeps, t, horizon, bonus, en
     reaches ``horizon``) and step count ``t``.  Returns -1, or the index of the first action
     outside [0, n_actions) (then nothing is stepped).
     """
-    n_act = P[0, P_NACT]
-    for i in range(st.shape[0]):
-        if not resetting[i] and not 0 <= actions[i] < n_act:
-            return i
+    bad = _first_bad_action(P, actions, resetting)
+    if bad >= 0:
+        return bad
     for i in range(st.shape[0]):
         _vector_copy(P[i], st[i], actions[i], resetting[i], n_substeps, t, i, horizon, bonus,
                      end_on_success, ev[i], obs[i], reward, terminated, truncated)
@@ -1000,10 +1009,9 @@ def env_vector_step_parallel(P, st, actions, resetting, n_substeps, t, horizon, 
     kernel's bit for bit (tests/test_kernels.py).  Compiled only by the vector env with at
     least ``PARALLEL_MIN_COPIES`` copies and more than one thread (``use_parallel``).
     """
-    n_act = P[0, P_NACT]
-    for i in range(st.shape[0]):
-        if not resetting[i] and not 0 <= actions[i] < n_act:
-            return i
+    bad = _first_bad_action(P, actions, resetting)
+    if bad >= 0:
+        return bad
     for i in prange(st.shape[0]):
         _vector_copy_call(P[i], st[i], actions[i], resetting[i], n_substeps, t, i, horizon,
                           bonus, end_on_success, ev[i], obs[i], reward, terminated, truncated)
