@@ -111,11 +111,11 @@ def resolve(algorithm: str, given: Mapping[str, Any], source: str = "<config>"
                               f"learner; learning.algorithm is {algorithm!r} (choose one of "
                               f"{', '.join(ALGORITHMS)})")
         return {}
-    _constructor_parameters(algorithm)  # SB3 installed, or the one line saying so
+    params = _constructor_parameters(algorithm)  # SB3 installed, or the one line saying so
     problems = []
     for key, value in given.items():
         key = str(key)
-        hint, unknown = _annotation(algorithm, key)
+        hint, unknown = _annotation(algorithm, params, key)
         if unknown:
             problems.append(f"{source}: sb3.{key} = {value!r}: {unknown}" if key in RESERVED
                             else f"{source}: {unknown}")
@@ -142,14 +142,14 @@ def _constructor_parameters(algorithm: str) -> Mapping[str, inspect.Parameter]:
     return inspect.signature(algorithm_class(algorithm).__init__).parameters
 
 
-def _annotation(algorithm: str, key: str) -> tuple[Any, str | None]:
+def _annotation(algorithm: str, params: Mapping[str, inspect.Parameter], key: str
+                ) -> tuple[Any, str | None]:
     """(the annotation of ``algorithm``'s keyword ``key``, None) or (None, why it is not one
-    the experiment may set)."""
+    the experiment may set); ``params``: ``_constructor_parameters(algorithm)``."""
     if key in RESERVED:
         return None, "set by forcerl, not by the experiment"
     if key in OWN_KEYS:
         return OWN_KEYS[key], None
-    params = _constructor_parameters(algorithm)
     if key in params and key != "self":
         return params[key].annotation, None
     valid = [n for n in params if n not in RESERVED and n != "self"] + list(OWN_KEYS)
@@ -167,7 +167,7 @@ def key_kind(algorithm: str, key: str, source: str = "<space>") -> type:
         raise ConfigError(f"{source}: sb3.{key}: hyperparameter of an SB3 learner, but the "
                           f"experiment's learning.algorithm is {algorithm!r} (choose one of "
                           f"{', '.join(ALGORITHMS)})")
-    hint, unknown = _annotation(algorithm, key)
+    hint, unknown = _annotation(algorithm, _constructor_parameters(algorithm), key)
     if unknown:
         raise ConfigError(f"{source}: sb3.{key}: {unknown}" if key in RESERVED
                           else f"{source}: {unknown}")
