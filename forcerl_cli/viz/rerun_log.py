@@ -134,8 +134,8 @@ def open_planned(kind: str, plan: SinkPlan, *, say: Callable[[str], None] = _say
             target = target or plan.fallback
             say(f"no viewer listening on 127.0.0.1:{port} (start one with `rerun`); "
                 f"recording to {target} instead")
-    if target is not None:
-        check_target(target)
+    if target is not None:  # checked by plan_sinks (a fallback lies in the run folder)
+        Path(target).parent.mkdir(parents=True, exist_ok=True)
         sinks.append(rr.FileSink(str(target)))
     rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
     if sinks:
