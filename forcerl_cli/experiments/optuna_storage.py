@@ -40,6 +40,21 @@ INTERRUPTED = ("interrupted by a signal (Ctrl-C, SIGTERM or SIGHUP); its runs ke
 """the ``failure`` attribute of a trial a signal stopped"""
 
 
+SWEEP_MARK = "forcerl"
+"""user attribute of a study made by ``forcerl sweep`` (its identity: space, base, seeds...)"""
+STUDY_MARK = "forcerl_study"
+"""user attribute of a study that holds a ``forcerl study``'s cells (entries, seeds...)"""
+_HOLDS = {SWEEP_MARK: "a forcerl sweep", STUDY_MARK: "the cells of a forcerl study"}
+
+
+def other_kind(study: Any, mine: str) -> str | None:
+    """What ``study`` holds if another kind of forcerl study than ``mine`` (a ``*_MARK``)
+    made it, e.g. ``'a forcerl sweep'``; else None.  Sweeps and study queues may share a
+    storage, never a name."""
+    return next((what for mark, what in _HOLDS.items()
+                 if mark != mine and mark in study.user_attrs), None)
+
+
 class StorageError(ForcerlError):
     """A storage URL is malformed or the database cannot be reached."""
 

@@ -33,9 +33,10 @@ from typing import Any
 
 from forcerl_cli.config import ExperimentConfig
 from forcerl_cli.errors import ConfigError
+from forcerl_cli.experiments.optuna_storage import STUDY_MARK, other_kind
 from forcerl_cli.experiments.study import StudyEntry
 
-ATTR = "forcerl_study"
+ATTR = STUDY_MARK
 
 
 def run_cell(raw: dict[str, Any], run_dir: str, episodes: int,
@@ -354,11 +355,10 @@ def _open_queue(url: str, name: str, ident: dict[str, Any], order: list[int],
         return study
     except optuna.exceptions.DuplicatedStudyError:
         study = optuna.load_study(study_name=name, storage=storage)
-        from forcerl_cli.experiments.sweep import ATTR as SWEEP_ATTR
-
-        if SWEEP_ATTR in study.user_attrs:
-            raise ConfigError(f"study {name!r} in {redact(url)} is a forcerl sweep, not a "
-                              "study's cells; pick another --study-name") from None
+        other = other_kind(study, ATTR)
+        if other:
+            raise ConfigError(f"study {name!r} in {redact(url)} is {other}, not a study's "
+                              "cells; pick another --study-name") from None
     except Exception as exc:
         raise StorageError(f"--storage {redact(url)}: {str(exc).splitlines()[0]}") from None
     deadline = time.monotonic() + 60

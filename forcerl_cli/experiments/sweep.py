@@ -37,11 +37,12 @@ from typing import Any
 
 from forcerl_cli.config import ExperimentConfig, apply_overrides
 from forcerl_cli.errors import ConfigError, ForcerlError
+from forcerl_cli.experiments.optuna_storage import SWEEP_MARK, other_kind
 from forcerl_cli.experiments.space import Space
 
 OBJECTIVES = ("success", "lower95", "episodes95")
 PRUNERS = ("median", "halving", "none")
-ATTR = "forcerl"
+ATTR = SWEEP_MARK
 TIE = 1e-4
 
 
@@ -174,9 +175,9 @@ def load_study(url: str, name: str) -> Any:
 
 def _not_a_sweep(study: Any, url: str, hint: str = "") -> ConfigError:
     from forcerl_cli.experiments.optuna_storage import redact
-    from forcerl_cli.experiments.study_cells import ATTR as STUDY_ATTR
 
-    what = " (it holds the cells of a forcerl study)" if STUDY_ATTR in study.user_attrs else ""
+    other = other_kind(study, SWEEP_MARK)
+    what = f" (it holds {other})" if other else ""
     return ConfigError(f"study {study.study_name!r} in {redact(url)} was not made by forcerl "
                        f"sweep{what}{hint}")
 
