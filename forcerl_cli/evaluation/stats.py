@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
+from typing import Any
 
 BOOTSTRAP_SEED = 20250401
 BOOTSTRAP_SAMPLES = 2000
@@ -98,16 +99,29 @@ def first_reaching(x: Sequence[float], y: Sequence[float], level: float) -> floa
     return math.inf
 
 
+def interquartile_means(rows: Any) -> Any:
+    """``interquartile_mean`` of every row of a 2-D array, as an array: each row sorted,
+    floor(n / 4) values dropped at each end, the rest summed left to right and divided."""
+    import numpy as np
+
+    n = rows.shape[1]
+    k = n // 4
+    mid = np.sort(rows, axis=1)[:, k:n - k]
+    return np.cumsum(mid, axis=1)[:, -1] / mid.shape[1]
+
+
 def interquartile_mean(values: Sequence[float]) -> float:
     """Mean of the middle 50 %: sort, drop floor(n / 4) values at each end, average the rest
     (``scipy.stats.trim_mean(values, 0.25)``, rliable's IQM).  Values may be inf."""
-    v = sorted(values)
-    n = len(v)
-    if n == 0:
+    import numpy as np
+
+    if len(values) == 0:
         return math.nan
-    k = n // 4
-    mid = v[k:n - k]
-    return sum(mid) / len(mid)
+    return float(interquartile_means(np.asarray([values], dtype=np.float64))[0])
+
+
+interquartile_mean.rows = interquartile_means  # type: ignore[attr-defined]
+"""a statistic's ``rows``: the same statistic of every row at once (``bootstrap_interval``)"""
 
 
 def bootstrap_interval(values: Sequence[float],
@@ -125,12 +139,9 @@ def bootstrap_interval(values: Sequence[float],
     rng = np.random.Generator(np.random.PCG64(seed))
     arr = np.asarray(values, dtype=np.float64)
     idx = rng.integers(0, n, size=(samples, n))
-    if statistic is interquartile_mean:  # all resamples at once, the same arithmetic
-        k = n // 4
-        mid = np.sort(arr[idx], axis=1)[:, k:n - k]
-        stats = np.sort(np.cumsum(mid, axis=1)[:, -1] / mid.shape[1])  # summed in order
-    else:
-        stats = np.sort([statistic(list(arr[i])) for i in idx])
+    rows = getattr(statistic, "rows", None)  # all resamples at once, where it can
+    stats = np.sort(rows(arr[idx]) if rows is not None else
+                    [statistic(list(arr[i])) for i in idx])
     lo_q, hi_q = (1 - confidence) / 2, 1 - (1 - confidence) / 2
     # the order statistics at the quantiles (no interpolation: inf stays inf)
     lo = stats[min(samples - 1, int(math.floor(lo_q * (samples - 1))))]
