@@ -164,9 +164,14 @@ def open_storage(url: str, heartbeat: float = 10.0) -> Any:
         raise StorageError(f"--storage {redact(url)}: the database driver {exc.name!r} is not "
                            "installed (pip install 'forcerl[sweep]')") from None
     except Exception as exc:  # SQLAlchemy's OperationalError and friends
-        first = str(getattr(exc, "orig", None) or exc).strip().splitlines()
         raise StorageError(f"--storage {redact(url)}: cannot open the database: "
-                           f"{first[0] if first else type(exc).__name__}") from None
+                           f"{_cause(exc)}") from None
+
+
+def _cause(exc: BaseException) -> str:
+    """The first line of the driver's message under an SQLAlchemy error (or of ``exc``)."""
+    first = str(getattr(exc, "orig", None) or exc).strip().splitlines()
+    return first[0] if first else type(exc).__name__
 
 
 def _database_error(exc: BaseException) -> BaseException | None:
@@ -198,9 +203,8 @@ def database_lost(url: str) -> Iterator[None]:
         lost = _database_error(exc)
         if lost is None:
             raise
-        first = str(getattr(lost, "orig", None) or lost).strip().splitlines()
         raise StorageError(f"--storage {redact(url)}: the database failed mid-run "
-                           f"({first[0] if first else type(lost).__name__}); the runs keep "
+                           f"({_cause(lost)}); the runs keep "
                            "their checkpoints, and the same command continues once it works "
                            "again") from None
 
