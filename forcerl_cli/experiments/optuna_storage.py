@@ -261,6 +261,43 @@ def optimize(study: Any, objective: Callable[[Any], float], say: Callable[[str],
             f"(now {t.state.name.lower()}); its result is dropped, the retry runs it")
 
 
+def work(open_study: Callable[[], Any],
+         objective_for: Callable[[list[bool]], Callable[[Any], float]],
+         pending: Callable[[Any], bool], url: str, say: Callable[[str], None],
+         catch: tuple[type[Exception], ...], poll: float = 1.0) -> None:
+    """The loop of a storage worker (``forcerl sweep``, ``forcerl study --storage``): run
+    trials of ``open_study()`` while ``pending(study)``, then wait for the trials other
+    workers run (failing and requeueing those of dead workers) until none runs.
+
+    Ctrl-C, SIGTERM and SIGHUP set the flag ``objective_for(flag)``'s objective reads
+    (``runner.stop_on_sigint``): it fails its trial (saying why in ``failure``), no trial
+    starts after it, and ``KeyboardInterrupt`` is raised.  A database failure is one line
+    (``database_lost``)."""
+    from optuna.trial import TrialState
+
+    from forcerl_cli.experiments.runner import stop_on_sigint
+
+    with stop_on_sigint() as stop, database_lost(url):
+        study = open_study()
+        objective = objective_for(stop)
+
+        def enough(study: Any, _trial: Any) -> None:
+            if stop[0] or not pending(study):
+                study.stop()
+
+        while not stop[0]:
+            for n in reap_dead_trials(study):
+                say(f"trial {n}: its worker died; marked failed and queued again")
+            if pending(study):
+                optimize(study, objective, say, callbacks=[enough], catch=catch,
+                         gc_after_trial=False)
+                continue
+            if not study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
+                return
+            time.sleep(poll)
+    raise KeyboardInterrupt
+
+
 def reap_dead_trials(study: Any) -> list[int]:
     """Fail (and requeue once, like the heartbeat does) the running trials of this host whose
     worker process is gone; then let the storage's heartbeat fail stale ones.  Returns the

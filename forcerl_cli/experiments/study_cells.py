@@ -376,57 +376,43 @@ def _cell_worker(url: str, name: str, ident: dict[str, Any], runs_dir: str,
                  jobs_meta: list[tuple[dict[str, Any], str, int, int | None]], order: list[int],
                  heartbeat: float, say: Callable[[str], None] = lambda m: None) -> None:
     """Take waiting cells until none is waiting or running (``order``: ``cell_order``, in
-    which the creator of the study enqueues them).
-
-    Ctrl-C, SIGTERM and SIGHUP stop it (``runner.stop_on_sigint``): the running cell's run
-    stops at its next chunk with its checkpoint saved, the cell is queued again and its
-    trial failed (user attribute ``failure``), and ``KeyboardInterrupt`` is raised."""
+    which the creator of the study enqueues them), in ``optuna_storage.work``: a signal
+    stops the running cell's run at its next chunk with its checkpoint saved, queues the
+    cell again, fails its trial (user attribute ``failure``) and raises
+    ``KeyboardInterrupt``."""
     from optuna.trial import TrialState
 
-    from forcerl_cli.experiments.optuna_storage import (
-        INTERRUPTED,
-        database_lost,
-        optimize,
-        reap_dead_trials,
-        worker_tag,
-    )
-    from forcerl_cli.experiments.runner import stop_on_sigint
+    from forcerl_cli.experiments.optuna_storage import INTERRUPTED, work, worker_tag
     from forcerl_cli.experiments.sweep import SurplusTrialError
 
-    def objective(trial: Any) -> float:
-        trial.set_user_attr("worker", worker_tag(trial.number))
-        fixed = study._storage.get_trial(trial._trial_id).system_attrs.get("fixed_params", {})
-        if "cell" not in fixed:  # asked when the last waiting cell went to another worker
-            trial.set_user_attr("surplus", True)
-            raise SurplusTrialError("no cell left")
-        i = int(trial.suggest_int("cell", 0, len(jobs_meta) - 1))
-        raw, run_dir, episodes, n_starts = jobs_meta[i]
-        trial.set_user_attr("folder", str(Path(run_dir).resolve()))
-        row = run_cell(raw, run_dir, episodes, n_starts) if not stop[0] else None
-        if row is None or row["status"] != "completed":  # stopped by a signal
-            study.enqueue_trial({"cell": i})  # first, so the cell is never without a trial
-            trial.set_user_attr("failure", INTERRUPTED)
-            raise KeyboardInterrupt
-        trial.set_user_attr("cell", row)
-        say(f"cell {i} (seed {row['seed']}): success {row['success_rate']:.1%}")
-        return row["success_rate"]
+    def objective_for(stop: list[bool]) -> Callable[[Any], float]:
+        def objective(trial: Any) -> float:
+            study = trial.study
+            trial.set_user_attr("worker", worker_tag(trial.number))
+            fixed = study._storage.get_trial(trial._trial_id).system_attrs.get(
+                "fixed_params", {})
+            if "cell" not in fixed:  # asked when the last waiting cell went to another worker
+                trial.set_user_attr("surplus", True)
+                raise SurplusTrialError("no cell left")
+            i = int(trial.suggest_int("cell", 0, len(jobs_meta) - 1))
+            raw, run_dir, episodes, n_starts = jobs_meta[i]
+            trial.set_user_attr("folder", str(Path(run_dir).resolve()))
+            row = run_cell(raw, run_dir, episodes, n_starts) if not stop[0] else None
+            if row is None or row["status"] != "completed":  # stopped by a signal
+                study.enqueue_trial({"cell": i})  # first: the cell never lacks a trial
+                trial.set_user_attr("failure", INTERRUPTED)
+                raise KeyboardInterrupt
+            trial.set_user_attr("cell", row)
+            say(f"cell {i} (seed {row['seed']}): success {row['success_rate']:.1%}")
+            return row["success_rate"]
 
-    def drained(study: Any, _t: Any) -> None:
-        if stop[0] or not study.get_trials(deepcopy=False, states=(TrialState.WAITING,)):
-            study.stop()
+        return objective
 
-    with stop_on_sigint() as stop, database_lost(url):
-        study = _open_queue(url, name, ident, order, heartbeat)
-        while not stop[0]:
-            reap_dead_trials(study)
-            if study.get_trials(deepcopy=False, states=(TrialState.WAITING,)):
-                optimize(study, objective, say, callbacks=[drained],
-                         catch=(SurplusTrialError,), gc_after_trial=False)
-                continue
-            if not study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
-                return
-            time.sleep(1.0)
-    raise KeyboardInterrupt
+    def pending(study: Any) -> bool:
+        return bool(study.get_trials(deepcopy=False, states=(TrialState.WAITING,)))
+
+    work(lambda: _open_queue(url, name, ident, order, heartbeat), objective_for, pending, url,
+         say, catch=(SurplusTrialError,))
 
 
 def _cell_child(loud: bool, *args: Any) -> None:

@@ -280,36 +280,17 @@ def _objective(spec: SweepSpec, say: Callable[[str], None],
 def run_worker(spec: SweepSpec, url: str, name: str, say: Callable[[str], None],
                poll: float = 1.0) -> None:
     """Work on study ``name`` until it holds ``spec.trials`` finished trials and none is
-    running or waiting (a dead worker's trial is failed and requeued, then run here).
+    running or waiting (``optuna_storage.work``: a dead worker's trial is failed and
+    requeued, then run here; a signal fails the running trial, whose runs keep their
+    checkpoints, and raises ``KeyboardInterrupt``; the same command continues the sweep)."""
+    from forcerl_cli.experiments.optuna_storage import work
 
-    Ctrl-C, SIGTERM and SIGHUP stop it (``runner.stop_on_sigint``): the running trial's runs
-    stop at their next chunk with their checkpoints saved, the trial is failed (user
-    attribute ``failure``), and ``KeyboardInterrupt`` is raised; running the command again
-    continues the sweep."""
-    from forcerl_cli.experiments.optuna_storage import database_lost, optimize, reap_dead_trials
-    from forcerl_cli.experiments.runner import stop_on_sigint
+    def pending(study: Any) -> bool:
+        active, waiting, _ = _active(study)
+        return bool(waiting) or active < spec.trials
 
-    with stop_on_sigint() as stop, database_lost(url):
-        study = open_study(spec, url, name)
-        objective = _objective(spec, say, stop)
-
-        def enough(study: Any, _trial: Any) -> None:
-            active, waiting, _ = _active(study)
-            if stop[0] or (active >= spec.trials and not waiting):
-                study.stop()
-
-        while not stop[0]:
-            for n in reap_dead_trials(study):
-                say(f"trial {n}: its worker died; marked failed and queued again")
-            active, waiting, running = _active(study)
-            if waiting or active < spec.trials:
-                optimize(study, objective, say, callbacks=[enough],
-                         catch=(SurplusTrialError, InvalidTrialError), gc_after_trial=False)
-                continue
-            if not running:
-                return
-            time.sleep(poll)
-    raise KeyboardInterrupt
+    work(lambda: open_study(spec, url, name), lambda stop: _objective(spec, say, stop),
+         pending, url, say, catch=(SurplusTrialError, InvalidTrialError), poll=poll)
 
 
 def _child(spec: SweepSpec, url: str, name: str, quiet: bool) -> None:
