@@ -339,3 +339,18 @@ def test_a_space_file_that_is_not_a_mapping_says_what_it_must_hold(tmp_path):
     assert exc.value.problems == [
         f"{f}: the file must hold a mapping of dotted keys to distributions, e.g. "
         "'learning.alpha: {low: 0.05, high: 0.5}', got ['learning.alpha']"]
+
+
+def test_without_optuna_installed_one_line(tmp_path, monkeypatch):
+    """Simulated: importing optuna fails (sys.modules entry None), as without the sweep
+    extra; a local study needs no Optuna."""
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setitem(sys.modules, "optuna", None)
+    hint = "needs Optuna, which is not installed: pip install -e '.[sweep]'"
+    for args in (["sweep", "fast", "--space", "s.yaml", "--trials", 1], ["sweep", "show", "x"],
+                 ["study", "thesis", "--seeds", "0", "--storage", "sqlite:///q.db",
+                  "--study-name", "q"]):
+        r = invoke(*args)
+        assert r.exit_code == 2 and r.stderr.count("\n") == 1 and hint in r.stderr, r.output
+    r = invoke("study", "thesis", "--seeds", "0", "--episodes", 2, "--starts", 2, "--json")
+    assert r.exit_code == 0, r.output

@@ -54,8 +54,10 @@ def study(
     parsed = with_eval_overrides(parsed, eval_every, eval_starts)
     if storage:
         from forcerl_cli.errors import ConfigError
+        from forcerl_cli.experiments.optuna_storage import require_optuna
         from forcerl_cli.experiments.study_cells import run_cells_distributed
 
+        require_optuna("forcerl study --storage")
         if not study_name:
             raise ConfigError("--storage needs --study-name NAME (the same in every worker)")
         try:

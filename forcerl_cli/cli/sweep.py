@@ -50,7 +50,9 @@ def sweep(
     --storage and --study-name share one study; `optuna-dashboard URL` shows it live.
     """
     from forcerl_cli.errors import ConfigError
+    from forcerl_cli.experiments.optuna_storage import require_optuna
 
+    require_optuna("forcerl sweep")
     if args[0] in ACTIONS:
         if len(args) != 2:
             raise ConfigError(f"usage: forcerl sweep {args[0]} NAME [--storage URL]")

@@ -59,6 +59,16 @@ class StorageError(ForcerlError):
     """A storage URL is malformed or the database cannot be reached."""
 
 
+def require_optuna(what: str) -> None:
+    """``what`` (a command) needs Optuna: without the ``sweep`` extra, one line saying what
+    to install instead of an ImportError's traceback."""
+    try:
+        import optuna  # noqa: F401
+    except ImportError:
+        raise StorageError(f"{what} needs Optuna, which is not installed: pip install -e "
+                           "'.[sweep]' (Optuna and the PostgreSQL driver)") from None
+
+
 def sqlalchemy_url(url: str) -> str:
     """``postgresql://`` and ``postgres://`` -> ``postgresql+psycopg://`` (psycopg 3)."""
     for prefix in ("postgresql://", "postgres://"):
