@@ -193,7 +193,7 @@ def blueprint(kind: str) -> Any:
                            scalar_mapping=rrb.TensorScalarMapping(colormap="viridis")))
         layout = rrb.Horizontal(arm, curves, maps, column_shares=[2, 2, 1])
         timeline = "step"
-    return rrb.Blueprint(layout, rrb.TimePanel(timeline=timeline, play_state="following"),
+    return rrb.Blueprint(layout, rrb.TimePanel(timeline=timeline),
                          rrb.SelectionPanel(state="collapsed"),
                          rrb.BlueprintPanel(state="collapsed"), collapse_panels=False)
 
