@@ -118,6 +118,21 @@ def _json_default(o: Any) -> Any:
     raise TypeError(type(o))
 
 
-EXPERIMENT_HELP = ("experiment YAML file or built-in preset name (thesis, thesis-appendix, "
-                   "recommended, fast; default: recommended), then dotted overrides such as "
-                   "learning.alpha=0.2 seed=3")
+def _presets() -> str:
+    from forcerl_cli.config import preset_names
+
+    return ", ".join(preset_names())
+
+
+PRESETS = _presets()
+"""the built-in presets, from the package's presets/ folder: ``'fast, recommended, ...'``"""
+
+
+def _experiment_help() -> str:
+    from forcerl_cli.config import DEFAULT_PRESET
+
+    return (f"experiment YAML file or built-in preset name ({PRESETS}; default: "
+            f"{DEFAULT_PRESET}), then dotted overrides such as learning.alpha=0.2 seed=3")
+
+
+EXPERIMENT_HELP = _experiment_help()

@@ -6,12 +6,13 @@ from pathlib import Path
 
 import typer
 
-from .common import MEMORY_LIMIT, emit_json, user_errors
+from .common import MEMORY_LIMIT, PRESETS, emit_json, user_errors
 
 
 @user_errors
 def study(
-    entries: list[str] = typer.Argument(..., help="Experiment files (or preset names), each "
+    entries: list[str] = typer.Argument(..., help="Experiment files (or preset names: "
+                                        f"{PRESETS}), each "
                                         "optionally FILE:key=value,key=value for an ablation."),
     seeds: str = typer.Option("0-9", "--seeds", help="Training seeds, e.g. 0-9 or 1,4,7."),
     episodes: int = typer.Option(None, "--episodes", "-n", min=1,

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from .common import emit_json, user_errors
+from .common import PRESETS, emit_json, user_errors
 
 ACTIONS = ("show", "best")
 
@@ -14,7 +14,7 @@ ACTIONS = ("show", "best")
 @user_errors
 def sweep(
     args: list[str] = typer.Argument(
-        ..., help="EXPERIMENT [key=value ...] to sweep (a file or preset name); or "
+        ..., help=f"EXPERIMENT [key=value ...] to sweep (a file or preset name: {PRESETS}); or "
         "'show NAME' (best trials, importances, figures) or 'best NAME --out best.yaml'."),
     space: Path = typer.Option(None, "--space", help="Space file: dotted keys with "
                                "distributions, e.g. 'learning.alpha: {low: 0.05, high: 0.5}'."),
