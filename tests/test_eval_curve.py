@@ -68,13 +68,15 @@ def test_probe_success_count_equals_the_protocol(preset, episodes, overrides):
 
 def test_auto_interval_and_off():
     """auto: the table's evaluations (20 starts x 6 s, at 1.5 x the cost) stay <= 10 % of
-    its training (1000 x 6 x 0.5 s = 3000 s: only the final one); 10 for an SB3 learner and
-    for 10,000 table episodes."""
+    its training (1000 x 6 x 0.5 s = 3000 s: one), but at least five; 10 for an SB3 learner
+    and for 10,000 table episodes."""
     cfg = load_experiment("fast")
-    assert eval_interval(cfg) == 1000
+    assert eval_interval(cfg) == 200  # five points, not a lone final one
+    assert eval_interval(load_experiment("thesis")) == 200
     assert eval_interval(load_experiment("recommended")) == 1000  # 30,000 s: capped at 10
     assert eval_interval(load_experiment("fast", ["learning.algorithm=dqn"])) == 100
-    assert eval_interval(load_experiment("fast", ["episodes.count=10"])) == 10  # at least 1
+    assert eval_interval(load_experiment("fast", ["episodes.count=10"])) == 2
+    assert eval_interval(load_experiment("fast", ["episodes.count=3"])) == 1  # at least 1
     assert eval_interval(cfg, 25) == 25
     assert eval_interval(cfg, -1) is None
 
@@ -134,6 +136,41 @@ def test_report_draws_the_eval_curve(exp, tmp_path):
     assert res.exit_code == 0, res.output
     png = run / "figures" / "eval_curve.png"
     assert png.exists() and png.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_default_run_has_a_curve_with_its_band(tmp_path):
+    """At default settings the curve has five points, the last after the last episode, and
+    the figure draws the interval band its legend names."""
+    s = run_train("fast", tmp_path)
+    run = Path(s["run_dir"])
+    assert list(read_evaluations(run)["episode"]) == [200, 400, 600, 800, 1000]
+    res = invoke("report", run)
+    assert res.exit_code == 0, res.output
+    assert (run / "figures" / "eval_curve.png").stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("n_points", [1, 3])
+def test_the_legend_names_only_what_is_drawn(n_points):
+    """Two or more evaluations: a filled band and a line; one: an error bar, no band."""
+    from forcerl_cli.viz.figures import _plt, _success_with_interval
+
+    plt = _plt()
+    fig, ax = plt.subplots()
+    x = np.arange(1, n_points + 1) * 100.0
+    y = np.full(n_points, 0.6)
+    _success_with_interval(ax, x, y, y - 0.2, y + 0.1, "C0", "greedy", "95 % interval")
+    handles, labels = ax.get_legend_handles_labels()
+    bands = [c for c in ax.collections if c.get_label() == "95 % interval"]
+    if n_points == 1:
+        assert labels == ["greedy (95 % interval)"] and not bands
+        (bar,) = ax.containers
+        segment = bar.lines[2][0].get_segments()[0]  # the vertical bar of the interval
+        assert np.allclose(segment, [[100, 0.4], [100, 0.7]])
+    else:
+        assert labels == ["95 % interval", "greedy"]
+        (band,) = bands
+        assert band.get_paths() and len(band.get_paths()[0].vertices) > 2
+    plt.close(fig)
 
 
 def test_seed_option_is_the_seed_override(exp, tmp_path):

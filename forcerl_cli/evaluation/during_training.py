@@ -29,6 +29,8 @@ from forcerl_cli.evaluation.rollout import CompiledRollout, evaluation_starts, s
 from forcerl_cli.evaluation.stats import wilson_interval
 
 AUTO_MAX_EVALUATIONS = 10
+AUTO_MIN_EVALUATIONS = 5
+"""auto: at least this many points on every learner's curve (eval_curve.png)"""
 AUTO_SHARE = 0.10
 """auto: the table's evaluations cost at most this share of its training loop"""
 EVAL_COST = 1.5
@@ -43,8 +45,9 @@ def eval_interval(cfg: ExperimentConfig, override: int | None = None) -> int | N
     table: its training loop is so fast (~0.2 ms per episode) that an evaluation of 20
     starts x 6 s costs as much as ~40 training episodes, so auto allows as many as fit in
     10 % of the training loop's cost (every start counted at the full horizon, a simulated
-    second of evaluation as ``EVAL_COST`` of training): for 1,000-episode tables only the
-    final evaluation, for 10,000 episodes ten.
+    second of evaluation as ``EVAL_COST`` of training), but never fewer than five, so that
+    every run has a curve: five for 1,000-episode tables (under a tenth of a second),
+    ten for 10,000 episodes.
     """
     every = cfg.evaluation.eval_every if override is None else override
     if every < 0:
@@ -55,7 +58,7 @@ def eval_interval(cfg: ExperimentConfig, override: int | None = None) -> int | N
     if cfg.learning.algorithm == "q_learning":
         train_s = ep.count * ep.steps * cfg.simulation.step_duration
         eval_s = EVAL_COST * cfg.evaluation.eval_starts * cfg.evaluation.duration
-        n = max(1, min(n, math.floor(AUTO_SHARE * train_s / eval_s)))
+        n = max(AUTO_MIN_EVALUATIONS, min(n, math.floor(AUTO_SHARE * train_s / eval_s)))
     return max(1, math.ceil(ep.count / n))
 
 

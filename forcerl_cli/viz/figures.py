@@ -215,21 +215,39 @@ def learning_curve(episodes: dict[str, np.ndarray], cfg: ExperimentConfig, path:
 
 def eval_curve(evals: dict[str, np.ndarray], path: Path, title: str) -> Path:
     """Greedy success during training (``evaluations.csv``) against episodes, with the
-    95 % Wilson interval of each evaluation."""
+    95 % Wilson interval of each evaluation: a band through two or more points, an error
+    bar on a single one."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(7, 3.8))
     e = evals
-    ax.fill_between(e["episode"], e["ci_low"], e["ci_high"], alpha=0.2, lw=0,
-                    label="95 % Wilson interval")
     n = int(e["n_starts"][-1]) if len(e["n_starts"]) else 0
-    ax.plot(e["episode"], e["success_rate"], "o-", ms=3, lw=1.5,
-            label=f"greedy success, {n} starts")
-    ax.set_ylim(-0.02, 1.02)
-    ax.set_xlabel("episode")
-    ax.set_ylabel("greedy success rate")
+    _success_with_interval(ax, e["episode"], e["success_rate"], e["ci_low"], e["ci_high"],
+                           "C0", f"greedy success, {n} starts", "95 % Wilson interval")
+    _success_axes(ax, e["episode"], "greedy success rate")
     ax.set_title(f"{title}: evaluation during training", fontsize=10)
     ax.legend(fontsize=8, loc="lower right")
     return _save(plt, fig, path)
+
+
+def _success_with_interval(ax: Any, x: np.ndarray, y: np.ndarray, lo: np.ndarray,
+                           hi: np.ndarray, color: str, label: str, band_label: str) -> None:
+    """A success curve with its interval: a band for two or more points, else an error bar
+    (a band through one point draws nothing, and its legend entry would name nothing)."""
+    if len(x) >= 2:
+        ax.fill_between(x, lo, hi, color=color, alpha=0.2, lw=0, label=band_label)
+        ax.plot(x, y, "o-", color=color, ms=3, lw=1.5, label=label)
+    elif len(x) == 1:
+        ax.errorbar(x, y, yerr=[y - lo, hi - y], fmt="o", color=color, ms=4, capsize=4,
+                    label=f"{label} ({band_label})")
+
+
+def _success_axes(ax: Any, episodes: np.ndarray, ylabel: str) -> None:
+    """Success axes from episode 0 to the last evaluation (a lone point stays in view)."""
+    ax.set_ylim(-0.02, 1.02)
+    last = float(np.max(episodes)) if len(episodes) else 1.0
+    ax.set_xlim(0, last * 1.03)
+    ax.set_xlabel("episode")
+    ax.set_ylabel(ylabel)
 
 
 def study_curves(rows: list[dict[str, Any]], path: Path) -> Path:

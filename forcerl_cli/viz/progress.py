@@ -1,4 +1,5 @@
-"""Progress reporting: a rich bar with rate and ETA on a terminal, plain lines otherwise."""
+"""Progress reporting on stderr: a rich bar with rate and ETA when stderr is a terminal,
+plain lines otherwise.  Standard output stays free for the summary (and ``--json``)."""
 
 from __future__ import annotations
 
@@ -20,6 +21,7 @@ class Progress:
 
     def __enter__(self) -> Progress:
         if not self.quiet and sys.stderr.isatty():
+            from rich.console import Console
             from rich.progress import (
                 BarColumn,
                 MofNCompleteColumn,
@@ -32,7 +34,7 @@ class Progress:
             self._bar = RichProgress(
                 TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
                 TaskProgressColumn(), TextColumn("{task.fields[rate]}"), TimeRemainingColumn(),
-                transient=False)
+                console=Console(stderr=True), transient=False, redirect_stdout=False)
             self._bar.__enter__()
             self._task = self._bar.add_task(self.label, total=self.total, rate="")
         return self
