@@ -141,10 +141,14 @@ def test_replay_takes_a_folder_with_one_trace(cfg, tmp_path, monkeypatch):
     result = runner.invoke(app, ["replay", str(path.parent)])
     assert result.exit_code == 0, result.output
     assert result.output.startswith(f"{path}: valid train trace")
-    (path.parent / "train.2.mcap").write_bytes(path.read_bytes())
+    (path.parent / "train.2.mcap").write_bytes(path.read_bytes())  # the same session again
+    result = runner.invoke(app, ["replay", str(path.parent)])
+    assert result.exit_code == 2 and result.output.startswith(f"error: {path.parent}")
+    assert "its episodes start at 1, but an earlier session reached episode" in result.output
+    (path.parent / "train.2.mcap").rename(path.parent / "eval.mcap")
     result = runner.invoke(app, ["replay", str(path.parent)])
     assert result.exit_code == 2 and result.output == (
-        f"error: {path.parent}: a folder with 2 traces (train.mcap, train.2.mcap); give one "
+        f"error: {path.parent}: a folder with 2 traces (eval.mcap, train.mcap); give one "
         "of them\n")
     empty = tmp_path / "empty"
     empty.mkdir()
@@ -329,7 +333,9 @@ def test_dead_child_is_reported_in_one_line_without_a_hang(cfg, tmp_path, monkey
     for chunk in train(cfg, agent, 5):
         proc.chunk(cfg, chunk, agent)
     proc.close("completed")  # returns: the dead child does not hang the training loop
-    assert len(said) == 1 and "recording process died" in said[0]
+    assert said == []  # the command says it once, as its error (recording_kept)
+    assert proc.lost is not None and "recording process died" in proc.lost
+    assert str(tmp_path / "x.rrd") in proc.lost
 
 
 def test_rerun_off_starts_no_child(tiny, tmp_path, monkeypatch):
@@ -358,3 +364,92 @@ def test_a_recording_that_cannot_be_written_is_refused_before_the_run(tiny, tmp_
     _, trace = train_traced(load_experiment(tiny), tmp_path / "run")
     out = runner.invoke(app, ["replay", str(trace), "--rrd", "out"])
     assert out.exit_code == 2 and out.output.startswith("error: out: cannot record")
+
+
+@pytest.mark.skipif(shutil.which("rerun") is None, reason="the rerun binary is not installed")
+def test_replay_of_a_resumed_run_is_one_recording_whose_timelines_continue(tiny, tmp_path,
+                                                                           monkeypatch):
+    monkeypatch.setenv("RERUN", "on")
+    monkeypatch.chdir(tmp_path)
+    out = runner.invoke(app, ["train", str(tiny), "--json", "-n", "12"])
+    assert out.exit_code == 0, out.output
+    run_dir = tmp_path / json.loads(out.stdout)["run_dir"]
+    for n in (5, 7):
+        assert runner.invoke(app, ["resume", str(run_dir), "-n", str(n), "-q"]).exit_code == 0
+    sessions = [mcap_reader.read_trace(run_dir / f)
+                for f in ("train.mcap", "train.2.mcap", "train.3.mcap")]
+    out = runner.invoke(app, ["replay", str(run_dir), "--rrd", "all.rrd"])
+    assert out.exit_code == 0, out.output
+    assert "3 training sessions (train.mcap, train.2.mcap, train.3.mcap)" in out.stdout
+    rows = _rrd_rows(tmp_path / "all.rrd")
+    assert rows["/train/epsilon"] == 24 == sum(t.count("/train/episode") for t in sessions)
+    assert rows["/world/wall"] == 1  # one recording, not three
+    from rerun.chunk import RrdReader
+
+    episodes = sorted(int(v) for ch in RrdReader("all.rrd").stream().to_chunks()
+                      if ch.entity_path == "/train/epsilon"
+                      for v in ch.to_record_batch().column("episode").to_pylist())
+    assert episodes == list(range(1, 25))  # the episode timeline runs on across the resumes
+
+
+def test_a_recording_lost_mid_run_exits_2_naming_it_and_the_run_is_kept(tiny, tmp_path):
+    """The recording process killed while the run trains: the run completes and is saved,
+    and the command exits 2 saying which recording is incomplete (never exit 0)."""
+    pytest.importorskip("rerun")
+    psutil = pytest.importorskip("psutil")
+    import os
+
+    from clirun import wait_for
+
+    env = dict(os.environ, RERUN="on")
+    proc = subprocess.Popen([sys.executable, "-m", "forcerl_cli", "train", str(tiny), "-n",
+                             "400000", "--checkpoint-seconds", "0", "--no-trace",
+                             "--rerun-save", "t.rrd"], cwd=tmp_path, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        def recorder() -> list:  # the spawned child that records (not the resource tracker)
+            out = []
+            for c in psutil.Process(proc.pid).children():
+                try:
+                    if "spawn_main" in " ".join(c.cmdline()):
+                        out.append(c)
+                except psutil.Error:
+                    pass
+            return out
+        wait_for(lambda: any(tmp_path.glob("runs/*/*/episodes.csv")), proc)
+        killed = recorder()
+        assert len(killed) == 1
+        killed[0].kill()
+        psutil.wait_procs(killed, timeout=30)
+        proc.send_signal(signal.SIGINT)  # stop the (long) run: it saves a checkpoint
+        out, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 2, (out, err)
+    last = err.strip().splitlines()[-1]
+    assert last.startswith("error: rerun: the recording process died") and "t.rrd is " \
+        "incomplete" in last and "the run is saved" in last, err
+    assert "interrupted: " in out  # the run's own summary came first
+    run_dir = next(tmp_path.glob("runs/*/*"))
+    assert json.loads((run_dir / "run.json").read_text())["status"] == "interrupted"
+
+
+def test_a_recording_that_fails_to_open_stops_the_command_before_training(tiny, tmp_path):
+    """/dev/full accepts the open but no write: one line, exit 2, and nothing trained."""
+    pytest.importorskip("rerun")
+    import os
+
+    if not os.path.exists("/dev/full"):
+        pytest.skip("no /dev/full on this system")
+    env = dict(os.environ, RERUN="on")
+    res = subprocess.run([sys.executable, "-m", "forcerl_cli", "train", str(tiny), "-q",
+                          "--rerun-save", "/dev/full"], cwd=tmp_path, env=env,
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2, res
+    lines = [ln for ln in res.stderr.splitlines() if "re_sdk" not in ln]
+    assert lines == [lines[0]] and lines[0].startswith("error: rerun: /dev/full: cannot "
+                                                       "record"), res.stderr
+    assert "No space left on device" in lines[0] and res.stdout == ""
+    run_dir = next(tmp_path.glob("runs/*/*"))
+    assert json.loads((run_dir / "run.json").read_text())["episodes_done"] == 0

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import time
 from pathlib import Path
 
@@ -9,17 +10,20 @@ import typer
 
 from .common import user_errors
 
+_SESSION = re.compile(r"train(\.\d+)?\.mcap")
 
-def _the_trace(path: Path) -> Path:
-    """``path``, or the one trace in the folder ``path`` (a ``TraceError`` if it holds none
-    or several)."""
+
+def _the_traces(path: Path) -> list[Path]:
+    """``[path]``, or the traces of the folder ``path``: its one trace, or every session's
+    training trace of a resumed run (train.mcap, train.2.mcap, ...).  A ``TraceError`` if it
+    holds none, or several that are not one run's sessions."""
     from forcerl_cli.errors import TraceError
 
     if not path.is_dir():
-        return path
+        return [path]
     found = sorted(path.glob("*.mcap"), key=lambda f: (len(f.name), f.name))
-    if len(found) == 1:
-        return found[0]
+    if len(found) == 1 or (found and all(_SESSION.fullmatch(f.name) for f in found)):
+        return found
     if not found:
         raise TraceError(f"{path}: a folder without a trace (*.mcap); give a trace file")
     names = ", ".join(f.name for f in found)
@@ -38,12 +42,13 @@ def replay(
     spawn: bool = typer.Option(False, "--spawn", help="Start a viewer and stream to it."),
 ) -> None:
     """Rebuild the arm, learning curves, heatmaps and force plots of a trace in Rerun."""
-    from forcerl_cli.io.mcap_reader import read_trace
+    from forcerl_cli.io.mcap_reader import join_sessions, read_trace
     from forcerl_cli.viz import rerun_log as viz
 
-    trace_file = _the_trace(trace_file)
+    files = _the_traces(trace_file)
     t0 = time.perf_counter()
-    trace = read_trace(trace_file)
+    trace = join_sessions([read_trace(f) for f in files], warn=viz.say)
+    trace_file = files[0]
     t_read = time.perf_counter() - t0
     if viz.rerun_disabled():
         typer.echo(f"{trace_file}: valid {trace.kind} trace; RERUN=off, nothing recorded")
@@ -57,6 +62,8 @@ def replay(
     rec.disconnect()
     target = getattr(rec, "recording_target", None)
     where = f" -> {target}" if target else ""
-    typer.echo(f"replayed {trace.kind} trace {trace_file}{where}: "
+    what = (f"{trace.kind} trace {trace_file}" if len(files) == 1 else
+            f"{len(files)} training sessions ({', '.join(f.name for f in files)})")
+    typer.echo(f"replayed {what}{where}: "
                + ", ".join(f"{v:,} {k}" for k, v in counts.items())
                + f" (read {t_read:.2f} s, total {time.perf_counter() - t0:.2f} s)")

@@ -51,3 +51,4 @@ def resume(
                                    checkpoint_seconds=checkpoint_seconds, label="resuming",
                                    eval_every=eval_every, eval_starts=eval_starts)
     report(summary, json_out)
+    so.recording_kept(rerun_proc, summary["run_dir"])

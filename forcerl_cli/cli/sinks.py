@@ -112,6 +112,17 @@ def rerun_process(out: OutputOptions) -> Iterator[Any]:
         yield proc
 
 
+def recording_kept(rerun_proc: Any, run_dir: Path) -> None:
+    """After the run's summary: a ``StorageError`` (exit 2) naming what the Rerun recording
+    lost, if it failed mid-run; the run itself is saved either way."""
+    lost = getattr(rerun_proc, "lost", None)
+    if lost is not None:
+        from forcerl_cli.errors import StorageError
+
+        raise StorageError(f"{lost}; the run is saved, and forcerl replay {run_dir} rebuilds "
+                           "the views from its trace")
+
+
 def training_sinks(cfg: Any, run_dir: Path, agent: Any, n: int, out: OutputOptions,
                    rerun_proc: Any = None) -> list[Any]:
     """The sinks ``runner.run_training`` feeds, from the command's output options.

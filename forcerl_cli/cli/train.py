@@ -88,6 +88,7 @@ def train(
             summary = run_training(cfg, run_dir, agent, n, sinks=sinks, quiet=quiet or json_out,
                                    checkpoint_seconds=checkpoint_seconds)
     report(summary, json_out)
+    so.recording_kept(rerun_proc, summary["run_dir"])
 
 
 def report(summary: dict, json_out: bool) -> None:

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import struct
 import zlib
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -210,3 +210,57 @@ def _decode(data: np.ndarray, offsets: np.ndarray, schema: str) -> dict[str, np.
         cols[name] = np.array(vals, dtype=object if kind == "str" else
                               bool if kind == "bool" else NP_KINDS[kind])
     return cols
+
+
+def join_sessions(traces: list[Trace], warn: Callable[[str], None] | None = None) -> Trace:
+    """The training traces of one run's sessions (``train.mcap``, ``train.2.mcap``, ...) as
+    one trace, in session order: their steps and episodes already carry the run's global
+    step and episode numbers, so the timelines continue across the resumes.
+
+    Raises ``TraceError`` unless every trace is a training trace of the same run (same
+    fingerprint and seed) and no two sessions overlap; ``warn`` is told of every gap (a
+    session trained with ``--no-trace``).
+    """
+    if len(traces) == 1:
+        return traces[0]
+
+    def run_meta(t: Trace, key: str) -> str:
+        return t.metadata.get("forcerl.run", {}).get(key, "")
+
+    for t in traces:
+        if t.kind != "train":
+            raise TraceError(f"{t.path}: a {t.kind or 'foreign'} trace among the training "
+                             "traces; replay it on its own")
+
+    def first_episode(t: Trace) -> int:
+        try:
+            return int(run_meta(t, "first_episode"))
+        except ValueError:
+            raise TraceError(f"{t.path}: the trace does not say its first episode") from None
+
+    ordered = sorted(traces, key=first_episode)
+    head = ordered[0]
+    for t in ordered[1:]:
+        for key in ("fingerprint", "seed", "experiment"):
+            if run_meta(t, key) != run_meta(head, key):
+                raise TraceError(f"{t.path}: {key} {run_meta(t, key)!r} differs from "
+                                 f"{head.path.name}'s {run_meta(head, key)!r}: not one run")
+    parts: dict[str, dict[str, list[np.ndarray]]] = {}
+    last = 0
+    for t in ordered:
+        eps = t.topics.get("/train/episode")
+        if eps is not None and len(eps["episode"]):
+            first = int(eps["episode"][0])
+            if first <= last:
+                raise TraceError(f"{t.path}: its episodes start at {first}, but an earlier "
+                                 f"session reached episode {last}")
+            if first > last + 1 and warn is not None:
+                warn(f"episodes {last + 1}-{first - 1} have no trace (trained with "
+                     f"--no-trace?); the recording skips them")
+            last = int(eps["episode"][-1])
+        for name, cols in t.topics.items():
+            for k, v in cols.items():
+                parts.setdefault(name, {}).setdefault(k, []).append(v)
+    return Trace(head.path, head.metadata,
+                 {name: {k: np.concatenate(v) for k, v in cols.items()}
+                  for name, cols in parts.items()})

@@ -58,7 +58,7 @@ def viewer_listening(port: int = DEFAULT_PORT, host: str = "127.0.0.1",
         return False
 
 
-def _say(msg: str) -> None:
+def say(msg: str) -> None:
     print(f"rerun: {msg}", file=sys.stderr, flush=True)
 
 
@@ -89,7 +89,7 @@ def check_target(target: Path) -> None:
 
 def plan_sinks(*, live: bool = False, save: Path | None = None, spawn: bool = False,
                fallback: Path | None = None, port: int = DEFAULT_PORT,
-               say: Callable[[str], None] = _say) -> SinkPlan:
+               say: Callable[[str], None] = say) -> SinkPlan:
     """The sinks asked for, with the cheap checks done at once (no ``import rerun``).
 
     ``live`` streams to a viewer on ``port`` if one listens; otherwise it says so at once
@@ -115,7 +115,7 @@ def plan_sinks(*, live: bool = False, save: Path | None = None, spawn: bool = Fa
     return SinkPlan(target=target, live=live, fallback=fallback, port=port)
 
 
-def open_planned(kind: str, plan: SinkPlan, *, say: Callable[[str], None] = _say,
+def open_planned(kind: str, plan: SinkPlan, *, say: Callable[[str], None] = say,
                  recording_id: str | None = None) -> Any:
     """A ``RecordingStream`` with the forcerl blueprint and the sinks of ``plan``."""
     import rerun as rr
@@ -149,7 +149,7 @@ def open_planned(kind: str, plan: SinkPlan, *, say: Callable[[str], None] = _say
 
 def open_recording(kind: str, *, live: bool = False, save: Path | None = None,
                    spawn: bool = False, fallback: Path | None = None,
-                   port: int = DEFAULT_PORT, say: Callable[[str], None] = _say,
+                   port: int = DEFAULT_PORT, say: Callable[[str], None] = say,
                    recording_id: str | None = None) -> Any:
     """``open_planned(kind, plan_sinks(...))``: the recording in this process."""
     plan = plan_sinks(live=live, save=save, spawn=spawn, fallback=fallback, port=port, say=say)

@@ -13,9 +13,13 @@ a pipe, from a sender thread so that a child still importing never blocks traini
 ``("close", status)``           log the status, flush, disconnect, exit
 ==============================  ======================================================
 
-The child answers ``("done", target)`` or ``("error", text)`` before it exits.  It ignores
-Ctrl-C (the training loop handles it and closes the sink), and when the pipe ends without a
-close message (this process died) it finishes the recording with the status ``aborted``.
+The child answers ``("opened", target)`` once the recording is open (``open`` waits for it, so
+a recording that cannot be written stops the command before training starts), and
+``("done", target)`` or ``("error", text)`` before it exits.  A recording that fails later
+leaves ``lost`` set: the command reports its run, then exits non-zero naming what was lost.
+The child ignores Ctrl-C (the training loop handles it and closes the sink), and when the
+pipe ends without a close message (this process died) it finishes the recording with the
+status ``aborted``.
 """
 
 from __future__ import annotations
@@ -31,6 +35,7 @@ from pathlib import Path
 from typing import Any
 
 CLOSE_TIMEOUT = 30.0  # seconds close() waits for the child to finish the recording
+OPEN_TIMEOUT = 60.0  # seconds open() waits for the child to import rerun and open the sinks
 
 
 def _child(conn: Any) -> None:
@@ -53,6 +58,8 @@ def _child(conn: Any) -> None:
             if msg[0] == "open":
                 _, kind, cfg, plan = msg
                 sink = viz.RerunSink(cfg, viz.open_planned(kind, plan))
+                target = getattr(sink.rec, "recording_target", None)
+                _answer(conn, ("opened", None if target is None else str(target)))
             elif msg[0] == "chunk":
                 if sink is not None:
                     sink.log_payload(msg[1])
@@ -68,7 +75,10 @@ def _child(conn: Any) -> None:
             target = getattr(sink.rec, "recording_target", None)
         _answer(conn, ("done", None if target is None else str(target)))
     except BaseException as exc:  # report in one line through the parent, then exit 1
-        _answer(conn, ("error", f"{type(exc).__name__}: {exc}".splitlines()[0]))
+        from forcerl_cli.errors import ForcerlError
+
+        text = str(exc) if isinstance(exc, ForcerlError) else f"{type(exc).__name__}: {exc}"
+        _answer(conn, ("error", (text.splitlines() or [type(exc).__name__])[0]))
         sys.exit(1)
     # the recording is flushed and disconnected: skip the interpreter's (and rerun's) teardown
     sys.stderr.flush()
@@ -91,6 +101,7 @@ class RerunProcess:
         self._closed = False
         self._opened = False
         self.target: Path | None = None
+        self.lost: str | None = None  # what the recording lost, if it failed after opening
         self._sender = threading.Thread(target=self._send_all, name="rerun-sender",
                                         daemon=True)
         self._sender.start()
@@ -122,11 +133,32 @@ class RerunProcess:
         if not self._closed:
             self._queue.put(pickle.dumps(msg, protocol=pickle.HIGHEST_PROTOCOL))
 
-    def open(self, kind: str, cfg: Any, plan: Any) -> None:
-        """Open the recording in the child (``plan``: ``viz.plan_sinks``, done here)."""
+    def open(self, kind: str, cfg: Any, plan: Any, timeout: float = OPEN_TIMEOUT) -> None:
+        """Open the recording in the child (``plan``: ``viz.plan_sinks``, done here) and wait
+        until it is open: a ``StorageError`` if it cannot be."""
+        from forcerl_cli.errors import StorageError
+
         self.target = plan.target
-        self._opened = True
         self._put("open", kind, cfg, plan)
+        answer: tuple[Any, ...] | None = None
+        try:
+            if self._conn.poll(timeout):
+                answer = self._conn.recv()
+        except (EOFError, OSError):
+            pass
+        if answer is not None and answer[0] == "opened":
+            self._opened = True
+            if answer[1] is not None:
+                self.target = Path(answer[1])
+            return
+        self._broken = True
+        why = (answer[1] if answer is not None and answer[0] == "error" else
+               f"the recording process did not open it within {timeout:g} s" if
+               self._process.is_alive() else
+               f"the recording process died (exit code {self._process.exitcode})")
+        where = f"{self.target}: " if self.target is not None and str(self.target) not in why \
+            else ""
+        raise StorageError(f"rerun: {where}{why}")
 
     def chunk(self, cfg: Any, chunk: Any, agent: Any) -> None:
         from forcerl_cli.viz.rerun_log import chunk_payload
@@ -161,19 +193,20 @@ class RerunProcess:
         except (EOFError, OSError):
             pass
         self._process.join(max(0.1, deadline - time.monotonic()))
-        where = f"; {self.target} may be incomplete" if self.target else ""
         if self._process.is_alive():
             self._process.terminate()
             self._process.join(1.0)
-            self._say(f"the recording process did not finish within {timeout:g} s and was "
-                      f"stopped{where}")
+            self.lost = (f"the recording process did not finish within {timeout:g} s and "
+                         "was stopped")
         elif answer is not None and answer[0] == "error":
-            self._say(f"the recording process failed ({answer[1]}){where}")
+            self.lost = f"the recording failed ({answer[1]})"
         elif answer is None or self._process.exitcode != 0:
-            self._say(f"the recording process died (exit code {self._process.exitcode})"
-                      f"{where}")
+            self.lost = f"the recording process died (exit code {self._process.exitcode})"
         elif answer[1] is not None:
             self.target = Path(answer[1])
+        if self.lost is not None:
+            what = f"{self.target} is incomplete" if self.target else "the live view is cut"
+            self.lost = f"rerun: {self.lost}; {what}"
         self._conn.close()
 
     def __enter__(self) -> RerunProcess:
