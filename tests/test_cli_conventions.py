@@ -114,3 +114,40 @@ def test_a_missing_experiment_lists_every_preset(tmp_path, monkeypatch):
     assert result.exit_code == 2 and len(result.stderr.strip().splitlines()) == 1
     for preset in preset_names():
         assert preset in result.stderr
+
+
+@pytest.fixture
+def short_sweep(tmp_path, monkeypatch):
+    """A sweep of two keys over an experiment whose trials take a fraction of a second."""
+    monkeypatch.chdir(tmp_path)
+    exp = tmp_path / "short.yaml"
+    exp.write_text("name: short\nlearning: {state: tool_position, success_bonus: 20}\n"
+                   "simulation: {step_duration: 0.5}\n"
+                   "episodes: {count: 20, steps: 4}\nevaluation: {starts: 4, duration: 2.0}\n")
+    space = tmp_path / "space.yaml"
+    space.write_text("learning.alpha: {low: 0.1, high: 0.5}\n"
+                     "episodes.count: {low: 10, high: 20, step: 10}\n")
+    return exp, space
+
+
+def test_sweep_warns_that_the_space_replaces_an_override(short_sweep):
+    pytest.importorskip("optuna")
+    exp, space = short_sweep
+    r = invoke("sweep", exp, "episodes.count=200", "learning.gamma=0.8", "--space", space,
+               "--trials", 1, "--seeds", 0, "-q")
+    assert r.exit_code == 0, r.output
+    warnings = [ln for ln in r.stderr.splitlines() if ln.startswith("warning: ")]
+    assert warnings == [f"warning: the space {space} searches episodes.count: each trial's "
+                        "value replaces the override episodes.count=200"]
+
+
+@pytest.mark.parametrize("word,suggestion", [("shwo", "show"), ("bets", "best"),
+                                             ("fsat", "fast")])
+def test_sweep_mistyped_word_gets_a_suggestion(tmp_path, monkeypatch, word, suggestion):
+    pytest.importorskip("optuna")
+    monkeypatch.chdir(tmp_path)
+    r = invoke("sweep", word, "NAME")
+    assert r.exit_code == 2 and len(r.stderr.strip().splitlines()) == 1, r.output
+    assert f"did you mean '{suggestion}'?" in r.stderr and "--space" not in r.stderr
+    missing = invoke("sweep", "nosuch.yaml", "--space", "space.yaml")
+    assert missing.exit_code == 2 and "nosuch.yaml: no such experiment file" in missing.stderr

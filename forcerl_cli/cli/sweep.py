@@ -58,6 +58,7 @@ def sweep(
             raise ConfigError(f"usage: forcerl sweep {args[0]} NAME [--storage URL]")
         _report(args[0], args[1], storage, runs_dir, out, top, json_out)
         return
+    _check_experiment(args[0])
     if space is None:
         raise ConfigError("--space FILE is required to run a sweep")
     from forcerl_cli.config import load_experiment
@@ -76,6 +77,9 @@ def sweep(
     path, overrides = split_experiment_args(args)
     cfg = load_experiment(path, overrides)
     sp = load_space(space, cfg.to_mapping())
+    for o in sp.replaces(overrides):
+        typer.echo(f"warning: the space {space} searches {o.partition('=')[0].strip()}: each "
+                   f"trial's value replaces the override {o}", err=True)
     seed_list = parse_seeds(seeds)
     name = study_name or f"{cfg.name}-{Path(space).stem}"
     if not name or "/" in name:
@@ -106,6 +110,25 @@ def sweep(
     typer.echo(best_table(study, top=5))
     typer.echo(f"show: forcerl sweep show {name} --storage {redact(url)}\n"
                f"best: forcerl sweep best {name} --storage {redact(url)} --out best.yaml")
+
+
+def _check_experiment(first: str) -> None:
+    """Refuse a first word that is neither an action, an experiment file, a preset nor an
+    override, suggesting the nearest action or preset (``shwo`` -> ``show``)."""
+    import difflib
+
+    from forcerl_cli.config import preset_names, read_yaml, resolve_experiment
+    from forcerl_cli.errors import ConfigError
+
+    path = resolve_experiment(first)
+    if "=" in first or path.exists():
+        return
+    if path.suffix or len(path.parts) > 1:  # a file name: "no such experiment file"
+        read_yaml(path)
+    near = difflib.get_close_matches(first, [*ACTIONS, *preset_names()], n=1)
+    hint = f"; did you mean {near[0]!r}?" if near else ""
+    raise ConfigError(f"sweep {first!r}: neither show, best, an experiment file nor a preset "
+                      f"({PRESETS}){hint}")
 
 
 def _report(action: str, name: str, storage: str | None, runs_dir: Path, out: Path | None,

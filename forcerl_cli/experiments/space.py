@@ -26,7 +26,7 @@ from __future__ import annotations
 import difflib
 import json
 import math
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -100,6 +100,12 @@ class Space:
 
     def overrides(self, values: Mapping[str, Any]) -> list[str]:
         return [p.override(values[p.key]) for p in self.params]
+
+    def replaces(self, overrides: Iterable[str]) -> list[str]:
+        """The ``key=value`` overrides whose key this space searches: each trial's value
+        replaces them."""
+        keys = {p.key for p in self.params}
+        return [o for o in overrides if o.partition("=")[0].strip() in keys]
 
 
 def _field_kinds() -> dict[str, type]:
