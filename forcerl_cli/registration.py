@@ -6,6 +6,10 @@ import hook runs it right after gymnasium's own import, so
 ``import forcerl_cli; import gymnasium; gymnasium.make("forcerl/WallPush-v0")`` works.
 Gymnasium 1.x loads no plugins by itself; ``gymnasium.make("forcerl_cli:forcerl/WallPush-v0")``
 (module prefix) also imports this package first.
+
+The registered spec carries the episode limit of the env's default experiment
+(``max_episode_steps``), so that ``gymnasium.make`` wraps the env in its ``TimeLimit``, as
+for Gymnasium's own environments; ``gymnasium.make(..., max_episode_steps=N)`` replaces it.
 """
 
 from __future__ import annotations
@@ -18,6 +22,11 @@ from typing import Any
 ENV_ID = "forcerl/WallPush-v0"
 ENTRY_POINT = "forcerl_cli.envs.wallpush:WallPushEnv"
 VECTOR_ENTRY_POINT = "forcerl_cli.envs.vector:WallPushVectorEnv"
+DEFAULT_EXPERIMENT = "fast"
+"""the env's experiment when given none (the class docstring of ``WallPushEnv`` says why)"""
+DEFAULT_MAX_EPISODE_STEPS = 6
+"""the registered ``max_episode_steps``: ``episodes.steps`` of ``DEFAULT_EXPERIMENT`` (a test
+checks that they agree; reading the preset here would cost every ``import gymnasium``)"""
 
 
 def register_envs() -> None:
@@ -25,9 +34,8 @@ def register_envs() -> None:
     from gymnasium.envs.registration import register, registry
 
     if ENV_ID not in registry:
-        # no max_episode_steps here: the horizon is the experiment's episodes.steps
         register(id=ENV_ID, entry_point=ENTRY_POINT, vector_entry_point=VECTOR_ENTRY_POINT,
-                 disable_env_checker=False)
+                 max_episode_steps=DEFAULT_MAX_EPISODE_STEPS, disable_env_checker=False)
 
 
 class _AfterGymnasium(importlib.abc.MetaPathFinder):

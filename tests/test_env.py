@@ -14,6 +14,7 @@ from forcerl_cli import kernels, load_experiment
 from forcerl_cli import layouts as lay
 from forcerl_cli.envs import ENV_ID, WallPushEnv, WallPushVectorEnv
 from forcerl_cli.errors import ConfigError, EvaluationError, ForcerlError
+from forcerl_cli.registration import DEFAULT_EXPERIMENT, DEFAULT_MAX_EPISODE_STEPS
 from forcerl_cli.rl.learning import AgentState, train
 from forcerl_cli.sim.model import inverse_kinematics
 
@@ -97,16 +98,84 @@ def test_reset_at_a_pose_inside_the_wall_is_refused():
         env.reset(options={"q": "up"})
 
 
+def episode_lengths(env, episodes=2, most=60):
+    """Steps of each episode under action 0 (a push away from the wall: no success), and
+    whether it ended truncated; None for an episode still running after ``most`` steps."""
+    lengths = []
+    env.reset(seed=0)
+    for _ in range(episodes):
+        for t in range(1, most + 1):
+            _, _, terminated, truncated, _ = env.step(0)
+            if terminated or truncated:
+                lengths.append((t, truncated))
+                break
+        else:
+            lengths.append(None)
+        env.reset()
+    return lengths
+
+
 def test_truncation_after_episode_steps_or_max_episode_steps():
     env = WallPushEnv(experiment="thesis")
-    env.reset(seed=0)
-    flags = [env.step(0)[3] for _ in range(30)]
-    assert flags == [False] * 29 + [True]
-    env = gym.make(ENV_ID, experiment="thesis", max_episode_steps=7)
-    env.reset(seed=0)
-    flags = [env.step(0)[3] for _ in range(7)]
-    assert flags == [False] * 6 + [True]
-    assert WallPushEnv(experiment="thesis", max_episode_steps=3).horizon == 3
+    assert env.spec is None and env.horizon == 30
+    assert episode_lengths(env) == [(30, True)] * 2
+    assert episode_lengths(WallPushEnv(experiment="thesis", max_episode_steps=3)) == [(3, True)] * 2
+
+
+def test_default_experiment_is_fast_and_the_registered_spec_carries_its_limit():
+    assert DEFAULT_EXPERIMENT == "fast" and WallPushEnv().cfg.name == "fast"
+    steps = load_experiment(DEFAULT_EXPERIMENT).episodes.steps
+    assert gym.spec(ENV_ID).max_episode_steps == DEFAULT_MAX_EPISODE_STEPS == steps
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        env = gym.make(ENV_ID)
+        assert env.unwrapped.cfg.name == "fast"
+        assert env.spec.max_episode_steps == steps
+        assert episode_lengths(env, 3) == [(steps, True)] * 3
+
+
+def test_make_honours_max_episode_steps():
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        env = gym.make(ENV_ID, max_episode_steps=12)
+        assert env.spec.max_episode_steps == 12
+        assert episode_lengths(env) == [(12, True)] * 2
+        env = gym.make(ENV_ID, experiment="thesis", max_episode_steps=7)
+        assert episode_lengths(env) == [(7, True)] * 2
+        # an experiment with other episodes.steps gets them when they are passed, unwarned
+        env = gym.make(ENV_ID, experiment="thesis", max_episode_steps=30)
+        assert env.spec.max_episode_steps == 30
+        assert episode_lengths(env) == [(30, True)] * 2
+        # Gymnasium's -1: no TimeLimit, and the made env leaves truncation to it
+        env = gym.make(ENV_ID, max_episode_steps=-1)
+        assert env.spec.max_episode_steps is None
+        assert episode_lengths(env, 1) == [None]
+
+
+def test_make_warns_when_the_registered_limit_is_not_the_experiments_steps():
+    env = gym.make(ENV_ID, experiment="thesis")
+    with pytest.warns(UserWarning, match=r"max_episode_steps = 6 .* episodes.steps = 30 of "
+                      r"experiment 'thesis'; pass max_episode_steps=30") as caught:
+        assert episode_lengths(env, 3) == [(6, True)] * 3
+    assert len(caught) == 1  # once, not per episode
+
+
+def test_vector_env_keeps_the_single_envs_limit():
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        for mode in ("vector_entry_point", "sync"):
+            vec = gym.make_vec(ENV_ID, num_envs=2, vectorization_mode=mode, max_episode_steps=12)
+            vec.reset(seed=0)
+            truncated = [vec.step(np.zeros(2, np.int64))[3].tolist() for _ in range(12)]
+            assert truncated == [[False, False]] * 11 + [[True, True]], mode
+        vec = gym.make_vec(ENV_ID, num_envs=2, vectorization_mode="vector_entry_point")
+        assert vec.horizon == vec.spec.max_episode_steps == DEFAULT_MAX_EPISODE_STEPS
+        vec = gym.make_vec(ENV_ID, num_envs=2, experiment="thesis", max_episode_steps=30)
+        assert vec.horizon == vec.spec.max_episode_steps == 30
+        assert WallPushVectorEnv(2, experiment="thesis").horizon == 30
+    with pytest.warns(UserWarning, match="episodes.steps = 30 of experiment 'thesis'"):
+        vec = gym.make_vec(ENV_ID, num_envs=2, experiment="thesis")
+    assert vec.horizon == DEFAULT_MAX_EPISODE_STEPS
 
 
 @pytest.mark.parametrize("observation", ["discrete", "continuous"])
@@ -210,7 +279,8 @@ def test_env_step_matches_learning_step_on_random_states(integrator):
 @pytest.mark.parametrize("observation", ["discrete", "continuous"])
 def test_vector_env_equals_single_envs_seeded_alike(observation):
     n = 16
-    kw = {"experiment": "fast", "observation": observation, "overrides": ["episodes.steps=4"]}
+    kw = {"experiment": "fast", "observation": observation, "overrides": ["episodes.steps=4"],
+          "max_episode_steps": 4}
     vec = gym.make_vec(ENV_ID, num_envs=n, vectorization_mode="vector_entry_point", **kw)
     assert isinstance(vec, WallPushVectorEnv)
     sync = gym.make_vec(ENV_ID, num_envs=n, vectorization_mode="sync", **kw)

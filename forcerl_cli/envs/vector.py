@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -18,6 +19,7 @@ from forcerl_cli.envs.wallpush import (
     observation_space,
     resolve_config,
     start_pose,
+    warn_if_limit_is_not_steps,
 )
 from forcerl_cli.errors import ConfigError
 from forcerl_cli.layouts import (
@@ -38,6 +40,7 @@ from forcerl_cli.layouts import (
     S_Q1,
     S_Q2,
 )
+from forcerl_cli.registration import DEFAULT_MAX_EPISODE_STEPS
 
 INFO_KEYS = {"x": EV_X, "y": EV_Y, "vx": EV_VX, "vy": EV_VY, "fx": EV_FX, "fy": EV_FY}
 """the float ``info`` keys and their event slots; the single env writes the same keys as a
@@ -57,10 +60,17 @@ class WallPushVectorEnv(VectorEnv):
     does, so the copies see exactly what ``num_envs`` single envs seeded ``s + i`` see.
     ``reset(options={"q": (q1, q2)})`` (or one pose per copy, shape (num_envs, 2)) starts
     at rest at given poses [rad].
+
+    Episodes are truncated after ``max_episode_steps``, else ``episodes.steps``.
+    ``gymnasium.make_vec`` passes the registered limit when given none (as its ``sync`` mode,
+    whose copies ``gymnasium.make`` wraps in ``TimeLimit``, does), with the warning of
+    ``WallPushEnv`` when that is not the experiment's ``episodes.steps``; ``env.spec`` then
+    carries the limit in use.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10,
                 "autoreset_mode": AutoresetMode.NEXT_STEP}
+    _spec: Any = None
 
     def __init__(self, num_envs: int = 1, cfg: ExperimentConfig | None = None, *,
                  experiment: str | Path | None = None, overrides: Sequence[str] = (),
@@ -100,6 +110,20 @@ class WallPushVectorEnv(VectorEnv):
         # many copies on several CPUs: one thread per CPU, the same result bit for bit
         self._vector_step = (kernels.env_vector_step_parallel if kernels.use_parallel(n)
                              else kernels.env_vector_step)
+
+    @property  # type: ignore[override]
+    def spec(self) -> Any:
+        """The ``EnvSpec`` of ``gymnasium.make_vec`` (None otherwise), with the env's limit."""
+        return self._spec
+
+    @spec.setter
+    def spec(self, spec: Any) -> None:
+        if spec is not None and spec.max_episode_steps != self.horizon:
+            # make_vec copies the registered limit, even when it passed another to the env
+            spec = dataclasses.replace(spec, max_episode_steps=self.horizon)
+        self._spec = spec
+        if spec is not None and self.horizon == DEFAULT_MAX_EPISODE_STEPS:
+            warn_if_limit_is_not_steps(self.cfg, self.horizon)  # make_vec's own, or asked for
 
     def reset(self, *, seed: int | Sequence[int | None] | None = None,
               options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:

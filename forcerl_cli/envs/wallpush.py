@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -34,6 +35,7 @@ from forcerl_cli.layouts import (
     S_Q1,
     S_Q2,
 )
+from forcerl_cli.registration import DEFAULT_EXPERIMENT, DEFAULT_MAX_EPISODE_STEPS, ENV_ID
 from forcerl_cli.sim.simulation import inside_wall
 
 OBSERVATIONS = ("discrete", "continuous")
@@ -44,14 +46,15 @@ OBS_NAMES = OBSERVATION.names
 def resolve_config(cfg: ExperimentConfig | None, experiment: str | Path | None,
                    overrides: Sequence[str]) -> ExperimentConfig:
     """The env's config: ``cfg`` as given, else the experiment (preset name or YAML path;
-    default ``recommended``) with the dotted ``key=value`` overrides applied.  Errors are the
-    CLI's one-line ``ConfigError``s."""
+    default ``DEFAULT_EXPERIMENT``) with the dotted ``key=value`` overrides applied.  Errors
+    are the CLI's one-line ``ConfigError``s."""
     if isinstance(overrides, str):
         overrides = [overrides]
     if cfg is not None and experiment is not None:
         raise ConfigError("give the env a config (cfg) or an experiment, not both")
     if cfg is None:
-        return load_experiment(experiment, overrides)
+        return load_experiment(DEFAULT_EXPERIMENT if experiment is None else experiment,
+                               overrides)
     if not isinstance(cfg, ExperimentConfig):
         raise ConfigError(f"cfg must be an ExperimentConfig, got {type(cfg).__name__}")
     return load_experiment(cfg.to_mapping(), overrides) if overrides else cfg
@@ -76,6 +79,18 @@ def start_pose(cfg: ExperimentConfig, q: Any) -> tuple[float, float]:
     if reason is not None:
         raise EvaluationError(f"reset option q: {reason}")
     return q1, q2
+
+
+def warn_if_limit_is_not_steps(cfg: ExperimentConfig, limit: int, stacklevel: int = 4
+                               ) -> None:
+    """A warning when the registered episode limit (``limit``) is not the experiment's
+    ``episodes.steps``: the limit wins, as Gymnasium's ``TimeLimit`` does."""
+    steps = cfg.episodes.steps
+    if limit != steps:
+        warnings.warn(f"{ENV_ID}: episodes end after max_episode_steps = {limit} (the "
+                      "registered limit unless you passed one), not after episodes.steps = "
+                      f"{steps} of experiment {cfg.name!r}; pass max_episode_steps={steps} "
+                      "for the experiment's", UserWarning, stacklevel=stacklevel)
 
 
 def observation_space(cfg: ExperimentConfig, observation: str) -> spaces.Space:
@@ -106,10 +121,19 @@ class WallPushEnv(gym.Env):
     ------------
     ``WallPushEnv(cfg)`` with an ``ExperimentConfig``, or
     ``WallPushEnv(experiment="fast", overrides=["wall.x1=0.55"])`` with a preset name or a
-    YAML path and the dotted ``key=value`` overrides of the CLI (default experiment:
-    ``recommended``).  A bad experiment or override raises the CLI's one-line
-    ``ConfigError``.  ``env.cfg`` is the resolved config.  Registered as
-    ``forcerl/WallPush-v0`` (``gymnasium.make("forcerl/WallPush-v0", experiment=...)``).
+    YAML path and the dotted ``key=value`` overrides of the CLI.  A bad experiment or
+    override raises the CLI's one-line ``ConfigError``.  ``env.cfg`` is the resolved config.
+    Registered as ``forcerl/WallPush-v0``
+    (``gymnasium.make("forcerl/WallPush-v0", experiment=...)``).
+
+    The default experiment is ``fast`` (``registration.DEFAULT_EXPERIMENT``): the task that
+    is learned, in the fewest steps.  Tabular Q-learning reaches 97 % greedy success in 1,000
+    episodes of it (DQN 94 %, PPO 98 %), against 61 % on ``recommended`` and 1 % on
+    ``thesis`` (the README's results table).  Its steps cost the same as ``recommended``'s
+    (the same 0.5 s of 500 substeps of 1 ms); ``thesis`` steps are 5 times
+    cheaper but its episodes 5 times longer (30 x 0.1 s), so every preset simulates the same
+    3 s per episode.  Its 256 states (tool position bins) are fewer than the 625 joint-angle
+    bins of ``recommended`` and ``thesis``.
 
     Action space
     ------------
@@ -153,8 +177,16 @@ class WallPushEnv(gym.Env):
     ``simulation.success_hold``), as the learner's episode ends, except with
     ``learning.terminal: continue``, where success does not end it; and when the integrator
     blows up (``info["blown_up"]``, reward 0: nothing of that state is physical).
-    ``truncated`` after ``episodes.steps`` steps, or after ``max_episode_steps`` given to the
-    constructor or to ``gymnasium.make``.
+
+    ``truncated`` after the episode limit.  Constructed directly, that is the constructor's
+    ``max_episode_steps``, else the experiment's ``episodes.steps``.  Through
+    ``gymnasium.make``, it is Gymnasium's ``TimeLimit`` wrapper that truncates, as for any
+    registered env: after ``make``'s ``max_episode_steps``, else after the registered 6
+    (``episodes.steps`` of the default experiment; ``env.spec.max_episode_steps``), and never
+    with ``max_episode_steps=-1``.  So an experiment with other ``episodes.steps`` needs them
+    passed, ``gymnasium.make(ENV_ID, experiment="thesis", max_episode_steps=30)``; without
+    them, a warning says so at the first episode that the registered limit ends.
+    ``gymnasium.make_vec`` keeps the same limit in every vectorization mode.
 
     Starts
     ------
@@ -203,12 +235,18 @@ class WallPushEnv(gym.Env):
         self._ev = np.zeros(N_EV)
         self._obs = np.zeros(N_OBS)
         self._t = 0
-        self._horizon = self.cfg.episodes.steps
+        self._horizon: int | None = self.cfg.episodes.steps
+        self._ended = True  # the last step terminated the episode (or there was none)
+        self._warned = False
 
     # -- Gymnasium API ------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
               ) -> tuple[Any, dict[str, Any]]:
         super().reset(seed=seed)
+        if (self._t == DEFAULT_MAX_EPISODE_STEPS and not self._ended and self._horizon is None
+                and not self._warned):  # most likely make's registered TimeLimit ended it
+            self._warned = True
+            warn_if_limit_is_not_steps(self.cfg, self._t, stacklevel=3)
         if options and options.get("q") is not None:
             q1, q2 = start_pose(self.cfg, options["q"])
             self._st[:] = 0.0  # at rest, outside the recess, no command yet
@@ -233,9 +271,10 @@ class WallPushEnv(gym.Env):
         reward = e[EV_REWARD] + self._bonus if success else e[EV_REWARD]
         if blown_up:
             reward = 0.0
-        terminated = blown_up or (success and self._end_on_success)
+        terminated = self._ended = blown_up or (success and self._end_on_success)
         obs = int(e[EV_STATE]) if not self._continuous else self._obs.astype(np.float32)
-        return obs, reward, terminated, self._t >= self._horizon, self._info(e)
+        truncated = self._horizon is not None and self._t >= self._horizon
+        return obs, reward, terminated, truncated, self._info(e)
 
     def render(self) -> np.ndarray | None:
         if self.render_mode != "rgb_array":
@@ -246,12 +285,13 @@ class WallPushEnv(gym.Env):
 
     # -- beyond Gymnasium ---------------------------------------------------------------------
     @property
-    def horizon(self) -> int:
-        """Steps until ``truncated``: the constructor's or ``make``'s ``max_episode_steps``,
-        else ``episodes.steps``."""
+    def horizon(self) -> int | None:
+        """Steps until the env itself truncates: the constructor's ``max_episode_steps``;
+        else, made by ``gymnasium.make`` (which sets ``spec``), the spec's, None there: the
+        ``TimeLimit`` wrapper truncates; else ``episodes.steps``."""
         if self._max_steps is not None:
             return self._max_steps
-        if self.spec is not None and self.spec.max_episode_steps is not None:
+        if self.spec is not None:
             return self.spec.max_episode_steps
         return self.cfg.episodes.steps
 
