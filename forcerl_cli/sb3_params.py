@@ -3,8 +3,12 @@
 The keys are the keyword arguments of the algorithm's constructor (``inspect.signature`` of
 ``stable_baselines3.DQN`` / ``PPO`` / ``A2C``), checked against its annotations: an unknown
 key gets the nearest valid one suggested, an ill-typed value one line naming what is
-allowed.  ``n_envs`` (parallel environments of PPO and A2C) is forcerl's own key.  Keys that
-forcerl sets itself (``policy``, ``env``, ``seed``, ``device``, ...) are refused.
+allowed.  forcerl's own keys: ``n_envs`` (parallel environments of PPO and A2C) and
+``tensorboard`` (true: SB3's TensorBoard log in the run folder's ``tensorboard/``, which
+``resume`` continues; it needs the ``tensorboard`` package).  ``verbose`` is SB3's (0 silent,
+1 its training table, 2 also debug lines), printed on stderr so that stdout (``--json``)
+stays clean.  Keys that forcerl sets itself (``policy``, ``env``, ``seed``, ``device``,
+``tensorboard_log``, ...) are refused.
 
 ``DEFAULTS`` are tuned for this task (6 steps of 0.5 s per episode, budgets of 1,000 to
 10,000 episodes = 6,000 to 60,000 environment steps).  Starting point: the rl-zoo3
@@ -33,11 +37,15 @@ from forcerl_cli.errors import ConfigError
 ALGORITHMS = ("dqn", "ppo", "a2c")
 INSTALL_HINT = ("pip install -e '.[sb3]' (Stable-Baselines3 and a CPU torch: "
                 "pip install 'stable-baselines3>=2.3' torch==2.13.0)")
+TENSORBOARD_HINT = "pip install tensorboard"
 # set by forcerl itself, never from the experiment
-RESERVED = ("policy", "env", "seed", "device", "verbose", "tensorboard_log", "_init_setup_model",
+RESERVED = ("policy", "env", "seed", "device", "tensorboard_log", "_init_setup_model",
             "replay_buffer_class", "rollout_buffer_class")
-OWN_KEYS = {"n_envs": int}
-"""forcerl's keys in the sb3 section: n_envs = parallel environments (PPO, A2C)"""
+RESERVED_HINTS = {"tensorboard_log": "set by forcerl: sb3.tensorboard: true logs into the run "
+                                     "folder's tensorboard/"}
+OWN_KEYS = {"n_envs": int, "tensorboard": bool}
+"""forcerl's keys in the sb3 section: n_envs = parallel environments (PPO, A2C),
+tensorboard = SB3's TensorBoard log in the run folder"""
 _POSITIVE = (lambda v: v > 0, "must be > 0")
 _NONNEGATIVE = (lambda v: v >= 0, "must be >= 0")
 _FRACTION = (lambda v: 0 <= v <= 1, "must be in [0, 1]")
@@ -51,6 +59,8 @@ BOUNDS: dict[str, tuple[Callable[[float], bool], str]] = {
     "batch_size": _COUNT, "n_steps": _COUNT, "n_epochs": _COUNT, "buffer_size": _COUNT,
     "target_update_interval": _COUNT, "train_freq": _COUNT, "n_envs": _COUNT,
     "gradient_steps": (lambda v: v >= 1 or v == -1, "must be >= 1 or -1 (as many as steps)"),
+    "verbose": (lambda v: v in (0, 1, 2),
+                "must be 0 (silent), 1 (SB3's training table) or 2 (also debug lines)"),
 }
 """the allowed values of the numeric hyperparameters (a number given for them is checked)"""
 ACTIVATIONS = ("tanh", "relu", "elu", "leaky_relu")
@@ -123,11 +133,22 @@ def resolve(algorithm: str, given: Mapping[str, Any], source: str = "<config>"
             why = _type_problem(key, value, hint) or _bound_problem(key, value)
             if why:
                 problems.append(f"{source}: sb3.{key} = {value!r}: {why}")
+    if given.get("tensorboard") is True and not _tensorboard_installed():
+        problems.append(f"{source}: sb3.tensorboard = True: needs TensorBoard, which is not "
+                        f"installed: {TENSORBOARD_HINT}")
     if problems:
         raise ConfigError(problems)
     out = {k: v for k, v in DEFAULTS[algorithm].items()}
     out.update({str(k): v for k, v in given.items()})
     return out
+
+
+def _tensorboard_installed() -> bool:
+    try:
+        import tensorboard  # noqa: F401 (what SB3's TensorBoard writer needs)
+    except ImportError:
+        return False
+    return True
 
 
 def _bound_problem(key: str, value: Any) -> str | None:
@@ -147,7 +168,7 @@ def _annotation(algorithm: str, params: Mapping[str, inspect.Parameter], key: st
     """(the annotation of ``algorithm``'s keyword ``key``, None) or (None, why it is not one
     the experiment may set); ``params``: ``_constructor_parameters(algorithm)``."""
     if key in RESERVED:
-        return None, "set by forcerl, not by the experiment"
+        return None, RESERVED_HINTS.get(key, "set by forcerl, not by the experiment")
     if key in OWN_KEYS:
         return OWN_KEYS[key], None
     if key in params and key != "self":

@@ -135,6 +135,10 @@ def test_tampered_model_is_refused(tmp_path):
     ("sb3.gamma=1.5", "sb3.gamma = 1.5: must be in [0, 1]"),
     ("sb3.learning_rate=0", "sb3.learning_rate = 0: must be > 0"),
     ("sb3.gradient_steps=0", "sb3.gradient_steps = 0: must be >= 1 or -1 (as many as steps)"),
+    ("sb3.verbose=3", "sb3.verbose = 3: must be 0 (silent), 1 (SB3's training table) or 2"),
+    ("sb3.tensorboard=2", "sb3.tensorboard = 2: must be true or false"),
+    ("sb3.tensorboard_log=tb", "sb3.tensorboard_log = 'tb': set by forcerl: sb3.tensorboard: "
+                               "true logs into the run folder's tensorboard/"),
 ])
 def test_bad_hyperparameters_are_one_line(tmp_path, override, needle):
     res = invoke("train", "fast", "learning.algorithm=dqn", override, "--runs-dir",
@@ -204,3 +208,107 @@ def test_study_of_an_sb3_learner(tmp_path, monkeypatch):
     assert row["n_starts"] == 5 and len(row["success_per_seed"]) == 2
     assert len(row["curve"]["episode"]) == 2 and row["episodes_to_50"]["reached"] <= 2
     assert (tmp_path / out["study"] / "success_curves.png").exists()
+
+
+def test_progress_on_stderr_like_the_table(tmp_path):
+    """SB3 training reports progress as the table does: plain lines on stderr (not a
+    terminal), nothing with --quiet; stdout holds the summary only."""
+    args = ["train", "fast", "learning.algorithm=dqn", *TINY["dqn"], "-n", 20,
+            "--runs-dir", tmp_path / "runs"]
+    res = invoke(*args)
+    assert res.exit_code == 0, res.output
+    assert "training: 10/20 episodes" in res.stderr and "training: 20/20 episodes" in res.stderr
+    assert "episodes" not in res.stdout.split("completed:")[0]
+    res = invoke(*args, "--quiet")
+    assert res.exit_code == 0, res.output
+    assert "training:" not in res.stderr
+
+
+@pytest.mark.parametrize("algo", ["q_learning", pytest.param("dqn", marks=pytest.mark.slow)])
+def test_progress_bar_on_a_terminal_draws_on_stderr(tmp_path, algo):
+    """With stderr on a terminal and stdout redirected (``forcerl train ... > log``), the
+    bar is drawn on the terminal and the log holds the summary alone."""
+    import os
+    import pty
+    import subprocess
+
+    from clirun import ENV
+
+    master, slave = pty.openpty()
+    out = tmp_path / "stdout.txt"
+    with out.open("w") as f:
+        proc = subprocess.Popen([sys.executable, "-m", "forcerl_cli", "train", "fast",
+                                 f"learning.algorithm={algo}", "-n", "20", "--runs-dir",
+                                 str(tmp_path / "runs")], stdout=f, stderr=slave,
+                                stdin=subprocess.DEVNULL, env=ENV)
+        os.close(slave)
+        tty = b""
+        while True:
+            try:
+                chunk = os.read(master, 4096)
+            except OSError:  # the child closed the terminal
+                break
+            if not chunk:
+                break
+            tty += chunk
+        assert proc.wait(timeout=180) == 0, tty.decode(errors="replace")
+    os.close(master)
+    assert "20/20" in tty.decode(errors="replace") and "\u2501" in tty.decode(errors="replace")
+    log = out.read_text()
+    assert log.startswith("completed: 20 episodes") and "\u2501" not in log and "\x1b" not in log
+
+
+def test_verbose_table_goes_to_stderr_and_json_stays_clean(tmp_path):
+    """sb3.verbose=1 prints SB3's logger table (with forcerl's keys) on stderr."""
+    res = invoke("train", "fast", "learning.algorithm=dqn", *TINY["dqn"], "sb3.verbose=1",
+                 "-n", 20, "--eval-every", 10, "--eval-starts", 5, "--json", "--runs-dir",
+                 tmp_path / "runs")
+    assert res.exit_code == 0, res.output
+    summary = json.loads(res.stdout)  # nothing else on stdout
+    assert summary["status"] == "completed"
+    for key in ("ep_rew_mean", "exploration_rate", "filtered_reward", "total_timesteps",
+                "eval/", "success_rate"):
+        assert key in res.stderr, key
+    assert "Using cpu device" in res.stderr
+    quiet = invoke("train", "fast", "learning.algorithm=dqn", *TINY["dqn"], "-n", 20,
+                   "--json", "--runs-dir", tmp_path / "runs")
+    assert quiet.exit_code == 0 and quiet.stderr == ""  # verbose 0: SB3 says nothing
+
+
+def test_tensorboard_log_in_the_run_folder_continued_by_resume(tmp_path):
+    """sb3.tensorboard=true: one TensorBoard run in RUN/tensorboard/, which resume extends on
+    the same env-step axis; its eval/success_rate is evaluations.csv."""
+    pytest.importorskip("tensorboard")
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    s = train(tmp_path, "dqn", 20, "sb3.tensorboard=true")
+    run = Path(s["run_dir"])
+    res = invoke("resume", run, "-n", 10, "--eval-every", 10, "--eval-starts", 5, "--json")
+    assert res.exit_code == 0, res.output
+    json.loads(res.stdout)
+    (log,) = (run / "tensorboard").iterdir()
+    assert log.name == "DQN_1" and len(list(log.glob("events.out.tfevents.*"))) == 2
+    acc = EventAccumulator(str(log))
+    acc.Reload()
+    scalars = acc.Tags()["scalars"]
+    assert {"rollout/ep_rew_mean", "rollout/filtered_reward", "eval/success_rate"} <= set(
+        scalars)
+    ev = read_evaluations(run)
+    got = acc.Scalars("eval/success_rate")
+    assert [e.step for e in got] == list(ev["env_steps"])  # 10, 20 (train), 30 (resume)
+    assert np.allclose([e.value for e in got], ev["success_rate"])
+    steps = [e.step for e in acc.Scalars("rollout/ep_rew_mean")]
+    assert steps == sorted(steps) and steps[-1] > s["env_steps"]  # continued, not restarted
+
+
+def test_tensorboard_without_the_package_one_line(tmp_path, monkeypatch):
+    """Simulated: importing tensorboard fails (sys.modules entry None)."""
+    monkeypatch.setitem(sys.modules, "tensorboard", None)
+    res = invoke("train", "fast", "learning.algorithm=dqn", "sb3.tensorboard=true",
+                 "--runs-dir", tmp_path / "runs")
+    assert res.exit_code == 2
+    lines = res.output.strip().splitlines()
+    assert len(lines) == 1 and lines[0].endswith(
+        "sb3.tensorboard = True: needs TensorBoard, which is not installed: "
+        "pip install tensorboard"), lines
+    assert not (tmp_path / "runs").exists()

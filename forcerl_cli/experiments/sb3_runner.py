@@ -12,7 +12,17 @@ replay_buffer.pkl   DQN only: ``model.save_replay_buffer``
 episodes.csv        one row per training episode, the table's columns (epsilon: DQN's
                     exploration rate; 0 for PPO and A2C, which sample their policy)
 evaluations.csv     the greedy evaluation during training (``io.evaluations``)
+tensorboard/        with ``sb3.tensorboard: true``: SB3's TensorBoard log, one run
+                    ``<ALGO>_1`` that ``resume`` continues (same folder, env-step axis)
 ==================  ==============================================================
+
+**Logging.** ``sb3.verbose`` (0, 1, 2) is SB3's: its training table and messages go to
+stderr, beside the progress bar, so stdout keeps the summary (and ``--json``) alone.  The
+logger (table and TensorBoard) gets SB3's keys (``rollout/ep_rew_mean`` from a
+``VecMonitor``, ``train/loss``, ...) and forcerl's: ``rollout/filtered_reward`` (the
+learning curve's filter), ``rollout/success_rate`` (the last 100 training episodes) and, at
+each evaluation during training, ``eval/success_rate`` with its Wilson interval
+(``eval/ci_low``, ``eval/ci_high``) and ``eval/episode``.
 
 **Pickles.** SB3's zip holds cloudpickled objects (schedules, spaces) and the replay buffer
 is a pickle: loading either runs code from the file.  forcerl therefore loads them only
@@ -37,6 +47,8 @@ random streams of an uninterrupted one, so it is not bit-identical to a longer r
 
 from __future__ import annotations
 
+import contextlib
+import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -57,29 +69,47 @@ from forcerl_cli.io.sb3_files import (
     sha256,
 )
 
+TENSORBOARD_DIR = "tensorboard"
 
 def make_env(cfg: ExperimentConfig, seed: int) -> Any:
     """The SB3 vector env: ``sb3.n_envs`` copies of ``WallPushEnv``, seeded seed, seed+1, ..."""
-    from stable_baselines3.common.vec_env import DummyVecEnv
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor
 
     from forcerl_cli.envs import WallPushEnv
 
     n = int(cfg.sb3.get("n_envs", 1))
     obs = cfg.learning.observation
-    env = DummyVecEnv([lambda: WallPushEnv(cfg, observation=obs) for _ in range(n)])
+    env = VecMonitor(DummyVecEnv([lambda: WallPushEnv(cfg, observation=obs)
+                                  for _ in range(n)]))  # episode returns for SB3's logger
     env.seed(seed)
     return env
 
 
-def new_model(cfg: ExperimentConfig) -> Any:
-    """A fresh SB3 model of ``learning.algorithm`` with the ``sb3`` hyperparameters."""
+def tensorboard_dir(cfg: ExperimentConfig, run_dir: Path | None) -> str | None:
+    """Where SB3 writes its TensorBoard log (``tensorboard_log``): the run folder's
+    ``tensorboard/`` with ``sb3.tensorboard: true``, else None (no log)."""
+    if run_dir is None or not cfg.sb3.get("tensorboard"):
+        return None
+    return str(Path(run_dir) / TENSORBOARD_DIR)
+
+
+def sb3_output() -> contextlib.AbstractContextManager[Any]:
+    """SB3 prints (its ``verbose`` table and messages) to stdout: send them to stderr."""
+    return contextlib.redirect_stdout(sys.stderr)
+
+
+def new_model(cfg: ExperimentConfig, run_dir: Path | None = None) -> Any:
+    """A fresh SB3 model of ``learning.algorithm`` with the ``sb3`` hyperparameters, logging
+    to TensorBoard in ``run_dir`` if the experiment asks for it."""
     from forcerl_cli.sb3_params import algorithm_class, constructor_kwargs
 
     sb3_module()
     cls = algorithm_class(cfg.learning.algorithm)
+    kwargs = {"verbose": 0} | constructor_kwargs(cfg.sb3)
     try:
-        return cls("MlpPolicy", make_env(cfg, cfg.seed), seed=cfg.seed, device="cpu",
-                   verbose=0, **constructor_kwargs(cfg.sb3))
+        with sb3_output():
+            return cls("MlpPolicy", make_env(cfg, cfg.seed), seed=cfg.seed, device="cpu",
+                       tensorboard_log=tensorboard_dir(cfg, run_dir), **kwargs)
     except (TypeError, ValueError, AssertionError) as exc:
         raise ConfigError(f"sb3: {cfg.learning.algorithm.upper()} refused the "
                           f"hyperparameters: {str(exc).splitlines()[0]}") from None
@@ -112,9 +142,12 @@ def run_sb3_training(cfg: ExperimentConfig, run_dir: Path, n_episodes: int,
         info = storage.read_run_json(run_dir) if (run_dir / storage.RUN_FILE).exists() else {}
     done0 = int(info.get("episodes_done", 0))
     if resuming:
-        model = load_model(run_dir, cfg, info, env=make_env(cfg, cfg.seed + done0))
+        with sb3_output():
+            model = load_model(run_dir, cfg, info, env=make_env(cfg, cfg.seed + done0))
+        # the folder it logs to now (the zip holds the path of the first training)
+        model.tensorboard_log = tensorboard_dir(cfg, run_dir)
     else:
-        model = new_model(cfg)
+        model = new_model(cfg, run_dir)
     info.update(forcerl_version=__version__, experiment=cfg.name, seed=cfg.seed,
                 fingerprint=cfg.fingerprint(), algorithm=cfg.learning.algorithm,
                 observation=cfg.learning.observation, status="running")
@@ -170,6 +203,10 @@ def run_sb3_training(cfg: ExperimentConfig, run_dir: Path, n_episodes: int,
         state["eval_seconds"] += time.perf_counter() - t0
         eval_rows.append(row)
         state["last_row"] = row
+        for key in ("success_rate", "ci_low", "ci_high", "episode"):  # as SB3's EvalCallback
+            model.logger.record(f"eval/{key}", row[key])
+        with sb3_output():
+            model.logger.dump(int(model.num_timesteps))
         for sink in sinks:
             if hasattr(sink, "evaluation"):
                 sink.evaluation(cfg, row)
@@ -205,7 +242,10 @@ def run_sb3_training(cfg: ExperimentConfig, run_dir: Path, n_episodes: int,
                     rows.append((state["done"], r, state["filtered"], state["filtered_heavy"],
                                  eps, acc_n[i], float(success)))
                     recent.append(int(success))
-                    self.bar.advance(1)
+                    self.logger.record("rollout/filtered_reward", state["filtered"])
+                    self.logger.record("rollout/success_rate", float(np.mean(recent[-100:])))
+                    if state["done"] <= target:  # n_envs copies may end a few past it
+                        self.bar.advance(1)
                     acc_r[i], acc_n[i] = 0.0, 0
                 if infos[i].get("blown_up"):
                     raise SimulationError(
@@ -231,9 +271,13 @@ def run_sb3_training(cfg: ExperimentConfig, run_dir: Path, n_episodes: int,
     with stop_on_sigint() as stop, Progress(n_episodes, label, quiet=quiet) as bar:
         cb = Episodes(stop, bar)
         try:
-            model.learn(total_timesteps=budget, callback=cb, reset_num_timesteps=not resuming,
-                        progress_bar=False)
+            with sb3_output():  # entered inside the bar: SB3's lines print above it
+                # one TensorBoard run <ALGO>_1: a resume (counters kept) continues it
+                model.learn(total_timesteps=budget, callback=cb,
+                            reset_num_timesteps=not resuming, progress_bar=False,
+                            tb_log_name=cfg.learning.algorithm.upper())
         except SimulationError:
+            model.logger.close()
             info.update(status="failed", updated=storage.now())
             storage.write_run_json(run_dir, info)
             raise
@@ -244,6 +288,7 @@ def run_sb3_training(cfg: ExperimentConfig, run_dir: Path, n_episodes: int,
         last = state["last_row"]
         if every is not None and (last is None or last["episode"] != state["done"]):
             evaluate_now()
+    model.logger.close()
     for sink in sinks:
         sink.close(status)
     greedy = state["last_row"]
