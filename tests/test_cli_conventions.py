@@ -151,3 +151,87 @@ def test_sweep_mistyped_word_gets_a_suggestion(tmp_path, monkeypatch, word, sugg
     assert f"did you mean '{suggestion}'?" in r.stderr and "--space" not in r.stderr
     missing = invoke("sweep", "nosuch.yaml", "--space", "space.yaml")
     assert missing.exit_code == 2 and "nosuch.yaml: no such experiment file" in missing.stderr
+
+
+def one_error_line(result):
+    """The one ``error: ...`` line on stderr of a command that exited 2 (asserted)."""
+    lines = result.stderr.strip().splitlines()
+    assert result.exit_code == 2 and len(lines) == 1, result.output
+    assert lines[0].startswith("error: "), result.stderr
+    return lines[0]
+
+
+def warnings_of(result):
+    return [ln for ln in result.stderr.splitlines() if ln.startswith("warning: ")]
+
+
+def test_trace_episodes_past_the_session_are_named(tiny, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    r = invoke("train", tiny, "-n", 10, "--trace-episodes", "2,20,30-40,every:11,last", "-q")
+    assert r.exit_code == 0, r.output
+    assert warnings_of(r) == ["warning: --trace-episodes 2,20,30-40,every:11,last: this "
+                              "session trains episodes 1-10; nothing traced for 20, 30-40, "
+                              "every:11"]
+    run = next((tmp_path / "runs" / "tiny").iterdir())
+    from forcerl_cli.io.mcap_reader import read_trace
+
+    assert read_trace(run / "train.mcap").count("/train/sim") > 0  # 2 and 10 (last) traced
+    resumed = invoke("resume", run, "-n", 5, "--trace-episodes", "3,12", "-q")
+    assert resumed.exit_code == 0, resumed.output
+    assert warnings_of(resumed) == ["warning: --trace-episodes 3,12: this session trains "
+                                    "episodes 11-15; nothing traced for 3"]
+    quiet = invoke("resume", run, "-n", 5, "--trace-episodes", "16-20,last", "-q")
+    assert quiet.exit_code == 0 and warnings_of(quiet) == []
+
+
+def test_trace_episodes_without_a_trace_are_named(tiny, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    r = invoke("train", tiny, "--no-trace", "--trace-episodes", "1", "-q")
+    assert r.exit_code == 0 and warnings_of(r) == [
+        "warning: --trace-episodes 1: --no-trace writes no train.mcap; nothing traced"]
+    group = invoke("train", tiny, "-n", 5, "--seeds", "0-1", "--trace-episodes", "9", "-q")
+    assert group.exit_code == 0 and warnings_of(group) == [
+        "warning: --trace-episodes 9: this session trains episodes 1-5; nothing traced for 9"]
+
+
+def test_evaluate_trace_beyond_the_starts_is_refused(tiny, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert invoke("train", tiny, "-n", 5, "-q", "--no-trace").exit_code == 0
+    run = next((tmp_path / "runs" / "tiny").iterdir())
+    r = invoke("evaluate", run, "--starts", 4, "--trace", "1,500")
+    assert r.exit_code == 2 and r.stderr == ("error: --trace 1,500: this evaluation has 4 "
+                                             "starts (indices 0 to 3); nothing to trace at "
+                                             "500\n")
+    assert not (run / "eval").exists()
+    one = invoke("evaluate", run, "--start", "1,1", "--trace", "2")
+    assert one.exit_code == 2 and "has 1 start (indices 0 to 0)" in one.stderr
+    ok = invoke("evaluate", run, "--starts", 4, "--trace", "3")
+    assert ok.exit_code == 0 and "trace: " in ok.stdout
+
+
+def test_evaluate_names_what_it_was_given_instead_of_a_run(tiny, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert one_error_line(invoke("evaluate", tiny)) == (
+        f"error: {tiny}: an experiment file, not a run folder; evaluate a baseline policy on "
+        f"it with --experiment {tiny}, or train it first (forcerl train {tiny})")
+    assert "fast is a built-in preset" in one_error_line(invoke("evaluate", "fast"))
+    assert invoke("train", tiny, "-n", 2, "-q", "--no-trace").exit_code == 0
+    run = next((tmp_path / "runs" / "tiny").iterdir())
+    line = one_error_line(invoke("evaluate", run / "qtable.npz"))
+    assert line.endswith(f"a file, not a run folder; give the run folder that holds it, {run}")
+    assert invoke("evaluate", "--experiment", tiny, "--starts", 2).exit_code == 0
+
+
+def test_an_sb3_run_speaks_of_its_model(tmp_path, monkeypatch):
+    pytest.importorskip("stable_baselines3")
+    monkeypatch.chdir(tmp_path)
+    r = invoke("train", "fast", "learning.algorithm=dqn", "-n", 6, "sb3.learning_starts=10",
+               "sb3.buffer_size=500", "evaluation.starts=2", "--trace-episodes", "1", "-q")
+    assert r.exit_code == 0, r.output
+    assert warnings_of(r) == ["warning: --trace-episodes 1: an SB3 run writes no train.mcap; "
+                              "nothing traced"]
+    run = next((tmp_path / "runs" / "fast").iterdir())
+    ev = invoke("evaluate", run, "--starts", 2)
+    assert ev.exit_code == 0, ev.output
+    assert "DQN model after episode 6 (the run's last checkpoint)" in ev.stdout
+    assert "Q-table" not in ev.stdout

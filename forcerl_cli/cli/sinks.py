@@ -123,6 +123,25 @@ def recording_kept(rerun_proc: Any, run_dir: Path) -> None:
                            "the views from its trace")
 
 
+def warn_untraced_episodes(out: OutputOptions, first: int, n: int, tabular: bool) -> None:
+    """One warning line on stderr when ``--trace-episodes`` asks for an episode that this
+    session (episodes ``first + 1 .. first + n``) will not trace."""
+    spec = out.trace_episodes
+    sel = out.episodes
+    if not (sel.numbers or sel.ranges or sel.every or sel.last or sel.all):
+        return
+    if not out.trace:
+        why = "--no-trace writes no train.mcap; nothing traced"
+    elif not tabular:
+        why = "an SB3 run writes no train.mcap; nothing traced"
+    elif missed := sel.unreached(first, n):
+        why = (f"this session trains episodes {first + 1}-{first + n}; nothing traced for "
+               + ", ".join(missed))
+    else:
+        return
+    typer.echo(f"warning: --trace-episodes {spec}: {why}", err=True)
+
+
 def training_sinks(cfg: Any, run_dir: Path, agent: Any, n: int, out: OutputOptions,
                    rerun_proc: Any = None) -> list[Any]:
     """The sinks ``runner.run_training`` feeds, from the command's output options.
@@ -132,6 +151,8 @@ def training_sinks(cfg: Any, run_dir: Path, agent: Any, n: int, out: OutputOptio
     """
     from forcerl_cli.io import storage
 
+    warn_untraced_episodes(out, agent.episodes_done if agent is not None else 0, n,
+                           tabular=agent is not None)
     sinks: list[Any] = []
     if out.trace and agent is not None:  # an SB3 learner: no step trace
         from forcerl_cli.io.trace_sinks import McapSink

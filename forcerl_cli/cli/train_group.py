@@ -9,6 +9,7 @@ import typer
 from forcerl_cli.io.outputs import OutputOptions
 
 from .common import emit_json, load_from_args
+from .sinks import warn_untraced_episodes
 
 
 def train_group_command(args: list[str] | None, seeds: str, episodes: int | None,
@@ -19,6 +20,7 @@ def train_group_command(args: list[str] | None, seeds: str, episodes: int | None
     cfg = load_from_args(args)
     seed_list = parse_seeds(seeds)
     n = episodes or cfg.episodes.count
+    warn_untraced_episodes(outputs, 0, n, tabular=cfg.learning.algorithm == "q_learning")
     if not quiet and not json_out:
         typer.echo(f"training {cfg.name} for {n} episodes, seeds {seeds} "
                    f"({len(seed_list)} runs)", err=True)

@@ -167,8 +167,9 @@ class EvalReport:
                          f"{100 * self.config.evaluation.settle_band:g} %, median settling "
                          f"{'-' if st is None else f'{st:.3f} s'}, overshoot {ov:.2f} N, "
                          f"steady-state error {e:+.2g} N")
+        learner = functools.partial(_learner, self.config)
         if self.context.episodes_done is not None:
-            text += (f"\nQ-table of episode {self.context.episodes_done} (the run's last "
+            text += (f"\n{learner()} episode {self.context.episodes_done} (the run's last "
                      "checkpoint)")
         g = self.group
         if g is not None:
@@ -176,10 +177,19 @@ class EvalReport:
             text += (f"\nmean over {len(g.seeds)} seeds: {g.mean_success_rate:.1%} "
                      f"(95% t-interval {_pct(lo)} to {_pct(hi)})")
             done = [r.episodes_done for r in g.seeds]
-            text += (f"\nQ-tables of episode {done[0]} (every seed)" if not g.mixed_budgets
+            text += (f"\n{learner(True)} episode {done[0]} (every seed)" if not g.mixed_budgets
                      else f"\nmixed budgets (--allow-mixed-budgets): the seeds trained "
                      f"{min(done)} to {max(done)} episodes")
         return text
+
+
+def _learner(cfg: ExperimentConfig, plural: bool = False) -> str:
+    """What a run of ``cfg`` has learnt, before an episode number: ``Q-table of``, or its
+    SB3 model, ``DQN model after``."""
+    s = "s" if plural else ""
+    algorithm = cfg.learning.algorithm
+    return (f"Q-table{s} of" if algorithm == "q_learning"
+            else f"{algorithm.upper()} model{s} after")
 
 
 def _pct(v: float) -> str:
@@ -215,6 +225,12 @@ def _options(req: EvalRequest, cfg: ExperimentConfig, default_policy: str,
     if req.hold_force is not None and not math.isfinite(req.hold_force):
         raise EvaluationError(f"--hold-force {req.hold_force!r}: must be a finite number [N]")
     n, duration, traced = _sizes(req, cfg)
+    beyond = [i for i in req.trace if i >= n] if isinstance(req.trace, tuple) else []
+    if beyond:
+        raise EvaluationError(
+            f"--trace {','.join(map(str, req.trace))}: this evaluation has {n} start"
+            f"{'s' if n > 1 else ''} (indices 0 to {n - 1}); nothing to trace at "
+            f"{', '.join(map(str, beyond))}")
     resources.check(resources.evaluation_estimate(cfg, n, max(duration, 0.0), traced,
                                                   streamed=streamed), "this evaluation")
     return policy, starts, start
@@ -332,6 +348,7 @@ def run_evaluation(req: EvalRequest) -> EvalReport:
         raise EvaluationError(f"--policy {req.policy}: a Python policy is evaluated on "
                               "--experiment FILE, without a run folder")
     run_dir = Path(req.run_dir)  # type: ignore[arg-type]
+    _check_run_folder(run_dir)
     if is_group(run_dir):
         return _evaluate_group(req, run_dir)
     opened: list[EvalTraceWriter] = []
@@ -359,6 +376,29 @@ def run_evaluation(req: EvalRequest) -> EvalReport:
         raise
     return EvalReport(results=results, labels=[r.policy.name for r in results], folder=folder,
                       config=cfg, context=ctx, trace_path=None if stream is None else stream.path)
+
+
+def _check_run_folder(path: Path) -> None:
+    """Refuse an experiment file or a preset name given for a run folder, naming what it is
+    and the option that evaluates it (``--experiment``)."""
+    from forcerl_cli.config import preset_names
+
+    if path.is_dir():
+        return
+    hint = (f"evaluate a baseline policy on it with --experiment {path}, or train it first "
+            f"(forcerl train {path})")
+    if path.is_file() and path.suffix.lower() in (".yaml", ".yml"):
+        raise CheckpointError(f"{path}: an experiment file, not a run folder; {hint}")
+    if path.is_file():
+        from forcerl_cli.io.storage import CONFIG_FILE
+
+        folder = (f"the run folder that holds it, {path.parent}"
+                  if (path.parent / CONFIG_FILE).is_file()
+                  else "the run folder that forcerl train printed (or a seed group)")
+        raise CheckpointError(f"{path}: a file, not a run folder; give {folder}")
+    if str(path) in preset_names():
+        raise CheckpointError(f"{path}: no such run folder; {path} is a built-in preset: "
+                              f"{hint}")
 
 
 def _evaluate_group(req: EvalRequest, group: Path) -> EvalReport:

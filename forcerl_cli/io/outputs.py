@@ -51,6 +51,16 @@ class EpisodeSelection:
                              "needs K >= 1")
         return cls(frozenset(numbers), tuple(ranges), every, last, all_)
 
+    def unreached(self, first: int, n: int) -> list[str]:
+        """The items that select none of the episodes ``first + 1 .. first + n`` (a session
+        that starts after ``first`` episodes and trains ``n``), as written."""
+        lo, hi = first + 1, first + n
+        out = [str(k) for k in sorted(self.numbers) if not lo <= k <= hi]
+        out += [f"{a}-{b}" for a, b in self.ranges if b < lo or a > hi]
+        if self.every > 0 and hi // self.every < lo / self.every:  # no multiple of K in it
+            out.append(f"every:{self.every}")
+        return out
+
     def wants(self, episode: int) -> bool:
         return (self.all or episode in self.numbers
                 or (self.every > 0 and episode % self.every == 0)
