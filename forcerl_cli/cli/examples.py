@@ -55,6 +55,12 @@ EXAMPLES: dict[str, tuple[tuple[str, str], ...]] = {
         ("forcerl sweep show fast-fast-learning", "best trials, importances, figures"),
         ("forcerl sweep best fast-fast-learning --out best.yaml", "the best as a file"),
     ),
+    "watch": (
+        ("forcerl watch RUN", "three greedy episodes, live in a running Rerun viewer"),
+        ("forcerl watch RUN --start 1,1 --speed 0.5 --spawn", "one start, half speed, "
+         "a new viewer"),
+        ("forcerl watch RUN --starts 10 --rrd watch.rrd", "ten episodes into a file"),
+    ),
     # a new command adds its examples here, under its name
 }
 

@@ -19,6 +19,7 @@ from .study import study
 from .sweep import sweep
 from .train import train
 from .validate import validate
+from .watch import watch
 
 # typer >= 0.20 vendors click; its exception classes are the ones raised
 UsageError = typer.BadParameter.__mro__[1]
@@ -125,6 +126,7 @@ _command(replay)
 _command(study)
 _command(robustness)
 _command(sweep)
+_command(watch)
 
 
 def main() -> None:

@@ -1,0 +1,178 @@
+"""``forcerl watch``: a run's greedy policy acting, episode by episode, in the Rerun views.
+
+The episodes are those of ``forcerl evaluate`` (``docs/model.md``, "Evaluation protocol"):
+the same starts, horizon and policy, run past success to the horizon.  A table's are
+simulated by the compiled protocol with their 1 ms record; an SB3 model acts through
+``WallPushEnv`` (as ``evaluate`` runs it), and its actions are then replayed by the compiled
+rollout for the record (the physics is deterministic, so it is the same simulation).
+
+Each episode goes to the evaluation views of ``rerun_log`` (arm and wall, tool path,
+contact force, x(t), y(t) under ``/eval/*/run_NNN``, a log line at its start and end), on
+timelines that run on from one episode to the next.  It is sent in chunks of
+``CHUNK_S`` simulated seconds, paced at ``speed`` x real time so that a live viewer shows it
+as it happens; ``speed = 0`` sends everything at once.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from forcerl_cli import layouts as lay
+from forcerl_cli.config import ExperimentConfig
+from forcerl_cli.evaluation.outcomes import OUTCOME_TEXT
+from forcerl_cli.evaluation.results import StartResult
+
+CHUNK_S = 0.05
+"""simulated seconds sent at a time (20 updates a second at real time)"""
+
+SAMPLE_COLUMNS = ("q1", "q2", "x", "y", "fx", "fy")
+"""the record's columns that the views show (``layouts.RECORD``)"""
+
+Show = Callable[[StartResult, np.ndarray], None]
+"""receives each episode's outcome and its 1 ms record (``layouts.RECORD`` rows)"""
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class Greedy:
+    """The greedy policy of a run: a table's guide, or an SB3 model (``with_model``)."""
+
+    cfg: ExperimentConfig
+    learner: str
+    """``table`` or the SB3 algorithm"""
+    run_dir: Path
+    guide: np.ndarray | None = None
+    info: dict[str, Any] | None = None
+    """an SB3 run's checked ``run.json``"""
+    model: Any = None
+
+    def with_model(self) -> Greedy:
+        """Itself with an SB3 run's model loaded (imports torch: a few seconds)."""
+        if self.info is None or self.model is not None:
+            return self
+        from forcerl_cli.io import sb3_files
+
+        return dataclasses.replace(
+            self, model=sb3_files.load_model(self.run_dir, self.cfg, self.info))
+
+
+def load_greedy(run_dir: Path) -> Greedy:
+    """The run's config and greedy policy, checked as ``forcerl evaluate`` checks them (the
+    checkpoint, or the SB3 model file's hash; the model itself is loaded by ``with_model``)."""
+    from forcerl_cli.io import sb3_files, storage
+
+    if not sb3_files.is_sb3_run(run_dir):
+        cfg, agent, _ = storage.load_run(run_dir)
+        return Greedy(cfg, "table", run_dir, guide=agent.guide)
+    cfg, info = sb3_files.load_sb3_run(run_dir)
+    return Greedy(cfg, cfg.learning.algorithm, run_dir, info=info)
+
+
+def play(greedy: Greedy, starts: np.ndarray, duration: float | None, show: Show) -> None:
+    """Simulate the greedy episode from each start (shape (n, 2) [rad]), handing each to
+    ``show`` as soon as it is simulated."""
+    from forcerl_cli.evaluation.any_policy import evaluate_policy
+    from forcerl_cli.evaluation.protocol import Policy, evaluate
+
+    cfg = greedy.cfg
+    if greedy.info is None:
+        evaluate(cfg, Policy(kind="greedy"), guide=greedy.guide, starts=starts,
+                 duration=duration, trace="all", on_start=lambda sr, tr: show(sr, tr.record))
+        return
+    n_total = round((cfg.evaluation.duration if duration is None else duration)
+                    / cfg.simulation.dt)
+    predict = greedy.with_model().model.predict
+    for i, q in enumerate(np.asarray(starts, dtype=np.float64).reshape(-1, 2)):
+        actions: list[int] = []
+        act = functools.partial(_greedy_action, predict, actions)
+        res = evaluate_policy(cfg, act, observation=cfg.learning.observation,
+                              starts=q[None, :], duration=duration, name="greedy")
+        show(dataclasses.replace(res.starts[0], index=i), replayed(cfg, q, actions, n_total))
+
+
+def _greedy_action(predict: Any, actions: list[int], obs: Any) -> int:
+    """SB3's deterministic action for ``obs``, also appended to ``actions``."""
+    a = int(np.asarray(predict(obs, deterministic=True)[0]).reshape(-1)[0])
+    actions.append(a)
+    return a
+
+
+def replayed(cfg: ExperimentConfig, q: np.ndarray, actions: list[int], n_total: int
+             ) -> np.ndarray:
+    """The 1 ms record of the episode from rest at ``q`` under one action per step, cut at
+    ``n_total`` substeps, or after the substep that blew up."""
+    from forcerl_cli.io.trace_sinks import rebuild_episode
+
+    rows = np.zeros((len(actions), lay.N_LOG))
+    rows[0, lay.L_Q1], rows[0, lay.L_Q2] = q[0], q[1]
+    rows[:, lay.L_ACTION] = actions
+    rec, _ = rebuild_episode(cfg, rows)
+    simulated = np.flatnonzero(rec[:, lay.R_T])  # the rollout leaves the rows past a blow-up 0
+    return rec[:min(n_total, int(simulated[-1]) + 1 if len(simulated) else 1)]
+
+
+def outcome_line(sr: StartResult) -> str:
+    """``success at 2.35 s, peak force 14.2 N`` and the like."""
+    what = OUTCOME_TEXT.get(sr.outcome, sr.outcome)
+    if sr.success_s is not None:
+        what += f" at {sr.success_s:.2f} s"
+    return f"{what}, peak force {sr.peak_force_n:.1f} N"
+
+
+class RerunEpisodes:
+    """``Show`` for a recording: each episode into the evaluation views, paced at ``speed``
+    x real time (0: at once)."""
+
+    def __init__(self, rec: Any, cfg: ExperimentConfig, speed: float,
+                 sleep: Callable[[float], None] = time.sleep,
+                 clock: Callable[[], float] = time.monotonic):
+        from forcerl_cli.viz.rerun_log import log_static
+
+        self.rec, self.cfg, self.speed = rec, cfg, speed
+        self.sleep, self.clock = sleep, clock
+        self.dt_ns = round(cfg.simulation.dt * 1e9)
+        self.k0 = 0  # substeps of the episodes before this one (the timelines run on)
+        self.shown = 0
+        log_static(rec, cfg, "eval")
+
+    def __call__(self, sr: StartResult, record: np.ndarray) -> None:
+        import rerun as rr
+
+        from forcerl_cli.viz.rerun_log import log_samples
+
+        rec, n = self.rec, len(record)
+        name = f"run_{sr.index:03d}"
+        k = self.k0 + np.arange(n, dtype=np.int64)
+        cols = {c: record[:, lay.RECORD.index(c)] for c in SAMPLE_COLUMNS}
+        cols |= {"sequence": k, "log_time": k * self.dt_ns}
+        self._text(self.k0, f"{name}: start q = ({sr.q0[0]:.3f}, {sr.q0[1]:.3f}) rad, tool at "
+                   f"({sr.tool0[0]:.3f}, {sr.tool0[1]:.3f}) m")
+        chunk = max(1, round(CHUNK_S / self.cfg.simulation.dt)) if self.speed > 0 else n
+        began = self.clock()
+        path = np.stack([cols["x"], -cols["y"]], axis=1)  # y negated, as the arm's
+        for lo in range(0, n, chunk):
+            hi = min(n, lo + chunk)
+            if self.speed > 0:  # this chunk is shown when its simulated time has come
+                self.sleep(max(0.0, began + hi * self.cfg.simulation.dt / self.speed
+                               - self.clock()))
+            log_samples(rec, self.cfg, {c: v[lo:hi] for c, v in cols.items()}, "/eval", name)
+            rec.set_time("step", sequence=int(k[hi - 1]))
+            rec.set_time("sim_time", duration=float(k[hi - 1]) * self.cfg.simulation.dt)
+            rec.log(f"/world/eval/{name}/path",
+                    rr.LineStrips2D([path[:hi]], radii=0.003, colors=[0, 200, 255]))
+        self._text(self.k0 + n - 1, f"{name}: {outcome_line(sr)}")
+        self.k0 += n
+        self.shown += 1
+
+    def _text(self, k: int, text: str) -> None:
+        import rerun as rr
+
+        self.rec.set_time("step", sequence=int(k))
+        self.rec.set_time("sim_time", duration=k * self.cfg.simulation.dt)
+        self.rec.log("/log", rr.TextLog(text))
