@@ -235,3 +235,18 @@ def test_an_sb3_run_speaks_of_its_model(tmp_path, monkeypatch):
     assert ev.exit_code == 0, ev.output
     assert "DQN model after episode 6 (the run's last checkpoint)" in ev.stdout
     assert "Q-table" not in ev.stdout
+
+
+def test_replay_of_a_checkpoint_says_it_is_no_trace(tiny, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert invoke("train", tiny, "-n", 2, "-q").exit_code == 0
+    run = next((tmp_path / "runs" / "tiny").iterdir())
+    assert one_error_line(invoke("replay", run / "qtable.npz")) == (
+        f"error: {run / 'qtable.npz'}: a checkpoint (the Q-table), not a trace; forcerl replay "
+        "reads the train*.mcap that forcerl train writes (--trace, on by default) and the "
+        f"eval.mcap of forcerl evaluate; replay this run with: forcerl replay {run}")
+    rrd = tmp_path / "x.rrd"
+    rrd.write_bytes(b"RRF2\x00\x00\x00\x00")
+    assert one_error_line(invoke("replay", rrd)).endswith(
+        f"a Rerun recording, not a trace; open it with: rerun {rrd}")
+    assert "not an MCAP trace" in one_error_line(invoke("replay", tiny))

@@ -14,6 +14,7 @@ import numpy as np
 
 from forcerl_cli.errors import TraceError
 from forcerl_cli.io.trace_schemas import (
+    MAGIC,
     MSG_HDR,
     NP_KINDS,
     PROFILE,
@@ -61,6 +62,23 @@ def _corrupt(path: Path, why: object) -> TraceError:
     return TraceError(f"{path}: corrupt or truncated MCAP trace ({why}); it cannot be read")
 
 
+def _not_mcap(path: Path, head: bytes) -> TraceError:
+    """What a file that is not an MCAP trace is, and where the traces are."""
+    where = ("forcerl replay reads the train*.mcap that forcerl train writes (--trace, on by "
+             "default) and the eval.mcap of forcerl evaluate")
+    run = path.parent
+    if (run / "train.mcap").exists():
+        where += f"; replay this run with: forcerl replay {run}"
+    if head.startswith(b"PK") and path.suffix == ".npz":
+        return TraceError(f"{path}: a checkpoint (the Q-table), not a trace; {where}")
+    if head.startswith(b"PK") and path.suffix == ".zip":
+        return TraceError(f"{path}: an SB3 model, not a trace (an SB3 run writes no "
+                          "train.mcap; forcerl evaluate RUN writes its eval.mcap)")
+    if head.startswith(b"RRF"):
+        return TraceError(f"{path}: a Rerun recording, not a trace; open it with: rerun {path}")
+    return TraceError(f"{path}: not an MCAP trace; {where}")
+
+
 def read_trace(path: Path, topics: Iterable[str] | None = None) -> Trace:
     """Read a forcerl trace with every chunk CRC checked.
 
@@ -78,6 +96,10 @@ def read_trace(path: Path, topics: Iterable[str] | None = None) -> Trace:
     except OSError as exc:
         raise TraceError(f"{path}: cannot open the trace ({exc.strerror})") from None
     with f:
+        head = f.read(len(MAGIC))
+        if head and not MAGIC.startswith(head):
+            raise _not_mcap(path, head)
+        f.seek(0)
         try:
             reader = make_reader(f, validate_crcs=True)
             header = reader.get_header()
