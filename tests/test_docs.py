@@ -1,0 +1,240 @@
+"""The documentation runs: every example in README.md and docs/ is executed or checked.
+
+- ```python blocks run, each in a fresh namespace (an example defines what it uses), in a
+  scratch folder that holds the repository's ``experiments/`` and ``benchmarks/``;
+- ```sh blocks are commands, ```console blocks are ``$ command`` lines followed by their
+  output: each ``forcerl ...`` command must parse against the real command tree (arguments,
+  options, their types and checks; nothing runs), ``python FILE`` names a file of the
+  repository, ``python -m MODULE`` an importable module, ``pip install -e '.[EXTRA]'``
+  extras of pyproject.toml; a console command whose output shows ``error:`` lines is run
+  and must print exactly those lines;
+- ```yaml blocks are loaded with the project's YAML loader;
+- ```text blocks are samples and are not checked; a fence with any other language, or an
+  indented code block (which would escape these checks), is an error.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shlex
+import subprocess
+import sys
+import tomllib
+from collections.abc import Iterator
+from importlib.util import find_spec
+from pathlib import Path
+from unittest import mock
+
+import pytest
+from clirun import ENV
+from sybil import Document, Example, Region
+from sybil.parsers.markdown import CodeBlockParser, PythonCodeBlockParser
+from sybil.parsers.markdown.lexers import RawFencedCodeBlockLexer
+
+ROOT = Path(__file__).resolve().parent.parent
+PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]
+LANGUAGES = {"python", "sh", "console", "yaml", "text"}
+OTHER_PROGRAMS = {"rerun", "optuna-dashboard", "printf"}
+"""programs a shell example may name that are not forcerl's (not checked)"""
+
+
+def _shell_commands(source: str) -> Iterator[list[str]]:
+    """The commands of a shell snippet: continuation lines joined, comments dropped, split
+    at ``&&``, ``||`` and ``;``."""
+    for line in source.replace("\\\n", " ").splitlines():
+        lexer = shlex.shlex(line, posix=True, punctuation_chars=";&|")
+        lexer.whitespace_split = True
+        lexer.commenters = "#"
+        command: list[str] = []
+        for token in lexer:
+            if token in {"&&", "||", ";"}:
+                if command:
+                    yield command
+                command = []
+            else:
+                command.append(token)
+        if command:
+            yield command
+
+
+def parse_forcerl(argv: list[str]) -> None:
+    """Parse ``forcerl ARGV`` against the command tree without running the command."""
+    import typer
+    from typer.main import get_command
+
+    from forcerl_cli.cli.main import app
+
+    group = get_command(app)
+    with mock.patch.dict(os.environ):  # an option's callback may set a variable
+        try:
+            ctx = group.make_context("forcerl", list(argv))
+            rest = [*ctx._protected_args, *ctx.args]
+            if not rest:
+                return
+            name, command, args = group.resolve_command(ctx, rest)
+            assert command is not None, f"forcerl {argv}: no command {rest[0]!r}"
+            command.make_context(name, args, parent=ctx)
+        except typer.Exit as done:  # --help, --version
+            assert done.exit_code == 0, f"forcerl {shlex.join(argv)}: exit {done.exit_code}"
+
+
+def check_command(argv: list[str]) -> None:
+    """One shell command of an example: forcerl's parse; the others name what exists."""
+    program, *args = argv
+    if program == "forcerl":
+        parse_forcerl(args)
+    elif program == "python":
+        if args[:1] == ["-m"]:
+            assert find_spec(args[1]) is not None, f"python -m {args[1]}: no such module"
+        else:
+            assert (ROOT / args[0]).is_file(), f"python {args[0]}: no such file"
+    elif program == "pip":
+        extras = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"][
+            "optional-dependencies"]
+        for arg in args:
+            if m := re.fullmatch(r"\.\[(.*)\]", arg):
+                unknown = set(m.group(1).split(",")) - set(extras)
+                assert not unknown, f"pip install: no extra {sorted(unknown)} in pyproject.toml"
+    else:
+        assert program in OTHER_PROGRAMS, f"unknown program {program!r} in a shell example"
+
+
+def check_sh(example: Example) -> None:
+    for argv in _shell_commands(example.parsed):
+        check_command(argv)
+
+
+def _session(source: str) -> Iterator[tuple[str, list[str]]]:
+    """The ``$ command`` lines of a console block, each with the output lines after it."""
+    command = None
+    output: list[str] = []
+    for line in source.splitlines():
+        if line.startswith("$ "):
+            if command is not None:
+                yield command, output
+            command, output = line[2:], []
+        elif command is not None:
+            output.append(line)
+    if command is not None:
+        yield command, output
+
+
+RUN_AS_TYPED = f'forcerl() {{ "{sys.executable}" -m forcerl_cli "$@"; }}\n'
+"""a bash prelude: ``forcerl`` as installed, from this interpreter"""
+
+
+def check_console(example: Example) -> None:
+    """Every command is checked like a sh block's. A block that shows ``error:`` lines is a
+    session run as typed, in order: each command must exit 0 and print no error, or exit 2
+    and print exactly its documented ``error:`` lines on stderr."""
+    session = list(_session(example.parsed))
+    assert session, "a console block without a $ command: fence it as text"
+    for command, _ in session:
+        for argv in _shell_commands(command):
+            check_command(argv)
+    if not any(out.startswith("error:") for _, output in session for out in output):
+        return
+    for command, output in session:
+        errors = [out for out in output if out.startswith("error:")]
+        res = subprocess.run(["bash", "-c", RUN_AS_TYPED + command], env=ENV, text=True,
+                             capture_output=True, timeout=120)
+        assert res.returncode == (2 if errors else 0), (command, res.returncode, res.stderr)
+        assert res.stderr.splitlines() == errors, command
+
+
+SPACE_HEADER = re.compile(r"# (?:from )?(experiments/spaces/\S+\.yaml)(?:, for: forcerl sweep (.*))?")
+
+
+def check_yaml(example: Example) -> None:
+    """A YAML example loads. One headed ``# [from] experiments/spaces/FILE.yaml[, for:
+    forcerl sweep EXPERIMENT [key=value ...] ...]`` is a valid search space for that
+    experiment (default ``fast``), and each of its lines is one of that file's."""
+    from forcerl_cli import load_experiment, safe_yaml
+    from forcerl_cli.experiments.space import parse_space
+
+    data = safe_yaml.loads(example.parsed, "a YAML example")
+    if m := SPACE_HEADER.fullmatch(example.parsed.splitlines()[0]):
+        words = [w for w in (m.group(2) or "fast").split() if w != "..."]
+        overrides = [w for w in words[1:] if "=" in w]
+        base = load_experiment(words[0], overrides).to_mapping()
+        parse_space(data, base, m.group(1))
+        shipped = (ROOT / m.group(1)).read_text().splitlines()
+        for line in example.parsed.splitlines()[1:]:
+            entry = line.split("#")[0].rstrip()
+            assert entry in shipped, f"{m.group(1)} has no line {entry!r}"
+
+
+def refuse_language(example: Example) -> None:
+    raise AssertionError(f"a code block in {example.region.lexemes['arguments']!r}: "
+                         f"fence it as one of {sorted(LANGUAGES)}")
+
+
+class AnyOtherLanguage:
+    """Every fenced block whose language is none of LANGUAGES, a bare fence included."""
+
+    lexer = RawFencedCodeBlockLexer(re.compile(r"(?P<arguments>[^\n]*)$\n", re.MULTILINE))
+
+    def __call__(self, document: Document) -> Iterator[Region]:
+        for region in self.lexer(document):
+            if region.lexemes["arguments"].strip() not in LANGUAGES:
+                region.parsed = region.lexemes["source"]
+                region.evaluator = refuse_language
+                yield region
+
+
+PARSERS = [
+    PythonCodeBlockParser(),
+    CodeBlockParser("sh", check_sh),
+    CodeBlockParser("console", check_console),
+    CodeBlockParser("yaml", check_yaml),
+    AnyOtherLanguage(),
+]
+
+
+def _examples() -> Iterator[pytest.param]:
+    for page in PAGES:
+        for example in Document.parse(str(page), *PARSERS):
+            name = f"{page.relative_to(ROOT)}:{example.line}"
+            yield pytest.param(example, id=name)
+
+
+@pytest.fixture
+def scratch(tmp_path, monkeypatch):
+    """A scratch working folder holding the repository's experiments and benchmarks."""
+    for name in ("experiments", "benchmarks"):
+        (tmp_path / name).symlink_to(ROOT / name)
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("RERUN", "off")
+    return tmp_path
+
+
+@pytest.mark.parametrize("example", list(_examples()))
+def test_example(example: Example, scratch) -> None:
+    example.namespace.clear()  # self-contained: nothing carries over from an earlier block
+    example.evaluate()
+
+
+def _indented_code(text: str) -> Iterator[int]:
+    """Line numbers of indented code blocks: four or more spaces after a blank line, outside
+    fences and not continuing a list item."""
+    in_fence = False
+    in_list = False
+    previous = ""
+    for number, line in enumerate(text.splitlines(), 1):
+        if line.lstrip().startswith(("```", "~~~")):
+            in_fence = not in_fence
+        elif not in_fence:
+            if re.match(r"\s*([-*+]|\d+[.)])\s", line):
+                in_list = True
+            elif line and not line[0].isspace():
+                in_list = False
+            if line.startswith("    ") and not previous.strip() and not in_list:
+                yield number
+        previous = line
+
+
+@pytest.mark.parametrize("page", PAGES, ids=[str(p.relative_to(ROOT)) for p in PAGES])
+def test_no_indented_code(page: Path) -> None:
+    lines = list(_indented_code(page.read_text()))
+    assert not lines, f"{page.name}: indented code at lines {lines}; fence it with a language"
