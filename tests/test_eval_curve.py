@@ -152,13 +152,13 @@ def test_default_run_has_a_curve_with_its_band(tmp_path):
 @pytest.mark.parametrize("n_points", [1, 3])
 def test_the_legend_names_only_what_is_drawn(n_points):
     """Two or more evaluations: a filled band and a line; one: an error bar, no band."""
-    from forcerl_cli.viz.figures import _plt, _success_with_interval
+    from forcerl_cli.viz.figures import _plt, _curve_with_interval
 
     plt = _plt()
     fig, ax = plt.subplots()
     x = np.arange(1, n_points + 1) * 100.0
     y = np.full(n_points, 0.6)
-    _success_with_interval(ax, x, y, y - 0.2, y + 0.1, "C0", "greedy", "95 % interval")
+    _curve_with_interval(ax, x, y, y - 0.2, y + 0.1, "C0", "greedy", "95 % interval")
     handles, labels = ax.get_legend_handles_labels()
     bands = [c for c in ax.collections if c.get_label() == "95 % interval"]
     if n_points == 1:

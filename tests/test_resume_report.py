@@ -88,3 +88,39 @@ def test_report_writes_the_figures(tmp_path):
     assert {"guide_actions.png", "contact_force.png", "tool_xy_time.png", "tool_path.png",
             "learning_curve.png"} <= names
     assert all((run / "figures" / n).stat().st_size > 10_000 for n in names)
+
+
+def train_group(tmp_path, *extra):
+    res = invoke("train", "fast", "--seeds", "0-1", "-n", 40, *extra, "--json", "--runs-dir",
+                 tmp_path / "runs")
+    assert res.exit_code == 0, res.output
+    return Path(json.loads(res.stdout)["group"])
+
+
+def test_report_draws_a_seed_group(tmp_path):
+    """report GROUP: each seed's figures in its run folder, the seeds' curves together in
+    GROUP/figures/."""
+    group = train_group(tmp_path, "--eval-every", 10, "--eval-starts", 5)
+    res = invoke("report", group)
+    assert res.exit_code == 0, res.output
+    for seed in ("s0", "s1"):
+        assert f"{seed}: test from q = (1, 1): " in res.stdout
+        names = {p.name for p in (group / seed / "figures").glob("*.png")}
+        assert {"guide_actions.png", "learning_curve.png", "eval_curve.png"} <= names
+    for name in ("learning_curves.png", "eval_curves.png"):
+        png = group / "figures" / name
+        assert png.stat().st_size > 10_000 and f"written: {png}" in res.stdout
+    assert res.stderr == ""
+
+
+def test_report_of_a_group_says_what_it_leaves_out(tmp_path):
+    """Without evaluations during training there is no greedy-success figure, and report
+    says so for each seed."""
+    group = train_group(tmp_path, "--eval-every", -1)
+    res = invoke("report", group)
+    assert res.exit_code == 0, res.output
+    assert (group / "figures" / "learning_curves.png").exists()
+    assert not (group / "figures" / "eval_curves.png").exists()
+    assert res.stderr.splitlines() == [
+        f"warning: s{i}: has no evaluations during training: left out of eval_curves.png"
+        for i in range(2)]

@@ -221,7 +221,7 @@ def eval_curve(evals: dict[str, np.ndarray], path: Path, title: str) -> Path:
     fig, ax = plt.subplots(figsize=(7, 3.8))
     e = evals
     n = int(e["n_starts"][-1]) if len(e["n_starts"]) else 0
-    _success_with_interval(ax, e["episode"], e["success_rate"], e["ci_low"], e["ci_high"],
+    _curve_with_interval(ax, e["episode"], e["success_rate"], e["ci_low"], e["ci_high"],
                            "C0", f"greedy success, {n} starts", "95 % Wilson interval")
     _success_axes(ax, e["episode"], "greedy success rate")
     ax.set_title(f"{title}: evaluation during training", fontsize=10)
@@ -229,13 +229,13 @@ def eval_curve(evals: dict[str, np.ndarray], path: Path, title: str) -> Path:
     return _save(plt, fig, path)
 
 
-def _success_with_interval(ax: Any, x: np.ndarray, y: np.ndarray, lo: np.ndarray,
+def _curve_with_interval(ax: Any, x: np.ndarray, y: np.ndarray, lo: np.ndarray,
                            hi: np.ndarray, color: str, label: str, band_label: str) -> None:
-    """A success curve with its interval: a band for two or more points, else an error bar
-    (a band through one point draws nothing, and its legend entry would name nothing)."""
+    """A curve with its interval: a band for two or more points, else an error bar (a band
+    through one point draws nothing, and its legend entry would name nothing)."""
     if len(x) >= 2:
         ax.fill_between(x, lo, hi, color=color, alpha=0.2, lw=0, label=band_label)
-        ax.plot(x, y, "o-", color=color, ms=3, lw=1.5, label=label)
+        ax.plot(x, y, "o-" if len(x) <= 50 else "-", color=color, ms=3, lw=1.5, label=label)
     elif len(x) == 1:
         ax.errorbar(x, y, yerr=[y - lo, hi - y], fmt="o", color=color, ms=4, capsize=4,
                     label=f"{label} ({band_label})")
