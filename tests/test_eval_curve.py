@@ -152,7 +152,7 @@ def test_default_run_has_a_curve_with_its_band(tmp_path):
 @pytest.mark.parametrize("n_points", [1, 3])
 def test_the_legend_names_only_what_is_drawn(n_points):
     """Two or more evaluations: a filled band and a line; one: an error bar, no band."""
-    from forcerl_cli.viz.figures import _plt, _curve_with_interval
+    from forcerl_cli.viz.figures import _curve_with_interval, _plt
 
     plt = _plt()
     fig, ax = plt.subplots()
