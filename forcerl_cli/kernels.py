@@ -16,6 +16,7 @@ import math
 import sys
 
 import numba
+import numba.core.event
 import numpy as np
 from numba import njit, prange
 
@@ -1028,3 +1029,21 @@ def integrator_arg(p: np.ndarray) -> bool | None:
 def use_parallel(n_copies: int) -> bool:
     """Whether a vector env of ``n_copies`` steps with ``env_vector_step_parallel``."""
     return n_copies >= PARALLEL_MIN_COPIES and numba.config.NUMBA_NUM_THREADS > 1
+
+
+class _CompileNotice(numba.core.event.Listener):
+    """``kernel_cache.announce()`` when numba starts compiling a kernel of this module (a
+    kernel loaded from numba's cache compiles nothing)."""
+
+    def on_start(self, event: numba.core.event.Event) -> None:
+        dispatcher = (event.data or {}).get("dispatcher")
+        if getattr(getattr(dispatcher, "py_func", None), "__module__", None) == __name__:
+            from forcerl_cli import kernel_cache
+
+            kernel_cache.announce()
+
+    def on_end(self, event: numba.core.event.Event) -> None:
+        pass
+
+
+numba.core.event.register("numba:compile", _CompileNotice())

@@ -250,3 +250,52 @@ def test_replay_of_a_checkpoint_says_it_is_no_trace(tiny, tmp_path, monkeypatch)
     assert one_error_line(invoke("replay", rrd)).endswith(
         f"a Rerun recording, not a trace; open it with: rerun {rrd}")
     assert "not an MCAP trace" in one_error_line(invoke("replay", tiny))
+
+
+def test_cold_cache_detection(tmp_path, monkeypatch):
+    """An empty numba cache is cold; an index stamped with another kernels.py is too; one
+    stamped with this kernels.py (numba's freshness stamp) is warm."""
+    import hashlib
+
+    from forcerl_cli import kernel_cache
+
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
+    monkeypatch.delenv("NUMBA_DISABLE_JIT", raising=False)
+    folder = kernel_cache.cache_dir()
+    assert folder.parent == tmp_path and folder.name.startswith("forcerl_cli_")
+    assert kernel_cache.is_cold()
+    folder.mkdir()
+    (folder / "kernels.train_episodes-1.py311.nbi").write_bytes(b"\x80\x05" + b"x" * 32)
+    assert kernel_cache.is_cold()
+    stamp = hashlib.sha256(kernel_cache.KERNELS.read_bytes()).digest()
+    (folder / "kernels.train_episodes-2.py311.nbi").write_bytes(b"\x80\x05C " + stamp)
+    assert not kernel_cache.is_cold()
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "empty"))
+    assert kernel_cache.is_cold()
+    monkeypatch.setenv("NUMBA_DISABLE_JIT", "1")
+    assert not kernel_cache.is_cold()  # nothing compiles
+
+
+@pytest.mark.slow
+def test_first_run_notice_on_a_cold_cache_only(tiny, tmp_path):
+    """Two first runs (each with its own empty numba cache, about 10 s of compiling each)."""
+    import os
+    import subprocess
+    import sys
+
+    from forcerl_cli.kernel_cache import NOTICE
+
+    def run(cache, *extra):
+        env = dict(os.environ, RERUN="off", NUMBA_CACHE_DIR=str(tmp_path / cache))
+        env.pop("NUMBA_DISABLE_JIT", None)
+        args = ["train", str(tiny), "-n", "3", "--runs-dir", str(tmp_path / "runs"), *extra]
+        return subprocess.run([sys.executable, "-m", "forcerl_cli", *args], env=env,
+                              capture_output=True, text=True, timeout=300)
+
+    cold = run("a")
+    assert cold.returncode == 0, cold.stderr
+    assert cold.stderr.splitlines().count(NOTICE) == 1  # a line of its own, once
+    warm = run("a")
+    assert warm.returncode == 0 and NOTICE not in warm.stderr
+    quiet = run("b", "-q")
+    assert quiet.returncode == 0 and quiet.stderr == ""

@@ -17,7 +17,8 @@ F = TypeVar("F", bound=Callable[..., Any])
 
 
 def user_errors(fn: F) -> F:
-    """Print a ``ForcerlError`` as one line per problem on stderr and exit with status 2.
+    """Print a ``ForcerlError`` as one line per problem on stderr and exit with status 2;
+    with ``quiet=True``, no first-run notice either (``kernel_cache``).
 
     An ``OSError`` that escaped the storage layer's own messages (a path that is a file, a
     read-only folder, a full disk) is one line too, naming the path and the cause.
@@ -25,6 +26,10 @@ def user_errors(fn: F) -> F:
 
     @functools.wraps(fn)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
+        if kwargs.get("quiet"):  # --quiet: not even the first-run notice
+            from forcerl_cli import kernel_cache
+
+            kernel_cache.announce_with(None)
         try:
             return fn(*args, **kwargs)
         except (ForcerlError, OSError) as exc:

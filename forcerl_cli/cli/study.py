@@ -6,6 +6,8 @@ from pathlib import Path
 
 import typer
 
+from forcerl_cli import kernel_cache
+
 from .common import MEMORY_LIMIT, PRESETS, emit_json, user_errors
 
 
@@ -53,6 +55,8 @@ def study(
     progress = None if json_out else say  # progress lines on stderr, none with --json
 
     parsed = with_eval_overrides(parsed, eval_every, eval_starts)
+    if not json_out:
+        kernel_cache.announce()  # the workers compile the kernels
     if storage:
         from forcerl_cli.errors import ConfigError
         from forcerl_cli.experiments.optuna_storage import require_optuna

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import typer
 
+from forcerl_cli import kernel_cache
+
 from .common import PRESETS, emit_json, user_errors
 
 ACTIONS = ("show", "best")
@@ -97,6 +99,8 @@ def sweep(
 
     header = (f"sweep {name!r} in {redact(url)}: {trials} trials of {len(seed_list)} seeds, "
               f"{jobs} worker{'s' if jobs > 1 else ''} here")
+    if not quiet:
+        kernel_cache.announce()  # the workers compile the kernels
     try:
         study = run_sweep(spec, url, name, jobs=jobs, say=say, quiet=quiet or json_out,
                           header=header)

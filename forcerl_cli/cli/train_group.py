@@ -6,6 +6,7 @@ from pathlib import Path
 
 import typer
 
+from forcerl_cli import kernel_cache
 from forcerl_cli.io.outputs import OutputOptions
 
 from .common import emit_json, load_from_args
@@ -24,6 +25,7 @@ def train_group_command(args: list[str] | None, seeds: str, episodes: int | None
     if not quiet and not json_out:
         typer.echo(f"training {cfg.name} for {n} episodes, seeds {seeds} "
                    f"({len(seed_list)} runs)", err=True)
+    kernel_cache.announce()  # the workers compile the kernels
     group, summaries = train_group(cfg, seed_list, runs_dir, n, outputs=outputs)
     if json_out:
         status = "completed" if all(s["status"] == "completed" for s in summaries) \
