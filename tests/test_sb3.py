@@ -55,6 +55,10 @@ def test_train_and_evaluate_each_algorithm(tmp_path, algo):
     res = invoke("report", run)
     assert res.exit_code == 0, res.output
     assert (run / "figures" / "eval_curve.png").exists()
+    res = invoke("report", run, "--hold-force", 5)  # refused, not silently dropped
+    assert res.exit_code == 2 and res.output.strip().splitlines() == [
+        f"error: --hold-force 5: {run} is an SB3 run, whose test keeps no trace to draw the "
+        "force after the hand-over from; drop --hold-force"]
 
 
 def test_continuous_observation(tmp_path):

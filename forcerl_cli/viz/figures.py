@@ -306,6 +306,12 @@ def make_figures(run_dir: Path, start: tuple[float, float] = THESIS_START,
 
     run_dir = Path(run_dir)
     if sb3_files.is_sb3_run(run_dir):
+        if hold_force is not None:
+            from forcerl_cli.errors import EvaluationError
+
+            raise EvaluationError(f"--hold-force {hold_force:g}: {run_dir} is an SB3 run, whose "
+                                  "test keeps no trace to draw the force after the hand-over "
+                                  "from; drop --hold-force")
         return _sb3_figures(run_dir, start)
     cfg, agent, _ = storage.load_run(run_dir)
     out = run_dir / FIGURES_DIR
