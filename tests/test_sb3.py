@@ -222,7 +222,7 @@ def test_progress_on_stderr_like_the_table(tmp_path):
     res = invoke(*args)
     assert res.exit_code == 0, res.output
     assert "training: 10/20 episodes" in res.stderr and "training: 20/20 episodes" in res.stderr
-    assert "episodes" not in res.stdout.split("completed:")[0]
+    assert res.stdout.startswith("completed: 20 episodes")  # the summary alone
     res = invoke(*args, "--quiet")
     assert res.exit_code == 0, res.output
     assert "training:" not in res.stderr
