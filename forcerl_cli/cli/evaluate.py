@@ -12,7 +12,8 @@ from .common import MEMORY_LIMIT, emit_json, finite, user_errors
 
 @user_errors
 def evaluate(
-    run_dir: Path = typer.Argument(None, help="Run folder or seed group (forcerl train --seeds)."),
+    run_dir: Path = typer.Argument(None, help="Run folder or seed group (forcerl train --seeds).",
+                                   metavar="RUN"),
     experiment: Path = typer.Option(None, "--experiment", "-e",
                                     help="Evaluate a baseline policy on this experiment, no run."),
     policy: str = typer.Option(None, "--policy", "-p", help="greedy (default for a run), random "

@@ -13,7 +13,8 @@ from .train import report
 
 @user_errors
 def resume(
-    run_dir: Path = typer.Argument(..., help="Run folder written by forcerl train."),
+    run_dir: Path = typer.Argument(..., help="Run folder written by forcerl train.",
+                                   metavar="RUN"),
     episodes: int = typer.Option(None, "--episodes", "-n", min=1,
                                  help="Episodes to add (default: episodes.count)."),
     json_out: bool = typer.Option(False, "--json", help="Print the summary as one JSON object."),

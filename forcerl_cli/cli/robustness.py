@@ -11,7 +11,8 @@ from .common import emit_json, user_errors
 
 @user_errors
 def robustness(
-    runs: list[Path] = typer.Argument(..., help="Run folders or seed groups (one column each)."),
+    runs: list[Path] = typer.Argument(..., help="Run folders or seed groups (one column each).",
+                                       metavar="RUN"),
     suite: Path = typer.Option(None, "--suite", help="Suite file [default: the shipped "
                                "experiments/suites/default.yaml]."),
     out_dir: Path = typer.Option(None, "--out", help="Folder for summary.json, table.md and "

@@ -15,7 +15,8 @@ from .common import MEMORY_LIMIT, PRESETS, emit_json, user_errors
 def study(
     entries: list[str] = typer.Argument(..., help="Experiment files (or preset names: "
                                         f"{PRESETS}), each "
-                                        "optionally FILE:key=value,key=value for an ablation."),
+                                        "optionally FILE:key=value,key=value for an ablation.",
+                                        metavar="ENTRY"),
     seeds: str = typer.Option("0-9", "--seeds", help="Training seeds, e.g. 0-9 or 1,4,7."),
     episodes: int = typer.Option(None, "--episodes", "-n", min=1,
                                  help="Episodes per run (default: each file's episodes.count)."),

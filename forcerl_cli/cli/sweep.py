@@ -17,7 +17,8 @@ ACTIONS = ("show", "best")
 def sweep(
     args: list[str] = typer.Argument(
         ..., help=f"EXPERIMENT [key=value ...] to sweep (a file or preset name: {PRESETS}); or "
-        "'show NAME' (best trials, importances, figures) or 'best NAME --out best.yaml'."),
+        "'show NAME' (best trials, importances, figures) or 'best NAME --out best.yaml'.",
+        metavar="EXPERIMENT"),
     space: Path = typer.Option(None, "--space", help="Space file: dotted keys with "
                                "distributions, e.g. 'learning.alpha: {low: 0.05, high: 0.5}'."),
     trials: int = typer.Option(20, "--trials", min=1, help="Trials of the study in total "

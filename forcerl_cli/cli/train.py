@@ -14,7 +14,8 @@ from .common import EXPERIMENT_HELP, MEMORY_LIMIT, emit_json, load_from_args, us
 
 @user_errors
 def train(
-    args: list[str] = typer.Argument(None, help=EXPERIMENT_HELP, show_default=False),
+    args: list[str] = typer.Argument(None, help=EXPERIMENT_HELP, show_default=False,
+                                    metavar="EXPERIMENT"),
     episodes: int = typer.Option(None, "--episodes", "-n", min=1,
                                  help="Episodes to train (default: episodes.count)."),
     runs_dir: Path = typer.Option(Path("runs"), "--runs-dir", help="Where run folders go."),

@@ -9,7 +9,8 @@ from .common import EXPERIMENT_HELP, MEMORY_LIMIT, load_from_args, user_errors
 
 @user_errors
 def validate(
-    args: list[str] = typer.Argument(None, help=EXPERIMENT_HELP, show_default=False),
+    args: list[str] = typer.Argument(None, help=EXPERIMENT_HELP, show_default=False,
+                                    metavar="EXPERIMENT"),
     explain: bool = typer.Option(False, "--explain", help="Document every key instead."),
     memory_limit: str = MEMORY_LIMIT,
 ) -> None:
