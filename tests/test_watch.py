@@ -72,6 +72,7 @@ def test_watch_writes_the_evaluations_episodes_into_a_verified_file(run, rerun_o
         assert rows[f"/eval/x/{r}"] == rows[f"/eval/force/{r}"] == n
         assert rows[f"/world/eval/{r}/path"] >= 1
     assert rows["/world/wall"] == 1 and rows["/world/arm/links"] >= 2 * n // 10
+    assert rows["/world/command"] == 2 * n // 10 + 1  # every 10 ms, + its static style
     assert rows["/log"] == 4  # each episode's start and outcome
     # the same episodes as forcerl evaluate's first two starts
     ev = invoke("evaluate", run, "--starts", 2, "--duration", DURATION, "--name", "ref")

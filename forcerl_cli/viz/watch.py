@@ -7,8 +7,9 @@ simulated by the compiled protocol with their 1 ms record; an SB3 model acts thr
 rollout for the record (the physics is deterministic, so it is the same simulation).
 
 Each episode goes to the evaluation views of ``rerun_log`` (arm and wall, tool path,
-contact force, x(t), y(t) under ``/eval/*/run_NNN``, a log line at its start and end), on
-timelines that run on from one episode to the next.  It is sent in chunks of
+contact force, x(t), y(t) under ``/eval/*/run_NNN``, a log line at its start and end), with
+the commanded force as an arrow at the tool (``/world/command``), on timelines that run on
+from one episode to the next.  It is sent in chunks of
 ``CHUNK_S`` simulated seconds, paced at ``speed`` x real time so that a live viewer shows it
 as it happens; ``speed = 0`` sends everything at once.
 """
@@ -31,8 +32,10 @@ from forcerl_cli.evaluation.results import StartResult
 
 CHUNK_S = 0.05
 """simulated seconds sent at a time (20 updates a second at real time)"""
+ARM_EVERY = 10
+"""the arm and the commanded force are drawn every this many 1 ms samples"""
 
-SAMPLE_COLUMNS = ("q1", "q2", "x", "y", "fx", "fy")
+SAMPLE_COLUMNS = ("q1", "q2", "x", "y", "fx", "fy", "fcx", "fcy")
 """the record's columns that the views show (``layouts.RECORD``)"""
 
 Show = Callable[[StartResult, np.ndarray], None]
@@ -140,6 +143,10 @@ class RerunEpisodes:
         self.k0 = 0  # substeps of the episodes before this one (the timelines run on)
         self.shown = 0
         log_static(rec, cfg, "eval")
+        import rerun as rr
+
+        rec.log("/world/command", rr.Arrows2D.from_fields(radii=0.006, colors=[255, 140, 0]),
+                static=True)
 
     def __call__(self, sr: StartResult, record: np.ndarray) -> None:
         import rerun as rr
@@ -161,7 +168,9 @@ class RerunEpisodes:
             if self.speed > 0:  # this chunk is shown when its simulated time has come
                 self.sleep(max(0.0, began + hi * self.cfg.simulation.dt / self.speed
                                - self.clock()))
-            log_samples(rec, self.cfg, {c: v[lo:hi] for c, v in cols.items()}, "/eval", name)
+            part = {c: v[lo:hi] for c, v in cols.items()}
+            log_samples(rec, self.cfg, part, "/eval", name, arm_every=ARM_EVERY)
+            self._command(part)
             rec.set_time("step", sequence=int(k[hi - 1]))
             rec.set_time("sim_time", duration=float(k[hi - 1]) * self.cfg.simulation.dt)
             rec.log(f"/world/eval/{name}/path",
@@ -169,6 +178,21 @@ class RerunEpisodes:
         self._text(self.k0 + n - 1, f"{name}: {outcome_line(sr)}")
         self.k0 += n
         self.shown += 1
+
+    def _command(self, part: dict[str, np.ndarray]) -> None:
+        """The commanded force as an arrow at the tool, with the arm's samples (y negated);
+        ``control.force`` draws 0.1 m long."""
+        import rerun as rr
+
+        sel = slice(None, None, ARM_EVERY)
+        scale = 0.1 / self.cfg.control.force
+        t = part["log_time"][sel] * 1e-9
+        origins = np.stack([part["x"][sel], -part["y"][sel]], axis=1)
+        vectors = scale * np.stack([part["fcx"][sel], -part["fcy"][sel]], axis=1)
+        index = [rr.TimeColumn("step", sequence=part["sequence"][sel]),
+                 rr.TimeColumn("sim_time", duration=t)]
+        self.rec.send_columns("/world/command", indexes=index,
+                              columns=rr.Arrows2D.columns(origins=origins, vectors=vectors))
 
     def _text(self, k: int, text: str) -> None:
         import rerun as rr
