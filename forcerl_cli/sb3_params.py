@@ -36,8 +36,8 @@ from forcerl_cli.errors import ConfigError
 
 ALGORITHMS = ("dqn", "ppo", "a2c")
 INSTALL_HINT = ("pip install -e '.[sb3]' (Stable-Baselines3 and a CPU torch: "
-                "pip install 'stable-baselines3>=2.3' torch==2.13.0)")
-TENSORBOARD_HINT = "pip install tensorboard"
+                "pip install 'stable-baselines3>=2.9,<2.10' torch==2.13.0)")
+TENSORBOARD_HINT = "pip install -e '.[sb3]' (or pip install 'tensorboard>=2.22,<3')"
 # set by forcerl itself, never from the experiment
 RESERVED = ("policy", "env", "seed", "device", "tensorboard_log", "_init_setup_model",
             "replay_buffer_class", "rollout_buffer_class")

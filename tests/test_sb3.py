@@ -314,5 +314,5 @@ def test_tensorboard_without_the_package_one_line(tmp_path, monkeypatch):
     lines = res.output.strip().splitlines()
     assert len(lines) == 1 and lines[0].endswith(
         "sb3.tensorboard = True: needs TensorBoard, which is not installed: "
-        "pip install tensorboard"), lines
+        "pip install -e '.[sb3]' (or pip install 'tensorboard>=2.22,<3')"), lines
     assert not (tmp_path / "runs").exists()
