@@ -61,7 +61,7 @@ def closed_port():
 
 @needs_rerun_exe
 def test_watch_writes_the_evaluations_episodes_into_a_verified_file(run, rerun_on, tmp_path):
-    res = invoke("watch", run, "--rrd", "x.rrd", "--starts", 2, "--duration", DURATION)
+    res = invoke("watch", run, "--rrd", "x.rrd", "-n", 2, "--duration", DURATION)
     assert res.exit_code == 0, res.output
     assert res.stderr == ""  # a file only: nothing to say, no pacing
     lines = episode_lines(res.stdout)
@@ -95,6 +95,28 @@ def test_without_a_viewer_one_line_and_a_file_in_the_run_folder(run, rerun_on):
     made = sorted(run.glob("watch*.rrd"))
     assert made and str(made[-1]) in said[0] and str(made[-1]) in res.stdout
     assert rrd_rows(made[-1])["/eval/x/run_000"] == 200
+
+
+@needs_rerun_exe
+def test_watch_streams_to_a_listening_viewer(run, rerun_on, tmp_path):
+    """A Rerun relay stands for the viewer: the stream goes there, no file, nothing said."""
+    from clirun import wait_for
+
+    from forcerl_cli.viz.rerun_log import viewer_listening
+
+    port = closed_port()
+    before = set(run.glob("watch*.rrd"))
+    relay = subprocess.Popen(["rerun", "--serve-relay", "--port", str(port)],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        wait_for(lambda: viewer_listening(port), relay, timeout=30)
+        res = invoke("watch", run, "--start", "1,1", "--duration", 0.1, "--port", port)
+    finally:
+        relay.terminate()
+        relay.wait(timeout=10)
+    assert res.exit_code == 0, res.output
+    assert res.stderr == "" and "-> a live viewer (" in res.stdout
+    assert set(run.glob("watch*.rrd")) == before  # no fallback file
 
 
 def test_pacing_follows_the_simulated_time(run, tmp_path, monkeypatch):
@@ -181,6 +203,7 @@ def test_rerun_off_is_refused(run, monkeypatch):
     one_error(invoke("watch", run), "RERUN=off")
 
 
+@pytest.mark.slow  # torch's import and a DQN run: 5-15 s
 @needs_rerun_exe
 def test_watch_an_sb3_run(tmp_path, rerun_on):
     pytest.importorskip("stable_baselines3")

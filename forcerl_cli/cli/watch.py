@@ -18,8 +18,9 @@ DEFAULT_STARTS = 3
 def watch(
     run_dir: Path = typer.Argument(..., help="Run folder (forcerl train printed it), tabular "
                                    "or SB3.", metavar="RUN"),
-    starts: int = typer.Option(None, "--starts", min=1, help="Random evaluation starts, "
-                               f"the first of forcerl evaluate's [default: {DEFAULT_STARTS}]."),
+    starts: int = typer.Option(None, "--starts", "--episodes", "-n", min=1,
+                               help="Episodes from random evaluation starts, the first of "
+                               f"forcerl evaluate's [default: {DEFAULT_STARTS}]."),
     seed: int = typer.Option(None, "--seed", help="Seed of those starts [default: "
                              "evaluation.seed, forcerl evaluate's]."),
     start: str = typer.Option(None, "--start", help="One given start Q1,Q2 [rad], e.g. 1,1."),
