@@ -35,7 +35,7 @@ from sybil.parsers.markdown.lexers import RawFencedCodeBlockLexer
 ROOT = Path(__file__).resolve().parent.parent
 PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]
 LANGUAGES = {"python", "sh", "console", "yaml", "text"}
-OTHER_PROGRAMS = {"rerun", "optuna-dashboard", "printf"}
+OTHER_PROGRAMS = {"rerun", "optuna-dashboard", "tensorboard", "printf"}
 """programs a shell example may name that are not forcerl's (not checked)"""
 
 
@@ -58,8 +58,9 @@ def _shell_commands(source: str) -> Iterator[list[str]]:
             yield command
 
 
-def parse_forcerl(argv: list[str]) -> None:
-    """Parse ``forcerl ARGV`` against the command tree without running the command."""
+def parse_forcerl(argv: list[str], load: bool = True) -> None:
+    """Parse ``forcerl ARGV`` against the command tree without running the command; the
+    experiment of ``train`` and ``validate`` is loaded too, unless not ``load``."""
     import typer
     from typer.main import get_command
 
@@ -74,21 +75,38 @@ def parse_forcerl(argv: list[str]) -> None:
                 return
             name, command, args = group.resolve_command(ctx, rest)
             assert command is not None, f"forcerl {argv}: no command {rest[0]!r}"
-            command.make_context(name, args, parent=ctx)
+            sub = command.make_context(name, args, parent=ctx)
+            if load and name in {"train", "validate"}:
+                _load_experiment(sub.params["args"])
         except typer.Exit as done:  # --help, --version
             assert done.exit_code == 0, f"forcerl {shlex.join(argv)}: exit {done.exit_code}"
 
 
-def check_command(argv: list[str]) -> None:
+def _load_experiment(args: list[str] | None) -> None:
+    """The experiment and overrides of ``train``/``validate`` load (a file that an earlier
+    command of the example writes, such as ``sweep best``'s, is only parsed)."""
+    from forcerl_cli import load_experiment
+    from forcerl_cli.cli.common import split_experiment_args
+    from forcerl_cli.config import preset_names
+
+    experiment, overrides = split_experiment_args(args)
+    if experiment is None or experiment in preset_names() or (ROOT / experiment).is_file():
+        load_experiment(experiment if experiment is None or experiment in preset_names()
+                        else ROOT / experiment, overrides)
+
+
+def check_command(argv: list[str], load: bool = True) -> None:
     """One shell command of an example: forcerl's parse; the others name what exists."""
     program, *args = argv
     if program == "forcerl":
-        parse_forcerl(args)
+        parse_forcerl(args, load)
     elif program == "python":
         if args[:1] == ["-m"]:
             assert find_spec(args[1]) is not None, f"python -m {args[1]}: no such module"
         else:
             assert (ROOT / args[0]).is_file(), f"python {args[0]}: no such file"
+    elif program == "bash":
+        assert (ROOT / args[0]).is_file(), f"bash {args[0]}: no such file"
     elif program == "pip":
         extras = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"][
             "optional-dependencies"]
@@ -130,10 +148,11 @@ def check_console(example: Example) -> None:
     and print exactly its documented ``error:`` lines on stderr."""
     session = list(_session(example.parsed))
     assert session, "a console block without a $ command: fence it as text"
+    run = any(out.startswith("error:") for _, output in session for out in output)
     for command, _ in session:
         for argv in _shell_commands(command):
-            check_command(argv)
-    if not any(out.startswith("error:") for _, output in session for out in output):
+            check_command(argv, load=not run)  # a documented error is checked by running it
+    if not run:
         return
     for command, output in session:
         errors = [out for out in output if out.startswith("error:")]
@@ -143,7 +162,8 @@ def check_console(example: Example) -> None:
         assert res.stderr.splitlines() == errors, command
 
 
-SPACE_HEADER = re.compile(r"# (?:from )?(experiments/spaces/\S+\.yaml)(?:, for: forcerl sweep (.*))?")
+SPACE_HEADER = re.compile(
+    r"# (?:from )?(experiments/spaces/\S+\.yaml)(?:, for: forcerl sweep (.*))?")
 
 
 def check_yaml(example: Example) -> None:
@@ -192,11 +212,16 @@ PARSERS = [
 ]
 
 
+NEEDS_TORCH = re.compile(r"stable_baselines3|learning\.algorithm=(dqn|ppo|a2c)")
+"""an example that imports torch (training SB3, or checking an SB3 learner's keys): slow"""
+
+
 def _examples() -> Iterator[pytest.param]:
     for page in PAGES:
         for example in Document.parse(str(page), *PARSERS):
             name = f"{page.relative_to(ROOT)}:{example.line}"
-            yield pytest.param(example, id=name)
+            slow = NEEDS_TORCH.search(str(example.parsed)) is not None
+            yield pytest.param(example, id=name, marks=[pytest.mark.slow] if slow else [])
 
 
 @pytest.fixture
@@ -238,3 +263,82 @@ def _indented_code(text: str) -> Iterator[int]:
 def test_no_indented_code(page: Path) -> None:
     lines = list(_indented_code(page.read_text()))
     assert not lines, f"{page.name}: indented code at lines {lines}; fence it with a language"
+
+
+def _slug(heading: str) -> str:
+    """GitHub's anchor of a heading."""
+    text = re.sub(r"[^\w\- ]", "", heading.strip().lower().replace("`", ""))
+    return text.replace(" ", "-")
+
+
+LINK = re.compile(r"\]\(([^)\s]+)\)")
+
+
+@pytest.mark.parametrize("page", PAGES, ids=[str(p.relative_to(ROOT)) for p in PAGES])
+def test_links_resolve(page: Path) -> None:
+    """Every relative link and image of a page names a file of the repository, and an
+    anchor names a heading of its page."""
+    broken = []
+    for target in LINK.findall(page.read_text()):
+        if re.match(r"[a-z]+://", target):
+            continue
+        path, _, anchor = target.partition("#")
+        file = (page.parent / path).resolve() if path else page
+        if not file.exists():
+            broken.append(target)
+        elif anchor and file.suffix == ".md":
+            headings = re.findall(r"^#+ (.*)$", file.read_text(), re.M)
+            if anchor not in {_slug(h) for h in headings}:
+                broken.append(target)
+    assert not broken, f"{page.name}: broken links {broken}"
+
+
+ARCHITECTURE = ROOT / "docs" / "architecture.md"
+PACKAGE = ROOT / "forcerl_cli"
+
+
+def test_architecture_names_every_module() -> None:
+    """docs/architecture.md names every module of forcerl_cli/ (the subpackages' __init__.py
+    by their folder) and no module that does not exist."""
+    modules = {p.relative_to(PACKAGE).as_posix() for p in PACKAGE.rglob("*.py")
+               if p.name != "__init__.py" or p.parent == PACKAGE}
+    packages = {p.parent.relative_to(PACKAGE).as_posix() + "/"
+                for p in PACKAGE.glob("*/__init__.py")}
+    text = ARCHITECTURE.read_text()
+    named = {m for m in re.findall(r"`([\w/]+\.py)`", text) if not m.startswith("tests/")}
+    named_packages = set(re.findall(r"`(\w+/)`", text))
+    assert sorted(modules - named) == [], "modules missing from docs/architecture.md"
+    assert sorted(named - modules) == [], "docs/architecture.md names modules that do not exist"
+    assert sorted(packages - named_packages) == [], "packages missing from docs/architecture.md"
+    assert sorted(named_packages - packages) == [], "docs/architecture.md names no such package"
+
+
+def test_architecture_layers_are_the_contract() -> None:
+    """The page's list of layers is the import-linter contract of pyproject.toml, in order."""
+    config = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["importlinter"]
+    (layers,) = [c["layers"] for c in config["contracts"] if c["type"] == "layers"]
+    listed = re.findall(r"^\d+\. `(forcerl_cli\.\w+)`", ARCHITECTURE.read_text(), re.M)
+    assert listed == layers
+
+
+def _presets_table(page: Path) -> list[str]:
+    """The first column of the table under the page's ``| preset |`` header."""
+    rows = page.read_text().split("| preset | what |", 1)[1].splitlines()[2:]
+    names = []
+    for row in rows:
+        if not row.startswith("|"):
+            break
+        names.append(row.split("|")[1].strip().strip("`"))
+    return names
+
+
+@pytest.mark.parametrize("page", ["README.md", "docs/experiments.md"])
+def test_every_preset_listed(page: str) -> None:
+    """A presets table lists every built-in preset by name and every other experiment file
+    of experiments/ by its path, and nothing else."""
+    from forcerl_cli.config import preset_names
+
+    presets = preset_names()
+    files = [f"experiments/{p.name}" for p in sorted((ROOT / "experiments").glob("*.yaml"))
+             if p.stem not in presets]
+    assert sorted(_presets_table(ROOT / page)) == sorted(presets + files)
