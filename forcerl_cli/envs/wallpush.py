@@ -130,10 +130,10 @@ class WallPushEnv(gym.Env):
     is learned, in the fewest steps.  Tabular Q-learning reaches 97 % greedy success in 1,000
     episodes of it (DQN 94 %, PPO 98 %), against 61 % on ``recommended`` and 1 % on
     ``thesis`` (the README's results table).  Its steps cost the same as ``recommended``'s
-    (the same 0.5 s of 500 substeps of 1 ms); ``thesis`` steps are 5 times
-    cheaper but its episodes 5 times longer (30 x 0.1 s), so every preset simulates the same
-    3 s per episode.  Its 256 states (tool position bins) are fewer than the 625 joint-angle
-    bins of ``recommended`` and ``thesis``.
+    (0.5 s of 500 substeps of 1 ms); a ``thesis`` step is 5 times cheaper, but its episodes
+    are 5 times longer (30 x 0.1 s), so every preset simulates 3 s per episode.  Its 256
+    states (tool position bins) are fewer than the 625 joint-angle bins of ``recommended``
+    and ``thesis``.
 
     Action space
     ------------
