@@ -342,3 +342,16 @@ def test_every_preset_listed(page: str) -> None:
     files = [f"experiments/{p.name}" for p in sorted((ROOT / "experiments").glob("*.yaml"))
              if p.stem not in presets]
     assert sorted(_presets_table(ROOT / page)) == sorted(presets + files)
+
+
+def test_tested_versions_are_the_bounds() -> None:
+    """README's "Tested versions" table gives each dependency's bounds as pyproject.toml
+    does, and leaves none of pyproject's dependencies out."""
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    reqs = [*project["dependencies"], *project["optional-dependencies"]["sb3"],
+            *project["optional-dependencies"]["sweep"]]
+    bounds = {re.split(r"[<>=!~]", r, maxsplit=1)[0].strip(): r[len(re.split(r"[<>=!~]", r,
+              maxsplit=1)[0]):].strip() for r in reqs}
+    section = (ROOT / "README.md").read_text().split("## Tested versions", 1)[1]
+    rows = re.findall(r"^\| `([^`]+)`[^|]* \| `([^`]+)` \|", section, re.M)
+    assert dict(rows) == bounds
