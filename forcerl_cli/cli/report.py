@@ -25,13 +25,13 @@ def report(
 ) -> None:
     """Write the guide heatmap, force, position, path and learning-curve figures."""
     from forcerl_cli.experiments.evaluate_runs import checked_start as parse_start
-    from forcerl_cli.experiments.groups import is_group
+    from forcerl_cli.experiments.groups import group_runs, is_group
 
     at = parse_start(start)
     if is_group(run_dir):  # a seed group: each seed's figures, then the group's curves
         from forcerl_cli.viz.group_figures import group_figures
 
-        got = group_figures(run_dir, at, hold_force)
+        got = group_figures(run_dir, *group_runs(run_dir), at, hold_force)
         for run, seed_files, result in got.seeds:
             _tested(result, hold_force, f"{run.name}: ")
             for f in seed_files:

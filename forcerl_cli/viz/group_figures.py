@@ -45,15 +45,15 @@ class GroupFigures:
     """one line per seed a group figure leaves out, and why"""
 
 
-def group_figures(group: Path, start: tuple[float, float] = THESIS_START,
+def group_figures(group: Path, manifest: dict, runs: list[Path],
+                  start: tuple[float, float] = THESIS_START,
                   hold_force: float | None = None) -> GroupFigures:
-    """Each seed's figures (with the test from ``start``), then the group's."""
+    """Each seed's figures (with the test from ``start``), then the group's; ``manifest``
+    and ``runs`` as ``experiments.groups.group_runs`` reads them."""
     from forcerl_cli.config import load_experiment
-    from forcerl_cli.experiments.groups import group_runs
     from forcerl_cli.io import storage
     from forcerl_cli.io.evaluations import read_evaluations
 
-    manifest, runs = group_runs(group)
     got = GroupFigures()
     curves, evals = {}, {}
     for run in runs:
