@@ -355,3 +355,35 @@ def test_tested_versions_are_the_bounds() -> None:
     section = (ROOT / "README.md").read_text().split("## Tested versions", 1)[1]
     rows = re.findall(r"^\| `([^`]+)`[^|]* \| `([^`]+)` \|", section, re.M)
     assert dict(rows) == bounds
+
+
+INLINE = re.compile(r"`(forcerl [^`]+)`")
+
+
+def _options(command) -> set[str]:
+    return {name for param in command.params for name in [*param.opts, *param.secondary_opts]}
+
+
+@pytest.mark.parametrize("page", PAGES, ids=[str(p.relative_to(ROOT)) for p in PAGES])
+def test_inline_commands_exist(page: Path) -> None:
+    """Prose names commands as inline code (`forcerl sweep show`, `forcerl train --seeds`):
+    each names a command of the tree, and each of its options is one of that command's."""
+    from typer.main import get_command
+
+    from forcerl_cli.cli.main import app
+
+    group = get_command(app)
+    prose = re.sub(r"^```.*?^```", "", page.read_text(), flags=re.M | re.S)
+    wrong = []
+    for span in INLINE.findall(prose.replace("\n", " ")):
+        words = span.split()
+        if words[1] in {"COMMAND", "--help", "--version"}:
+            continue
+        command = group.get_command(None, words[1])  # type: ignore[arg-type]
+        if command is None:
+            wrong.append(span)
+            continue
+        options = _options(command) | _options(group) | {"--help"}
+        wrong += [f"{span}: {w}" for w in words[2:]
+                  if w.startswith("-") and w.strip("[]").split("=")[0] not in options]
+    assert not wrong, f"{page.name}: {wrong}"
