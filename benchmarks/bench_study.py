@@ -2,7 +2,7 @@
 
 Runs ``forcerl study fast --seeds 0-9`` end to end (a fresh interpreter each time, kernels
 cached) and reports the wall time against ideal = (sum over cells of training + evaluation
-time) / cores, the target being <= 1.3 x ideal (README, "Study overhead"); then the same
+time) / cores, the target being <= 1.3 x ideal (docs/speed.md, "`forcerl study`"); then the same
 for the former path (``study.run_study``: a spawned pool per entry, then the group evaluated
 in the parent).
 Prints the load average too: on a shared machine every figure stretches.

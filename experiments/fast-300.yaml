@@ -1,4 +1,4 @@
-# Found by forcerl sweep (README "What the sweep found", sweep 3): on held-out seeds 100-109,
+# Found by forcerl sweep (docs/sweeps.md, "What the sweep found", sweep 3): on held-out seeds 100-109,
 # evaluated on other starts (evaluation.seed=777), 98.4 % mean greedy success after its 300
 # episodes (95 % t-interval 97.2-99.7 %, per seed 94.0-100 %); 95 % first reached at 150
 # episodes, and at least 97.6 % at every 25 episodes from 200 on.

@@ -14,7 +14,7 @@ stays clean.  Keys that forcerl sets itself (``policy``, ``env``, ``seed``, ``de
 10,000 episodes = 6,000 to 60,000 environment steps).  Starting point: the rl-zoo3
 hyperparameters for CartPole-v1 (a short-horizon discrete-action task of similar size), with
 the horizon-dependent keys scaled to our budgets; then a small search on seeds 100-102 (not
-the table's seeds), documented in the README section "Tabular against deep RL".
+the table's seeds), documented in docs/deep-rl.md.
 
 Importing this module is cheap; Stable-Baselines3 is imported only to check a config that
 chooses one of its algorithms.  Without it installed, that config gets one line saying

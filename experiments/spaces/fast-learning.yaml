@@ -1,4 +1,4 @@
-# fast's learning space (README "Sweeps"): bin width, bonus, epsilon schedule, learning-rate
+# fast's learning space (docs/sweeps.md): bin width, bonus, epsilon schedule, learning-rate
 # mode, step duration and episodes, with episodes capped at 300.
 learning.tool_bin_width: {low: 0.05, high: 0.16}
 learning.success_bonus: {low: 2.0, high: 100.0, log: true}

@@ -1,4 +1,4 @@
-# third sweep (README "What the sweep found"): sweep 2's region widened, plus the learning keys
+# third sweep (docs/sweeps.md, "What the sweep found"): sweep 2's region widened, plus the learning keys
 # sweeps 1-2 left fixed (replay sweeps, gamma, the success transition); 300 episodes fixed.
 # Run on 15 seeds with --objective lower95, so that one bad seed costs a trial its rank.
 learning.tool_bin_width: {low: 0.10, high: 0.22}

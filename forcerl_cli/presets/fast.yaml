@@ -1,6 +1,6 @@
 # Beyond the thesis: learn the chapter 5 task reliably within 1,000 episodes of
 # 6 x 0.5 s.  Same arm, wall (side walls on, as in `recommended`), 37 force directions of
-# 10 N.  What changes, each measured in the README's ablation table:
+# 10 N.  What changes, each measured in docs/experiments.md's ablation table:
 #   - the state bins the tool position fk(q) on a 0.10 m grid with a random per-seed offset
 #     (the thesis's reward already measures tool x; no grid line knows where the wall is);
 #   - a success bonus of 20 on top of the step's max x, so that pressing the corner of the
@@ -8,7 +8,7 @@
 #   - sample-mean learning rate 1/n(s, a);
 #   - epsilon decaying linearly from 0.9 to 0.2 over the 1,000 episodes.
 # Replay sweeps (learning.replay_sweeps, Dyna-Q over the stored samples) are offered too but
-# measured no gain on top of these (README), so they stay off here.
+# measured no gain on top of these (docs/experiments.md), so they stay off here.
 name: fast
 seed: 0
 wall:
