@@ -28,9 +28,9 @@ import gymnasium as gym
 import numpy as np
 
 import forcerl_cli  # noqa: F401  (registers forcerl/WallPush-v0)
-from forcerl_cli import kernels
-from forcerl_cli import layouts as lay
 from forcerl_cli.envs import ENV_ID, WallPushEnv
+from forcerl_cli.sim import kernels
+from forcerl_cli.sim import layouts as lay
 
 N_VEC = 64
 

@@ -16,7 +16,6 @@ from pathlib import Path
 
 import numpy as np
 
-from forcerl_cli import layouts as lay
 from forcerl_cli.io.mcap_reader import read_trace
 from forcerl_cli.io.mcap_writer import TraceWriter
 from forcerl_cli.io.trace_schemas import (
@@ -26,6 +25,7 @@ from forcerl_cli.io.trace_schemas import (
     encode_message,
 )
 from forcerl_cli.io.trace_sinks import sample_columns
+from forcerl_cli.sim import layouts as lay
 
 
 def main() -> None:

@@ -32,17 +32,17 @@ def test_only_kernels_imports_numba():
                 names = [node.module]
             if any(n == "numba" or n.startswith("numba.") for n in names):
                 importers.append(path.relative_to(PKG).as_posix())
-    assert sorted(set(importers)) == ["kernels.py"]
+    assert sorted(set(importers)) == ["sim/kernels.py"]
 
 
 def test_kernels_never_rebind_a_layout_name():
     """numba freezes module globals when a kernel compiles: a constant of ``layouts`` bound
     again in ``kernels.py`` (an env slot named like an episode column, say) silently changes
     what every kernel indexes."""
-    import forcerl_cli.layouts as layouts
+    import forcerl_cli.sim.layouts as layouts
 
     names = {n for n in dir(layouts) if n.isupper()}
-    tree = ast.parse((PKG / "kernels.py").read_text())
+    tree = ast.parse((PKG / "sim" / "kernels.py").read_text())
     rebound = set()
     for node in tree.body:
         targets = node.targets if isinstance(node, ast.Assign) else []
@@ -58,7 +58,8 @@ def test_kernels_leave_scipy_importable():
     run without importing scipy.linalg, and a later ``import scipy.linalg`` still works."""
     pytest.importorskip("scipy")
     code = ("import sys\n"
-            "from forcerl_cli import kernels, load_experiment\n"
+            "from forcerl_cli import load_experiment\n"
+            "from forcerl_cli.sim import kernels\n"
             "import numpy as np\n"
             "p = kernels.pack(load_experiment('fast'))\n"
             "st = np.zeros(8); st[0], st[1] = 1.0, 1.0\n"

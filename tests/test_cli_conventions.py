@@ -257,12 +257,12 @@ def test_cold_cache_detection(tmp_path, monkeypatch):
     stamped with this kernels.py (numba's freshness stamp) is warm."""
     import hashlib
 
-    from forcerl_cli import kernel_cache
+    from forcerl_cli.sim import kernel_cache
 
     monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
     monkeypatch.delenv("NUMBA_DISABLE_JIT", raising=False)
     folder = kernel_cache.cache_dir()
-    assert folder.parent == tmp_path and folder.name.startswith("forcerl_cli_")
+    assert folder.parent == tmp_path and folder.name.startswith("sim_")
     assert kernel_cache.is_cold()
     folder.mkdir()
     (folder / "kernels.train_episodes-1.py311.nbi").write_bytes(b"\x80\x05" + b"x" * 32)
@@ -283,7 +283,7 @@ def test_first_run_notice_on_a_cold_cache_only(tiny, tmp_path):
     import subprocess
     import sys
 
-    from forcerl_cli.kernel_cache import NOTICE
+    from forcerl_cli.sim.kernel_cache import NOTICE
 
     def run(cache, *extra):
         env = dict(os.environ, RERUN="off", NUMBA_CACHE_DIR=str(tmp_path / cache))

@@ -10,12 +10,13 @@ import numpy as np
 import pytest
 
 import forcerl_cli  # noqa: F401  (registers forcerl/WallPush-v0)
-from forcerl_cli import kernels, load_experiment
-from forcerl_cli import layouts as lay
+from forcerl_cli import load_experiment
 from forcerl_cli.envs import ENV_ID, WallPushEnv, WallPushVectorEnv
 from forcerl_cli.errors import ConfigError, EvaluationError, ForcerlError
 from forcerl_cli.registration import DEFAULT_EXPERIMENT, DEFAULT_MAX_EPISODE_STEPS
 from forcerl_cli.rl.learning import AgentState, train
+from forcerl_cli.sim import kernels
+from forcerl_cli.sim import layouts as lay
 from forcerl_cli.sim.model import inverse_kinematics
 
 ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]

@@ -6,8 +6,7 @@ import numpy as np
 import pytest
 from clirun import invoke
 
-from forcerl_cli import kernels, load_experiment
-from forcerl_cli import layouts as lay
+from forcerl_cli import load_experiment
 from forcerl_cli.errors import EvaluationError
 from forcerl_cli.evaluation.protocol import (
     evaluate,
@@ -15,6 +14,8 @@ from forcerl_cli.evaluation.protocol import (
     parse_policy,
     reference_regulate,
 )
+from forcerl_cli.sim import kernels
+from forcerl_cli.sim import layouts as lay
 from forcerl_cli.sim.simulation import ArmState
 
 

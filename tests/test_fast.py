@@ -3,7 +3,6 @@
 import numpy as np
 import pytest
 
-from forcerl_cli import layouts as lay
 from forcerl_cli import load_experiment
 from forcerl_cli.config import preset_path
 from forcerl_cli.errors import CheckpointError
@@ -11,6 +10,7 @@ from forcerl_cli.evaluation.protocol import evaluate, parse_policy
 from forcerl_cli.io.storage import load_checkpoint, save_checkpoint
 from forcerl_cli.rl.learning import AgentState, replay_sweeps, train
 from forcerl_cli.rl.task import state_index
+from forcerl_cli.sim import layouts as lay
 from forcerl_cli.sim.model import inverse_kinematics
 
 FAST = preset_path("fast")

@@ -5,10 +5,11 @@ import math
 import numpy as np
 import pytest
 
-from forcerl_cli import kernels, load_experiment
-from forcerl_cli import layouts as lay
+from forcerl_cli import load_experiment
 from forcerl_cli.rl.learning import AgentState, reference_train, train
 from forcerl_cli.rl.task import state_index
+from forcerl_cli.sim import kernels
+from forcerl_cli.sim import layouts as lay
 from forcerl_cli.sim.actions import action_force
 from forcerl_cli.sim.model import inverse_kinematics
 from forcerl_cli.sim.perturbation import effective_config

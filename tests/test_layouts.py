@@ -2,8 +2,8 @@
 
 import numpy as np
 
-from forcerl_cli import layouts as lay
 from forcerl_cli.io.trace_schemas import SCHEMAS
+from forcerl_cli.sim import layouts as lay
 
 
 def test_constants_follow_the_tables():

@@ -3,8 +3,9 @@
 import numpy as np
 import pytest
 
-from forcerl_cli import kernels, load_experiment
+from forcerl_cli import load_experiment
 from forcerl_cli.rl.learning import AgentState, q_update, train
+from forcerl_cli.sim import kernels
 
 
 def toy(terminal, learning_rate="constant"):

@@ -5,10 +5,11 @@ import math
 import numpy as np
 import pytest
 
-from forcerl_cli import kernels, load_experiment
-from forcerl_cli import layouts as lay
+from forcerl_cli import load_experiment
 from forcerl_cli.config import ConfigError
 from forcerl_cli.rl.learning import AgentState, train
+from forcerl_cli.sim import kernels
+from forcerl_cli.sim import layouts as lay
 from forcerl_cli.sim.actions import action_force
 from forcerl_cli.sim.contact import rotate, to_wall_frame, wall_force
 from forcerl_cli.sim.model import inverse_kinematics, jacobian, mass_matrix

@@ -10,13 +10,13 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from forcerl_cli import layouts as lay
 from forcerl_cli import load_experiment
 from forcerl_cli.cli.main import app
 from forcerl_cli.errors import TraceError
 from forcerl_cli.experiments.runner import run_training
 from forcerl_cli.io import mcap_reader, mcap_writer, trace_schemas, trace_sinks
 from forcerl_cli.rl.learning import AgentState
+from forcerl_cli.sim import layouts as lay
 
 runner = CliRunner()
 
@@ -162,7 +162,7 @@ def test_killed_writer_leaves_no_trace(tmp_path):
     code = (
         "import sys, time\n"
         "import numpy as np\n"
-        "from forcerl_cli import layouts as lay\n"
+        "from forcerl_cli.sim import layouts as lay\n"
         "from forcerl_cli.io.mcap_writer import TraceWriter\n"
         "w = TraceWriter(sys.argv[1], {'forcerl.run': {'kind': 'train'}}, chunk_size=1 << 12)\n"
         "cols = {k: np.zeros(5000) for k in lay.EPISODE_COLUMNS}\n"

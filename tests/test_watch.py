@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 from clirun import invoke
 
-from forcerl_cli import layouts as lay
 from forcerl_cli import load_experiment
+from forcerl_cli.sim import layouts as lay
 
 pytest.importorskip("rerun")
 needs_rerun_exe = pytest.mark.skipif(shutil.which("rerun") is None,

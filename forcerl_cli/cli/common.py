@@ -27,7 +27,7 @@ def user_errors(fn: F) -> F:
     @functools.wraps(fn)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
         if kwargs.get("quiet"):  # --quiet: not even the first-run notice
-            from forcerl_cli import kernel_cache
+            from forcerl_cli.sim import kernel_cache
 
             kernel_cache.announce_with(None)
         try:

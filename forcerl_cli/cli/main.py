@@ -131,7 +131,7 @@ _command(watch)
 
 def main() -> None:
     """The console entry point: run one command, then exit the process."""
-    from forcerl_cli import kernel_cache
+    from forcerl_cli.sim import kernel_cache
 
     # before numba compiles on a cold cache (a first run), one line says why it waits
     kernel_cache.announce_with(lambda line: typer.echo(line, err=True))

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from forcerl_cli import kernel_cache
+from forcerl_cli.sim import kernel_cache
 
 from .common import MEMORY_LIMIT, PRESETS, emit_json, user_errors
 

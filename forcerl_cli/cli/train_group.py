@@ -6,8 +6,8 @@ from pathlib import Path
 
 import typer
 
-from forcerl_cli import kernel_cache
 from forcerl_cli.io.outputs import OutputOptions
+from forcerl_cli.sim import kernel_cache
 
 from .common import emit_json, load_from_args
 from .sinks import warn_untraced_episodes

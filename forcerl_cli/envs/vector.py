@@ -12,7 +12,6 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from forcerl_cli import kernels
 from forcerl_cli.config import ExperimentConfig
 from forcerl_cli.envs.wallpush import (
     check_observation,
@@ -22,7 +21,9 @@ from forcerl_cli.envs.wallpush import (
     warn_if_limit_is_not_steps,
 )
 from forcerl_cli.errors import ConfigError
-from forcerl_cli.layouts import (
+from forcerl_cli.registration import DEFAULT_MAX_EPISODE_STEPS
+from forcerl_cli.sim import kernels
+from forcerl_cli.sim.layouts import (
     EV_FX,
     EV_FY,
     EV_LATCH,
@@ -40,7 +41,6 @@ from forcerl_cli.layouts import (
     S_Q1,
     S_Q2,
 )
-from forcerl_cli.registration import DEFAULT_MAX_EPISODE_STEPS
 
 INFO_KEYS = {"x": EV_X, "y": EV_Y, "vx": EV_VX, "vy": EV_VY, "fx": EV_FX, "fy": EV_FY}
 """the float ``info`` keys and their event slots; the single env writes the same keys as a

@@ -12,10 +12,11 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from forcerl_cli import kernels
 from forcerl_cli.config import ExperimentConfig, load_experiment
 from forcerl_cli.errors import ConfigError, EvaluationError
-from forcerl_cli.layouts import (
+from forcerl_cli.registration import DEFAULT_EXPERIMENT, DEFAULT_MAX_EPISODE_STEPS, ENV_ID
+from forcerl_cli.sim import kernels
+from forcerl_cli.sim.layouts import (
     EV_FX,
     EV_FY,
     EV_LATCH,
@@ -35,7 +36,6 @@ from forcerl_cli.layouts import (
     S_Q1,
     S_Q2,
 )
-from forcerl_cli.registration import DEFAULT_EXPERIMENT, DEFAULT_MAX_EPISODE_STEPS, ENV_ID
 from forcerl_cli.sim.simulation import inside_wall
 
 OBSERVATIONS = ("discrete", "continuous")

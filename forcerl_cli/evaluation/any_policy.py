@@ -27,7 +27,6 @@ from typing import Any
 
 import numpy as np
 
-from forcerl_cli import layouts as lay
 from forcerl_cli.config import ExperimentConfig
 from forcerl_cli.errors import EvaluationError
 from forcerl_cli.evaluation.handover import hand_over, handover_metrics
@@ -35,6 +34,7 @@ from forcerl_cli.evaluation.outcomes import classify
 from forcerl_cli.evaluation.policies import Policy, check_guide
 from forcerl_cli.evaluation.results import EvaluationResult, StartResult
 from forcerl_cli.evaluation.rollout import check_start, evaluation_starts, start_rng
+from forcerl_cli.sim import layouts as lay
 from forcerl_cli.sim.model import forward_kinematics
 
 Actor = Callable[[Any], Any]

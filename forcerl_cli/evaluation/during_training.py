@@ -21,12 +21,12 @@ from typing import Any
 
 import numpy as np
 
-from forcerl_cli import layouts as lay
 from forcerl_cli.config import ExperimentConfig
 from forcerl_cli.evaluation.outcomes import classify
 from forcerl_cli.evaluation.policies import Policy
 from forcerl_cli.evaluation.rollout import CompiledRollout, evaluation_starts, start_rng
 from forcerl_cli.evaluation.stats import wilson_interval
+from forcerl_cli.sim import layouts as lay
 
 AUTO_MAX_EVALUATIONS = 10
 AUTO_MIN_EVALUATIONS = 5
@@ -101,7 +101,7 @@ class TableProbe:
         """How many starts succeed under the greedy ``guide``."""
         if self.cfg.evaluation.lookup != "step":
             return sum(o == "success" for o in self.outcomes(guide))
-        from forcerl_cli import kernels
+        from forcerl_cli.sim import kernels
 
         guide = np.ascontiguousarray(guide, dtype=np.int64).reshape(-1)
         if self._p is None:

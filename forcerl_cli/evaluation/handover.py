@@ -13,8 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from forcerl_cli import layouts as lay
 from forcerl_cli.config import ExperimentConfig
+from forcerl_cli.sim import layouts as lay
 from forcerl_cli.sim.model import jacobian
 from forcerl_cli.sim.simulation import ArmState, reference_substep
 
@@ -56,7 +56,7 @@ def hand_over(cfg: ExperimentConfig, p: np.ndarray, st: np.ndarray, k0: int, n_s
 
     Returns (status, the regulated substeps as ``layouts.RECORD`` rows).
     """
-    from forcerl_cli import kernels
+    from forcerl_cli.sim import kernels
 
     rows = lay.RECORD.zeros(n_substeps)
     status, n = kernels.regulate(p, st, n_substeps, k0, f_ref, regulator_gains(cfg), f0, rows,

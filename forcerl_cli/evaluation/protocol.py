@@ -19,7 +19,6 @@ from typing import Any
 
 import numpy as np
 
-from forcerl_cli import layouts as lay
 from forcerl_cli.config import ExperimentConfig
 from forcerl_cli.errors import EvaluationError
 from forcerl_cli.evaluation.handover import (
@@ -45,6 +44,7 @@ from forcerl_cli.evaluation.rollout import (
     evaluation_starts,
     parse_start,
 )
+from forcerl_cli.sim import layouts as lay
 from forcerl_cli.sim.model import forward_kinematics
 
 

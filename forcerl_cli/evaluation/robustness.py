@@ -27,11 +27,11 @@ from typing import Any, Protocol
 import numpy as np
 import yaml
 
-from forcerl_cli import layouts as lay
 from forcerl_cli.config import ExperimentConfig, Factor, PerturbationParams
 from forcerl_cli.errors import ConfigError
 from forcerl_cli.evaluation.protocol import OUTCOMES
 from forcerl_cli.evaluation.stats import wilson_interval
+from forcerl_cli.sim import layouts as lay
 from forcerl_cli.sim.perturbation import Draw, at_levels, fixed
 
 ALL = "all"
@@ -134,7 +134,7 @@ class TableEvaluator:
 
     def outcomes(self, cfg: ExperimentConfig, draws: list[Draw], starts: np.ndarray,
                  streams: list[np.random.Generator]) -> list[str]:
-        from forcerl_cli import kernels
+        from forcerl_cli.sim import kernels
 
         guide = np.ascontiguousarray(self.guide, dtype=np.int64).reshape(-1)
         n_sub = round(cfg.evaluation.duration / cfg.simulation.dt)
@@ -221,7 +221,7 @@ def condition_starts(ccfg: ExperimentConfig, streams: list[np.random.Generator]
     Starts are sampled like ``protocol.evaluation_starts`` (generator seeded by
     ``evaluation.seed``), each in front of the wall its draw gives.
     """
-    from forcerl_cli import kernels
+    from forcerl_cli.sim import kernels
     from forcerl_cli.sim.perturbation import sample
 
     draws = [sample(ccfg, rng) if ccfg.perturbation.randomised else fixed(ccfg)

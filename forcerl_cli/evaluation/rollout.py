@@ -12,10 +12,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from forcerl_cli import layouts as lay
 from forcerl_cli.config import ExperimentConfig
 from forcerl_cli.errors import EvaluationError
 from forcerl_cli.evaluation.policies import Policy
+from forcerl_cli.sim import layouts as lay
 from forcerl_cli.sim.simulation import inside_wall
 
 THESIS_START = (1.0, 1.0)
@@ -28,7 +28,7 @@ def evaluation_starts(cfg: ExperimentConfig, n: int, seed: int | None = None) ->
     The generator is seeded with ``seed`` (default ``evaluation.seed``), so the same
     config always gives the same starts, whatever the policy.
     """
-    from forcerl_cli import kernels
+    from forcerl_cli.sim import kernels
 
     if n < 1:
         raise EvaluationError(f"n_starts = {n}: must be >= 1")
@@ -84,7 +84,7 @@ class CompiledRollout:
 
     def __init__(self, cfg: ExperimentConfig, policy: Policy, guide: np.ndarray,
                  n_substeps: int, lookup: str):
-        from forcerl_cli import kernels
+        from forcerl_cli.sim import kernels
 
         self.cfg, self.policy, self.guide, self.n = cfg, policy, guide, n_substeps
         self.p = kernels.pack(cfg)
@@ -98,7 +98,7 @@ class CompiledRollout:
             stop_at_success: bool = False) -> Rollout:
         """Simulate start number ``index`` from q (at rest, outside the recess); with
         ``stop_at_success`` the run ends after the substep of success."""
-        from forcerl_cli import kernels
+        from forcerl_cli.sim import kernels
 
         st = np.zeros(lay.N_STATE)
         st[lay.S_Q1], st[lay.S_Q2] = q[0], q[1]

@@ -42,8 +42,8 @@ from forcerl_cli import __version__
 from forcerl_cli.config import ExperimentConfig, load_experiment
 from forcerl_cli.errors import CheckpointError, ConfigError, StorageError
 from forcerl_cli.io import checks
-from forcerl_cli.layouts import EPISODE_COLUMNS, EPISODES
 from forcerl_cli.rl.learning import AgentState
+from forcerl_cli.sim.layouts import EPISODE_COLUMNS, EPISODES
 
 FORMAT_VERSION = 1
 _UMASK = os.umask(0)

@@ -46,7 +46,7 @@ from typing import Any
 
 import numpy as np
 
-from forcerl_cli import layouts as lay
+from forcerl_cli.sim import layouts as lay
 
 TRACE_FORMAT = "1"
 PROFILE = "forcerl"

@@ -11,10 +11,10 @@ from typing import Any
 
 import numpy as np
 
-from forcerl_cli import layouts as lay
 from forcerl_cli.io.mcap_writer import TraceWriter
 from forcerl_cli.io.outputs import EpisodeSelection
 from forcerl_cli.io.trace_schemas import TRACE_FORMAT, TRAIN_FILE, flatten
+from forcerl_cli.sim import layouts as lay
 
 
 def next_trace_path(run_dir: Path, name: str = TRAIN_FILE) -> Path:
@@ -48,7 +48,7 @@ def rebuild_episode(cfg: Any, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     substep (state at the substep's start), and the final state [q1, q2, dq1, dq2, in_recess,
     hold] after the last substep.
     """
-    from forcerl_cli import kernels
+    from forcerl_cli.sim import kernels
 
     p = kernels.pack(cfg)
     nsub = cfg.simulation.substeps_per_step

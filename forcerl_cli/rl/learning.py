@@ -19,10 +19,10 @@ from typing import Any
 
 import numpy as np
 
-from forcerl_cli import layouts as lay
 from forcerl_cli.config import ExperimentConfig
 from forcerl_cli.errors import SimulationError
 from forcerl_cli.rl.task import sample_start, state_index
+from forcerl_cli.sim import layouts as lay
 from forcerl_cli.sim.perturbation import effective_config, measured_joints, sample
 from forcerl_cli.sim.simulation import ArmState, reference_step
 
@@ -233,7 +233,7 @@ def train(cfg: ExperimentConfig, agent: AgentState, n_episodes: int,
     The state is consistent after every yield.  Raises ``SimulationError`` if the
     integrator blows up; the Q-table is then unusable and must not be saved.
     """
-    from forcerl_cli import kernels
+    from forcerl_cli.sim import kernels
 
     p = kernels.pack(cfg)
     steps = cfg.episodes.steps
@@ -279,7 +279,7 @@ def _run_kernel(cfg: ExperimentConfig, p: np.ndarray, agent: AgentState, n: int,
     """``n`` episodes of ``kernels.train_episodes``; one call per episode with ranged
     perturbation factors (with the parameters of that episode's draw, from ``agent.rng``)
     or with replay sweeps (``kernels.replay_sweeps`` after each episode)."""
-    from forcerl_cli import kernels
+    from forcerl_cli.sim import kernels
 
     replay = cfg.learning.replay_sweeps > 0
     if not (cfg.perturbation.randomised or replay):

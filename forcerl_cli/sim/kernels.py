@@ -21,7 +21,8 @@ import numpy as np
 from numba import njit, prange
 
 from forcerl_cli.config import ExperimentConfig
-from forcerl_cli.layouts import (  # noqa: F401 (EV_*, O_* are used by the envs too)
+from forcerl_cli.sim.contact import WALL_SLIP
+from forcerl_cli.sim.layouts import (  # noqa: F401 (EV_*, O_* are used by the envs too)
     BLOWN_UP,
     EO_EPSILON,
     EO_MEAN_REWARD,
@@ -113,7 +114,6 @@ from forcerl_cli.layouts import (  # noqa: F401 (EV_*, O_* are used by the envs 
     TERMINAL_SKIP,
     TERMINAL_TERMINAL,
 )
-from forcerl_cli.sim.contact import WALL_SLIP
 from forcerl_cli.sim.model import COULOMB_SMOOTHING
 from forcerl_cli.sim.perturbation import Draw, delay_substeps, effective_config
 
@@ -1038,7 +1038,7 @@ class _CompileNotice(numba.core.event.Listener):
     def on_start(self, event: numba.core.event.Event) -> None:
         dispatcher = (event.data or {}).get("dispatcher")
         if getattr(getattr(dispatcher, "py_func", None), "__module__", None) == __name__:
-            from forcerl_cli import kernel_cache
+            from forcerl_cli.sim import kernel_cache
 
             kernel_cache.announce()
 

@@ -121,7 +121,7 @@ def guide_heatmap(cfg: ExperimentConfig, guide: np.ndarray, visits: np.ndarray, 
 
 def contact_force(trace: Trace, path: Path, title: str) -> Path:
     """Fig. 5.2: contact force components the tool applies to the wall over time."""
-    from forcerl_cli import layouts as lay
+    from forcerl_cli.sim import layouts as lay
 
     plt = _plt()
     r = trace.record
@@ -138,7 +138,7 @@ def contact_force(trace: Trace, path: Path, title: str) -> Path:
 
 def tool_xy_time(cfg: ExperimentConfig, trace: Trace, path: Path, title: str) -> Path:
     """Fig. 5.3: tool x(t) and y(t) with the wall stages and the opening."""
-    from forcerl_cli import layouts as lay
+    from forcerl_cli.sim import layouts as lay
 
     plt = _plt()
     r, w = trace.record, cfg.wall
@@ -162,7 +162,7 @@ def tool_xy_time(cfg: ExperimentConfig, trace: Trace, path: Path, title: str) ->
 
 def tool_path(cfg: ExperimentConfig, trace: Trace, path: Path, title: str) -> Path:
     """Fig. 5.4: the x-y path of the tool, both wall stages and the arm at start and end."""
-    from forcerl_cli import layouts as lay
+    from forcerl_cli.sim import layouts as lay
 
     plt = _plt()
     r, w, a = trace.record, cfg.wall, cfg.arm
@@ -275,7 +275,7 @@ def study_curves(rows: list[dict[str, Any]], path: Path) -> Path:
 def force_convergence(cfg: ExperimentConfig, trace: Trace, f_ref: float, path: Path,
                       title: str) -> Path:
     """The normal contact force after the hand-over to the force regulator."""
-    from forcerl_cli import layouts as lay
+    from forcerl_cli.sim import layouts as lay
 
     plt = _plt()
     r = trace.record

@@ -415,7 +415,7 @@ def chunk_payload(cfg: Any, chunk: Any, agent: Any) -> dict[str, Any]:
     ``log_time`` [ns] and ``sequence_step`` as in ``trace_sinks.training_columns``) and the
     guide / visit maps after the chunk.  ``RerunSink.log_payload`` logs it.
     """
-    from forcerl_cli.layouts import L_Q1, L_Q2
+    from forcerl_cli.sim.layouts import L_Q1, L_Q2
 
     nsub = cfg.simulation.substeps_per_step
     step_ns = round(cfg.simulation.step_duration * 1e9)

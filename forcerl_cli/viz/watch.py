@@ -25,10 +25,10 @@ from typing import Any
 
 import numpy as np
 
-from forcerl_cli import layouts as lay
 from forcerl_cli.config import ExperimentConfig
 from forcerl_cli.evaluation.outcomes import OUTCOME_TEXT
 from forcerl_cli.evaluation.results import StartResult
+from forcerl_cli.sim import layouts as lay
 
 CHUNK_S = 0.05
 """simulated seconds sent at a time (20 updates a second at real time)"""
