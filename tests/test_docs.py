@@ -234,6 +234,7 @@ def scratch(tmp_path, monkeypatch):
     return tmp_path
 
 
+@pytest.mark.filterwarnings("error::UserWarning")  # a warning says the example is off
 @pytest.mark.parametrize("example", list(_examples()))
 def test_example(example: Example, scratch) -> None:
     example.namespace.clear()  # self-contained: nothing carries over from an earlier block
