@@ -117,6 +117,14 @@ from forcerl_cli.sim.layouts import (  # noqa: F401 (EV_*, O_* are used by the e
 from forcerl_cli.sim.model import COULOMB_SMOOTHING
 from forcerl_cli.sim.perturbation import Draw, delay_substeps, effective_config
 
+COMPILED_IN = "c3344a62d9a45ffa"
+"""Digest of every constant numba compiles into these kernels: the upper-case names of this
+module, its own and those it imports from ``layouts``, ``contact`` and ``model``.  numba keys
+its on-disk cache on the bytes of this file alone, so a constant changed in another module
+would leave stale kernels in the cache; instead this module refuses to import until the line
+above is updated to the new ``compiled_in_digest()``, and that edit of this file is what makes
+numba discard every cached kernel (``docs/speed.md``)."""
+
 
 def _load_numba_without_blas_check() -> None:
     """Import numba's array-math registry with scipy's BLAS check failing at once.
@@ -1047,3 +1055,26 @@ class _CompileNotice(numba.core.event.Listener):
 
 
 numba.core.event.register("numba:compile", _CompileNotice())
+
+
+def compiled_in_digest() -> str:
+    """The ``COMPILED_IN`` digest of the constants as they are now (first 16 hex of SHA-256)."""
+    import hashlib
+
+    def constant(value: object) -> bool:
+        if isinstance(value, dict):
+            return all(constant(k) and constant(v) for k, v in value.items())
+        if isinstance(value, tuple):
+            return all(constant(v) for v in value)
+        return isinstance(value, (bool, int, float, str))
+
+    values = sorted((name, repr(sorted(value.items()) if isinstance(value, dict) else value))
+                    for name, value in globals().items()
+                    if name.isupper() and name != "COMPILED_IN" and constant(value))
+    return hashlib.sha256(repr(values).encode()).hexdigest()[:16]
+
+
+if compiled_in_digest() != COMPILED_IN:
+    raise ImportError(f"{__file__}: a constant compiled into the kernels changed (COMPILED_IN = "
+                      f"{COMPILED_IN!r}); set COMPILED_IN = {compiled_in_digest()!r} in this "
+                      "file, which also makes numba discard its cached kernels")
