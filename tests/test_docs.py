@@ -1,16 +1,23 @@
 """The documentation runs: every example in README.md and docs/ is executed or checked.
 
-- ```python blocks run, each in a fresh namespace (an example defines what it uses), in a
-  scratch folder that holds the repository's ``experiments/`` and ``benchmarks/``;
-- ```sh blocks are commands, ```console blocks are ``$ command`` lines followed by their
-  output: each ``forcerl ...`` command must parse against the real command tree (arguments,
-  options, their types and checks; nothing runs), ``python FILE`` names a file of the
-  repository, ``python -m MODULE`` an importable module, ``pip install -e '.[EXTRA]'``
-  extras of pyproject.toml; a console command whose output shows ``error:`` lines is run
-  and must print exactly those lines;
-- ```yaml blocks are loaded with the project's YAML loader;
+- ```python blocks run (Sybil), each in a fresh namespace (an example defines what it uses),
+  in a scratch folder that holds the repository's ``experiments/`` and ``benchmarks/``; a
+  UserWarning fails them; those that import torch are marked slow;
+- ```sh blocks are commands, ```console blocks ``$ command`` lines followed by their output:
+  each ``forcerl ...`` command must parse against the real command tree (arguments, options,
+  their types and checks; nothing runs), and the experiment and overrides of ``train`` and
+  ``validate`` must load; ``python FILE`` and ``bash FILE`` name a file of the repository,
+  ``python -m MODULE`` an importable module, ``pip install -e '.[EXTRA]'`` extras of
+  pyproject.toml; a console block that shows ``error:`` lines is run as typed and must print
+  exactly those lines;
+- ```yaml blocks load with the project's YAML loader, and one that quotes a search space of
+  ``experiments/spaces/`` is valid and quotes that file's lines;
 - ```text blocks are samples and are not checked; a fence with any other language, or an
   indented code block (which would escape these checks), is an error.
+
+Beside the examples: links and anchors resolve, commands named in prose exist with their
+options, docs/architecture.md names every module and the layer contract, every presets table
+lists every preset, and README's tested versions are pyproject.toml's bounds.
 """
 
 from __future__ import annotations
