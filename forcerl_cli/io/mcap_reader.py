@@ -245,44 +245,54 @@ def join_sessions(traces: list[Trace], warn: Callable[[str], None] | None = None
     """
     if len(traces) == 1:
         return traces[0]
+    ordered = _sessions_of_one_run(traces)
+    _check_continuity(ordered, warn)
+    parts: dict[str, dict[str, list[np.ndarray]]] = {}
+    for t in ordered:
+        for name, cols in t.topics.items():
+            for k, v in cols.items():
+                parts.setdefault(name, {}).setdefault(k, []).append(v)
+    return Trace(ordered[0].path, ordered[0].metadata,
+                 {name: {k: np.concatenate(v) for k, v in cols.items()}
+                  for name, cols in parts.items()})
 
-    def run_meta(t: Trace, key: str) -> str:
-        return t.metadata.get("forcerl.run", {}).get(key, "")
 
-    for t in traces:
+def _run_meta(t: Trace, key: str) -> str:
+    return t.metadata.get("forcerl.run", {}).get(key, "")
+
+
+def _sessions_of_one_run(traces: list[Trace]) -> list[Trace]:
+    """``traces`` by first episode, checked to be training traces of one run."""
+    def first_episode(t: Trace) -> int:
         if t.kind != "train":
             raise TraceError(f"{t.path}: a {t.kind or 'foreign'} trace among the training "
                              "traces; replay it on its own")
-
-    def first_episode(t: Trace) -> int:
         try:
-            return int(run_meta(t, "first_episode"))
+            return int(_run_meta(t, "first_episode"))
         except ValueError:
             raise TraceError(f"{t.path}: the trace does not say its first episode") from None
 
     ordered = sorted(traces, key=first_episode)
     head = ordered[0]
-    for t in ordered[1:]:
-        for key in ("fingerprint", "seed", "experiment"):
-            if run_meta(t, key) != run_meta(head, key):
-                raise TraceError(f"{t.path}: {key} {run_meta(t, key)!r} differs from "
-                                 f"{head.path.name}'s {run_meta(head, key)!r}: not one run")
-    parts: dict[str, dict[str, list[np.ndarray]]] = {}
+    for t, key in ((t, k) for t in ordered[1:] for k in ("fingerprint", "seed", "experiment")):
+        if _run_meta(t, key) != _run_meta(head, key):
+            raise TraceError(f"{t.path}: {key} {_run_meta(t, key)!r} differs from "
+                             f"{head.path.name}'s {_run_meta(head, key)!r}: not one run")
+    return ordered
+
+
+def _check_continuity(ordered: list[Trace], warn: Callable[[str], None] | None) -> None:
+    """No session's episodes overlap an earlier one's; ``warn`` of each gap."""
     last = 0
     for t in ordered:
         eps = t.topics.get("/train/episode")
-        if eps is not None and len(eps["episode"]):
-            first = int(eps["episode"][0])
-            if first <= last:
-                raise TraceError(f"{t.path}: its episodes start at {first}, but an earlier "
-                                 f"session reached episode {last}")
-            if first > last + 1 and warn is not None:
-                warn(f"episodes {last + 1}-{first - 1} have no trace (trained with "
-                     f"--no-trace?); the recording skips them")
-            last = int(eps["episode"][-1])
-        for name, cols in t.topics.items():
-            for k, v in cols.items():
-                parts.setdefault(name, {}).setdefault(k, []).append(v)
-    return Trace(head.path, head.metadata,
-                 {name: {k: np.concatenate(v) for k, v in cols.items()}
-                  for name, cols in parts.items()})
+        if eps is None or not len(eps["episode"]):
+            continue
+        first = int(eps["episode"][0])
+        if first <= last:
+            raise TraceError(f"{t.path}: its episodes start at {first}, but an earlier "
+                             f"session reached episode {last}")
+        if first > last + 1 and warn is not None:
+            warn(f"episodes {last + 1}-{first - 1} have no trace (trained with --no-trace?); "
+                 "the recording skips them")
+        last = int(eps["episode"][-1])
