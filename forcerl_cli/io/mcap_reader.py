@@ -86,9 +86,6 @@ def read_trace(path: Path, topics: Iterable[str] | None = None) -> Trace:
     layout differs falls back to the protobuf decoder.  Raises ``TraceError`` on a missing,
     truncated, corrupt or foreign file.
     """
-    from mcap.exceptions import McapError
-    from mcap.reader import make_reader
-
     path = Path(path)
     want = set(topics) if topics is not None else None
     try:
@@ -96,54 +93,67 @@ def read_trace(path: Path, topics: Iterable[str] | None = None) -> Trace:
     except OSError as exc:
         raise TraceError(f"{path}: cannot open the trace ({exc.strerror})") from None
     with f:
-        head = f.read(len(MAGIC))
-        if head and not MAGIC.startswith(head):
-            raise _not_mcap(path, head)
-        f.seek(0)
-        try:
-            reader = make_reader(f, validate_crcs=True)
-            header = reader.get_header()
-            summary = reader.get_summary()
-            if summary is None:
-                raise _corrupt(path, "no summary section: the writer did not finish")
-            metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
-        except TraceError:
-            raise
-        except (McapError, struct.error, EOFError, ValueError, OSError, KeyError,
-                IndexError, zlib.error) as exc:
-            raise _corrupt(path, exc) from None
-        if header.profile != PROFILE or "forcerl.run" not in metadata:
-            raise TraceError(f"{path}: not a forcerl trace (profile {header.profile!r}); "
-                             "forcerl replays the train*.mcap and eval.mcap files it writes")
-        fmt = metadata["forcerl.run"].get("trace_format")
-        if fmt != TRACE_FORMAT:
-            raise TraceError(f"{path}: trace format {fmt!r}; this forcerl reads format "
-                             f"{TRACE_FORMAT}")
+        summary, metadata = _summary(f, path)
         channels = {cid: ch for cid, ch in summary.channels.items()
                     if ch.topic in TOPICS and (want is None or ch.topic in want)}
-        parts: dict[int, list[dict[str, np.ndarray]]] = {cid: [] for cid in channels}
-        try:
-            for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
-                ids = [cid for cid in ci.message_index_offsets if cid in channels]
-                if not ids:
-                    continue
-                data = _read_chunk(f, ci)
-                for cid in ids:
-                    offsets = _message_offsets(f, ci.message_index_offsets[cid])
-                    parts[cid].append(_decode(data, offsets, TOPICS[channels[cid].topic]))
-        except TraceError:
-            raise
-        except (struct.error, EOFError, ValueError, OSError, zlib.error, IndexError) as exc:
-            raise _corrupt(path, exc) from None
+        parts = _read_channels(f, path, summary, channels)
     trace = Trace(path, metadata)
     for cid, ch in channels.items():
         got = parts[cid]
-        schema = TOPICS[ch.topic]
-        if got:
-            trace.topics[ch.topic] = {k: np.concatenate([g[k] for g in got]) for k in got[0]}
-        else:
-            trace.topics[ch.topic] = empty_columns(schema)
+        trace.topics[ch.topic] = ({k: np.concatenate([g[k] for g in got]) for k in got[0]}
+                                  if got else empty_columns(TOPICS[ch.topic]))
     return trace
+
+
+def _summary(f: Any, path: Path) -> tuple[Any, dict[str, dict[str, str]]]:
+    """The summary section and the metadata of a forcerl trace open as ``f``, checked."""
+    from mcap.exceptions import McapError
+    from mcap.reader import make_reader
+
+    head = f.read(len(MAGIC))
+    if head and not MAGIC.startswith(head):
+        raise _not_mcap(path, head)
+    f.seek(0)
+    try:
+        reader = make_reader(f, validate_crcs=True)
+        header = reader.get_header()
+        summary = reader.get_summary()
+        if summary is None:
+            raise _corrupt(path, "no summary section: the writer did not finish")
+        metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+    except TraceError:
+        raise
+    except (McapError, struct.error, EOFError, ValueError, OSError, KeyError,
+            IndexError, zlib.error) as exc:
+        raise _corrupt(path, exc) from None
+    if header.profile != PROFILE or "forcerl.run" not in metadata:
+        raise TraceError(f"{path}: not a forcerl trace (profile {header.profile!r}); "
+                         "forcerl replays the train*.mcap and eval.mcap files it writes")
+    fmt = metadata["forcerl.run"].get("trace_format")
+    if fmt != TRACE_FORMAT:
+        raise TraceError(f"{path}: trace format {fmt!r}; this forcerl reads format "
+                         f"{TRACE_FORMAT}")
+    return summary, metadata
+
+
+def _read_channels(f: Any, path: Path, summary: Any, channels: dict[int, Any]
+                   ) -> dict[int, list[dict[str, np.ndarray]]]:
+    """Every chunk's messages of ``channels``, decoded in bulk, per channel id."""
+    parts: dict[int, list[dict[str, np.ndarray]]] = {cid: [] for cid in channels}
+    try:
+        for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+            ids = [cid for cid in ci.message_index_offsets if cid in channels]
+            if not ids:
+                continue
+            data = _read_chunk(f, ci)
+            for cid in ids:
+                offsets = _message_offsets(f, ci.message_index_offsets[cid])
+                parts[cid].append(_decode(data, offsets, TOPICS[channels[cid].topic]))
+    except TraceError:
+        raise
+    except (struct.error, EOFError, ValueError, OSError, zlib.error, IndexError) as exc:
+        raise _corrupt(path, exc) from None
+    return parts
 
 
 def empty_columns(schema: str) -> dict[str, np.ndarray]:
