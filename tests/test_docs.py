@@ -395,3 +395,14 @@ def test_inline_commands_exist(page: Path) -> None:
         wrong += [f"{span}: {w}" for w in words[2:]
                   if w.startswith("-") and w.strip("[]").split("=")[0] not in options]
     assert not wrong, f"{page.name}: {wrong}"
+
+
+@pytest.mark.parametrize("page", PAGES, ids=[str(p.relative_to(ROOT)) for p in PAGES])
+def test_named_files_exist(page: Path) -> None:
+    """Every file a page names as inline code (`experiments/sweep.py`, `tests/test_sb3.py`,
+    `benchmarks/bench_env.py`) exists: in the repository, or as a module of forcerl_cli/."""
+    missing = [name for name in re.findall(r"`((?:[\w.-]+/)*[\w-]+\.(?:py|yaml))`",
+                                           page.read_text())
+               if not (ROOT / name).exists() and not (PACKAGE / name).exists()
+               and ("/" in name or name.endswith(".py"))]
+    assert not missing, f"{page.name}: no such files {missing}"
