@@ -11,8 +11,8 @@ from clirun import invoke
 from forcerl_cli import load_experiment
 from forcerl_cli.evaluation.during_training import TableProbe, eval_interval
 from forcerl_cli.evaluation.protocol import Policy, evaluate
-from forcerl_cli.io.evaluations import EVAL_COLUMNS, read_evaluations, truncate_evaluations
 from forcerl_cli.rl.learning import AgentState, train
+from forcerl_cli.runs.evaluations import EVAL_COLUMNS, read_evaluations, truncate_evaluations
 
 
 @pytest.fixture

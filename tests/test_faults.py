@@ -17,9 +17,9 @@ import numpy as np
 import pytest
 from clirun import cli, one_error_line, spawn, wait_for
 
-from forcerl_cli.experiments.workers import alive_children
 from forcerl_cli.io.lock import pid_alive
 from forcerl_cli.io.storage import count_episode_rows, load_run, read_episodes
+from forcerl_cli.runs.workers import alive_children
 
 LONG = ["recommended", "episodes.count=100000000", "--quiet", "--no-trace"]
 

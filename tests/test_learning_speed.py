@@ -13,7 +13,7 @@ from forcerl_cli.evaluation.stats import (
     interquartile_mean,
 )
 from forcerl_cli.experiments.study import format_speed, group_curves, learning_speed
-from forcerl_cli.io.evaluations import append_evaluations
+from forcerl_cli.runs.evaluations import append_evaluations
 
 
 def test_first_reaching():

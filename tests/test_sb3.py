@@ -12,7 +12,7 @@ from clirun import invoke
 
 from forcerl_cli import load_experiment
 from forcerl_cli.errors import ConfigError
-from forcerl_cli.io.evaluations import read_evaluations
+from forcerl_cli.runs.evaluations import read_evaluations
 
 pytest.importorskip("stable_baselines3")  # the [sb3] extra; CI installs it
 
@@ -65,7 +65,7 @@ def test_continuous_observation(tmp_path):
     s = train(tmp_path, "dqn", 20, "learning.observation=continuous")
     cfg = load_experiment(Path(s["run_dir"]) / "config.yaml")
     assert cfg.learning.observation == "continuous"
-    from forcerl_cli.io import sb3_files
+    from forcerl_cli.learners import sb3_files
 
     model = sb3_files.load_model(Path(s["run_dir"]), cfg,
                                  json.loads((Path(s["run_dir"]) / "run.json").read_text()))
@@ -77,7 +77,7 @@ def test_same_seed_same_result(tmp_path):
     assert (a / "episodes.csv").read_text() == (b / "episodes.csv").read_text()
     ea, eb = read_evaluations(a), read_evaluations(b)
     assert np.array_equal(ea["successes"], eb["successes"])
-    from forcerl_cli.io import sb3_files
+    from forcerl_cli.learners import sb3_files
 
     cfg = load_experiment(a / "config.yaml")
     ma, mb = (sb3_files.load_model(d, cfg, json.loads((d / "run.json").read_text()))
@@ -105,7 +105,7 @@ def test_resume_continues_counters_schedule_and_buffer(tmp_path):
     # schedule at the env steps before it
     before = np.cumsum(rows[:, 5]) - 1
     assert np.allclose(eps, np.maximum(0.05, 1 - 0.95 * before / 300))
-    from forcerl_cli.io import sb3_files
+    from forcerl_cli.learners import sb3_files
 
     cfg = load_experiment(run / "config.yaml")
     info = json.loads((run / "run.json").read_text())
@@ -187,7 +187,7 @@ def test_batched_probe_equals_evaluate_policy(tmp_path):
     counts the successes evaluate_policy counts, start by start."""
     from forcerl_cli.evaluation.any_policy import evaluate_policy
     from forcerl_cli.evaluation.during_training import ModelProbe
-    from forcerl_cli.io import sb3_files
+    from forcerl_cli.learners import sb3_files
 
     for obs in ("discrete", "continuous"):
         run = Path(train(tmp_path, "dqn", 40, f"learning.observation={obs}")["run_dir"])

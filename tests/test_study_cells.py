@@ -11,7 +11,7 @@ from clirun import all_succeed
 from typer.testing import CliRunner
 
 from forcerl_cli.cli.main import app
-from forcerl_cli.experiments.workers import alive_children
+from forcerl_cli.runs.workers import alive_children
 
 ARGS = ["study", "thesis", "thesis:learning.terminal=absorb", "--seeds", "0-2", "--episodes",
         "6", "--starts", "4", "--json"]

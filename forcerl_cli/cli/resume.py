@@ -8,7 +8,7 @@ import typer
 
 from . import sinks as so
 from .common import MEMORY_LIMIT, user_errors
-from .train import report
+from .train import report, train_with_hooks
 
 
 @user_errors
@@ -32,24 +32,19 @@ def resume(
                         rerun_save=rerun_save, rerun_spawn=rerun_spawn)
     # first of all: a child process starts importing rerun on the second core
     with so.rerun_process(out) as rerun_proc:
-        from forcerl_cli.experiments.runner import load_for_resume, run_training, stop_on_sigint
         from forcerl_cli.io import resources, storage
-        from forcerl_cli.io.evaluations import truncate_evaluations
-        from forcerl_cli.io.lock import RunLock
+        from forcerl_cli.runs.folder import RunFolder
+        from forcerl_cli.runs.signals import stop_on_sigint
 
-        if not Path(run_dir).is_dir():
-            raise storage.CheckpointError(f"{run_dir}: no such run folder")
         # signals from here on stop the run cleanly, even while it loads and compiles
-        with stop_on_sigint(), RunLock(run_dir, storage.command_line()):  # one writer
-            cfg, agent, done = load_for_resume(run_dir)
-            n = episodes or cfg.episodes.count
-            resources.check(resources.training_estimate(cfg, done + n), f"resuming {run_dir}")
-            storage.truncate_episodes(run_dir, done)
-            truncate_evaluations(run_dir, done)
-            storage.append_command(run_dir)
-            sinks = so.training_sinks(cfg, run_dir, agent, n, out, rerun_proc)
-            summary = run_training(cfg, run_dir, agent, n, sinks=sinks, quiet=quiet or json_out,
-                                   checkpoint_seconds=checkpoint_seconds, label="resuming",
-                                   eval_every=eval_every, eval_starts=eval_starts)
+        with stop_on_sigint(), RunFolder.open(run_dir, command=storage.command_line()) as run:
+            n = episodes or run.cfg.episodes.count
+            done = run.learner.episodes_done
+            resources.check(resources.training_estimate(run.cfg, done + n),
+                            f"resuming {run_dir}")
+            summary = train_with_hooks(run, n, out, rerun_proc, "resuming",
+                                       quiet=quiet or json_out,
+                                       checkpoint_seconds=checkpoint_seconds,
+                                       eval_every=eval_every, eval_starts=eval_starts)
     report(summary, json_out)
     so.recording_kept(rerun_proc, summary["run_dir"])

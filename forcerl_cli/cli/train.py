@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
+from typing import Any
 
 import typer
 
@@ -46,50 +48,60 @@ def train(
                                "--seeds every run writes its train.mcap, which forcerl replay "
                                "turns into Rerun views")
         return train_group_command(args, seeds, episodes, runs_dir, json_out, quiet, out)
-    from forcerl_cli.experiments.runner import stop_on_sigint
+    from forcerl_cli.runs.signals import stop_on_sigint
 
     # first of all: a child process starts importing rerun on the second core; signals from
     # here on stop the run cleanly, even while it is created and compiled
     with so.rerun_process(out) as rerun_proc, stop_on_sigint():
-        from forcerl_cli.experiments.runner import run_training
         from forcerl_cli.io import resources, storage
-        from forcerl_cli.io.lock import RunLock
-        from forcerl_cli.rl.learning import AgentState
+        from forcerl_cli.learners.select import learner_for
+        from forcerl_cli.runs.folder import RunFolder
 
         cfg = load_from_args(args)
         n = episodes or cfg.episodes.count
         resources.check(resources.training_estimate(cfg, n), f"training {cfg.name}")
-        tabular = cfg.learning.algorithm == "q_learning"
-        agent = AgentState.new(cfg) if tabular else None
-        lock = RunLock(runs_dir, storage.command_line())
-
-        def prepare(folder: Path) -> None:  # the folder appears with its episode-0 checkpoint
-            lock.run_dir = folder
-            lock.acquire()
-            storage.write_text_atomic(folder / storage.CONFIG_FILE, cfg.to_yaml())
-            storage.write_text_atomic(folder / storage.COMMAND_FILE,
-                                      storage.command_line() + "\n")
-            if agent is not None:  # an SB3 run saves model.zip once it has trained
-                storage.save_checkpoint(folder, cfg, agent)
-            storage.write_run_json(folder, {"experiment": cfg.name, "seed": cfg.seed,
-                                            "status": "created", "episodes_done": 0,
-                                            "created": storage.now()})
-
-        try:
-            run_dir = storage.new_run_dir(cfg, runs_dir, prepare)
-        except BaseException:
-            lock.release()
-            raise
-        lock.run_dir = run_dir
-        with lock:
+        learner = learner_for(cfg)
+        with RunFolder.create(cfg, runs_dir, command=storage.command_line(),
+                              learner=learner) as run:
             if not quiet and not json_out:
                 typer.echo(f"training {cfg.name} (seed {cfg.seed}) for {n} episodes into "
-                           f"{run_dir}", err=True)
-            sinks = so.training_sinks(cfg, run_dir, agent, n, out, rerun_proc)
-            summary = run_training(cfg, run_dir, agent, n, sinks=sinks, quiet=quiet or json_out,
-                                   checkpoint_seconds=checkpoint_seconds)
+                           f"{run.path}", err=True)
+            summary = train_with_hooks(run, n, out, rerun_proc, "training",
+                                       quiet=quiet or json_out,
+                                       checkpoint_seconds=checkpoint_seconds)
     report(summary, json_out)
     so.recording_kept(rerun_proc, summary["run_dir"])
+
+
+class ProgressHook:
+    """The progress bar as a training hook: it counts the episodes of each chunk (no more
+    than the session's budget: SB3's parallel envs may end a few past it)."""
+
+    def __init__(self, bar: Any):
+        self.bar = bar
+
+    def chunk(self, cfg: Any, chunk: Any) -> None:
+        n = min(chunk.n, self.bar.total - self.bar.done)
+        if n > 0:
+            with contextlib.suppress(OSError):  # a closed terminal (SIGHUP)
+                self.bar.advance(n)
+
+    def close(self, status: str) -> None:
+        pass
+
+
+def train_with_hooks(run: Any, n: int, out: Any, rerun_proc: Any, label: str, *,
+                     quiet: bool, **options: Any) -> dict[str, Any]:
+    """``train_run`` with the command's sinks and its progress bar; the summary as JSON."""
+    from forcerl_cli.runs.training import StepSink, train_run
+    from forcerl_cli.viz.progress import Progress
+
+    learner = run.learner  # the table's step log feeds the trace and Rerun sinks
+    sinks = so.training_sinks(run.cfg, run.path, getattr(learner, "state", None), n, out,
+                              rerun_proc)
+    with Progress(n, label, quiet=quiet) as bar:
+        hooks = [*map(StepSink, sinks), ProgressHook(bar)]
+        return train_run(run, learner, n, hooks, **options).to_json()
 
 
 def report(summary: dict, json_out: bool) -> None:

@@ -464,7 +464,8 @@ def _evaluate_run(req: EvalRequest, run_dir: Path, open_stream: Any = None
     """The main policy of one run (a table's guide or an SB3 model): the config, the policy,
     the single start (or None), [its result] and the episodes the run has trained.
     ``open_stream(cfg, policy, start)`` gives the trace to stream the starts to (or None)."""
-    from forcerl_cli.io import sb3_files, storage
+    from forcerl_cli.io import storage
+    from forcerl_cli.learners import sb3_files
 
     if not sb3_files.is_sb3_run(run_dir):
         cfg, agent, _ = storage.load_run(run_dir)

@@ -50,10 +50,10 @@ def _train_one(raw: dict[str, Any], run_dir: str, episodes: int, outputs: Output
     """Worker: train one seed into ``run_dir`` (top level, so a process pool can pickle it);
     with ``outputs.trace`` the run writes its ``train.mcap`` as a single run does.
     """
-    from forcerl_cli.experiments import workers
     from forcerl_cli.experiments.runner import run_training
     from forcerl_cli.io.lock import RunLock
     from forcerl_cli.rl.learning import AgentState
+    from forcerl_cli.runs import workers
 
     if workers.stop_requested():
         return {"run_dir": run_dir, "status": "not started"}
@@ -107,9 +107,9 @@ def train_group(cfg: ExperimentConfig, seeds: list[int], runs_dir: Path, episode
     ``outputs.trace`` every run writes ``train.mcap`` (``trace_sinks.McapSink``); Rerun
     options do not apply to a group.
     """
-    from forcerl_cli.experiments import workers as wk
     from forcerl_cli.experiments.runner import stop_on_sigint
     from forcerl_cli.io import resources, storage
+    from forcerl_cli.runs import workers as wk
 
     resources.check(resources.training_estimate(cfg, episodes), f"training {cfg.name}")
 

@@ -40,7 +40,7 @@ class Column:
 
 def _load_policy(run: Path):  # -> (cfg, evaluator)
     """A table run's guide (compiled path) or an SB3 run's model (through the env)."""
-    from forcerl_cli.io import sb3_files
+    from forcerl_cli.learners import sb3_files
 
     if sb3_files.is_sb3_run(run):
         cfg, info = sb3_files.load_sb3_run(run)

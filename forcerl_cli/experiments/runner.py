@@ -121,7 +121,7 @@ def run_training(cfg: ExperimentConfig, run_dir: Path, agent: AgentState | None,
                                 should_stop=should_stop)
     assert agent is not None
     from forcerl_cli.evaluation.during_training import TableProbe, eval_interval, next_eval
-    from forcerl_cli.io.evaluations import append_evaluations
+    from forcerl_cli.runs.evaluations import append_evaluations
 
     every = eval_interval(cfg, eval_every)
     probe: TableProbe | None = None  # built at the first evaluation, inside the signal guard
@@ -272,12 +272,12 @@ def greedy_summary(row: dict[str, Any] | None) -> dict[str, Any]:
 
 def load_for_resume(run_dir: Path) -> tuple[ExperimentConfig, AgentState | None, int]:
     """The config, the table agent (None for an SB3 run) and the episodes done of a run."""
-    from forcerl_cli.io.sb3_files import is_sb3_run
+    from forcerl_cli.learners.sb3_files import is_sb3_run
 
     if not is_sb3_run(run_dir):
         cfg, agent = storage.load_run_or_new(run_dir)
         return cfg, agent, agent.episodes_done
-    from forcerl_cli.io.sb3_files import load_sb3_run
+    from forcerl_cli.learners.sb3_files import load_sb3_run
 
     cfg, info = load_sb3_run(run_dir)
     return cfg, None, int(info.get("episodes_done", 0))

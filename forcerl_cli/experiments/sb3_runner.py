@@ -60,7 +60,7 @@ from forcerl_cli import __version__
 from forcerl_cli.config import ExperimentConfig
 from forcerl_cli.errors import ConfigError, SimulationError
 from forcerl_cli.io import storage
-from forcerl_cli.io.sb3_files import (
+from forcerl_cli.learners.sb3_files import (
     MODEL_FILE,
     REPLAY_FILE,
     load_model,
@@ -130,7 +130,7 @@ def run_sb3_training(cfg: ExperimentConfig, run_dir: Path, n_episodes: int,
         point,
     )
     from forcerl_cli.experiments.runner import greedy_summary, peak_rss_mib, stop_on_sigint
-    from forcerl_cli.io.evaluations import append_evaluations
+    from forcerl_cli.runs.evaluations import append_evaluations
     from forcerl_cli.viz.progress import Progress
 
     sb3_module()

@@ -123,7 +123,7 @@ def run_entry(entry: StudyEntry, seeds: list[int], runs_dir: Path, n_starts: int
 def group_curves(group: Path) -> list[dict[str, Any]]:
     """The evaluation-during-training curve (``evaluations.csv``) of every seed of a group."""
     from forcerl_cli.experiments.groups import group_runs
-    from forcerl_cli.io.evaluations import read_evaluations
+    from forcerl_cli.runs.evaluations import read_evaluations
 
     _, runs = group_runs(group)
     return [read_evaluations(r) for r in runs]

@@ -43,7 +43,7 @@ def run_cell(raw: dict[str, Any], run_dir: str, episodes: int,
              n_starts: int | None) -> dict[str, Any]:
     """Train one seed into ``run_dir`` and test its greedy policy; return the cell's row."""
     from forcerl_cli.evaluation.protocol import eval_name, evaluate, parse_policy, write_evaluation
-    from forcerl_cli.experiments import workers
+    from forcerl_cli.runs import workers
     from forcerl_cli.experiments.runner import run_training
     from forcerl_cli.io import storage
     from forcerl_cli.io.lock import RunLock
@@ -71,14 +71,14 @@ def run_cell(raw: dict[str, Any], run_dir: str, episodes: int,
         r = evaluate(cfg, policy, guide=agent.guide, n_starts=n_starts)
     else:  # an SB3 learner: its saved model through the same protocol
         from forcerl_cli.evaluation.any_policy import evaluate_policy
-        from forcerl_cli.io import sb3_files
+        from forcerl_cli.learners import sb3_files
 
         scfg, info = sb3_files.load_sb3_run(run)
         r = evaluate_policy(scfg, sb3_files.load_model(run, scfg, info),
                             observation=cfg.learning.observation, n_starts=n_starts,
                             name="greedy")
     eval_seconds = time.perf_counter() - t0
-    from forcerl_cli.io.evaluations import read_evaluations
+    from forcerl_cli.runs.evaluations import read_evaluations
 
     # the curve travels with the cell: a distributed study's rows are built by a process
     # that may not see this machine's run folders
@@ -220,7 +220,7 @@ def _draw_curves(rows: list[dict[str, Any]], path: Path) -> None:
 def _drawer_main(parent_pid: int, inbox: Any) -> None:
     """The figure process: imports matplotlib while the parent loads the kernels (on the
     core that leaves idle), then draws the curves from the rows the parent sends."""
-    from forcerl_cli.experiments import workers as wk
+    from forcerl_cli.runs import workers as wk
 
     wk.follow_parent(parent_pid)
     from forcerl_cli.viz import figures
@@ -312,7 +312,7 @@ def run_cells_local(entries: list[StudyEntry], seeds: list[int], runs_dir: Path,
         folder = storage.new_stamped_dir(Path(runs_dir) / "studies")
         return folder, _finish(entries, cfgs, groups, results, seeds, folder,
                                time.perf_counter() - t0)
-    from forcerl_cli.experiments import workers as wk
+    from forcerl_cli.runs import workers as wk
 
     drawer = _Drawer()
     try:
@@ -448,7 +448,7 @@ def run_cells_distributed(entries: list[StudyEntry], seeds: list[int], runs_dir:
     _open_queue(url, name, ident, order, heartbeat)  # errors before any worker starts
     say(f"study {name!r} in {redact(url)}: {len(meta)} cells, {jobs} worker"
         f"{'s' if jobs > 1 else ''} here")
-    from forcerl_cli.experiments import workers
+    from forcerl_cli.runs import workers
 
     args = (url, name, ident, str(runs_dir), meta, order, heartbeat)
     bad = workers.run_alongside(jobs, _cell_child, (progress is not None, *args),

@@ -307,7 +307,7 @@ def run_sweep(spec: SweepSpec, url: str, name: str, jobs: int = 1,
     study = open_study(spec, url, name)  # errors (storage, space) before anything starts
     if header:
         say(header)
-    from forcerl_cli.experiments import workers
+    from forcerl_cli.runs import workers
 
     bad = workers.run_alongside(jobs, _child, (spec, url, name, quiet),
                                 lambda: run_worker(spec, url, name, say))

@@ -173,15 +173,16 @@ def check_folder_name(path: Path) -> None:
 
 
 def command_line() -> str:
+    """This process's command line, for ``command.txt`` (read by the CLI, passed down)."""
     return shlex.join([Path(sys.argv[0]).name, *sys.argv[1:]])
 
 
-def append_command(run_dir: Path) -> None:
-    """Add this process's command line to ``command.txt``."""
+def append_command(run_dir: Path, command: str) -> None:
+    """Add ``command`` to ``command.txt``."""
     path = Path(run_dir) / COMMAND_FILE
     try:
         with path.open("a") as f:
-            f.write(command_line() + "\n")
+            f.write(command + "\n")
     except OSError as exc:
         raise os_error(path, exc) from None
 

@@ -301,8 +301,9 @@ def force_convergence(cfg: ExperimentConfig, trace: Trace, f_ref: float, path: P
 def make_figures(run_dir: Path, start: tuple[float, float] = THESIS_START,
                  hold_force: float | None = None) -> tuple[list[Path], EvaluationResult]:
     """Write every figure of a run into ``run_dir/figures``; returns the files and the test."""
-    from forcerl_cli.io import sb3_files, storage
-    from forcerl_cli.io.evaluations import read_evaluations
+    from forcerl_cli.io import storage
+    from forcerl_cli.learners import sb3_files
+    from forcerl_cli.runs.evaluations import read_evaluations
 
     run_dir = Path(run_dir)
     if sb3_files.is_sb3_run(run_dir):
@@ -345,8 +346,9 @@ def _sb3_figures(run_dir: Path, start: tuple[float, float]
     from ``start`` (force, x and y, path) where the evaluation keeps its trace (no guide
     table to draw)."""
     from forcerl_cli.evaluation.any_policy import evaluate_policy
-    from forcerl_cli.io import sb3_files, storage
-    from forcerl_cli.io.evaluations import read_evaluations
+    from forcerl_cli.io import storage
+    from forcerl_cli.learners import sb3_files
+    from forcerl_cli.runs.evaluations import read_evaluations
 
     cfg, info = sb3_files.load_sb3_run(run_dir)
     model = sb3_files.load_model(run_dir, cfg, info)

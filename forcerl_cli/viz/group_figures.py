@@ -52,7 +52,7 @@ def group_figures(group: Path, manifest: dict, runs: list[Path],
     and ``runs`` as ``experiments.groups.group_runs`` reads them."""
     from forcerl_cli.config import load_experiment
     from forcerl_cli.io import storage
-    from forcerl_cli.io.evaluations import read_evaluations
+    from forcerl_cli.runs.evaluations import read_evaluations
 
     got = GroupFigures()
     curves, evals = {}, {}

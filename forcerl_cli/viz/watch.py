@@ -59,7 +59,7 @@ class Greedy:
         """Itself with an SB3 run's model loaded (imports torch: a few seconds)."""
         if self.info is None or self.model is not None:
             return self
-        from forcerl_cli.io import sb3_files
+        from forcerl_cli.learners import sb3_files
 
         return dataclasses.replace(
             self, model=sb3_files.load_model(self.run_dir, self.cfg, self.info))
@@ -68,7 +68,8 @@ class Greedy:
 def load_greedy(run_dir: Path) -> Greedy:
     """The run's config and greedy policy, checked as ``forcerl evaluate`` checks them (the
     checkpoint, or the SB3 model file's hash; the model itself is loaded by ``with_model``)."""
-    from forcerl_cli.io import sb3_files, storage
+    from forcerl_cli.io import storage
+    from forcerl_cli.learners import sb3_files
 
     if not sb3_files.is_sb3_run(run_dir):
         cfg, agent, _ = storage.load_run(run_dir)

@@ -1,0 +1,1 @@
+"""Learners behind one seam (``base.Learner``): the Q-table and SB3 agents."""

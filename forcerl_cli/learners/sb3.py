@@ -1,0 +1,234 @@
+"""Stable-Baselines3 agents (DQN, PPO, A2C) on ``envs.WallPushEnv`` behind the learner seam.
+
+The same run folder as a table's (``runs.folder``), with the SB3 model in place of
+``qtable.npz``:
+
+==================  ==============================================================
+model.zip           ``model.save``: SB3's zip (network weights, optimiser, counters)
+replay_buffer.pkl   DQN only: ``model.save_replay_buffer``
+episodes.csv        one row per training episode, the table's columns (epsilon: DQN's
+                    exploration rate; 0 for PPO and A2C, which sample their policy)
+tensorboard/        with ``sb3.tensorboard: true``: SB3's TensorBoard log, one run
+                    ``<ALGO>_1`` that ``resume`` continues (same folder, env-step axis)
+==================  ==============================================================
+
+run.json records the SHA-256 of model.zip and replay_buffer.pkl (``sb3_files``).
+
+**Logging.** ``sb3.verbose`` (0, 1, 2) is SB3's: its training table and messages go to
+stderr, beside the progress bar, so stdout keeps the summary (and ``--json``) alone.  The
+logger (table and TensorBoard) gets SB3's keys (``rollout/ep_rew_mean`` from a
+``VecMonitor``, ``train/loss``, ...) and forcerl's: ``rollout/filtered_reward`` (the
+learning curve's filter), ``rollout/success_rate`` (the last 100 training episodes) and, at
+each evaluation during training, ``eval/success_rate`` with its Wilson interval
+(``eval/ci_low``, ``eval/ci_high``) and ``eval/episode``.
+
+**Budgets** stay in episodes: ``learn`` gets an upper bound of env steps and the callback
+stops it when the training loop says so (``take`` returns False).  The schedules (DQN's
+``exploration_fraction``) span the run's planned budget, ``episodes.count`` x
+``episodes.steps`` env steps counted from the run's first step, whatever ``-n`` a single
+call has: ``learn(total_timesteps=...)`` is given what is left of that budget, and
+``resume`` loads the model and the replay buffer and calls
+``learn(reset_num_timesteps=False)``, so the step counter, the exploration schedule and the
+buffer continue where they were.  A call that trains past the planned budget stretches
+the schedules over its own, longer total.
+
+**Determinism.** torch runs on one thread (``torch.set_num_threads(1)``) on the CPU, and
+the model is seeded with the run's seed (Python, numpy, torch, the env starts), so the
+same config and seed give the same weights, episodes and evaluations on one machine
+(``tests/test_sb3.py``).  A resumed run continues the counters and the buffer but not the
+random streams of an uninterrupted one, so it is not bit-identical to a longer run.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from forcerl_cli.config import ExperimentConfig
+from forcerl_cli.errors import ConfigError, SimulationError
+from forcerl_cli.io import storage
+from forcerl_cli.learners.base import Chunk, EpisodeFilter, episode_rows
+from forcerl_cli.learners.sb3_files import MODEL_FILE, REPLAY_FILE, load_model, sb3_module, sha256
+
+TENSORBOARD_DIR = "tensorboard"
+
+
+def make_env(cfg: ExperimentConfig, seed: int) -> Any:
+    """The SB3 vector env: ``sb3.n_envs`` copies of ``WallPushEnv``, seeded seed, seed+1, ..."""
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor
+
+    from forcerl_cli.envs import WallPushEnv
+
+    n = int(cfg.sb3.get("n_envs", 1))
+    obs = cfg.learning.observation
+    env = VecMonitor(DummyVecEnv([lambda: WallPushEnv(cfg, observation=obs)
+                                  for _ in range(n)]))  # episode returns for SB3's logger
+    env.seed(seed)
+    return env
+
+
+def tensorboard_dir(cfg: ExperimentConfig, run_dir: Path | None) -> str | None:
+    """Where SB3 writes its TensorBoard log (``tensorboard_log``): the run folder's
+    ``tensorboard/`` with ``sb3.tensorboard: true``, else None (no log)."""
+    if run_dir is None or not cfg.sb3.get("tensorboard"):
+        return None
+    return str(Path(run_dir) / TENSORBOARD_DIR)
+
+
+def sb3_output() -> contextlib.AbstractContextManager[Any]:
+    """SB3 prints (its ``verbose`` table and messages) to stdout: send them to stderr."""
+    return contextlib.redirect_stdout(sys.stderr)
+
+
+def new_model(cfg: ExperimentConfig, run_dir: Path | None = None) -> Any:
+    """A fresh SB3 model of ``learning.algorithm`` with the ``sb3`` hyperparameters, logging
+    to TensorBoard in ``run_dir`` if the experiment asks for it."""
+    from forcerl_cli.sb3_params import algorithm_class, constructor_kwargs
+
+    sb3_module()
+    cls = algorithm_class(cfg.learning.algorithm)
+    kwargs = {"verbose": 0} | constructor_kwargs(cfg.sb3)
+    try:
+        with sb3_output():
+            return cls("MlpPolicy", make_env(cfg, cfg.seed), seed=cfg.seed, device="cpu",
+                       tensorboard_log=tensorboard_dir(cfg, run_dir), **kwargs)
+    except (TypeError, ValueError, AssertionError) as exc:
+        raise ConfigError(f"sb3: {cfg.learning.algorithm.upper()} refused the "
+                          f"hyperparameters: {str(exc).splitlines()[0]}") from None
+
+
+class SB3Learner:
+    """An SB3 model; created at ``start`` (new) or loaded from a checked run folder."""
+
+    def __init__(self, cfg: ExperimentConfig, info: dict[str, Any] | None = None,
+                 folder: Path | None = None):
+        self.cfg, self.model = cfg, None
+        info = info or {}
+        self._done = int(info.get("episodes_done", 0))
+        self._filter = EpisodeFilter(cfg, float(info.get("filtered", 0.0)),
+                                     float(info.get("filtered_heavy", 0.0)))
+        self._saved = folder  # the folder whose model.zip start() loads
+        self._info = info
+        self._probe: Any = None
+        self._recent: list[int] = []
+
+    @property
+    def episodes_done(self) -> int:
+        return self._done
+
+    @property
+    def env_steps(self) -> int:
+        return int(self.model.num_timesteps) if self.model is not None else 0
+
+    @property
+    def substeps(self) -> int:
+        return self.env_steps * self.cfg.simulation.substeps_per_step
+
+    @property
+    def filtered(self) -> tuple[float, float]:
+        return self._filter.filtered, self._filter.heavy
+
+    def start(self, folder: Path) -> None:
+        if self.model is not None:
+            return
+        if self._saved is None:
+            self.model = new_model(self.cfg, folder)
+            return
+        with sb3_output():
+            self.model = load_model(self._saved, self.cfg, self._info,
+                                    env=make_env(self.cfg, self.cfg.seed + self._done))
+        # the folder it logs to now (the zip holds the path of the first training)
+        self.model.tensorboard_log = tensorboard_dir(self.cfg, folder)
+
+    def train(self, n: int, take: Callable[[Chunk], bool], every: int | None) -> None:
+        model, cfg = self.model, self.cfg
+        now = int(model.num_timesteps)
+        budget = n * cfg.episodes.steps  # an upper bound: the callback ends learn
+        planned = cfg.episodes.count * cfg.episodes.steps - now  # what the schedules span
+        try:
+            with sb3_output():  # entered inside the progress bar: SB3's lines print above it
+                # one TensorBoard run <ALGO>_1: a resume (counters kept) continues it
+                model.learn(total_timesteps=max(budget, planned),
+                            callback=_callback(self, take), reset_num_timesteps=now == 0,
+                            progress_bar=False, tb_log_name=cfg.learning.algorithm.upper())
+        finally:
+            model.logger.close()
+
+    def episodes_of_step(self, step: dict[str, Any], acc: np.ndarray) -> list[tuple]:
+        """The rows of the episodes that ended at this env step (``acc``: each env's reward
+        sum and step count so far)."""
+        infos, dones, rewards = step["infos"], step["dones"], step["rewards"]
+        eps = float(getattr(self.model, "exploration_rate", 0.0))
+        bonus = self.cfg.learning.success_bonus
+        rows = []
+        for i, d in enumerate(dones):
+            success = bool(infos[i].get("success"))
+            acc[i] += (rewards[i] - (bonus if success else 0.0), 1)
+            if d:
+                self._done += 1
+                r = acc[i, 0] / acc[i, 1]
+                rows.append((self._done, r, *self._filter.add(r), eps, acc[i, 1],
+                             float(success)))
+                self._recent = [*self._recent[-99:], int(success)]
+                self.model.logger.record("rollout/filtered_reward", self._filter.filtered)
+                self.model.logger.record("rollout/success_rate", float(np.mean(self._recent)))
+                acc[i] = 0.0
+            if infos[i].get("blown_up"):
+                raise SimulationError(
+                    f"the simulation blew up in episode {self._done + 1}: lower "
+                    f"wall.stiffness or simulation.dt (= {self.cfg.simulation.dt:g} s)")
+        return rows
+
+    def save(self, folder: Path) -> dict[str, Any]:
+        if self.model is None:  # nothing trained yet: model.zip appears once it has trained
+            return {}
+        model, out = self.model, {}
+        with storage.atomic_open(folder / MODEL_FILE) as f:
+            model.save(f)
+        out["model_sha256"] = sha256(folder / MODEL_FILE)
+        if hasattr(model, "save_replay_buffer") and model.replay_buffer is not None:
+            with storage.atomic_open(folder / REPLAY_FILE) as f:
+                model.save_replay_buffer(f)
+            out["replay_sha256"] = sha256(folder / REPLAY_FILE)
+        return out
+
+    def greedy_successes(self, n_starts: int | None) -> tuple[int, int]:
+        if self._probe is None:
+            from forcerl_cli.evaluation.during_training import ModelProbe
+
+            self._probe = ModelProbe(self.cfg, n_starts)
+        return self._probe.successes(self.model), len(self._probe.starts)
+
+    def note_evaluation(self, row: dict[str, Any]) -> None:
+        for key in ("success_rate", "ci_low", "ci_high", "episode"):  # as SB3's EvalCallback
+            self.model.logger.record(f"eval/{key}", row[key])
+        with sb3_output():
+            self.model.logger.dump(int(self.model.num_timesteps))
+
+
+def _callback(learner: SB3Learner, take: Callable[[Chunk], bool]) -> Any:
+    """An SB3 callback whose ``_on_step`` turns the step's ended episodes into a chunk and
+    returns what ``take`` says (SB3's bool contract: False stops ``learn``)."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Episodes(BaseCallback):
+        def __init__(self) -> None:
+            super().__init__()
+            self.acc = np.zeros((learner.model.get_env().num_envs, 2))
+            self.t_last = time.perf_counter()
+            self.stopped = False
+
+        def _on_step(self) -> bool:
+            rows = learner.episodes_of_step(self.locals, self.acc)
+            chunk = Chunk(episode_rows(rows), time.perf_counter() - self.t_last)
+            self.stopped = not take(chunk)
+            self.t_last = time.perf_counter()
+            return not self.stopped
+
+    return Episodes()

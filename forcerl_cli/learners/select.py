@@ -1,0 +1,43 @@
+"""The one place that branches on ``learning.algorithm``: which learner trains a config, and
+which learner a run folder holds."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from forcerl_cli.config import ExperimentConfig
+from forcerl_cli.learners.base import Learner
+
+TABLE = "q_learning"
+
+
+def is_tabular(cfg: ExperimentConfig) -> bool:
+    """The config trains a Q-table (``learning.algorithm: q_learning``), not an SB3 agent."""
+    return cfg.learning.algorithm == TABLE
+
+
+def learner_for(cfg: ExperimentConfig) -> Learner:
+    """A new learner of ``cfg``'s algorithm, at episode 0."""
+    if is_tabular(cfg):
+        from forcerl_cli.learners.tabular import TabularLearner
+
+        return TabularLearner(cfg)
+    from forcerl_cli.learners.sb3 import SB3Learner
+
+    return SB3Learner(cfg)
+
+
+def open_learner(folder: Path) -> tuple[ExperimentConfig, Learner]:
+    """The config and the learner saved in a run folder, checked (``storage.load_run``,
+    ``sb3_files.load_sb3_run``); a folder with its config only starts at episode 0."""
+    from forcerl_cli.learners import sb3_files
+
+    if sb3_files.is_sb3_run(folder):
+        from forcerl_cli.learners.sb3 import SB3Learner
+
+        cfg, info = sb3_files.load_sb3_run(folder)
+        return cfg, SB3Learner(cfg, info, folder)
+    from forcerl_cli.learners.tabular import TabularLearner
+
+    table = TabularLearner.load(folder)
+    return table.cfg, table if is_tabular(table.cfg) else learner_for(table.cfg)
