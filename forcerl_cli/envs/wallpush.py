@@ -31,6 +31,8 @@ from forcerl_cli.sim.layouts import (
     N_EV,
     N_OBS,
     N_STATE,
+    O_FX,
+    O_LATCH,
     OBSERVATION,
     OK,
     S_Q1,
@@ -105,7 +107,7 @@ def observation_space(cfg: ExperimentConfig, observation: str) -> spaces.Space:
     high = np.array([1, 1, 1, 1, vmax, vmax, a.reach, a.reach, vtool, vtool, fmax, fmax, 1],
                     dtype=np.float64)
     low = -high
-    low[10], low[12] = 0.0, 0.0  # the wall never pulls; the latch is 0 or 1
+    low[O_FX] = low[O_LATCH] = 0.0  # the wall never pulls; the latch is 0 or 1
     return spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
 
 

@@ -33,8 +33,9 @@ from forcerl_cli.evaluation.handover import hand_over, handover_metrics
 from forcerl_cli.evaluation.outcomes import classify
 from forcerl_cli.evaluation.policies import Policy, check_guide
 from forcerl_cli.evaluation.results import EvaluationResult, StartResult
-from forcerl_cli.evaluation.rollout import check_start, evaluation_starts, start_rng
+from forcerl_cli.evaluation.starts import check_start
 from forcerl_cli.sim import layouts as lay
+from forcerl_cli.sim.compiled import CompiledArm, evaluation_starts, start_rng
 from forcerl_cli.sim.model import forward_kinematics
 
 Actor = Callable[[Any], Any]
@@ -167,10 +168,10 @@ def evaluate_policy(cfg: ExperimentConfig, policy: Any, *, observation: str = "d
         metrics = None
         if hand and status == lay.OK and success >= 0 and k < n_total:
             # k is the substep after success: the regulator takes over from this state
-            status, phase2 = hand_over(cfg, env.params, env.state, k, n_total - k,
-                                       hold_force, f0)
+            arm = CompiledArm(cfg, params=env.params)
+            status, phase2 = hand_over(cfg, arm, env.state, k, n_total - k, hold_force, f0)
             if len(phase2):
-                force = np.hypot(phase2[:, lay.R_FX], phase2[:, lay.R_FY])
+                force = np.hypot(phase2["fx"], phase2["fy"])
                 peak, last = max(peak, float(force.max())), float(force[-1])
             metrics = handover_metrics(cfg, phase2, hold_force, f0)
         x0, y0 = forward_kinematics(cfg.arm, q)

@@ -8,9 +8,9 @@ every evaluation).  The row it gives (``point``) goes to ``evaluations.csv``.
 ``TableProbe`` evaluates a guide table like ``protocol.evaluate`` does, with one saving: a
 start stops simulating once it has succeeded (the outcome can no longer change), so a good
 policy costs a fraction of the 6 s horizon.  Its success count (what training records)
-comes from ``kernels.greedy_success``, which steps with the training kernel's compiled
+comes from ``CompiledArm.greedy_success``, which steps with the training kernel's compiled
 ``learning_step``, so that ``train`` compiles no evaluation kernel; the full outcome
-categories (and a lookup every substep) take ``kernels.rollout``.
+categories (and a lookup every substep) take ``CompiledArm.rollout``.
 ``tests/test_eval_curve.py`` checks both against ``protocol.evaluate``.
 """
 
@@ -23,10 +23,9 @@ import numpy as np
 
 from forcerl_cli.config import ExperimentConfig
 from forcerl_cli.evaluation.outcomes import classify
-from forcerl_cli.evaluation.policies import Policy
-from forcerl_cli.evaluation.rollout import CompiledRollout, evaluation_starts, start_rng
 from forcerl_cli.evaluation.stats import wilson_interval
 from forcerl_cli.sim import layouts as lay
+from forcerl_cli.sim.compiled import CompiledArm, CompiledRollout, evaluation_starts, start_rng
 
 AUTO_MAX_EVALUATIONS = 10
 AUTO_MIN_EVALUATIONS = 5
@@ -83,12 +82,12 @@ class TableProbe:
         self.cfg = cfg
         self.starts = evaluation_starts(cfg, n_starts or cfg.evaluation.eval_starts)
         self._n = round(cfg.evaluation.duration / cfg.simulation.dt)
-        self._p: np.ndarray | None = None  # packed on first use (it imports the kernels)
+        self._arm: CompiledArm | None = None  # made on first use (it imports the kernels)
 
     def outcomes(self, guide: np.ndarray) -> list[str]:
         """The outcome (``outcomes.OUTCOMES``) of each start under the greedy ``guide``."""
         guide = np.ascontiguousarray(guide, dtype=np.int64).reshape(-1)
-        sim = CompiledRollout(self.cfg, Policy(kind="greedy"), guide, self._n,
+        sim = CompiledRollout(self.cfg, lay.POLICY_GUIDE, guide, self._n,
                               self.cfg.evaluation.lookup)
         out = []
         for i, q in enumerate(self.starts):
@@ -101,20 +100,11 @@ class TableProbe:
         """How many starts succeed under the greedy ``guide``."""
         if self.cfg.evaluation.lookup != "step":
             return sum(o == "success" for o in self.outcomes(guide))
-        from forcerl_cli.sim import kernels
-
         guide = np.ascontiguousarray(guide, dtype=np.int64).reshape(-1)
-        if self._p is None:
-            self._p = kernels.pack(self.cfg)
-        p, rk4 = self._p, kernels.integrator_arg(self._p)
-        done = 0
-        for i, q in enumerate(self.starts):
-            st = np.zeros(lay.N_STATE)
-            st[lay.S_Q1], st[lay.S_Q2] = q[0], q[1]
-            _, success = kernels.greedy_success(p, st, guide, self._n, start_rng(self.cfg, i),
-                                                rk4)
-            done += bool(success)
-        return done
+        if self._arm is None:
+            self._arm = CompiledArm(self.cfg)
+        return sum(self._arm.greedy_success(q, guide, self._n, start_rng(self.cfg, i))
+                   for i, q in enumerate(self.starts))
 
 
 class ModelProbe:

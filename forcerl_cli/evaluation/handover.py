@@ -3,7 +3,8 @@ from the policy and holds ``F_ref`` against the recess floor (``docs/model.md``,
 "Force hand-over").
 
 ``hand_over`` continues a rollout from the state it stopped in, at the substep after
-success, with the compiled ``kernels.regulate``; ``reference_regulate`` is its readable
+success, with the compiled regulator (``sim.compiled.CompiledArm.regulate``, which runs
+``kernels.regulate``); ``reference_regulate`` is its readable
 twin; ``handover_metrics`` measures how the force settled.
 """
 
@@ -15,6 +16,7 @@ import numpy as np
 
 from forcerl_cli.config import ExperimentConfig
 from forcerl_cli.sim import layouts as lay
+from forcerl_cli.sim.compiled import CompiledArm
 from forcerl_cli.sim.model import jacobian
 from forcerl_cli.sim.simulation import ArmState, reference_substep
 
@@ -42,26 +44,26 @@ class HandoverMetrics:
 
 
 def regulator_gains(cfg: ExperimentConfig) -> np.ndarray:
-    """Packed gains of ``kernels.regulate`` (``kernels.G_*`` order)."""
+    """The gains of the compiled regulator, one ``layouts.GAINS`` row."""
     e = cfg.evaluation
-    return np.array([e.hold_kp, e.hold_ki, e.hold_damping, e.hold_tangential_damping,
-                     e.hold_force_limit])
+    gains = np.zeros(lay.GAINS.n)
+    gains[lay.G_KP], gains[lay.G_KI], gains[lay.G_DAMPING] = e.hold_kp, e.hold_ki, e.hold_damping
+    gains[lay.G_TANGENTIAL_DAMPING] = e.hold_tangential_damping
+    gains[lay.G_FORCE_LIMIT] = e.hold_force_limit
+    return gains
 
 
-def hand_over(cfg: ExperimentConfig, p: np.ndarray, st: np.ndarray, k0: int, n_substeps: int,
-              f_ref: float, f0: float) -> tuple[int, np.ndarray]:
+def hand_over(cfg: ExperimentConfig, arm: CompiledArm, st: np.ndarray, k0: int,
+              n_substeps: int, f_ref: float, f0: float) -> tuple[int, lay.Rows]:
     """Regulate the contact force to ``f_ref`` [N] for ``n_substeps`` from state ``st`` (in
     place), the first regulated substep being substep ``k0`` of the run and ``f0`` [N] the
     normal force measured by the substep before it.
 
     Returns (status, the regulated substeps as ``layouts.RECORD`` rows).
     """
-    from forcerl_cli.sim import kernels
-
-    rows = lay.RECORD.zeros(n_substeps)
-    status, n = kernels.regulate(p, st, n_substeps, k0, f_ref, regulator_gains(cfg), f0, rows,
-                                 True)
-    return status, rows[:n]
+    out = arm.regulate(st, n_substeps, first_substep=k0, f_ref=f_ref,
+                       gains=regulator_gains(cfg), f_measured=f0)
+    return out.status, out.record
 
 
 def reference_regulate(cfg: ExperimentConfig, state: ArmState, n_substeps: int, f_ref: float,
@@ -92,13 +94,14 @@ def reference_regulate(cfg: ExperimentConfig, state: ArmState, n_substeps: int, 
     return np.array(rows).reshape(-1, 4)
 
 
-def handover_metrics(cfg: ExperimentConfig, record: np.ndarray, f_ref: float,
+def handover_metrics(cfg: ExperimentConfig, record: lay.Rows | np.ndarray, f_ref: float,
                      f0: float) -> HandoverMetrics | None:
-    """Settling time, overshoot and steady-state error of the regulated part of a record."""
+    """Settling time, overshoot and steady-state error of the regulated part of a record
+    (``layouts.RECORD`` rows)."""
     if len(record) == 0:
         return None
-    f = record[:, lay.R_FX]
-    t = record[:, lay.R_T]
+    rows = lay.RECORD.rows(np.asarray(record))
+    f, t = rows["fx"], rows["t"]
     t0 = float(t[0])
     band = cfg.evaluation.settle_band * f_ref
     outside = np.flatnonzero(np.abs(f - f_ref) > band)

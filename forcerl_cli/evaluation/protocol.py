@@ -1,7 +1,7 @@
 """The test simulation: a policy drives the arm from fixed starts (``docs/model.md``,
 section "Evaluation protocol").
 
-``evaluate`` simulates every start once with the compiled rollout (``rollout``), classifies
+``evaluate`` simulates every start once with the compiled rollout (``sim.compiled``), classifies
 its outcome (``outcomes``) and, with ``hold_force``, hands over at success to the force
 regulator, continuing from the state the rollout stopped in (``handover``).  It returns an
 ``EvaluationResult`` (``results``).  This module is the evaluation's public face: the
@@ -37,14 +37,9 @@ from forcerl_cli.evaluation.policies import (
     parse_policy,
 )
 from forcerl_cli.evaluation.results import EvaluationResult, StartResult, Trace
-from forcerl_cli.evaluation.rollout import (
-    THESIS_START,
-    CompiledRollout,
-    check_start,
-    evaluation_starts,
-    parse_start,
-)
+from forcerl_cli.evaluation.starts import THESIS_START, check_start, parse_start
 from forcerl_cli.sim import layouts as lay
+from forcerl_cli.sim.compiled import CompiledRollout, evaluation_starts
 from forcerl_cli.sim.model import forward_kinematics
 
 
@@ -89,7 +84,8 @@ def evaluate(cfg: ExperimentConfig, policy: Policy, *, guide: np.ndarray | None 
 
     dt = cfg.simulation.dt
     n_sub = round(duration / dt)
-    sim = CompiledRollout(cfg, policy, guide, n_sub, lookup)
+    sim = CompiledRollout(cfg, lay.POLICY_CODES[policy.kind], guide, n_sub, lookup,
+                          policy.action)
     hand = hold_force is not None
     rows, traces = [], {}
 
@@ -104,11 +100,11 @@ def evaluate(cfg: ExperimentConfig, policy: Policy, *, guide: np.ndarray | None 
         metrics, handover_k = None, -1
         if hand and s.status == lay.OK and s.success >= 0 and s.substeps < n_sub:
             handover_k = s.substeps  # the substep after success
-            f0 = float(record[s.success, lay.R_FX])
-            status, phase2 = hand_over(cfg, sim.p, ro.state, handover_k, n_sub - handover_k,
+            f0 = float(record["fx"][s.success])
+            status, phase2 = hand_over(cfg, sim.arm, ro.state, handover_k, n_sub - handover_k,
                                        hold_force, f0)
-            record = np.concatenate([record, phase2])
-            force = np.hypot(record[:, lay.R_FX], record[:, lay.R_FY])
+            record = record.then(phase2)
+            force = np.hypot(record["fx"], record["fy"])
             peak, last = float(force.max()), float(force[-1])
             metrics = handover_metrics(cfg, phase2, hold_force, f0)
         outcome = classify(blown_up=status != lay.OK, success=s.success >= 0,

@@ -9,12 +9,11 @@ import statistics
 from dataclasses import dataclass, field
 from typing import Any
 
-import numpy as np
-
 from forcerl_cli.evaluation.handover import HandoverMetrics
 from forcerl_cli.evaluation.outcomes import OUTCOMES
 from forcerl_cli.evaluation.policies import Policy
 from forcerl_cli.evaluation.stats import wilson_interval
+from forcerl_cli.sim.layouts import Rows
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -59,14 +58,15 @@ class StartResult:
 class Trace:
     """The full record of one traced start, for figures, MCAP and Rerun.
 
-    ``record`` has one row per substep in the ``layouts.RECORD`` layout (``R_*`` columns:
-    time, joint angles and speeds, tool position and speed, contact and commanded forces,
-    action, latch and success counter, each with its unit in the field table).  ``events`` maps
+    ``record`` has one row per substep in the ``layouts.RECORD`` layout, read by name
+    (``record["fx"]``: time, joint angles and speeds, tool position and speed, contact and
+    commanded forces, action, latch and success counter, each with its unit in the field
+    table).  ``events`` maps
     ``first_contact_s``, ``recess_s``, ``success_s`` and ``handover_s`` to times [s] or None.
     """
 
     start_index: int
-    record: np.ndarray
+    record: Rows
     events: dict[str, float | None]
 
 

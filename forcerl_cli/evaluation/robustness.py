@@ -9,7 +9,8 @@ draws every factor uniformly between its lowest and highest level).  Sensor nois
 seed and the start index, so every policy sees the same perturbed starts and the same noise.
 
 A policy is anything with ``outcomes(cfg, p_list, starts, streams) -> list[str]``
-(``Evaluator``); ``TableEvaluator`` runs a learned guide table through ``kernels.rollout``.
+(``Evaluator``); ``TableEvaluator`` runs a learned guide table through
+``sim.compiled.CompiledArm.rollout``.
 Other learners plug in by implementing the same protocol.
 """
 
@@ -128,27 +129,22 @@ class Evaluator(Protocol):
 
 @dataclass
 class TableEvaluator:
-    """A learned guide table (greedy policy), run by ``kernels.rollout``."""
+    """A learned guide table (greedy policy), run by ``CompiledArm.rollout``."""
 
     guide: np.ndarray
 
     def outcomes(self, cfg: ExperimentConfig, draws: list[Draw], starts: np.ndarray,
                  streams: list[np.random.Generator]) -> list[str]:
-        from forcerl_cli.sim import kernels
+        from forcerl_cli.sim.compiled import CompiledArm
 
         guide = np.ascontiguousarray(self.guide, dtype=np.int64).reshape(-1)
         n_sub = round(cfg.evaluation.duration / cfg.simulation.dt)
         every = cfg.evaluation.lookup == "substep"
-        rec = np.zeros((1, lay.N_REC))
-        actions = np.zeros(1, np.int64)
         out = []
         for d, q, rng in zip(draws, starts, streams, strict=True):
-            p = kernels.pack(cfg, d)
-            st = np.zeros(lay.N_STATE)
-            st[0], st[1] = q
-            status, fc, rc, sa, *_ = kernels.rollout(p, st, n_sub, lay.POLICY_GUIDE, guide,
-                                                     0, actions, every, rng, rec, False)
-            out.append(outcome_of(status != lay.OK, fc, rc, sa))
+            s = CompiledArm(cfg, d).rollout(q, n_sub, policy=lay.POLICY_GUIDE, rng=rng,
+                                            guide=guide, lookup_every_substep=every).summary
+            out.append(outcome_of(s.status != lay.OK, s.first_contact, s.recess, s.success))
         return out
 
 
@@ -221,19 +217,16 @@ def condition_starts(ccfg: ExperimentConfig, streams: list[np.random.Generator]
     Starts are sampled like ``protocol.evaluation_starts`` (generator seeded by
     ``evaluation.seed``), each in front of the wall its draw gives.
     """
-    from forcerl_cli.sim import kernels
+    from forcerl_cli.sim.compiled import CompiledArm
     from forcerl_cli.sim.perturbation import sample
 
-    draws = [sample(ccfg, rng) if ccfg.perturbation.randomised else fixed(ccfg)
-             for rng in streams]
+    randomised = ccfg.perturbation.randomised
+    draws = [sample(ccfg, rng) if randomised else fixed(ccfg) for rng in streams]
     rng = np.random.Generator(np.random.PCG64(ccfg.evaluation.seed))
-    st = np.zeros(lay.N_STATE)
-    starts = np.empty((len(draws), 2))
-    p = kernels.pack(ccfg, draws[0]) if not ccfg.perturbation.randomised else None
-    for i, d in enumerate(draws):
-        kernels.sample_start(kernels.pack(ccfg, d) if p is None else p, rng, st)
-        starts[i] = st[0], st[1]
-    return draws, starts
+    if not randomised:
+        return draws, CompiledArm(ccfg, draws[0]).sample_starts(len(draws), rng)
+    return draws, np.array([CompiledArm(ccfg, d).sample_start(rng) for d in draws]
+                           ).reshape(-1, 2)
 
 
 def evaluate_suite(cfg: ExperimentConfig, policy: Evaluator, suite: Suite,

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from forcerl_cli.errors import CheckpointError
+from forcerl_cli.sim.layouts import TRANSITIONS
 
 # member -> (dtype kinds allowed, ndim or None for any)
 Spec = Mapping[str, tuple[str, int | None]]
@@ -132,10 +133,10 @@ def check_agent(path: Path, Q: np.ndarray, visits: np.ndarray, guide: np.ndarray
         t = transitions
         if not np.isfinite(t).all():
             raise CheckpointError(f"{path}: transitions hold non-finite values")
-        ints = t[:, [0, 1, 3, 4]]
-        if not (ints == np.round(ints)).all():
+        c = TRANSITIONS.rows(t)
+        s, a, s2, done = c["s"], c["a"], c["s2"], c["done"]
+        if not all((v == np.round(v)).all() for v in (s, a, s2, done)):
             raise CheckpointError(f"{path}: transitions hold non-integer states or actions")
-        s, a, s2, done = t[:, 0], t[:, 1], t[:, 3], t[:, 4]
         if s.min() < 0 or s.max() >= n_states or s2.min() < 0 or s2.max() >= n_states:
             raise CheckpointError(f"{path}: transitions hold states outside [0, {n_states})")
         if a.min() < 0 or a.max() >= n_actions:
@@ -189,7 +190,8 @@ def check_episodes(path: Path, header: str, data: np.ndarray, columns: tuple[str
         raise CheckpointError(f"{path}: rows must have {len(columns)} columns")
     if not np.isfinite(data).all():
         raise CheckpointError(f"{path}: holds non-finite values")
-    if len(data) and not (data[:, 0] == np.arange(1, len(data) + 1)).all():
-        bad = int(np.argmax(data[:, 0] != np.arange(1, len(data) + 1)))
-        raise CheckpointError(f"{path}: row {bad + 2} has episode {data[bad, 0]:g}, expected "
+    episode = data[:, columns.index("episode")] if len(data) else data
+    if len(data) and not (episode == np.arange(1, len(data) + 1)).all():
+        bad = int(np.argmax(episode != np.arange(1, len(data) + 1)))
+        raise CheckpointError(f"{path}: row {bad + 2} has episode {episode[bad]:g}, expected "
                               f"{bad + 1} (episodes are numbered 1, 2, ... without gaps)")

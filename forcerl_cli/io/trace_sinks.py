@@ -40,35 +40,32 @@ def trace_files(run_dir: Path, name: str = TRAIN_FILE) -> list[Path]:
     return sorted(found, key=lambda p: int(p.name.split(".")[1]) if p.name.count(".") == 2 else 1)
 
 
-def rebuild_episode(cfg: Any, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def rebuild_episode(cfg: Any, rows: np.ndarray) -> tuple[lay.Rows, np.ndarray]:
     """The exact 1 ms simulation of one training episode from its step-log rows.
 
-    Physics is deterministic: ``kernels.rollout`` replays the episode's actions from the
-    state at its first step (at rest, outside the recess).  Returns the ``R_*`` rows, one per
-    substep (state at the substep's start), and the final state [q1, q2, dq1, dq2, in_recess,
-    hold] after the last substep.
+    Physics is deterministic: ``CompiledArm.replay`` replays the episode's actions from the
+    state at its first step (at rest, outside the recess).  Returns the ``layouts.RECORD``
+    rows, one per substep (state at the substep's start; none past a blow-up), and the final
+    state (``layouts.STATE``) after the last substep.
     """
-    from forcerl_cli.sim import kernels
+    from forcerl_cli.sim.compiled import CompiledArm
 
-    p = kernels.pack(cfg)
-    nsub = cfg.simulation.substeps_per_step
-    n = len(rows) * nsub
+    log = lay.STEP_LOG.rows(rows)
     st = np.zeros(lay.N_STATE)
-    st[[lay.S_Q1, lay.S_Q2, lay.S_DQ1, lay.S_DQ2]] = rows[0, [lay.L_Q1, lay.L_Q2, lay.L_DQ1,
-                                                                lay.L_DQ2]]
-    actions = rows[:, lay.L_ACTION].astype(np.int64)
-    rec = lay.RECORD.zeros(n)
-    kernels.rollout(p, st, n, lay.POLICY_SEQUENCE, np.zeros(cfg.n_states, np.int64), 0,
-                    actions, False, np.random.default_rng(0), rec, True, False)
-    return rec, st
+    st[lay.S_Q1], st[lay.S_Q2] = log["q1"][0], log["q2"][0]
+    st[lay.S_DQ1], st[lay.S_DQ2] = log["dq1"][0], log["dq2"][0]
+    ro = CompiledArm(cfg).replay(st, log["action"].astype(np.int64))
+    assert ro.record is not None
+    return ro.record, ro.state
 
 
-def sample_columns(rec: np.ndarray, run: int | np.ndarray) -> dict[str, Any]:
+def sample_columns(rec: lay.Rows | np.ndarray, run: int | np.ndarray) -> dict[str, Any]:
     """Substep record rows (``layouts.RECORD``) -> ArmSample columns."""
-    cols: dict[str, Any] = {f.name: rec[:, i] for i, f in enumerate(lay.RECORD.fields)}
-    cols["action"] = rec[:, lay.R_ACTION].astype(np.int64).astype(np.uint32)
-    cols["in_recess"] = rec[:, lay.R_IN_RECESS] != 0
-    cols["hold"] = rec[:, lay.R_HOLD].astype(np.uint32)
+    r = lay.RECORD.rows(np.asarray(rec))
+    cols: dict[str, Any] = {name: r[name] for name in lay.RECORD.names}
+    cols["action"] = r["action"].astype(np.int64).astype(np.uint32)
+    cols["in_recess"] = r["in_recess"] != 0
+    cols["hold"] = r["hold"].astype(np.uint32)
     cols["run"] = run
     return cols
 
@@ -80,28 +77,27 @@ def training_columns(cfg: Any, chunk: Any, agent: Any
     Both get ``sequence`` (global step, episode number) and ``log_time`` [ns]; the episode
     columns also ``sequence_step``, the global step of the episode's last step.
     """
-    log = chunk.step_log
+    log = lay.STEP_LOG.rows(chunk.step_log)
     nsub = cfg.simulation.substeps_per_step
     step_ns = round(cfg.simulation.step_duration * 1e9)
     base = (agent.substeps - chunk.substeps) // nsub  # global steps before the chunk
     seq = np.arange(base, base + len(log), dtype=np.int64)
-    ep0 = log[:, lay.L_EPISODE].astype(np.int64)  # 0-based
+    ep0 = log["episode"].astype(np.int64)  # 0-based
     ep = chunk.episodes
     first_ep = int(ep["episode"][0]) - 1 if chunk.n else 0
     lr = cfg.learning
-    state = log[:, lay.L_STATE].astype(np.int64)
+    state = log["state"].astype(np.int64)
     pos = state // (lr.velocity_bins ** 2) if lr.velocity_bins else state
-    action = log[:, lay.L_ACTION]
+    action = log["action"]
     m = (cfg.control.n_actions - 1) / 2
     steps = {
-        "episode": ep0 + 1, "step": log[:, lay.L_STEP], "state": state,
+        "episode": ep0 + 1, "step": log["step"], "state": state,
         "q1_bin": pos // cfg.position_bins, "q2_bin": pos % cfg.position_bins,
         "action": action,
         "force_angle": (action - m) * np.pi / m,
-        "reward": log[:, lay.L_REWARD], "epsilon": ep["epsilon"][ep0 - first_ep],
-        "q_value": log[:, lay.L_QVALUE], "success": log[:, lay.L_SUCCESS] != 0,
-        "x": log[:, lay.L_X], "y": log[:, lay.L_Y],
-        "q1": log[:, lay.L_Q1], "q2": log[:, lay.L_Q2],
+        "reward": log["reward"], "epsilon": ep["epsilon"][ep0 - first_ep],
+        "q_value": log["q_value"], "success": log["success"] != 0,
+        "x": log["x"], "y": log["y"], "q1": log["q1"], "q2": log["q2"],
         "sequence": seq, "log_time": (seq + 1) * step_ns,
     }
     ends = base + np.cumsum(ep["steps"])
@@ -168,7 +164,7 @@ class McapSink:
     def close(self, status: str) -> None:
         if self.select.last and self._last is not None:
             rows, first_step = self._last
-            self._trace(rows, int(rows[0, lay.L_EPISODE]) + 1, first_step)
+            self._trace(rows, int(lay.STEP_LOG.rows(rows)["episode"][0]) + 1, first_step)
         self.writer.add_metadata("forcerl.session", {
             "status": status, "episodes": str(self.episodes_written),
             **{f"messages{t.replace('/', '.')}": str(c) for t, c in self.writer.counts.items()}})
@@ -221,9 +217,9 @@ class EvalTraceWriter:
         if tr is None:
             return
         self.traced += 1
-        rec = tr.record
+        rec = lay.RECORD.rows(np.asarray(tr.record))
         w.write_rows("/eval/sim", sample_columns(rec, this), t0 + np.arange(n) * self.dt_ns)
-        force = np.hypot(rec[:, lay.R_FX], rec[:, lay.R_FY])
+        force = np.hypot(rec["fx"], rec["fy"])
         for key, kind in EVENT_KINDS:
             t = tr.events.get(key)
             if t is None:

@@ -5,8 +5,10 @@ This is the only module that imports numba.  Each kernel mirrors a readable refe
 functions in ``learning`` and ``evaluation`` validate first.
 
 Parameters travel in one packed float64 array (``pack``) indexed by the ``P_*`` constants;
-every array a kernel fills follows a field table of ``layouts`` (``L_*``, ``R_*``, ``T_*``,
-``EO_*``), whose int constants numba compiles in.
+every array a kernel fills or reads follows a field table of ``layouts`` (``L_*``, ``R_*``,
+``T_*``, ``EO_*``, ``EV_*``, ``O_*``, ``S_*``, ``G_*``), whose int constants numba compiles in.
+Outside ``sim/`` the kernels are called through ``sim.compiled`` (named arguments, named
+results), the envs and the training loop of ``rl.learning``.
 ``@njit(cache=True)`` and no fastmath, so results are bit-reproducible on one machine.
 """
 
@@ -47,6 +49,11 @@ from forcerl_cli.sim.layouts import (  # noqa: F401 (EV_*, O_* are used by the e
     EV_VY,
     EV_X,
     EV_Y,
+    G_DAMPING,
+    G_FORCE_LIMIT,
+    G_KI,
+    G_KP,
+    G_TANGENTIAL_DAMPING,
     L_ACTION,
     L_DQ1,
     L_DQ2,
@@ -101,8 +108,12 @@ from forcerl_cli.sim.layouts import (  # noqa: F401 (EV_*, O_* are used by the e
     R_Y,
     S_CMD_X,
     S_CMD_Y,
+    S_DQ1,
+    S_DQ2,
     S_HOLD,
     S_IN_RECESS,
+    S_Q1,
+    S_Q2,
     T_A,
     T_DONE,
     T_R,
@@ -117,7 +128,7 @@ from forcerl_cli.sim.layouts import (  # noqa: F401 (EV_*, O_* are used by the e
 from forcerl_cli.sim.model import COULOMB_SMOOTHING
 from forcerl_cli.sim.perturbation import Draw, delay_substeps, effective_config
 
-COMPILED_IN = "c3344a62d9a45ffa"
+COMPILED_IN = "f0a6d5482f1069d0"
 """Digest of every constant numba compiles into these kernels: the upper-case names of this
 module, its own and those it imports from ``layouts``, ``contact`` and ``model``.  numba keys
 its on-disk cache on the bytes of this file alone, so a constant changed in another module
@@ -318,10 +329,10 @@ def _rk4(p, st, q1, q2, dq1, dq2, fcx, fcy, in_recess):
     k3a, k3b = _accel(p, q1 + h * k2qa, q2 + h * k2qb, k3qa, k3qb, fcx, fcy, in_recess)
     k4qa, k4qb = dq1 + dt * k3a, dq2 + dt * k3b
     k4a, k4b = _accel(p, q1 + dt * k3qa, q2 + dt * k3qb, k4qa, k4qb, fcx, fcy, in_recess)
-    st[0] = q1 + dt / 6.0 * (dq1 + 2.0 * k2qa + 2.0 * k3qa + k4qa)
-    st[1] = q2 + dt / 6.0 * (dq2 + 2.0 * k2qb + 2.0 * k3qb + k4qb)
-    st[2] = dq1 + dt / 6.0 * (k1a + 2.0 * k2a + 2.0 * k3a + k4a)
-    st[3] = dq2 + dt / 6.0 * (k1b + 2.0 * k2b + 2.0 * k3b + k4b)
+    st[S_Q1] = q1 + dt / 6.0 * (dq1 + 2.0 * k2qa + 2.0 * k3qa + k4qa)
+    st[S_Q2] = q2 + dt / 6.0 * (dq2 + 2.0 * k2qb + 2.0 * k3qb + k4qb)
+    st[S_DQ1] = dq1 + dt / 6.0 * (k1a + 2.0 * k2a + 2.0 * k3a + k4a)
+    st[S_DQ2] = dq2 + dt / 6.0 * (k1b + 2.0 * k2b + 2.0 * k3b + k4b)
 
 
 @njit(cache=True, inline="always")
@@ -334,18 +345,18 @@ def substep(p, st, fcx, fcy, rk4):
     None`` of a None argument before compiling it), which is how the training kernels get
     it from ``integrator_arg``: an Euler run never compiles ``_rk4``.
     """
-    q1, q2, dq1, dq2 = st[0], st[1], st[2], st[3]
+    q1, q2, dq1, dq2 = st[S_Q1], st[S_Q2], st[S_DQ1], st[S_DQ2]
     x, y, J11, J12, J21, J22, s2, c2, c1, c12 = _kin(p, q1, q2)
-    in_recess = st[4] != 0.0
+    in_recess = st[S_IN_RECESS] != 0.0
     u, w = _to_wall(p, x, y)  # the latch and the counter live in the wall's frame
     if u <= p[P_X1]:
         in_recess = False
     elif abs(w) < p[P_GAP]:
         in_recess = True
     if in_recess and u > p[P_X2] and abs(w) < p[P_GAP]:
-        st[5] += 1.0
+        st[S_HOLD] += 1.0
     else:
-        st[5] = 0.0
+        st[S_HOLD] = 0.0
     vx = J11 * dq1 + J12 * dq2
     vy = J21 * dq1 + J22 * dq2
     fx, fy = _wall_force(p, x, y, vx, vy, in_recess)
@@ -354,13 +365,13 @@ def substep(p, st, fcx, fcy, rk4):
         a1, a2 = _ddq(p, dq1, dq2, fcx - fx, fcy - fy, J11, J12, J21, J22, s2, c2, c1, c12)
         ndq1 = dq1 + dt * a1
         ndq2 = dq2 + dt * a2
-        st[0] = q1 + dt * ndq1
-        st[1] = q2 + dt * ndq2
-        st[2] = ndq1
-        st[3] = ndq2
+        st[S_Q1] = q1 + dt * ndq1
+        st[S_Q2] = q2 + dt * ndq2
+        st[S_DQ1] = ndq1
+        st[S_DQ2] = ndq2
     else:
         _rk4(p, st, q1, q2, dq1, dq2, fcx, fcy, in_recess)
-    st[4] = 1.0 if in_recess else 0.0
+    st[S_IN_RECESS] = 1.0 if in_recess else 0.0
     return x, y, vx, vy, fx, fy
 
 
@@ -377,8 +388,8 @@ def _check_integrator(p, rk4):
 @njit(cache=True, inline="always")
 def _blown_up(p, st):
     vmax = p[P_VMAX_SIM]
-    return not (abs(st[2]) <= vmax and abs(st[3]) <= vmax and math.isfinite(st[0])
-                and math.isfinite(st[1]))
+    return not (abs(st[S_DQ1]) <= vmax and abs(st[S_DQ2]) <= vmax and math.isfinite(st[S_Q1])
+                and math.isfinite(st[S_Q2]))
 
 
 @njit(cache=True, inline="always")
@@ -421,7 +432,7 @@ def learning_step(p, st, action, rk4):
             success = True
         if _blown_up(p, st):
             return reward, success, BLOWN_UP
-    x, _, _, _, _, _, _, _, _, _ = _kin(p, st[0], st[1])
+    x, _, _, _, _, _, _, _, _, _ = _kin(p, st[S_Q1], st[S_Q2])
     if x > reward:
         reward = x
     return reward, success, OK
@@ -460,15 +471,15 @@ def state_index(p, st):
     """mirrors: task.state_index."""
     n = int(p[P_NBINS])
     if p[P_TOOL_STATE] != 0.0:
-        x, y, _, _, _, _, _, _, _, _ = _kin(p, st[0], st[1])
+        x, y, _, _, _, _, _, _, _, _ = _kin(p, st[S_Q1], st[S_Q2])
         s = _grid_bin(x, p[P_TOOL_X0], p[P_TOOL_W], n) * n + _grid_bin(y, p[P_TOOL_Y0],
                                                                           p[P_TOOL_W], n)
     else:
-        s = _angle_bin(st[0], n) * n + _angle_bin(st[1], n)
+        s = _angle_bin(st[S_Q1], n) * n + _angle_bin(st[S_Q2], n)
     nv = int(p[P_NV])
     if nv > 0:
-        s = (s * nv + _velocity_bin(st[2], nv, p[P_VLIM])) * nv
-        s += _velocity_bin(st[3], nv, p[P_VLIM])
+        s = (s * nv + _velocity_bin(st[S_DQ1], nv, p[P_VLIM])) * nv
+        s += _velocity_bin(st[S_DQ2], nv, p[P_VLIM])
     return s
 
 
@@ -491,17 +502,11 @@ def measured_state_index(p, st, rng, tmp):
     """
     if p[P_SENSE] == 0.0:
         return state_index(p, st)
-    tmp[0] = _measure(st[0], p[P_QN], p[P_QQ], rng)
-    tmp[1] = _measure(st[1], p[P_QN], p[P_QQ], rng)
-    tmp[2] = _measure(st[2], p[P_DQN], p[P_DQQ], rng)
-    tmp[3] = _measure(st[3], p[P_DQN], p[P_DQQ], rng)
+    tmp[S_Q1] = _measure(st[S_Q1], p[P_QN], p[P_QQ], rng)
+    tmp[S_Q2] = _measure(st[S_Q2], p[P_QN], p[P_QQ], rng)
+    tmp[S_DQ1] = _measure(st[S_DQ1], p[P_DQN], p[P_DQQ], rng)
+    tmp[S_DQ2] = _measure(st[S_DQ2], p[P_DQN], p[P_DQQ], rng)
     return state_index(p, tmp)
-
-
-@njit(cache=True)
-def measured_force(p, f, rng):
-    """A contact-force reading [N]: noise and quantisation of ``perturbation.force_*``."""
-    return _measure(f, p[P_FN], p[P_FQ], rng)
 
 
 @njit(cache=True)
@@ -515,7 +520,8 @@ def sample_start(p, rng, st):
         u, _ = _to_wall(p, x, y)
         if xmin <= x and u < x1:
             break
-    st[0], st[1], st[2], st[3], st[4], st[5] = q1, q2, 0.0, 0.0, 0.0, 0.0
+    st[S_Q1], st[S_Q2], st[S_DQ1], st[S_DQ2] = q1, q2, 0.0, 0.0
+    st[S_IN_RECESS], st[S_HOLD] = 0.0, 0.0
     if st.shape[0] >= N_STATE:
         st[S_CMD_X], st[S_CMD_Y] = 0.0, 0.0  # nothing commanded yet
 
@@ -632,7 +638,7 @@ def train_episodes(p, Q, visits, guide, rng, first_episode, n_episodes, ep_out, 
         succeeded = False
         for t in range(steps):
             row = log[i * steps + t]
-            row[L_Q1], row[L_Q2], row[L_DQ1], row[L_DQ2] = st[0], st[1], st[2], st[3]
+            row[L_Q1], row[L_Q2], row[L_DQ1], row[L_DQ2] = st[S_Q1], st[S_Q2], st[S_DQ1], st[S_DQ2]
             if rng.random() > eps:
                 a = guide[s]
             else:
@@ -654,7 +660,7 @@ def train_episodes(p, Q, visits, guide, rng, first_episode, n_episodes, ep_out, 
             row[L_EPISODE], row[L_STEP], row[L_STATE], row[L_ACTION] = ep, t, s, a
             row[L_REWARD], row[L_QVALUE] = r, Q[s, a]
             row[L_SUCCESS] = 1.0 if success else 0.0
-            x, y, _, _, _, _, _, _, _, _ = _kin(p, st[0], st[1])
+            x, y, _, _, _, _, _, _, _, _ = _kin(p, st[S_Q1], st[S_Q2])
             row[L_X], row[L_Y] = x, y
             total += r
             done_steps += 1
@@ -721,7 +727,7 @@ def rollout(p, st, n_substeps, policy, guide, const_action, actions, lookup_ever
             line[j, 0], line[j, 1] = fcx, fcy
         if st.shape[0] >= N_STATE:
             st[S_CMD_X], st[S_CMD_Y] = fcx, fcy
-        q1, q2, dq1, dq2 = st[0], st[1], st[2], st[3]
+        q1, q2, dq1, dq2 = st[S_Q1], st[S_Q2], st[S_DQ1], st[S_DQ2]
         x, y, vx, vy, fx, fy = substep(p, st, ux, uy, p[P_RK4] != 0.0)
         f = math.sqrt(fx * fx + fy * fy)
         if f > 0.0:
@@ -780,8 +786,6 @@ def greedy_success(p, st, guide, n_substeps, rng, rk4):
         k += nsub
     return OK, False
 
-# Gains of ``regulate``, packed like the parameters.
-G_KP, G_KI, G_DN, G_DT, G_UMAX = range(5)
 
 
 @njit(cache=True)
@@ -793,14 +797,15 @@ def regulate(p, st, n_substeps, k0, f_ref, gains, f_meas, rec, record, rng=None)
     e = f_ref - f_meas,  u_x = f_ref + Kp e + Ki int(e) - Dn v_x (clamped to [0, umax],
     the integral frozen while saturated),  u_y = -Dt v_y.  ``rec`` rows continue at
     substep ``k0``; their R_ACTION is -1.  With ``rng``, the measured force carries the
-    sensor noise and quantisation of ``perturbation.force_*`` (``measured_force``); the
+    sensor noise and quantisation of ``perturbation.force_*`` (``_measure``); the
     recorded force stays the true one.  Returns (status, substeps simulated).
     """
     dt = p[P_DT]
-    kp, ki, dn, dtan, umax = gains[G_KP], gains[G_KI], gains[G_DN], gains[G_DT], gains[G_UMAX]
+    kp, ki, dn = gains[G_KP], gains[G_KI], gains[G_DAMPING]
+    dtan, umax = gains[G_TANGENTIAL_DAMPING], gains[G_FORCE_LIMIT]
     integral = 0.0
     for k in range(n_substeps):
-        q1, q2, dq1, dq2 = st[0], st[1], st[2], st[3]
+        q1, q2, dq1, dq2 = st[S_Q1], st[S_Q2], st[S_DQ1], st[S_DQ2]
         _, _, J11, J12, J21, J22, _, _, _, _ = _kin(p, q1, q2)
         vx = J11 * dq1 + J12 * dq2
         vy = J21 * dq1 + J22 * dq2
@@ -840,13 +845,13 @@ def env_observe(p, st, ev, obs):
     latch rule of ``substep``) and the contact force that substep would start with, plus the
     learner's state index.  ``st`` is not changed.
     """
-    q1, q2, dq1, dq2 = st[0], st[1], st[2], st[3]
+    q1, q2, dq1, dq2 = st[S_Q1], st[S_Q2], st[S_DQ1], st[S_DQ2]
     finite = (math.isfinite(q1) and math.isfinite(q2) and math.isfinite(dq1)
               and math.isfinite(dq2))
     if not finite:
         q1, q2, dq1, dq2 = 0.0, 0.0, 0.0, 0.0  # a blown-up state: show a harmless one
     x, y, J11, J12, J21, J22, _, _, _, _ = _kin(p, q1, q2)
-    in_recess = st[4] != 0.0
+    in_recess = st[S_IN_RECESS] != 0.0
     u, w = _to_wall(p, x, y)  # the latch lives in the (tilted) wall's frame
     if u <= p[P_X1]:
         in_recess = False
@@ -890,14 +895,14 @@ def _env_step(p, st, action, n_substeps, stop_at_success, ev, obs):
         if f > 0.0:
             if contact_k < 0:
                 contact_k = k
-            if st[4] == 0.0:
+            if st[S_IN_RECESS] == 0.0:
                 stage1 = 1
         if f > peak:
             peak = f
         last = f
-        if st[4] != 0.0 and recess_k < 0:
+        if st[S_IN_RECESS] != 0.0 and recess_k < 0:
             recess_k = k
-        if st[5] > hold:
+        if st[S_HOLD] > hold:
             success = True
             if success_k < 0:
                 success_k = k
@@ -908,7 +913,7 @@ def _env_step(p, st, action, n_substeps, stop_at_success, ev, obs):
         if stop_at_success and success:
             break
     if status == OK:
-        x, _, _, _, _, _, _, _, _, _ = _kin(p, st[0], st[1])
+        x, _, _, _, _, _, _, _, _, _ = _kin(p, st[S_Q1], st[S_Q2])
         if x > reward:
             reward = x
     ev[EV_REWARD], ev[EV_STATUS], ev[EV_NSIM] = reward, status, n

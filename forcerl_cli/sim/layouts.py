@@ -2,24 +2,29 @@
 
 Every float64 array that leaves a kernel has one field table here: the training step log
 (``L_*``), the per-substep record (``R_*``), the replay transitions (``T_*``), the
-kernel's per-episode output (``EO_*``), the summary tuple of ``kernels.rollout`` (``RO_*``),
-and the episode rows of ``episodes.csv`` (``EPISODE_COLUMNS``).  From each table come
+kernel's per-episode output (``EO_*``), the env's events and observation (``EV_*``, ``O_*``),
+the simulation state (``S_*``), the regulator gains (``G_*``), the summary tuple of
+``kernels.rollout`` (``ROLLOUT``, by name as ``RolloutSummary``) and the episode rows of
+``episodes.csv`` (``EPISODE_COLUMNS``).  From each table come
 
 - the column indices, as module-level ``int`` constants (numba freezes module globals as
   compile-time constants, so ``kernels`` imports them and indexes with them),
 - a numpy structured dtype (``Layout.dtype``; ``Layout.structured`` views a float array),
 - the MCAP schema field list (``Layout.schema_fields``: name, wire kind, doc with unit),
-- the CSV header and lines (``Layout.csv_header``, ``Layout.csv_line``).
+- the CSV header and lines (``Layout.csv_header``, ``Layout.csv_line``),
+- reading by name: ``Layout.rows(arr)["fx"]`` (a ``Rows``: the float64 column, no copy) or
+  ``Layout.columns(arr)`` (every column typed, copied).
 
-No other module spells a column number.  Named codes used inside the kernels (terminal
-rules, learning-rate schedules, rollout policies, status) live here too.  The model and
+Outside ``sim/`` nothing spells a column number, and readers name columns.  Named codes
+used inside the kernels (terminal rules, learning-rate schedules, rollout policies, status)
+live here too.  The model and
 the meaning of each quantity: ``docs/model.md``.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -79,6 +84,10 @@ class Layout:
         s = self.structured(arr)
         return {f.name: s[f.name] for f in self.fields}
 
+    def rows(self, arr: np.ndarray) -> Rows:
+        """A float64 array in this layout, read by column name (no copy)."""
+        return Rows(self, np.asarray(arr, dtype=np.float64).reshape(-1, self.n))
+
     def schema_fields(self, kinds: dict[str, str] | None = None) -> list[tuple[str, str, str]]:
         """MCAP (protobuf) schema fields: (name, wire kind, doc [unit]); ``i64`` columns go on
         the wire as ``u32`` unless ``kinds`` says otherwise."""
@@ -99,6 +108,43 @@ class Layout:
         floats with ``repr`` (they read back bit for bit)."""
         return ",".join(repr(float(v)) if f.kind == "f64" else str(int(v))
                         for f, v in zip(self.fields, values, strict=True))
+
+
+@dataclass(frozen=True)
+class Rows:
+    """Rows of one layout: ``rows["fx"]`` is a float64 column (a view of ``array``, in the
+    array's units; flags 0.0 or 1.0), ``rows.array`` the (n, layout.n) array the kernels
+    fill and the writers take.  Any other index (a row, a slice, a mask) reads ``array``."""
+
+    layout: Layout
+    array: np.ndarray
+
+    def __getitem__(self, key: str | Any) -> np.ndarray:
+        if isinstance(key, str):
+            return self.array[:, self.layout.index(key)]
+        return self.array[key]
+
+    def __len__(self) -> int:
+        return len(self.array)
+
+    def __array__(self, dtype: Any = None, copy: bool | None = None) -> np.ndarray:
+        return self.array if dtype is None else self.array.astype(dtype)
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return self.array.shape
+
+    def head(self, n: int) -> Rows:
+        """The first ``n`` rows (a view)."""
+        return Rows(self.layout, self.array[:n])
+
+    def then(self, more: Rows | np.ndarray) -> Rows:
+        """These rows followed by ``more`` (same layout), copied into one array."""
+        return Rows(self.layout, np.concatenate([self.array, np.asarray(more)]))
+
+    def columns(self) -> dict[str, np.ndarray]:
+        """Every column typed (``Layout.columns``)."""
+        return self.layout.columns(self.array)
 
 
 def _consts(layout: Layout, prefix: str) -> dict[str, int]:
@@ -193,8 +239,6 @@ ROLLOUT = Layout("rollout summary", (
     Field("stage1", "bool", "", "the tool pressed stage 1"),
     Field("substeps", "i64", "", "substeps simulated"),
 ))
-(RO_STATUS, RO_FIRST_CONTACT, RO_RECESS, RO_SUCCESS, RO_PEAK_FORCE, RO_FINAL_FORCE, RO_STAGE1,
- RO_SUBSTEPS) = range(ROLLOUT.n)
 
 
 class RolloutSummary(NamedTuple):
@@ -259,10 +303,32 @@ N_OBS = OBSERVATION.n
 
 
 # -- the simulation state ``st`` (kernels, in place) -----------------------------------------
-# the last two hold the last commanded force (Fx, Fy) [N], which a command delay still
-# applies (docs/perturbations.md); 0 at the start of an episode
-S_Q1, S_Q2, S_DQ1, S_DQ2, S_IN_RECESS, S_HOLD, S_CMD_X, S_CMD_Y = range(8)
-N_STATE = 8
+STATE = Layout("simulation state", (
+    Field("q1", "f64", "rad", "joint 1 angle"),
+    Field("q2", "f64", "rad", "joint 2 angle"),
+    Field("dq1", "f64", "rad/s", "joint 1 speed"),
+    Field("dq2", "f64", "rad/s", "joint 2 speed"),
+    Field("in_recess", "bool", "", "the in-recess latch"),
+    Field("hold", "i64", "", "success counter: substeps pressed on the recess floor"),
+    # the last commanded force, which a command delay still applies (docs/perturbations.md);
+    # 0 at the start of an episode
+    Field("cmd_x", "f64", "N", "last commanded force x"),
+    Field("cmd_y", "f64", "N", "last commanded force y"),
+))
+S_Q1, S_Q2, S_DQ1, S_DQ2, S_IN_RECESS, S_HOLD, S_CMD_X, S_CMD_Y = range(STATE.n)
+N_STATE = STATE.n
+
+# -- the force regulator's gains (``kernels.regulate``: the ``gains`` array) -----------------
+GAINS = Layout("regulator gains", (
+    Field("kp", "f64", "", "proportional gain on the normal force error (evaluation.hold_kp)"),
+    Field("ki", "f64", "1/s", "integral gain (evaluation.hold_ki)"),
+    Field("damping", "f64", "N s/m", "normal damping (evaluation.hold_damping)"),
+    Field("tangential_damping", "f64", "N s/m",
+          "tangential damping (evaluation.hold_tangential_damping)"),
+    Field("force_limit", "f64", "N", "largest commanded normal force "
+          "(evaluation.hold_force_limit)"),
+))
+G_KP, G_KI, G_DAMPING, G_TANGENTIAL_DAMPING, G_FORCE_LIMIT = range(GAINS.n)
 
 # -- named codes of the kernels --------------------------------------------------------------
 OK, BLOWN_UP = 0, 1
@@ -285,8 +351,8 @@ POLICY_CODES = {"greedy": POLICY_GUIDE, "random": POLICY_RANDOM, "constant": POL
 
 def _check() -> None:
     for layout, prefix in ((STEP_LOG, "L_"), (RECORD, "R_"), (TRANSITIONS, "T_"),
-                           (EPISODE_OUT, "EO_"), (ROLLOUT, "RO_"), (ENV_EVENTS, "EV_"),
-                           (OBSERVATION, "O_")):
+                           (EPISODE_OUT, "EO_"), (ENV_EVENTS, "EV_"), (OBSERVATION, "O_"),
+                           (STATE, "S_"), (GAINS, "G_")):
         for name, i in _consts(layout, prefix).items():
             got = globals().get(name.replace("Q_VALUE", "QVALUE"))
             if got != i:

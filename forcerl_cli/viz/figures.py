@@ -121,13 +121,11 @@ def guide_heatmap(cfg: ExperimentConfig, guide: np.ndarray, visits: np.ndarray, 
 
 def contact_force(trace: Trace, path: Path, title: str) -> Path:
     """Fig. 5.2: contact force components the tool applies to the wall over time."""
-    from forcerl_cli.sim import layouts as lay
-
     plt = _plt()
     r = trace.record
     fig, ax = plt.subplots(figsize=(7, 3.8))
-    ax.plot(r[:, lay.R_T], r[:, lay.R_FX], label="Fx (wall normal)", lw=1)
-    ax.plot(r[:, lay.R_T], r[:, lay.R_FY], label="Fy", lw=1)
+    ax.plot(r["t"], r["fx"], label="Fx (wall normal)", lw=1)
+    ax.plot(r["t"], r["fy"], label="Fy", lw=1)
     _events(ax, trace)
     ax.set_xlabel("time t [s]")
     ax.set_ylabel("contact force [N]")
@@ -138,18 +136,16 @@ def contact_force(trace: Trace, path: Path, title: str) -> Path:
 
 def tool_xy_time(cfg: ExperimentConfig, trace: Trace, path: Path, title: str) -> Path:
     """Fig. 5.3: tool x(t) and y(t) with the wall stages and the opening."""
-    from forcerl_cli.sim import layouts as lay
-
     plt = _plt()
     r, w = trace.record, cfg.wall
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
-    ax1.plot(r[:, lay.R_T], r[:, lay.R_X], lw=1.2, label="tool x")
+    ax1.plot(r["t"], r["x"], lw=1.2, label="tool x")
     ax1.axhline(w.x1, color="k", lw=1, label=f"stage 1, x1 = {w.x1:g} m")
     ax1.axhline(w.x2, color="k", ls="--", lw=1, label=f"stage 2, x2 = {w.x2:g} m")
     ax1.set_ylabel("x [m]")
     _events(ax1, trace)
     ax1.legend(fontsize=8, loc="lower right")
-    ax2.plot(r[:, lay.R_T], r[:, lay.R_Y], lw=1.2, color="tab:orange", label="tool y")
+    ax2.plot(r["t"], r["y"], lw=1.2, color="tab:orange", label="tool y")
     for s in (1, -1):
         ax2.axhline(s * w.gap_half, color="k", ls=":", lw=1,
                     label=f"opening |y| < {w.gap_half:g} m" if s == 1 else None)
@@ -162,8 +158,6 @@ def tool_xy_time(cfg: ExperimentConfig, trace: Trace, path: Path, title: str) ->
 
 def tool_path(cfg: ExperimentConfig, trace: Trace, path: Path, title: str) -> Path:
     """Fig. 5.4: the x-y path of the tool, both wall stages and the arm at start and end."""
-    from forcerl_cli.sim import layouts as lay
-
     plt = _plt()
     r, w, a = trace.record, cfg.wall, cfg.arm
     fig, ax = plt.subplots(figsize=(6.4, 6.0))
@@ -176,9 +170,9 @@ def tool_path(cfg: ExperimentConfig, trace: Trace, path: Path, title: str) -> Pa
     side = "-" if w.side_walls else ":"
     for s in (1, -1):
         ax.plot([w.x1, w.x2], [s * w.gap_half] * 2, color="tab:brown", ls=side, lw=1.5)
-    ax.plot(r[:, lay.R_X], r[:, lay.R_Y], lw=1.2, label="tool path")
+    ax.plot(r["x"], r["y"], lw=1.2, label="tool path")
     for k, (label, style) in ((0, ("arm at start", "0.6")), (-1, ("arm at end", "tab:blue"))):
-        q = r[k, [lay.R_Q1, lay.R_Q2]]
+        q = np.array([r["q1"][k], r["q2"][k]])
         elbow = (a.l1 * math.cos(q[0]), a.l1 * math.sin(q[0]))
         tip = forward_kinematics(a, q)
         ax.plot([0, elbow[0], tip[0]], [0, elbow[1], tip[1]], "o-", color=style, lw=2,
@@ -275,17 +269,15 @@ def study_curves(rows: list[dict[str, Any]], path: Path) -> Path:
 def force_convergence(cfg: ExperimentConfig, trace: Trace, f_ref: float, path: Path,
                       title: str) -> Path:
     """The normal contact force after the hand-over to the force regulator."""
-    from forcerl_cli.sim import layouts as lay
-
     plt = _plt()
     r = trace.record
     t0 = trace.events["handover_s"]
-    mask = r[:, lay.R_T] >= t0 - 0.2
+    mask = r["t"] >= t0 - 0.2
     band = cfg.evaluation.settle_band * f_ref
     fig, ax = plt.subplots(figsize=(7, 3.8))
-    t = r[mask, lay.R_T] - t0
-    ax.plot(t, r[mask, lay.R_FX], lw=1.2, label="Fx (wall normal)")
-    ax.plot(t, r[mask, lay.R_FCX], lw=0.8, alpha=0.7, label="commanded normal force")
+    t = r["t"][mask] - t0
+    ax.plot(t, r["fx"][mask], lw=1.2, label="Fx (wall normal)")
+    ax.plot(t, r["fcx"][mask], lw=0.8, alpha=0.7, label="commanded normal force")
     ax.axhline(f_ref, color="k", lw=1, label=f"F_ref = {f_ref:g} N")
     ax.axhspan(f_ref - band, f_ref + band, color="tab:green", alpha=0.15,
                label=f"+-{100 * cfg.evaluation.settle_band:g} % band")

@@ -415,7 +415,7 @@ def chunk_payload(cfg: Any, chunk: Any, agent: Any) -> dict[str, Any]:
     ``log_time`` [ns] and ``sequence_step`` as in ``trace_sinks.training_columns``) and the
     guide / visit maps after the chunk.  ``RerunSink.log_payload`` logs it.
     """
-    from forcerl_cli.sim.layouts import L_Q1, L_Q2
+    from forcerl_cli.sim.layouts import STEP_LOG
 
     nsub = cfg.simulation.substeps_per_step
     step_ns = round(cfg.simulation.step_duration * 1e9)
@@ -426,8 +426,9 @@ def chunk_payload(cfg: Any, chunk: Any, agent: Any) -> dict[str, Any]:
                                              "filtered_heavy", "epsilon", "success")}
     episodes |= {"log_time": ends * step_ns, "sequence_step": ends - 1}
     maps = table_maps(cfg, agent.guide, agent.visits) if chunk.n else None
-    return {"base": int(base), "step_ns": step_ns, "q1": chunk.step_log[:, L_Q1].copy(),
-            "q2": chunk.step_log[:, L_Q2].copy(), "episodes": episodes, "maps": maps}
+    log = STEP_LOG.rows(chunk.step_log)
+    return {"base": int(base), "step_ns": step_ns, "q1": log["q1"].copy(),
+            "q2": log["q2"].copy(), "episodes": episodes, "maps": maps}
 
 
 class RerunSink:

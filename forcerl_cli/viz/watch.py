@@ -38,7 +38,7 @@ ARM_EVERY = 10
 SAMPLE_COLUMNS = ("q1", "q2", "x", "y", "fx", "fy", "fcx", "fcy")
 """the record's columns that the views show (``layouts.RECORD``)"""
 
-Show = Callable[[StartResult, np.ndarray], None]
+Show = Callable[[StartResult, lay.Rows], None]
 """receives each episode's outcome and its 1 ms record (``layouts.RECORD`` rows)"""
 
 
@@ -108,17 +108,14 @@ def _greedy_action(predict: Any, actions: list[int], obs: Any) -> int:
 
 
 def replayed(cfg: ExperimentConfig, q: np.ndarray, actions: list[int], n_total: int
-             ) -> np.ndarray:
+             ) -> lay.Rows:
     """The 1 ms record of the episode from rest at ``q`` under one action per step, cut at
     ``n_total`` substeps, or after the substep that blew up."""
-    from forcerl_cli.io.trace_sinks import rebuild_episode
+    from forcerl_cli.sim.compiled import CompiledArm, at_rest
 
-    rows = np.zeros((len(actions), lay.N_LOG))
-    rows[0, lay.L_Q1], rows[0, lay.L_Q2] = q[0], q[1]
-    rows[:, lay.L_ACTION] = actions
-    rec, _ = rebuild_episode(cfg, rows)
-    simulated = np.flatnonzero(rec[:, lay.R_T])  # the rollout leaves the rows past a blow-up 0
-    return rec[:min(n_total, int(simulated[-1]) + 1 if len(simulated) else 1)]
+    record = CompiledArm(cfg).replay(at_rest(q), np.asarray(actions, dtype=np.int64)).record
+    assert record is not None
+    return record.head(n_total)
 
 
 def outcome_line(sr: StartResult) -> str:
@@ -149,7 +146,7 @@ class RerunEpisodes:
         rec.log("/world/command", rr.Arrows2D.from_fields(radii=0.006, colors=[255, 140, 0]),
                 static=True)
 
-    def __call__(self, sr: StartResult, record: np.ndarray) -> None:
+    def __call__(self, sr: StartResult, record: lay.Rows) -> None:
         import rerun as rr
 
         from forcerl_cli.viz.rerun_log import log_samples
@@ -157,7 +154,7 @@ class RerunEpisodes:
         rec, n = self.rec, len(record)
         name = f"run_{sr.index:03d}"
         k = self.k0 + np.arange(n, dtype=np.int64)
-        cols = {c: record[:, lay.RECORD.index(c)] for c in SAMPLE_COLUMNS}
+        cols = {c: record[c] for c in SAMPLE_COLUMNS}
         cols |= {"sequence": k, "log_time": k * self.dt_ns}
         self._text(self.k0, f"{name}: start q = ({sr.q0[0]:.3f}, {sr.q0[1]:.3f}) rad, tool at "
                    f"({sr.tool0[0]:.3f}, {sr.tool0[1]:.3f}) m")
