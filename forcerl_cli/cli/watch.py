@@ -101,7 +101,7 @@ def _starts(cfg: Any, start: str | None, n: int | None, seed: int | None) -> Any
     """The starts, shape (n, 2) [rad]: the one given, or random evaluation starts."""
     import numpy as np
 
-    from forcerl_cli.evaluation.rollout import check_start, evaluation_starts
+    from forcerl_cli.evaluation.protocol import check_start, evaluation_starts
     from forcerl_cli.experiments.evaluate_runs import checked_start
 
     if start is not None:
