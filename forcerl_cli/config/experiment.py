@@ -1,0 +1,317 @@
+"""The whole experiment, ``ExperimentConfig``: its top-level keys, the rules that tie
+sections together, its export and its fingerprint (``docs/experiments.md``).
+
+``ExperimentConfig.from_mapping`` is the constructor from raw data; it collects every
+problem (unknown keys with the nearest valid key, wrong types, out-of-range values,
+cross-field rules) and raises one ``ConfigError`` listing them all, one line each.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+import yaml
+
+from forcerl_cli.config.fields import (
+    MAX_INT,
+    TYPE_WORD,
+    Factor,
+    coerce,
+    field_types,
+    name_problem,
+    value_problem,
+)
+from forcerl_cli.config.sections import (
+    FINGERPRINT_LEARNING_KEYS,
+    FINGERPRINT_SECTIONS,
+    FROZEN,
+    SB3_SECTION,
+    SECTIONS,
+    TOP_LEVEL,
+    ArmParams,
+    ControlParams,
+    EpisodeParams,
+    EvaluationParams,
+    LearningParams,
+    PerturbationParams,
+    SimParams,
+    WallParams,
+)
+from forcerl_cli.errors import ConfigError, suggest
+
+
+@dataclass(**FROZEN)
+class ExperimentConfig:
+    """A whole experiment: what ``forcerl train`` reads."""
+
+    name: str = "experiment"
+    seed: int = 0
+    arm: ArmParams = field(default_factory=ArmParams)
+    wall: WallParams = field(default_factory=WallParams)
+    control: ControlParams = field(default_factory=ControlParams)
+    simulation: SimParams = field(default_factory=SimParams)
+    learning: LearningParams = field(default_factory=LearningParams)
+    episodes: EpisodeParams = field(default_factory=EpisodeParams)
+    evaluation: EvaluationParams = field(default_factory=EvaluationParams)
+    perturbation: PerturbationParams = field(default_factory=PerturbationParams)
+    sb3: dict[str, Any] = field(default_factory=dict)
+    """hyperparameters of an SB3 learner (constructor keywords), defaults filled in"""
+
+    def __post_init__(self) -> None:
+        problems = []
+        why = name_problem(self.name)
+        if why:
+            problems.append(f"name = {self.name!r}: {why}")
+        if (isinstance(self.seed, bool) or not isinstance(self.seed, int)
+                or not 0 <= self.seed < MAX_INT):
+            problems.append(f"seed = {self.seed!r}: must be an integer in [0, 2^62)")
+        for key, cls in SECTIONS.items():
+            if not isinstance(getattr(self, key), cls):
+                problems.append(f"{key} = {getattr(self, key)!r}: must be a {cls.__name__}")
+        if not problems:
+            problems = self.cross_field_problems()
+        if problems:
+            raise ConfigError(problems)
+
+    # -- construction -------------------------------------------------------------------
+    @classmethod
+    def from_mapping(cls, raw: Mapping[str, Any], source: str = "<config>") -> ExperimentConfig:
+        """Validate ``raw`` (a parsed YAML mapping) and build the frozen config."""
+        if not isinstance(raw, Mapping):
+            raise ConfigError(f"{source}: the file must hold a mapping of sections, got {raw!r}")
+        problems: list[str] = []
+        kwargs: dict[str, Any] = {}
+        for key, value in raw.items():
+            problem = _take(key, value, source, kwargs)
+            problems += [] if problem is None else [f"{source}: {p}" for p in problem]
+        if problems:
+            raise ConfigError(problems)
+        if "sb3" in kwargs or "learning" in kwargs:
+            from forcerl_cli import sb3_params
+
+            algorithm = kwargs.get("learning", LearningParams()).algorithm
+            kwargs["sb3"] = sb3_params.resolve(algorithm, kwargs.get("sb3", {}), source)
+        try:
+            return cls(**kwargs)
+        except ConfigError as exc:  # the cross-field rules
+            raise ConfigError([f"{source}: {p}" for p in exc.problems]) from None
+
+    def cross_field_problems(self) -> list[str]:
+        """Rules that tie several fields together."""
+        return [*_arm_wall_problems(self), *_simulation_problems(self),
+                *_learning_problems(self), *perturbation_problems(self)]
+
+    # -- export -------------------------------------------------------------------------
+    def to_mapping(self) -> dict[str, Any]:
+        """Plain nested dict; ``from_mapping(to_mapping())`` round-trips."""
+        m = dataclasses.asdict(self)
+        m["perturbation"] = {k: v.as_yaml() if isinstance(v, Factor) else v
+                             for k, v in m["perturbation"].items()}
+        return m
+
+    def to_yaml(self) -> str:
+        return yaml.safe_dump(self.to_mapping(), sort_keys=False)
+
+    def fingerprint(self) -> str:
+        """Hash of everything that decides what a Q-table entry means."""
+        m = self.to_mapping()
+        key = {s: m[s] for s in FINGERPRINT_SECTIONS}
+        key["learning"] = {k: m["learning"][k] for k in FINGERPRINT_LEARNING_KEYS}
+        blob = json.dumps(key, sort_keys=True).encode()
+        return hashlib.sha256(blob).hexdigest()[:16]
+
+    @property
+    def position_bins(self) -> int:
+        """Bins per axis of the position part of the state (q1 and q2, or tool x and y)."""
+        lr = self.learning
+        if lr.state == "tool_position":
+            return math.ceil(2 * self.arm.reach / lr.tool_bin_width - 1e-9) + 2
+        return lr.n_bins
+
+    @property
+    def tool_grid_origin(self) -> tuple[float, float]:
+        """Lower-left corner (x0, y0) of the tool-position grid [m].
+
+        x0 = y0 = -(reach + w/2) - U w per axis, U ~ U(0, 1) from a generator seeded by
+        ``seed`` alone (not the training stream), so the grid covers the workspace and its
+        lines fall at a random place relative to the wall: the bins carry no wall knowledge.
+        """
+        import numpy as np
+
+        w = self.learning.tool_bin_width
+        u = np.random.Generator(np.random.PCG64([self.seed, 0x7001])).random(2)
+        base = -(self.arm.reach + w / 2)
+        return float(base - u[0] * w), float(base - u[1] * w)
+
+    @property
+    def n_states(self) -> int:
+        nv = self.learning.velocity_bins
+        return self.position_bins**2 * (nv * nv if nv else 1)
+
+    @property
+    def table_shape(self) -> tuple[int, ...]:
+        """Shape of the Q-table: (bins, bins[, velocity_bins, velocity_bins], n_actions)."""
+        lr, n = self.learning, self.position_bins
+        vel = (lr.velocity_bins, lr.velocity_bins) if lr.velocity_bins else ()
+        return (n, n, *vel, self.control.n_actions)
+
+
+
+
+VALID_KEYS = (*TOP_LEVEL, *SECTIONS, SB3_SECTION)
+"""the top-level keys of an experiment file"""
+
+
+def _take(key: str, value: Any, source: str, kwargs: dict[str, Any]) -> list[str] | None:
+    """Put the top-level ``key`` of a file into ``kwargs``; else its problems (without the
+    ``source`` prefix: the caller adds it)."""
+    if key not in VALID_KEYS:
+        return [f"unknown key {key!r}{suggest(key, VALID_KEYS)}"]
+    if key == "name":
+        why = name_problem(value)
+        if why:
+            return [f"name = {value!r}: {why}"]
+    elif key == SB3_SECTION:
+        if value is not None and not isinstance(value, Mapping):
+            return [f"sb3 = {value!r}: must be a mapping of hyperparameters"]
+        value = dict(value or {})
+    elif key == "seed":
+        seed = coerce(int, value)
+        if seed is None or not 0 <= seed < MAX_INT:
+            return [f"seed = {value!r}: must be an integer >= 0 and < 2^62"]
+        value = seed
+    else:
+        problems: list[str] = []
+        value = build_section(SECTIONS[key], key, value, source, problems)
+        if value is None:
+            return [p.removeprefix(f"{source}: ") for p in problems]
+    kwargs[key] = value
+    return None
+
+
+def build_section(cls: type, name: str, raw: Any, source: str, problems: list[str]) -> Any:
+    if raw is None:
+        raw = {}
+    if not isinstance(raw, Mapping):
+        problems.append(f"{source}: {name} = {raw!r}: must be a mapping of keys")
+        return None
+    hints = field_types(cls)
+    names = [f.name for f in fields(cls)]
+    kwargs = {}
+    before = len(problems)
+    for key, value in raw.items():
+        if key not in names:
+            problems.append(f"{source}: unknown key {name}.{key}{suggest(key, names)}")
+            continue
+        meta = cls.__dataclass_fields__[key].metadata
+        kind = hints[key]
+        v = coerce(kind, value)
+        if v is None or (kind is float and not math.isfinite(v)):
+            problems.append(f"{source}: {name}.{key} = {value!r}: must be {TYPE_WORD[kind]}")
+            continue
+        problem = value_problem(name, key, value, v, meta)
+        if problem:
+            problems.append(f"{source}: {problem}")
+            continue
+        kwargs[key] = v
+    if len(problems) > before:
+        return None
+    return cls(**kwargs)
+
+
+
+def _arm_wall_problems(cfg: ExperimentConfig) -> list[str]:
+    arm, wall, ep = cfg.arm, cfg.wall, cfg.episodes
+    out = []
+    if arm.lc1 > arm.l1:
+        out.append(f"arm.lc1 = {arm.lc1!r}: must be <= arm.l1 = {arm.l1!r} [m]")
+    if arm.lc2 > arm.l2:
+        out.append(f"arm.lc2 = {arm.lc2!r}: must be <= arm.l2 = {arm.l2!r} [m]")
+    if wall.x2 <= wall.x1:
+        out.append(f"wall.x2 = {wall.x2!r}: must be > wall.x1 = {wall.x1!r} [m]")
+    if wall.x1 <= 0:
+        out.append(f"wall.x1 = {wall.x1!r}: must be > 0 (the wall stands in +x) [m]")
+    if wall.x2 >= arm.reach:
+        out.append(
+            f"wall.x2 = {wall.x2!r}: the arm cannot reach the recess floor; must be < "
+            f"arm.l1 + arm.l2 = {arm.reach!r} [m]"
+        )
+    if not -arm.reach < ep.start_x_min < wall.x1:
+        out.append(
+            f"episodes.start_x_min = {ep.start_x_min!r}: the start range "
+            f"[start_x_min, wall.x1) must lie in front of the wall; must be in "
+            f"(-{arm.reach!r}, {wall.x1!r}) [m]"
+        )
+    return out
+
+
+def _simulation_problems(cfg: ExperimentConfig) -> list[str]:
+    sim = cfg.simulation
+    out = []
+    n = sim.step_duration / sim.dt
+    if abs(n - round(n)) > 1e-9 * max(1.0, n) or round(n) < 1:
+        out.append(
+            f"simulation.dt = {sim.dt!r}: must divide simulation.step_duration = "
+            f"{sim.step_duration!r} into a whole number of substeps"
+        )
+    if sim.success_hold < sim.dt:
+        out.append(f"simulation.success_hold = {sim.success_hold!r}: must be >= "
+                   f"simulation.dt = {sim.dt!r} [s]")
+    return out
+
+
+def _learning_problems(cfg: ExperimentConfig) -> list[str]:
+    lr, sim = cfg.learning, cfg.simulation
+    out = []
+    if lr.velocity_bins == 1:
+        out.append("learning.velocity_bins = 1: must be 0 (off) or >= 2")
+    if lr.epsilon_decay > 0 and lr.epsilon_min > lr.epsilon:
+        out.append(f"learning.epsilon_min = {lr.epsilon_min!r}: must be <= "
+                   f"learning.epsilon = {lr.epsilon!r}")
+    if cfg.evaluation.duration < sim.step_duration:
+        out.append(f"evaluation.duration = {cfg.evaluation.duration!r}: must be >= "
+                   f"simulation.step_duration = {sim.step_duration!r} [s]")
+    return out
+
+
+def perturbation_problems(cfg: Any) -> list[str]:
+    """Rules tying the perturbation to the rest of the experiment (one line each)."""
+    pt, w, sim, arm = cfg.perturbation, cfg.wall, cfg.simulation, cfg.arm
+    out = []
+    for end in (pt.delay.lo, pt.delay.hi):
+        n = end / 1000.0 / sim.dt
+        if abs(n - round(n)) > 1e-9 * max(1.0, n):
+            out.append(f"perturbation.delay = {pt.delay.as_yaml()!r}: {end:g} ms is not a "
+                       f"multiple of simulation.dt = {sim.dt * 1000:g} ms")
+            break
+        if end / 1000.0 > sim.step_duration + 1e-12:
+            out.append(f"perturbation.delay = {pt.delay.as_yaml()!r}: must be <= "
+                       f"simulation.step_duration = {sim.step_duration * 1000:g} ms")
+            break
+    x_min = cfg.episodes.start_x_min
+    if w.x2 + pt.wall_x_offset.hi >= arm.reach:
+        out.append(f"perturbation.wall_x_offset = {pt.wall_x_offset.as_yaml()!r}: moves the "
+                   f"recess floor out of reach; wall.x2 + offset must be < {arm.reach:g} m")
+    elif w.x1 + pt.wall_x_offset.lo <= x_min:
+        out.append(f"perturbation.wall_x_offset = {pt.wall_x_offset.as_yaml()!r}: moves stage "
+                   f"1 onto the start region; wall.x1 + offset must be > episodes.start_x_min "
+                   f"= {x_min:g} m")
+    else:
+        # the tilted stage-1 line, through (x1', 0), must not cross the start region's near
+        # edge x = start_x_min within the arm's reach
+        tilt = math.radians(max(abs(pt.wall_tilt.lo), abs(pt.wall_tilt.hi)))
+        y_max = math.sqrt(max(0.0, arm.reach**2 - x_min**2))
+        x1 = w.x1 + pt.wall_x_offset.lo
+        cut = (x_min - x1) * math.cos(tilt) + y_max * abs(math.sin(tilt))
+        if cut >= 0.0 or tilt >= math.pi / 2:
+            out.append(f"perturbation.wall_tilt = {pt.wall_tilt.as_yaml()!r}: the tilted wall "
+                       f"cuts into the start region x >= episodes.start_x_min = {x_min:g} m; "
+                       f"must be below {math.degrees(math.atan2(x1 - x_min, y_max)):.1f} deg "
+                       "here")
+    return out

@@ -1,0 +1,183 @@
+"""Where an experiment comes from: YAML files read through the safe loader, the built-in
+presets, dotted ``key=value`` overrides, and ``forcerl validate --explain``
+(``docs/experiments.md``).
+
+``read_yaml`` and ``errors.suggest`` serve every file a user writes (experiments,
+robustness suites, sweep spaces): one loader, one did-you-mean.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from collections.abc import Iterable, Mapping
+from dataclasses import fields
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from forcerl_cli import safe_yaml
+from forcerl_cli.config.experiment import ExperimentConfig
+from forcerl_cli.config.fields import Factor
+from forcerl_cli.config.sections import SB3_SECTION, SECTIONS, TOP_LEVEL, TOP_LEVEL_DOC
+from forcerl_cli.errors import ConfigError, suggest
+
+
+def parse_overrides(overrides: Iterable[str]) -> list[tuple[list[str], Any, str]]:
+    """``['learning.alpha=0.2', 'seed=3']`` -> [(path, value, text)]; values parsed as YAML."""
+    out = []
+    for text in overrides:
+        if "=" not in text:
+            raise ConfigError(f"override {text!r}: must be KEY=VALUE, e.g. learning.alpha=0.2")
+        key, _, value = text.partition("=")
+        try:
+            parsed = safe_yaml.loads(value, f"override {text!r}") if value.strip() else None
+        except safe_yaml.YamlRefusedError:
+            raise
+        except ConfigError:
+            parsed = value
+        out.append((key.strip().split("."), parsed, text))
+    return out
+
+
+def apply_overrides(raw: dict[str, Any], overrides: Iterable[str]) -> dict[str, Any]:
+    """Return a copy of ``raw`` with dotted ``key=value`` overrides applied."""
+    raw = json.loads(json.dumps(raw, default=str)) if raw else {}
+    problems = []
+    for path, value, text in parse_overrides(overrides):
+        if len(path) == 1:
+            if path[0] in SECTIONS:
+                problems.append(f"override {text!r}: {path[0]} is a section; give "
+                                f"{path[0]}.KEY=VALUE")
+                continue
+            if path[0] not in TOP_LEVEL:
+                problems.append(f"override {text!r}: unknown key {path[0]!r}"
+                                f"{suggest(path[0], list(TOP_LEVEL) + list(SECTIONS))}")
+                continue
+            raw[path[0]] = value
+        elif len(path) == 2 and path[0] == SB3_SECTION:
+            sec = raw.setdefault(SB3_SECTION, {}) or {}
+            raw[SB3_SECTION] = sec
+            sec[path[1]] = value
+        elif len(path) == 2:
+            section, key = path
+            if section not in SECTIONS:
+                problems.append(f"override {text!r}: unknown section {section!r}"
+                                f"{suggest(section, [*SECTIONS, SB3_SECTION])}")
+                continue
+            names = [f.name for f in fields(SECTIONS[section])]
+            if key not in names:
+                problems.append(f"override {text!r}: unknown key {section}.{key}"
+                                f"{suggest(key, names)}")
+                continue
+            sec = raw.setdefault(section, {}) or {}
+            raw[section] = sec
+            sec[key] = value
+        else:
+            problems.append(f"override {text!r}: keys have the form section.key or a top-level "
+                            "name")
+    if problems:
+        raise ConfigError(problems)
+    return raw
+
+
+def preset_names() -> list[str]:
+    return sorted(p.stem for p in Path(str(resources.files("forcerl_cli") / "presets"))
+                  .glob("*.yaml"))
+
+
+def resolve_experiment(name: str | Path) -> Path:
+    """A file path as given, or a built-in preset's path for a bare preset name."""
+    path = Path(name)
+    bare = path.suffix == "" and len(path.parts) == 1
+    if bare and not path.exists() and path.name in preset_names():
+        return preset_path(path.name)
+    return path
+
+
+def read_yaml(path: str | Path, holds: str = "a mapping of sections") -> dict[str, Any]:
+    """Parse a YAML experiment file (or another mapping: ``holds`` says what it must hold);
+    syntax errors name the file and line."""
+    path = Path(path)
+    try:
+        with path.open("rb") as f:
+            data = f.read(safe_yaml.MAX_BYTES + 1)
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such experiment file (built-in presets: "
+                          f"{', '.join(preset_names())})") from None
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read: {exc.strerror}") from None
+    raw = safe_yaml.loads(safe_yaml.decode(data, str(path)), str(path))
+    if raw is None:
+        return {}
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{path}: the file must hold {holds}, got {raw!r}")
+    return raw
+
+
+DEFAULT_PRESET = "recommended"
+
+
+def preset_path(name: str) -> Path:
+    """Path of a preset shipped inside the package (``recommended``, ``thesis``, ...)."""
+    return Path(str(resources.files("forcerl_cli") / "presets" / f"{name}.yaml"))
+
+
+def load_experiment(
+    path_or_mapping: str | Path | Mapping[str, Any] | None = None,
+    overrides: Iterable[str] = (),
+) -> ExperimentConfig:
+    """Load, override and validate an experiment.
+
+    Parameters
+    ----------
+    path_or_mapping : a YAML file, an already parsed mapping, or None for the built-in
+        default (``recommended``).
+    overrides : dotted ``key=value`` strings, e.g. ``("learning.alpha=0.2", "seed=3")``.
+    """
+    if path_or_mapping is None:
+        path_or_mapping = preset_path(DEFAULT_PRESET)
+    if isinstance(path_or_mapping, Mapping):
+        raw, source = dict(path_or_mapping), "<mapping>"
+    else:
+        path_or_mapping = resolve_experiment(path_or_mapping)
+        raw, source = read_yaml(path_or_mapping), str(path_or_mapping)
+    overrides = list(overrides)
+    raw = apply_overrides(raw, overrides)
+    if "name" not in raw and not isinstance(path_or_mapping, Mapping):
+        raw["name"] = Path(path_or_mapping).stem
+    try:
+        return ExperimentConfig.from_mapping(raw, source=source)
+    except ConfigError as exc:
+        raise ConfigError([_blame_override(p, source, overrides) for p in exc.problems]
+                          ) from None
+
+
+def _blame_override(problem: str, source: str, overrides: list[str]) -> str:
+    """A problem with a key an override set names that override, not the file."""
+    rest = problem.removeprefix(f"{source}: ")
+    for text in reversed(overrides):
+        key = text.partition("=")[0].strip()
+        # the key's own problem, or a rule between keys that names it ("x2 must be > x1")
+        if re.search(rf"(^|[\s(]){re.escape(key)}( = |[;\s]|$)", rest):
+            return f"override {text!r}: {rest}"
+    return problem
+
+
+def explain() -> str:
+    """Every key with its default and documentation, for ``forcerl validate --explain``."""
+    lines = []
+    for key in TOP_LEVEL:
+        default = getattr(ExperimentConfig(), key)
+        lines.append(f"{key}: {default!r}\n    {TOP_LEVEL_DOC[key]}")
+    for section, cls in SECTIONS.items():
+        lines.append(f"\n{section}:  # {cls.__doc__}")
+        for f in fields(cls):
+            choices = f.metadata.get("choices")
+            extra = f" (one of: {', '.join(choices)})" if choices else ""
+            default = f.default.as_yaml() if isinstance(f.default, Factor) else f.default
+            lines.append(f"  {f.name}: {default!r}\n      {f.metadata['doc']}{extra}")
+    lines.append("\nsb3:  # hyperparameters of an SB3 learner (learning.algorithm dqn, ppo or "
+                 "a2c): keywords of its constructor; defaults tuned for this task in "
+                 "forcerl_cli/sb3_params.py (DEFAULTS)")
+    return "\n".join(lines)
