@@ -35,7 +35,7 @@ def user_errors(fn: F) -> F:
         except (ForcerlError, OSError) as exc:
             if isinstance(exc, OSError) and exc.errno == 32:  # EPIPE: the reader went away
                 raise typer.Exit(code=1) from None
-            for line in error_lines(exc) or []:
+            for line in error_lines(exc, flag=option_for) or []:
                 typer.echo(line, err=True)
             raise typer.Exit(code=2) from None
         except MemoryError:
@@ -44,6 +44,16 @@ def user_errors(fn: F) -> F:
             raise typer.Exit(code=2) from None
 
     return wrapper  # type: ignore[return-value]
+
+
+OPTIONS = {"n_starts": "--starts", "out_dir": "--out"}
+"""the option of each request field whose flag is not ``--`` + its name in kebab case"""
+
+
+def option_for(field: str) -> str:
+    """The command-line option that sets the library field ``field`` (``hold_force`` ->
+    ``--hold-force``): errors name fields, the CLI shows flags."""
+    return OPTIONS.get(field, "--" + field.replace("_", "-"))
 
 
 def finite(value: float | None) -> float | None:

@@ -42,15 +42,17 @@ def evaluate(
         "different numbers of episodes (e.g. after an interrupted group)."),
 ) -> None:
     """Run the test simulation and report success with a 95 % interval."""
-    from forcerl_cli.experiments.evaluate_runs import EvalRequest, run_evaluation
+    from forcerl_cli.experiments.eval_request import EvalRequest, PolicySpec, checked_start
+    from forcerl_cli.experiments.evaluate_runs import run_evaluation
     from forcerl_cli.io import storage
     from forcerl_cli.io.outputs import OutputOptions
 
     out = OutputOptions(trace=False, eval_trace=so.parse_eval_trace(trace), rerun=rerun,
                         rerun_save=rerun_save, rerun_spawn=rerun_spawn)
     report = run_evaluation(EvalRequest(
-        run_dir=run_dir, experiment=experiment, policy=policy, observation=observation,
-        n_starts=starts, start=start,
+        run_dir=run_dir, experiment=experiment,
+        policy=PolicySpec.parse(policy) if policy else None, observation=observation,
+        n_starts=starts, start=checked_start(start) if start else None,
         duration=duration, lookup=lookup, baselines=baselines, hold_force=hold_force, name=name,
         out_dir=out_dir, trace=out.eval_trace, allow_mixed_budgets=allow_mixed_budgets,
         trace_file=True, command=storage.command_line()))

@@ -1,11 +1,12 @@
 """``forcerl evaluate`` as a library call: a run, a seed group, or an experiment alone.
 
-``EvalRequest`` holds the command's options; ``run_evaluation`` resolves the target,
-evaluates the main policy (and the baselines on the same starts), writes
-``eval/<name>/summary.json`` and the per-start CSVs, and returns an ``EvalReport``: the
-``results`` (``EvaluationResult`` dataclasses, traces included) other writers consume,
-what was evaluated (``EvalContext``) and, for a seed group, the ``GroupSummary``.  The
-JSON summary is built from them (``EvalReport.summary``), never read back from disk.
+``EvalRequest`` (``eval_request``) holds the command's options, typed;
+``run_evaluation`` resolves the target, evaluates the main policy (and the baselines on
+the same starts), writes ``eval/<name>/summary.json`` and the per-start CSVs, and returns
+an ``EvalReport``: the ``results`` (``EvaluationResult`` dataclasses, traces included)
+other writers consume, what was evaluated (``EvalContext``) and, for a seed group, the
+``GroupSummary``.  The JSON summary is built from them (``EvalReport.summary``), never
+read back from disk.
 """
 
 from __future__ import annotations
@@ -13,7 +14,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import json
-import math
 import statistics
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,7 +23,7 @@ import numpy as np
 
 from forcerl_cli.config import ExperimentConfig, load_experiment, name_problem
 from forcerl_cli.errors import CheckpointError, EvaluationError
-from forcerl_cli.evaluation.any_policy import evaluate_policy, is_python_policy, load_policy
+from forcerl_cli.evaluation.any_policy import evaluate_policy, load_policy
 from forcerl_cli.evaluation.protocol import (
     BASELINES,
     EvaluationResult,
@@ -33,46 +33,19 @@ from forcerl_cli.evaluation.protocol import (
     evaluation_summary,
     format_table,
     parse_policy,
-    parse_start,
     write_evaluation,
 )
 from forcerl_cli.evaluation.stats import mean_t_interval
-from forcerl_cli.experiments.groups import group_runs, is_group
+from forcerl_cli.experiments.eval_request import (
+    EvalRequest,
+    PolicySpec,
+    finite_option,
+)
+from forcerl_cli.experiments.eval_request import checked_start as checked_start  # re-export
+from forcerl_cli.runs.groups import group_runs, is_group
 
 if TYPE_CHECKING:
     from forcerl_cli.io.trace_sinks import EvalTraceWriter
-
-
-@dataclass(frozen=True, slots=True, kw_only=True)
-class EvalRequest:
-    """The options of ``forcerl evaluate`` (None = the config's default)."""
-
-    run_dir: Path | None = None
-    experiment: Path | None = None
-    policy: str | None = None
-    """greedy (default for a run), random or constant:ANGLE_DEG (default without a run: 0),
-    or with an experiment a Python policy MODULE:ATTR (``evaluation.any_policy``)"""
-    observation: str = "discrete"
-    """what a Python policy sees: discrete or continuous (``envs.WallPushEnv``)"""
-    n_starts: int | None = None
-    start: str | None = None
-    duration: float | None = None
-    lookup: str | None = None
-    baselines: bool = False
-    hold_force: float | None = None
-    name: str | None = None
-    out_dir: Path | None = None
-    """where eval/<name>/ goes without a run (default: nowhere)"""
-    trace: tuple[int, ...] | str = ()
-    """starts whose full record is kept (a single --start is always traced)"""
-    allow_mixed_budgets: bool = False
-    """average a seed group whose seeds trained different numbers of episodes"""
-    trace_file: bool = False
-    """write ``eval.mcap`` beside the summary (in the current folder without one), start by
-    start while the starts are simulated (``io.trace_sinks.EvalTraceWriter``); a seed
-    group's trace is left to the caller (``write_eval_trace`` of the results)"""
-    command: str = ""
-    """the command line recorded in the trace"""
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -196,14 +169,6 @@ def _pct(v: float) -> str:
     return "-" if v != v else f"{v:.1%}"
 
 
-def checked_start(text: str) -> tuple[float, float]:
-    """``parse_start`` refusing NaN and infinities."""
-    start = parse_start(text)
-    if not all(math.isfinite(v) for v in start):
-        raise EvaluationError(f"--start {text!r}: the angles must be finite numbers [rad]")
-    return start
-
-
 def _options(req: EvalRequest, cfg: ExperimentConfig, default_policy: str,
              streamed: bool = False
              ) -> tuple[Policy, np.ndarray | None, tuple[float, float] | None]:
@@ -211,26 +176,21 @@ def _options(req: EvalRequest, cfg: ExperimentConfig, default_policy: str,
     memory (``streamed``: the traced starts go to the trace file one at a time)."""
     from forcerl_cli.io import resources
 
-    text = req.policy or default_policy
-    if is_python_policy(text):  # evaluated through the env by _run_one
-        policy = Policy(kind=_python_kind(text))
-    else:
-        policy = parse_policy(text, cfg.control.n_actions)
-    start = checked_start(req.start) if req.start else None
+    spec = req.policy or PolicySpec.parse(default_policy)
+    policy = spec.policy(cfg.control.n_actions)  # Python code: evaluated by _run_one
+    start = req.start
     starts = np.array([start]) if start else None
     if req.n_starts is not None and req.n_starts < 1:
-        raise EvaluationError(f"n_starts = {req.n_starts}: must be >= 1")
-    if req.duration is not None and not math.isfinite(req.duration):
-        raise EvaluationError(f"--duration {req.duration!r}: must be a finite number [s]")
-    if req.hold_force is not None and not math.isfinite(req.hold_force):
-        raise EvaluationError(f"--hold-force {req.hold_force!r}: must be a finite number [N]")
+        raise EvaluationError(f"n_starts = {req.n_starts}: must be >= 1", field="n_starts")
+    finite_option("duration", req.duration, "s")
+    finite_option("hold_force", req.hold_force, "N")
     n, duration, traced = _sizes(req, cfg)
     beyond = [i for i in req.trace if i >= n] if isinstance(req.trace, tuple) else []
     if beyond:
         raise EvaluationError(
-            f"--trace {','.join(map(str, req.trace))}: this evaluation has {n} start"
+            f"trace {','.join(map(str, req.trace))}: this evaluation has {n} start"
             f"{'s' if n > 1 else ''} (indices 0 to {n - 1}); nothing to trace at "
-            f"{', '.join(map(str, beyond))}")
+            f"{', '.join(map(str, beyond))}", field="trace")
     resources.check(resources.evaluation_estimate(cfg, n, max(duration, 0.0), traced,
                                                   streamed=streamed), "this evaluation")
     return policy, starts, start
@@ -244,24 +204,16 @@ def _sizes(req: EvalRequest, cfg: ExperimentConfig) -> tuple[int, float, int]:
     return n, duration, traced
 
 
-def _python_kind(text: str) -> str:
-    """The result name of a Python policy MODULE:ATTR or FILE.py:ATTR: ``module.attr``."""
-    module, _, attr = text.rpartition(":")
-    if module.endswith(".py"):
-        module = Path(module).stem
-    return f"{module}.{attr}"
-
-
 def _run_one(req: EvalRequest, cfg: ExperimentConfig, policy: Policy, guide: np.ndarray | None,
              starts: np.ndarray | None, stream: EvalTraceWriter | None = None
              ) -> EvaluationResult:
     """One policy over the starts; with ``stream`` every start goes to the trace as soon as
     it is simulated (the result then keeps no trace)."""
-    if req.policy and is_python_policy(req.policy) and policy.kind == _python_kind(req.policy):
-        r = evaluate_policy(cfg, load_policy(req.policy), observation=req.observation,
+    spec = req.policy
+    if spec is not None and spec.python and policy.kind == spec.name:
+        r = evaluate_policy(cfg, load_policy(spec.text), observation=req.observation,
                             starts=starts, n_starts=req.n_starts, duration=req.duration,
-                            lookup=req.lookup, hold_force=req.hold_force,
-                            name=_python_kind(req.policy))
+                            lookup=req.lookup, hold_force=req.hold_force, name=spec.name)
         if stream is not None:
             stream.add_result(r.policy.name, r)
         return r
@@ -315,7 +267,7 @@ def run_evaluation(req: EvalRequest) -> EvalReport:
     """Evaluate what ``req`` names and write the results (see the module docstring)."""
 
     if req.name is not None and name_problem(req.name):
-        raise EvaluationError(f"--name {req.name!r}: {name_problem(req.name)}")
+        raise EvaluationError(f"name {req.name!r}: {name_problem(req.name)}", field="name")
     if (req.run_dir is None) == (req.experiment is None):
         raise EvaluationError("give run_dir (a run or a seed group) or experiment (a file), "
                               "not both or neither")
@@ -344,9 +296,10 @@ def run_evaluation(req: EvalRequest) -> EvalReport:
                           folder=folder, config=cfg, context=ctx,
                           trace_path=None if stream is None else stream.path)
 
-    if req.policy and is_python_policy(req.policy):
-        raise EvaluationError(f"--policy {req.policy}: a Python policy is evaluated on "
-                              "--experiment FILE, without a run folder")
+    if req.policy is not None and req.policy.python:
+        raise EvaluationError(f"policy {req.policy.text}: a Python policy is evaluated on "
+                              "experiment FILE, without a run folder", field="policy",
+                              also=("experiment",))
     run_dir = Path(req.run_dir)  # type: ignore[arg-type]
     _check_run_folder(run_dir)
     if is_group(run_dir):
@@ -407,7 +360,8 @@ def _evaluate_group(req: EvalRequest, group: Path) -> EvalReport:
     _, runs = group_runs(group)
     if req.start:
         raise EvaluationError("start evaluates one start; over a seed group use n_starts "
-                              "(or evaluate one seed's folder)")
+                              "(or evaluate one seed's folder)", field="start",
+                              also=("n_starts",))
     per_seed: dict[int, EvaluationResult] = {}
     cfg0 = None
     rows: list[SeedRow] = []
@@ -422,7 +376,8 @@ def _evaluate_group(req: EvalRequest, group: Path) -> EvalReport:
         shown = ", ".join(f"seed {s}: {n}" for s, n in budgets.items())
         raise EvaluationError(f"{group}: the seeds trained different numbers of episodes "
                               f"({shown}); resume the short ones, or pass "
-                              "--allow-mixed-budgets to average them anyway")
+                              "allow_mixed_budgets to average them anyway",
+                              also=("allow_mixed_budgets",))
     for run in runs:
         cfg, policy, _, (r,), done = _evaluate_run(req, run)
         if cfg0 is None:

@@ -30,7 +30,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
-from forcerl_cli.errors import ForcerlError
+from forcerl_cli.errors import DatabaseError, ForcerlError
 
 CONNECT_TIMEOUT = 5  # [s]
 SQLITE_BUSY_TIMEOUT = 60  # [s] an SQLite writer waits this long for another's lock
@@ -55,18 +55,14 @@ def other_kind(study: Any, mine: str) -> str | None:
                  if mark != mine and mark in study.user_attrs), None)
 
 
-class StorageError(ForcerlError):
-    """A storage URL is malformed or the database cannot be reached."""
-
-
 def require_optuna(what: str) -> None:
     """``what`` (a command) needs Optuna: without the ``sweep`` extra, one line saying what
     to install instead of an ImportError's traceback."""
     try:
         import optuna  # noqa: F401
     except ImportError:
-        raise StorageError(f"{what} needs Optuna, which is not installed: pip install -e "
-                           "'.[sweep]' (Optuna and the PostgreSQL driver)") from None
+        raise DatabaseError(f"{what} needs Optuna, which is not installed: pip install -e "
+                            "'.[sweep]' (Optuna and the PostgreSQL driver)") from None
 
 
 def sqlalchemy_url(url: str) -> str:
@@ -123,59 +119,82 @@ def _serialise_sqlite_transactions(engine: Any) -> None:
 
 
 def open_storage(url: str, heartbeat: float = 10.0) -> Any:
-    """An Optuna storage for ``url`` (see the module docstring); raises ``StorageError``."""
-    import optuna
-    from optuna.storages import RDBStorage
+    """An Optuna storage for ``url`` (see the module docstring); raises ``DatabaseError``
+    (``field="storage"``)."""
+    import optuna  # noqa: F401  (missing: an ImportError, as require_optuna explains)
 
     journal = _journal_path(url)
     if journal is not None:
-        from optuna.storages.journal import JournalFileBackend, JournalStorage
-
-        if not journal.parent.is_dir():
-            raise StorageError(f"--storage {url}: no such folder {journal.parent}")
-        return JournalStorage(JournalFileBackend(str(journal)))
+        return _journal_storage(url, journal)
     if "://" not in url:
-        raise StorageError(f"--storage {url!r}: expected a URL such as sqlite:///sweep.db, "
-                           "postgresql://user@host/db or journal:PATH")
+        raise DatabaseError(f"storage {url!r}: expected a URL such as sqlite:///sweep.db, "
+                            "postgresql://user@host/db or journal:PATH", field="storage")
     full = sqlalchemy_url(url)
+    connect = _connect_args(url, full)
+    try:
+        return _rdb_storage(full, connect, heartbeat)
+    except ModuleNotFoundError as exc:
+        raise DatabaseError(f"storage {redact(url)}: the database driver {exc.name!r} is "
+                            "not installed (pip install 'forcerl[sweep]')",
+                            field="storage") from None
+    except Exception as exc:  # SQLAlchemy's OperationalError and friends
+        raise DatabaseError(f"storage {redact(url)}: cannot open the database: "
+                            f"{_cause(exc)}", field="storage") from None
+
+
+def _journal_storage(url: str, journal: Path) -> Any:
+    from optuna.storages.journal import JournalFileBackend, JournalStorage
+
+    if not journal.parent.is_dir():
+        raise DatabaseError(f"storage {url}: no such folder {journal.parent}",
+                            field="storage")
+    return JournalStorage(JournalFileBackend(str(journal)))
+
+
+def _connect_args(url: str, full: str) -> dict[str, Any]:
+    """The driver's connect arguments for the SQLAlchemy URL ``full`` (of ``url``): a busy
+    timeout for SQLite, whose folder must exist, a connect timeout for a server."""
     scheme = full.split("://", 1)[0]
     if scheme.startswith("sqlite"):
         path = full.split(":///", 1)[-1]
         if path and not Path(path).parent.is_dir():
-            raise StorageError(f"--storage {url}: no such folder {Path(path).parent}")
-        connect = {"timeout": SQLITE_BUSY_TIMEOUT}
-    elif scheme.startswith("postgresql") or scheme.startswith("mysql"):
-        connect = {"connect_timeout": CONNECT_TIMEOUT}
-    else:
-        connect = {}
+            raise DatabaseError(f"storage {url}: no such folder {Path(path).parent}",
+                                field="storage")
+        return {"timeout": SQLITE_BUSY_TIMEOUT}
+    if scheme.startswith("postgresql") or scheme.startswith("mysql"):
+        return {"connect_timeout": CONNECT_TIMEOUT}
+    return {}
+
+
+_CREATE_RACE = ("already exists", "duplicate key", "unique constraint", "locked")
+"""what a database says when two processes create the tables of a new database at once"""
+
+
+def _rdb_storage(full: str, connect: dict[str, Any], heartbeat: float) -> Any:
+    """An ``RDBStorage`` with a heartbeat and one retry of a dead trial, created again
+    (up to five times) while another process is creating the same tables."""
+    import optuna
+    from optuna.storages import RDBStorage
+
     retry = getattr(optuna.storages, "RetryHeartbeatStaleTrialCallback", None) or \
         optuna.storages.RetryFailedTrialCallback
-    try:
-        for attempt in range(5):
-            try:
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore")
-                    storage = RDBStorage(full, engine_kwargs={"connect_args": connect,
-                                                              "pool_pre_ping": True},
-                                         heartbeat_interval=max(1, round(heartbeat)),
-                                         grace_period=max(3, round(3 * heartbeat)),
-                                         failed_trial_callback=retry(max_retry=MAX_RETRY))
-                if scheme.startswith("sqlite"):
-                    _serialise_sqlite_transactions(storage.engine)
-                return storage
-            except Exception as exc:  # two processes creating the tables of a new database
-                text = str(exc)
-                if attempt == 4 or not any(m in text.lower() for m in (
-                        "already exists", "duplicate key", "unique constraint", "locked")):
-                    raise
-                time.sleep(0.2 + 0.3 * attempt)
-        raise AssertionError("unreachable")
-    except ModuleNotFoundError as exc:
-        raise StorageError(f"--storage {redact(url)}: the database driver {exc.name!r} is not "
-                           "installed (pip install 'forcerl[sweep]')") from None
-    except Exception as exc:  # SQLAlchemy's OperationalError and friends
-        raise StorageError(f"--storage {redact(url)}: cannot open the database: "
-                           f"{_cause(exc)}") from None
+    for attempt in range(5):
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                storage = RDBStorage(full, engine_kwargs={"connect_args": connect,
+                                                          "pool_pre_ping": True},
+                                     heartbeat_interval=max(1, round(heartbeat)),
+                                     grace_period=max(3, round(3 * heartbeat)),
+                                     failed_trial_callback=retry(max_retry=MAX_RETRY))
+            if full.startswith("sqlite"):
+                _serialise_sqlite_transactions(storage.engine)
+            return storage
+        except Exception as exc:
+            if attempt == 4 or not any(m in str(exc).lower() for m in _CREATE_RACE):
+                raise
+            time.sleep(0.2 + 0.3 * attempt)
+    raise AssertionError("unreachable")
 
 
 def _cause(exc: BaseException) -> str:
@@ -202,7 +221,7 @@ def _database_error(exc: BaseException) -> BaseException | None:
 @contextlib.contextmanager
 def database_lost(url: str) -> Iterator[None]:
     """A worker's storage calls: a database that fails mid-sweep (a stopped server, a
-    dropped connection, a full disk) is one ``StorageError`` line instead of a traceback.
+    dropped connection, a full disk) is one ``DatabaseError`` line instead of a traceback.
     The running trial stays RUNNING in the database; once it works again, the heartbeat (or
     this host's dead-process check) fails it and queues it again."""
     try:
@@ -213,10 +232,10 @@ def database_lost(url: str) -> Iterator[None]:
         lost = _database_error(exc)
         if lost is None:
             raise
-        raise StorageError(f"--storage {redact(url)}: the database failed mid-run "
-                           f"({_cause(lost)}); the runs keep "
-                           "their checkpoints, and the same command continues once it works "
-                           "again") from None
+        raise DatabaseError(f"storage {redact(url)}: the database failed mid-run "
+                            f"({_cause(lost)}); the runs keep their checkpoints, and the "
+                            "same command continues once it works again",
+                            field="storage") from None
 
 
 # -- who runs a trial --------------------------------------------------------------------
@@ -285,7 +304,7 @@ def work(open_study: Callable[[], Any],
     (``database_lost``)."""
     from optuna.trial import TrialState
 
-    from forcerl_cli.experiments.runner import stop_on_sigint
+    from forcerl_cli.runs.signals import stop_on_sigint
 
     with stop_on_sigint() as stop, database_lost(url):
         study = open_study()
