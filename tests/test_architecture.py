@@ -1,14 +1,35 @@
-"""The package's layers (pyproject.toml, [tool.importlinter]) hold: physics imports nothing of
-learning, IO, evaluation or the CLI; only ``kernels`` imports numba."""
+"""The package's contracts (pyproject.toml, [tool.importlinter]) hold: physics imports nothing
+of learning, IO, evaluation or the CLI; the layers name every module; no package has an
+import cycle; only ``sim.compiled``, the envs and ``rl.learning`` import the kernels; only
+``kernels`` imports numba."""
 
 import ast
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
 import pytest
 
 PKG = Path(__file__).resolve().parents[1] / "forcerl_cli"
+KERNEL_IMPORTERS = ["envs/vector.py", "envs/wallpush.py", "rl/learning.py", "sim/compiled.py"]
+"""the modules that may import ``sim.kernels`` (the ``forbidden`` contract says the same)"""
+
+
+def _contracts() -> list[dict]:
+    toml = tomllib.loads((PKG.parent / "pyproject.toml").read_text())
+    return toml["tool"]["importlinter"]["contracts"]
+
+
+def _imports(path: Path) -> list[str]:
+    """The modules ``path`` imports (``from a import b`` gives ``a`` and ``a.b``)."""
+    names = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            names += [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module:
+            names += [node.module] + [f"{node.module}.{a.name}" for a in node.names]
+    return names
 
 
 def test_layers_contract_kept():
@@ -21,18 +42,36 @@ def test_layers_contract_kept():
 
 
 def test_only_kernels_imports_numba():
-    importers = []
-    for path in PKG.rglob("*.py"):
-        tree = ast.parse(path.read_text())
-        for node in ast.walk(tree):
-            names = []
-            if isinstance(node, ast.Import):
-                names = [a.name for a in node.names]
-            elif isinstance(node, ast.ImportFrom) and node.module:
-                names = [node.module]
-            if any(n == "numba" or n.startswith("numba.") for n in names):
-                importers.append(path.relative_to(PKG).as_posix())
+    importers = [path.relative_to(PKG).as_posix() for path in PKG.rglob("*.py")
+                 if any(n == "numba" or n.startswith("numba.") for n in _imports(path))]
     assert sorted(set(importers)) == ["sim/kernels.py"]
+
+
+def test_only_the_compiled_face_the_envs_and_training_import_the_kernels():
+    importers = [path.relative_to(PKG).as_posix() for path in PKG.rglob("*.py")
+                 if "forcerl_cli.sim.kernels" in _imports(path)]
+    assert sorted(set(importers) - {"sim/kernels.py"}) == KERNEL_IMPORTERS
+    forbidden = next(c for c in _contracts() if c["type"] == "forbidden"
+                     and c["forbidden_modules"] == ["forcerl_cli.sim.kernels"])
+    allowed = {p.removesuffix(".py").replace("/", ".") for p in KERNEL_IMPORTERS}
+    for source in forbidden["source_modules"]:
+        assert not any(f"forcerl_cli.{a}".startswith(source) for a in allowed), source
+
+
+def test_the_layers_name_every_module_and_cycles_are_forbidden():
+    """Every top-level module and package sits on a layer, every module of ``sim`` on one
+    of its inner layers (``exhaustive``), and ``acyclic_siblings`` covers the package."""
+    contracts = _contracts()
+    top = next(c for c in contracts if c["type"] == "layers" and "containers" not in c)
+    listed = {m.strip().removeprefix("forcerl_cli.") for line in top["layers"]
+              for m in line.split("|")}
+    modules = {p.stem for p in PKG.glob("*.py") if not p.stem.startswith("__")}
+    modules |= {p.parent.name for p in PKG.glob("*/__init__.py")}
+    assert modules - listed == set()
+    inner = [c for c in contracts if c.get("containers") == ["forcerl_cli.sim"]]
+    assert inner and inner[0]["exhaustive"] is True
+    assert any(c["type"] == "acyclic_siblings" and c["ancestors"] == ["forcerl_cli"]
+               for c in contracts)
 
 
 def test_kernels_never_rebind_a_layout_name():

@@ -324,7 +324,8 @@ def test_architecture_names_every_module() -> None:
 def test_architecture_layers_are_the_contract() -> None:
     """The page's list of layers is the import-linter contract of pyproject.toml, in order."""
     config = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["importlinter"]
-    (layers,) = [c["layers"] for c in config["contracts"] if c["type"] == "layers"]
+    (layers,) = [c["layers"] for c in config["contracts"]
+                 if c["type"] == "layers" and "containers" not in c]
     listed = re.findall(r"^\d+\. `(forcerl_cli\.\w+)`", ARCHITECTURE.read_text(), re.M)
     assert listed == layers
 
