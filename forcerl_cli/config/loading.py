@@ -95,16 +95,19 @@ def resolve_experiment(name: str | Path) -> Path:
     return path
 
 
-def read_yaml(path: str | Path, holds: str = "a mapping of sections") -> dict[str, Any]:
-    """Parse a YAML experiment file (or another mapping: ``holds`` says what it must hold);
-    syntax errors name the file and line."""
+def read_yaml(path: str | Path, holds: str = "a mapping of sections",
+              kind: str = "experiment file") -> dict[str, Any]:
+    """Parse a YAML file a user wrote through the safe loader (``safe_yaml``): an experiment
+    file, or the ``kind`` of file that holds ``holds`` (a suite, a space).  A missing file,
+    a syntax error (with its line) or anything but a mapping is one ``ConfigError`` line."""
     path = Path(path)
     try:
         with path.open("rb") as f:
             data = f.read(safe_yaml.MAX_BYTES + 1)
     except FileNotFoundError:
-        raise ConfigError(f"{path}: no such experiment file (built-in presets: "
-                          f"{', '.join(preset_names())})") from None
+        presets = (f" (built-in presets: {', '.join(preset_names())})"
+                   if kind == "experiment file" else "")
+        raise ConfigError(f"{path}: no such {kind}{presets}") from None
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read: {exc.strerror}") from None
     raw = safe_yaml.loads(safe_yaml.decode(data, str(path)), str(path))

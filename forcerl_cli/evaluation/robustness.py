@@ -17,7 +17,6 @@ Other learners plug in by implementing the same protocol.
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -26,10 +25,9 @@ from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
-import yaml
 
-from forcerl_cli.config import ExperimentConfig, Factor, PerturbationParams
-from forcerl_cli.errors import ConfigError
+from forcerl_cli.config import ExperimentConfig, Factor, PerturbationParams, read_yaml
+from forcerl_cli.errors import ConfigError, suggest
 from forcerl_cli.evaluation.protocol import OUTCOMES
 from forcerl_cli.evaluation.stats import wilson_interval
 from forcerl_cli.sim import layouts as lay
@@ -64,35 +62,37 @@ def _factor_names() -> list[str]:
     return [f.name for f in dataclasses.fields(PerturbationParams) if f.type in ("Factor", Factor)]
 
 
+SUITE_KEYS = ("name", "factors")
+SUITE_HOLDS = "a suite: {name: NAME, factors: {perturbation_key: [level, ...], ...}}"
+
+
 def load_suite(path: str | Path | None = None) -> Suite:
-    """Parse and check a suite file (default: the suite shipped with forcerl)."""
+    """Read (``config.read_yaml``, the safe loader) and check a suite file (default: the
+    suite shipped with forcerl)."""
     path = default_suite_path() if path is None else Path(path)
-    try:
-        raw = yaml.safe_load(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such suite file") from None
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: YAML syntax error: {str(exc).splitlines()[0]}") from None
-    if not isinstance(raw, dict) or not isinstance(raw.get("factors"), dict) or not raw["factors"]:
+    raw = read_yaml(path, holds=SUITE_HOLDS, kind="suite file")
+    if not isinstance(raw.get("factors"), dict) or not raw["factors"]:
         raise ConfigError(f"{path}: a suite is a mapping with 'factors': "
                           "{perturbation_key: [level, ...], ...}")
     names = _factor_names()
-    factors: dict[str, tuple[float, ...]] = {}
-    for key, levels in raw["factors"].items():
-        if key not in names:
-            close = difflib.get_close_matches(str(key), names, n=1, cutoff=0.5)
-            hint = f"; did you mean {close[0]!r}?" if close else f"; valid: {', '.join(names)}"
-            raise ConfigError(f"{path}: unknown factor {key!r}{hint}")
-        if not isinstance(levels, list) or not levels or not all(
-                isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
-                for v in levels):
-            raise ConfigError(f"{path}: factors.{key} = {levels!r}: must be a list of numbers")
-        factors[key] = tuple(float(v) for v in levels)
-    unknown = set(raw) - {"name", "factors"}
+    factors = {key: _levels(path, key, levels, names) for key, levels in raw["factors"].items()}
+    unknown = sorted(set(raw) - set(SUITE_KEYS))
     if unknown:
-        raise ConfigError(f"{path}: unknown key {sorted(unknown)[0]!r}; a suite has name and "
-                          "factors")
+        raise ConfigError(f"{path}: unknown key {unknown[0]!r}"
+                          f"{suggest(unknown[0], SUITE_KEYS, '; a suite has name and factors')}")
     return Suite(name=str(raw.get("name", path.stem)), factors=factors)
+
+
+def _levels(path: Path, key: str, levels: Any, names: list[str]) -> tuple[float, ...]:
+    """The levels of factor ``key`` of a suite file, checked."""
+    if key not in names:
+        listing = "; valid: " + ", ".join(names)
+        raise ConfigError(f"{path}: unknown factor {key!r}{suggest(key, names, listing)}")
+    if not isinstance(levels, list) or not levels or not all(
+            isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+            for v in levels):
+        raise ConfigError(f"{path}: factors.{key} = {levels!r}: must be a list of numbers")
+    return tuple(float(v) for v in levels)
 
 
 def check_suite(cfg: ExperimentConfig, suite: Suite) -> None:

@@ -272,30 +272,7 @@ def run_evaluation(req: EvalRequest) -> EvalReport:
         raise EvaluationError("give run_dir (a run or a seed group) or experiment (a file), "
                               "not both or neither")
     if req.experiment is not None:
-        cfg = load_experiment(req.experiment)
-        policy, starts, start = _options(req, cfg, "constant:0", streamed=req.trace_file)
-        name = _name(req, cfg, policy, start)
-        ctx = EvalContext(experiment=cfg.name, fingerprint=cfg.fingerprint())
-        folder = None if req.out_dir is None else Path(req.out_dir) / "eval" / name
-        stream = _open_stream(req, cfg, folder)
-        try:
-            results = [_run_one(req, cfg, policy, None, starts, stream)]
-            results += _baselines(req, cfg, starts, policy, stream)
-            if folder is not None:
-                write_evaluation(folder, results, ctx.to_json(), trace=stream)
-            elif stream is not None and not stream.traced:
-                stream.abort()  # no traced start and no folder: no trace, as before
-                stream = None
-            elif stream is not None:
-                stream.close()
-        except BaseException:
-            if stream is not None:
-                stream.abort()
-            raise
-        return EvalReport(results=results, labels=[r.policy.name for r in results],
-                          folder=folder, config=cfg, context=ctx,
-                          trace_path=None if stream is None else stream.path)
-
+        return _evaluate_experiment(req, Path(req.experiment))
     if req.policy is not None and req.policy.python:
         raise EvaluationError(f"policy {req.policy.text}: a Python policy is evaluated on "
                               "experiment FILE, without a run folder", field="policy",
@@ -304,6 +281,11 @@ def run_evaluation(req: EvalRequest) -> EvalReport:
     _check_run_folder(run_dir)
     if is_group(run_dir):
         return _evaluate_group(req, run_dir)
+    return _evaluate_one_run(req, run_dir)
+
+
+def _evaluate_one_run(req: EvalRequest, run_dir: Path) -> EvalReport:
+    """One run folder's policy (and the baselines), written to its eval/ folder."""
     opened: list[EvalTraceWriter] = []
 
     def open_stream(cfg: ExperimentConfig, policy: Policy, start: tuple[float, float] | None
@@ -329,6 +311,33 @@ def run_evaluation(req: EvalRequest) -> EvalReport:
         raise
     return EvalReport(results=results, labels=[r.policy.name for r in results], folder=folder,
                       config=cfg, context=ctx, trace_path=None if stream is None else stream.path)
+
+
+def _evaluate_experiment(req: EvalRequest, experiment: Path) -> EvalReport:
+    """A policy on an experiment alone, written to ``out_dir``/eval/ if given."""
+    cfg = load_experiment(experiment)
+    policy, starts, start = _options(req, cfg, "constant:0", streamed=req.trace_file)
+    name = _name(req, cfg, policy, start)
+    ctx = EvalContext(experiment=cfg.name, fingerprint=cfg.fingerprint())
+    folder = None if req.out_dir is None else Path(req.out_dir) / "eval" / name
+    stream = _open_stream(req, cfg, folder)
+    try:
+        results = [_run_one(req, cfg, policy, None, starts, stream)]
+        results += _baselines(req, cfg, starts, policy, stream)
+        if folder is not None:
+            write_evaluation(folder, results, ctx.to_json(), trace=stream)
+        elif stream is not None and not stream.traced:
+            stream.abort()  # no traced start and no folder: no trace, as before
+            stream = None
+        elif stream is not None:
+            stream.close()
+    except BaseException:
+        if stream is not None:
+            stream.abort()
+        raise
+    return EvalReport(results=results, labels=[r.policy.name for r in results],
+                      folder=folder, config=cfg, context=ctx,
+                      trace_path=None if stream is None else stream.path)
 
 
 def _check_run_folder(path: Path) -> None:

@@ -23,7 +23,6 @@ a sweep never samples an invalid experiment.  Every problem is one line naming t
 
 from __future__ import annotations
 
-import difflib
 import json
 import math
 from collections.abc import Iterable, Mapping
@@ -39,7 +38,7 @@ from forcerl_cli.config import (
     field_types,
     read_yaml,
 )
-from forcerl_cli.errors import ConfigError
+from forcerl_cli.errors import ConfigError, suggest
 
 RANGE_KEYS = ("low", "high", "step", "log")
 SPACE_HOLDS = ("a mapping of dotted keys to distributions, e.g. 'learning.alpha: {low: 0.05, "
@@ -138,23 +137,32 @@ def _parse_param(key: str, kind: type, body: Any, where: str) -> Param:
         raise ConfigError(f"{where}: {key} = {body!r}: must be a mapping such as "
                           "{low: 0.1, high: 0.5} or {choices: [a, b]}")
     if "choices" in body:
-        extra = sorted(set(body) - {"choices"})
-        if extra:
-            raise ConfigError(f"{where}: {key}: 'choices' takes no {', '.join(extra)}")
-        choices = body["choices"]
-        if not isinstance(choices, list) or not choices:
-            raise ConfigError(f"{where}: {key}.choices = {choices!r}: must be a non-empty list")
-        if not all(c is None or isinstance(c, bool | int | float | str) for c in choices):
-            raise ConfigError(f"{where}: {key}.choices = {choices!r}: each choice must be a "
-                              "number, string, boolean or null")
-        if len({json.dumps(c) for c in choices}) != len(choices):
-            raise ConfigError(f"{where}: {key}.choices = {choices!r}: has a duplicate")
-        return Param(key, "categorical", choices=tuple(choices))
+        return _parse_choices(key, body, where)
+    return _parse_range(key, kind, body, where)
+
+
+def _parse_choices(key: str, body: Mapping[str, Any], where: str) -> Param:
+    """``{choices: [a, b, ...]}``: categorical, any JSON scalars, no duplicates."""
+    extra = sorted(set(body) - {"choices"})
+    if extra:
+        raise ConfigError(f"{where}: {key}: 'choices' takes no {', '.join(extra)}")
+    choices = body["choices"]
+    if not isinstance(choices, list) or not choices:
+        raise ConfigError(f"{where}: {key}.choices = {choices!r}: must be a non-empty list")
+    if not all(c is None or isinstance(c, bool | int | float | str) for c in choices):
+        raise ConfigError(f"{where}: {key}.choices = {choices!r}: each choice must be a "
+                          "number, string, boolean or null")
+    if len({json.dumps(c) for c in choices}) != len(choices):
+        raise ConfigError(f"{where}: {key}.choices = {choices!r}: has a duplicate")
+    return Param(key, "categorical", choices=tuple(choices))
+
+
+def _parse_range(key: str, kind: type, body: Mapping[str, Any], where: str) -> Param:
+    """``{low, high[, step | log]}`` of an int or float field."""
     unknown = [k for k in body if k not in RANGE_KEYS]
     if unknown:
-        close = difflib.get_close_matches(str(unknown[0]), (*RANGE_KEYS, "choices"), n=1)
-        hint = f"; did you mean {close[0]!r}?" if close else \
-            "; valid: low, high, step, log, choices"
+        hint = suggest(unknown[0], (*RANGE_KEYS, "choices"),
+                       "; valid: low, high, step, log, choices", cutoff=0.6)
         raise ConfigError(f"{where}: {key}: unknown distribution key {unknown[0]!r}{hint}")
     if "low" not in body or "high" not in body:
         raise ConfigError(f"{where}: {key}: a range needs low and high (or give choices)")
@@ -162,13 +170,28 @@ def _parse_param(key: str, kind: type, body: Any, where: str) -> Param:
         what = "takes no number range" if kind is object else f"is a {kind.__name__} key"
         raise ConfigError(f"{where}: {key} {what}: give choices, not a range")
     low, high, step, log = body["low"], body["high"], body.get("step"), body.get("log", False)
-    for name, v in (("low", low), ("high", high)) + ((("step", step),) if step is not None
-                                                     else ()):
+    _check_numbers(key, kind, where, low=low, high=high, step=step)
+    _check_bounds(key, where, low, high, step, log)
+    if kind is int:
+        return Param(key, "int", int(low), int(high), int(step) if step else None, log)
+    return Param(key, "float", float(low), float(high), float(step) if step else None, log)
+
+
+def _check_numbers(key: str, kind: type, where: str, **values: Any) -> None:
+    """Each given bound is a finite number, an integer for an int field."""
+    for name, v in values.items():
+        if v is None and name == "step":
+            continue
         if not _number(v):
             raise ConfigError(f"{where}: {key}.{name} = {v!r}: must be a number")
         if kind is int and float(v) != int(v):
             raise ConfigError(f"{where}: {key}.{name} = {v!r}: must be an integer ({key} is "
                               "an integer key)")
+
+
+def _check_bounds(key: str, where: str, low: float, high: float, step: float | None,
+                  log: Any) -> None:
+    """A non-empty range, a step that fits it, and a log scale only without a step."""
     if not isinstance(log, bool):
         raise ConfigError(f"{where}: {key}.log = {log!r}: must be true or false")
     if not low < high:
@@ -179,9 +202,6 @@ def _parse_param(key: str, kind: type, body: Any, where: str) -> Param:
         raise ConfigError(f"{where}: {key}: step and log cannot be combined")
     if log and low <= 0:
         raise ConfigError(f"{where}: {key}: log range needs low > 0, got {low!r}")
-    if kind is int:
-        return Param(key, "int", int(low), int(high), int(step) if step else None, log)
-    return Param(key, "float", float(low), float(high), float(step) if step else None, log)
 
 
 def _check_values(base: Mapping[str, Any], p: Param, where: str) -> None:
@@ -213,16 +233,13 @@ def parse_space(raw: Any, base: Mapping[str, Any], source: str = "<space>") -> S
         key = str(key)
         if key in ("name", "seed"):
             raise ConfigError(f"{source}: {key}: cannot be searched (seeds are the sweep's "
-                              "--seeds)")
+                              "seeds)", also=("seeds",))
         if key.startswith(SB3_SECTION + "."):
             kinds[key] = _sb3_kind(base, key, source)
         if key not in kinds:
-            if "." not in key and key not in TOP_LEVEL:
-                hint = difflib.get_close_matches(key, list(kinds), n=1, cutoff=0.5)
-            else:
-                hint = difflib.get_close_matches(key, list(kinds), n=1, cutoff=0.6)
-            tail = f"; did you mean {hint[0]!r}?" if hint else \
-                " (keys are section.key, see forcerl validate --explain)"
+            cutoff = 0.5 if "." not in key and key not in TOP_LEVEL else 0.6
+            tail = suggest(key, kinds, " (keys are section.key, see forcerl validate "
+                           "--explain)", cutoff=cutoff)
             raise ConfigError(f"{source}: unknown key {key}{tail}")
         p = _parse_param(key, kinds[key], body, source)
         _check_values(base, p, source)
@@ -233,6 +250,4 @@ def parse_space(raw: Any, base: Mapping[str, Any], source: str = "<space>") -> S
 def load_space(path: str | Path, base: Mapping[str, Any]) -> Space:
     """Read and validate a space file (see the module docstring)."""
     path = Path(path)
-    if not path.exists():
-        raise ConfigError(f"{path}: no such space file")
-    return parse_space(read_yaml(path, SPACE_HOLDS), base, str(path))
+    return parse_space(read_yaml(path, SPACE_HOLDS, kind="space file"), base, str(path))
