@@ -119,6 +119,7 @@ def test_resume_alias_continues(tiny):
     assert json.loads(out.stdout)["episodes_done"] == 25
 
 
+@pytest.mark.slow
 def test_seed_group_runs_write_their_traces(tiny):
     from forcerl_cli.io.mcap_reader import read_trace
     from forcerl_cli.io.storage import read_episodes

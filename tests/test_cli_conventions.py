@@ -130,6 +130,7 @@ def short_sweep(tmp_path, monkeypatch):
     return exp, space
 
 
+@pytest.mark.slow
 def test_sweep_warns_that_the_space_replaces_an_override(short_sweep):
     pytest.importorskip("optuna")
     exp, space = short_sweep
@@ -184,6 +185,7 @@ def test_trace_episodes_past_the_session_are_named(tiny, tmp_path, monkeypatch):
     assert quiet.exit_code == 0 and warnings_of(quiet) == []
 
 
+@pytest.mark.slow
 def test_trace_episodes_without_a_trace_are_named(tiny, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     r = invoke("train", tiny, "--no-trace", "--trace-episodes", "1", "-q")
@@ -222,6 +224,7 @@ def test_evaluate_names_what_it_was_given_instead_of_a_run(tiny, tmp_path, monke
     assert invoke("evaluate", "--experiment", tiny, "--starts", 2).exit_code == 0
 
 
+@pytest.mark.slow
 def test_an_sb3_run_speaks_of_its_model(tmp_path, monkeypatch):
     pytest.importorskip("stable_baselines3")
     monkeypatch.chdir(tmp_path)

@@ -161,6 +161,7 @@ def test_make_warns_when_the_registered_limit_is_not_the_experiments_steps():
     assert len(caught) == 1  # once, not per episode
 
 
+@pytest.mark.slow
 def test_vector_env_keeps_the_single_envs_limit():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
@@ -250,7 +251,8 @@ def test_replaying_a_training_episode_gives_its_log_bit_for_bit(preset):
         assert checked_success  # the replay covered a success step
 
 
-@pytest.mark.parametrize("integrator", ["semi_implicit_euler", "rk4"])
+@pytest.mark.parametrize("integrator", ["semi_implicit_euler",
+                                        pytest.param("rk4", marks=pytest.mark.slow)])
 def test_env_step_matches_learning_step_on_random_states(integrator):
     """env_step (integrator chosen at run time) equals learning_step (chosen when it is
     compiled, kernels.integrator_arg) bit for bit."""
@@ -362,6 +364,7 @@ def test_env_path_and_compiled_path_agree_for_the_table_and_baselines(learned):
     assert len(outcomes) >= 3  # the comparison covers several outcome categories
 
 
+@pytest.mark.slow
 def test_env_path_hand_over_agrees_with_the_compiled_path(learned):
     from forcerl_cli.evaluation.any_policy import evaluate_policy
     from forcerl_cli.evaluation.protocol import evaluate, parse_policy

@@ -40,6 +40,7 @@ def test_always_plus_x_from_thesis_start_succeeds(thesis_cfg):
     assert tr.events["success_s"] == s.success_s and tr.events["handover_s"] is None
 
 
+@pytest.mark.slow
 def test_failure_categories(thesis_cfg):
     # pushing -x from (1, 1) never touches a wall
     assert one(thesis_cfg, "constant:180", (1.0, 1.0)).starts[0].outcome == "no_contact"
@@ -134,6 +135,7 @@ def test_cli_evaluate_experiment_without_run(tmp_path):
     assert res.exit_code == 2 and "not a forcerl run folder" in res.output
 
 
+@pytest.mark.slow
 def test_seed_group_train_and_evaluate(tiny, tmp_path):
     res = invoke("train", tiny, "--seeds", "0-2", "--runs-dir", tmp_path / "runs", "--json")
     assert res.exit_code == 0, res.output

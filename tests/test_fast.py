@@ -74,6 +74,7 @@ def test_fast_preset_learns_the_task_in_1000_episodes():
     assert result.success_rate >= 0.85, result.summary()
 
 
+@pytest.mark.slow
 def test_resume_with_replay_continues_exactly(tmp_path):
     cfg = load_experiment(FAST, ["episodes.count=60", "learning.replay_sweeps=5"])
     whole = AgentState.new(cfg)

@@ -41,6 +41,7 @@ def assert_consistent(run: Path) -> int:
     return agent.episodes_done
 
 
+@pytest.mark.slow
 def test_second_writer_is_refused_at_once_naming_the_holder(tmp_path):
     train = spawn("train", *LONG, cwd=tmp_path)
     wait_for(lambda: list(tmp_path.glob("runs/*/[!.]*/run.json")), train)
@@ -67,6 +68,7 @@ def test_second_writer_is_refused_at_once_naming_the_holder(tmp_path):
     assert not (run / ".lock").read_text()  # released: no stale holder recorded
 
 
+@pytest.mark.slow
 def test_two_resumes_at_once_one_wins(tmp_path):
     res = cli("train", "recommended", "-n", "20", "--json", "--no-trace", cwd=tmp_path)
     run = Path(tmp_path / json.loads(res.stdout)["run_dir"])
@@ -83,6 +85,7 @@ def test_two_resumes_at_once_one_wins(tmp_path):
     assert assert_consistent(run) == info["episodes_done"] > 20
 
 
+@pytest.mark.slow
 def test_a_dead_holders_lock_is_taken_over(tmp_path):
     res = cli("train", "recommended", "-n", "10", "--json", "--no-trace", cwd=tmp_path)
     run = Path(tmp_path / json.loads(res.stdout)["run_dir"])
@@ -101,6 +104,7 @@ def test_a_dead_holders_lock_is_taken_over(tmp_path):
 @pytest.mark.parametrize("sig,delay", [
     (signal.SIGKILL, 0.0), (signal.SIGKILL, 0.4), (signal.SIGTERM, 0.2),
     (signal.SIGHUP, 1.0), (signal.SIGKILL, "random")])
+@pytest.mark.slow
 def test_a_run_killed_at_any_moment_is_resumable(tmp_path, sig, delay):
     """From the moment the run folder exists: a checkpoint (episode 0 at least)."""
     if delay == "random":

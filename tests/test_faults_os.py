@@ -44,6 +44,7 @@ def train_small(cwd: Path, runs: Path, n: int = 20) -> Path:
     return Path(json.loads(res.stdout)["run_dir"])
 
 
+@pytest.mark.slow
 def test_disk_full_keeps_the_last_checkpoint(tmp_path):
     with tmpfs(tmp_path / "disk", "3m") as disk:
         run = train_small(tmp_path, disk / "runs")
@@ -63,6 +64,7 @@ def test_disk_full_keeps_the_last_checkpoint(tmp_path):
         assert json.loads(ok.stdout)["episodes_done"] == 25
 
 
+@pytest.mark.slow
 def test_disk_full_while_creating_a_run(tmp_path):
     with tmpfs(tmp_path / "disk", "256k") as disk:
         line = one_error_line(cli("train", "thesis", "-n", "5", "-q", "--runs-dir", disk / "runs",
@@ -72,6 +74,7 @@ def test_disk_full_while_creating_a_run(tmp_path):
         assert not list((disk / "runs").glob("*/*-s0"))  # no run folder without a checkpoint
 
 
+@pytest.mark.slow
 def test_read_only_runs_folder(tmp_path):
     with tmpfs(tmp_path / "ro", "8m") as ro:
         run = train_small(tmp_path, ro / "runs")
@@ -89,6 +92,7 @@ def test_read_only_runs_folder(tmp_path):
         assert digest(run / "qtable.npz") == before
 
 
+@pytest.mark.slow
 def test_a_path_that_is_a_file_and_a_name_too_long(tmp_path):
     (tmp_path / "afile").write_text("x")
     line = one_error_line(cli("train", "thesis", "-n", "2", "--runs-dir", tmp_path / "afile",

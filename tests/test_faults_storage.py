@@ -7,12 +7,13 @@ Real processes on a real SQLite storage; the signal is sent once the first run h
 
 import signal
 
-import optuna
 import pytest
 from clirun import cli, spawn, wait_for
 
 from forcerl_cli.experiments.optuna_storage import INTERRUPTED
 from forcerl_cli.io.storage import load_run
+
+optuna = pytest.importorskip("optuna")
 
 States = optuna.trial.TrialState
 # recommended: ~3 s per run, long enough to be signalled mid-run, short enough to finish

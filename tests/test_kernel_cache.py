@@ -12,6 +12,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from forcerl_cli.sim import kernels
 
 PKG = Path(kernels.__file__).resolve().parents[1]
@@ -47,6 +49,7 @@ def _import_kernels(root: Path, cache: Path) -> subprocess.CompletedProcess:
                           capture_output=True, text=True, timeout=120)
 
 
+@pytest.mark.slow
 def test_a_constant_changed_in_another_module_invalidates_the_cache(tmp_path):
     """In a copy of the package: a changed wall constant makes the kernels refuse to import,
     naming the new digest; writing it into kernels.py changes numba's source stamp of the

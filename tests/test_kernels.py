@@ -58,6 +58,7 @@ def as_array(s, n=6):
 
 
 @pytest.mark.parametrize("variant", VARIANTS)
+@pytest.mark.slow
 def test_substep_matches_reference_on_1000_states(variant):
     cfg = load_experiment({}, VARIANTS[variant])
     p = kernels.pack(cfg)
@@ -108,6 +109,7 @@ def test_learning_step_matches_reference(extra):
      "perturbation.wall_friction=[0,0.3]", "perturbation.force_angle_error=[-5,5]",
      "perturbation.wall_x_offset=[-0.05,0.02]", "perturbation.wall_stiffness_scale=[0.5,2]"],
 ])
+@pytest.mark.slow
 def test_train_kernel_matches_reference_loop(overrides):
     cfg = load_experiment({"seed": 5}, overrides)
     ref, fast = AgentState.new(cfg), AgentState.new(cfg)
@@ -173,6 +175,7 @@ def test_parallel_vector_step_equals_serial_bit_for_bit():
             np.testing.assert_array_equal(x, y)
 
 
+@pytest.mark.slow
 def test_training_kernels_refuse_an_integrator_argument_that_disagrees():
     """The compile-time integrator choice must match the packed one (kernels.integrator_arg):
     an RK4 experiment stepped as Euler would be a silent wrong result."""

@@ -7,11 +7,14 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 KERNEL_TESTS = ["tests/test_kernels.py",
                 "tests/test_evaluate.py::test_regulator_kernel_matches_reference"]
 
 
+@pytest.mark.slow
 def test_kernel_tests_pass_without_jit():
     env = dict(os.environ, NUMBA_DISABLE_JIT="1", PYTHONPATH=str(ROOT))
     out = subprocess.run([sys.executable, "-m", "pytest", "-o", "addopts=", "-q", "-p",

@@ -110,6 +110,7 @@ def test_wall_friction_never_adds_energy(tilt):
     assert cfg  # (config of the comparison is valid)
 
 
+@pytest.mark.slow
 def test_delay_line_is_exact():
     delay = 20
     cfg = load_experiment({}, ["simulation.step_duration=0.05", f"perturbation.delay={delay}"])
@@ -222,6 +223,7 @@ def test_bad_perturbation_is_one_clear_line(override, message):
     assert len(exc.value.problems) == 1 and message in exc.value.problems[0]
 
 
+@pytest.mark.slow
 def test_force_noise_reaches_the_regulator_only_as_a_measurement():
     from forcerl_cli.evaluation.protocol import regulator_gains
 

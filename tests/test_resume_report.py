@@ -77,6 +77,7 @@ def test_refusals_leave_the_run_unchanged(exp, tmp_path, damage):
     assert digest(run) == before
 
 
+@pytest.mark.slow
 def test_report_writes_the_figures(tmp_path):
     path = tmp_path / "r.yaml"
     path.write_text("name: r\nseed: 0\nepisodes:\n  count: 50\n  steps: 6\n"
@@ -97,6 +98,7 @@ def train_group(tmp_path, *extra):
     return Path(json.loads(res.stdout)["group"])
 
 
+@pytest.mark.slow
 def test_report_draws_a_seed_group(tmp_path):
     """report GROUP: each seed's figures in its run folder, the seeds' curves together in
     GROUP/figures/."""
@@ -113,6 +115,7 @@ def test_report_draws_a_seed_group(tmp_path):
     assert res.stderr == ""
 
 
+@pytest.mark.slow
 def test_report_of_a_group_says_what_it_leaves_out(tmp_path):
     """Without evaluations during training there is no greedy-success figure, and report
     says so for each seed."""

@@ -129,6 +129,7 @@ def test_rungs_are_bit_exact_with_oneinvoke(tmp_path):
     assert rows[0].startswith("episodes,n_starts,mean_success,s3") and len(rows) == 6
 
 
+@pytest.mark.slow
 def test_sqlite_default_two_jobs_show_and_best(tmp_path, short, monkeypatch):
     monkeypatch.chdir(tmp_path)
     exp, space = short
@@ -235,6 +236,7 @@ print(" ".join(map(str, got)))
 """
 
 
+@pytest.mark.slow
 def test_sqlite_hands_each_waiting_trial_to_one_process(tmp_path):
     """Four processes take waiting trials from one SQLite study at once: each trial goes to
     exactly one of them (SQLite ignores FOR UPDATE; without the storage's BEGIN IMMEDIATE
