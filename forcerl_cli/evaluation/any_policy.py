@@ -22,6 +22,7 @@ import importlib
 import importlib.util
 import sys
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -30,13 +31,11 @@ import numpy as np
 from forcerl_cli.config import ExperimentConfig
 from forcerl_cli.errors import EvaluationError
 from forcerl_cli.evaluation.handover import hand_over, handover_metrics
-from forcerl_cli.evaluation.outcomes import classify
+from forcerl_cli.evaluation.options import chosen_starts, horizon
 from forcerl_cli.evaluation.policies import Policy, check_guide
-from forcerl_cli.evaluation.results import EvaluationResult, StartResult
-from forcerl_cli.evaluation.starts import check_start
+from forcerl_cli.evaluation.results import EvaluationResult, StartResult, start_result
 from forcerl_cli.sim import layouts as lay
-from forcerl_cli.sim.compiled import CompiledArm, evaluation_starts, start_rng
-from forcerl_cli.sim.model import forward_kinematics
+from forcerl_cli.sim.compiled import CompiledArm, start_rng
 
 Actor = Callable[[Any], Any]
 
@@ -109,81 +108,79 @@ def evaluate_policy(cfg: ExperimentConfig, policy: Any, *, observation: str = "d
     """
     from forcerl_cli.envs.wallpush import WallPushEnv
 
-    ev = cfg.evaluation
-    duration = ev.duration if duration is None else duration
-    lookup = ev.lookup if lookup is None else lookup
+    lookup = cfg.evaluation.lookup if lookup is None else lookup
     if lookup != "step":
         raise EvaluationError(f"lookup = {lookup!r}: a policy outside the compiled path "
                               "chooses once per step duration: use step")
-    if not duration > 0:
-        raise EvaluationError(f"duration = {duration!r}: must be > 0 [s]")
-    if hold_force is not None and not 0 < hold_force <= ev.hold_force_limit:
-        raise EvaluationError(f"hold_force = {hold_force!r}: must be in (0, "
-                              f"evaluation.hold_force_limit = {ev.hold_force_limit:g}] [N]")
+    n_total, _ = horizon(cfg, duration, lookup, hold_force)
     label = name or policy_label(policy)
     actor_for = _actors(cfg, policy, guide, observation)
-    seed: int | None = None
-    if starts is None:
-        seed = ev.seed
-        starts = evaluation_starts(cfg, ev.starts if n_starts is None else n_starts)
-    starts = np.asarray(starts, dtype=np.float64).reshape(-1, 2)
-    for q in starts:
-        check_start(cfg, (float(q[0]), float(q[1])))
-
+    starts, seed = chosen_starts(cfg, starts, n_starts)
     env = WallPushEnv(cfg, observation=observation)
-    dt = cfg.simulation.dt
-    nsub = cfg.simulation.substeps_per_step
-    n_total = round(duration / dt)
-    n_actions = cfg.control.n_actions
-    hand = hold_force is not None
-
-    def secs(k: int) -> float | None:
-        return None if k < 0 else round(k * dt, 9)
-
-    rows = []
-    for i, q in enumerate(starts):
-        act = actor_for(i)
-        obs, _ = env.reset(options={"q": (float(q[0]), float(q[1]))})
-        first_contact = recess = success = -1  # substeps from the start, -1 = never
-        peak = last = f0 = 0.0
-        status = lay.OK
-        k = 0
-        while k < n_total:
-            a = _action(act(obs), n_actions, label)
-            e = env.advance(a, min(nsub, n_total - k), stop_at_success=hand)
-            if first_contact < 0 and e[lay.EV_CONTACT_K] >= 0:
-                first_contact = k + int(e[lay.EV_CONTACT_K])
-            if recess < 0 and e[lay.EV_RECESS_K] >= 0:
-                recess = k + int(e[lay.EV_RECESS_K])
-            if success < 0 and e[lay.EV_SUCCESS_K] >= 0:
-                success = k + int(e[lay.EV_SUCCESS_K])
-                f0 = float(e[lay.EV_F_SUCCESS])
-            peak = max(peak, float(e[lay.EV_PEAK]))
-            last = float(e[lay.EV_LAST])
-            k += int(e[lay.EV_NSIM])
-            status = int(e[lay.EV_STATUS])
-            if status != lay.OK or (hand and success >= 0):
-                break
-            obs = env.current_observation()
-        metrics = None
-        if hand and status == lay.OK and success >= 0 and k < n_total:
-            # k is the substep after success: the regulator takes over from this state
-            arm = CompiledArm(cfg, params=env.params)
-            status, phase2 = hand_over(cfg, arm, env.state, k, n_total - k, hold_force, f0)
-            if len(phase2):
-                force = np.hypot(phase2["fx"], phase2["fy"])
-                peak, last = max(peak, float(force.max())), float(force[-1])
-            metrics = handover_metrics(cfg, phase2, hold_force, f0)
-        x0, y0 = forward_kinematics(cfg.arm, q)
-        rows.append(StartResult(
-            index=i, q0=(float(q[0]), float(q[1])), tool0=(float(x0), float(y0)),
-            outcome=classify(blown_up=status != lay.OK, success=success >= 0,
-                             recess=recess >= 0, contact=first_contact >= 0),
-            first_contact_s=secs(first_contact), recess_s=secs(recess), success_s=secs(success),
-            peak_force_n=peak, final_force_n=last, handover=metrics))
+    rows = [_env_start(env, actor_for(i), label, i, q, n_total, hold_force)
+            for i, q in enumerate(starts)]
     result_policy = policy if isinstance(policy, Policy) else Policy(kind=_slug(label))
-    return EvaluationResult(policy=result_policy, duration_s=n_total * dt, lookup=lookup,
-                            evaluation_seed=seed, hold_force_n=hold_force, starts=tuple(rows))
+    return EvaluationResult(policy=result_policy, duration_s=n_total * cfg.simulation.dt,
+                            lookup=lookup, evaluation_seed=seed, hold_force_n=hold_force,
+                            starts=tuple(rows))
+
+
+@dataclass
+class _Events:
+    """The events of one start so far, as substeps from the start (-1 = never)."""
+
+    first_contact: int = -1
+    recess: int = -1
+    success: int = -1
+    f0: float = 0.0
+    """normal contact force at success [N]"""
+    peak: float = 0.0
+    last: float = 0.0
+    status: int = lay.OK
+    k: int = 0
+    """substeps simulated"""
+
+    def add(self, e: np.ndarray) -> None:
+        """One ``WallPushEnv.advance`` (``layouts.ENV_EVENTS``; substeps from its start)."""
+        if self.first_contact < 0 and e[lay.EV_CONTACT_K] >= 0:
+            self.first_contact = self.k + int(e[lay.EV_CONTACT_K])
+        if self.recess < 0 and e[lay.EV_RECESS_K] >= 0:
+            self.recess = self.k + int(e[lay.EV_RECESS_K])
+        if self.success < 0 and e[lay.EV_SUCCESS_K] >= 0:
+            self.success = self.k + int(e[lay.EV_SUCCESS_K])
+            self.f0 = float(e[lay.EV_F_SUCCESS])
+        self.peak = max(self.peak, float(e[lay.EV_PEAK]))
+        self.last = float(e[lay.EV_LAST])
+        self.k += int(e[lay.EV_NSIM])
+        self.status = int(e[lay.EV_STATUS])
+
+
+def _env_start(env: Any, act: Actor, label: str, i: int, q: np.ndarray, n_total: int,
+               hold_force: float | None) -> StartResult:
+    """Start number ``i`` through the env, handed over at success to the force regulator
+    with ``hold_force``."""
+    cfg, hand = env.cfg, hold_force is not None
+    obs, _ = env.reset(options={"q": (float(q[0]), float(q[1]))})
+    ev, nsub = _Events(), cfg.simulation.substeps_per_step
+    while ev.k < n_total:
+        a = _action(act(obs), cfg.control.n_actions, label)
+        ev.add(env.advance(a, min(nsub, n_total - ev.k), stop_at_success=hand))
+        if ev.status != lay.OK or (hand and ev.success >= 0):
+            break
+        obs = env.current_observation()
+    metrics = None
+    if hold_force is not None and ev.status == lay.OK and ev.success >= 0 and ev.k < n_total:
+        # k is the substep after success: the regulator takes over from this state
+        arm = CompiledArm(cfg, params=env.params)
+        ev.status, phase2 = hand_over(cfg, arm, env.state, ev.k, n_total - ev.k, hold_force,
+                                      ev.f0)
+        if len(phase2):
+            force = np.hypot(phase2["fx"], phase2["fy"])
+            ev.peak, ev.last = max(ev.peak, float(force.max())), float(force[-1])
+        metrics = handover_metrics(cfg, phase2, hold_force, ev.f0)
+    return start_result(cfg, i, q, blown_up=ev.status != lay.OK,
+                        first_contact=ev.first_contact, recess=ev.recess, success=ev.success,
+                        peak=ev.peak, last=ev.last, handover=metrics)
 
 
 def _slug(label: str) -> str:

@@ -20,7 +20,6 @@ from typing import Any
 import numpy as np
 
 from forcerl_cli.config import ExperimentConfig
-from forcerl_cli.errors import EvaluationError
 from forcerl_cli.evaluation.handover import (
     HandoverMetrics,
     hand_over,
@@ -28,7 +27,8 @@ from forcerl_cli.evaluation.handover import (
     reference_regulate,
     regulator_gains,
 )
-from forcerl_cli.evaluation.outcomes import OUTCOME_TEXT, OUTCOMES, classify
+from forcerl_cli.evaluation.options import chosen_starts, horizon
+from forcerl_cli.evaluation.outcomes import OUTCOME_TEXT, OUTCOMES
 from forcerl_cli.evaluation.policies import (
     BASELINES,
     Policy,
@@ -36,11 +36,16 @@ from forcerl_cli.evaluation.policies import (
     check_guide,
     parse_policy,
 )
-from forcerl_cli.evaluation.results import EvaluationResult, StartResult, Trace
+from forcerl_cli.evaluation.results import (
+    EvaluationResult,
+    StartResult,
+    Trace,
+    seconds,
+    start_result,
+)
 from forcerl_cli.evaluation.starts import THESIS_START, check_start, parse_start
 from forcerl_cli.sim import layouts as lay
 from forcerl_cli.sim.compiled import CompiledRollout, evaluation_starts
-from forcerl_cli.sim.model import forward_kinematics
 
 
 def evaluate(cfg: ExperimentConfig, policy: Policy, *, guide: np.ndarray | None = None,
@@ -62,71 +67,53 @@ def evaluate(cfg: ExperimentConfig, policy: Policy, *, guide: np.ndarray | None 
         as soon as the start is simulated; the traces then go there only (the result keeps
         none), so ``trace="all"`` holds one start's record at a time.
     """
-    ev = cfg.evaluation
-    duration = ev.duration if duration is None else duration
-    lookup = ev.lookup if lookup is None else lookup
-    if lookup not in ("step", "substep"):
-        raise EvaluationError(f"lookup = {lookup!r}: must be step or substep")
-    if not duration > 0:
-        raise EvaluationError(f"duration = {duration!r}: must be > 0 [s]")
-    if hold_force is not None and not 0 < hold_force <= ev.hold_force_limit:
-        raise EvaluationError(f"hold_force = {hold_force!r}: must be in (0, "
-                              f"evaluation.hold_force_limit = {ev.hold_force_limit:g}] [N]")
+    n_sub, lookup = horizon(cfg, duration, lookup, hold_force)
     guide = check_guide(cfg, policy, guide)
-    seed: int | None = None
-    if starts is None:
-        seed = ev.seed
-        starts = evaluation_starts(cfg, ev.starts if n_starts is None else n_starts)
-    starts = np.asarray(starts, dtype=np.float64).reshape(-1, 2)
-    for q1, q2 in starts:
-        check_start(cfg, (float(q1), float(q2)))
+    starts, seed = chosen_starts(cfg, starts, n_starts)
     traced = set(range(len(starts))) if trace == "all" else set(trace)
-
-    dt = cfg.simulation.dt
-    n_sub = round(duration / dt)
     sim = CompiledRollout(cfg, lay.POLICY_CODES[policy.kind], guide, n_sub, lookup,
                           policy.action)
-    hand = hold_force is not None
     rows, traces = [], {}
-
-    def secs(k: int) -> float | None:
-        return None if k < 0 else round(k * dt, 9)
-
     for i, q in enumerate(starts):
-        keep = i in traced
-        ro = sim.run(i, q, record=keep or hand, stop_at_success=hand)
-        s = ro.summary
-        status, peak, last, record = s.status, s.peak_force, s.final_force, ro.record
-        metrics, handover_k = None, -1
-        if hand and s.status == lay.OK and s.success >= 0 and s.substeps < n_sub:
-            handover_k = s.substeps  # the substep after success
-            f0 = float(record["fx"][s.success])
-            status, phase2 = hand_over(cfg, sim.arm, ro.state, handover_k, n_sub - handover_k,
-                                       hold_force, f0)
-            record = record.then(phase2)
-            force = np.hypot(record["fx"], record["fy"])
-            peak, last = float(force.max()), float(force[-1])
-            metrics = handover_metrics(cfg, phase2, hold_force, f0)
-        outcome = classify(blown_up=status != lay.OK, success=s.success >= 0,
-                           recess=s.recess >= 0, contact=s.first_contact >= 0)
-        x0, y0 = forward_kinematics(cfg.arm, q)
-        rows.append(StartResult(
-            index=i, q0=(float(q[0]), float(q[1])), tool0=(float(x0), float(y0)),
-            outcome=outcome, first_contact_s=secs(s.first_contact), recess_s=secs(s.recess),
-            success_s=secs(s.success), peak_force_n=float(peak), final_force_n=float(last),
-            handover=metrics))
-        tr = None
-        if keep:
-            tr = Trace(start_index=i, record=record, events={
-                "first_contact_s": secs(s.first_contact), "recess_s": secs(s.recess),
-                "success_s": secs(s.success), "handover_s": secs(handover_k)})
+        sr, tr = _test_start(sim, i, q, hold_force, keep=i in traced)
+        rows.append(sr)
         if on_start is not None:
-            on_start(rows[-1], tr)
+            on_start(sr, tr)
         elif tr is not None:
             traces[i] = tr
-    return EvaluationResult(policy=policy, duration_s=n_sub * dt, lookup=lookup,
-                            evaluation_seed=seed, hold_force_n=hold_force,
+    return EvaluationResult(policy=policy, duration_s=n_sub * cfg.simulation.dt,
+                            lookup=lookup, evaluation_seed=seed, hold_force_n=hold_force,
                             starts=tuple(rows), traces=traces)
+
+
+def _test_start(sim: CompiledRollout, i: int, q: np.ndarray, hold_force: float | None, *,
+                keep: bool) -> tuple[StartResult, Trace | None]:
+    """Start number ``i``: the rollout, handed over at success to the force regulator with
+    ``hold_force``; its trace when ``keep``."""
+    cfg, hand = sim.cfg, hold_force is not None
+    ro = sim.run(i, q, record=keep or hand, stop_at_success=hand)
+    s = ro.summary
+    status, peak, last, record = s.status, s.peak_force, s.final_force, ro.record
+    metrics, handover_k = None, -1
+    if hold_force is not None and s.status == lay.OK and s.success >= 0 and s.substeps < sim.n:
+        assert record is not None
+        handover_k = s.substeps  # the substep after success
+        f0 = float(record["fx"][s.success])
+        status, phase2 = hand_over(cfg, sim.arm, ro.state, handover_k, sim.n - handover_k,
+                                   hold_force, f0)
+        record = record.then(phase2)
+        force = np.hypot(record["fx"], record["fy"])
+        peak, last = float(force.max()), float(force[-1])
+        metrics = handover_metrics(cfg, phase2, hold_force, f0)
+    sr = start_result(cfg, i, q, blown_up=status != lay.OK, first_contact=s.first_contact,
+                      recess=s.recess, success=s.success, peak=peak, last=last,
+                      handover=metrics)
+    if not keep:
+        return sr, None
+    assert record is not None
+    events = {"first_contact_s": sr.first_contact_s, "recess_s": sr.recess_s,
+              "success_s": sr.success_s, "handover_s": seconds(cfg, handover_k)}
+    return sr, Trace(start_index=i, record=record, events=events)
 
 
 def eval_name(policy: Policy, *, start: tuple[float, float] | None = None,

@@ -9,11 +9,13 @@ import statistics
 from dataclasses import dataclass, field
 from typing import Any
 
+from forcerl_cli.config import ExperimentConfig
 from forcerl_cli.evaluation.handover import HandoverMetrics
-from forcerl_cli.evaluation.outcomes import OUTCOMES
+from forcerl_cli.evaluation.outcomes import OUTCOMES, classify
 from forcerl_cli.evaluation.policies import Policy
 from forcerl_cli.evaluation.stats import wilson_interval
 from forcerl_cli.sim.layouts import Rows
+from forcerl_cli.sim.model import forward_kinematics
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -52,6 +54,26 @@ class StartResult:
                     "overshoot_n": h.overshoot_n, "overshoot_pct": h.overshoot_pct,
                     "steady_state_error_n": h.steady_state_error_n}
         return out
+
+
+def seconds(cfg: ExperimentConfig, k: int) -> float | None:
+    """Substep ``k`` as a time from the start [s]; None for -1 (never)."""
+    return None if k < 0 else round(k * cfg.simulation.dt, 9)
+
+
+def start_result(cfg: ExperimentConfig, index: int, q: Any, *, blown_up: bool,
+                 first_contact: int, recess: int, success: int, peak: float, last: float,
+                 handover: HandoverMetrics | None) -> StartResult:
+    """The ``StartResult`` of start ``index`` from rest at ``q`` [rad], its events given as
+    substeps from the start (-1 = never) and its forces [N]."""
+    x0, y0 = forward_kinematics(cfg.arm, q)
+    return StartResult(
+        index=index, q0=(float(q[0]), float(q[1])), tool0=(float(x0), float(y0)),
+        outcome=classify(blown_up=blown_up, success=success >= 0, recess=recess >= 0,
+                         contact=first_contact >= 0),
+        first_contact_s=seconds(cfg, first_contact), recess_s=seconds(cfg, recess),
+        success_s=seconds(cfg, success), peak_force_n=float(peak), final_force_n=float(last),
+        handover=handover)
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
