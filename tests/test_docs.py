@@ -407,3 +407,22 @@ def test_named_files_exist(page: Path) -> None:
                if not (ROOT / name).exists() and not (PACKAGE / name).exists()
                and ("/" in name or name.endswith(".py"))]
     assert not missing, f"{page.name}: no such files {missing}"
+
+
+SHORT_NAMES = {"kernels": "forcerl_cli.sim.kernels", "layouts": "forcerl_cli.sim.layouts",
+               "registration": "forcerl_cli.registration", "io.outputs": "forcerl_cli.io.outputs",
+               "sim.compiled": "forcerl_cli.sim.compiled"}
+"""modules that pages name by a short name before a dotted attribute (`kernels.env_step`)"""
+
+
+@pytest.mark.parametrize("page", PAGES, ids=[str(p.relative_to(ROOT)) for p in PAGES])
+def test_named_attributes_exist(page: Path) -> None:
+    """Every `kernels.NAME`, `layouts.NAME` (and the like) a page names exists."""
+    import importlib
+
+    short = "|".join(re.escape(k) for k in SHORT_NAMES)
+    missing = []
+    for module, attr in re.findall(rf"`({short})\.([A-Za-z_]\w*)", page.read_text()):
+        if attr != "py" and not hasattr(importlib.import_module(SHORT_NAMES[module]), attr):
+            missing.append(f"{module}.{attr}")
+    assert not missing, f"{page.name}: no such names {missing}"
