@@ -24,7 +24,6 @@ what to install.
 from __future__ import annotations
 
 import collections.abc
-import difflib
 import inspect
 import math
 import types
@@ -32,7 +31,7 @@ import typing
 from collections.abc import Callable, Mapping
 from typing import Any
 
-from forcerl_cli.errors import ConfigError
+from forcerl_cli.errors import ConfigError, suggest
 
 ALGORITHMS = ("dqn", "ppo", "a2c")
 INSTALL_HINT = ("pip install -e '.[sb3]' (Stable-Baselines3 and a CPU torch: "
@@ -174,9 +173,7 @@ def _annotation(algorithm: str, params: Mapping[str, inspect.Parameter], key: st
     if key in params and key != "self":
         return params[key].annotation, None
     valid = [n for n in params if n not in RESERVED and n != "self"] + list(OWN_KEYS)
-    close = difflib.get_close_matches(key, valid, n=1, cutoff=0.5)
-    return None, f"unknown key sb3.{key} for {algorithm}" + (
-        f"; did you mean {close[0]!r}?" if close else "")
+    return None, f"unknown key sb3.{key} for {algorithm}{suggest(key, valid, '')}"
 
 
 def key_kind(algorithm: str, key: str, source: str = "<space>") -> type:
@@ -210,27 +207,30 @@ def _type_problem(key: str, value: Any, hint: Any) -> str | None:
     return f"must be {_describe(hint)}"
 
 
+_SIMPLE: dict[Any, Callable[[Any], bool]] = {
+    type(None): lambda v: v is None,
+    bool: lambda v: isinstance(v, bool),
+    int: lambda v: isinstance(v, int) and not isinstance(v, bool),
+    float: lambda v: isinstance(v, int | float) and not isinstance(v, bool),
+    str: lambda v: isinstance(v, str),
+    dict: lambda v: isinstance(v, Mapping),
+}
+"""what a YAML value must be to fit a plain annotation"""
+
+
 def _fits(value: Any, hint: Any) -> bool:
     if hint is inspect.Parameter.empty or hint is Any:
         return True
+    if isinstance(hint, type) and hint in _SIMPLE:
+        return _SIMPLE[hint](value)
     origin = typing.get_origin(hint)
     if origin in (typing.Union, types.UnionType):
         return any(_fits(value, h) for h in typing.get_args(hint))
-    if hint is type(None):
-        return value is None
-    if hint is bool:
-        return isinstance(value, bool)
-    if hint is int:
-        return isinstance(value, int) and not isinstance(value, bool)
-    if hint is float:
-        return isinstance(value, int | float) and not isinstance(value, bool)
-    if hint is str:
-        return isinstance(value, str)
     if origin is tuple:
         args = typing.get_args(hint)
         return (isinstance(value, list | tuple) and len(value) == len(args)
                 and all(_fits(v, h) for v, h in zip(value, args, strict=True)))
-    if origin in (dict, collections.abc.Mapping) or hint is dict:
+    if origin in (dict, collections.abc.Mapping):
         return isinstance(value, Mapping)
     if origin is list:
         return isinstance(value, list)

@@ -65,18 +65,15 @@ def sweep(
     if space is None:
         raise ConfigError("--space FILE is required to run a sweep")
     from forcerl_cli.config import load_experiment
-    from forcerl_cli.experiments.groups import parse_seeds
-    from forcerl_cli.experiments.optuna_storage import default_url, redact
+    from forcerl_cli.experiments.optuna_storage import default_url
     from forcerl_cli.experiments.space import load_space
-    from forcerl_cli.experiments.sweep import OBJECTIVES, PRUNERS, SweepSpec, run_sweep
-    from forcerl_cli.experiments.sweep_report import best_table, summary
+    from forcerl_cli.experiments.sweep import OBJECTIVES, PRUNERS, SweepSpec
+    from forcerl_cli.runs.groups import parse_seeds
 
     from .common import split_experiment_args
 
-    if objective not in OBJECTIVES:
-        raise ConfigError(f"--objective {objective!r}: must be one of {', '.join(OBJECTIVES)}")
-    if pruner not in PRUNERS:
-        raise ConfigError(f"--pruner {pruner!r}: must be one of {', '.join(PRUNERS)}")
+    _check_choice("objective", objective, OBJECTIVES)
+    _check_choice("pruner", pruner, PRUNERS)
     path, overrides = split_experiment_args(args)
     cfg = load_experiment(path, overrides)
     sp = load_space(space, cfg.to_mapping())
@@ -90,16 +87,28 @@ def sweep(
     folder = Path(runs_dir) / "sweeps" / name
     folder.mkdir(parents=True, exist_ok=True)
     url = storage or default_url(folder)
+    from forcerl_cli.io.storage import command_line
+
     spec = SweepSpec(base=cfg.to_mapping(), space=sp, seeds=tuple(seed_list),
                      objective=objective, pruner=pruner, rung=rung, rung_starts=rung_starts,
-                     trials=trials, folder=str(folder), heartbeat=heartbeat)
+                     trials=trials, folder=str(folder), heartbeat=heartbeat,
+                     command=command_line())
+
+    _run(spec, url, name, jobs=jobs, quiet=quiet, json_out=json_out)
+
+
+def _run(spec, url: str, name: str, jobs: int, quiet: bool, json_out: bool) -> None:
+    """Run the sweep ``spec`` (a ``SweepSpec``) here and print its summary."""
+    from forcerl_cli.experiments.optuna_storage import redact
+    from forcerl_cli.experiments.sweep import run_sweep
+    from forcerl_cli.experiments.sweep_report import best_table, summary
 
     def say(msg: str) -> None:
         if not quiet and not json_out:
             typer.echo(msg, err=True)
 
-    header = (f"sweep {name!r} in {redact(url)}: {trials} trials of {len(seed_list)} seeds, "
-              f"{jobs} worker{'s' if jobs > 1 else ''} here")
+    header = (f"sweep {name!r} in {redact(url)}: {spec.trials} trials of {len(spec.seeds)} "
+              f"seeds, {jobs} worker{'s' if jobs > 1 else ''} here")
     if not quiet:
         kernel_cache.announce()  # the workers compile the kernels
     try:
@@ -110,28 +119,32 @@ def sweep(
                    "continues the sweep", err=True)
         raise typer.Exit(code=130) from None
     if json_out:
-        emit_json(summary(study) | {"storage": redact(url), "folder": str(folder)})
+        emit_json(summary(study) | {"storage": redact(url), "folder": spec.folder})
         return
     typer.echo(best_table(study, top=5))
     typer.echo(f"show: forcerl sweep show {name} --storage {redact(url)}\n"
                f"best: forcerl sweep best {name} --storage {redact(url)} --out best.yaml")
 
 
+def _check_choice(option: str, value: str, valid: tuple[str, ...]) -> None:
+    from forcerl_cli.errors import ConfigError
+
+    if value not in valid:
+        raise ConfigError(f"--{option} {value!r}: must be one of {', '.join(valid)}")
+
+
 def _check_experiment(first: str) -> None:
     """Refuse a first word that is neither an action, an experiment file, a preset nor an
     override, suggesting the nearest action or preset (``shwo`` -> ``show``)."""
-    import difflib
-
     from forcerl_cli.config import preset_names, read_yaml, resolve_experiment
-    from forcerl_cli.errors import ConfigError
+    from forcerl_cli.errors import ConfigError, suggest
 
     path = resolve_experiment(first)
     if "=" in first or path.exists():
         return
     if path.suffix or len(path.parts) > 1:  # a file name: "no such experiment file"
         read_yaml(path)
-    near = difflib.get_close_matches(first, [*ACTIONS, *preset_names()], n=1)
-    hint = f"; did you mean {near[0]!r}?" if near else ""
+    hint = suggest(first, [*ACTIONS, *preset_names()], "", cutoff=0.6)
     raise ConfigError(f"sweep {first!r}: neither show, best, an experiment file nor a preset "
                       f"({PRESETS}){hint}")
 
