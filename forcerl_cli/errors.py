@@ -72,12 +72,24 @@ def suggest(key: object, valid: Iterable[str], otherwise: str | None = None,
     return f"; valid keys: {', '.join(valid)}" if otherwise is None else otherwise
 
 
+_shown_as: list[Callable[[str], str]] = []
+
+
+def show_fields_as(flag: Callable[[str], str]) -> None:
+    """From now on in this process (and in the worker processes a command spawns, which
+    import the same entry point), ``error_lines`` shows a field as ``flag(field)``: the CLI
+    installs its option names (``cli.common.option_for``)."""
+    _shown_as[:] = [flag]
+
+
 def error_lines(exc: BaseException, flag: Callable[[str], str] | None = None
                 ) -> list[str] | None:
     """What the CLI prints for a user error (``error: ...`` lines, exit status 2): a
     ``ForcerlError``'s problems, or an ``OSError`` naming its path and cause; None for any
     other exception (a bug: its traceback shows).  ``flag(field)`` is the option that sets
-    a field: the fields an error names (``field``, ``also``) are shown as those options."""
+    a field (default: what ``show_fields_as`` installed): the fields an error names
+    (``field``, ``also``) are shown as those options."""
+    flag = flag or next(iter(_shown_as), None)
     if isinstance(exc, ForcerlError):
         problems = getattr(exc, "problems", None) or [str(exc)]
         if flag is not None:

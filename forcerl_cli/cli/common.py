@@ -11,7 +11,7 @@ from typing import Any, TypeVar
 
 import typer
 
-from forcerl_cli.errors import ForcerlError, error_lines
+from forcerl_cli.errors import ForcerlError, error_lines, show_fields_as
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -35,7 +35,7 @@ def user_errors(fn: F) -> F:
         except (ForcerlError, OSError) as exc:
             if isinstance(exc, OSError) and exc.errno == 32:  # EPIPE: the reader went away
                 raise typer.Exit(code=1) from None
-            for line in error_lines(exc, flag=option_for) or []:
+            for line in error_lines(exc) or []:
                 typer.echo(line, err=True)
             raise typer.Exit(code=2) from None
         except MemoryError:
@@ -54,6 +54,9 @@ def option_for(field: str) -> str:
     """The command-line option that sets the library field ``field`` (``hold_force`` ->
     ``--hold-force``): errors name fields, the CLI shows flags."""
     return OPTIONS.get(field, "--" + field.replace("_", "-"))
+
+
+show_fields_as(option_for)  # also in the workers a command spawns: they import this module
 
 
 def finite(value: float | None) -> float | None:

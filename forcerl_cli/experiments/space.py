@@ -232,8 +232,8 @@ def parse_space(raw: Any, base: Mapping[str, Any], source: str = "<space>") -> S
     for key, body in raw.items():
         key = str(key)
         if key in ("name", "seed"):
-            raise ConfigError(f"{source}: {key}: cannot be searched (seeds are the sweep's "
-                              "seeds)", also=("seeds",))
+            raise ConfigError(f"{source}: {key}: cannot be searched (each trial trains every "
+                              "seed listed by seeds)", also=("seeds",))
         if key.startswith(SB3_SECTION + "."):
             kinds[key] = _sb3_kind(base, key, source)
         if key not in kinds:
