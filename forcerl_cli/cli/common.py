@@ -103,6 +103,14 @@ def load_from_args(args: list[str] | None):  # -> ExperimentConfig
     return load_experiment(path, overrides)
 
 
+def command_line() -> str:
+    """The command as the user typed it (for command.txt and traces): read here, at the
+    edge, and handed to the library, which never reads ``sys.argv``."""
+    import shlex
+
+    return shlex.join([Path(sys.argv[0]).name, *sys.argv[1:]])
+
+
 def emit_json(obj: Any) -> None:
     """One JSON object on stdout; NaN and infinities become null (never invalid JSON)."""
     clean = json_safe(json.loads(json.dumps(obj, default=_json_default)))

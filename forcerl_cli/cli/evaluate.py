@@ -7,7 +7,7 @@ from pathlib import Path
 import typer
 
 from . import sinks as so
-from .common import MEMORY_LIMIT, emit_json, finite, user_errors
+from .common import MEMORY_LIMIT, command_line, emit_json, finite, user_errors
 
 
 @user_errors
@@ -44,7 +44,6 @@ def evaluate(
     """Run the test simulation and report success with a 95 % interval."""
     from forcerl_cli.experiments.eval_request import EvalRequest, PolicySpec, checked_start
     from forcerl_cli.experiments.evaluate_runs import run_evaluation
-    from forcerl_cli.io import storage
     from forcerl_cli.io.outputs import OutputOptions
 
     out = OutputOptions(trace=False, eval_trace=so.parse_eval_trace(trace), rerun=rerun,
@@ -55,7 +54,7 @@ def evaluate(
         n_starts=starts, start=checked_start(start) if start else None,
         duration=duration, lookup=lookup, baselines=baselines, hold_force=hold_force, name=name,
         out_dir=out_dir, trace=out.eval_trace, allow_mixed_budgets=allow_mixed_budgets,
-        trace_file=True, command=storage.command_line()))
+        trace_file=True, command=command_line()))
     outputs = so.evaluation_outputs(report, out)
     if json_out:
         emit_json(report.summary)

@@ -8,7 +8,7 @@ import typer
 
 from forcerl_cli.sim import kernel_cache
 
-from .common import PRESETS, emit_json, user_errors
+from .common import PRESETS, command_line, emit_json, user_errors
 
 ACTIONS = ("show", "best")
 
@@ -87,8 +87,6 @@ def sweep(
     folder = Path(runs_dir) / "sweeps" / name
     folder.mkdir(parents=True, exist_ok=True)
     url = storage or default_url(folder)
-    from forcerl_cli.io.storage import command_line
-
     spec = SweepSpec(base=cfg.to_mapping(), space=sp, seeds=tuple(seed_list),
                      objective=objective, pruner=pruner, rung=rung, rung_starts=rung_starts,
                      trials=trials, folder=str(folder), heartbeat=heartbeat,
