@@ -20,12 +20,11 @@ import yaml
 
 from forcerl_cli.config.fields import (
     MAX_INT,
-    TYPE_WORD,
     Factor,
+    checked,
     coerce,
     field_types,
     name_problem,
-    value_problem,
 )
 from forcerl_cli.config.sections import (
     FINGERPRINT_LEARNING_KEYS,
@@ -196,6 +195,8 @@ def _take(key: str, value: Any, source: str, kwargs: dict[str, Any]) -> list[str
 
 
 def build_section(cls: type, name: str, raw: Any, source: str, problems: list[str]) -> Any:
+    """The section ``cls`` from the file's mapping ``raw``, or None with its problems
+    appended (unknown keys with the nearest valid key, each value ``fields.checked``)."""
     if raw is None:
         raw = {}
     if not isinstance(raw, Mapping):
@@ -210,12 +211,7 @@ def build_section(cls: type, name: str, raw: Any, source: str, problems: list[st
             problems.append(f"{source}: unknown key {name}.{key}{suggest(key, names)}")
             continue
         meta = cls.__dataclass_fields__[key].metadata
-        kind = hints[key]
-        v = coerce(kind, value)
-        if v is None or (kind is float and not math.isfinite(v)):
-            problems.append(f"{source}: {name}.{key} = {value!r}: must be {TYPE_WORD[kind]}")
-            continue
-        problem = value_problem(name, key, value, v, meta)
+        v, problem = checked(name, key, value, hints[key], meta)
         if problem:
             problems.append(f"{source}: {problem}")
             continue

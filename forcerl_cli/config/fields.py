@@ -33,16 +33,11 @@ class Section:
         hints = field_types(type(self))
         for f in fields(self):  # type: ignore[arg-type]
             value = getattr(self, f.name)
-            kind = hints[f.name]
-            v = coerce(kind, value) if not isinstance(value, str) or kind is str else None
-            if v is None or (kind is float and not math.isfinite(v)):
-                problems.append(f"{name}.{f.name} = {value!r}: must be {TYPE_WORD[kind]}")
-                continue
-            if v is not value:  # an int given for a float field
-                object.__setattr__(self, f.name, v)
-            problem = value_problem(name, f.name, value, v, f.metadata)
+            v, problem = checked(name, f.name, value, hints[f.name], f.metadata, strings=False)
             if problem:
                 problems.append(problem)
+            elif v is not value:  # an int given for a float field
+                object.__setattr__(self, f.name, v)
         if problems:
             raise ConfigError(problems)
 
@@ -133,6 +128,17 @@ _COERCE: dict[type, Callable[[Any], Any]] = {
 
 TYPE_WORD = {float: "a number", int: "an integer", bool: "true or false", str: "a string",
               Factor: "a number or a range [min, max]"}
+
+
+def checked(section: str, key: str, value: Any, kind: type, meta: Mapping[str, Any],
+            strings: bool = True) -> tuple[Any, str | None]:
+    """(``value`` as ``kind``, None) or (None, its one-line problem): the one check of a
+    field's value, for a file (``strings``: numbers may be written '1e4') and for a section
+    built in Python alike."""
+    v = coerce(kind, value) if strings or kind is str or not isinstance(value, str) else None
+    if v is None or (kind is float and not math.isfinite(v)):
+        return None, f"{section}.{key} = {value!r}: must be {TYPE_WORD[kind]}"
+    return v, value_problem(section, key, value, v, meta)
 
 
 def value_problem(section: str, key: str, shown: Any, v: Any,
