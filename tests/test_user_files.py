@@ -86,3 +86,17 @@ def test_the_cli_names_the_flag_of_a_bad_field():
 def test_one_storage_error_per_meaning():
     assert not issubclass(DatabaseError, StorageError)
     assert issubclass(StorageError, CheckpointError)
+
+
+def test_every_problem_of_a_suite_or_space_at_once(tmp_path):
+    suite = tmp_path / "suite.yaml"
+    suite.write_text("factors:\n  wall_tlit: [1]\n  delay: x\nnmae: s\n")
+    with pytest.raises(ConfigError) as info:
+        load_suite(suite)
+    assert len(info.value.problems) == 3
+    space = tmp_path / "space.yaml"
+    space.write_text("learning.alpah: {low: 0.1, high: 0.5}\nseed: {low: 1, high: 2}\n")
+    with pytest.raises(ConfigError) as info:
+        load_space(space, {})
+    assert len(info.value.problems) == 2
+    assert error_lines(info.value, option_for)[1].endswith("every seed listed by --seeds)")

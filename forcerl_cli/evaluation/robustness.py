@@ -75,11 +75,17 @@ def load_suite(path: str | Path | None = None) -> Suite:
         raise ConfigError(f"{path}: a suite is a mapping with 'factors': "
                           "{perturbation_key: [level, ...], ...}")
     names = _factor_names()
-    factors = {key: _levels(path, key, levels, names) for key, levels in raw["factors"].items()}
-    unknown = sorted(set(raw) - set(SUITE_KEYS))
-    if unknown:
-        raise ConfigError(f"{path}: unknown key {unknown[0]!r}"
-                          f"{suggest(unknown[0], SUITE_KEYS, '; a suite has name and factors')}")
+    factors, problems = {}, []
+    for key, levels in raw["factors"].items():
+        try:
+            factors[key] = _levels(path, key, levels, names)
+        except ConfigError as exc:
+            problems += exc.problems
+    has = "; a suite has name and factors"
+    problems += [f"{path}: unknown key {k!r}{suggest(k, SUITE_KEYS, has)}"
+                 for k in sorted(set(raw) - set(SUITE_KEYS))]
+    if problems:  # every problem at once, one line each, as for an experiment file
+        raise ConfigError(problems)
     return Suite(name=str(raw.get("name", path.stem)), factors=factors)
 
 

@@ -224,27 +224,39 @@ def _check_values(base: Mapping[str, Any], p: Param, where: str) -> None:
 
 def parse_space(raw: Any, base: Mapping[str, Any], source: str = "<space>") -> Space:
     """Validate a parsed space mapping against the schema and the base experiment ``base``
-    (its raw mapping); raise one ``ConfigError`` line for the first problem."""
+    (its raw mapping); every problem is one line of one ``ConfigError``, as for an
+    experiment file."""
     if not isinstance(raw, Mapping) or not raw:
         raise ConfigError(f"{source}: the file must hold {SPACE_HOLDS}")
     kinds = _field_kinds()
-    params = []
+    params, problems, also = [], [], ()
     for key, body in raw.items():
-        key = str(key)
-        if key in ("name", "seed"):
-            raise ConfigError(f"{source}: {key}: cannot be searched (each trial trains every "
-                              "seed listed by seeds)", also=("seeds",))
-        if key.startswith(SB3_SECTION + "."):
-            kinds[key] = _sb3_kind(base, key, source)
-        if key not in kinds:
-            cutoff = 0.5 if "." not in key and key not in TOP_LEVEL else 0.6
-            tail = suggest(key, kinds, " (keys are section.key, see forcerl validate "
-                           "--explain)", cutoff=cutoff)
-            raise ConfigError(f"{source}: unknown key {key}{tail}")
-        p = _parse_param(key, kinds[key], body, source)
-        _check_values(base, p, source)
-        params.append(p)
+        try:
+            params.append(_param(str(key), body, kinds, base, source))
+        except ConfigError as exc:
+            problems += exc.problems
+            also += exc.also
+    if problems:
+        raise ConfigError(problems, also=also)
     return Space(tuple(params), source)
+
+
+def _param(key: str, body: Any, kinds: dict[str, type], base: Mapping[str, Any],
+           source: str) -> Param:
+    """One searched key of a space file, checked against the schema and ``base``."""
+    if key in ("name", "seed"):
+        raise ConfigError(f"{source}: {key}: cannot be searched (each trial trains every "
+                          "seed listed by seeds)", also=("seeds",))
+    if key.startswith(SB3_SECTION + "."):
+        kinds[key] = _sb3_kind(base, key, source)
+    if key not in kinds:
+        cutoff = 0.5 if "." not in key and key not in TOP_LEVEL else 0.6
+        tail = suggest(key, kinds, " (keys are section.key, see forcerl validate "
+                       "--explain)", cutoff=cutoff)
+        raise ConfigError(f"{source}: unknown key {key}{tail}")
+    p = _parse_param(key, kinds[key], body, source)
+    _check_values(base, p, source)
+    return p
 
 
 def load_space(path: str | Path, base: Mapping[str, Any]) -> Space:
