@@ -393,6 +393,40 @@ def _blown_up(p, st):
 
 
 @njit(cache=True, inline="always")
+def _command(p, action):
+    # mirrors: actions.action_force (with the packed direction error)
+    m = (p[P_NACT] - 1.0) / 2.0
+    theta = (action - m) * math.pi / m + p[P_FDIR]
+    return p[P_FORCE] * math.cos(theta), p[P_FORCE] * math.sin(theta)
+
+
+@njit(cache=True, inline="always")
+def _contact_events(st, k, f, first_contact, stage1, peak, recess):
+    # the events of substep k with contact force |F| = f: first contact, stage 1 pressed
+    # (contact outside the recess), peak |F|, recess entered; returns them updated
+    if f > 0.0:
+        if first_contact < 0:
+            first_contact = k
+        if st[S_IN_RECESS] == 0.0:
+            stage1 = 1
+    if f > peak:
+        peak = f
+    if st[S_IN_RECESS] != 0.0 and recess < 0:
+        recess = k
+    return first_contact, stage1, peak, recess
+
+
+@njit(cache=True, inline="always")
+def _record_row(r, t, q1, q2, dq1, dq2, x, y, vx, vy, fx, fy, ux, uy, a, st):
+    # one ``layouts.RECORD`` row: the state at the substep's start, the forces during it,
+    # the latch and counter after it
+    r[R_T], r[R_Q1], r[R_Q2], r[R_DQ1], r[R_DQ2] = t, q1, q2, dq1, dq2
+    r[R_X], r[R_Y], r[R_VX], r[R_VY], r[R_FX], r[R_FY] = x, y, vx, vy, fx, fy
+    r[R_FCX], r[R_FCY], r[R_ACTION] = ux, uy, a
+    r[R_IN_RECESS], r[R_HOLD] = st[S_IN_RECESS], st[S_HOLD]
+
+
+@njit(cache=True, inline="always")
 def _start_command(p, st, fcx, fcy):
     """The command delay line (docs/perturbations.md): the previous command (st[S_CMD_*])
     holds for the first n_delay substeps of a step, and the new one is stored for the next.
@@ -414,9 +448,7 @@ def learning_step(p, st, action, rk4):
 
     ``rk4``: ``integrator_arg(p)`` (see ``substep``).  Returns (reward, success, status).
     """
-    m = (p[P_NACT] - 1.0) / 2.0
-    theta = (action - m) * math.pi / m + p[P_FDIR]
-    fcx, fcy = p[P_FORCE] * math.cos(theta), p[P_FORCE] * math.sin(theta)
+    fcx, fcy = _command(p, action)
     n = int(p[P_NSUB])
     hold = p[P_HOLD]
     reward = -np.inf
@@ -677,6 +709,23 @@ def train_episodes(p, Q, visits, guide, rng, first_episode, n_episodes, ep_out, 
 
 
 # -- evaluation ------------------------------------------------------------------------------
+@njit(cache=True, inline="always")
+def _policy_action(p, st, k, policy, guide, const_action, actions, rng, tmp, a):
+    # the action ``rollout`` takes at substep k (``a``: the one it holds)
+    nsub = int(p[P_NSUB])
+    if policy == POLICY_GUIDE:
+        return guide[measured_state_index(p, st, rng, tmp)]
+    if policy == POLICY_RANDOM:
+        if k % nsub != 0:
+            return a
+        n_act = int(p[P_NACT])
+        b = int(rng.random() * n_act)
+        return n_act - 1 if b > n_act - 1 else b
+    if policy == POLICY_CONSTANT:
+        return const_action
+    return actions[min(k // nsub, actions.shape[0] - 1)]  # POLICY_SEQUENCE
+
+
 @njit(cache=True)
 def rollout(p, st, n_substeps, policy, guide, const_action, actions, lookup_every_substep,
             rng, rec, record, stop_at_success=False):
@@ -691,8 +740,6 @@ def rollout(p, st, n_substeps, policy, guide, const_action, actions, lookup_ever
     Returns the summary tuple of ``layouts.ROLLOUT`` (``layouts.RolloutSummary`` by name).
     """
     nsub = int(p[P_NSUB])
-    n_act = int(p[P_NACT])
-    m = (p[P_NACT] - 1.0) / 2.0
     hold = p[P_HOLD]
     dt = p[P_DT]
     first_contact, recess, success_at = -1, -1, -1
@@ -702,52 +749,29 @@ def rollout(p, st, n_substeps, policy, guide, const_action, actions, lookup_ever
     tmp = np.zeros(4)
     # command delay line: the command of substep k is applied at substep k + n_delay
     n_delay = int(p[P_DELAY])
-    line = np.zeros((max(n_delay, 1), 2))
+    line_x, line_y = np.zeros(max(n_delay, 1)), np.zeros(max(n_delay, 1))
     if n_delay > 0 and st.shape[0] >= N_STATE:
-        line[:, 0], line[:, 1] = st[S_CMD_X], st[S_CMD_Y]
+        line_x[:], line_y[:] = st[S_CMD_X], st[S_CMD_Y]
     for k in range(n_substeps):
         if k % nsub == 0 or lookup_every_substep:
-            if policy == POLICY_GUIDE:
-                a = guide[measured_state_index(p, st, rng, tmp)]
-            elif policy == POLICY_RANDOM:
-                if k % nsub == 0:
-                    a = int(rng.random() * n_act)
-                    if a > n_act - 1:
-                        a = n_act - 1
-            elif policy == POLICY_CONSTANT:
-                a = const_action
-            else:  # POLICY_SEQUENCE
-                a = actions[min(k // nsub, actions.shape[0] - 1)]
-            theta = (a - m) * math.pi / m + p[P_FDIR]
-            fcx, fcy = p[P_FORCE] * math.cos(theta), p[P_FORCE] * math.sin(theta)
+            a = _policy_action(p, st, k, policy, guide, const_action, actions, rng, tmp, a)
+            fcx, fcy = _command(p, a)
         ux, uy = fcx, fcy
         if n_delay > 0:
             j = k % n_delay
-            ux, uy = line[j, 0], line[j, 1]
-            line[j, 0], line[j, 1] = fcx, fcy
+            ux, uy = line_x[j], line_y[j]
+            line_x[j], line_y[j] = fcx, fcy
         if st.shape[0] >= N_STATE:
             st[S_CMD_X], st[S_CMD_Y] = fcx, fcy
         q1, q2, dq1, dq2 = st[S_Q1], st[S_Q2], st[S_DQ1], st[S_DQ2]
         x, y, vx, vy, fx, fy = substep(p, st, ux, uy, p[P_RK4] != 0.0)
-        f = math.sqrt(fx * fx + fy * fy)
-        if f > 0.0:
-            if first_contact < 0:
-                first_contact = k
-            if st[S_IN_RECESS] == 0.0:
-                stage1 = 1
-        if f > peak:
-            peak = f
-        last = f
-        if st[S_IN_RECESS] != 0.0 and recess < 0:
-            recess = k
+        last = math.sqrt(fx * fx + fy * fy)
+        first_contact, stage1, peak, recess = _contact_events(st, k, last, first_contact,
+                                                              stage1, peak, recess)
         if st[S_HOLD] > hold and success_at < 0:
             success_at = k
         if record:
-            r = rec[k]
-            r[R_T], r[R_Q1], r[R_Q2], r[R_DQ1], r[R_DQ2] = k * dt, q1, q2, dq1, dq2
-            r[R_X], r[R_Y], r[R_VX], r[R_VY], r[R_FX], r[R_FY] = x, y, vx, vy, fx, fy
-            r[R_FCX], r[R_FCY], r[R_ACTION] = ux, uy, a
-            r[R_IN_RECESS], r[R_HOLD] = st[S_IN_RECESS], st[S_HOLD]
+            _record_row(rec[k], k * dt, q1, q2, dq1, dq2, x, y, vx, vy, fx, fy, ux, uy, a, st)
         if _blown_up(p, st):
             return (BLOWN_UP, first_contact, recess, success_at, peak, last, stage1, k + 1)
         if stop_at_success and success_at == k:
@@ -823,11 +847,8 @@ def regulate(p, st, n_substeps, k0, f_ref, gains, f_meas, rec, record, rng=None)
         if rng is not None:
             f_meas = _measure(fx, p[P_FN], p[P_FQ], rng)
         if record:
-            r = rec[k]
-            r[R_T], r[R_Q1], r[R_Q2], r[R_DQ1], r[R_DQ2] = (k0 + k) * dt, q1, q2, dq1, dq2
-            r[R_X], r[R_Y], r[R_VX], r[R_VY], r[R_FX], r[R_FY] = x, y, vx, vy, fx, fy
-            r[R_FCX], r[R_FCY], r[R_ACTION] = ux, uy, -1.0
-            r[R_IN_RECESS], r[R_HOLD] = st[S_IN_RECESS], st[S_HOLD]
+            _record_row(rec[k], (k0 + k) * dt, q1, q2, dq1, dq2, x, y, vx, vy, fx, fy, ux, uy,
+                        -1.0, st)
         if _blown_up(p, st):
             return BLOWN_UP, k + 1
     return OK, n_substeps
@@ -873,9 +894,7 @@ def env_observe(p, st, ev, obs):
 def _env_step(p, st, action, n_substeps, stop_at_success, ev, obs):
     # mirrors: learning_step (the same reward, success and blow-up rule, bit for bit), with
     # the events of rollout (first contact, recess, success substep, peak and last |F_ext|)
-    m = (p[P_NACT] - 1.0) / 2.0
-    theta = (action - m) * math.pi / m + p[P_FDIR]
-    fcx, fcy = p[P_FORCE] * math.cos(theta), p[P_FORCE] * math.sin(theta)
+    fcx, fcy = _command(p, action)
     hold = p[P_HOLD]
     reward = -np.inf
     success = False
@@ -891,17 +910,9 @@ def _env_step(p, st, action, n_substeps, stop_at_success, ev, obs):
         n = k + 1
         if k > 0 and x > reward:
             reward = x
-        f = math.sqrt(fx * fx + fy * fy)
-        if f > 0.0:
-            if contact_k < 0:
-                contact_k = k
-            if st[S_IN_RECESS] == 0.0:
-                stage1 = 1
-        if f > peak:
-            peak = f
-        last = f
-        if st[S_IN_RECESS] != 0.0 and recess_k < 0:
-            recess_k = k
+        last = math.sqrt(fx * fx + fy * fy)
+        contact_k, stage1, peak, recess_k = _contact_events(st, k, last, contact_k, stage1,
+                                                            peak, recess_k)
         if st[S_HOLD] > hold:
             success = True
             if success_k < 0:
