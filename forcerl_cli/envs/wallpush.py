@@ -37,6 +37,7 @@ from forcerl_cli.sim.layouts import (
     OK,
     S_Q1,
     S_Q2,
+    StepEvents,
 )
 from forcerl_cli.sim.simulation import inside_wall
 
@@ -311,16 +312,16 @@ class WallPushEnv(gym.Env):
         return self._st.copy()
 
     def advance(self, action: int, n_substeps: int, stop_at_success: bool = False
-                ) -> np.ndarray:
+                ) -> StepEvents:
         """Hold ``action`` for ``n_substeps`` substeps, without rewards or episode bookkeeping.
 
         For the evaluation protocol, which runs to its own horizon past any termination.
-        Returns the step's events (``layouts.ENV_EVENTS``; substep indices count from this
-        call's first substep).
+        Returns the step's events by name (``layouts.StepEvents``; substep indices count
+        from this call's first substep).
         """
         kernels.env_step(self._p, self._st, int(action), n_substeps, stop_at_success,
                          self._ev, self._obs)
-        return self._ev.copy()
+        return StepEvents(*self._ev.tolist())
 
     def current_observation(self) -> Any:
         """The observation of the current state."""

@@ -140,19 +140,19 @@ class _Events:
     k: int = 0
     """substeps simulated"""
 
-    def add(self, e: np.ndarray) -> None:
-        """One ``WallPushEnv.advance`` (``layouts.ENV_EVENTS``; substeps from its start)."""
-        if self.first_contact < 0 and e[lay.EV_CONTACT_K] >= 0:
-            self.first_contact = self.k + int(e[lay.EV_CONTACT_K])
-        if self.recess < 0 and e[lay.EV_RECESS_K] >= 0:
-            self.recess = self.k + int(e[lay.EV_RECESS_K])
-        if self.success < 0 and e[lay.EV_SUCCESS_K] >= 0:
-            self.success = self.k + int(e[lay.EV_SUCCESS_K])
-            self.f0 = float(e[lay.EV_F_SUCCESS])
-        self.peak = max(self.peak, float(e[lay.EV_PEAK]))
-        self.last = float(e[lay.EV_LAST])
-        self.k += int(e[lay.EV_NSIM])
-        self.status = int(e[lay.EV_STATUS])
+    def add(self, e: lay.StepEvents) -> None:
+        """One ``WallPushEnv.advance`` (its substeps count from its own start)."""
+        if self.first_contact < 0 and e.contact_k >= 0:
+            self.first_contact = self.k + int(e.contact_k)
+        if self.recess < 0 and e.recess_k >= 0:
+            self.recess = self.k + int(e.recess_k)
+        if self.success < 0 and e.success_k >= 0:
+            self.success = self.k + int(e.success_k)
+            self.f0 = e.f_success
+        self.peak = max(self.peak, e.peak)
+        self.last = e.last
+        self.k += int(e.nsim)
+        self.status = int(e.status)
 
 
 def _env_start(env: Any, act: Actor, label: str, i: int, q: np.ndarray, n_total: int,

@@ -137,9 +137,9 @@ class ModelProbe:
             still = []
             for i, a in zip(active, np.asarray(actions).reshape(-1), strict=True):
                 e = self._envs[i].advance(int(a), n, stop_at_success=True)
-                if e[lay.EV_SUCCESS_K] >= 0:
+                if e.success_k >= 0:
                     done += 1
-                elif e[lay.EV_STATUS] == lay.OK:
+                elif e.status == lay.OK:
                     obs[i] = self._envs[i].current_observation()
                     still.append(i)
             active, k = still, k + n

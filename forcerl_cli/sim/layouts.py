@@ -281,6 +281,33 @@ ENV_EVENTS = Layout("env step events", (
  EV_STATE) = range(ENV_EVENTS.n)
 N_EV = ENV_EVENTS.n
 
+
+
+class StepEvents(NamedTuple):
+    """One env step's events by name (field order = ``ENV_EVENTS``; every value a float, as
+    in the buffer: flags 0.0 or 1.0, substeps -1.0 for none)."""
+
+    reward: float
+    success: float
+    status: float
+    nsim: float
+    contact_k: float
+    recess_k: float
+    success_k: float
+    f_success: float
+    peak: float
+    last: float
+    stage1: float
+    x: float
+    y: float
+    vx: float
+    vy: float
+    fx: float
+    fy: float
+    latch: float
+    state: float
+
+
 # -- the env's continuous observation (``kernels.env_observe``; float32 in the env) ---------
 OBSERVATION = Layout("continuous observation", (
     Field("cos1", "f64", "", "cos q1"),
@@ -357,8 +384,9 @@ def _check() -> None:
             got = globals().get(name.replace("Q_VALUE", "QVALUE"))
             if got != i:
                 raise RuntimeError(f"layouts: {name} = {got}, its field table says {i}")
-    if RolloutSummary._fields != ROLLOUT.names:
-        raise RuntimeError("layouts: RolloutSummary does not follow ROLLOUT")
+    for named, layout in ((RolloutSummary, ROLLOUT), (StepEvents, ENV_EVENTS)):
+        if named._fields != layout.names:
+            raise RuntimeError(f"layouts: {named.__name__} does not follow {layout.name}")
 
 
 _check()
