@@ -109,7 +109,7 @@ def test_resume_continues_counters_schedule_and_buffer(tmp_path):
 
     cfg = load_experiment(run / "config.yaml")
     info = json.loads((run / "run.json").read_text())
-    from forcerl_cli.experiments.sb3_runner import make_env
+    from forcerl_cli.learners.sb3 import make_env
 
     model = sb3_files.load_model(run, cfg, info, env=make_env(cfg, 0))
     assert model.num_timesteps == r["env_steps"] == info["env_steps"]
@@ -176,7 +176,7 @@ def test_without_sb3_installed_one_line(tmp_path, monkeypatch):
     assert lines[0].endswith(
         "learning.algorithm = 'ppo' needs Stable-Baselines3, which is not installed: "
         "pip install -e '.[sb3]' (Stable-Baselines3 and a CPU torch: pip install "
-        "'stable-baselines3>=2.3' torch==2.13.0)")
+        "'stable-baselines3>=2.9,<2.10' torch==2.13.0)")
     # the table learner does not need it
     res = invoke("train", "fast", "-n", 5, "--runs-dir", tmp_path / "runs", "--json")
     assert res.exit_code == 0, res.output
