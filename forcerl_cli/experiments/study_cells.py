@@ -342,7 +342,7 @@ def _open_queue(url: str, name: str, ident: dict[str, Any], order: list[int],
                 heartbeat: float) -> Any:
     import optuna
 
-    from forcerl_cli.experiments.optuna_storage import StorageError, open_storage, redact
+    from forcerl_cli.experiments.optuna_storage import DatabaseError, open_storage, redact
     from forcerl_cli.experiments.sweep import _quiet_optuna
 
     _quiet_optuna()
@@ -360,11 +360,12 @@ def _open_queue(url: str, name: str, ident: dict[str, Any], order: list[int],
             raise ConfigError(f"study {name!r} in {redact(url)} is {other}, not a study's "
                               "cells; pick another --study-name") from None
     except Exception as exc:
-        raise StorageError(f"--storage {redact(url)}: {str(exc).splitlines()[0]}") from None
+        raise DatabaseError(f"storage {redact(url)}: {str(exc).splitlines()[0]}",
+                            field="storage") from None
     deadline = time.monotonic() + 60
     while (theirs := study.user_attrs.get(ATTR)) is None:  # its creator is still enqueueing
         if time.monotonic() > deadline:
-            raise StorageError(f"study {name!r} in {redact(url)} has no forcerl study cells")
+            raise DatabaseError(f"study {name!r} in {redact(url)} has no forcerl study cells")
         time.sleep(0.5)
     if json.dumps(theirs, sort_keys=True) != json.dumps(ident, sort_keys=True):
         raise ConfigError(f"study {name!r} in {redact(url)} holds another study (other "

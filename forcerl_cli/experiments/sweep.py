@@ -121,7 +121,7 @@ def open_study(spec: SweepSpec, url: str, name: str, create: bool = True) -> Any
     """Create or load study ``name``; refuse one made with another space or base."""
     import optuna
 
-    from forcerl_cli.experiments.optuna_storage import StorageError, open_storage, redact
+    from forcerl_cli.experiments.optuna_storage import DatabaseError, open_storage, redact
 
     _quiet_optuna()
     storage = open_storage(url, spec.heartbeat)
@@ -132,11 +132,12 @@ def open_study(spec: SweepSpec, url: str, name: str, create: bool = True) -> Any
                                     sampler=sampler, pruner=make_pruner(spec.pruner, spec.rung),
                                     load_if_exists=create)
     except KeyError:
-        raise StorageError(f"study {name!r} does not exist in {redact(url)}") from None
+        raise DatabaseError(f"study {name!r} does not exist in {redact(url)}") from None
     except Exception as exc:
         if isinstance(exc, ForcerlError):
             raise
-        raise StorageError(f"--storage {redact(url)}: {str(exc).splitlines()[0]}") from None
+        raise DatabaseError(f"storage {redact(url)}: {str(exc).splitlines()[0]}",
+                            field="storage") from None
     mine = spec.identity()
     theirs = study.user_attrs.get(ATTR)
     if theirs is None and (study.user_attrs or study.get_trials(deepcopy=False)):
@@ -158,7 +159,7 @@ def load_study(url: str, name: str) -> Any:
     """An existing sweep, for ``show`` and ``best`` (made by ``forcerl sweep``, any space)."""
     import optuna
 
-    from forcerl_cli.experiments.optuna_storage import StorageError, open_storage, redact
+    from forcerl_cli.experiments.optuna_storage import DatabaseError, open_storage, redact
 
     _quiet_optuna()
     storage = open_storage(url)
@@ -167,7 +168,7 @@ def load_study(url: str, name: str) -> Any:
     except KeyError:
         names = [s.study_name for s in optuna.get_all_study_summaries(storage)]
         hint = f" (studies there: {', '.join(names)})" if names else ""
-        raise StorageError(f"no study {name!r} in {redact(url)}{hint}") from None
+        raise DatabaseError(f"no study {name!r} in {redact(url)}{hint}") from None
     if ATTR not in study.user_attrs:
         raise _not_a_sweep(study, url)
     return study
