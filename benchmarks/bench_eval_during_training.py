@@ -18,19 +18,17 @@ from pathlib import Path
 
 from forcerl_cli.config import load_experiment
 from forcerl_cli.evaluation.during_training import eval_interval
-from forcerl_cli.experiments.runner import run_training
-from forcerl_cli.rl.learning import AgentState
+from forcerl_cli.learners.select import is_tabular
+from forcerl_cli.runs.training import train_new
 
 
 def loop(preset: str, overrides: list[str]) -> tuple[float, float]:
     cfg = load_experiment(preset, overrides)
-    tabular = cfg.learning.algorithm == "q_learning"
     best = None
-    for _ in range(3 if tabular else 1):
+    for _ in range(3 if is_tabular(cfg) else 1):
         with tempfile.TemporaryDirectory() as d:
-            s = run_training(cfg, Path(d), AgentState.new(cfg) if tabular else None,
-                             cfg.episodes.count, quiet=True)
-        pair = (s["train_seconds"], s["eval_seconds"])
+            s = train_new(Path(d), cfg, cfg.episodes.count)
+        pair = (s.train_seconds, s.eval_seconds)
         best = pair if best is None or sum(pair) < sum(best) else best
     return best
 

@@ -55,7 +55,7 @@ def main() -> None:
         _, out = forcerl("train", THESIS, "-q", "--json", "--no-trace", cwd=tmp)
         run = json.loads(out)["run_dir"]
         from forcerl_cli.evaluation.protocol import evaluate, parse_policy
-        from forcerl_cli.io.storage import load_run
+        from forcerl_cli.learners.qtable import load_run
 
         cfg, agent, _ = load_run(Path(tmp) / run)
         evaluate(cfg, parse_policy("greedy", 37), guide=agent.guide, n_starts=5)  # compile

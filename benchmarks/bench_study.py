@@ -3,13 +3,13 @@
 Runs ``forcerl study fast --seeds 0-9`` end to end (a fresh interpreter each time, kernels
 cached) and reports the wall time against ideal = (sum over cells of training + evaluation
 time) / cores, the target being <= 1.3 x ideal (docs/speed.md, "`forcerl study`"); then the same
-for the former path (``study.run_study``: a spawned pool per entry, then the group evaluated
-in the parent).
+study through the library alone (``study_cells.run_cells_local`` called in a fresh
+interpreter, without the CLI), which shows what the command adds.
 Prints the load average too: on a shared machine every figure stretches.
 
     python benchmarks/bench_study.py [--repeat 3] [--seeds 0-9] [--entries fast ...] [--floor]
     python benchmarks/bench_study.py --entries fast fast:learning.success_bonus=10 \
-        fast:learning.epsilon_min=0.1 --skip-former      # 30 cells: the fixed costs amortised
+        fast:learning.epsilon_min=0.1 --skip-library     # 30 cells: the fixed costs amortised
 
 The fixed costs of one command weigh less the more cells a study has, so the ratio falls with
 its size.  ``--floor`` measures them in fresh interpreters (best of ``--repeat``): the command
@@ -35,12 +35,13 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-OLD = """
+LIBRARY = """
 import sys, json
 from pathlib import Path
-from forcerl_cli.experiments.groups import parse_seeds
-from forcerl_cli.experiments.study import parse_entry, run_study
-folder, rows = run_study([parse_entry('fast')], parse_seeds(sys.argv[1]), Path(sys.argv[2]))
+from forcerl_cli.experiments.study import parse_entry
+from forcerl_cli.experiments.study_cells import run_cells_local
+from forcerl_cli.runs.groups import parse_seeds
+folder, rows = run_cells_local([parse_entry('fast')], parse_seeds(sys.argv[1]), Path(sys.argv[2]))
 print(json.dumps({'study': str(folder), 'rows': rows}))
 """
 
@@ -99,7 +100,8 @@ def main() -> None:
     ap.add_argument("--seeds", default="0-9")
     ap.add_argument("--entries", nargs="+", default=["fast"],
                     help="study entries (default: fast)")
-    ap.add_argument("--skip-former", action="store_true", help="skip the former path")
+    ap.add_argument("--skip-library", action="store_true",
+                    help="skip the study through the library alone")
     ap.add_argument("--floor", action="store_true",
                     help="also measure the fixed costs and the lowest reachable ratio")
     args = ap.parse_args()
@@ -145,11 +147,11 @@ def main() -> None:
             print(f"  even with numba's start-up wholly overlapping the command's own (a warm-up "
                   f"process started before the arguments are parsed): "
                   f"{(ideal + overlapped) / ideal:.2f} x")
-        if args.skip_former or args.entries != ["fast"]:
+        if args.skip_library or args.entries != ["fast"]:
             return
-        old = [sys.executable, "-c", OLD, args.seeds, str(tmp / "old")]
-        best_old = min(once(old, tmp)[0] for _ in range(args.repeat))
-        print(f"former path (pool per entry, evaluation in the parent): wall {best_old:.2f} s")
+        lib = [sys.executable, "-c", LIBRARY, args.seeds, str(tmp / "lib")]
+        best_lib = min(once(lib, tmp)[0] for _ in range(args.repeat))
+        print(f"the library alone (run_cells_local, no CLI): wall {best_lib:.2f} s")
 
 
 if __name__ == "__main__":

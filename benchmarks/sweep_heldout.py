@@ -25,9 +25,9 @@ from pathlib import Path
 
 from forcerl_cli.evaluation.stats import mean_t_interval
 from forcerl_cli.experiments.cells import train_in_rungs
-from forcerl_cli.experiments.groups import parse_seeds
 from forcerl_cli.experiments.sweep import ATTR, finished, load_study
 from forcerl_cli.experiments.sweep_report import best_experiment, best_yaml
+from forcerl_cli.runs.groups import parse_seeds
 
 
 def main() -> None:

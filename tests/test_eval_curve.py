@@ -130,6 +130,7 @@ def test_resume_drops_rows_of_a_killed_run(exp, tmp_path):
     assert list(read_evaluations(run)["episode"]) == [50, 100]
 
 
+@pytest.mark.slow
 def test_report_draws_the_eval_curve(exp, tmp_path):
     run = Path(run_train(exp, tmp_path, "--eval-every", 100)["run_dir"])
     res = invoke("report", run)
@@ -138,6 +139,7 @@ def test_report_draws_the_eval_curve(exp, tmp_path):
     assert png.exists() and png.read_bytes()[:4] == b"\x89PNG"
 
 
+@pytest.mark.slow
 def test_default_run_has_a_curve_with_its_band(tmp_path):
     """At default settings the curve has five points, the last after the last episode, and
     the figure draws the interval band its legend names."""
@@ -193,16 +195,14 @@ def test_rerun_gets_the_curve_on_the_episode_timeline(exp, tmp_path, monkeypatch
     """Each evaluation is one row of /train/greedy/success on the episode timeline."""
     from rerun.chunk import RrdReader
 
-    from forcerl_cli.experiments.runner import run_training
+    from forcerl_cli.runs.training import StepSink, train_new
     from forcerl_cli.viz import rerun_log as viz
 
     monkeypatch.setenv("RERUN", "on")
     cfg = load_experiment(exp)
     rrd = tmp_path / "t.rrd"
     sink = viz.RerunSink(cfg, viz.open_recording("train", save=rrd))
-    (tmp_path / "run").mkdir()
-    run_training(cfg, tmp_path / "run", AgentState.new(cfg), 90, sinks=[sink], quiet=True,
-                 eval_every=30)
+    train_new(tmp_path / "run", cfg, 90, [StepSink(sink)], eval_every=30)
     rows, timelines = 0, set()
     for ch in RrdReader(str(rrd)).stream().to_chunks():
         if ch.entity_path == "/train/greedy/success":

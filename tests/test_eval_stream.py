@@ -10,7 +10,8 @@ from typer.testing import CliRunner
 from forcerl_cli import load_experiment
 from forcerl_cli.cli.main import app
 from forcerl_cli.evaluation.protocol import evaluate, parse_policy
-from forcerl_cli.io import mcap_reader, resources, storage, trace_sinks
+from forcerl_cli.io import mcap_reader, resources, trace_sinks
+from forcerl_cli.learners import qtable
 
 runner = CliRunner()
 
@@ -49,7 +50,7 @@ def test_trace_all_on_many_starts_passes_a_limit_the_held_traces_would_break(
     assert ev.count("/eval/run") == n and all(ev.topics["/eval/run"]["traced"])
     rows = np.bincount(ev.topics["/eval/sim"]["run"], minlength=n)
     ref = evaluate(cfg, parse_policy("greedy", cfg.control.n_actions),
-                   guide=storage.load_run(run_dir)[1].guide, n_starts=n,
+                   guide=qtable.load_run(run_dir)[1].guide, n_starts=n,
                    duration=duration, trace="all")
     assert rows.tolist() == [len(ref.traces[i].record) for i in range(n)]
     assert rows.tolist() == [round(duration / cfg.simulation.dt)] * n  # substeps simulated
@@ -62,7 +63,7 @@ def test_trace_all_on_many_starts_passes_a_limit_the_held_traces_would_break(
 def test_streamed_starts_and_file_equal_the_in_memory_path(run_dir, tmp_path, trace):
     cfg = load_experiment(run_dir / "config.yaml")
     policy = parse_policy("greedy", cfg.control.n_actions)
-    guide = storage.load_run(run_dir)[1].guide
+    guide = qtable.load_run(run_dir)[1].guide
     kw = dict(guide=guide, n_starts=5, duration=0.3, hold_force=5.0, trace=trace)
     held = evaluate(cfg, policy, **kw)
     w = trace_sinks.EvalTraceWriter(tmp_path / "streamed.mcap", cfg)

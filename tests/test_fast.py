@@ -7,7 +7,7 @@ from forcerl_cli import load_experiment
 from forcerl_cli.config import preset_path
 from forcerl_cli.errors import CheckpointError
 from forcerl_cli.evaluation.protocol import evaluate, parse_policy
-from forcerl_cli.io.storage import load_checkpoint, save_checkpoint
+from forcerl_cli.learners.qtable import load_checkpoint, save_checkpoint
 from forcerl_cli.rl.learning import AgentState, replay_sweeps, train
 from forcerl_cli.rl.task import state_index
 from forcerl_cli.sim import layouts as lay

@@ -18,7 +18,8 @@ import pytest
 from clirun import cli, one_error_line, spawn, wait_for
 
 from forcerl_cli.io.lock import pid_alive
-from forcerl_cli.io.storage import count_episode_rows, load_run, read_episodes
+from forcerl_cli.io.storage import count_episode_rows, read_episodes
+from forcerl_cli.learners.qtable import load_run
 from forcerl_cli.runs.workers import alive_children
 
 LONG = ["recommended", "episodes.count=100000000", "--quiet", "--no-trace"]
@@ -176,7 +177,7 @@ def test_sigterm_stops_a_seed_group_and_evaluate_refuses_mixed_budgets(tmp_path)
     for s in range(4):
         run = group / f"s{s}"
         info = json.loads((run / "run.json").read_text())
-        assert info["status"] in ("interrupted", "not started")
+        assert info["status"] in ("interrupted", "created")
         assert manifest["episodes_done"][f"s{s}"] == info["episodes_done"]
         assert assert_consistent(run) == info["episodes_done"]  # resumable, rows agree
     assert any(manifest["episodes_done"][f"s{s}"] > 0 for s in range(4))

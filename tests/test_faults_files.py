@@ -17,10 +17,12 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from forcerl_cli.errors import CheckpointError, ForcerlError
-from forcerl_cli.experiments.runner import SinkError, run_training
 from forcerl_cli.io import storage
 from forcerl_cli.io.mcap_reader import read_trace
+from forcerl_cli.learners import qtable
+from forcerl_cli.learners.tabular import TabularLearner
 from forcerl_cli.rl.learning import AgentState
+from forcerl_cli.runs.training import SinkError, StepSink, train_new
 
 SETTINGS = settings(max_examples=25, deadline=None, derandomize=True,
                     suppress_health_check=[HealthCheck.function_scoped_fixture,
@@ -116,6 +118,7 @@ def craft(original: np.ndarray, how: str) -> np.ndarray:
 
 @SETTINGS
 @given(key=st.sampled_from(KEYS), how=VALUES, command=st.sampled_from(["resume", "evaluate"]))
+@pytest.mark.slow
 def test_crafted_qtables_exit_2_with_one_line(base_run, tmp_path, key, how, command):
     run = fresh(base_run, tmp_path)
     qt = run / "qtable.npz"
@@ -361,9 +364,9 @@ def test_a_failing_sink_stops_after_saving_the_checkpoint(tmp_path):
     agent = AgentState.new(cfg)
     storage.write_text_atomic(tmp_path / "config.yaml", cfg.to_yaml())
     with pytest.raises(SinkError, match="No space left on device.*checkpoint was saved"):
-        run_training(cfg, tmp_path, agent, 2000, sinks=[BrokenSink()], quiet=True,
-                     checkpoint_seconds=1e9)
-    _, saved, info = storage.load_run(tmp_path)
+        train_new(tmp_path, cfg, 2000, [StepSink(BrokenSink())],
+                  learner=TabularLearner(cfg, agent), checkpoint_seconds=1e9)
+    _, saved, info = qtable.load_run(tmp_path)
     assert saved.episodes_done == agent.episodes_done > 0  # the chunks trained were saved
     assert "No space left" in info["error"] and info["status"] == "interrupted"
     assert storage.count_episode_rows(tmp_path) == saved.episodes_done
@@ -374,7 +377,7 @@ def test_forcerl_errors_are_single_lines(run):
     members["Q"] = np.full(members["Q"].shape, np.nan)
     write_npz(run / "qtable.npz", members)
     with pytest.raises(ForcerlError) as exc:
-        storage.load_run(run)
+        qtable.load_run(run)
     assert "\n" not in str(exc.value) and "non-finite" in str(exc.value)
 
 

@@ -11,7 +11,7 @@ import pytest
 from clirun import cli, spawn, wait_for
 
 from forcerl_cli.experiments.optuna_storage import INTERRUPTED
-from forcerl_cli.io.storage import load_run
+from forcerl_cli.learners.qtable import load_run
 
 optuna = pytest.importorskip("optuna")
 

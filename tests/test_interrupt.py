@@ -10,7 +10,8 @@ import time
 import numpy as np
 import pytest
 
-from forcerl_cli.io.storage import load_run, read_episodes
+from forcerl_cli.io.storage import read_episodes
+from forcerl_cli.learners.qtable import load_run
 
 pytestmark = pytest.mark.slow  # real processes, signals and kills
 

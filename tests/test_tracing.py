@@ -13,9 +13,10 @@ from typer.testing import CliRunner
 from forcerl_cli import load_experiment
 from forcerl_cli.cli.main import app
 from forcerl_cli.errors import TraceError
-from forcerl_cli.experiments.runner import run_training
 from forcerl_cli.io import mcap_reader, mcap_writer, trace_schemas, trace_sinks
+from forcerl_cli.learners.tabular import TabularLearner
 from forcerl_cli.rl.learning import AgentState
+from forcerl_cli.runs.training import StepSink, train_new
 from forcerl_cli.sim import layouts as lay
 
 runner = CliRunner()
@@ -44,7 +45,8 @@ def train_traced(cfg, run_dir, n=20, spec="1,last"):
     agent = AgentState.new(cfg)
     keep = Keep()
     sink = trace_sinks.McapSink(run_dir, cfg, agent.episodes_done, n, spec)
-    run_training(cfg, run_dir, agent, n, sinks=[keep, sink], quiet=True)
+    train_new(run_dir, cfg, n, [StepSink(keep), StepSink(sink)],
+              learner=TabularLearner(cfg, agent))
     return keep, sink.path
 
 
@@ -214,6 +216,7 @@ def test_cli_train_resume_second_file_and_eval_trace(tiny, tmp_path, monkeypatch
 
 
 @pytest.mark.skipif(shutil.which("rerun") is None, reason="the rerun binary is not installed")
+@pytest.mark.slow
 def test_rerun_recording_verified_and_row_counts(tiny, tmp_path, monkeypatch):
     from rerun.chunk import RrdReader
 
@@ -281,15 +284,14 @@ def test_child_process_recording_equals_in_process(cfg, tmp_path, monkeypatch):
     proc = RerunProcess.start()
     proc.open("train", cfg, viz.plan_sinks(save=child_rrd))
     local = viz.RerunSink(cfg, viz.open_recording("train", save=local_rrd))
-    (tmp_path / "run").mkdir()
-    run_training(cfg, tmp_path / "run", AgentState.new(cfg), 20, sinks=[proc, local],
-                 quiet=True)
+    train_new(tmp_path / "run", cfg, 20, [StepSink(proc), StepSink(local)])
     assert not proc._process.is_alive() and proc._process.exitcode == 0
     child, ref = _rrd_rows(child_rrd), _rrd_rows(local_rrd)
     assert child == ref
     assert child["/train/epsilon"] == 20 and child["/world/wall"] == 1
 
 
+@pytest.mark.slow
 def test_cli_train_and_resume_record_in_a_child_without_importing_rerun(tiny, tmp_path):
     pytest.importorskip("rerun")
     import os
@@ -392,6 +394,7 @@ def test_replay_of_a_resumed_run_is_one_recording_whose_timelines_continue(tiny,
     assert episodes == list(range(1, 25))  # the episode timeline runs on across the resumes
 
 
+@pytest.mark.slow
 def test_a_recording_lost_mid_run_exits_2_naming_it_and_the_run_is_kept(tiny, tmp_path):
     """The recording process killed while the run trains: the run completes and is saved,
     and the command exits 2 saying which recording is incomplete (never exit 0)."""
@@ -435,6 +438,7 @@ def test_a_recording_lost_mid_run_exits_2_naming_it_and_the_run_is_kept(tiny, tm
     assert json.loads((run_dir / "run.json").read_text())["status"] == "interrupted"
 
 
+@pytest.mark.slow
 def test_a_recording_that_fails_to_open_stops_the_command_before_training(tiny, tmp_path):
     """/dev/full accepts the open but no write: one line, exit 2, and nothing trained."""
     pytest.importorskip("rerun")

@@ -25,7 +25,7 @@ def report(
 ) -> None:
     """Write the guide heatmap, force, position, path and learning-curve figures."""
     from forcerl_cli.experiments.evaluate_runs import checked_start as parse_start
-    from forcerl_cli.experiments.groups import group_runs, is_group
+    from forcerl_cli.runs.groups import group_runs, is_group
 
     at = parse_start(start)
     if is_group(run_dir):  # a seed group: each seed's figures, then the group's curves

@@ -7,7 +7,7 @@ from pathlib import Path
 import typer
 
 from . import sinks as so
-from .common import MEMORY_LIMIT, user_errors
+from .common import MEMORY_LIMIT, command_line, user_errors
 from .train import report, train_with_hooks
 
 
@@ -32,12 +32,12 @@ def resume(
                         rerun_save=rerun_save, rerun_spawn=rerun_spawn)
     # first of all: a child process starts importing rerun on the second core
     with so.rerun_process(out) as rerun_proc:
-        from forcerl_cli.io import resources, storage
+        from forcerl_cli.io import resources
         from forcerl_cli.runs.folder import RunFolder
         from forcerl_cli.runs.signals import stop_on_sigint
 
         # signals from here on stop the run cleanly, even while it loads and compiles
-        with stop_on_sigint(), RunFolder.open(run_dir, command=storage.command_line()) as run:
+        with stop_on_sigint(), RunFolder.open(run_dir, command=command_line()) as run:
             n = episodes or run.cfg.episodes.count
             done = run.learner.episodes_done
             resources.check(resources.training_estimate(run.cfg, done + n),

@@ -12,6 +12,8 @@ import typer
 
 from forcerl_cli.io.outputs import OutputOptions
 
+from .common import command_line
+
 
 def _check_trace_episodes(value: str | None) -> str | None:
     from forcerl_cli.errors import TraceError
@@ -144,12 +146,11 @@ def warn_untraced_episodes(out: OutputOptions, first: int, n: int, tabular: bool
 
 def training_sinks(cfg: Any, run_dir: Path, agent: Any, n: int, out: OutputOptions,
                    rerun_proc: Any = None) -> list[Any]:
-    """The sinks ``runner.run_training`` feeds, from the command's output options.
+    """The sinks ``runs.training.train_run`` feeds, from the command's output options.
 
     With ``rerun_proc`` (from ``rerun_process``) the Rerun views are recorded in that child
     process; without it, any Rerun option records in this process (``viz.RerunSink``).
     """
-    from forcerl_cli.io import storage
 
     warn_untraced_episodes(out, agent.episodes_done if agent is not None else 0, n,
                            tabular=agent is not None)
@@ -158,7 +159,7 @@ def training_sinks(cfg: Any, run_dir: Path, agent: Any, n: int, out: OutputOptio
         from forcerl_cli.io.trace_sinks import McapSink
 
         sinks.append(McapSink(run_dir, cfg, agent.episodes_done, n, out.trace_episodes,
-                              command=storage.command_line()))
+                              command=command_line()))
     if rerun_proc is not None:
         from forcerl_cli.viz import rerun_log as viz
 
@@ -202,7 +203,6 @@ def evaluation_outputs(report: Any, out: OutputOptions) -> list[str]:
     """Write ``eval.mcap`` beside the evaluation's summary (or in the current folder), unless
     the evaluation streamed it already (``report.trace_path``), and feed the Rerun views
     from it; returns lines to print."""
-    from forcerl_cli.io import storage
     from forcerl_cli.io.mcap_reader import read_trace
     from forcerl_cli.io.trace_schemas import EVAL_FILE
     from forcerl_cli.io.trace_sinks import write_eval_trace
@@ -216,7 +216,7 @@ def evaluation_outputs(report: Any, out: OutputOptions) -> list[str]:
         return []
     if path is None:
         path = write_eval_trace(Path(folder) / EVAL_FILE, report.config,
-                                report.results, report.labels, storage.command_line())
+                                report.results, report.labels, command_line())
     lines = [f"trace: {path}"]
     rec = open_rerun("eval", Path(folder), out)
     if rec is not None:

@@ -8,7 +8,7 @@ import typer
 
 from forcerl_cli.sim import kernel_cache
 
-from .common import MEMORY_LIMIT, PRESETS, emit_json, user_errors
+from .common import MEMORY_LIMIT, PRESETS, command_line, emit_json, user_errors
 
 
 @user_errors
@@ -39,13 +39,14 @@ def study(
     memory_limit: str = MEMORY_LIMIT,
 ) -> None:
     """Train and evaluate each experiment over seeds; print one comparison table."""
-    from forcerl_cli.experiments.groups import parse_seeds
     from forcerl_cli.experiments.study import (
         format_rows,
         format_speed,
         parse_entry,
         with_eval_overrides,
     )
+    from forcerl_cli.runs.folder import RunStatus
+    from forcerl_cli.runs.groups import parse_seeds
 
     parsed = [parse_entry(e) for e in entries]
     seed_list = parse_seeds(seeds)
@@ -69,7 +70,7 @@ def study(
         try:
             folder, rows = run_cells_distributed(parsed, seed_list, runs_dir, storage,
                                                  study_name, starts, episodes, jobs=jobs or 1,
-                                                 progress=progress)
+                                                 progress=progress, command=command_line())
         except KeyboardInterrupt:
             typer.echo("interrupted: the running cells are queued again (their runs kept "
                        "their checkpoints); the same command continues the study", err=True)
@@ -78,11 +79,12 @@ def study(
         from forcerl_cli.experiments.study_cells import run_cells_local
 
         folder, rows = run_cells_local(parsed, seed_list, runs_dir, starts, episodes,
-                                       workers=jobs, progress=progress)
+                                       workers=jobs, progress=progress,
+                                       command=command_line())
     if json_out:
-        status = "completed" if len(rows) == len(parsed) and all(
-            r.get("status") == "completed" for r in rows) else "interrupted"
-        emit_json({"study": str(folder), "status": status, "rows": rows})
+        status = RunStatus.of_all([r.get("status") for r in rows]) \
+            if len(rows) == len(parsed) else RunStatus.INTERRUPTED
+        emit_json({"study": str(folder), "status": status.value, "rows": rows})
         return
     typer.echo(format_rows(rows))
     done = [r for r in rows if "episodes_to_95" in r]
@@ -90,7 +92,7 @@ def study(
         typer.echo("\nlearning speed (greedy evaluation during training; IQM over seeds, 95 % "
                    "bootstrap interval):")
         typer.echo(format_speed(done))
-    if len(rows) < len(parsed) or any(r.get("status") == "interrupted" for r in rows):
+    if len(rows) < len(parsed) or any(r.get("status") == RunStatus.INTERRUPTED for r in rows):
         typer.echo(f"interrupted after {len(rows)} of {len(parsed)} entries; the interrupted "
                    "group's seeds saved their checkpoints (not evaluated)")
     typer.echo(f"study: {folder / 'study.json'}\ncurves: {folder / 'success_curves.png'}")

@@ -11,7 +11,14 @@ import typer
 from forcerl_cli.errors import ForcerlError
 
 from . import sinks as so
-from .common import EXPERIMENT_HELP, MEMORY_LIMIT, emit_json, load_from_args, user_errors
+from .common import (
+    EXPERIMENT_HELP,
+    MEMORY_LIMIT,
+    command_line,
+    emit_json,
+    load_from_args,
+    user_errors,
+)
 
 
 @user_errors
@@ -53,7 +60,7 @@ def train(
     # first of all: a child process starts importing rerun on the second core; signals from
     # here on stop the run cleanly, even while it is created and compiled
     with so.rerun_process(out) as rerun_proc, stop_on_sigint():
-        from forcerl_cli.io import resources, storage
+        from forcerl_cli.io import resources
         from forcerl_cli.learners.select import learner_for
         from forcerl_cli.runs.folder import RunFolder
 
@@ -61,7 +68,7 @@ def train(
         n = episodes or cfg.episodes.count
         resources.check(resources.training_estimate(cfg, n), f"training {cfg.name}")
         learner = learner_for(cfg)
-        with RunFolder.create(cfg, runs_dir, command=storage.command_line(),
+        with RunFolder.create(cfg, runs_dir, command=command_line(),
                               learner=learner) as run:
             if not quiet and not json_out:
                 typer.echo(f"training {cfg.name} (seed {cfg.seed}) for {n} episodes into "
@@ -106,6 +113,8 @@ def train_with_hooks(run: Any, n: int, out: Any, rerun_proc: Any, label: str, *,
 
 def report(summary: dict, json_out: bool) -> None:
     """The end-of-run summary: JSON on stdout, or a few readable lines."""
+    from forcerl_cli.runs.folder import RunStatus
+
     if json_out:
         emit_json(summary)
         return
@@ -122,7 +131,7 @@ def report(summary: dict, json_out: bool) -> None:
         lo, hi = s["greedy_success_ci95"]
         typer.echo(f"greedy policy: {s['greedy_success']:.0%} success on "
                    f"{s['greedy_n_starts']} evaluation starts (95 % interval {lo:.0%}-{hi:.0%})")
-    if s["status"] == "interrupted":
+    if s["status"] == RunStatus.INTERRUPTED:
         typer.echo(f"checkpoint saved; continue with: forcerl resume {s['run_dir']}")
     else:  # training success counts exploring episodes; the greedy policy is measured apart
         typer.echo(f"measure the learned policy with: forcerl evaluate {s['run_dir']}")

@@ -9,28 +9,30 @@ import typer
 from forcerl_cli.io.outputs import OutputOptions
 from forcerl_cli.sim import kernel_cache
 
-from .common import emit_json, load_from_args
+from .common import command_line, emit_json, load_from_args
 from .sinks import warn_untraced_episodes
 
 
 def train_group_command(args: list[str] | None, seeds: str, episodes: int | None,
                         runs_dir: Path, json_out: bool, quiet: bool,
                         outputs: OutputOptions) -> None:
-    from forcerl_cli.experiments.groups import parse_seeds, train_group
+    from forcerl_cli.learners.select import is_tabular
+    from forcerl_cli.runs.folder import RunStatus
+    from forcerl_cli.runs.groups import parse_seeds, train_group
 
     cfg = load_from_args(args)
     seed_list = parse_seeds(seeds)
     n = episodes or cfg.episodes.count
-    warn_untraced_episodes(outputs, 0, n, tabular=cfg.learning.algorithm == "q_learning")
+    warn_untraced_episodes(outputs, 0, n, tabular=is_tabular(cfg))
     if not quiet and not json_out:
         typer.echo(f"training {cfg.name} for {n} episodes, seeds {seeds} "
                    f"({len(seed_list)} runs)", err=True)
     kernel_cache.announce()  # the workers compile the kernels
-    group, summaries = train_group(cfg, seed_list, runs_dir, n, outputs=outputs)
+    group, summaries = train_group(cfg, seed_list, runs_dir, n, command_line(),
+                                   outputs=outputs)
+    status = RunStatus.of_all(s["status"] for s in summaries)
     if json_out:
-        status = "completed" if all(s["status"] == "completed" for s in summaries) \
-            else "interrupted"
-        emit_json({"group": str(group), "status": status, "runs": summaries})
+        emit_json({"group": str(group), "status": status.value, "runs": summaries})
         return
     for s in summaries:
         rate = s["training_success_last_100"]
@@ -39,7 +41,7 @@ def train_group_command(args: list[str] | None, seeds: str, episodes: int | None
                    f"{s['train_seconds']:.2f} s, training success (last 100, exploring) "
                    f"{'-' if rate is None else f'{rate:.0%}'}, greedy "
                    f"{'-' if greedy is None else f'{greedy:.0%}'}  {s['run_dir']}")
-    if any(s["status"] != "completed" for s in summaries):
+    if status != RunStatus.COMPLETED:
         typer.echo(f"group: {group}\ninterrupted: every seed saved its checkpoint; continue a "
                    "seed with: forcerl resume RUN (evaluate GROUP refuses mixed budgets unless "
                    "--allow-mixed-budgets)")

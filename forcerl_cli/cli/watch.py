@@ -86,7 +86,7 @@ def watch(
 def _run_folder(path: Path) -> Path:
     """``path`` if it may be a run folder; a one-line error for what it is not."""
     from forcerl_cli.errors import CheckpointError
-    from forcerl_cli.experiments.groups import is_group
+    from forcerl_cli.runs.groups import is_group
 
     if path.is_file():
         raise CheckpointError(f"{path}: a file, not a run folder (forcerl train prints the "

@@ -3,9 +3,10 @@
 A sweep trial (``sweep``) and a distributed study cell (``study_workers``) both call
 ``train_in_rungs``: it trains one run per seed into a seed-group folder (the layout of
 ``groups``: ``group.json`` and ``s<seed>/``, so ``forcerl evaluate`` and ``forcerl resume``
-work on it), in rungs of ``rung`` episodes.  Continuing a run for the next rung is exactly
-what ``forcerl resume`` does (the same agent state, the same random stream), so a run
-trained in rungs is bit for bit the run trained in one go.  After each rung every seed's
+work on it), in rungs of ``rung`` episodes.  Each run stays open (``runs.folder``) and its
+learner in memory from rung to rung: a table keeps its agent state and random stream, so a
+table trained in rungs is bit for bit the one trained in one go, and an SB3 agent continues
+its model, counters and replay buffer.  After each rung every seed's
 greedy policy is tested on ``rung_starts`` evaluation starts (the last rung on
 ``evaluation.starts``) and ``on_rung`` sees the mean success; it may stop the cell early
 (pruning).  Everything runs in the calling process: the caller owns the parallelism.
@@ -14,9 +15,7 @@ greedy policy is tested on ``rung_starts`` evaluation starts (the last rung on
 from __future__ import annotations
 
 import csv
-import dataclasses
 import io
-import json
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -25,7 +24,6 @@ from typing import Any
 
 from forcerl_cli.config import ExperimentConfig
 from forcerl_cli.errors import SimulationError
-from forcerl_cli.experiments.groups import GROUP_FILE
 
 RUNGS_FILE = "rungs.csv"
 THRESHOLD = 0.95
@@ -83,26 +81,6 @@ def rung_ends(episodes: int, rung: int | None) -> list[int]:
     return ends + [episodes]
 
 
-def _write_group(folder: Path, cfg: ExperimentConfig, seeds: list[int], episodes: int,
-                 extra: dict[str, Any]) -> list[Path]:
-    from forcerl_cli.io import storage
-
-    folder.mkdir(parents=True, exist_ok=True)
-    runs = []
-    for seed in seeds:
-        d = folder / f"s{seed}"
-        d.mkdir(exist_ok=True)
-        storage.write_text_atomic(d / storage.CONFIG_FILE,
-                                  dataclasses.replace(cfg, seed=seed).to_yaml())
-        storage.write_text_atomic(d / storage.COMMAND_FILE, storage.command_line() + "\n")
-        runs.append(d)
-    manifest = {"experiment": cfg.name, "seeds": seeds, "runs": [f"s{s}" for s in seeds],
-                "episodes": episodes, "created": storage.now(),
-                "command": storage.command_line()} | extra
-    storage.write_text_atomic(folder / GROUP_FILE, json.dumps(manifest, indent=2) + "\n")
-    return runs
-
-
 def _write_rungs(folder: Path, result: CellResult) -> None:
     from forcerl_cli.io import storage
 
@@ -117,57 +95,66 @@ def _write_rungs(folder: Path, result: CellResult) -> None:
 def train_in_rungs(cfg: ExperimentConfig, seeds: list[int], folder: Path, *,
                    rung: int | None = None, rung_starts: int | None = None,
                    on_rung: Callable[[int, float, bool], None] | None = None,
-                   extra: dict[str, Any] | None = None) -> CellResult:
+                   extra: dict[str, Any] | None = None, command: str = "") -> CellResult:
     """Train ``cfg`` for ``cfg.episodes.count`` episodes per seed into ``folder`` (see the
     module docstring).  ``on_rung(episodes_done, mean_success, last)`` may raise
-    ``StopCellError``."""
+    ``StopCellError``.  ``command`` goes into each run's ``command.txt``."""
+    import contextlib
     import time
 
-    from forcerl_cli.evaluation.protocol import eval_name, evaluate, parse_policy, write_evaluation
-    from forcerl_cli.experiments.runner import run_training
-    from forcerl_cli.rl.learning import AgentState
+    from forcerl_cli.evaluation.protocol import eval_name, parse_policy, write_evaluation
+    from forcerl_cli.learners.select import greedy_result, learner_for
+    from forcerl_cli.runs.folder import RunFolder, RunStatus
+    from forcerl_cli.runs.groups import SeedGroup
+    from forcerl_cli.runs.training import train_run
 
     total = cfg.episodes.count
-    runs = _write_group(Path(folder), cfg, seeds, total, extra or {})
-    cfgs = [dataclasses.replace(cfg, seed=s) for s in seeds]
-    agents = [AgentState.new(c) for c in cfgs]
+    group = SeedGroup.create(Path(folder).parent, cfg, seeds, total, command,
+                             folder=Path(folder), plan_runs=False, extra=extra)
     policy = parse_policy("greedy", cfg.control.n_actions)
     result = CellResult(Path(folder), list(seeds))
     ends = rung_ends(total, rung)
     train_secs: dict[int, float] = {}
-    for i, end in enumerate(ends):
-        last = i == len(ends) - 1
-        n_starts = cfg.evaluation.starts if last or not rung_starts else \
-            min(rung_starts, cfg.evaluation.starts)
-        rates = []
-        for c, agent, run in zip(cfgs, agents, runs, strict=True):
-            try:
-                s = run_training(c, run, agent, end - agent.episodes_done, quiet=True,
-                                 checkpoint_seconds=math.inf, label=f"seed {c.seed}")
-            except SimulationError as exc:
-                result.error = str(exc)
-                _write_rungs(Path(folder), result)
-                return result
-            if s["status"] == "interrupted":  # Ctrl-C: the run is checkpointed; stop here
-                raise KeyboardInterrupt
-            train_secs[c.seed] = s["train_seconds"]
-            result.train_seconds = sum(train_secs.values())
-            t0 = time.perf_counter()
-            r = evaluate(c, policy, guide=agent.guide, n_starts=n_starts)
-            result.eval_seconds += time.perf_counter() - t0
-            rates.append(r.success_rate)
-            if last:
-                write_evaluation(run / "eval" / eval_name(policy, lookup=r.lookup), [r],
-                                 {"run_dir": str(run), "seed": c.seed,
-                                  "episodes_done": agent.episodes_done})
-        result.episodes.append(end)
-        result.success.append(rates)
-        result.n_starts.append(n_starts)
-        _write_rungs(Path(folder), result)
-        if on_rung is not None:
-            try:
-                on_rung(end, sum(rates) / len(rates), last)
-            except StopCellError:
-                result.stopped = not last
-                return result
+    with contextlib.ExitStack() as stack:
+        runs = []
+        for seed, path in zip(seeds, group.runs, strict=True):
+            c = group.config(seed)
+            runs.append(stack.enter_context(RunFolder.create_at(
+                path, c, command=command, learner=learner_for(c))))
+        for i, end in enumerate(ends):
+            last = i == len(ends) - 1
+            n_starts = cfg.evaluation.starts if last or not rung_starts else \
+                min(rung_starts, cfg.evaluation.starts)
+            rates = []
+            for run in runs:
+                c, learner = run.cfg, run.learner
+                try:
+                    s = train_run(run, learner, end - learner.episodes_done,
+                                  checkpoint_seconds=math.inf)
+                except SimulationError as exc:
+                    result.error = str(exc)
+                    _write_rungs(Path(folder), result)
+                    return result
+                if s.status == RunStatus.INTERRUPTED:  # Ctrl-C: checkpointed; stop here
+                    raise KeyboardInterrupt
+                train_secs[c.seed] = s.train_seconds
+                result.train_seconds = sum(train_secs.values())
+                t0 = time.perf_counter()
+                r = greedy_result(learner, n_starts)
+                result.eval_seconds += time.perf_counter() - t0
+                rates.append(r.success_rate)
+                if last:
+                    write_evaluation(run.path / "eval" / eval_name(policy, lookup=r.lookup),
+                                     [r], {"run_dir": str(run.path), "seed": c.seed,
+                                           "episodes_done": learner.episodes_done})
+            result.episodes.append(end)
+            result.success.append(rates)
+            result.n_starts.append(n_starts)
+            _write_rungs(Path(folder), result)
+            if on_rung is not None:
+                try:
+                    on_rung(end, sum(rates) / len(rates), last)
+                except StopCellError:
+                    result.stopped = not last
+                    return result
     return result

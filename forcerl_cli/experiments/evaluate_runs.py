@@ -428,11 +428,10 @@ def _evaluate_run(req: EvalRequest, run_dir: Path, open_stream: Any = None
     """The main policy of one run (a table's guide or an SB3 model): the config, the policy,
     the single start (or None), [its result] and the episodes the run has trained.
     ``open_stream(cfg, policy, start)`` gives the trace to stream the starts to (or None)."""
-    from forcerl_cli.io import storage
-    from forcerl_cli.learners import sb3_files
+    from forcerl_cli.learners import qtable, sb3_files
 
     if not sb3_files.is_sb3_run(run_dir):
-        cfg, agent, _ = storage.load_run(run_dir)
+        cfg, agent, _ = qtable.load_run(run_dir)
         policy, starts, start = _options(req, cfg, "greedy",
                                          streamed=open_stream is not None)
         stream = open_stream(cfg, policy, start) if open_stream else None

@@ -25,8 +25,8 @@ from forcerl_cli.evaluation.robustness import (
     load_suite,
 )
 from forcerl_cli.evaluation.stats import mean_t_interval, wilson_interval
-from forcerl_cli.experiments.groups import group_runs, is_group
 from forcerl_cli.io import storage
+from forcerl_cli.runs.groups import group_runs, is_group
 
 
 @dataclass(frozen=True, slots=True)
@@ -40,13 +40,13 @@ class Column:
 
 def _load_policy(run: Path):  # -> (cfg, evaluator)
     """A table run's guide (compiled path) or an SB3 run's model (through the env)."""
-    from forcerl_cli.learners import sb3_files
+    from forcerl_cli.learners import qtable, sb3_files
 
     if sb3_files.is_sb3_run(run):
         cfg, info = sb3_files.load_sb3_run(run)
         model = sb3_files.load_model(run, cfg, info)
         return cfg, EnvEvaluator(model, cfg.learning.observation)
-    cfg, agent, _ = storage.load_run(run)
+    cfg, agent, _ = qtable.load_run(run)
     return cfg, TableEvaluator(agent.guide)
 
 

@@ -1,22 +1,16 @@
 """Studies: several experiments (or ablations of one) trained and evaluated over seeds.
 
 Each entry is an experiment file with optional overrides, written ``FILE`` or
-``FILE:key=value,key=value`` (a preset name such as ``thesis`` works for FILE).  For every
-entry ``run_study`` trains a seed group (``groups.train_group``), evaluates its greedy
-policy on the same random starts for every seed (``evalrun.run_evaluation``) and collects
-one row: mean success with a 95 % t-interval over seeds, episodes, simulated training time
-and wall time.  The rows go to ``runs/studies/<timestamp>/study.json``.
-
-Ctrl-C, SIGTERM or SIGHUP stops the study: the seed group in training stops every worker
-(``groups.train_group``), its row records each seed's real ``episodes_done`` and is not
-evaluated, later entries are skipped, and ``study.json`` says ``status: interrupted``.
+``FILE:key=value,key=value`` (a preset name such as ``thesis`` works for FILE).  The cells
+(``study_cells``: every entry x seed, trained and evaluated by one worker) give one row
+per entry: mean success with a 95 % t-interval over seeds, episodes, simulated training
+time, wall time and the learning speed (``learning_speed``); this module parses the
+entries and formats the rows.
 """
 
 from __future__ import annotations
 
-import json
 import math
-import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -67,63 +61,10 @@ def study_eval_every(n: int) -> int:
     return max(1, n // 20)
 
 
-def run_entry(entry: StudyEntry, seeds: list[int], runs_dir: Path, n_starts: int | None,
-              episodes: int | None, eval_every: int | None = None,
-              eval_starts: int | None = None) -> dict[str, Any]:
-    """Train and evaluate one entry over ``seeds``; return its row."""
-    import dataclasses
-
-    from forcerl_cli.experiments.evaluate_runs import EvalRequest, run_evaluation
-    from forcerl_cli.experiments.groups import train_group
-
-    cfg = entry.config()
-    n = episodes or cfg.episodes.count
-    ev = dataclasses.replace(
-        cfg.evaluation, eval_every=eval_every if eval_every is not None else study_eval_every(n),
-        eval_starts=eval_starts or cfg.evaluation.eval_starts)
-    cfg = dataclasses.replace(cfg, evaluation=ev)
-    t0 = time.perf_counter()
-    group, summaries = train_group(cfg, seeds, runs_dir, n)
-    if any(x["status"] != "completed" for x in summaries):
-        done = [x["episodes_done"] for x in summaries]
-        return {"label": entry.label, "experiment": cfg.name, "overrides": list(entry.overrides),
-                "group": str(group), "seeds": seeds, "status": "interrupted",
-                "episodes": n, "episodes_done_per_seed": done,
-                "wall_seconds": time.perf_counter() - t0}
-    report = run_evaluation(EvalRequest(run_dir=group, n_starts=n_starts))
-    g = report.group
-    if g is None:  # run_evaluation of a group folder always gives one
-        raise RuntimeError(f"{group}: not evaluated as a seed group")
-    sim_seconds = n * cfg.episodes.steps * cfg.simulation.step_duration
-    return {
-        "label": entry.label,
-        "experiment": cfg.name,
-        "overrides": list(entry.overrides),
-        "group": str(group),
-        "seeds": seeds,
-        "episodes": n,
-        "success_mean": g.mean_success_rate,
-        "success_ci95": list(g.mean_success_ci95),
-        "success_per_seed": [r.result.success_rate for r in g.seeds],
-        "n_starts": g.n_starts,
-        "simulated_seconds_max": sim_seconds,
-        "simulated_seconds": sum(x["substeps"] for x in summaries) / len(summaries)
-        * cfg.simulation.dt,
-        "train_seconds_per_seed": sum(x["train_seconds"] for x in summaries) / len(summaries),
-        "wall_seconds": time.perf_counter() - t0,
-        "algorithm": cfg.learning.algorithm,
-        "observation": cfg.learning.observation if cfg.learning.algorithm != "q_learning"
-        else "table",
-        "env_steps_per_seed": sum(x.get("env_steps", 0) for x in summaries) / len(summaries),
-        "peak_rss_mib": max(x.get("peak_rss_mib") or 0.0 for x in summaries),
-        "status": "completed",
-    } | learning_speed(group_curves(group), [r.result.success_rate for r in g.seeds])
-
-
 def group_curves(group: Path) -> list[dict[str, Any]]:
     """The evaluation-during-training curve (``evaluations.csv``) of every seed of a group."""
-    from forcerl_cli.experiments.groups import group_runs
     from forcerl_cli.runs.evaluations import read_evaluations
+    from forcerl_cli.runs.groups import group_runs
 
     _, runs = group_runs(group)
     return [read_evaluations(r) for r in runs]
@@ -163,45 +104,9 @@ def learning_speed(curves: list[dict[str, Any]], final: list[float]) -> dict[str
     return out
 
 
-def run_study(entries: list[StudyEntry], seeds: list[int], runs_dir: Path,
-              n_starts: int | None = None, episodes: int | None = None,
-              progress: Any = None, eval_every: int | None = None,
-              eval_starts: int | None = None) -> tuple[Path, list[dict[str, Any]]]:
-    """Run every entry; write ``study.json``; return its folder and the rows."""
-    from forcerl_cli.experiments.runner import stop_on_sigint
-    from forcerl_cli.io import storage
-
-    for e in entries:  # fail on a bad entry before training anything
-        e.config()
-    rows = []
-    with stop_on_sigint() as stop:  # a signal between groups (or while evaluating) stops too
-        for e in entries:
-            if progress:
-                progress(f"{e.label}: training {len(seeds)} seeds")
-            rows.append(run_entry(e, seeds, runs_dir, n_starts, episodes, eval_every,
-                                  eval_starts))
-            if stop[0] or rows[-1]["status"] != "completed":
-                break
-    status = "completed" if len(rows) == len(entries) and all(
-        r["status"] == "completed" for r in rows) else "interrupted"
-    folder = storage.new_stamped_dir(Path(runs_dir) / "studies")
-    storage.write_text_atomic(folder / "study.json", json.dumps(
-        {"seeds": seeds, "command": storage.command_line(), "status": status,
-         "entries": [e.label for e in entries], "rows": rows}, indent=2,
-        default=_json_float) + "\n")
-    from forcerl_cli.viz.figures import study_curves
-
-    study_curves([r for r in rows if "curve" in r], folder / "success_curves.png")
-    return folder, rows
-
-
 def _finite(values: Any) -> list[float | None]:
     """inf (never reached) and nan (undefined: too few seeds) as None (strict JSON)."""
     return [float(v) if math.isfinite(v) else None for v in values]
-
-
-def _json_float(o: Any) -> Any:
-    return float(o)
 
 
 def _num(v: float | None) -> str:
@@ -237,11 +142,13 @@ def format_speed(rows: list[dict[str, Any]]) -> str:
 
 def format_rows(rows: list[dict[str, Any]]) -> str:
     """The comparison table as Markdown (pastes into the README)."""
+    from forcerl_cli.runs.folder import RunStatus
+
     head = ("| experiment | success, mean of seeds | 95 % interval | episodes | "
             "simulated time per run | train time per run | wall time |")
     lines = [head, "|---|---|---|---|---|---|---|"]
     for r in rows:
-        if r.get("status") == "interrupted":
+        if r.get("status") == RunStatus.INTERRUPTED:
             done = r["episodes_done_per_seed"]
             lines.append(f"| {r['label']} | interrupted | - | {min(done):,}-{max(done):,} of "
                          f"{r['episodes']:,} (per seed: {', '.join(map(str, done))}) | - | - "

@@ -35,48 +35,36 @@ from forcerl_cli.config import ExperimentConfig
 from forcerl_cli.errors import ConfigError
 from forcerl_cli.experiments.optuna_storage import STUDY_MARK, other_kind
 from forcerl_cli.experiments.study import StudyEntry
+from forcerl_cli.learners.select import is_tabular
+from forcerl_cli.runs.folder import RunStatus
 
 ATTR = STUDY_MARK
 
 
 def run_cell(raw: dict[str, Any], run_dir: str, episodes: int,
-             n_starts: int | None) -> dict[str, Any]:
-    """Train one seed into ``run_dir`` and test its greedy policy; return the cell's row."""
-    from forcerl_cli.evaluation.protocol import eval_name, evaluate, parse_policy, write_evaluation
+             n_starts: int | None, command: str = "") -> dict[str, Any]:
+    """Train one seed into ``run_dir`` and test its greedy policy; return the cell's row
+    (status ``created`` when the study was stopped before the cell began)."""
+    from forcerl_cli.evaluation.protocol import eval_name, parse_policy, write_evaluation
+    from forcerl_cli.learners.select import greedy_result, learner_for
     from forcerl_cli.runs import workers
-    from forcerl_cli.experiments.runner import run_training
-    from forcerl_cli.io import storage
-    from forcerl_cli.io.lock import RunLock
-    from forcerl_cli.rl.learning import AgentState
+    from forcerl_cli.runs.training import train_new
 
     cfg = ExperimentConfig.from_mapping(raw, source=f"{run_dir}/config.yaml")
     run = Path(run_dir)
     if workers.stop_requested():
-        return {"seed": cfg.seed, "run_dir": run_dir, "status": "not started",
+        return {"seed": cfg.seed, "run_dir": run_dir, "status": RunStatus.CREATED.value,
                 "episodes_done": 0}
-    run.mkdir(parents=True, exist_ok=True)
-    storage.write_text_atomic(run / storage.CONFIG_FILE, cfg.to_yaml())
-    storage.write_text_atomic(run / storage.COMMAND_FILE, storage.command_line() + "\n")
-    tabular = cfg.learning.algorithm == "q_learning"
-    with workers.busy(), RunLock(run, storage.command_line()):
-        agent = AgentState.new(cfg) if tabular else None
-        s = run_training(cfg, run, agent, episodes, quiet=True, checkpoint_seconds=math.inf,
-                         should_stop=workers.stop_requested)
-    if s["status"] != "completed":  # stopped: checkpointed, not evaluated
-        return {"seed": cfg.seed, "run_dir": run_dir, "status": s["status"],
-                "episodes_done": s["episodes_done"]}
+    learner = learner_for(cfg)
+    with workers.busy():
+        s = train_new(run, cfg, episodes, learner=learner, command=command,
+                      checkpoint_seconds=math.inf, should_stop=workers.stop_requested)
+    if s.status != RunStatus.COMPLETED:  # stopped: checkpointed, not evaluated
+        return {"seed": cfg.seed, "run_dir": run_dir, "status": s.status,
+                "episodes_done": s.episodes_done}
     policy = parse_policy("greedy", cfg.control.n_actions)
     t0 = time.perf_counter()
-    if agent is not None:
-        r = evaluate(cfg, policy, guide=agent.guide, n_starts=n_starts)
-    else:  # an SB3 learner: its saved model through the same protocol
-        from forcerl_cli.evaluation.any_policy import evaluate_policy
-        from forcerl_cli.learners import sb3_files
-
-        scfg, info = sb3_files.load_sb3_run(run)
-        r = evaluate_policy(scfg, sb3_files.load_model(run, scfg, info),
-                            observation=cfg.learning.observation, n_starts=n_starts,
-                            name="greedy")
+    r = greedy_result(learner, n_starts)
     eval_seconds = time.perf_counter() - t0
     from forcerl_cli.runs.evaluations import read_evaluations
 
@@ -85,26 +73,26 @@ def run_cell(raw: dict[str, Any], run_dir: str, episodes: int,
     curve = {k: [float(v) for v in col] for k, col in read_evaluations(run).items()
              if k in ("episode", "env_steps", "success_rate")}
     write_evaluation(run / "eval" / eval_name(policy, lookup=r.lookup), [r],
-                     {"run_dir": run_dir, "seed": cfg.seed, "episodes_done": s["episodes_done"]})
-    return {"seed": cfg.seed, "run_dir": run_dir, "episodes_done": s["episodes_done"],
-            "env_steps": s.get("env_steps", 0), "peak_rss_mib": s.get("peak_rss_mib"),
+                     {"run_dir": run_dir, "seed": cfg.seed, "episodes_done": s.episodes_done})
+    return {"seed": cfg.seed, "run_dir": run_dir, "episodes_done": s.episodes_done,
+            "env_steps": s.env_steps, "peak_rss_mib": s.peak_rss_mib,
             "curve": curve,
             "success_rate": r.success_rate, "success_ci95": list(r.success_ci95),
-            "n_starts": r.n_starts, "train_seconds": s["train_seconds"],
-            "eval_seconds": round(eval_seconds, 4), "substeps": s["substeps"],
-            "status": "completed"}
+            "n_starts": r.n_starts, "train_seconds": s.train_seconds,
+            "eval_seconds": round(eval_seconds, 4), "substeps": s.substeps,
+            "status": RunStatus.COMPLETED.value}
 
 
 def entry_row(entry: StudyEntry, cfg: ExperimentConfig, group: Path, cells: list[dict[str, Any]],
               wall_seconds: float) -> dict[str, Any]:
-    """The study row of one entry from its cells (the keys of ``study.run_entry``)."""
+    """The study row of one entry from its cells (the keys ``study.format_rows`` prints)."""
     from forcerl_cli.evaluation.stats import mean_t_interval
 
     cells = sorted(cells, key=lambda c: c["seed"])
-    if any(c["status"] != "completed" for c in cells):
+    if RunStatus.of_all(c["status"] for c in cells) != RunStatus.COMPLETED:
         return {"label": entry.label, "experiment": cfg.name, "overrides": list(entry.overrides),
                 "group": str(group), "seeds": [c["seed"] for c in cells],
-                "status": "interrupted", "episodes": cfg.episodes.count,
+                "status": RunStatus.INTERRUPTED.value, "episodes": cfg.episodes.count,
                 "episodes_done_per_seed": [c["episodes_done"] for c in cells],
                 "wall_seconds": wall_seconds}
     from forcerl_cli.experiments.study import learning_speed
@@ -121,10 +109,9 @@ def entry_row(entry: StudyEntry, cfg: ExperimentConfig, group: Path, cells: list
         "simulated_seconds": sum(c["substeps"] for c in cells) / len(cells) * cfg.simulation.dt,
         "train_seconds_per_seed": sum(c["train_seconds"] for c in cells) / len(cells),
         "eval_seconds_per_seed": sum(c["eval_seconds"] for c in cells) / len(cells),
-        "wall_seconds": wall_seconds, "status": "completed",
+        "wall_seconds": wall_seconds, "status": RunStatus.COMPLETED.value,
         "algorithm": cfg.learning.algorithm,
-        "observation": cfg.learning.observation if cfg.learning.algorithm != "q_learning"
-        else "table",
+        "observation": "table" if is_tabular(cfg) else cfg.learning.observation,
         "env_steps_per_seed": sum(c.get("env_steps", 0) for c in cells) / len(cells),
         "peak_rss_mib": max(c.get("peak_rss_mib") or 0.0 for c in cells),
     } | learning_speed([c["curve"] for c in cells], rates)
@@ -143,20 +130,6 @@ def _write_group_summary(group: Path, cfg: ExperimentConfig, row: dict[str, Any]
                "mean_success_ci95": row["success_ci95"], "success_rate": row["success_mean"],
                "n_starts": row["n_starts"], "n_seeds": len(cells)}
     storage.write_text_atomic(folder / "summary.json", json.dumps(summary, indent=2) + "\n")
-
-
-def _group(cfg: ExperimentConfig, seeds: list[int], runs_dir: Path, episodes: int) -> Path:
-    from forcerl_cli.experiments.groups import GROUP_FILE
-    from forcerl_cli.io import storage
-
-    spec = f"{seeds[0]}-{seeds[-1]}" if seeds == list(range(seeds[0], seeds[-1] + 1)) else \
-        "_".join(map(str, seeds))
-    group = storage.new_stamped_dir(Path(runs_dir) / cfg.name, f"-seeds{spec}")
-    manifest = {"experiment": cfg.name, "seeds": seeds, "runs": [f"s{s}" for s in seeds],
-                "episodes": episodes, "created": storage.now(),
-                "command": storage.command_line()}
-    storage.write_text_atomic(group / GROUP_FILE, json.dumps(manifest, indent=2) + "\n")
-    return group
 
 
 def _warm_kernels() -> None:
@@ -206,7 +179,7 @@ def cell_order(cfgs: list[ExperimentConfig], n_seeds: int) -> list[int]:
         c = cfgs[i // n_seeds]
         substeps = c.episodes.count * c.episodes.steps * c.simulation.step_duration \
             / c.simulation.dt
-        return c.learning.algorithm != "q_learning", substeps
+        return not is_tabular(c), substeps
 
     return sorted(range(len(cfgs) * n_seeds), key=cost, reverse=True)
 
@@ -263,24 +236,24 @@ class _Drawer:
 def _finish(entries: list[StudyEntry], cfgs: list[ExperimentConfig], groups: list[Path],
             results: dict[tuple[int, int], dict[str, Any]], seeds: list[int], folder: Path,
             wall: float, extra: dict[str, Any] | None = None,
-            draw: Callable[[list[dict[str, Any]], Path], Any] = _draw_curves
-            ) -> list[dict[str, Any]]:
+            draw: Callable[[list[dict[str, Any]], Path], Any] = _draw_curves,
+            command: str = "") -> list[dict[str, Any]]:
     from forcerl_cli.io import storage
 
     rows = []
     for i, (e, cfg, group) in enumerate(zip(entries, cfgs, groups, strict=True)):
         cells = [results[(i, s)] for s in seeds]
-        if all(c["status"] == "not started" for c in cells):
+        if all(c["status"] == RunStatus.CREATED for c in cells):
             continue  # stopped before this entry began: no row, as a sequential study
         row = entry_row(e, cfg, group, cells, wall)
-        if group.exists() and row["status"] == "completed":
+        if group.exists() and row["status"] == RunStatus.COMPLETED:
             _write_group_summary(group, cfg, row, cells)
         rows.append(row)
-    status = "completed" if len(rows) == len(entries) and all(
-        r["status"] == "completed" for r in rows) else "interrupted"
+    status = RunStatus.of_all([r["status"] for r in rows]) if len(rows) == len(entries) \
+        else RunStatus.INTERRUPTED
     draw([r for r in rows if "curve" in r], folder / "success_curves.png")
     storage.write_text_atomic(folder / "study.json", json.dumps(
-        {"seeds": seeds, "command": storage.command_line(), "status": status,
+        {"seeds": seeds, "command": command, "status": status.value,
          "entries": [e.label for e in entries], "rows": rows} | (extra or {}),
         indent=2) + "\n")
     return rows
@@ -288,17 +261,19 @@ def _finish(entries: list[StudyEntry], cfgs: list[ExperimentConfig], groups: lis
 
 def run_cells_local(entries: list[StudyEntry], seeds: list[int], runs_dir: Path,
                     n_starts: int | None = None, episodes: int | None = None,
-                    workers: int | None = None, progress: Callable[[str], None] | None = None
-                    ) -> tuple[Path, list[dict[str, Any]]]:
+                    workers: int | None = None, progress: Callable[[str], None] | None = None,
+                    command: str = "") -> tuple[Path, list[dict[str, Any]]]:
     """Every cell of every entry in one process pool; write ``study.json``."""
-    from forcerl_cli.experiments.runner import stop_on_sigint
     from forcerl_cli.io import storage
+    from forcerl_cli.runs.groups import SeedGroup
+    from forcerl_cli.runs.signals import stop_on_sigint
 
     cfgs = _configs(entries, episodes)
     t0 = time.perf_counter()
-    groups = [_group(c, seeds, runs_dir, c.episodes.count) for c in cfgs]
+    groups = [SeedGroup.create(runs_dir, c, seeds, c.episodes.count, command,
+                               plan_runs=False).folder for c in cfgs]
     jobs = [((i, s), (dataclasses.replace(c, seed=s).to_mapping(), str(g / f"s{s}"),
-                      c.episodes.count, n_starts))
+                      c.episodes.count, n_starts, command))
             for i, (c, g) in enumerate(zip(cfgs, groups, strict=True)) for s in seeds]
     jobs = [jobs[k] for k in cell_order(cfgs, len(seeds))]
     n = max(1, min(workers or os.cpu_count() or 1, len(jobs)))
@@ -311,7 +286,7 @@ def run_cells_local(entries: list[StudyEntry], seeds: list[int], runs_dir: Path,
             results[key] = run_cell(*job)
         folder = storage.new_stamped_dir(Path(runs_dir) / "studies")
         return folder, _finish(entries, cfgs, groups, results, seeds, folder,
-                               time.perf_counter() - t0)
+                               time.perf_counter() - t0, command=command)
     from forcerl_cli.runs import workers as wk
 
     drawer = _Drawer()
@@ -325,7 +300,7 @@ def run_cells_local(entries: list[StudyEntry], seeds: list[int], runs_dir: Path,
             results = {key: f.result() for key, f in futures.items()}
         folder = storage.new_stamped_dir(Path(runs_dir) / "studies")
         rows = _finish(entries, cfgs, groups, results, seeds, folder, time.perf_counter() - t0,
-                       draw=drawer.draw)
+                       draw=drawer.draw, command=command)
     finally:
         drawer.close()
     return folder, rows
@@ -374,7 +349,8 @@ def _open_queue(url: str, name: str, ident: dict[str, Any], order: list[int],
 
 
 def _cell_worker(url: str, name: str, ident: dict[str, Any], runs_dir: str,
-                 jobs_meta: list[tuple[dict[str, Any], str, int, int | None]], order: list[int],
+                 jobs_meta: list[tuple[dict[str, Any], str, int, int | None, str]],
+                 order: list[int],
                  heartbeat: float, say: Callable[[str], None] = lambda m: None) -> None:
     """Take waiting cells until none is waiting or running (``order``: ``cell_order``, in
     which the creator of the study enqueues them), in ``optuna_storage.work``: a signal
@@ -396,10 +372,10 @@ def _cell_worker(url: str, name: str, ident: dict[str, Any], runs_dir: str,
                 trial.set_user_attr("surplus", True)
                 raise SurplusTrialError("no cell left")
             i = int(trial.suggest_int("cell", 0, len(jobs_meta) - 1))
-            raw, run_dir, episodes, n_starts = jobs_meta[i]
+            raw, run_dir, episodes, n_starts, command = jobs_meta[i]
             trial.set_user_attr("folder", str(Path(run_dir).resolve()))
-            row = run_cell(raw, run_dir, episodes, n_starts) if not stop[0] else None
-            if row is None or row["status"] != "completed":  # stopped by a signal
+            row = run_cell(raw, run_dir, episodes, n_starts, command) if not stop[0] else None
+            if row is None or row["status"] != RunStatus.COMPLETED:  # stopped by a signal
                 study.enqueue_trial({"cell": i})  # first: the cell never lacks a trial
                 trial.set_user_attr("failure", INTERRUPTED)
                 raise KeyboardInterrupt
@@ -426,7 +402,7 @@ def _cell_child(loud: bool, *args: Any) -> None:
 def run_cells_distributed(entries: list[StudyEntry], seeds: list[int], runs_dir: Path,
                           url: str, name: str, n_starts: int | None = None,
                           episodes: int | None = None, jobs: int = 1, heartbeat: float = 10.0,
-                          progress: Callable[[str], None] | None = None
+                          progress: Callable[[str], None] | None = None, command: str = ""
                           ) -> tuple[Path, list[dict[str, Any]]]:
     """Work on the cells of study ``name`` in ``url`` with ``jobs`` local workers until all
     are done (by any worker anywhere); write ``runs_dir/studies/NAME/study.json``."""
@@ -441,7 +417,7 @@ def run_cells_distributed(entries: list[StudyEntry], seeds: list[int], runs_dir:
     folder = Path(runs_dir) / "studies" / name
     groups = [folder / f"e{i}-{c.name}" for i, c in enumerate(cfgs)]
     meta = [(dataclasses.replace(c, seed=s).to_mapping(), str(g / f"s{s}"),
-             c.episodes.count, n_starts) for c, g in zip(cfgs, groups, strict=True)
+             c.episodes.count, n_starts, command) for c, g in zip(cfgs, groups, strict=True)
             for s in seeds]
     order = cell_order(cfgs, len(seeds))
     t0 = time.perf_counter()
@@ -469,5 +445,5 @@ def run_cells_distributed(entries: list[StudyEntry], seeds: list[int], runs_dir:
         g.mkdir(parents=True, exist_ok=True)
     folder.mkdir(parents=True, exist_ok=True)
     rows = _finish(entries, cfgs, groups, results, seeds, folder, time.perf_counter() - t0,
-                   {"storage": redact(url), "study_name": name})
+                   {"storage": redact(url), "study_name": name}, command=command)
     return folder, rows

@@ -71,6 +71,8 @@ class SweepSpec:
     trials: int = 20
     folder: str = "runs/sweeps/sweep"
     heartbeat: float = 10.0
+    command: str = ""
+    """the command line, for each run's ``command.txt``"""
 
     def identity(self) -> dict[str, Any]:
         """What must agree for two processes to work on one study."""
@@ -251,7 +253,8 @@ def _objective(spec: SweepSpec, say: Callable[[str], None],
         try:
             result = train_in_rungs(cfg, list(spec.seeds), folder, rung=spec.rung,
                                     rung_starts=spec.rung_starts, on_rung=on_rung,
-                                    extra={"sweep_trial": trial.number, "params": values})
+                                    extra={"sweep_trial": trial.number, "params": values},
+                                    command=spec.command)
         except KeyboardInterrupt:  # the runs saved their checkpoints; the trial fails
             trial.set_user_attr("failure", INTERRUPTED)
             raise

@@ -4,6 +4,7 @@ which learner a run folder holds."""
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any, cast
 
 from forcerl_cli.config import ExperimentConfig
 from forcerl_cli.learners.base import Learner
@@ -28,7 +29,7 @@ def learner_for(cfg: ExperimentConfig) -> Learner:
 
 
 def open_learner(folder: Path) -> tuple[ExperimentConfig, Learner]:
-    """The config and the learner saved in a run folder, checked (``storage.load_run``,
+    """The config and the learner saved in a run folder, checked (``qtable.load_run``,
     ``sb3_files.load_sb3_run``); a folder with its config only starts at episode 0."""
     from forcerl_cli.learners import sb3_files
 
@@ -41,3 +42,18 @@ def open_learner(folder: Path) -> tuple[ExperimentConfig, Learner]:
 
     table = TabularLearner.load(folder)
     return table.cfg, table if is_tabular(table.cfg) else learner_for(table.cfg)
+
+
+def greedy_result(learner: Learner, n_starts: int | None) -> Any:
+    """The learner's greedy policy through the evaluation protocol on ``n_starts`` test
+    starts (``evaluation.protocol.evaluate`` for the table, ``any_policy`` for SB3)."""
+    cfg, known = learner.cfg, cast(Any, learner)  # the learner of this very branch
+    if is_tabular(cfg):
+        from forcerl_cli.evaluation.protocol import evaluate, parse_policy
+
+        return evaluate(cfg, parse_policy("greedy", cfg.control.n_actions),
+                        guide=known.state.guide, n_starts=n_starts)
+    from forcerl_cli.evaluation.any_policy import evaluate_policy
+
+    return evaluate_policy(cfg, known.model, observation=cfg.learning.observation,
+                           n_starts=n_starts, name="greedy")

@@ -1,7 +1,7 @@
 """The tabular Q-learner behind the learner seam: ``rl.learning`` plus ``qtable.npz``.
 
 Training is ``learning.train`` (the compiled loop, chunk by chunk); the checkpoint is
-``qtable.npz`` (``io.storage.save_checkpoint``: Q, visits, guide, RNG state, fingerprint).
+``qtable.npz`` (``learners.qtable``: Q, visits, guide, RNG state, fingerprint).
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from typing import Any
 
 from forcerl_cli.config import ExperimentConfig
 from forcerl_cli.evaluation.during_training import next_eval
-from forcerl_cli.io import storage
+from forcerl_cli.learners import qtable
 from forcerl_cli.learners.base import Chunk
 from forcerl_cli.rl.learning import AgentState, train
 
@@ -28,7 +28,7 @@ class TabularLearner:
     @classmethod
     def load(cls, folder: Path) -> TabularLearner:
         """The checkpoint of ``folder`` (a folder with only its config starts at episode 0)."""
-        cfg, state = storage.load_run_or_new(folder)
+        cfg, state = qtable.load_run_or_new(folder)
         return cls(cfg, state)
 
     @property
@@ -60,7 +60,7 @@ class TabularLearner:
                     return
 
     def save(self, folder: Path) -> dict[str, Any]:
-        storage.save_checkpoint(folder, self.cfg, self.state)
+        qtable.save_checkpoint(folder, self.cfg, self.state)
         return {}
 
     def greedy_successes(self, n_starts: int | None) -> tuple[int, int]:

@@ -4,12 +4,12 @@ Layout of ``runs/<experiment>/<YYYYmmdd-HHMMSS>-seeds<spec>/``:
 
 ==============  ==============================================================
 group.json      experiment, seeds, the run folders (relative), command line
-s<seed>/        an ordinary run folder (``storage``), resumable on its own
+s<seed>/        an ordinary run folder (``runs.folder``), resumable on its own
 eval/<name>/    the group evaluation: every seed and the mean with a t-interval
 ==============  ==============================================================
 
 Ctrl-C, SIGTERM or SIGHUP stops every worker (``workers``): each running seed saves its
-checkpoint, seeds not yet started get their episode-0 checkpoint, and ``group.json`` records
+checkpoint, seeds not yet started are created at episode 0, and ``group.json`` records
 ``status: interrupted`` with each seed's real ``episodes_done``.  Every run folder is
 resumable on its own.
 """
@@ -21,12 +21,15 @@ import json
 import os
 from concurrent.futures import FIRST_EXCEPTION, wait
 from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from forcerl_cli.config import ExperimentConfig
 from forcerl_cli.errors import CheckpointError, ConfigError
+from forcerl_cli.io import storage
 from forcerl_cli.io.outputs import NO_OUTPUTS, OutputOptions
+from forcerl_cli.runs.folder import RunFolder, RunStatus, plan
 
 GROUP_FILE = "group.json"
 
@@ -45,54 +48,106 @@ def parse_seeds(text: str) -> list[int]:
     return seeds
 
 
+def group_spec(seeds: list[int]) -> str:
+    """The seeds in a folder name: ``0-9`` for a range, else ``1_4_7``."""
+    if seeds == list(range(seeds[0], seeds[-1] + 1)):
+        return f"{seeds[0]}-{seeds[-1]}"
+    return "_".join(map(str, seeds))
+
+
+@dataclass
+class SeedGroup:
+    """A seed group's folder and ``group.json``: the one writer of both."""
+
+    folder: Path
+    cfg: ExperimentConfig
+    seeds: list[int]
+    manifest: dict[str, Any]
+
+    @classmethod
+    def create(cls, runs_dir: Path, cfg: ExperimentConfig, seeds: list[int], episodes: int,
+               command: str, *, folder: Path | None = None, plan_runs: bool = True,
+               extra: dict[str, Any] | None = None) -> SeedGroup:
+        """A new group in ``folder`` (default ``runs_dir/<name>/<timestamp>-seeds<spec>``);
+        with ``plan_runs`` each seed's folder gets its config and command at once
+        (``runs.folder.plan``), so the group is complete before any worker starts."""
+        if folder is None:
+            folder = storage.new_stamped_dir(Path(runs_dir) / cfg.name,
+                                             f"-seeds{group_spec(seeds)}")
+        group = cls(Path(folder), cfg, list(seeds), {
+            "experiment": cfg.name, "seeds": list(seeds), "runs": [f"s{s}" for s in seeds],
+            "episodes": episodes, "created": storage.now(), "command": command}
+            | (extra or {}))
+        group.folder.mkdir(parents=True, exist_ok=True)
+        if plan_runs:
+            for seed, run in zip(seeds, group.runs, strict=True):
+                plan(run, group.config(seed), command)
+        group._write()
+        return group
+
+    @property
+    def runs(self) -> list[Path]:
+        """The run folders, in seed order."""
+        return [self.folder / f"s{s}" for s in self.seeds]
+
+    def config(self, seed: int) -> ExperimentConfig:
+        return dataclasses.replace(self.cfg, seed=seed)
+
+    def finish(self, summaries: list[dict[str, Any]], stopped: bool = False) -> None:
+        """Record the group's status and each seed's real ``episodes_done``."""
+        status = RunStatus.of_all(x["status"] for x in summaries)
+        self.manifest.update(
+            status=RunStatus.INTERRUPTED.value if stopped else status.value,
+            episodes_done={f"s{x['seed']}": x["episodes_done"] for x in summaries},
+            updated=storage.now())
+        self._write()
+
+    def _write(self) -> None:
+        storage.write_text_atomic(self.folder / GROUP_FILE,
+                                  json.dumps(self.manifest, indent=2) + "\n")
+
+
 def _train_one(raw: dict[str, Any], run_dir: str, episodes: int, outputs: OutputOptions,
-               command: str) -> dict[str, Any]:
+               command: str) -> dict[str, Any] | None:
     """Worker: train one seed into ``run_dir`` (top level, so a process pool can pickle it);
-    with ``outputs.trace`` the run writes its ``train.mcap`` as a single run does.
+    with ``outputs.trace`` the run writes its ``train.mcap`` as a single run does.  None
+    when the group was stopped before this seed began.
     """
-    from forcerl_cli.experiments.runner import run_training
-    from forcerl_cli.io.lock import RunLock
-    from forcerl_cli.rl.learning import AgentState
+    from forcerl_cli.learners.select import is_tabular
     from forcerl_cli.runs import workers
+    from forcerl_cli.runs.training import StepSink, train_new
 
     if workers.stop_requested():
-        return {"run_dir": run_dir, "status": "not started"}
+        return None
     cfg = ExperimentConfig.from_mapping(raw, source=f"{run_dir}/config.yaml")
-    tabular = cfg.learning.algorithm == "q_learning"
-    with workers.busy(), RunLock(Path(run_dir), command):
-        agent = AgentState.new(cfg) if tabular else None
-        sinks = []
-        if outputs.trace and tabular:
-            from forcerl_cli.io.trace_sinks import McapSink
+    hooks = []
+    if outputs.trace and is_tabular(cfg):  # the table's step log feeds the trace
+        from forcerl_cli.io.trace_sinks import McapSink
 
-            sinks.append(McapSink(Path(run_dir), cfg, 0, episodes, outputs.trace_episodes,
-                                  command=command))
-        return run_training(cfg, Path(run_dir), agent, episodes, sinks=sinks, quiet=True,
-                            should_stop=workers.stop_requested)
+        hooks.append(StepSink(McapSink(Path(run_dir), cfg, 0, episodes, outputs.trace_episodes,
+                                       command=command)))
+    with workers.busy():
+        return train_new(Path(run_dir), cfg, episodes, hooks, command=command,
+                         should_stop=workers.stop_requested).to_json()
 
 
 def _seed_state(run_dir: Path, cfg: ExperimentConfig, command: str) -> dict[str, Any]:
     """A seed's summary from its run folder (its worker was stopped before it reported);
-    a seed that never started gets its episode-0 checkpoint, so it is resumable."""
+    a seed that never started is created now (episode 0), so it is resumable."""
     from forcerl_cli.errors import ForcerlError
-    from forcerl_cli.io import storage
-    from forcerl_cli.io.lock import RunLock
-    from forcerl_cli.rl.learning import AgentState
+    from forcerl_cli.learners.select import learner_for
 
-    try:
-        info = storage.read_run_json(run_dir)
-    except ForcerlError:
-        info = {}
-    if cfg.learning.algorithm == "q_learning" and not (run_dir / storage.QTABLE_FILE).exists():
-        with RunLock(run_dir, command):
-            agent = AgentState.new(cfg)
-            storage.save_checkpoint(run_dir, cfg, agent)
-            info = {"experiment": cfg.name, "seed": cfg.seed, "status": "not started",
-                    "episodes_done": 0, "fingerprint": cfg.fingerprint(),
-                    "created": storage.now()}
-            storage.write_run_json(run_dir, info)
+    if not (run_dir / storage.RUN_FILE).exists():
+        with RunFolder.create_at(run_dir, cfg, command=command,
+                                 learner=learner_for(cfg)) as run:
+            info = run.info
+    else:
+        try:
+            info = storage.read_run_json(run_dir)
+        except ForcerlError:
+            info = {}
     return {"run_dir": str(run_dir), "experiment": cfg.name, "seed": cfg.seed,
-            "status": str(info.get("status", "unknown")),
+            "status": RunStatus.parse(info.get("status", RunStatus.CREATED)).value,
             "episodes_done": int(info.get("episodes_done", 0)),
             "train_seconds": float(info.get("train_seconds", 0.0)),
             "substeps": int(info.get("substeps", 0)), "ns_per_substep": None,
@@ -100,35 +155,36 @@ def _seed_state(run_dir: Path, cfg: ExperimentConfig, command: str) -> dict[str,
 
 
 def train_group(cfg: ExperimentConfig, seeds: list[int], runs_dir: Path, episodes: int,
-                workers: int | None = None, outputs: OutputOptions = NO_OUTPUTS
+                command: str, workers: int | None = None, outputs: OutputOptions = NO_OUTPUTS
                 ) -> tuple[Path, list[dict[str, Any]]]:
     """Train one run per seed in a process pool (default: one worker per core, no more
     than seeds).  Returns the group folder and the run summaries in seed order.  With
     ``outputs.trace`` every run writes ``train.mcap`` (``trace_sinks.McapSink``); Rerun
     options do not apply to a group.
     """
-    from forcerl_cli.experiments.runner import stop_on_sigint
-    from forcerl_cli.io import resources, storage
-    from forcerl_cli.runs import workers as wk
+    from forcerl_cli.io import resources
 
     resources.check(resources.training_estimate(cfg, episodes), f"training {cfg.name}")
+    group = SeedGroup.create(runs_dir, cfg, seeds, episodes, command)
+    jobs = [(group.config(s).to_mapping(), str(d), episodes, outputs, command)
+            for s, d in zip(seeds, group.runs, strict=True)]
+    results, errors, stopped = _run_pool(jobs, workers or min(len(seeds), os.cpu_count() or 1))
+    summaries = [r if r is not None else _seed_state(d, group.config(s), command)
+                 for s, d, r in zip(seeds, group.runs, results, strict=True)]
+    group.finish(summaries, stopped)
+    real = [e for e in errors if not isinstance(e, KeyboardInterrupt | BrokenProcessPool)]
+    if real and not stopped:
+        raise real[0]
+    return group.folder, summaries
 
-    spec = f"{seeds[0]}-{seeds[-1]}" if seeds == list(range(seeds[0], seeds[-1] + 1)) else \
-        "_".join(map(str, seeds))
-    group = storage.new_stamped_dir(Path(runs_dir) / cfg.name, f"-seeds{spec}")
-    jobs = []
-    for seed in seeds:
-        c = dataclasses.replace(cfg, seed=seed)
-        d = group / f"s{seed}"
-        d.mkdir()
-        storage.write_text_atomic(d / storage.CONFIG_FILE, c.to_yaml())
-        storage.write_text_atomic(d / storage.COMMAND_FILE, storage.command_line() + "\n")
-        jobs.append((c.to_mapping(), str(d), episodes, outputs, storage.command_line()))
-    manifest = {"experiment": cfg.name, "seeds": seeds, "runs": [f"s{s}" for s in seeds],
-                "episodes": episodes, "created": storage.now(),
-                "command": storage.command_line()}
-    storage.write_text_atomic(group / GROUP_FILE, json.dumps(manifest, indent=2) + "\n")
-    n = workers or min(len(seeds), os.cpu_count() or 1)
+
+def _run_pool(jobs: list[tuple[Any, ...]], n: int
+              ) -> tuple[list[dict[str, Any] | None], list[BaseException], bool]:
+    """``_train_one`` of every job in a pool of ``n``: the results (None for a seed that
+    never ran), the workers' errors, and whether a signal stopped the group."""
+    from forcerl_cli.runs import workers as wk
+    from forcerl_cli.runs.signals import stop_on_sigint
+
     pool, stop_event = wk.pool(n)
     results: list[dict[str, Any] | None] = [None] * len(jobs)
     errors: list[BaseException] = []
@@ -149,21 +205,7 @@ def train_group(cfg: ExperimentConfig, seeds: list[int], runs_dir: Path, episode
                 results[i] = f.result()
             except BaseException as exc:  # noqa: BLE001 (its run folder says how far it got)
                 errors.append(exc)
-    summaries = []
-    for (raw, d, *_), r in zip(jobs, results, strict=True):
-        if r is None or r.get("status") == "not started":
-            c = ExperimentConfig.from_mapping(raw, source=f"{d}/config.yaml")
-            r = _seed_state(Path(d), c, storage.command_line())
-        summaries.append(r)
-    interrupted = stop[0] or any(x["status"] != "completed" for x in summaries)
-    manifest.update(status="interrupted" if interrupted else "completed",
-                    episodes_done={f"s{x['seed']}": x["episodes_done"] for x in summaries},
-                    updated=storage.now())
-    storage.write_text_atomic(group / GROUP_FILE, json.dumps(manifest, indent=2) + "\n")
-    real = [e for e in errors if not isinstance(e, KeyboardInterrupt | BrokenProcessPool)]
-    if real and not stop[0]:
-        raise real[0]
-    return group, summaries
+    return results, errors, stop[0]
 
 
 def is_group(path: Path) -> bool:

@@ -17,6 +17,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
@@ -219,6 +220,18 @@ def train_run(run: RunFolder, learner: Learner, n: int, hooks: Sequence[Any] = (
         raise SinkError(f"{s.sink_error}; the checkpoint was saved at episode "
                         f"{learner.episodes_done}, continue with: forcerl resume {run.path}")
     return s.summary()
+
+
+def train_new(folder: Path, cfg: ExperimentConfig, n: int, hooks: Sequence[Any] = (), *,
+              learner: Learner | None = None, command: str = "", **options: Any
+              ) -> RunSummary:
+    """A new run in ``folder`` (``RunFolder.create_at``: a seed of a group, a study cell)
+    trained for ``n`` episodes by ``learner`` (default: a new one for ``cfg``)."""
+    from forcerl_cli.learners.select import learner_for
+
+    learner = learner if learner is not None else learner_for(cfg)
+    with RunFolder.create_at(folder, cfg, command=command, learner=learner) as run:
+        return train_run(run, learner, n, hooks, **options)
 
 
 def _sink_message(hook: Any, exc: Exception) -> str:

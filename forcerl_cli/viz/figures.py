@@ -294,7 +294,7 @@ def make_figures(run_dir: Path, start: tuple[float, float] = THESIS_START,
                  hold_force: float | None = None) -> tuple[list[Path], EvaluationResult]:
     """Write every figure of a run into ``run_dir/figures``; returns the files and the test."""
     from forcerl_cli.io import storage
-    from forcerl_cli.learners import sb3_files
+    from forcerl_cli.learners import qtable, sb3_files
     from forcerl_cli.runs.evaluations import read_evaluations
 
     run_dir = Path(run_dir)
@@ -306,7 +306,7 @@ def make_figures(run_dir: Path, start: tuple[float, float] = THESIS_START,
                                   "test keeps no trace to draw the force after the hand-over "
                                   "from; drop --hold-force")
         return _sb3_figures(run_dir, start)
-    cfg, agent, _ = storage.load_run(run_dir)
+    cfg, agent, _ = qtable.load_run(run_dir)
     out = run_dir / FIGURES_DIR
     out.mkdir(exist_ok=True)
     title = f"{cfg.name} s{cfg.seed}, {agent.episodes_done} ep"

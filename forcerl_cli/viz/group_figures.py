@@ -49,7 +49,7 @@ def group_figures(group: Path, manifest: dict, runs: list[Path],
                   start: tuple[float, float] = THESIS_START,
                   hold_force: float | None = None) -> GroupFigures:
     """Each seed's figures (with the test from ``start``), then the group's; ``manifest``
-    and ``runs`` as ``experiments.groups.group_runs`` reads them."""
+    and ``runs`` as ``runs.groups.group_runs`` reads them."""
     from forcerl_cli.config import load_experiment
     from forcerl_cli.io import storage
     from forcerl_cli.runs.evaluations import read_evaluations
