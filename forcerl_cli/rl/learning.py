@@ -115,12 +115,12 @@ def replay_sweeps(cfg: ExperimentConfig, agent: AgentState) -> None:
     transition ended the episode).  Afterwards the guide of every visited state is its
     argmax.  Unvisited pairs keep their value.
     """
-    T = agent.transitions
-    if len(T) == 0:
+    if len(agent.transitions) == 0:
         return
-    s, a = T[:, lay.T_S].astype(np.int64), T[:, lay.T_A].astype(np.int64)
-    s2, r = T[:, lay.T_S2].astype(np.int64), T[:, lay.T_R]
-    done = T[:, lay.T_DONE] != 0
+    t = lay.TRANSITIONS.rows(agent.transitions)
+    s, a = t["s"].astype(np.int64), t["a"].astype(np.int64)
+    s2, r = t["s2"].astype(np.int64), t["r"]
+    done = t["done"] != 0
     n_a = agent.Q.shape[1]
     pair = s * n_a + a
     uniq, inverse, counts = np.unique(pair, return_inverse=True, return_counts=True)
@@ -206,7 +206,7 @@ def _finish_chunk(cfg: ExperimentConfig, agent: AgentState, ep_out: np.ndarray,
     lam, lam_h = cfg.episodes.filter_lambda, cfg.episodes.filter_lambda_heavy
     filtered, heavy = np.empty(n), np.empty(n)
     f, fh = agent.filtered, agent.filtered_heavy
-    for i, r in enumerate(ep_out[:, lay.EO_MEAN_REWARD]):
+    for i, r in enumerate(lay.EPISODE_OUT.rows(ep_out)["mean_reward"]):
         f = r * lam + f * (1 - lam)
         fh = r * lam_h + fh * (1 - lam_h)
         filtered[i], heavy[i] = f, fh
@@ -264,7 +264,7 @@ def train(cfg: ExperimentConfig, agent: AgentState, n_episodes: int,
         if status != lay.OK:
             raise SimulationError(_blow_up_message(cfg, agent.episodes_done + done))
         agent.substeps += substeps
-        used = ep_out[:, lay.EO_STEPS].astype(np.int64)
+        used = lay.EPISODE_OUT.rows(ep_out)["steps"].astype(np.int64)
         mask = (np.arange(steps)[None, :] < used[:, None]).ravel()
         yield _finish_chunk(cfg, agent, ep_out, log[mask], substeps, seconds)
         left -= n
