@@ -122,9 +122,12 @@ def resolve(algorithm: str, given: Mapping[str, Any], source: str = "<config>"
         return {}
     params = _constructor_parameters(algorithm)  # SB3 installed, or the one line saying so
     problems = []
-    for key, value in given.items():
+    given = dict(given)
+    for key, value in list(given.items()):
         key = str(key)
         hint, unknown = _annotation(algorithm, params, key)
+        if not unknown:
+            given[key] = value = _number_from_text(value, hint)
         if unknown:
             problems.append(f"{source}: sb3.{key} = {value!r}: {unknown}" if key in RESERVED
                             else f"{source}: {unknown}")
@@ -140,6 +143,23 @@ def resolve(algorithm: str, given: Mapping[str, Any], source: str = "<config>"
     out = {k: v for k, v in DEFAULTS[algorithm].items()}
     out.update({str(k): v for k, v in given.items()})
     return out
+
+
+def _number_from_text(value: Any, hint: Any) -> Any:
+    """``value``, or the number a text spells where ``hint`` takes a number but no text:
+    YAML 1.1 reads ``3e-4`` and ``1e6`` (no dot) as strings, where the config's own fields
+    take them as numbers."""
+    if not isinstance(value, str) or _fits(value, hint):
+        return value
+    try:
+        number = float(value)
+    except ValueError:
+        return value
+    if _fits(number, hint):
+        return number
+    if number.is_integer() and _fits(int(number), hint):
+        return int(number)
+    return value
 
 
 def _tensorboard_installed() -> bool:

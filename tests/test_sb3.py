@@ -154,6 +154,17 @@ def test_bad_hyperparameters_are_one_line(tmp_path, override, needle):
     assert not (tmp_path / "runs").exists()
 
 
+def test_numbers_written_without_a_dot_are_numbers():
+    """YAML 1.1 reads 3e-4 and 1e4 as text; an SB3 hyperparameter takes them as numbers,
+    as the config's own fields do."""
+    cfg = load_experiment("fast", ["learning.algorithm=dqn", "sb3.learning_rate=3e-4",
+                                   "sb3.buffer_size=1e4", "sb3.gamma=9e-1"])
+    assert cfg.sb3["learning_rate"] == 0.0003 and cfg.sb3["gamma"] == 0.9
+    assert cfg.sb3["buffer_size"] == 10_000 and isinstance(cfg.sb3["buffer_size"], int)
+    with pytest.raises(ConfigError, match="sb3.buffer_size = '1.5e4'|must be an integer"):
+        load_experiment("fast", ["learning.algorithm=dqn", "sb3.buffer_size=1.5e-4"])
+
+
 def test_sb3_keys_need_an_sb3_algorithm():
     with pytest.raises(ConfigError, match="learning.algorithm is 'q_learning'"):
         load_experiment("fast", ["sb3.gamma=0.9"])
