@@ -6,7 +6,7 @@ import pytest
 from forcerl_cli import load_experiment
 from forcerl_cli.sim import kernels
 from forcerl_cli.sim import layouts as lay
-from forcerl_cli.sim.compiled import CompiledArm, at_rest, evaluation_starts, start_rng
+from forcerl_cli.sim.compiled import CompiledArm, evaluation_starts, start_rng, start_state
 
 
 @pytest.fixture(scope="module")
@@ -17,7 +17,7 @@ def cfg():
 def test_rollout_is_the_kernels_by_name(cfg):
     """Keyword arguments in, the kernel's summary and record out, unchanged."""
     p = kernels.pack(cfg)
-    st = at_rest((1.0, 1.0))
+    st = start_state((1.0, 1.0))
     rec = lay.RECORD.zeros(6000)
     raw = kernels.rollout(p, st, 6000, lay.POLICY_CONSTANT, np.zeros(1, np.int64), 18,
                           np.zeros(1, np.int64), False, np.random.default_rng(0), rec, True,
@@ -52,7 +52,7 @@ def test_replay_rebuilds_a_recorded_episode(cfg):
                      record=True)
     nsub = cfg.simulation.substeps_per_step
     actions = ro.record["action"][::nsub].astype(np.int64)
-    again = arm.replay(at_rest((1.0, 1.0)), actions)
+    again = arm.replay(start_state((1.0, 1.0)), actions)
     np.testing.assert_array_equal(np.asarray(again.record), np.asarray(ro.record))
     np.testing.assert_array_equal(again.state, ro.state)
 

@@ -48,12 +48,10 @@ def rebuild_episode(cfg: Any, rows: np.ndarray) -> tuple[lay.Rows, np.ndarray]:
     rows, one per substep (state at the substep's start; none past a blow-up), and the final
     state (``layouts.STATE``) after the last substep.
     """
-    from forcerl_cli.sim.compiled import CompiledArm
+    from forcerl_cli.sim.compiled import CompiledArm, start_state
 
     log = lay.STEP_LOG.rows(rows)
-    st = np.zeros(lay.N_STATE)
-    st[lay.S_Q1], st[lay.S_Q2] = log["q1"][0], log["q2"][0]
-    st[lay.S_DQ1], st[lay.S_DQ2] = log["dq1"][0], log["dq2"][0]
+    st = start_state((log["q1"][0], log["q2"][0]), (log["dq1"][0], log["dq2"][0]))
     ro = CompiledArm(cfg).replay(st, log["action"].astype(np.int64))
     assert ro.record is not None
     return ro.record, ro.state

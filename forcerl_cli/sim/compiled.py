@@ -43,11 +43,11 @@ class Regulated:
     record: lay.Rows
 
 
-def at_rest(q: Any) -> np.ndarray:
-    """A simulation state (``layouts.STATE``) at rest at joint angles ``q`` [rad], outside
-    the recess, nothing commanded yet."""
+def start_state(q: Any, dq: Any = (0.0, 0.0)) -> np.ndarray:
+    """A simulation state (``layouts.STATE``) at joint angles ``q`` [rad] and speeds ``dq``
+    [rad/s] (default at rest), outside the recess, nothing commanded yet."""
     st = np.zeros(lay.N_STATE)
-    st[lay.S_Q1], st[lay.S_Q2] = q[0], q[1]
+    st[lay.S_Q1], st[lay.S_Q2], st[lay.S_DQ1], st[lay.S_DQ2] = q[0], q[1], dq[0], dq[1]
     return st
 
 
@@ -88,7 +88,7 @@ class CompiledArm:
         ``action`` or the given ``actions`` (one per step duration).  With ``record`` the
         result holds every substep; with ``stop_at_success`` it ends after the substep of
         success, its state the one a hand-over starts from."""
-        st = at_rest(q) if state is None else np.array(state, dtype=np.float64)
+        st = start_state(q) if state is None else np.array(state, dtype=np.float64)
         guide = _NO_GUIDE if guide is None else guide
         actions = _NO_ACTIONS if actions is None else actions
         rec = lay.RECORD.zeros(n_substeps if record else 1)
@@ -113,7 +113,7 @@ class CompiledArm:
                        rng: np.random.Generator) -> bool:
         """Whether the greedy policy of ``guide`` succeeds from ``q`` within ``n_substeps``
         (``kernels.greedy_success``: stepped by the training kernel's ``learning_step``)."""
-        _, success = self._k.greedy_success(self.p, at_rest(q), guide, n_substeps, rng,
+        _, success = self._k.greedy_success(self.p, start_state(q), guide, n_substeps, rng,
                                             self._k.integrator_arg(self.p))
         return bool(success)
 

@@ -110,9 +110,9 @@ def replayed(cfg: ExperimentConfig, q: np.ndarray, actions: list[int], n_total: 
              ) -> lay.Rows:
     """The 1 ms record of the episode from rest at ``q`` under one action per step, cut at
     ``n_total`` substeps, or after the substep that blew up."""
-    from forcerl_cli.sim.compiled import CompiledArm, at_rest
+    from forcerl_cli.sim.compiled import CompiledArm, start_state
 
-    record = CompiledArm(cfg).replay(at_rest(q), np.asarray(actions, dtype=np.int64)).record
+    record = CompiledArm(cfg).replay(start_state(q), np.asarray(actions, dtype=np.int64)).record
     assert record is not None
     return record.head(n_total)
 
