@@ -161,7 +161,7 @@ def test_numbers_written_without_a_dot_are_numbers():
                                    "sb3.buffer_size=1e4", "sb3.gamma=9e-1"])
     assert cfg.sb3["learning_rate"] == 0.0003 and cfg.sb3["gamma"] == 0.9
     assert cfg.sb3["buffer_size"] == 10_000 and isinstance(cfg.sb3["buffer_size"], int)
-    with pytest.raises(ConfigError, match="sb3.buffer_size = '1.5e-4': must be an integer"):
+    with pytest.raises(ConfigError, match=r"sb3.buffer_size = 0.00015: must be an integer"):
         load_experiment("fast", ["learning.algorithm=dqn", "sb3.buffer_size=1.5e-4"])
 
 
