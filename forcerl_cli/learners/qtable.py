@@ -183,13 +183,20 @@ def load_run(run_dir: Path) -> tuple[ExperimentConfig, AgentState, dict[str, Any
     return cfg, agent, info
 
 
+def _untrained(run_dir: Path) -> bool:
+    """No episode trained: no rows, and no run.json or one at episode 0."""
+    if not (run_dir / CONFIG_FILE).is_file() or count_episode_rows(run_dir):
+        return False
+    return not (run_dir / RUN_FILE).exists() or \
+        read_run_json(run_dir).get("episodes_done", 0) == 0
+
+
 def load_run_or_new(run_dir: Path) -> tuple[ExperimentConfig, AgentState]:
-    """``load_run``'s config and agent; a folder whose writer was killed before its first
-    checkpoint (``config.yaml`` only) starts again from episode 0 (nothing was trained)."""
+    """``load_run``'s config and agent; a folder with nothing trained (its config, and a
+    run.json at episode 0 at most: a planned seed, or a writer killed before its first
+    checkpoint) starts again from episode 0."""
     run_dir = Path(run_dir)
-    nothing = not (run_dir / RUN_FILE).exists() and not (run_dir / QTABLE_FILE).exists()
-    if nothing and (run_dir / CONFIG_FILE).is_file() and \
-            count_episode_rows(run_dir) == 0:
+    if not (run_dir / QTABLE_FILE).exists() and _untrained(run_dir):
         try:
             cfg = load_experiment(run_dir / CONFIG_FILE)
         except ConfigError as exc:

@@ -58,8 +58,10 @@ def load_sb3_run(run_dir: Path) -> tuple[ExperimentConfig, dict[str, Any]]:
     except ConfigError as exc:
         raise CheckpointError(f"{run_dir / storage.CONFIG_FILE}: invalid: {exc.problems[0]}"
                               ) from None
+    from forcerl_cli.learners.select import is_tabular
+
     algo = cfg.learning.algorithm
-    if info.get("algorithm") != algo or algo == "q_learning":
+    if info.get("algorithm") != algo or is_tabular(cfg):
         raise CheckpointError(f"{run_dir}: run.json names algorithm "
                               f"{info.get('algorithm')!r}, config.yaml {algo!r}; not an SB3 "
                               "run written by forcerl")
