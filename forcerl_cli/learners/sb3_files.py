@@ -58,10 +58,10 @@ def load_sb3_run(run_dir: Path) -> tuple[ExperimentConfig, dict[str, Any]]:
     except ConfigError as exc:
         raise CheckpointError(f"{run_dir / storage.CONFIG_FILE}: invalid: {exc.problems[0]}"
                               ) from None
-    from forcerl_cli.learners.select import is_tabular
+    from forcerl_cli.sb3_params import ALGORITHMS
 
     algo = cfg.learning.algorithm
-    if info.get("algorithm") != algo or is_tabular(cfg):
+    if info.get("algorithm") != algo or algo not in ALGORITHMS:
         raise CheckpointError(f"{run_dir}: run.json names algorithm "
                               f"{info.get('algorithm')!r}, config.yaml {algo!r}; not an SB3 "
                               "run written by forcerl")

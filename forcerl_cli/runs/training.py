@@ -201,7 +201,10 @@ def train_run(run: RunFolder, learner: Learner, n: int, hooks: Sequence[Any] = (
                      next_at=next_eval(learner.episodes_done, every))
         traces = _begin(s)
         learner.start(run.path)
-        s.checkpoint(RunStatus.RUNNING)  # a run killed from here on is resumable
+        if learner.episodes_done == 0:  # a run killed from here on is resumable
+            s.checkpoint(RunStatus.RUNNING)
+        else:  # its files are the checkpoint it continues from
+            run.write_info(episodes_done=learner.episodes_done)
         try:
             learner.train(n, s.take, every)
         except SimulationError as exc:
