@@ -42,6 +42,7 @@ from forcerl_cli.experiments.eval_request import (
     finite_option,
 )
 from forcerl_cli.experiments.eval_request import checked_start as checked_start  # re-export
+from forcerl_cli.learners.select import is_tabular
 from forcerl_cli.runs.groups import group_runs, is_group
 
 if TYPE_CHECKING:
@@ -160,9 +161,8 @@ def _learner(cfg: ExperimentConfig, plural: bool = False) -> str:
     """What a run of ``cfg`` has learnt, before an episode number: ``Q-table of``, or its
     SB3 model, ``DQN model after``."""
     s = "s" if plural else ""
-    algorithm = cfg.learning.algorithm
-    return (f"Q-table{s} of" if algorithm == "q_learning"
-            else f"{algorithm.upper()} model{s} after")
+    return (f"Q-table{s} of" if is_tabular(cfg)
+            else f"{cfg.learning.algorithm.upper()} model{s} after")
 
 
 def _pct(v: float) -> str:
