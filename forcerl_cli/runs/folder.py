@@ -94,13 +94,18 @@ def new_info(cfg: ExperimentConfig) -> dict[str, Any]:
 def plan(folder: Path, cfg: ExperimentConfig, command: str) -> Path:
     """A run folder with its config and command only (a seed group's seeds, written by
     the leader before any worker starts): ``create_at`` there begins it at episode 0."""
+    folder = _mkdir(folder)
+    storage.write_text_atomic(folder / storage.CONFIG_FILE, cfg.to_yaml())
+    storage.write_text_atomic(folder / storage.COMMAND_FILE, command + "\n")
+    return folder
+
+
+def _mkdir(folder: Path) -> Path:
     folder = Path(folder)
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise storage.os_error(folder, exc, "cannot create the folder") from None
-    storage.write_text_atomic(folder / storage.CONFIG_FILE, cfg.to_yaml())
-    storage.write_text_atomic(folder / storage.COMMAND_FILE, command + "\n")
     return folder
 
 
@@ -141,7 +146,7 @@ class RunFolder:
     def create_at(cls, folder: Path, cfg: ExperimentConfig, *, command: str,
                   learner: Learner) -> RunFolder:
         """A new run in ``folder`` (created if missing: a seed of a group, a study cell)."""
-        folder = plan(folder, cfg, command)
+        folder = _mkdir(folder)
         lock = RunLock(folder, command).acquire()
         try:
             info = cls._write_new(folder, cfg, command, learner)
@@ -179,8 +184,7 @@ class RunFolder:
     @staticmethod
     def _write_new(folder: Path, cfg: ExperimentConfig, command: str,
                    learner: Learner) -> dict[str, Any]:
-        storage.write_text_atomic(folder / storage.CONFIG_FILE, cfg.to_yaml())
-        storage.write_text_atomic(folder / storage.COMMAND_FILE, command + "\n")
+        plan(folder, cfg, command)
         info = new_info(cfg) | learner.save(folder)
         storage.write_run_json(folder, info)
         return info
