@@ -1,1 +1,1 @@
-"""Training runs, seed groups, studies and the evaluation of run folders."""
+"""Campaigns over runs: studies, sweeps and their cells, and the evaluation of run folders."""

@@ -1,1 +1,2 @@
-"""Run folders, checkpoints and MCAP traces."""
+"""Files: atomic writes, run.json and episodes.csv, the checks of what is read back, MCAP
+traces."""
