@@ -709,23 +709,6 @@ def train_episodes(p, Q, visits, guide, rng, first_episode, n_episodes, ep_out, 
 
 
 # -- evaluation ------------------------------------------------------------------------------
-@njit(cache=True, inline="always")
-def _policy_action(p, st, k, policy, guide, const_action, actions, rng, tmp, a):
-    # the action ``rollout`` takes at substep k (``a``: the one it holds)
-    nsub = int(p[P_NSUB])
-    if policy == POLICY_GUIDE:
-        return guide[measured_state_index(p, st, rng, tmp)]
-    if policy == POLICY_RANDOM:
-        if k % nsub != 0:
-            return a
-        n_act = int(p[P_NACT])
-        b = int(rng.random() * n_act)
-        return n_act - 1 if b > n_act - 1 else b
-    if policy == POLICY_CONSTANT:
-        return const_action
-    return actions[min(k // nsub, actions.shape[0] - 1)]  # POLICY_SEQUENCE
-
-
 @njit(cache=True)
 def rollout(p, st, n_substeps, policy, guide, const_action, actions, lookup_every_substep,
             rng, rec, record, stop_at_success=False):
@@ -738,8 +721,12 @@ def rollout(p, st, n_substeps, policy, guide, const_action, actions, lookup_ever
     state the force hand-over starts from (pass it always: an omitted argument is another
     signature and compiles the kernel once more).
     Returns the summary tuple of ``layouts.ROLLOUT`` (``layouts.RolloutSummary`` by name).
+    The loop is written out whole: split into inlined helpers (the policy's action, the
+    contact events) it ran 3-6 % slower.
     """
     nsub = int(p[P_NSUB])
+    n_act = int(p[P_NACT])
+    m = (p[P_NACT] - 1.0) / 2.0
     hold = p[P_HOLD]
     dt = p[P_DT]
     first_contact, recess, success_at = -1, -1, -1
@@ -747,27 +734,46 @@ def rollout(p, st, n_substeps, policy, guide, const_action, actions, lookup_ever
     a = 0
     fcx, fcy = 0.0, 0.0
     tmp = np.zeros(4)
-    # command delay line: the command of substep k is applied at substep k + n_delay
+    # command delay line: the command (Fx, Fy) of substep k is applied at substep k + n_delay
     n_delay = int(p[P_DELAY])
-    line_x, line_y = np.zeros(max(n_delay, 1)), np.zeros(max(n_delay, 1))
+    line = np.zeros((max(n_delay, 1), 2))
     if n_delay > 0 and st.shape[0] >= N_STATE:
-        line_x[:], line_y[:] = st[S_CMD_X], st[S_CMD_Y]
+        line[:, 0], line[:, 1] = st[S_CMD_X], st[S_CMD_Y]
     for k in range(n_substeps):
         if k % nsub == 0 or lookup_every_substep:
-            a = _policy_action(p, st, k, policy, guide, const_action, actions, rng, tmp, a)
-            fcx, fcy = _command(p, a)
+            if policy == POLICY_GUIDE:
+                a = guide[measured_state_index(p, st, rng, tmp)]
+            elif policy == POLICY_RANDOM:
+                if k % nsub == 0:
+                    a = int(rng.random() * n_act)
+                    if a > n_act - 1:
+                        a = n_act - 1
+            elif policy == POLICY_CONSTANT:
+                a = const_action
+            else:  # POLICY_SEQUENCE
+                a = actions[min(k // nsub, actions.shape[0] - 1)]
+            theta = (a - m) * math.pi / m + p[P_FDIR]
+            fcx, fcy = p[P_FORCE] * math.cos(theta), p[P_FORCE] * math.sin(theta)
         ux, uy = fcx, fcy
         if n_delay > 0:
             j = k % n_delay
-            ux, uy = line_x[j], line_y[j]
-            line_x[j], line_y[j] = fcx, fcy
+            ux, uy = line[j, 0], line[j, 1]
+            line[j, 0], line[j, 1] = fcx, fcy
         if st.shape[0] >= N_STATE:
             st[S_CMD_X], st[S_CMD_Y] = fcx, fcy
         q1, q2, dq1, dq2 = st[S_Q1], st[S_Q2], st[S_DQ1], st[S_DQ2]
         x, y, vx, vy, fx, fy = substep(p, st, ux, uy, p[P_RK4] != 0.0)
-        last = math.sqrt(fx * fx + fy * fy)
-        first_contact, stage1, peak, recess = _contact_events(st, k, last, first_contact,
-                                                              stage1, peak, recess)
+        f = math.sqrt(fx * fx + fy * fy)
+        if f > 0.0:
+            if first_contact < 0:
+                first_contact = k
+            if st[S_IN_RECESS] == 0.0:
+                stage1 = 1
+        if f > peak:
+            peak = f
+        last = f
+        if st[S_IN_RECESS] != 0.0 and recess < 0:
+            recess = k
         if st[S_HOLD] > hold and success_at < 0:
             success_at = k
         if record:
@@ -777,7 +783,6 @@ def rollout(p, st, n_substeps, policy, guide, const_action, actions, lookup_ever
         if stop_at_success and success_at == k:
             return (OK, first_contact, recess, success_at, peak, last, stage1, k + 1)
     return (OK, first_contact, recess, success_at, peak, last, stage1, n_substeps)
-
 
 
 @njit(cache=True)
