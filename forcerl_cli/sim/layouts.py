@@ -24,6 +24,7 @@ the meaning of each quantity: ``docs/model.md``.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -54,13 +55,20 @@ class Layout:
         """Number of columns."""
         return len(self.fields)
 
-    @property
+    @cached_property
     def names(self) -> tuple[str, ...]:
         return tuple(f.name for f in self.fields)
 
+    @cached_property
+    def _indices(self) -> dict[str, int]:
+        return {f.name: i for i, f in enumerate(self.fields)}
+
     def index(self, name: str) -> int:
-        """Column index of ``name``."""
-        return self.names.index(name)
+        """Column index of ``name`` (ValueError if the layout has no such column)."""
+        try:
+            return self._indices[name]
+        except KeyError:
+            raise ValueError(f"{self.name}: no column {name!r}") from None
 
     def zeros(self, rows: int) -> np.ndarray:
         """A float64 array of ``rows`` rows in this layout."""
