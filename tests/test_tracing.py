@@ -395,6 +395,7 @@ def test_replay_of_a_resumed_run_is_one_recording_whose_timelines_continue(tiny,
 
 
 @pytest.mark.slow
+@pytest.mark.slow
 def test_a_recording_lost_mid_run_exits_2_naming_it_and_the_run_is_kept(tiny, tmp_path):
     """The recording process killed while the run trains: the run completes and is saved,
     and the command exits 2 saying which recording is incomplete (never exit 0)."""
