@@ -20,6 +20,16 @@ def test_wilson_known_values():
         wilson_interval(3, 2)
 
 
+@pytest.mark.parametrize("n", [1, 3, 7, 10, 200, 500, 1000, 4096])
+def test_wilson_ends_are_exact_and_bracket_the_rate(n):
+    # k = 0 once gave lo = 1.7e-18 > p = 0: a negative error bar and a crash in robustness plots
+    assert wilson_interval(0, n)[0] == 0.0
+    assert wilson_interval(n, n)[1] == 1.0
+    for k in range(0, n + 1, max(1, n // 50)):
+        lo, hi = wilson_interval(k, n)
+        assert 0.0 <= lo <= k / n <= hi <= 1.0
+
+
 def test_t_quantiles_match_tables():
     assert t_quantile(1) == 12.706
     assert t_quantile(9) == 2.262

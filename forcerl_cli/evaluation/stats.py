@@ -51,7 +51,11 @@ def wilson_interval(successes: int, n: int, z: float = Z975) -> tuple[float, flo
     centre = p + z2 / (2 * n)
     half = z * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n))
     denom = 1 + z2 / n
-    return max(0.0, (centre - half) / denom), min(1.0, (centre + half) / denom)
+    # At k = 0 (k = n) the lower (upper) end is exactly 0 (1); rounding in centre - half
+    # would leave ~1e-18 there, and a bound on the wrong side of p gives a negative error bar.
+    lo = 0.0 if successes == 0 else min(p, max(0.0, (centre - half) / denom))
+    hi = 1.0 if successes == n else max(p, min(1.0, (centre + half) / denom))
+    return lo, hi
 
 
 def t_quantile(df: int) -> float:
