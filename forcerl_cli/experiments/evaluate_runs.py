@@ -268,6 +268,9 @@ def run_evaluation(req: EvalRequest) -> EvalReport:
 
     if req.name is not None and name_problem(req.name):
         raise EvaluationError(f"name {req.name!r}: {name_problem(req.name)}", field="name")
+    if req.out_dir is not None and any(ord(c) < 32 or ord(c) == 127 for c in str(req.out_dir)):
+        raise EvaluationError(f"out_dir {str(req.out_dir)!r}: control characters are not "
+                              "allowed in a path", field="out_dir")
     if (req.run_dir is None) == (req.experiment is None):
         raise EvaluationError("give run_dir (a run or a seed group) or experiment (a file), "
                               "not both or neither")
