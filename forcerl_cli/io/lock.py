@@ -69,7 +69,9 @@ def sweep_stale_temporaries(folder: Path) -> list[Path]:
 def read_holder(run_dir: Path) -> dict[str, Any]:
     """The PID and command recorded in the lock file (empty if unreadable)."""
     try:
-        text = (Path(run_dir) / LOCK_FILE).read_text(errors="replace")
+        fd = os.open(Path(run_dir) / LOCK_FILE, os.O_RDONLY | os.O_NOFOLLOW)
+        with os.fdopen(fd, "rb") as f:
+            text = f.read(1 << 16).decode(errors="replace")
     except OSError:
         return {}
     pid, _, command = text.partition("\n")
@@ -92,8 +94,11 @@ class RunLock:
             return self
         path = self.run_dir / LOCK_FILE
         try:
-            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+            fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o600)
         except OSError as exc:
+            if exc.errno == errno.ELOOP or path.is_symlink():
+                raise ForcerlError(f"{path}: is a symbolic link; forcerl opens no file of a "
+                                   "run folder through a link, remove it") from None
             raise ForcerlError(f"{path}: cannot create the run lock: {exc.strerror}") from None
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)

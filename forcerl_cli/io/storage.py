@@ -10,6 +10,7 @@ folder, permissions) is one ``StorageError`` line naming the path and the cause.
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import os
 import shutil
@@ -152,14 +153,42 @@ def check_folder_name(path: Path) -> None:
         raise StorageError(f"{text!r}: control characters are not allowed in a path")
 
 
-def append_command(run_dir: Path, command: str) -> None:
-    """Add ``command`` to ``command.txt``."""
-    path = Path(run_dir) / COMMAND_FILE
+def append_text(path: Path, text: str, header: str = "") -> None:
+    """Append ``text`` to ``path`` (``header`` first when the file is new or empty), never
+    through a symbolic link (``O_NOFOLLOW``: a link planted in a run folder cannot make
+    forcerl write its target).  A failed append (disk full) is cut back to where it began,
+    and a file it created is removed: no half row, no file without its header."""
+    path = Path(path)
     try:
-        with path.open("a") as f:
-            f.write(command + "\n")
+        fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_NOFOLLOW, 0o666)
+    except OSError as exc:
+        if exc.errno == errno.ELOOP or path.is_symlink():
+            raise StorageError(f"{path}: is a symbolic link; forcerl writes no file of a "
+                               "run folder through a link, replace it by the file") from None
+        raise os_error(path, exc) from None
+    try:
+        start = os.fstat(fd).st_size
+        data = ((header if start == 0 else "") + text).encode()
+        try:
+            view = memoryview(data)
+            while view:
+                view = view[os.write(fd, view):]
+        except OSError:
+            with contextlib.suppress(OSError):
+                os.ftruncate(fd, start)
+            if start == 0:
+                with contextlib.suppress(OSError):
+                    path.unlink()
+            raise
     except OSError as exc:
         raise os_error(path, exc) from None
+    finally:
+        os.close(fd)
+
+
+def append_command(run_dir: Path, command: str) -> None:
+    """Add ``command`` to ``command.txt``."""
+    append_text(Path(run_dir) / COMMAND_FILE, command + "\n")
 
 
 # -- metadata and metrics -------------------------------------------------------------------
@@ -185,24 +214,10 @@ def read_run_json(run_dir: Path) -> dict[str, Any]:
 def append_episodes(run_dir: Path, episodes: dict[str, np.ndarray]) -> None:
     """Append episode rows to ``episodes.csv`` (header written on creation).  A failed
     append (disk full) is cut back to where it began, so no half row is left."""
-    path = Path(run_dir) / EPISODES_FILE
-    new = not path.exists()
     cols = [episodes[c] for c in EPISODE_COLUMNS]
-    text = [EPISODES.csv_header + "\n"] if new else []
-    for row in zip(*cols, strict=True):
-        text.append(EPISODES.csv_line(row) + "\n")
-    try:
-        with path.open("a") as f:
-            start = f.tell()
-            try:
-                f.write("".join(text))
-                f.flush()
-            except OSError:
-                with contextlib.suppress(OSError):
-                    f.truncate(start)
-                raise
-    except OSError as exc:
-        raise os_error(path, exc) from None
+    append_text(Path(run_dir) / EPISODES_FILE,
+                "".join(EPISODES.csv_line(row) + "\n" for row in zip(*cols, strict=True)),
+                header=EPISODES.csv_header + "\n")
 
 
 def count_episode_rows(run_dir: Path) -> int:

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from forcerl_cli.io.storage import write_text_atomic
+from forcerl_cli.io.storage import append_text, write_text_atomic
 
 EVALUATIONS_FILE = "evaluations.csv"
 EVAL_COLUMNS = ("episode", "env_steps", "wall_seconds", "success_rate", "ci_low", "ci_high",
@@ -33,13 +33,8 @@ def append_evaluations(run_dir: Path, rows: Iterable[dict[str, Any]]) -> None:
     rows = list(rows)
     if not rows:
         return
-    path = Path(run_dir) / EVALUATIONS_FILE
-    new = not path.exists()
-    with path.open("a") as f:
-        if new:
-            f.write(",".join(EVAL_COLUMNS) + "\n")
-        for row in rows:
-            f.write(_line(row))
+    append_text(Path(run_dir) / EVALUATIONS_FILE, "".join(_line(row) for row in rows),
+                header=",".join(EVAL_COLUMNS) + "\n")
 
 
 def read_evaluations(run_dir: Path) -> dict[str, np.ndarray]:

@@ -33,6 +33,7 @@ from forcerl_cli.io import storage
 from forcerl_cli.io.lock import RunLock
 from forcerl_cli.learners.base import Learner
 from forcerl_cli.runs.evaluations import (
+    EVALUATIONS_FILE,
     append_evaluations,
     truncate_evaluations,
 )
@@ -109,6 +110,22 @@ def _mkdir(folder: Path) -> Path:
     return folder
 
 
+RUN_FILES = (storage.CONFIG_FILE, storage.COMMAND_FILE, storage.RUN_FILE,
+             storage.EPISODES_FILE, EVALUATIONS_FILE, storage.QTABLE_FILE, "model.zip",
+             "replay_buffer.pkl")
+"""The files of a run folder, none of which is ever opened through a symbolic link."""
+
+
+def _refuse_links(folder: Path) -> None:
+    """A run file that is a symbolic link is refused before anything reads or appends to
+    it (``.lock`` and the appends open with ``O_NOFOLLOW`` too)."""
+    for name in RUN_FILES:
+        if (folder / name).is_symlink():
+            raise storage.StorageError(f"{folder / name}: is a symbolic link; forcerl opens "
+                                       "no file of a run folder through a link, replace it "
+                                       "by the file")
+
+
 class RunFolder:
     """One training run's folder, locked while the object is open (``with``)."""
 
@@ -168,6 +185,7 @@ class RunFolder:
             raise storage.CheckpointError(f"{folder}: no such run folder")
         lock = RunLock(folder, command).acquire()
         try:
+            _refuse_links(folder)
             cfg, learner = open_learner(folder)
             done = learner.episodes_done
             storage.truncate_episodes(folder, done)

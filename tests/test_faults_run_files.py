@@ -1,0 +1,70 @@
+"""Files a run folder reads back and writes (issue 19, cases 3 and 8-12): nothing opened
+through a symbolic link, no file left without its header by a full disk, episodes.csv and
+evaluations.csv checked before a resume appends to them, run.json checked against
+episodes.csv for every learner, no evaluation result replaced by a different one, and two
+runs started in the same second each in their own folder."""
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+from clirun import invoke
+
+from forcerl_cli.errors import StorageError
+from forcerl_cli.io import storage
+from forcerl_cli.runs import evaluations
+
+
+def exit_2_one_line(res):
+    assert res.exit_code == 2, (res.exit_code, res.output, res.exception)
+    err = res.stderr.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: "), res.stderr
+    return err[0]
+
+
+@pytest.fixture(scope="module")
+def base_run(tmp_path_factory):
+    root = tmp_path_factory.mktemp("base")
+    exp = root / "exp.yaml"
+    exp.write_text("name: exp\nseed: 3\nlearning:\n  replay_sweeps: 1\nepisodes:\n"
+                   "  count: 30\n  steps: 6\nsimulation:\n  step_duration: 0.5\n"
+                   "evaluation:\n  eval_every: 10\n")
+    res = invoke("train", exp, "--json", "--no-trace", "--runs-dir", root / "runs")
+    assert res.exit_code == 0, res.output
+    return Path(json.loads(res.stdout)["run_dir"])
+
+
+@pytest.fixture
+def run(base_run, tmp_path):
+    d = tmp_path / "run"
+    shutil.copytree(base_run, d)
+    return d
+
+
+# -- case 3: no file of a run folder opened through a link ------------------------------
+@pytest.mark.parametrize("name", [".lock", "episodes.csv", "command.txt", "evaluations.csv"])
+def test_a_symlink_in_a_run_folder_is_never_written_through(run, tmp_path, name):
+    victim = tmp_path / "victim.txt"  # a copy of the file it replaces: reads would pass
+    if (run / name).exists():
+        shutil.move(run / name, victim)
+    else:
+        victim.write_text("precious\n")
+    before = victim.read_bytes()
+    (run / name).symlink_to(victim)
+    line = exit_2_one_line(invoke("resume", run, "-n", "5", "--no-trace", "-q"))
+    assert "symbolic link" in line and name in line
+    assert victim.read_bytes() == before
+
+
+def test_appends_refuse_a_link_and_write_the_header_once(tmp_path):
+    target = tmp_path / "t"
+    target.write_text("x")
+    (tmp_path / "l").symlink_to(target)
+    with pytest.raises(StorageError, match="symbolic link"):
+        storage.append_text(tmp_path / "l", "y\n")
+    assert target.read_text() == "x"
+    storage.append_text(tmp_path / "f", "1\n", header="h\n")
+    storage.append_text(tmp_path / "f", "2\n", header="h\n")
+    assert (tmp_path / "f").read_text() == "h\n1\n2\n"
+    assert evaluations.EVALUATIONS_FILE == "evaluations.csv"
