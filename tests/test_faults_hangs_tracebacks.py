@@ -25,3 +25,36 @@ def test_evaluate_out_refuses_control_characters(in_tmp, tiny, out):
     line = one_line(invoke("evaluate", "--experiment", tiny, "--starts", 2, "--out", out))
     assert "--out" in line and "control characters" in line
     assert sorted(p.name for p in in_tmp.iterdir()) == ["tiny.yaml"]
+
+
+POLICIES = """\
+import sys
+def none(obs): return None
+def text(obs): return "left"
+def boom(obs): raise RuntimeError("bad weights")
+def leave(obs): sys.exit(0)
+class Bare:
+    def predict(self, obs, deterministic=True): return 3
+bare = Bare()
+"""
+
+
+# case 22: a Python policy that misbehaves is one line naming it, exit 2, and no empty folder
+@pytest.mark.parametrize("attr,needle", [
+    ("none", "returned None"), ("text", "returned 'left'"),
+    ("boom", "raised RuntimeError: bad weights"), ("leave", "called sys.exit(0)"),
+    ("bare", "predict() returned 3"),
+])
+def test_bad_python_policy_one_line_no_folder(in_tmp, tiny, attr, needle):
+    (in_tmp / "pol.py").write_text(POLICIES)
+    line = one_line(invoke("evaluate", "--experiment", tiny, "--policy", f"pol.py:{attr}",
+                           "--observation", "continuous", "--starts", 2, "--out", "res"))
+    assert needle in line
+    assert not (in_tmp / "res").exists()
+
+
+def test_python_policy_file_that_fails_to_load(in_tmp, tiny):
+    (in_tmp / "broken.py").write_text("import sys\nsys.exit(3)\n")
+    line = one_line(invoke("evaluate", "--experiment", tiny, "--policy", "broken.py:f",
+                           "--starts", 2, "--out", "res"))
+    assert "sys.exit(3)" in line and not (in_tmp / "res").exists()

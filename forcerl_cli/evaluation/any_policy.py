@@ -70,18 +70,51 @@ def _actors(cfg: ExperimentConfig, policy: Any, guide: np.ndarray | None,
         raise EvaluationError(f"policy {policy.name!r}: greedy, random or constant only")
     predict = getattr(policy, "predict", None)
     if callable(predict):
-        return lambda i: (lambda obs: predict(obs, deterministic=True)[0])
+        def predicted(obs: Any) -> Any:
+            out = predict(obs, deterministic=True)
+            if not isinstance(out, tuple | list) or len(out) != 2:
+                raise EvaluationError(f"policy {policy_label(policy)!r}: predict() returned "
+                                      f"{_shown(out)}: must be (action, state), as "
+                                      "Stable-Baselines3's")
+            return out[0]
+        return lambda i: predicted
     if callable(policy):
         return lambda i: policy
     raise EvaluationError(f"policy {policy_label(policy)!r}: must be a callable obs -> action "
                           "or have predict(obs, deterministic=True) (Stable-Baselines3)")
 
 
+def _shown(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _call(act: Actor, obs: Any, label: str) -> Any:
+    """``act(obs)``; whatever the policy's own code raises (``sys.exit`` included) is one
+    error naming the policy, not a traceback or a silent exit."""
+    try:
+        return act(obs)
+    except EvaluationError:
+        raise
+    except SystemExit as exc:
+        raise EvaluationError(f"policy {label!r} called sys.exit({exc.code!r}) while choosing "
+                              "an action; nothing was written") from None
+    except Exception as exc:  # noqa: BLE001 - the user's code: any error is theirs
+        raise EvaluationError(f"policy {label!r} raised {type(exc).__name__}: {exc}") from None
+
+
 def _action(raw: Any, n_actions: int, label: str) -> int:
-    a = np.asarray(raw)
+    try:
+        a = np.asarray(raw)
+    except Exception:  # noqa: BLE001 - an object numpy cannot hold
+        a = np.asarray(None, dtype=object)
     if a.size != 1:
-        raise EvaluationError(f"policy {label!r} returned {raw!r}: must be one action")
+        raise EvaluationError(f"policy {label!r} returned {_shown(raw)}: must be one action")
     value = a.reshape(-1)[0]
+    if isinstance(value, bool | np.bool_) or not isinstance(value, int | float | np.integer
+                                                             | np.floating):
+        raise EvaluationError(f"policy {label!r} returned {_shown(raw)}: must be an integer "
+                              f"action in [0, {n_actions})")
     if not (float(value).is_integer() and 0 <= value < n_actions):
         raise EvaluationError(f"policy {label!r} returned action {value!r}: must be an "
                               f"integer in [0, {n_actions})")
@@ -163,7 +196,7 @@ def _env_start(env: Any, act: Actor, label: str, i: int, q: np.ndarray, n_total:
     obs, _ = env.reset(options={"q": (float(q[0]), float(q[1]))})
     ev, nsub = _Events(), cfg.simulation.substeps_per_step
     while ev.k < n_total:
-        a = _action(act(obs), cfg.control.n_actions, label)
+        a = _action(_call(act, obs, label), cfg.control.n_actions, label)
         ev.add(env.advance(a, min(nsub, n_total - ev.k), stop_at_success=hand))
         if ev.status != lay.OK or (hand and ev.success >= 0):
             break
@@ -204,7 +237,14 @@ def load_policy(spec: str) -> Any:
         if mod_spec is None or mod_spec.loader is None:
             raise EvaluationError(f"policy {spec!r}: cannot load {path} as Python")
         module = importlib.util.module_from_spec(mod_spec)
-        mod_spec.loader.exec_module(module)
+        try:
+            mod_spec.loader.exec_module(module)
+        except SystemExit as exc:
+            raise EvaluationError(f"policy {spec!r}: {path} called sys.exit({exc.code!r}) "
+                                  "when loaded") from None
+        except Exception as exc:  # noqa: BLE001 - the user's file: any error is theirs
+            raise EvaluationError(f"policy {spec!r}: loading {path} raised "
+                                  f"{type(exc).__name__}: {exc}") from None
     else:
         sys.path.insert(0, str(Path.cwd()))
         try:
@@ -212,6 +252,12 @@ def load_policy(spec: str) -> Any:
         except ModuleNotFoundError as exc:
             raise EvaluationError(f"policy {spec!r}: no module named {exc.name!r} (run from "
                                   "the folder that holds it, or give FILE.py:ATTR)") from None
+        except SystemExit as exc:
+            raise EvaluationError(f"policy {spec!r}: module {module_name!r} called "
+                                  f"sys.exit({exc.code!r}) when imported") from None
+        except Exception as exc:  # noqa: BLE001 - the user's module: any error is theirs
+            raise EvaluationError(f"policy {spec!r}: importing {module_name!r} raised "
+                                  f"{type(exc).__name__}: {exc}") from None
         finally:
             sys.path.remove(str(Path.cwd()))
     if not hasattr(module, attr):

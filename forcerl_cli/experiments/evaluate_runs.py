@@ -244,6 +244,26 @@ def _open_stream(req: EvalRequest, cfg: ExperimentConfig, folder: Path | None
         raise os_error(folder, exc, "cannot write the evaluation trace") from None
 
 
+def _missing_dirs(folder: Path | None) -> list[Path]:
+    """``folder`` and those of its parents that do not exist yet, deepest first: what an
+    evaluation that fails may remove again (``_remove_empty``)."""
+    out: list[Path] = []
+    p = None if folder is None else Path(folder)
+    while p is not None and not p.exists() and not p.is_symlink() and p != p.parent:
+        out.append(p)
+        p = p.parent
+    return out
+
+
+def _remove_empty(dirs: list[Path]) -> None:
+    """Remove the folders a failed evaluation created, deepest first, while empty."""
+    for d in dirs:
+        try:
+            d.rmdir()
+        except OSError:
+            return
+
+
 def _name(req: EvalRequest, cfg: ExperimentConfig, policy: Policy,
           start: tuple[float, float] | None) -> str:
     """The folder name under eval/ (``eval_name``), known before evaluating."""
@@ -290,10 +310,13 @@ def run_evaluation(req: EvalRequest) -> EvalReport:
 def _evaluate_one_run(req: EvalRequest, run_dir: Path) -> EvalReport:
     """One run folder's policy (and the baselines), written to its eval/ folder."""
     opened: list[EvalTraceWriter] = []
+    made: list[Path] = []
 
     def open_stream(cfg: ExperimentConfig, policy: Policy, start: tuple[float, float] | None
                     ) -> EvalTraceWriter | None:
-        stream = _open_stream(req, cfg, run_dir / "eval" / _name(req, cfg, policy, start))
+        folder = run_dir / "eval" / _name(req, cfg, policy, start)
+        made.extend(_missing_dirs(folder))
+        stream = _open_stream(req, cfg, folder)
         opened.extend([stream] if stream is not None else [])
         return stream
 
@@ -311,6 +334,7 @@ def _evaluate_one_run(req: EvalRequest, run_dir: Path) -> EvalReport:
     except BaseException:
         for w in opened:
             w.abort()
+        _remove_empty(made)
         raise
     return EvalReport(results=results, labels=[r.policy.name for r in results], folder=folder,
                       config=cfg, context=ctx, trace_path=None if stream is None else stream.path)
@@ -323,6 +347,7 @@ def _evaluate_experiment(req: EvalRequest, experiment: Path) -> EvalReport:
     name = _name(req, cfg, policy, start)
     ctx = EvalContext(experiment=cfg.name, fingerprint=cfg.fingerprint())
     folder = None if req.out_dir is None else Path(req.out_dir) / "eval" / name
+    made = _missing_dirs(folder)
     stream = _open_stream(req, cfg, folder)
     try:
         results = [_run_one(req, cfg, policy, None, starts, stream)]
@@ -337,6 +362,7 @@ def _evaluate_experiment(req: EvalRequest, experiment: Path) -> EvalReport:
     except BaseException:
         if stream is not None:
             stream.abort()
+        _remove_empty(made)
         raise
     return EvalReport(results=results, labels=[r.policy.name for r in results],
                       folder=folder, config=cfg, context=ctx,
