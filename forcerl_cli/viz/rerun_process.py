@@ -43,32 +43,10 @@ def _child(conn: Any) -> None:
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent stops training and closes us
-    sink: Any = None
-    status = "aborted"
     try:
         import rerun  # noqa: F401  (the point of the process: overlap this import)
 
-        from forcerl_cli.viz import rerun_log as viz
-
-        while True:
-            try:
-                msg = pickle.loads(conn.recv_bytes())
-            except EOFError:
-                break
-            if msg[0] == "open":
-                _, kind, cfg, plan = msg
-                sink = viz.RerunSink(cfg, viz.open_planned(kind, plan))
-                target = getattr(sink.rec, "recording_target", None)
-                _answer(conn, ("opened", None if target is None else str(target)))
-            elif msg[0] == "chunk":
-                if sink is not None:
-                    sink.log_payload(msg[1])
-            elif msg[0] == "eval":
-                if sink is not None:
-                    viz.log_evaluation_point(sink.rec, msg[1])
-            elif msg[0] == "close":
-                status = msg[1]
-                break
+        sink, status = _serve(conn)
         target = None
         if sink is not None:
             sink.close(status)
@@ -83,6 +61,30 @@ def _child(conn: Any) -> None:
     # the recording is flushed and disconnected: skip the interpreter's (and rerun's) teardown
     sys.stderr.flush()
     os._exit(0)
+
+
+def _serve(conn: Any) -> tuple[Any, str]:
+    """The messages of the module doc until close or EOF: (the ``RerunSink`` or None, the
+    status to close it with; ``aborted`` when the parent died without a close)."""
+    from forcerl_cli.viz import rerun_log as viz
+
+    sink: Any = None
+    while True:
+        try:
+            kind, *args = pickle.loads(conn.recv_bytes())
+        except EOFError:
+            return sink, "aborted"
+        if kind == "open":
+            what, cfg, plan = args
+            sink = viz.RerunSink(cfg, viz.open_planned(what, plan))
+            target = getattr(sink.rec, "recording_target", None)
+            _answer(conn, ("opened", None if target is None else str(target)))
+        elif kind == "close":
+            return sink, args[0]
+        elif sink is not None and kind == "chunk":
+            sink.log_payload(args[0])
+        elif sink is not None and kind == "eval":
+            viz.log_evaluation_point(sink.rec, args[0])
 
 
 def _answer(conn: Any, msg: tuple[Any, ...]) -> None:
