@@ -102,6 +102,30 @@ def load_checkpoint(path: Path, cfg: ExperimentConfig) -> AgentState:
     data = checks.read_npz(path, _NPZ_SPEC, {
         "Q": shape, "visits": shape, "guide": shape[:-1], "transitions": (-1, 5),
         "tool_grid_origin": (2,)})
+    _check_format(path, data)
+    _check_trained_under(path, data, cfg)
+    n_s, n_a = cfg.n_states, cfg.control.n_actions
+    agent = AgentState(
+        Q=np.ascontiguousarray(data["Q"].reshape(n_s, -1), dtype=np.float64),
+        visits=np.ascontiguousarray(data["visits"].reshape(n_s, -1), dtype=np.int64),
+        guide=np.ascontiguousarray(data["guide"].reshape(n_s), dtype=np.int64),
+        rng=_generator(path, data),
+        episodes_done=checks.scalar_int(path, data, "episodes_done"),
+        filtered=checks.scalar_float(path, data, "filtered"),
+        filtered_heavy=checks.scalar_float(path, data, "filtered_heavy"),
+        substeps=checks.scalar_int(path, data, "substeps") if "substeps" in data else 0,
+        transitions=np.ascontiguousarray(data.get("transitions", np.zeros((0, 5))),
+                                         dtype=np.float64).reshape(-1, 5),
+    )
+    if data["visits"].dtype.kind == "u" and data["visits"].size and \
+            data["visits"].max() > np.iinfo(np.int64).max:
+        raise CheckpointError(f"{path}: visits holds counts beyond int64")
+    checks.check_agent(path, agent.Q, agent.visits, agent.guide, agent.transitions, n_s, n_a)
+    return agent
+
+
+def _check_format(path: Path, data: dict[str, np.ndarray]) -> None:
+    """Every member a Q-table has, in this forcerl's format."""
     need = ("Q", "visits", "guide", "episodes_done", "rng_state", "format_version",
             "config_fingerprint")
     missing = [k for k in need if k not in data]
@@ -110,8 +134,11 @@ def load_checkpoint(path: Path, cfg: ExperimentConfig) -> AgentState:
     if int(data["format_version"]) != FORMAT_VERSION:
         raise CheckpointError(f"{path}: format_version = {int(data['format_version'])}, this "
                               f"forcerl reads {FORMAT_VERSION}")
-    episodes_done = checks.scalar_int(path, data, "episodes_done")
-    substeps = checks.scalar_int(path, data, "substeps") if "substeps" in data else 0
+
+
+def _check_trained_under(path: Path, data: dict[str, np.ndarray], cfg: ExperimentConfig
+                         ) -> None:
+    """The table was trained under ``cfg``: fingerprint, tool grid and resolved config."""
     changed: list[str] = []
     if "resume_config" in data:
         saved = checks.parse_json(path, str(data["resume_config"]))
@@ -134,6 +161,10 @@ def load_checkpoint(path: Path, cfg: ExperimentConfig) -> AgentState:
             f"{path.parent / CONFIG_FILE}: edited since the checkpoint was written "
             f"(changed: {shown}); a run continues only under the config it was trained "
             "with (train a new run for other values)")
+
+
+def _generator(path: Path, data: dict[str, np.ndarray]) -> np.random.Generator:
+    """The run's random generator, continued from its saved PCG64 state."""
     rng = np.random.Generator(np.random.PCG64())
     try:
         state = checks.parse_json(path, str(data["rng_state"]))
@@ -142,24 +173,7 @@ def load_checkpoint(path: Path, cfg: ExperimentConfig) -> AgentState:
         rng.bit_generator.state = state
     except (ValueError, TypeError, KeyError, OverflowError, CheckpointError) as exc:
         raise CheckpointError(f"{path}: corrupt random-generator state ({exc})") from None
-    n_s, n_a = cfg.n_states, cfg.control.n_actions
-    agent = AgentState(
-        Q=np.ascontiguousarray(data["Q"].reshape(n_s, -1), dtype=np.float64),
-        visits=np.ascontiguousarray(data["visits"].reshape(n_s, -1), dtype=np.int64),
-        guide=np.ascontiguousarray(data["guide"].reshape(n_s), dtype=np.int64),
-        rng=rng,
-        episodes_done=episodes_done,
-        filtered=checks.scalar_float(path, data, "filtered"),
-        filtered_heavy=checks.scalar_float(path, data, "filtered_heavy"),
-        substeps=substeps,
-        transitions=np.ascontiguousarray(data.get("transitions", np.zeros((0, 5))),
-                                         dtype=np.float64).reshape(-1, 5),
-    )
-    if data["visits"].dtype.kind == "u" and data["visits"].size and \
-            data["visits"].max() > np.iinfo(np.int64).max:
-        raise CheckpointError(f"{path}: visits holds counts beyond int64")
-    checks.check_agent(path, agent.Q, agent.visits, agent.guide, agent.transitions, n_s, n_a)
-    return agent
+    return rng
 
 
 def load_run(run_dir: Path) -> tuple[ExperimentConfig, AgentState, dict[str, Any]]:
