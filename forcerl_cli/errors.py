@@ -60,6 +60,24 @@ class TraceError(ForcerlError):
     is invalid."""
 
 
+_URL_CREDENTIALS = re.compile(r"(?P<head>[A-Za-z][A-Za-z0-9+.-]*://[^/\s:@'\"]*):(?:[^@\n]*@)+")
+_QUERY_SECRET = re.compile(r"(?P<head>[?&;](?:password|passwd|pwd|pass|secret|token|"
+                           r"sslpassword|api_key|apikey)=)[^&;#\s'\"]*", re.IGNORECASE)
+REDACTED = "***"
+
+
+def redact(text: str) -> str:
+    """``text`` (a storage URL, a command line, a message) without any secret a URL can
+    carry: ``scheme://user:password@host`` becomes ``scheme://user@host``, and the value of
+    ``?password=`` (``&password=``, ``token=``, ...) becomes ``***``.  A password runs to
+    the last ``@`` of its line: a raw ``@`` or space in it is hidden too (at worst more is
+    hidden).  The one redaction: everything that writes or prints a storage URL or a
+    command line goes through it, and so does every error line (a password belongs in
+    ``PGPASSWORD`` or ``~/.pgpass``, never in a file or a message)."""
+    text = _URL_CREDENTIALS.sub(lambda m: f"{m['head']}@", text)
+    return _QUERY_SECRET.sub(lambda m: m["head"] + REDACTED, text)
+
+
 def suggest(key: object, valid: Iterable[str], otherwise: str | None = None,
             cutoff: float = 0.5) -> str:
     """The one did-you-mean of every file a user writes: ``"; did you mean 'X'?"`` for the
@@ -94,10 +112,10 @@ def error_lines(exc: BaseException, flag: Callable[[str], str] | None = None
         problems = getattr(exc, "problems", None) or [str(exc)]
         if flag is not None:
             problems = [flagged(str(line), exc, flag) for line in problems]
-        return [f"error: {' '.join(str(line).split())}" for line in problems]
+        return [redact(f"error: {' '.join(str(line).split())}") for line in problems]
     if isinstance(exc, OSError):
         where = exc.filename if exc.filename is not None else "forcerl"
-        return [f"error: {where}: {exc.strerror or exc}"]
+        return [redact(f"error: {where}: {exc.strerror or exc}")]
     return None
 
 

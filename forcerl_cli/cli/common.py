@@ -105,10 +105,14 @@ def load_from_args(args: list[str] | None):  # -> ExperimentConfig
 
 def command_line() -> str:
     """The command as the user typed it (for command.txt and traces): read here, at the
-    edge, and handed to the library, which never reads ``sys.argv``."""
+    edge, and handed to the library, which never reads ``sys.argv``.  Every secret a
+    storage URL can carry is redacted (``errors.redact``): command.txt, group.json, the
+    lock and the traces never hold a password."""
     import shlex
 
-    return shlex.join([Path(sys.argv[0]).name, *sys.argv[1:]])
+    from forcerl_cli.errors import redact
+
+    return shlex.join([Path(sys.argv[0]).name, *(redact(a) for a in sys.argv[1:])])
 
 
 def emit_json(obj: Any) -> None:

@@ -30,7 +30,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
-from forcerl_cli.errors import DatabaseError, ForcerlError
+from forcerl_cli.errors import DatabaseError, ForcerlError, redact
 
 CONNECT_TIMEOUT = 5  # [s]
 SQLITE_BUSY_TIMEOUT = 60  # [s] an SQLite writer waits this long for another's lock
@@ -77,16 +77,6 @@ def default_url(folder: Path) -> str:
     return f"sqlite:///{Path(folder) / 'sweep.db'}"
 
 
-def redact(url: str) -> str:
-    """The URL without its password, for messages."""
-    if "://" in url and "@" in url:
-        scheme, _, rest = url.partition("://")
-        cred, _, host = rest.rpartition("@")
-        user = cred.split(":", 1)[0]
-        return f"{scheme}://{user}@{host}"
-    return url
-
-
 def _journal_path(url: str) -> Path | None:
     if url.startswith("journal:"):
         return Path(url[len("journal:"):])
@@ -127,7 +117,7 @@ def open_storage(url: str, heartbeat: float = 10.0) -> Any:
     if journal is not None:
         return _journal_storage(url, journal)
     if "://" not in url:
-        raise DatabaseError(f"storage {url!r}: expected a URL such as sqlite:///sweep.db, "
+        raise DatabaseError(f"storage {redact(url)!r}: expected a URL such as sqlite:///sweep.db, "
                             "postgresql://user@host/db or journal:PATH", field="storage")
     full = sqlalchemy_url(url)
     connect = _connect_args(url, full)
@@ -143,12 +133,14 @@ def open_storage(url: str, heartbeat: float = 10.0) -> Any:
 
 
 def _journal_storage(url: str, journal: Path) -> Any:
-    from optuna.storages.journal import JournalFileBackend, JournalStorage
+    from optuna.storages.journal import JournalStorage
+
+    from forcerl_cli.experiments.journal_file import checked_backend
 
     if not journal.parent.is_dir():
-        raise DatabaseError(f"storage {url}: no such folder {journal.parent}",
+        raise DatabaseError(f"storage {redact(url)}: no such folder {journal.parent}",
                             field="storage")
-    return JournalStorage(JournalFileBackend(str(journal)))
+    return JournalStorage(checked_backend(journal))  # random bytes, a torn record: one line
 
 
 def _connect_args(url: str, full: str) -> dict[str, Any]:
@@ -158,7 +150,7 @@ def _connect_args(url: str, full: str) -> dict[str, Any]:
     if scheme.startswith("sqlite"):
         path = full.split(":///", 1)[-1]
         if path and not Path(path).parent.is_dir():
-            raise DatabaseError(f"storage {url}: no such folder {Path(path).parent}",
+            raise DatabaseError(f"storage {redact(url)}: no such folder {Path(path).parent}",
                                 field="storage")
         return {"timeout": SQLITE_BUSY_TIMEOUT}
     if scheme.startswith("postgresql") or scheme.startswith("mysql"):
