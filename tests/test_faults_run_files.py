@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 from clirun import invoke
 
-from forcerl_cli.errors import StorageError
+from forcerl_cli.errors import CheckpointError, StorageError
 from forcerl_cli.io import storage
 from forcerl_cli.runs import evaluations
 
@@ -68,3 +68,57 @@ def test_appends_refuse_a_link_and_write_the_header_once(tmp_path):
     storage.append_text(tmp_path / "f", "2\n", header="h\n")
     assert (tmp_path / "f").read_text() == "h\n1\n2\n"
     assert evaluations.EVALUATIONS_FILE == "evaluations.csv"
+
+
+# -- case 10: a corrupt episodes.csv or evaluations.csv is refused, never appended to -----
+EPISODE_CRAFTS = {
+    "garbage header": lambda t: "garbage,header\n" + t.split("\n", 1)[1],
+    "NaN": lambda t: t.replace("\n2,", "\nnan,", 1),
+    "extra column": lambda t: "\n".join(ln + ",0" if i else ln
+                                        for i, ln in enumerate(t.split("\n")) if ln) + "\n",
+    "empty": lambda t: "",
+}
+
+
+@pytest.mark.parametrize("how", list(EPISODE_CRAFTS))
+def test_resume_refuses_a_corrupt_episodes_csv(run, how):
+    path = run / "episodes.csv"
+    path.write_text(EPISODE_CRAFTS[how](path.read_text()))
+    before = path.read_bytes()
+    line = exit_2_one_line(invoke("resume", run, "-n", "5", "--no-trace", "-q"))
+    assert "episodes.csv" in line
+    assert path.read_bytes() == before  # nothing appended
+
+
+EVAL_CRAFTS = {
+    "garbage": lambda t: "\x00garbage;;\nnot,a,row\n",
+    "NaN": lambda t: t.replace(t.split("\n")[1].split(",")[3], "nan", 1),
+    "extra column": lambda t: t.replace("\n", ",1\n"),
+    "missing column": lambda t: "\n".join(ln.rsplit(",", 1)[0]
+                                          for ln in t.split("\n") if ln) + "\n",
+}
+
+
+@pytest.mark.parametrize("how", list(EVAL_CRAFTS))
+def test_a_corrupt_evaluations_csv_is_one_line_on_resume_and_report(run, tmp_path, how):
+    path = run / "evaluations.csv"
+    path.write_text(EVAL_CRAFTS[how](path.read_text()))
+    before = path.read_bytes()
+    line = exit_2_one_line(invoke("resume", run, "-n", "5", "--no-trace", "-q"))
+    assert "evaluations.csv" in line
+    assert path.read_bytes() == before
+    line = exit_2_one_line(invoke("report", run))
+    assert "evaluations.csv" in line
+
+
+def test_read_evaluations_checks_what_it_reads(run):
+    cols = evaluations.read_evaluations(run)
+    assert list(cols["episode"]) == [10, 20, 30]
+    path = run / "evaluations.csv"
+    text = path.read_text()
+    for bad in (text.replace(",", ";"), text.replace("\n10,", "\n-10,", 1),
+                text + "40,1,1.0,0.5,0.1,0.9,7,5\n", text + "5,1,1.0,0.5,0.1,0.9,1,5\n",
+                text + "40,1,1.0,1.5,0.1,0.9,1,5\n", text + "40,1,1.0,inf,0.1,0.9,1,5\n"):
+        path.write_text(bad)
+        with pytest.raises(CheckpointError, match="evaluations.csv"):
+            evaluations.read_evaluations(run)

@@ -233,6 +233,17 @@ def count_episode_rows(run_dir: Path) -> int:
     return max(n - 1, 0)
 
 
+def check_episode_rows(run_dir: Path, episodes_done: int) -> None:
+    """``episodes.csv`` agrees with a checkpoint at ``episodes_done``: at least that many
+    rows, and those rows, with the header, pass ``checks.check_episodes`` (rows past it,
+    left by a killed writer, are dropped by ``truncate_episodes``)."""
+    rows = count_episode_rows(run_dir)
+    if rows < episodes_done:
+        raise CheckpointError(f"{Path(run_dir) / EPISODES_FILE}: {rows} episode rows, but the "
+                              f"checkpoint has episodes_done = {episodes_done}")
+    read_episodes(run_dir, episodes_done)
+
+
 def truncate_episodes(run_dir: Path, episodes_done: int) -> None:
     """Drop rows past ``episodes_done`` (left by a run killed before its checkpoint)."""
     path = Path(run_dir) / EPISODES_FILE

@@ -15,7 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from forcerl_cli.io.storage import append_text, write_text_atomic
+from forcerl_cli.errors import CheckpointError
+from forcerl_cli.io.storage import append_text, os_error, write_text_atomic
 
 EVALUATIONS_FILE = "evaluations.csv"
 EVAL_COLUMNS = ("episode", "env_steps", "wall_seconds", "success_rate", "ci_low", "ci_high",
@@ -38,20 +39,71 @@ def append_evaluations(run_dir: Path, rows: Iterable[dict[str, Any]]) -> None:
 
 
 def read_evaluations(run_dir: Path) -> dict[str, np.ndarray]:
-    """``evaluations.csv`` as columns (empty columns without the file)."""
+    """``evaluations.csv`` as columns (empty columns without the file), checked: its header,
+    numbers only, finite, ``EVAL_COLUMNS`` columns, episodes >= 1 in order, rates in [0, 1],
+    successes within the starts; anything else is one ``CheckpointError`` line."""
     path = Path(run_dir) / EVALUATIONS_FILE
-    if not path.exists() or path.stat().st_size == 0:
+    if not path.exists():
         return {c: np.zeros(0) for c in EVAL_COLUMNS}
-    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise os_error(path, exc, "cannot read") from None
+    try:
+        lines = raw.decode("ascii").splitlines()
+    except UnicodeDecodeError:
+        raise CheckpointError(f"{path}: not a forcerl evaluations file (not ASCII)") from None
+    if not lines:
+        return {c: np.zeros(0) for c in EVAL_COLUMNS}
+    if lines[0].strip() != ",".join(EVAL_COLUMNS):
+        raise CheckpointError(f"{path}: header {lines[0].strip()[:80]!r} is not "
+                              f"{','.join(EVAL_COLUMNS)!r}")
+    data = np.zeros((len(lines) - 1, len(EVAL_COLUMNS)))
+    for i, line in enumerate(lines[1:]):
+        values = line.split(",")
+        if len(values) != len(EVAL_COLUMNS):
+            raise CheckpointError(f"{path}: row {i + 2} has {len(values)} columns, expected "
+                                  f"{len(EVAL_COLUMNS)}")
+        try:
+            data[i] = [float(v) for v in values]
+        except ValueError as exc:
+            raise CheckpointError(f"{path}: row {i + 2} is malformed ({str(exc)[:80]})"
+                                  ) from None
+    _check_rows(path, data)
     return {c: data[:, i] for i, c in enumerate(EVAL_COLUMNS)}
 
 
+def _check_rows(path: Path, data: np.ndarray) -> None:
+    if not np.isfinite(data).all():
+        bad = int(np.argmax(~np.isfinite(data).all(axis=1)))
+        raise CheckpointError(f"{path}: row {bad + 2} holds a non-finite value (NaN or "
+                              "infinity)")
+    c = {name: data[:, i] for i, name in enumerate(EVAL_COLUMNS)}
+    ints = ("episode", "env_steps", "successes", "n_starts")
+    problems = [
+        (np.any(c[k] != np.round(c[k])), f"{k} holds a non-integer") for k in ints] + [
+        (np.any(data < 0), "holds a negative value"),
+        (np.any(c["episode"] < 1), "episode must be >= 1"),
+        (np.any(np.diff(c["episode"]) < 0), "episodes must be in order"),
+        (np.any(c["successes"] > c["n_starts"]), "successes exceed n_starts"),
+        (np.any(np.stack([c["success_rate"], c["ci_low"], c["ci_high"]]) > 1),
+         "rates must lie in [0, 1]"),
+    ]
+    for bad, what in problems:
+        if bad:
+            raise CheckpointError(f"{path}: {what}")
+
+
 def truncate_evaluations(run_dir: Path, episodes_done: int) -> None:
-    """Drop rows evaluated after ``episodes_done`` (a run killed before its checkpoint)."""
+    """Drop rows evaluated after ``episodes_done`` (a run killed before its checkpoint);
+    the file is checked first (``read_evaluations``)."""
     path = Path(run_dir) / EVALUATIONS_FILE
-    if not path.exists():
+    episode = read_evaluations(run_dir)["episode"]
+    keep = int((episode <= episodes_done).sum())
+    if keep == len(episode):
         return
-    lines = path.read_text().splitlines(keepends=True)
-    keep = lines[:1] + [ln for ln in lines[1:] if int(ln.split(",", 1)[0]) <= episodes_done]
-    if len(keep) != len(lines):
-        write_text_atomic(path, "".join(keep))
+    try:
+        lines = path.read_text().splitlines(keepends=True)
+    except OSError as exc:
+        raise os_error(path, exc, "cannot read") from None
+    write_text_atomic(path, "".join(lines[:1 + keep]))

@@ -188,6 +188,7 @@ class RunFolder:
             _refuse_links(folder)
             cfg, learner = open_learner(folder)
             done = learner.episodes_done
+            storage.check_episode_rows(folder, done)  # a corrupt file is not appended to
             storage.truncate_episodes(folder, done)
             truncate_evaluations(folder, done)
             info = storage.read_run_json(folder) if (folder / storage.RUN_FILE).exists() \
