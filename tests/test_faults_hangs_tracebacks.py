@@ -58,3 +58,52 @@ def test_python_policy_file_that_fails_to_load(in_tmp, tiny):
     line = one_line(invoke("evaluate", "--experiment", tiny, "--policy", "broken.py:f",
                            "--starts", 2, "--out", "res"))
     assert "sys.exit(3)" in line and not (in_tmp / "res").exists()
+
+
+def _journal(path, trials=3):
+    """A real Optuna journal file with a study ``j`` of ``trials`` finished trials."""
+    import optuna
+    from optuna.storages.journal import JournalFileBackend, JournalStorage
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    study = optuna.create_study(study_name="j", storage=JournalStorage(
+        JournalFileBackend(str(path))))
+    study.optimize(lambda t: t.suggest_float("x", 0, 1), n_trials=trials)
+    return path.read_bytes()
+
+
+# case 23: a journal of random bytes, or with a torn last record, is one line naming the file
+def test_journal_of_random_bytes_is_one_line(in_tmp):
+    pytest.importorskip("optuna")
+    (in_tmp / "j.log").write_bytes(bytes(range(256)) * 4)
+    line = one_line(invoke("sweep", "show", "j", "--storage", "journal:j.log"))
+    assert "j.log is not an Optuna journal file" in line
+
+
+def test_journal_with_a_torn_last_record_says_how_to_recover(in_tmp):
+    pytest.importorskip("optuna")
+    from forcerl_cli.experiments.optuna_storage import open_storage
+
+    data = _journal(in_tmp / "whole.log")
+    keep = data.rindex(b"\n", 0, len(data) - 1) + 1  # the last record cut in half
+    torn = data[: keep + (len(data) - keep) // 2]
+    (in_tmp / "j.log").write_bytes(torn)
+    line = one_line(invoke("sweep", "show", "j", "--storage", "journal:j.log"))
+    assert "j.log: its last record is incomplete" in line
+    assert f"truncate -s {keep} j.log" in line
+    assert (in_tmp / "j.log").read_bytes() == torn  # nothing appended behind it
+    # the advice works: cut off, the study opens with every trial but the torn change
+    (in_tmp / "j.log").write_bytes(torn[:keep])
+    import optuna
+
+    study = optuna.load_study(study_name="j", storage=open_storage("journal:j.log"))
+    assert len(study.trials) == 3
+
+
+def test_journal_damaged_in_the_middle_names_the_line(in_tmp):
+    pytest.importorskip("optuna")
+    data = _journal(in_tmp / "whole.log").split(b"\n")
+    data[2] = data[2][:10]
+    (in_tmp / "j.log").write_bytes(b"\n".join(data))
+    line = one_line(invoke("sweep", "show", "j", "--storage", "journal:j.log"))
+    assert "j.log: line 3 is not a valid journal record" in line
