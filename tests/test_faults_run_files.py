@@ -122,3 +122,37 @@ def test_read_evaluations_checks_what_it_reads(run):
         path.write_text(bad)
         with pytest.raises(CheckpointError, match="evaluations.csv"):
             evaluations.read_evaluations(run)
+
+
+# -- case 9: an SB3 run's run.json is checked against episodes.csv ----------------------
+@pytest.fixture(scope="module")
+def sb3_run(tmp_path_factory):
+    pytest.importorskip("stable_baselines3")
+    root = tmp_path_factory.mktemp("sb3")
+    res = invoke("train", "fast", "learning.algorithm=a2c", "sb3.n_envs=4", "sb3.n_steps=4",
+                 "-n", 12, "--eval-every", 6, "--eval-starts", 3, "--no-trace", "--json",
+                 "--runs-dir", root / "runs")
+    assert res.exit_code == 0, res.output
+    return Path(json.loads(res.stdout)["run_dir"])
+
+
+@pytest.mark.parametrize("how", ["episodes_done 10**15", "empty CSV", "no CSV", "NaN row"])
+def test_an_sb3_run_json_must_agree_with_episodes_csv(sb3_run, tmp_path, how):
+    run = tmp_path / "run"
+    shutil.copytree(sb3_run, run)
+    info = json.loads((run / "run.json").read_text())
+    assert info["episodes_done"] == 12
+    csv = run / "episodes.csv"
+    if how == "episodes_done 10**15":
+        info["episodes_done"] = 10**15  # the hashes still match: only the count is crafted
+        (run / "run.json").write_text(json.dumps(info))
+    elif how == "empty CSV":
+        csv.write_text("")
+    elif how == "no CSV":
+        csv.unlink()
+    else:
+        csv.write_text(csv.read_text().replace("\n3,", "\nnan,", 1))
+    for command in (["resume", run, "-n", "2", "--no-trace", "-q"],
+                    ["evaluate", run, "--starts", "2", "--out", tmp_path / "ev"]):
+        line = exit_2_one_line(invoke(*command))
+        assert "episodes.csv" in line, line

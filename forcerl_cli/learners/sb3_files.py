@@ -79,6 +79,7 @@ def load_sb3_run(run_dir: Path) -> tuple[ExperimentConfig, dict[str, Any]]:
             raise CheckpointError(f"{path}: SHA-256 differs from the one in run.json; the file "
                                   "was changed after forcerl wrote it, and it holds pickles: "
                                   "refusing to load it")
+    storage.check_episode_rows(run_dir, int(info.get("episodes_done", 0)))
     return cfg, info
 
 
