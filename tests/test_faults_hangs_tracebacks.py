@@ -107,3 +107,90 @@ def test_journal_damaged_in_the_middle_names_the_line(in_tmp):
     (in_tmp / "j.log").write_bytes(b"\n".join(data))
     line = one_line(invoke("sweep", "show", "j", "--storage", "journal:j.log"))
     assert "j.log: line 3 is not a valid journal record" in line
+
+
+def _bomb(data, extra=2 << 30):
+    """A zstd frame of ``data`` and ``extra`` zero bytes (65 KB for 2 GiB) whose header says
+    its whole size: what a bomb hides behind a chunk header that claims ``len(data)``."""
+    import io
+
+    import zstandard
+
+    buf = io.BytesIO()
+    with zstandard.ZstdCompressor(level=1).stream_writer(buf, size=len(data) + extra,
+                                                         closefd=False) as w:
+        w.write(data)
+        zero = bytes(16 << 20)
+        for _ in range(extra // len(zero)):
+            w.write(zero)
+    return buf.getvalue()
+
+
+def _traced_run(tmp_path, monkeypatch, tiny, compress=None):
+    import json
+
+    import zstandard
+
+    if compress is not None:
+        monkeypatch.setattr(zstandard, "compress", compress)
+    res = invoke("train", tiny, "--json", "--runs-dir", tmp_path / "runs")
+    monkeypatch.undo()
+    assert res.exit_code == 0, res.output
+    from pathlib import Path
+
+    return Path(json.loads(res.stdout)["run_dir"]) / "train.mcap"
+
+
+def _replay_peak(path):
+    """``forcerl replay PATH`` as its own process: (CompletedProcess, its peak RSS [bytes])."""
+    import subprocess
+    import sys
+
+    from clirun import ENV
+
+    wrapper = ("import resource, subprocess, sys; r = subprocess.run(sys.argv[1:]); "
+               "print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss * 1024); "
+               "sys.exit(r.returncode)")
+    res = subprocess.run([sys.executable, "-c", wrapper, sys.executable, "-m", "forcerl_cli",
+                          "replay", str(path)], env=ENV, capture_output=True, text=True,
+                         timeout=300)
+    return res, int(res.stdout.strip().splitlines()[-1])
+
+
+# case 16: a zstd bomb is refused before its decompressed bytes are allocated
+@pytest.mark.slow
+def test_mcap_zstd_bomb_is_refused_before_it_is_allocated(in_tmp, monkeypatch, tiny):
+    import zstandard
+
+    real = zstandard.compress
+    first = []
+
+    def bomb_first(data, *args, **kwargs):
+        first.append(len(data))
+        return _bomb(data) if len(first) == 1 else real(data, *args, **kwargs)
+
+    path = _traced_run(in_tmp, monkeypatch, tiny, bomb_first)
+    assert path.stat().st_size < 1 << 20 and first
+    res, peak = _replay_peak(path)
+    assert res.returncode == 2 and "Traceback" not in res.stderr, res.stderr
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and "decompresses to more than" in lines[0], res.stderr
+    assert peak < 1 << 30  # the 2 GiB the frame claims were never allocated
+
+
+@pytest.mark.slow
+def test_mcap_chunk_claiming_gigabytes_is_refused(in_tmp, monkeypatch, tiny):
+    import struct
+
+    from mcap.reader import make_reader
+
+    path = _traced_run(in_tmp, monkeypatch, tiny)
+    with open(path, "rb") as f:
+        first = min(c.chunk_start_offset for c in make_reader(f).get_summary().chunk_indexes)
+    data = bytearray(path.read_bytes())
+    struct.pack_into("<Q", data, first + 9 + 16, 4_400_000_000)
+    path.write_bytes(bytes(data))
+    res, peak = _replay_peak(path)
+    assert res.returncode == 2 and "Traceback" not in res.stderr, res.stderr
+    assert "a chunk claims 4.1 GiB decompressed" in res.stderr
+    assert peak < 1 << 30

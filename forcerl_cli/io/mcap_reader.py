@@ -140,12 +140,13 @@ def _read_channels(f: Any, path: Path, summary: Any, channels: dict[int, Any]
                    ) -> dict[int, list[dict[str, np.ndarray]]]:
     """Every chunk's messages of ``channels``, decoded in bulk, per channel id."""
     parts: dict[int, list[dict[str, np.ndarray]]] = {cid: [] for cid in channels}
+    budget = _Budget(path)
     try:
         for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
             ids = [cid for cid in ci.message_index_offsets if cid in channels]
             if not ids:
                 continue
-            data = _read_chunk(f, ci)
+            data = _read_chunk(f, ci, budget)
             for cid in ids:
                 offsets = _message_offsets(f, ci.message_index_offsets[cid])
                 parts[cid].append(_decode(data, offsets, TOPICS[channels[cid].topic]))
@@ -156,6 +157,31 @@ def _read_channels(f: Any, path: Path, summary: Any, channels: dict[int, Any]
     return parts
 
 
+MAX_CHUNK_BYTES = 64 << 20
+"""the largest decompressed chunk read (``McapWriter`` writes chunks of about 1 MiB)"""
+
+
+class _Budget:
+    """The decompressed bytes of a trace, bounded before each chunk is allocated: a chunk
+    at most ``MAX_CHUNK_BYTES``, and all of them (the decoded columns take about as much
+    again) within the memory limit (``resources.limit``).  A 54 KB zstd bomb claiming
+    gigabytes is refused from its header, not discovered after the allocation."""
+
+    def __init__(self, path: Path) -> None:
+        self.path, self.total = path, 0
+
+    def take(self, usize: int) -> None:
+        from forcerl_cli.io import resources
+
+        if usize > MAX_CHUNK_BYTES:
+            raise ValueError(f"a chunk claims {resources.human(usize)} decompressed, more "
+                             f"than the {resources.human(MAX_CHUNK_BYTES)} forcerl writes")
+        self.total += usize
+        resources.check(resources.Estimate({
+            "decompressed trace": (2 * self.total, "the trace (replay fewer sessions)")}),
+            f"reading {self.path}")
+
+
 def empty_columns(schema: str) -> dict[str, np.ndarray]:
     cols = {"log_time": np.zeros(0, np.int64), "sequence": np.zeros(0, np.int64)}
     for name, kind, _ in SCHEMAS[schema]:
@@ -163,7 +189,7 @@ def empty_columns(schema: str) -> dict[str, np.ndarray]:
     return cols
 
 
-def _read_chunk(f: Any, ci: Any) -> np.ndarray:
+def _read_chunk(f: Any, ci: Any, budget: _Budget) -> np.ndarray:
     f.seek(ci.chunk_start_offset)
     raw = f.read(ci.chunk_length)
     if len(raw) != ci.chunk_length or raw[0] != 0x06:
@@ -174,15 +200,24 @@ def _read_chunk(f: Any, ci: Any) -> np.ndarray:
     pos = 9 + 32 + clen
     rlen = struct.unpack_from("<Q", raw, pos)[0]
     body = raw[pos + 8:pos + 8 + rlen]
-    try:
+    budget.take(usize)
+    try:  # never more than usize + 1 bytes out, whatever the frame says of itself
         if comp == "zstd":
             import zstandard
 
-            data = zstandard.ZstdDecompressor().decompress(body, max_output_size=usize)
+            with zstandard.ZstdDecompressor().stream_reader(body) as reader:
+                pieces, got = [], 0
+                while got <= usize:
+                    piece = reader.read(usize + 1 - got)
+                    if not piece:
+                        break
+                    pieces.append(piece)
+                    got += len(piece)
+                data = b"".join(pieces)
         elif comp == "lz4":
             import lz4.frame
 
-            data = lz4.frame.decompress(body)
+            data = lz4.frame.LZ4FrameDecompressor().decompress(body, max_length=usize + 1)
         elif comp == "":
             data = body
         else:
@@ -191,6 +226,9 @@ def _read_chunk(f: Any, ci: Any) -> np.ndarray:
         raise
     except Exception as exc:  # zstandard.ZstdError, lz4's RuntimeError
         raise ValueError(f"chunk does not decompress: {exc}") from None
+    if len(data) > usize:
+        raise ValueError(f"a chunk decompresses to more than the {usize} bytes its header "
+                         "says (stopped there)")
     if len(data) != usize or (crc != 0 and zlib.crc32(data) != crc):
         raise ValueError("chunk CRC mismatch: the file was damaged")
     return np.frombuffer(data, np.uint8)
