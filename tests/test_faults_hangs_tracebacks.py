@@ -194,3 +194,16 @@ def test_mcap_chunk_claiming_gigabytes_is_refused(in_tmp, monkeypatch, tiny):
     assert res.returncode == 2 and "Traceback" not in res.stderr, res.stderr
     assert "a chunk claims 4.1 GiB decompressed" in res.stderr
     assert peak < 1 << 30
+
+
+# case 21: replay of a valid MCAP whose protobuf message is garbage is one line
+def test_replay_of_a_bad_protobuf_message_is_one_line(in_tmp, monkeypatch, tiny):
+    from forcerl_cli.io import mcap_writer
+
+    monkeypatch.setattr(mcap_writer, "encode_message", lambda schema, values: b"\x0a\xff\xff")
+    res = invoke("evaluate", "--experiment", tiny, "--start", "1,1", "--out", "res")
+    monkeypatch.undo()
+    assert res.exit_code == 0, res.output
+    trace = next(in_tmp.glob("res/eval/*/eval.mcap"))
+    line = one_line(invoke("replay", trace))
+    assert "eval.mcap: corrupt" in line and "protobuf" in line

@@ -270,11 +270,16 @@ def _decode(data: np.ndarray, offsets: np.ndarray, schema: str) -> dict[str, np.
                 for name, kind, _ in SCHEMAS[schema]:
                     cols[name] = rows[name].astype(bool) if kind == "bool" else rows[name].copy()
                 return cols
+    from google.protobuf.message import DecodeError
+
     cls = message_class(schema)
     msgs = []
     raw = data.tobytes() if len(offsets) else b""
     for o, s in zip(offsets.tolist(), size.tolist(), strict=True):
-        msgs.append(cls.FromString(raw[o + MSG_HDR:o + MSG_HDR + s]))
+        try:
+            msgs.append(cls.FromString(raw[o + MSG_HDR:o + MSG_HDR + s]))
+        except DecodeError as exc:  # a valid MCAP record holding no valid message
+            raise ValueError(f"a {schema} message is not valid protobuf: {exc}") from None
     for name, kind, _ in SCHEMAS[schema]:
         vals = [getattr(m, name) for m in msgs]
         cols[name] = np.array(vals, dtype=object if kind == "str" else
