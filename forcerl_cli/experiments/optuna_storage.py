@@ -14,8 +14,11 @@
 Relational storages get a heartbeat: every running trial's worker writes one every
 ``heartbeat`` seconds, and a trial silent for ``3 heartbeat`` is failed and queued again
 (once) with the same parameters by whichever worker looks next.  On top of that, every
-trial records its host and process id, so a worker on the same host fails and requeues
-the trial of a dead process at once, on any storage (the journal file has no heartbeat).
+trial records its worker: a random UUID per worker process, the process table it ran in
+(the boot's id and the PID namespace: two containers with one hostname differ), its PID
+and the PID's start time, and the host for messages; a worker that sees the same process
+table fails and requeues the trial of a dead process at once, on any storage (the journal
+file has no heartbeat), and never the trial of a live worker it cannot see.
 A server that cannot be reached is one line after ``CONNECT_TIMEOUT`` seconds.
 """
 
@@ -231,10 +234,47 @@ def database_lost(url: str) -> Iterator[None]:
 
 
 # -- who runs a trial --------------------------------------------------------------------
+_worker_id: list[tuple[int, str]] = []  # (pid, id): a forked child makes its own
+
+
+def worker_id() -> str:
+    """This worker process's identity: a random UUID, made once per process (never shared
+    with a forked child), so two workers never share one, whatever their host and PID."""
+    import uuid
+
+    if not _worker_id or _worker_id[0][0] != os.getpid():
+        _worker_id[:] = [(os.getpid(), uuid.uuid4().hex)]
+    return _worker_id[0][1]
+
+
+def _machine() -> str:
+    """Which process table this process sees: the boot's random id and the inode of this
+    PID namespace.  Two containers with the same hostname differ here, so a worker judges
+    by PID only the processes it can see (the others are left to the heartbeat)."""
+    try:
+        with open("/proc/sys/kernel/random/boot_id") as fh:
+            boot = fh.read().strip()
+        return f"{boot}/{os.stat('/proc/self/ns/pid').st_ino}"
+    except OSError:
+        return ""
+
+
+def _started(pid: int) -> int | None:
+    """The start time of process ``pid`` (clock ticks since boot), or None: with the PID it
+    names one process, even after the PID is reused."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return int(fh.read().rsplit(")", 1)[1].split()[19])
+    except (OSError, ValueError, IndexError):
+        return None
+
+
 def worker_tag(trial_number: int) -> dict[str, Any]:
     """The ``worker`` user attribute of a trial (a retried copy inherits its original's
-    attributes; the trial number tells whose they are)."""
-    return {"host": socket.gethostname(), "pid": os.getpid(), "trial": trial_number}
+    attributes; the trial number tells whose they are): the worker's UUID, its process
+    table (``_machine``), PID and start time, and the host and PID for messages."""
+    return {"id": worker_id(), "host": socket.gethostname(), "pid": os.getpid(),
+            "machine": _machine(), "started": _started(os.getpid()), "trial": trial_number}
 
 
 def _alive(pid: int) -> bool:
@@ -252,34 +292,58 @@ def _alive(pid: int) -> bool:
         return True
 
 
+def _gone(w: dict[str, Any]) -> bool:
+    """Whether the worker of tag ``w`` has certainly died: it ran in this process table
+    and its process is gone (or its PID now names another process).  A worker this process
+    cannot see (another container, another machine, an old tag) is never judged here."""
+    machine = _machine()
+    pid = w.get("pid")
+    if not machine or w.get("machine") != machine or not isinstance(pid, int) or \
+            isinstance(pid, bool) or w.get("id") == worker_id():
+        return False
+    if not _alive(pid):
+        return True
+    return w.get("started") is not None and _started(pid) not in (None, w["started"])
+
+
 def optimize(study: Any, objective: Callable[[Any], float], say: Callable[[str], None],
              **kwargs: Any) -> None:
     """``study.optimize(objective, **kwargs)``, going on when a trial this worker ran was
     ended meanwhile by another worker (failed as stale when this worker's heartbeat stalled
     past the grace period, e.g. on a suspended machine): Optuna then cannot store the
-    result and raises; the result is dropped, and the retry that failing queued runs the
-    trial again."""
-    returned: list[int] = []  # the trial whose objective returned last
+    result, whether the objective returned, was pruned or failed, and raises; the result is
+    dropped, and the retry that failing queued runs the trial again.  An exception of the
+    objective other than a pruning, a signal or one of ``catch`` is raised as it was."""
+    import optuna
+
+    current: list[int] = []  # the trial whose objective ran last
+    raised: list[BaseException] = []  # what it raised, if anything
 
     def tracked(trial: Any) -> float:
-        returned.clear()
-        value = objective(trial)
-        returned.append(trial._trial_id)
-        return value
+        current[:] = [trial._trial_id]
+        raised.clear()
+        try:
+            return objective(trial)
+        except BaseException as exc:
+            raised.append(exc)
+            raise
 
     try:
         study.optimize(tracked, **kwargs)
     except (ValueError, AssertionError) as exc:
-        # storing the result failed: "Cannot tell a COMPLETE trial." (or, for a failed one,
+        # storing the result failed: "Cannot tell a FAIL trial." (or, for a failed one,
         # the assertion Optuna's logging of it trips over)
         told = str(exc).startswith("Cannot tell a") or str(exc) == "Should not reach."
-        if not (told and returned):
+        if not (told and current) or (raised and raised[0] is exc):
             raise
-        t = study._storage.get_trial(returned[0])
+        t = study._storage.get_trial(current[0])
         if not t.state.is_finished():
             raise
         say(f"trial {t.number} was ended by another worker while this one ran it "
             f"(now {t.state.name.lower()}); its result is dropped, the retry runs it")
+        expected = (optuna.TrialPruned, KeyboardInterrupt, *kwargs.get("catch", ()))
+        if raised and not isinstance(raised[0], expected):
+            raise raised[0] from None
 
 
 def work(open_study: Callable[[], Any],
@@ -326,17 +390,16 @@ def reap_dead_trials(study: Any) -> list[int]:
     import optuna
     from optuna.trial import TrialState
 
-    host = socket.gethostname()
     storage = study._storage
     failed = []
     for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
         w = t.user_attrs.get("worker") or {}
-        if w.get("host") != host or w.get("trial") != t.number or \
-                not isinstance(w.get("pid"), int) or _alive(w["pid"]):
+        if not isinstance(w, dict) or w.get("trial") != t.number or not _gone(w):
             continue
         try:  # the reason first: a finished trial takes no attributes
             storage.set_trial_user_attr(t._trial_id, "failure",
-                                        f"worker process {w['pid']} on {host} died mid-trial")
+                                        f"worker process {w['pid']} on {w.get('host')} "
+                                        f"(worker {w.get('id')}) died mid-trial")
             if not storage.set_trial_state_values(t._trial_id, state=TrialState.FAIL):
                 continue
         except optuna.exceptions.UpdateFinishedTrialError:
