@@ -207,3 +207,24 @@ def test_replay_of_a_bad_protobuf_message_is_one_line(in_tmp, monkeypatch, tiny)
     trace = next(in_tmp.glob("res/eval/*/eval.mcap"))
     line = one_line(invoke("replay", trace))
     assert "eval.mcap: corrupt" in line and "protobuf" in line
+
+
+# case 21: an override into a section the file gives as a scalar is one line
+@pytest.mark.parametrize("section,override", [("learning", "learning.alpha=0.2"),
+                                              ("sb3", "sb3.learning_rate=0.001")])
+def test_override_into_a_scalar_section_is_one_line(in_tmp, section, override):
+    (in_tmp / "five.yaml").write_text(f"name: five\n{section}: 5\n")
+    line = one_line(invoke("validate", "five.yaml", override))
+    assert f"{section} = 5 in the file is not a mapping of keys" in line
+
+
+# case 21: a bare preset name is the preset, even beside a folder (or file) of that name
+def test_preset_name_wins_over_a_folder_of_that_name(in_tmp):
+    (in_tmp / "fast").mkdir()  # cd runs && forcerl validate fast: runs/fast/ holds its runs
+    res = invoke("validate", "fast")
+    assert res.exit_code == 0 and "# fast: valid" in res.stdout, res.output
+    (in_tmp / "fast").rmdir()
+    (in_tmp / "fast").write_text("name: mine\n")
+    assert "# fast: valid" in invoke("validate", "fast").stdout
+    mine = invoke("validate", "./fast")  # a path names the file
+    assert mine.exit_code == 0 and "# mine: valid" in mine.stdout, mine.output

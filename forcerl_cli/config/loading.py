@@ -9,6 +9,7 @@ robustness suites, sweep spaces): one loader, one did-you-mean.
 from __future__ import annotations
 
 import json
+import os
 import re
 from collections.abc import Iterable, Mapping
 from dataclasses import fields
@@ -55,6 +56,11 @@ def apply_overrides(raw: dict[str, Any], overrides: Iterable[str]) -> dict[str, 
                                 f"{suggest(path[0], list(TOP_LEVEL) + list(SECTIONS))}")
                 continue
             raw[path[0]] = value
+        elif (len(path) == 2 and (path[0] in SECTIONS or path[0] == SB3_SECTION)
+              and not isinstance(raw.get(path[0]) or {}, dict)):
+            # learning: 5 in the file: an override cannot set a key in it
+            problems.append(f"override {text!r}: {path[0]} = {raw[path[0]]!r} in the file is "
+                            "not a mapping of keys")
         elif len(path) == 2 and path[0] == SB3_SECTION:
             sec = raw.setdefault(SB3_SECTION, {}) or {}
             raw[SB3_SECTION] = sec
@@ -87,10 +93,15 @@ def preset_names() -> list[str]:
 
 
 def resolve_experiment(name: str | Path) -> Path:
-    """A file path as given, or a built-in preset's path for a bare preset name."""
+    """A file path as given, or a built-in preset's path for a bare preset name.
+
+    A bare name (no folder, no suffix) that is a preset's is the preset, even where a file
+    or folder of that name exists here (``cd runs && forcerl train fast``: runs/fast/ is
+    the preset's runs, not an experiment); ``./fast`` names the file."""
     path = Path(name)
-    bare = path.suffix == "" and len(path.parts) == 1
-    if bare and not path.exists() and path.name in preset_names():
+    bare = path.suffix == "" and len(path.parts) == 1 and os.sep not in str(name) \
+        and "/" not in str(name)
+    if bare and path.name in preset_names():
         return preset_path(path.name)
     return path
 
