@@ -228,3 +228,44 @@ def test_preset_name_wins_over_a_folder_of_that_name(in_tmp):
     assert "# fast: valid" in invoke("validate", "fast").stdout
     mine = invoke("validate", "./fast")  # a path names the file
     assert mine.exit_code == 0 and "# mine: valid" in mine.stdout, mine.output
+
+
+SIGINT_DURING_IMPORT = """\
+import os, signal, sys, time
+
+
+class CtrlC:  # a real SIGINT while the command imports forcerl_cli.cli.main
+    def find_spec(self, name, path=None, target=None):
+        if name == "forcerl_cli.cli.main":
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(5)
+        return None
+
+
+sys.meta_path.insert(0, CtrlC())
+"""
+
+
+# case 21: Ctrl-C while the console entry point still imports: one line, exit 130
+@pytest.mark.parametrize("how", ["script", "module"])
+def test_ctrl_c_during_the_imports_is_one_line_exit_130(tmp_path, how):
+    import os
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from clirun import ENV
+
+    (tmp_path / "sitecustomize.py").write_text(SIGINT_DURING_IMPORT)
+    script = shutil.which("forcerl", path=str(Path(sys.executable).parent))
+    assert script is not None
+    cmd = [script, "--help"] if how == "script" else [sys.executable, "-m", "forcerl_cli",
+                                                      "--help"]
+    env = dict(ENV, PYTHONPATH=os.pathsep.join([str(tmp_path), ENV.get("PYTHONPATH", "")]))
+    res = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=120,
+                         cwd=tmp_path)
+    assert res.returncode == 130, (res.returncode, res.stderr)
+    assert res.stderr.strip().splitlines() == [
+        "error: interrupted (Ctrl-C) while starting; nothing was done"], res.stderr
+    assert res.stdout == ""
