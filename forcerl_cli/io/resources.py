@@ -4,8 +4,9 @@
 visit counts and guide table, the per-step log of the largest chunk of episodes
 (``learning.train`` caps a chunk at 100,000 episodes), the episode rows pending between
 two checkpoints (a million at most), the replay store of transitions
-(``learning.replay_sweeps`` > 0: every transition of the run, copied once as it grows) and
-the trace buffers.
+(``learning.replay_sweeps`` > 0: every transition of the run, copied once as it grows),
+the trace buffers and a DQN's replay buffer (``sb3.buffer_size`` transitions, allocated
+whole and written whole by every checkpoint).
 ``evaluation_estimate`` does the same for ``forcerl evaluate`` (one 1 ms record per traced
 start held in memory, or one at a time when the starts stream to the trace file, whose
 size ``check_trace_disk`` bounds by the free disk space).  ``check`` refuses an estimate
@@ -124,10 +125,29 @@ def training_estimate(cfg, n_episodes: int) -> Estimate:  # cfg: ExperimentConfi
                          "--checkpoint-seconds"),
         "trace buffers": (chunk * steps * TRACE_BYTES_PER_STEP, "episodes.steps"),
     }
+    buffer = replay_buffer_bytes(cfg)
+    if buffer:
+        # held, and serialised once more when a checkpoint writes replay_buffer.pkl
+        parts["replay buffer"] = (2 * buffer, "sb3.buffer_size")
     if lr.replay_sweeps:
         parts["transition store"] = (2 * n_episodes * steps * N_TRANS * 8,
                                      "learning.replay_sweeps (0 = no store) or episodes.count")
     return Estimate(parts)
+
+
+OBS_COLUMNS = 13  # the continuous observation's columns (envs.wallpush.observation_space)
+
+
+def replay_buffer_bytes(cfg) -> int:  # cfg: ExperimentConfig
+    """The bytes of an off-policy SB3 agent's replay buffer (a DQN's): SB3 allocates all of
+    ``sb3.buffer_size`` transitions at once (observation and next observation, the action,
+    reward, done and timeout), however few the run fills, and ``replay_buffer.pkl`` holds
+    all of it; 0 for the table and the on-policy agents."""
+    if cfg.learning.algorithm != "dqn":
+        return 0
+    size = int((cfg.sb3 or {}).get("buffer_size", 0) or 0)
+    obs = 8 if cfg.learning.observation == "discrete" else 4 * OBS_COLUMNS
+    return int(min(size * (2 * obs + 8 + 3 * 4), 2**62))
 
 
 def evaluation_estimate(cfg, n_starts: int, duration: float, n_traced: int,
