@@ -4,16 +4,23 @@ evaluations.csv checked before a resume appends to them, run.json checked agains
 episodes.csv for every learner, no evaluation result replaced by a different one, and two
 runs started in the same second each in their own folder."""
 
+import contextlib
 import json
+import os
 import shutil
 from pathlib import Path
 
 import pytest
-from clirun import invoke
+from clirun import cli, invoke, one_error_line
 
+from forcerl_cli.config import load_experiment
 from forcerl_cli.errors import CheckpointError, StorageError
 from forcerl_cli.io import storage
+from forcerl_cli.learners.select import learner_for
 from forcerl_cli.runs import evaluations
+from forcerl_cli.runs.folder import RunFolder
+from forcerl_cli.runs.training import train_run
+from forcerl_cli.sim.layouts import EPISODES
 
 
 def exit_2_one_line(res):
@@ -156,3 +163,93 @@ def test_an_sb3_run_json_must_agree_with_episodes_csv(sb3_run, tmp_path, how):
                     ["evaluate", run, "--starts", "2", "--out", tmp_path / "ev"]):
         line = exit_2_one_line(invoke(*command))
         assert "episodes.csv" in line, line
+
+
+# -- case 8: a full disk at the first append of episodes.csv -----------------------------
+def test_rows_past_the_episode_0_checkpoint_are_dropped_on_open(tmp_path):
+    """A writer killed after its first append but before its checkpoint: the rows go."""
+    cfg = load_experiment("thesis")
+    with RunFolder.create_at(tmp_path / "run", cfg, command="x", learner=learner_for(cfg)):
+        pass
+    storage.append_text(tmp_path / "run" / "episodes.csv", "1,2,3\n",
+                        header=EPISODES.csv_header + "\n")
+    with RunFolder.open(tmp_path / "run", command="y") as run:
+        assert run.learner.episodes_done == 0
+    assert storage.count_episode_rows(tmp_path / "run") == 0
+
+
+@pytest.mark.slow
+def test_disk_full_at_the_first_append_of_episodes_csv(tmp_path):
+    from test_faults_os import tmpfs
+
+    with tmpfs(tmp_path / "disk", "3m") as disk:
+        cfg = load_experiment("thesis")
+        run_dir = disk / "run"
+        with RunFolder.create_at(run_dir, cfg, command="x", learner=learner_for(cfg)):
+            pass  # a run at its episode-0 checkpoint, no episodes.csv yet
+        q0 = (run_dir / "qtable.npz").stat().st_size
+        st = os.statvfs(disk)
+        # room to rewrite the checkpoint, not for the rows of 8000 episodes (~570 kB)
+        (disk / "filler").write_bytes(b"\0" * (st.f_bavail * st.f_frsize
+                                               - (q0 // 4096 + 4) * 4096))
+        res = cli("resume", run_dir, "-n", "8000", "--eval-every", "8000", "--no-trace", "-q",
+                  cwd=tmp_path)
+        line = one_error_line(res)
+        assert "episodes.csv" in line and "No space left on device" in line
+        csv = run_dir / "episodes.csv"
+        assert not csv.exists() or csv.read_text().startswith(EPISODES.csv_header)
+        info = json.loads((run_dir / "run.json").read_text())
+        assert info["status"] == "failed" and "No space left" in info["error"]
+        assert info["episodes_done"] == 0 and "lost_traces" not in info
+        (disk / "filler").unlink()
+        ok = cli("resume", run_dir, "-n", "5", "--json", "--no-trace", cwd=tmp_path)
+        assert ok.returncode == 0, ok.stderr
+        assert json.loads(ok.stdout)["episodes_done"] == 5
+        assert storage.read_episodes(run_dir)["episode"].tolist() == [1, 2, 3, 4, 5]
+
+
+class _FillTheDisk:
+    """A sink whose trace fills the disk during the first chunk (before the first append
+    of episodes.csv), and is lost with it."""
+
+    def __init__(self, disk: Path, run_dir: Path):
+        self.disk, self.path = disk, run_dir / "trace.mcap"
+
+    def chunk(self, cfg, chunk):
+        with (self.disk / "filler").open("wb") as f, contextlib.suppress(OSError):
+            while True:
+                f.write(b"\0" * 4096)
+                f.flush()
+
+    def close(self, status):
+        pass
+
+
+@pytest.mark.slow
+def test_a_disk_filled_before_the_first_append_leaves_no_headless_csv(tmp_path):
+    from test_faults_os import tmpfs
+
+    with tmpfs(tmp_path / "disk", "3m") as disk:
+        cfg = load_experiment("thesis")
+        run_dir = disk / "run"
+        learner = learner_for(cfg)
+        with RunFolder.create_at(run_dir, cfg, command="x", learner=learner) as run, \
+                pytest.raises(StorageError, match="episodes.csv.*No space left"):
+            train_run(run, learner, 50, [_FillTheDisk(disk, run_dir)])
+        assert not (run_dir / "episodes.csv").exists()  # never a file without its header
+        info = json.loads((run_dir / "run.json").read_text())
+        assert info["status"] == "failed" and "No space left" in info["error"]
+        assert info["episodes_done"] == 0
+        # still full: the next resume fails again, one line, and never exits 0
+        line = one_error_line(cli("resume", run_dir, "-n", "5", "--no-trace", "-q",
+                                  cwd=tmp_path))
+        assert "No space left on device" in line
+        assert not (run_dir / "episodes.csv").exists()
+        (disk / "filler").unlink()
+        ok = cli("resume", run_dir, "-n", "5", "--json", "--no-trace", cwd=tmp_path)
+        assert ok.returncode == 0, ok.stderr
+        info = json.loads((run_dir / "run.json").read_text())
+        lost = info["lost_traces"][0]
+        assert lost["file"] == "trace.mcap" and "failed" in lost["reason"]
+        assert "killed" not in lost["reason"]
+        assert storage.read_episodes(run_dir)["episode"].tolist() == [1, 2, 3, 4, 5]

@@ -196,6 +196,25 @@ def write_run_json(run_dir: Path, info: dict[str, Any]) -> None:
     write_text_atomic(Path(run_dir) / RUN_FILE, json.dumps(info, indent=2) + "\n")
 
 
+def overwrite_run_json(run_dir: Path, info: dict[str, Any]) -> None:
+    """run.json rewritten in place, for when the atomic write has no room (a full disk):
+    the file's own blocks hold its new text, so a failed run can still say so."""
+    path = Path(run_dir) / RUN_FILE
+    data = (json.dumps(info, indent=2) + "\n").encode()
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_NOFOLLOW)
+    except OSError as exc:
+        raise os_error(path, exc) from None
+    try:
+        os.pwrite(fd, data, 0)
+        os.ftruncate(fd, len(data))
+        os.fsync(fd)
+    except OSError as exc:
+        raise os_error(path, exc) from None
+    finally:
+        os.close(fd)
+
+
 def read_run_json(run_dir: Path) -> dict[str, Any]:
     path = Path(run_dir) / RUN_FILE
     try:
@@ -277,10 +296,9 @@ def read_episodes(run_dir: Path, episodes_done: int | None = None) -> dict[str, 
     body = lines[1:] if episodes_done is None else lines[1:episodes_done + 1]
     try:
         data = np.array([[float(v) for v in line.split(",")] for line in body],
-                        dtype=np.float64).reshape(len(body), -1)
+                        dtype=np.float64).reshape(len(body), -1) if body else \
+            np.zeros((0, len(EPISODE_COLUMNS)))
     except ValueError as exc:
         raise CheckpointError(f"{path}: malformed row ({str(exc)[:80]})") from None
-    if not len(body):
-        data = np.zeros((0, len(EPISODE_COLUMNS)))
     checks.check_episodes(path, lines[0], data, EPISODE_COLUMNS)
     return {c: data[:, i] for i, c in enumerate(EPISODE_COLUMNS)}

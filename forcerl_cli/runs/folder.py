@@ -268,5 +268,8 @@ class RunFolder:
     def fail(self, error: str) -> None:
         """Mark the run failed with ``error`` (its last checkpoint stands)."""
         self.set_status(RunStatus.FAILED)
-        with contextlib.suppress(ForcerlError):
+        try:
             self.write_info(error=error)
+        except ForcerlError:  # no room for a new file (disk full): in place, then
+            with contextlib.suppress(ForcerlError):
+                storage.overwrite_run_json(self.path, self.info)

@@ -161,8 +161,11 @@ def _note_lost_trace(run: RunFolder) -> None:
     info.setdefault("lost_traces", []).append({
         "file": open_trace.get("file"), "first_episode": open_trace.get("first_episode"),
         "last_checkpointed_episode": info.get("episodes_done"),
-        "reason": "the session was killed before its trace was closed; its episodes are in "
-                  "episodes.csv and the checkpoint, their trace is lost"})
+        "reason": (f"the session failed ({info.get('error')}) before its trace was closed"
+                   if RunStatus.parse(info.get("status")) == RunStatus.FAILED else
+                   "the session was killed before its trace was closed") +
+                  "; its checkpointed episodes are in episodes.csv and the checkpoint, their "
+                  "trace is lost"})
 
 
 def _begin(s: _Session) -> list[str]:
