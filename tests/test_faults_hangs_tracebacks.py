@@ -269,3 +269,74 @@ def test_ctrl_c_during_the_imports_is_one_line_exit_130(tmp_path, how):
     assert res.stderr.strip().splitlines() == [
         "error: interrupted (Ctrl-C) while starting; nothing was done"], res.stderr
     assert res.stdout == ""
+
+
+# case 13: a valid but almost empty start region is refused at validation, before any kernel
+@pytest.mark.parametrize("command", ["validate", "train", "evaluate"])
+def test_almost_empty_start_region_is_refused(in_tmp, tiny, command):
+    from clirun import cli
+
+    args = ([command, tiny] if command != "evaluate" else
+            [command, "--experiment", tiny, "--starts", 2, "--out", "res"])
+    res = cli(*args, "episodes.start_x_min=0.5999999999999", cwd=in_tmp, timeout=120) \
+        if command != "evaluate" else None
+    if res is None:  # evaluate takes no overrides: the file says it
+        exp = in_tmp / "narrow.yaml"
+        exp.write_text(tiny.read_text() + "  start_x_min: 0.5999999999999\n")
+        res = cli(command, "--experiment", exp, "--starts", 2, "--out", "res", cwd=in_tmp,
+                  timeout=120)
+    lines = res.stderr.strip().splitlines()
+    assert res.returncode == 2 and len(lines) == 1, res.stderr
+    assert "too small to sample" in lines[0] and "episodes.start_x_min" in lines[0]
+    assert not (in_tmp / "runs").exists() and not (in_tmp / "res").exists()
+
+
+NAN_RESET = """\
+import numpy as np
+from forcerl_cli import load_experiment
+from forcerl_cli.envs.wallpush import WallPushEnv
+from forcerl_cli.errors import SimulationError
+from forcerl_cli.sim import kernels
+
+env = WallPushEnv(load_experiment("fast"))
+env.reset(seed=1)
+{edit}
+try:
+    env.reset()
+except SimulationError as exc:
+    print("refused:", exc)
+"""
+
+
+# case 13: every compiled sampling loop is bounded: NaN params, or a region too small, in reset
+@pytest.mark.parametrize("edit", [
+    "env.params[:] = np.nan",
+    "env.params[kernels.P_START_XMIN] = env.params[kernels.P_X1] - 1e-13",
+])
+def test_env_reset_with_unsamplable_params_raises(tmp_path, edit):
+    import subprocess
+    import sys
+
+    from clirun import ENV
+
+    res = subprocess.run([sys.executable, "-c", NAN_RESET.format(edit=edit)], env=ENV,
+                         capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.startswith("refused: no random start found in 1,000,000 draws")
+
+
+def test_python_sampler_is_bounded_too(tiny):
+    import copy
+
+    import numpy as np
+
+    from forcerl_cli import load_experiment
+    from forcerl_cli.errors import SimulationError
+    from forcerl_cli.rl.task import sample_start
+
+    cfg, ep = copy.copy(load_experiment(tiny)), None  # past validation, by force
+    ep = copy.copy(cfg.episodes)
+    object.__setattr__(ep, "start_x_min", float("nan"))
+    object.__setattr__(cfg, "episodes", ep)
+    with pytest.raises(SimulationError, match="no random start found"):
+        sample_start(cfg, np.random.default_rng(0))

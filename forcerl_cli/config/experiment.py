@@ -244,7 +244,41 @@ def _arm_wall_problems(cfg: ExperimentConfig) -> list[str]:
             f"[start_x_min, wall.x1) must lie in front of the wall; must be in "
             f"(-{arm.reach!r}, {wall.x1!r}) [m]"
         )
+    elif not out:
+        out.extend(p for p in [start_region_problem(cfg)] if p)
     return out
+
+
+START_REGION_GRID = 512  # arm angles per joint of the acceptance estimate (262,144 poses)
+MIN_START_ACCEPTANCE = 1e-4
+"""the smallest share of random arm angles that must land in the start region: about 10^4
+draws per start at most, far inside the kernel's 10^6 (``kernels.MAX_START_TRIES``)"""
+
+
+def start_region_problem(cfg: ExperimentConfig) -> str | None:
+    """Why random starts cannot be drawn in ``[episodes.start_x_min, wall.x1)`` (None: they
+    can): the share of arm angles landing there, measured on a fixed grid of the angles
+    the sampler draws (``task.sample_start``: q = pi - 2 pi U, the wall tilted by
+    ``perturbation.wall_tilt``'s low end), is below ``MIN_START_ACCEPTANCE``.  A valid but
+    almost empty region (start_x_min = 0.5999999999999 below x1 = 0.6) would otherwise be
+    sampled forever."""
+    import numpy as np
+
+    arm, wall, ep = cfg.arm, cfg.wall, cfg.episodes
+    n = START_REGION_GRID
+    q = math.pi - 2.0 * math.pi * (np.arange(n) + 0.5) / n
+    q1, q2 = q[:, None], q[None, :]
+    x = arm.l1 * np.cos(q1) + arm.l2 * np.cos(q1 + q2)
+    y = arm.l1 * np.sin(q1) + arm.l2 * np.sin(q1 + q2)
+    tilt = math.radians(cfg.perturbation.wall_tilt.lo)
+    u = wall.x1 + math.cos(tilt) * (x - wall.x1) + math.sin(tilt) * y
+    share = float(np.count_nonzero((ep.start_x_min <= x) & (u < wall.x1))) / (n * n)
+    if share >= MIN_START_ACCEPTANCE:
+        return None
+    return (f"episodes.start_x_min = {ep.start_x_min!r}: the start region [start_x_min, "
+            f"wall.x1 = {wall.x1!r}) is too small to sample ({share:.1e} of random arm "
+            f"angles land in it, at least {MIN_START_ACCEPTANCE:g} needed); lower "
+            "episodes.start_x_min")
 
 
 def _simulation_problems(cfg: ExperimentConfig) -> list[str]:

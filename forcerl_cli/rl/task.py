@@ -70,9 +70,14 @@ def sample_start(cfg: ExperimentConfig, rng: np.random.Generator) -> np.ndarray:
     Draws two uniforms per try, q1 first (the kernels use the same order).
     """
     tilt = math.radians(cfg.perturbation.wall_tilt.lo)
-    while True:
+    for _ in range(1_000_000):  # kernels.MAX_START_TRIES: then an error, as the kernel's
         q = np.array([math.pi - TWO_PI * rng.random(), math.pi - TWO_PI * rng.random()])
         p = forward_kinematics(cfg.arm, q)
         # in front of stage 1 in the (tilted) wall's frame
         if cfg.episodes.start_x_min <= p[0] and to_wall_frame(cfg.wall, tilt, p)[0] < cfg.wall.x1:
             return q
+    from forcerl_cli.errors import SimulationError
+
+    raise SimulationError("no random start found in 1,000,000 draws: the start region "
+                          "[episodes.start_x_min, wall.x1) is empty or too small to sample, "
+                          "or the parameters are not finite")

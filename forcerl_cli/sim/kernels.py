@@ -23,6 +23,7 @@ import numpy as np
 from numba import njit, prange
 
 from forcerl_cli.config import ExperimentConfig
+from forcerl_cli.errors import SimulationError
 from forcerl_cli.sim.contact import WALL_SLIP
 from forcerl_cli.sim.layouts import (  # noqa: F401 (EV_*, O_* are used by the envs too)
     BLOWN_UP,
@@ -128,7 +129,11 @@ from forcerl_cli.sim.layouts import (  # noqa: F401 (EV_*, O_* are used by the e
 from forcerl_cli.sim.model import COULOMB_SMOOTHING
 from forcerl_cli.sim.perturbation import Draw, delay_substeps, effective_config
 
-COMPILED_IN = "f0a6d5482f1069d0"
+MAX_START_TRIES = 1_000_000
+"""draws of ``sample_start`` before it gives up (validation asks for a start region that
+takes at most ~10^4 draws: ``config.start_region_problem``)"""
+
+COMPILED_IN = "ded5f6bdf5b0fdca"
 """Digest of every constant numba compiles into these kernels: the upper-case names of this
 module, its own and those it imports from ``layouts``, ``contact`` and ``model``.  numba keys
 its on-disk cache on the bytes of this file alone, so a constant changed in another module
@@ -543,15 +548,26 @@ def measured_state_index(p, st, rng, tmp):
 
 @njit(cache=True)
 def sample_start(p, rng, st):
-    """mirrors: task.sample_start.  Resets ``st`` to a random start at rest."""
+    """mirrors: task.sample_start.  Resets ``st`` to a random start at rest.
+
+    At most ``MAX_START_TRIES`` draws, then a ``SimulationError``: a start region too small
+    to hit (validation refuses those) or parameters that are not finite (NaN written into
+    an env's ``params``) end in one error, not in a loop no signal interrupts.
+    """
     x1, xmin = p[P_X1], p[P_START_XMIN]
-    while True:
+    found = False
+    for _ in range(MAX_START_TRIES):
         q1 = math.pi - 2.0 * math.pi * rng.random()
         q2 = math.pi - 2.0 * math.pi * rng.random()
         x, y, _, _, _, _, _, _, _, _ = _kin(p, q1, q2)
         u, _ = _to_wall(p, x, y)
         if xmin <= x and u < x1:
+            found = True
             break
+    if not found:
+        raise SimulationError("no random start found in 1,000,000 draws: the start region "
+                              "[episodes.start_x_min, wall.x1) is empty or too small to "
+                              "sample, or the parameters are not finite")
     st[S_Q1], st[S_Q2], st[S_DQ1], st[S_DQ2] = q1, q2, 0.0, 0.0
     st[S_IN_RECESS], st[S_HOLD] = 0.0, 0.0
     if st.shape[0] >= N_STATE:
