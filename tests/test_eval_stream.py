@@ -45,7 +45,8 @@ def test_trace_all_on_many_starts_passes_a_limit_the_held_traces_would_break(
     out = runner.invoke(app, ["evaluate", str(run_dir), "--starts", str(n), "--duration",
                               str(duration), "--trace", "all", "--json"])
     assert out.exit_code == 0, out.output
-    folder = run_dir / "eval" / "greedy"
+    folder = run_dir / "eval" / f"greedy-starts{n}-{duration:g}s"  # named apart
+    monkeypatch.delenv(resources.ENV)  # the limit was the evaluation's, not this check's
     ev = mcap_reader.read_trace(folder / "eval.mcap")  # every chunk CRC checked
     assert ev.count("/eval/run") == n and all(ev.topics["/eval/run"]["traced"])
     rows = np.bincount(ev.topics["/eval/sim"]["run"], minlength=n)

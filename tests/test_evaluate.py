@@ -111,9 +111,9 @@ def test_cli_evaluate_run_and_baselines(tiny, tmp_path, monkeypatch):
     res = invoke("evaluate", run, "--starts", 30, "--baselines")
     assert res.exit_code == 0, res.output
     assert "greedy" in res.stdout and "constant:0" in res.stdout and "95% CI" in res.stdout
-    summary = json.loads((tmp_path / run / "eval" / "greedy" / "summary.json").read_text())
+    summary = json.loads((tmp_path / run / "eval" / "greedy-starts30" / "summary.json").read_text())
     assert summary["n_starts"] == 30 and len(summary["baselines"]) == 2
-    csv = (tmp_path / run / "eval" / "greedy" / "starts.csv").read_text().splitlines()
+    csv = (tmp_path / run / "eval" / "greedy-starts30" / "starts.csv").read_text().splitlines()
     assert len(csv) == 31 and csv[0].startswith("start,q1_rad")
     res = invoke("evaluate", run, "--start", "1,1", "--policy", "constant:0", "--json")
     obj = json.loads(res.stdout)

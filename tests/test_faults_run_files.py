@@ -253,3 +253,26 @@ def test_a_disk_filled_before_the_first_append_leaves_no_headless_csv(tmp_path):
         assert lost["file"] == "trace.mcap" and "failed" in lost["reason"]
         assert "killed" not in lost["reason"]
         assert storage.read_episodes(run_dir)["episode"].tolist() == [1, 2, 3, 4, 5]
+
+
+# -- case 11: an evaluation on other starts or for another duration is named apart --------
+def test_evaluate_on_other_starts_never_replaces_the_protocols_result(run):
+    cfg = load_experiment(run / "config.yaml")
+    assert invoke("evaluate", run).exit_code == 0
+    protocol = (run / "eval" / "greedy" / "summary.json").read_bytes()
+    assert json.loads(protocol)["n_starts"] == cfg.evaluation.starts
+    short = cfg.evaluation.duration / 2
+    for args, name in ((["--starts", 7], "greedy-starts7"),
+                       (["--duration", short], f"greedy-{short:g}s"),
+                       (["--starts", 7, "--duration", short], f"greedy-starts7-{short:g}s")):
+        res = invoke("evaluate", run, *args, "--json")
+        assert res.exit_code == 0, res.output
+        assert (run / "eval" / name / "summary.json").exists(), sorted(
+            p.name for p in (run / "eval").iterdir())
+        assert (run / "eval" / "greedy" / "summary.json").read_bytes() == protocol
+    assert json.loads((run / "eval" / "greedy-starts7" / "summary.json").read_text()
+                      )["n_starts"] == 7
+    # the experiment's own starts and duration, given explicitly, are the protocol's result
+    assert invoke("evaluate", run, "--starts", cfg.evaluation.starts).exit_code == 0
+    assert sorted(p.name for p in (run / "eval").iterdir()) == sorted(
+        ["greedy", "greedy-starts7", f"greedy-{short:g}s", f"greedy-starts7-{short:g}s"])

@@ -206,7 +206,7 @@ def test_cli_train_resume_second_file_and_eval_trace(tiny, tmp_path, monkeypatch
     assert b.topics["/train/episode"]["episode"][0] == 21
     out = runner.invoke(app, ["evaluate", str(run_dir), "--starts", "3", "--trace", "0,2"])
     assert out.exit_code == 0, out.output
-    ev = mcap_reader.read_trace(run_dir / "eval" / "greedy" / "eval.mcap")
+    ev = mcap_reader.read_trace(run_dir / "eval" / "greedy-starts3" / "eval.mcap")
     assert ev.kind == "eval" and ev.count("/eval/run") == 3
     n = round(load_experiment(tiny).evaluation.duration / load_experiment(tiny).simulation.dt)
     assert ev.count("/eval/sim") == 2 * n

@@ -117,11 +117,19 @@ def _test_start(sim: CompiledRollout, i: int, q: np.ndarray, hold_force: float |
 
 
 def eval_name(policy: Policy, *, start: tuple[float, float] | None = None,
-              lookup: str = "step", hold_force: float | None = None) -> str:
-    """Default folder name under ``eval/``: ``greedy``, ``constant+0deg-start1_1``, ..."""
+              lookup: str = "step", hold_force: float | None = None,
+              n_starts: int | None = None, duration: float | None = None) -> str:
+    """Default folder name under ``eval/``: ``greedy``, ``constant+0deg-start1_1``,
+    ``greedy-starts7-0.5s``, ...: an evaluation on other starts or for another duration
+    than the experiment's (``n_starts``, ``duration``: None for the experiment's) is
+    named apart, so it never replaces the protocol's result."""
     name = policy.slug
     if start is not None:
         name += f"-start{start[0]:g}_{start[1]:g}"
+    if n_starts is not None:
+        name += f"-starts{n_starts}"
+    if duration is not None:
+        name += f"-{duration:g}s"
     if lookup == "substep":
         name += "-substep"
     if hold_force is not None:

@@ -268,7 +268,16 @@ def _name(req: EvalRequest, cfg: ExperimentConfig, policy: Policy,
           start: tuple[float, float] | None) -> str:
     """The folder name under eval/ (``eval_name``), known before evaluating."""
     lookup = cfg.evaluation.lookup if req.lookup is None else req.lookup
-    return req.name or eval_name(policy, start=start, lookup=lookup, hold_force=req.hold_force)
+    return req.name or eval_name(policy, start=start, lookup=lookup, hold_force=req.hold_force,
+                                 **_apart(req, cfg, start))
+
+
+def _apart(req: EvalRequest, cfg: ExperimentConfig,
+           start: tuple[float, float] | None = None) -> dict[str, Any]:
+    """The starts and duration that name an evaluation apart from the experiment's own."""
+    n = None if start or req.n_starts in (None, cfg.evaluation.starts) else req.n_starts
+    d = None if req.duration in (None, cfg.evaluation.duration) else req.duration
+    return {"n_starts": n, "duration": d}
 
 
 def _baselines(req: EvalRequest, cfg: ExperimentConfig, starts: np.ndarray | None,
@@ -424,7 +433,8 @@ def _evaluate_group(req: EvalRequest, group: Path) -> EvalReport:
             raise CheckpointError(f"{run}: config fingerprint {cfg.fingerprint()} differs from "
                                   f"the group's first run ({cfg0.fingerprint()}); the seeds do "
                                   "not share one physics")
-        name = req.name or eval_name(policy, lookup=r.lookup, hold_force=req.hold_force)
+        name = req.name or eval_name(policy, lookup=r.lookup, hold_force=req.hold_force,
+                                     **_apart(req, cfg))
         write_evaluation(run / "eval" / name, [r], {"run_dir": str(run), "seed": cfg.seed,
                                                      "episodes_done": done})
         per_seed[cfg.seed] = r
