@@ -340,3 +340,13 @@ def test_python_sampler_is_bounded_too(tiny):
     object.__setattr__(cfg, "episodes", ep)
     with pytest.raises(SimulationError, match="no random start found"):
         sample_start(cfg, np.random.default_rng(0))
+
+
+# case 24: the other output paths of the command line refuse control characters too
+@pytest.mark.parametrize("args", [["robustness", "somerun", "--out", "a\nb"],
+                                  ["sweep", "best", "s", "--out", "a\nb.yaml"],
+                                  ["replay", "x.mcap", "--rrd", "a\x1bb.rrd"]])
+def test_other_output_paths_refuse_control_characters(in_tmp, args):
+    line = one_line(invoke(*args))
+    assert "control characters are not allowed" in line
+    assert list(in_tmp.iterdir()) == []

@@ -68,6 +68,14 @@ def finite(value: float | None) -> float | None:
     return value
 
 
+def plain_path(value: Path | None) -> Path | None:
+    """Typer callback: refuse control characters (a newline, an escape) in an output path."""
+    if value is not None and any(ord(c) < 32 or ord(c) == 127 for c in str(value)):
+        raise typer.BadParameter(f"{str(value)!r}: control characters are not allowed in a "
+                                 "path")
+    return value
+
+
 def _set_memory_limit(value: str | None) -> str | None:
     if value is not None:
         import os

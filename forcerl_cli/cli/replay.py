@@ -8,7 +8,7 @@ from pathlib import Path
 
 import typer
 
-from .common import user_errors
+from .common import plain_path, user_errors
 
 _SESSION = re.compile(r"train(\.\d+)?\.mcap")
 
@@ -35,7 +35,8 @@ def replay(
     trace_file: Path = typer.Argument(..., help="A trace written by forcerl (train.mcap, "
                                       "train.2.mcap, eval.mcap), or a folder holding one "
                                       "(a run, an evaluation).", metavar="FILE.mcap"),
-    rrd: Path = typer.Option(None, "--rrd", help="Write the recording here [default: "
+    rrd: Path = typer.Option(None, "--rrd", callback=plain_path,
+                             help="Write the recording here [default: "
                              "FILE.replay.rrd "
                              "beside the trace].", metavar="OUT.rrd"),
     live: bool = typer.Option(False, "--live", help="Stream to a running viewer instead."),

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from .common import emit_json, user_errors
+from .common import emit_json, plain_path, user_errors
 
 
 @user_errors
@@ -15,7 +15,8 @@ def robustness(
                                        metavar="RUN"),
     suite: Path = typer.Option(None, "--suite", help="Suite file [default: the shipped "
                                "experiments/suites/default.yaml]."),
-    out_dir: Path = typer.Option(None, "--out", help="Folder for summary.json, table.md and "
+    out_dir: Path = typer.Option(None, "--out", callback=plain_path,
+                                 help="Folder for summary.json, table.md and "
                                  "success_vs_level.png [default: RUN/robustness/<suite>/ for "
                                  "one target, runs/robustness/<stamp>-<suite>/ for several]."),
     json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),

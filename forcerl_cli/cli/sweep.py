@@ -8,7 +8,7 @@ import typer
 
 from forcerl_cli.sim import kernel_cache
 
-from .common import PRESETS, command_line, emit_json, user_errors
+from .common import PRESETS, command_line, emit_json, plain_path, user_errors
 
 ACTIONS = ("show", "best")
 
@@ -40,7 +40,8 @@ def sweep(
                                     "the intermediate rungs (the last: evaluation.starts)."),
     heartbeat: float = typer.Option(10.0, "--heartbeat", min=1.0, help="Seconds between a "
                                     "running trial's heartbeats; silent 3x as long = failed."),
-    out: Path = typer.Option(None, "--out", help="sweep best: the experiment file to write."),
+    out: Path = typer.Option(None, "--out", callback=plain_path,
+                             help="sweep best: the experiment file to write."),
     top: int = typer.Option(10, "--top", min=1, help="sweep show: rows of the best table."),
     runs_dir: Path = typer.Option(Path("runs"), "--runs-dir",
                                   help="Sweeps go to RUNS_DIR/sweeps/NAME/."),
