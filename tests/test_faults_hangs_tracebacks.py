@@ -350,3 +350,10 @@ def test_other_output_paths_refuse_control_characters(in_tmp, args):
     line = one_line(invoke(*args))
     assert "control characters are not allowed" in line
     assert list(in_tmp.iterdir()) == []
+
+
+def test_journal_of_json_that_is_not_optuna_is_one_line(in_tmp):
+    pytest.importorskip("optuna")
+    (in_tmp / "j.log").write_text('[1, 2]\n{"a": 1}\n')
+    line = one_line(invoke("sweep", "show", "j", "--storage", "journal:j.log"))
+    assert "j.log is not an Optuna journal file" in line

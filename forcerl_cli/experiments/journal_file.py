@@ -35,7 +35,9 @@ def _problem(path: Path, data: bytes) -> str | None:
     good = 0
     for number, line in enumerate(lines, start=1):
         try:
-            json.loads(line)
+            record = json.loads(line)
+            if not isinstance(record, dict) or "op_code" not in record:
+                raise ValueError("not an Optuna journal record")
         except ValueError:  # JSONDecodeError and UnicodeDecodeError
             if good == 0:
                 return f"{path} is not an Optuna journal file (line {number} is not a JSON " \
