@@ -276,3 +276,47 @@ def test_evaluate_on_other_starts_never_replaces_the_protocols_result(run):
     assert invoke("evaluate", run, "--starts", cfg.evaluation.starts).exit_code == 0
     assert sorted(p.name for p in (run / "eval").iterdir()) == sorted(
         ["greedy", "greedy-starts7", f"greedy-{short:g}s", f"greedy-starts7-{short:g}s"])
+
+
+# -- case 12: two runs of one experiment and seed started in the same second --------------
+def test_two_runs_started_in_the_same_second_each_get_a_folder(tmp_path, monkeypatch):
+    """The other run takes the name between this run's choice of it and its rename: this
+    run goes on to the next name, its training kept, nothing hidden left behind."""
+    cfg = load_experiment("thesis")
+    monkeypatch.setattr(storage.time, "strftime", lambda fmt, *a: "20260101-000000")
+    real_rename, raced = os.rename, []
+
+    def rename(src, dst):
+        if not raced and Path(src).name.startswith(".new."):
+            raced.append(dst)  # the other process's run lands in dst first
+            other = Path(dst)
+            other.mkdir(exist_ok=True)
+            (other / "run.json").write_text("{}")
+        return real_rename(src, dst)
+
+    monkeypatch.setattr(os, "rename", rename)
+    with RunFolder.create(cfg, tmp_path / "runs", command="x",
+                          learner=learner_for(cfg)) as run:
+        assert run.path.name == "20260101-000000-s0-2"
+    assert raced and Path(raced[0]).name == "20260101-000000-s0"
+    assert (Path(raced[0]) / "run.json").read_text() == "{}"  # the other's, untouched
+    assert json.loads((run.path / "run.json").read_text())["episodes_done"] == 0
+    assert (run.path / "qtable.npz").exists()
+    assert not [p.name for p in (tmp_path / "runs" / "thesis").iterdir()
+                if p.name.startswith(".")]
+
+
+@pytest.mark.slow
+def test_concurrent_trains_of_one_seed_never_share_or_lose_a_folder(tmp_path):
+    from clirun import spawn
+
+    procs = [spawn("train", "thesis", "-n", "3", "--no-trace", "--json", "--runs-dir",
+                   tmp_path / "runs", cwd=tmp_path) for _ in range(6)]
+    dirs = []
+    for p in procs:
+        out, err = p.communicate(timeout=300)
+        assert p.returncode == 0, err
+        dirs.append(json.loads(out)["run_dir"])
+    assert len(set(dirs)) == 6
+    for d in dirs:
+        assert json.loads((tmp_path / d / "run.json").read_text())["episodes_done"] == 3

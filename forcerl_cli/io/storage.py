@@ -134,16 +134,36 @@ def new_run_dir(cfg: ExperimentConfig, root: Path = Path("runs"),
         stamp = time.strftime("%Y%m%d-%H%M%S") + f"-s{cfg.seed}"
         for i in range(1, 1000):
             d = base / (stamp if i == 1 else f"{stamp}-{i}")
-            if d.exists():
-                continue
-            os.rename(tmp, d)
-            return d
+            if _renamed_to_new(tmp, d):
+                return d
         raise CheckpointError(f"{base}: cannot create a new folder for {stamp}")
     except BaseException as exc:
         shutil.rmtree(tmp, ignore_errors=True)
         if isinstance(exc, OSError):
-            raise os_error(base, exc, "cannot create the run folder") from None
+            raise StorageError(f"{base}: cannot create the run folder: "
+                               f"{exc.strerror or exc.__class__.__name__}") from None
         raise
+
+
+def _renamed_to_new(tmp: Path, d: Path) -> bool:
+    """Rename the folder ``tmp`` to ``d`` if no one else holds that name, else False.
+
+    The name is claimed first by creating it (``mkdir`` is atomic: of two runs started in
+    the same second, one gets it); renaming a folder over its own empty claim is atomic too.
+    A name taken in between (by a writer that renames without claiming) is given up."""
+    try:
+        d.mkdir()
+    except FileExistsError:
+        return False
+    try:
+        os.rename(tmp, d)
+    except OSError as exc:
+        if exc.errno in (errno.EEXIST, errno.ENOTEMPTY):
+            return False  # not ours any more: leave it to its owner
+        with contextlib.suppress(OSError):
+            d.rmdir()
+        raise
+    return True
 
 
 def check_folder_name(path: Path) -> None:
