@@ -357,3 +357,11 @@ def test_journal_of_json_that_is_not_optuna_is_one_line(in_tmp):
     (in_tmp / "j.log").write_text('[1, 2]\n{"a": 1}\n')
     line = one_line(invoke("sweep", "show", "j", "--storage", "journal:j.log"))
     assert "j.log is not an Optuna journal file" in line
+
+
+def test_start_region_shrunk_by_the_wall_offset_is_refused(in_tmp):
+    (in_tmp / "shifted.yaml").write_text(
+        "name: shifted\nepisodes:\n  start_x_min: 0.55\nperturbation:\n"
+        "  wall_x_offset: [-0.0499999999999, 0.0]\n")
+    line = one_line(invoke("validate", "shifted.yaml"))
+    assert "wall.x1 + perturbation.wall_x_offset = 0.5500000000001) is too small" in line

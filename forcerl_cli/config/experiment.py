@@ -265,18 +265,22 @@ def start_region_problem(cfg: ExperimentConfig) -> str | None:
     import numpy as np
 
     arm, wall, ep = cfg.arm, cfg.wall, cfg.episodes
+    x1 = wall.x1 + min(0.0, cfg.perturbation.wall_x_offset.lo)  # the nearest wall drawn
+    if x1 <= ep.start_x_min:
+        return None  # perturbation_problems says so
     n = START_REGION_GRID
     q = math.pi - 2.0 * math.pi * (np.arange(n) + 0.5) / n
     q1, q2 = q[:, None], q[None, :]
     x = arm.l1 * np.cos(q1) + arm.l2 * np.cos(q1 + q2)
     y = arm.l1 * np.sin(q1) + arm.l2 * np.sin(q1 + q2)
     tilt = math.radians(cfg.perturbation.wall_tilt.lo)
-    u = wall.x1 + math.cos(tilt) * (x - wall.x1) + math.sin(tilt) * y
-    share = float(np.count_nonzero((ep.start_x_min <= x) & (u < wall.x1))) / (n * n)
+    u = x1 + math.cos(tilt) * (x - x1) + math.sin(tilt) * y
+    share = float(np.count_nonzero((ep.start_x_min <= x) & (u < x1))) / (n * n)
     if share >= MIN_START_ACCEPTANCE:
         return None
     return (f"episodes.start_x_min = {ep.start_x_min!r}: the start region [start_x_min, "
-            f"wall.x1 = {wall.x1!r}) is too small to sample ({share:.1e} of random arm "
+            f"{'wall.x1' if x1 == wall.x1 else 'wall.x1 + perturbation.wall_x_offset'} = "
+            f"{x1!r}) is too small to sample ({share:.1e} of random arm "
             f"angles land in it, at least {MIN_START_ACCEPTANCE:g} needed); lower "
             "episodes.start_x_min")
 
