@@ -9,6 +9,7 @@ cross-field rules) and raises one ``ConfigError`` listing them all, one line eac
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import math
@@ -255,6 +256,20 @@ MIN_START_ACCEPTANCE = 1e-4
 draws per start at most, far inside the kernel's 10^6 (``kernels.MAX_START_TRIES``)"""
 
 
+@functools.lru_cache(maxsize=256)
+def _start_share(l1: float, l2: float, x1: float, x_min: float, tilt: float) -> float:
+    """The share of the grid's arm angles whose tool lies in [x_min, x1) (wall frame)."""
+    import numpy as np
+
+    n = START_REGION_GRID
+    q = math.pi - 2.0 * math.pi * (np.arange(n) + 0.5) / n
+    q1, q2 = q[:, None], q[None, :]
+    x = l1 * np.cos(q1) + l2 * np.cos(q1 + q2)
+    y = l1 * np.sin(q1) + l2 * np.sin(q1 + q2)
+    u = x1 + math.cos(tilt) * (x - x1) + math.sin(tilt) * y
+    return float(np.count_nonzero((x_min <= x) & (u < x1))) / (n * n)
+
+
 def start_region_problem(cfg: ExperimentConfig) -> str | None:
     """Why random starts cannot be drawn in ``[episodes.start_x_min, wall.x1)`` (None: they
     can): the share of arm angles landing there, measured on a fixed grid of the angles
@@ -262,20 +277,12 @@ def start_region_problem(cfg: ExperimentConfig) -> str | None:
     ``perturbation.wall_tilt``'s low end), is below ``MIN_START_ACCEPTANCE``.  A valid but
     almost empty region (start_x_min = 0.5999999999999 below x1 = 0.6) would otherwise be
     sampled forever."""
-    import numpy as np
-
     arm, wall, ep = cfg.arm, cfg.wall, cfg.episodes
     x1 = wall.x1 + min(0.0, cfg.perturbation.wall_x_offset.lo)  # the nearest wall drawn
     if x1 <= ep.start_x_min:
         return None  # perturbation_problems says so
-    n = START_REGION_GRID
-    q = math.pi - 2.0 * math.pi * (np.arange(n) + 0.5) / n
-    q1, q2 = q[:, None], q[None, :]
-    x = arm.l1 * np.cos(q1) + arm.l2 * np.cos(q1 + q2)
-    y = arm.l1 * np.sin(q1) + arm.l2 * np.sin(q1 + q2)
-    tilt = math.radians(cfg.perturbation.wall_tilt.lo)
-    u = x1 + math.cos(tilt) * (x - x1) + math.sin(tilt) * y
-    share = float(np.count_nonzero((ep.start_x_min <= x) & (u < x1))) / (n * n)
+    share = _start_share(arm.l1, arm.l2, x1, ep.start_x_min,
+                         math.radians(cfg.perturbation.wall_tilt.lo))
     if share >= MIN_START_ACCEPTANCE:
         return None
     return (f"episodes.start_x_min = {ep.start_x_min!r}: the start region [start_x_min, "
