@@ -320,3 +320,16 @@ def test_concurrent_trains_of_one_seed_never_share_or_lose_a_folder(tmp_path):
     assert len(set(dirs)) == 6
     for d in dirs:
         assert json.loads((tmp_path / d / "run.json").read_text())["episodes_done"] == 3
+
+
+def test_rows_past_the_checkpoint_may_be_torn_rows_before_it_may_not(run):
+    path = run / "evaluations.csv"
+    text = path.read_text()  # rows at episodes 10, 20, 30; the checkpoint is at 30
+    path.write_text(text + "40,1,1.0,0.5,0.1,0.9,1,5\n45,2,1.")  # a killed writer's rows
+    with RunFolder.open(run, command="y"):
+        pass
+    assert path.read_text() == text
+    assert evaluations.read_evaluations(run, 20)["episode"].tolist() == [10, 20]
+    path.write_text(text.replace("\n20,", "\nxx,", 1))  # corrupt inside the checkpoint
+    with pytest.raises(CheckpointError, match="row 3"):
+        evaluations.truncate_evaluations(run, 30)

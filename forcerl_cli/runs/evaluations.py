@@ -38,29 +38,44 @@ def append_evaluations(run_dir: Path, rows: Iterable[dict[str, Any]]) -> None:
                 header=",".join(EVAL_COLUMNS) + "\n")
 
 
-def read_evaluations(run_dir: Path) -> dict[str, np.ndarray]:
+def read_evaluations(run_dir: Path, episodes_done: int | None = None
+                     ) -> dict[str, np.ndarray]:
     """``evaluations.csv`` as columns (empty columns without the file), checked: its header,
     numbers only, finite, ``EVAL_COLUMNS`` columns, episodes >= 1 in order, rates in [0, 1],
-    successes within the starts; anything else is one ``CheckpointError`` line."""
+    successes within the starts; anything else is one ``CheckpointError`` line.  With
+    ``episodes_done``, the rows of that checkpoint: rows past it (left by a killed writer,
+    the last one maybe torn) are not part of it."""
     path = Path(run_dir) / EVALUATIONS_FILE
+    return _read(path, episodes_done)[0]
+
+
+def _read(path: Path, until: int | None) -> tuple[dict[str, np.ndarray], list[str]]:
+    """The checked columns and the file's lines (with their ends)."""
     if not path.exists():
-        return {c: np.zeros(0) for c in EVAL_COLUMNS}
+        return {c: np.zeros(0) for c in EVAL_COLUMNS}, []
     try:
         raw = path.read_bytes()
     except OSError as exc:
         raise os_error(path, exc, "cannot read") from None
     try:
-        lines = raw.decode("ascii").splitlines()
+        lines = raw.decode("ascii").splitlines(keepends=True)
     except UnicodeDecodeError:
         raise CheckpointError(f"{path}: not a forcerl evaluations file (not ASCII)") from None
     if not lines:
-        return {c: np.zeros(0) for c in EVAL_COLUMNS}
+        return {c: np.zeros(0) for c in EVAL_COLUMNS}, lines
     if lines[0].strip() != ",".join(EVAL_COLUMNS):
         raise CheckpointError(f"{path}: header {lines[0].strip()[:80]!r} is not "
                               f"{','.join(EVAL_COLUMNS)!r}")
-    data = np.zeros((len(lines) - 1, len(EVAL_COLUMNS)))
-    for i, line in enumerate(lines[1:]):
-        values = line.split(",")
+    body = lines[1:]
+    n = len(body) if until is None else next(
+        (i for i, ln in enumerate(body) if not _at_most(ln, until)), len(body))
+    for i, line in enumerate(body[n:], n):  # past the checkpoint: dropped, never read
+        torn = i == len(body) - 1 and not line.endswith("\n")
+        if not (torn or _at_most(line, None, until)):
+            raise CheckpointError(f"{path}: row {i + 2} is malformed")
+    data = np.zeros((n, len(EVAL_COLUMNS)))
+    for i, line in enumerate(body[:n]):
+        values = line.strip().split(",")
         if len(values) != len(EVAL_COLUMNS):
             raise CheckpointError(f"{path}: row {i + 2} has {len(values)} columns, expected "
                                   f"{len(EVAL_COLUMNS)}")
@@ -70,7 +85,16 @@ def read_evaluations(run_dir: Path) -> dict[str, np.ndarray]:
             raise CheckpointError(f"{path}: row {i + 2} is malformed ({str(exc)[:80]})"
                                   ) from None
     _check_rows(path, data)
-    return {c: data[:, i] for i, c in enumerate(EVAL_COLUMNS)}
+    return {c: data[:, i] for i, c in enumerate(EVAL_COLUMNS)}, lines
+
+
+def _at_most(line: str, most: int | None, above: int | None = None) -> bool:
+    """The row's episode is an integer <= ``most`` (or > ``above``)."""
+    try:
+        episode = int(line.split(",", 1)[0])
+    except ValueError:
+        return False
+    return episode <= most if most is not None else episode > (above or 0)
 
 
 def _check_rows(path: Path, data: np.ndarray) -> None:
@@ -96,14 +120,9 @@ def _check_rows(path: Path, data: np.ndarray) -> None:
 
 def truncate_evaluations(run_dir: Path, episodes_done: int) -> None:
     """Drop rows evaluated after ``episodes_done`` (a run killed before its checkpoint);
-    the file is checked first (``read_evaluations``)."""
+    the rows kept are checked first (``read_evaluations``)."""
     path = Path(run_dir) / EVALUATIONS_FILE
-    episode = read_evaluations(run_dir)["episode"]
-    keep = int((episode <= episodes_done).sum())
-    if keep == len(episode):
-        return
-    try:
-        lines = path.read_text().splitlines(keepends=True)
-    except OSError as exc:
-        raise os_error(path, exc, "cannot read") from None
-    write_text_atomic(path, "".join(lines[:1 + keep]))
+    cols, lines = _read(path, episodes_done)
+    keep = len(cols["episode"])
+    if lines and keep < len(lines) - 1:
+        write_text_atomic(path, "".join(lines[:1 + keep]))
