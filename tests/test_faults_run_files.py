@@ -333,3 +333,15 @@ def test_rows_past_the_checkpoint_may_be_torn_rows_before_it_may_not(run):
     path.write_text(text.replace("\n20,", "\nxx,", 1))  # corrupt inside the checkpoint
     with pytest.raises(CheckpointError, match="row 3"):
         evaluations.truncate_evaluations(run, 30)
+
+
+def test_a_trace_is_never_written_through_a_link_planted_at_its_temporary(run, tmp_path):
+    from forcerl_cli.io.mcap_writer import TraceWriter
+
+    victim = tmp_path / "victim.txt"
+    victim.write_text("precious\n")
+    tmp = run / f".train.mcap.pid{os.getpid()}.tmp"
+    tmp.symlink_to(victim)
+    w = TraceWriter(run / "train.mcap")
+    w.abort()
+    assert victim.read_text() == "precious\n"

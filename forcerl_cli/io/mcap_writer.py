@@ -63,7 +63,9 @@ class TraceWriter:
 
         self.path = Path(path)
         self.tmp = self.path.parent / f".{self.path.name}.pid{os.getpid()}.tmp"
-        self._f = open(self.tmp, "wb")  # noqa: SIM115 (closed in close/abort)
+        with contextlib.suppress(FileNotFoundError):  # a stale one of a reused PID, or a
+            os.unlink(self.tmp)  # planted link: removed itself, its target never written
+        self._f = open(self.tmp, "xb")  # noqa: SIM115 (closed in close/abort; never a link)
         self._rb = RecordBuilder()
         self._chunk_size = chunk_size
         self._schemas: dict[str, Any] = {}
