@@ -55,10 +55,13 @@ def run_cell(raw: dict[str, Any], run_dir: str, episodes: int,
     if workers.stop_requested():
         return {"seed": cfg.seed, "run_dir": run_dir, "status": RunStatus.CREATED.value,
                 "episodes_done": 0}
-    learner = learner_for(cfg)
     with workers.busy():
-        s = train_new(run, cfg, episodes, learner=learner, command=command,
-                      checkpoint_seconds=math.inf, should_stop=workers.stop_requested)
+        if _holds_run(run):  # a cell interrupted earlier: continued, never retrained
+            s, learner = _continue_cell(run, cfg, episodes, command)
+        else:
+            learner = learner_for(cfg)
+            s = train_new(run, cfg, episodes, learner=learner, command=command,
+                          checkpoint_seconds=math.inf, should_stop=workers.stop_requested)
     if s.status != RunStatus.COMPLETED:  # stopped: checkpointed, not evaluated
         return {"seed": cfg.seed, "run_dir": run_dir, "status": s.status,
                 "episodes_done": s.episodes_done}
@@ -81,6 +84,39 @@ def run_cell(raw: dict[str, Any], run_dir: str, episodes: int,
             "n_starts": r.n_starts, "train_seconds": s.train_seconds,
             "eval_seconds": round(eval_seconds, 4), "substeps": s.substeps,
             "status": RunStatus.COMPLETED.value}
+
+
+def _holds_run(run: Path) -> bool:
+    """Whether ``run`` already holds (part of) a run: its config, run.json or rows."""
+    from forcerl_cli.io import storage
+
+    return any((run / f).exists() or (run / f).is_symlink()
+               for f in (storage.RUN_FILE, "config.yaml", "episodes.csv"))
+
+
+def _continue_cell(run: Path, cfg: ExperimentConfig, episodes: int, command: str
+                   ) -> tuple[Any, Any]:
+    """The cell's run left in ``run`` by an interrupted worker, continued to ``episodes``
+    (``RunFolder.open``: rows past its checkpoint dropped, so no episode and no curve point
+    is written twice); a folder that holds another run (another config: another study
+    under the same name, a lost storage) or more episodes is refused, never reused."""
+    from forcerl_cli.runs import workers
+    from forcerl_cli.runs.folder import RunFolder
+    from forcerl_cli.runs.training import train_run
+
+    with RunFolder.open(run, command=command) as folder:
+        learner = folder.learner
+        same = json.dumps(folder.cfg.to_mapping(), sort_keys=True) == \
+            json.dumps(cfg.to_mapping(), sort_keys=True)
+        if not same or learner.episodes_done > episodes:
+            raise ConfigError(
+                f"{run}: holds another run (experiment {folder.cfg.name!r} with another "
+                f"config or budget, {learner.episodes_done} episodes done), not this "
+                "study's cell; a study never reuses a run folder: pick another "
+                "--study-name or --runs-dir, or move the folder away")
+        s = train_run(folder, learner, episodes - learner.episodes_done,
+                      checkpoint_seconds=math.inf, should_stop=workers.stop_requested)
+    return s, learner
 
 
 def entry_row(entry: StudyEntry, cfg: ExperimentConfig, group: Path, cells: list[dict[str, Any]],
