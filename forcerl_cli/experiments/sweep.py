@@ -236,7 +236,10 @@ def _objective(spec: SweepSpec, say: Callable[[str], None],
         except ConfigError as exc:
             trial.set_user_attr("invalid", exc.problems[0])
             raise InvalidTrialError(exc.problems[0]) from None
-        folder = Path(spec.folder) / "trials" / f"{trial.number:04d}"
+        folder = claim_folder(Path(spec.folder) / "trials" / f"{trial.number:04d}")
+        if folder.name != f"{trial.number:04d}":
+            say(f"trial {trial.number}: trials/{trial.number:04d} holds an earlier run (a "
+                f"lost storage, or another with this study name); its runs go to {folder}")
         trial.set_user_attr("folder", str(folder.resolve()))
         retry_of = trial.study._storage.get_trial(trial._trial_id).system_attrs.get(
             "failed_trial")
@@ -279,6 +282,24 @@ def _objective(spec: SweepSpec, say: Callable[[str], None],
         return value
 
     return objective
+
+
+def claim_folder(folder: Path) -> Path:
+    """``folder``, made here and now (``mkdir``, atomic: one process wins it), or, when it
+    exists (it holds another trial's runs: the study's storage was lost, or another storage
+    has a study of this name), the first free ``folder-2``, ``folder-3``...: a folder that
+    holds a run is never reused."""
+    from forcerl_cli.errors import StorageError
+
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    for k in range(1, 10_000):
+        candidate = folder if k == 1 else folder.with_name(f"{folder.name}-{k}")
+        try:
+            candidate.mkdir()
+        except FileExistsError:
+            continue
+        return candidate
+    raise StorageError(f"{folder}: no free folder for this trial")
 
 
 def run_worker(spec: SweepSpec, url: str, name: str, say: Callable[[str], None],
