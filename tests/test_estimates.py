@@ -35,3 +35,37 @@ def test_a_huge_dqn_buffer_is_refused_before_anything_is_written(tmp_path):
     line = one_error_line(res)
     assert "the replay buffer alone takes 4.6 GiB: lower sb3.buffer_size" in line
     assert not list(tmp_path.rglob("replay_buffer.pkl")) and not list(tmp_path.rglob("run.json"))
+
+
+# -- case 14: sweeps and studies estimate every trial and cell, disk included -------------
+def test_a_space_that_can_exceed_the_limit_is_refused_up_front(tmp_path):
+    (tmp_path / "space.yaml").write_text("learning.velocity_bins: {low: 2, high: 5000}\n")
+    res = cli("sweep", "recommended", "--space", "space.yaml", "--trials", 1, "--seeds", 0,
+              "--study-name", "big", cwd=tmp_path)
+    line = one_error_line(res)
+    assert "the sweep's space (at learning.velocity_bins=5000)" in line
+    assert "lower learning.velocity_bins" in line
+    assert not list(tmp_path.rglob("trials")) and not list(tmp_path.rglob("*.npz"))
+
+
+@pytest.mark.parametrize("storage", [False, True])
+def test_a_study_cell_over_the_limit_is_refused_before_it_trains(tmp_path, storage):
+    extra = ["--storage", f"sqlite:///{tmp_path / 'c.db'}", "--study-name", "q"] \
+        if storage else []
+    res = cli("study", "thesis:learning.velocity_bins=5000", "--seeds", "0-1", "--episodes",
+              5, "--starts", 4, *extra, cwd=tmp_path)
+    line = one_error_line(res)
+    assert "training thesis needs about" in line and "lower learning.velocity_bins" in line
+    assert not list(tmp_path.rglob("*.npz")) and not list(tmp_path.rglob("episodes.csv"))
+
+
+def test_checkpoints_that_cannot_fit_on_the_disk_are_refused(tmp_path, monkeypatch):
+    import shutil
+
+    cfg = load_experiment("thesis")
+    resources.check_runs(cfg, 10, 3, tmp_path, "training thesis")  # fits
+    usage = shutil.disk_usage(tmp_path)
+    monkeypatch.setattr(shutil, "disk_usage",
+                        lambda p: usage._replace(free=resources.checkpoint_bytes(cfg) * 2))
+    with pytest.raises(resources.ResourceError, match="of disk for its checkpoints"):
+        resources.check_runs(cfg, 10, 3, tmp_path, "training thesis")

@@ -103,12 +103,15 @@ def train_in_rungs(cfg: ExperimentConfig, seeds: list[int], folder: Path, *,
     import time
 
     from forcerl_cli.evaluation.protocol import eval_name, parse_policy, write_evaluation
+    from forcerl_cli.io import resources
     from forcerl_cli.learners.select import greedy_result, learner_for
     from forcerl_cli.runs.folder import RunFolder, RunStatus
     from forcerl_cli.runs.groups import SeedGroup
     from forcerl_cli.runs.training import train_run
 
     total = cfg.episodes.count
+    resources.check_runs(cfg, total, len(seeds), folder, f"training {cfg.name} "
+                         f"({len(seeds)} seeds in {folder})")
     group = SeedGroup.create(Path(folder).parent, cfg, seeds, total, command,
                              folder=Path(folder), plan_runs=False, extra=extra)
     policy = parse_policy("greedy", cfg.control.n_actions)

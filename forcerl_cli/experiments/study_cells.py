@@ -55,6 +55,9 @@ def run_cell(raw: dict[str, Any], run_dir: str, episodes: int,
     if workers.stop_requested():
         return {"seed": cfg.seed, "run_dir": run_dir, "status": RunStatus.CREATED.value,
                 "episodes_done": 0}
+    from forcerl_cli.io import resources
+
+    resources.check_runs(cfg, episodes, 1, run, f"training {cfg.name} (seed {cfg.seed})")
     with workers.busy():
         if _holds_run(run):  # a cell interrupted earlier: continued, never retrained
             s, learner = _continue_cell(run, cfg, episodes, command)
@@ -84,6 +87,13 @@ def run_cell(raw: dict[str, Any], run_dir: str, episodes: int,
             "n_starts": r.n_starts, "train_seconds": s.train_seconds,
             "eval_seconds": round(eval_seconds, 4), "substeps": s.substeps,
             "status": RunStatus.COMPLETED.value}
+
+
+def _check_resources(cfgs: list[ExperimentConfig], runs_dir: Path) -> None:
+    from forcerl_cli.io import resources
+
+    for c in cfgs:
+        resources.check_runs(c, c.episodes.count, 1, runs_dir, f"training {c.name}")
 
 
 def _holds_run(run: Path) -> bool:
@@ -305,6 +315,7 @@ def run_cells_local(entries: list[StudyEntry], seeds: list[int], runs_dir: Path,
     from forcerl_cli.runs.signals import stop_on_sigint
 
     cfgs = _configs(entries, episodes)
+    _check_resources(cfgs, runs_dir)  # every cell's estimate, before any starts
     t0 = time.perf_counter()
     groups = [SeedGroup.create(runs_dir, c, seeds, c.episodes.count, command,
                                plan_runs=False).folder for c in cfgs]
@@ -449,6 +460,7 @@ def run_cells_distributed(entries: list[StudyEntry], seeds: list[int], runs_dir:
     if not name or "/" in name:
         raise ConfigError(f"--study-name {name!r}: must be non-empty, without '/'")
     cfgs = _configs(entries, episodes)
+    _check_resources(cfgs, runs_dir)  # every cell's estimate, before any starts
     ident = _identity(entries, cfgs, seeds, n_starts)
     folder = Path(runs_dir) / "studies" / name
     groups = [folder / f"e{i}-{c.name}" for i, c in enumerate(cfgs)]

@@ -302,6 +302,47 @@ def claim_folder(folder: Path) -> Path:
     raise StorageError(f"{folder}: no free folder for this trial")
 
 
+def check_space_resources(spec: SweepSpec, folder: Path | None = None) -> None:
+    """Refuse, before any trial, a space whose range can exceed the memory limit or the
+    free disk (``resources.check_runs`` of every corner of the space: each range at its
+    low and its high, each choice; a value breaking a cross-field rule is skipped), one
+    line naming the keys of the worst corner."""
+    import itertools
+
+    from forcerl_cli.io import resources
+
+    def ends(p: Any) -> list[Any]:
+        if p.kind == "categorical":
+            return list(p.choices)
+        if p.kind == "int":
+            return [int(p.low), int(p.high)]
+        return [p.low, p.high]
+
+    options = [ends(p) for p in spec.space.params]
+    corners: Any = itertools.product(*options)
+    if math.prod(len(o) for o in options) > 4096:  # each key alone at its ends
+        base = [o[0] for o in options]
+        corners = [tuple(base[:i] + [v] + base[i + 1:]) for i, o in enumerate(options)
+                   for v in o]
+    worst: tuple[int, dict[str, Any], Any] | None = None
+    for corner in corners:
+        values = dict(zip((p.key for p in spec.space.params), corner, strict=True))
+        try:
+            cfg = spec.config(values)
+        except ConfigError:
+            continue
+        total = resources.training_estimate(cfg, cfg.episodes.count).total
+        if worst is None or total > worst[0]:
+            worst = (total, values, cfg)
+    if worst is None:
+        return
+    _, values, cfg = worst
+    where = ", ".join(f"{k}={v}" for k, v in values.items())
+    resources.check_runs(cfg, cfg.episodes.count, len(spec.seeds),
+                         folder or Path(spec.folder),
+                         f"the sweep's space (at {where}), training one trial")
+
+
 def run_worker(spec: SweepSpec, url: str, name: str, say: Callable[[str], None],
                poll: float = 1.0) -> None:
     """Work on study ``name`` until it holds ``spec.trials`` finished trials and none is
@@ -329,6 +370,7 @@ def run_sweep(spec: SweepSpec, url: str, name: str, jobs: int = 1,
               header: str | None = None) -> Any:
     """Run ``jobs`` workers on this machine (this process and ``jobs - 1`` spawned ones);
     return the study."""
+    check_space_resources(spec)  # a space that can exceed the limits: refused up front
     study = open_study(spec, url, name)  # errors (storage, space) before anything starts
     if header:
         say(header)

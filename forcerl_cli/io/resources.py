@@ -199,3 +199,33 @@ def check_trace_disk(folder, n_samples: int) -> None:  # folder: pathlib.Path
             f"this evaluation's trace needs about {human(need)} of disk, more than the "
             f"{human(free)} free in {where}: lower --starts or --duration, or trace fewer "
             "starts (--trace)")
+
+
+def checkpoint_bytes(cfg) -> int:  # cfg: ExperimentConfig
+    """The bytes one run's checkpoint writes at most: the Q-table, its visit counts and
+    guide (uncompressed), or a DQN's replay buffer."""
+    n_s, n_a = cfg.n_states, cfg.control.n_actions
+    return int(min(2 * n_s * n_a * 8 + n_s * 8 + replay_buffer_bytes(cfg), 2**62))
+
+
+def check_runs(cfg, n_episodes: int, n_runs: int, folder, what: str) -> None:
+    """``check`` of one run's training estimate, and the disk: ``n_runs`` checkpoints of
+    ``cfg`` must fit in the free space of ``folder``'s file system (a sweep trial, a study
+    cell, before it allocates anything)."""
+    import shutil
+    from pathlib import Path
+
+    check(training_estimate(cfg, n_episodes), what)
+    need = checkpoint_bytes(cfg) * max(n_runs, 1)
+    where = Path(folder).absolute()
+    while not where.exists() and where != where.parent:
+        where = where.parent
+    try:
+        free = shutil.disk_usage(where).free
+    except OSError:
+        return
+    if need > free:
+        raise ResourceError(
+            f"{what} needs about {human(need)} of disk for its checkpoints, more than the "
+            f"{human(free)} free in {where}: lower the table's bins (learning.n_bins, "
+            "learning.velocity_bins, learning.tool_bin_width) or sb3.buffer_size")
