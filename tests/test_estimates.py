@@ -1,4 +1,4 @@
-"""Memory estimates the issue found missing (issue 19): a DQN's replay buffer (case 15)."""
+"""Memory estimates: a DQN's replay buffer."""
 
 import gymnasium as gym
 import pytest
@@ -37,7 +37,7 @@ def test_a_huge_dqn_buffer_is_refused_before_anything_is_written(tmp_path):
     assert not list(tmp_path.rglob("replay_buffer.pkl")) and not list(tmp_path.rglob("run.json"))
 
 
-# -- case 14: sweeps and studies estimate every trial and cell, disk included -------------
+# -- sweeps and studies estimate every trial and cell, disk included -------------
 def test_a_space_that_can_exceed_the_limit_is_refused_up_front(tmp_path):
     (tmp_path / "space.yaml").write_text("learning.velocity_bins: {low: 2, high: 5000}\n")
     res = cli("sweep", "recommended", "--space", "space.yaml", "--trials", 1, "--seeds", 0,

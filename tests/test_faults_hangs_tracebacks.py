@@ -19,7 +19,7 @@ def one_line(result):
     return lines[0]
 
 
-# case 24: an output path with a newline (or any control character) is refused
+# an output path with a newline (or any control character) is refused
 @pytest.mark.parametrize("out", ["a\nb", "res\x1b[2Jults", "x\ty"])
 def test_evaluate_out_refuses_control_characters(in_tmp, tiny, out):
     line = one_line(invoke("evaluate", "--experiment", tiny, "--starts", 2, "--out", out))
@@ -39,7 +39,7 @@ bare = Bare()
 """
 
 
-# case 22: a Python policy that misbehaves is one line naming it, exit 2, and no empty folder
+# a Python policy that misbehaves is one line naming it, exit 2, and no empty folder
 @pytest.mark.parametrize("attr,needle", [
     ("none", "returned None"), ("text", "returned 'left'"),
     ("boom", "raised RuntimeError: bad weights"), ("leave", "called sys.exit(0)"),
@@ -72,7 +72,7 @@ def _journal(path, trials=3):
     return path.read_bytes()
 
 
-# case 23: a journal of random bytes, or with a torn last record, is one line naming the file
+# a journal of random bytes, or with a torn last record, is one line naming the file
 def test_journal_of_random_bytes_is_one_line(in_tmp):
     pytest.importorskip("optuna")
     (in_tmp / "j.log").write_bytes(bytes(range(256)) * 4)
@@ -157,7 +157,7 @@ def _replay_peak(path):
     return res, int(res.stdout.strip().splitlines()[-1])
 
 
-# case 16: a zstd bomb is refused before its decompressed bytes are allocated
+# a zstd bomb is refused before its decompressed bytes are allocated
 @pytest.mark.slow
 def test_mcap_zstd_bomb_is_refused_before_it_is_allocated(in_tmp, monkeypatch, tiny):
     import zstandard
@@ -196,7 +196,7 @@ def test_mcap_chunk_claiming_gigabytes_is_refused(in_tmp, monkeypatch, tiny):
     assert peak < 1 << 30
 
 
-# case 21: replay of a valid MCAP whose protobuf message is garbage is one line
+# replay of a valid MCAP whose protobuf message is garbage is one line
 def test_replay_of_a_bad_protobuf_message_is_one_line(in_tmp, monkeypatch, tiny):
     from forcerl_cli.io import mcap_writer
 
@@ -209,7 +209,7 @@ def test_replay_of_a_bad_protobuf_message_is_one_line(in_tmp, monkeypatch, tiny)
     assert "eval.mcap: corrupt" in line and "protobuf" in line
 
 
-# case 21: an override into a section the file gives as a scalar is one line
+# an override into a section the file gives as a scalar is one line
 @pytest.mark.parametrize("section,override", [("learning", "learning.alpha=0.2"),
                                               ("sb3", "sb3.learning_rate=0.001")])
 def test_override_into_a_scalar_section_is_one_line(in_tmp, section, override):
@@ -218,7 +218,7 @@ def test_override_into_a_scalar_section_is_one_line(in_tmp, section, override):
     assert f"{section} = 5 in the file is not a mapping of keys" in line
 
 
-# case 21: a bare preset name is the preset, even beside a folder (or file) of that name
+# a bare preset name is the preset, even beside a folder (or file) of that name
 def test_preset_name_wins_over_a_folder_of_that_name(in_tmp):
     (in_tmp / "fast").mkdir()  # cd runs && forcerl validate fast: runs/fast/ holds its runs
     res = invoke("validate", "fast")
@@ -246,7 +246,7 @@ sys.meta_path.insert(0, CtrlC())
 """
 
 
-# case 21: Ctrl-C while the console entry point still imports: one line, exit 130
+# Ctrl-C while the console entry point still imports: one line, exit 130
 @pytest.mark.parametrize("how", ["script", "module"])
 def test_ctrl_c_during_the_imports_is_one_line_exit_130(tmp_path, how):
     import os
@@ -271,7 +271,7 @@ def test_ctrl_c_during_the_imports_is_one_line_exit_130(tmp_path, how):
     assert res.stdout == ""
 
 
-# case 13: a valid but almost empty start region is refused at validation, before any kernel
+# a valid but almost empty start region is refused at validation, before any kernel
 @pytest.mark.parametrize("command", ["validate", "train", "evaluate"])
 def test_almost_empty_start_region_is_refused(in_tmp, tiny, command):
     from clirun import cli
@@ -308,7 +308,7 @@ except SimulationError as exc:
 """
 
 
-# case 13: every compiled sampling loop is bounded: NaN params, or a region too small, in reset
+# every compiled sampling loop is bounded: NaN params, or a region too small, in reset
 @pytest.mark.parametrize("edit", [
     "env.params[:] = np.nan",
     "env.params[kernels.P_START_XMIN] = env.params[kernels.P_X1] - 1e-13",
@@ -342,7 +342,7 @@ def test_python_sampler_is_bounded_too(tiny):
         sample_start(cfg, np.random.default_rng(0))
 
 
-# case 24: the other output paths of the command line refuse control characters too
+# the other output paths of the command line refuse control characters too
 @pytest.mark.parametrize("args", [["robustness", "somerun", "--out", "a\nb"],
                                   ["sweep", "best", "s", "--out", "a\nb.yaml"],
                                   ["replay", "x.mcap", "--rrd", "a\x1bb.rrd"]])

@@ -1,4 +1,4 @@
-"""Files a run folder reads back and writes (issue 19, cases 3 and 8-12): nothing opened
+"""Files a run folder reads back and writes: nothing opened
 through a symbolic link, no file left without its header by a full disk, episodes.csv and
 evaluations.csv checked before a resume appends to them, run.json checked against
 episodes.csv for every learner, no evaluation result replaced by a different one, and two
@@ -49,7 +49,7 @@ def run(base_run, tmp_path):
     return d
 
 
-# -- case 3: no file of a run folder opened through a link ------------------------------
+# -- no file of a run folder opened through a link ------------------------------
 @pytest.mark.parametrize("name", [".lock", "episodes.csv", "command.txt", "evaluations.csv"])
 def test_a_symlink_in_a_run_folder_is_never_written_through(run, tmp_path, name):
     victim = tmp_path / "victim.txt"  # a copy of the file it replaces: reads would pass
@@ -77,7 +77,7 @@ def test_appends_refuse_a_link_and_write_the_header_once(tmp_path):
     assert evaluations.EVALUATIONS_FILE == "evaluations.csv"
 
 
-# -- case 10: a corrupt episodes.csv or evaluations.csv is refused, never appended to -----
+# -- a corrupt episodes.csv or evaluations.csv is refused, never appended to -----
 EPISODE_CRAFTS = {
     "garbage header": lambda t: "garbage,header\n" + t.split("\n", 1)[1],
     "NaN": lambda t: t.replace("\n2,", "\nnan,", 1),
@@ -131,7 +131,7 @@ def test_read_evaluations_checks_what_it_reads(run):
             evaluations.read_evaluations(run)
 
 
-# -- case 9: an SB3 run's run.json is checked against episodes.csv ----------------------
+# -- an SB3 run's run.json is checked against episodes.csv ----------------------
 @pytest.fixture(scope="module")
 def sb3_run(tmp_path_factory):
     pytest.importorskip("stable_baselines3")
@@ -165,7 +165,7 @@ def test_an_sb3_run_json_must_agree_with_episodes_csv(sb3_run, tmp_path, how):
         assert "episodes.csv" in line, line
 
 
-# -- case 8: a full disk at the first append of episodes.csv -----------------------------
+# -- a full disk at the first append of episodes.csv -----------------------------
 def test_rows_past_the_episode_0_checkpoint_are_dropped_on_open(tmp_path):
     """A writer killed after its first append but before its checkpoint: the rows go."""
     cfg = load_experiment("thesis")
@@ -255,7 +255,7 @@ def test_a_disk_filled_before_the_first_append_leaves_no_headless_csv(tmp_path):
         assert storage.read_episodes(run_dir)["episode"].tolist() == [1, 2, 3, 4, 5]
 
 
-# -- case 11: an evaluation on other starts or for another duration is named apart --------
+# -- an evaluation on other starts or for another duration is named apart --------
 def test_evaluate_on_other_starts_never_replaces_the_protocols_result(run):
     cfg = load_experiment(run / "config.yaml")
     assert invoke("evaluate", run).exit_code == 0
@@ -278,7 +278,7 @@ def test_evaluate_on_other_starts_never_replaces_the_protocols_result(run):
         ["greedy", "greedy-starts7", f"greedy-{short:g}s", f"greedy-starts7-{short:g}s"])
 
 
-# -- case 12: two runs of one experiment and seed started in the same second --------------
+# -- two runs of one experiment and seed started in the same second --------------
 def test_two_runs_started_in_the_same_second_each_get_a_folder(tmp_path, monkeypatch):
     """The other run takes the name between this run's choice of it and its rename: this
     run goes on to the next name, its training kept, nothing hidden left behind."""

@@ -1,4 +1,4 @@
-"""No secret on disk or on stderr (issue 19, case 2): a storage URL's password, in either
+"""No secret on disk or on stderr: a storage URL's password, in either
 form (``user:password@host`` and ``?password=``), never reaches command.txt, group.json,
 a ``.lock``, a study's files or an error line.  The sweeps and studies run on a real
 PostgreSQL server (trust authentication: any password is accepted and must be hidden)."""

@@ -1,4 +1,4 @@
-"""A distributed study's cell folders (issue 19, cases 6 and 7): an interrupted cell is
+"""A distributed study's cell folders: an interrupted cell is
 continued from its checkpoint by the same command (no episode, evaluation or curve point
 twice), and a cell folder that holds another run (a lost storage, another storage with the
 same study name) is refused, never reused."""

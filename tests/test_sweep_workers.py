@@ -1,4 +1,4 @@
-"""Who runs a trial (issue 19, case 19): a worker's identity cannot collide.  Two containers
+"""Who runs a trial: a worker's identity cannot collide.  Two containers
 with one hostname see different process tables, so neither reaps the other's live trial by
 PID; a reused PID does not keep a dead worker's trial alive; and the worker whose trial was
 ended by another worker meanwhile goes on, whatever its objective did (returned, pruned,
