@@ -205,47 +205,20 @@ def _active(study: Any) -> tuple[int, int, int]:
 
 def _objective(spec: SweepSpec, say: Callable[[str], None],
                stop: list[bool]) -> Callable[[Any], float]:
-    import optuna
-    from optuna.trial import TrialState
-
+    """Optuna's objective of the sweep: one seed group per trial, trained in rungs."""
     from forcerl_cli.experiments.cells import StopCellError, train_in_rungs
     from forcerl_cli.experiments.optuna_storage import INTERRUPTED, worker_tag
 
     def objective(trial: Any) -> float:
         trial.set_user_attr("worker", worker_tag(trial.number))
-        if stop[0]:  # a signal since the last trial: this one fails unstarted
-            trial.set_user_attr("failure", INTERRUPTED)
-            raise KeyboardInterrupt
-        earlier = [t for t in trial.study.get_trials(deepcopy=False)
-                   if t.number < trial.number and t.state != TrialState.FAIL]
-        if len(earlier) >= spec.trials:
-            trial.set_user_attr("surplus", True)
-            raise SurplusTrialError(f"the study has its {spec.trials} trials")
-        values = {}
-        for p in spec.space.params:
-            if p.kind == "categorical":
-                values[p.key] = trial.suggest_categorical(p.key, list(p.choices))
-            elif p.kind == "int":
-                values[p.key] = trial.suggest_int(p.key, int(p.low), int(p.high),
-                                                  step=int(p.step or 1), log=p.log)
-            else:
-                values[p.key] = trial.suggest_float(p.key, p.low, p.high, step=p.step,
-                                                    log=p.log)
+        _refuse_unwanted(trial, spec, stop[0], INTERRUPTED)
+        values = _suggest(trial, spec)
         try:
             cfg = spec.config(values)
         except ConfigError as exc:
             trial.set_user_attr("invalid", exc.problems[0])
             raise InvalidTrialError(exc.problems[0]) from None
-        folder = claim_folder(Path(spec.folder) / "trials" / f"{trial.number:04d}")
-        if folder.name != f"{trial.number:04d}":
-            say(f"trial {trial.number}: trials/{trial.number:04d} holds an earlier run (a "
-                f"lost storage, or another with this study name); its runs go to {folder}")
-        trial.set_user_attr("folder", str(folder.resolve()))
-        retry_of = trial.study._storage.get_trial(trial._trial_id).system_attrs.get(
-            "failed_trial")
-        if retry_of is not None:  # a copy of a failed trial: its attributes came along
-            trial.set_user_attr("retry_of", retry_of)
-            trial.set_user_attr("failure", None)
+        folder = _trial_folder(trial, spec, say)
 
         def on_rung(episodes: int, mean: float, last: bool) -> None:
             trial.report(mean, episodes)
@@ -261,27 +234,79 @@ def _objective(spec: SweepSpec, say: Callable[[str], None],
         except KeyboardInterrupt:  # the runs saved their checkpoints; the trial fails
             trial.set_user_attr("failure", INTERRUPTED)
             raise
-        s = result.summary()
-        for k in ("mean_success", "success_per_seed", "episodes_done", "episodes_to_95",
-                  "train_seconds", "eval_seconds"):
-            trial.set_user_attr(k, s[k])
         trial.set_user_attr("wall_seconds", round(time.perf_counter() - t0, 3))
-        e95 = s["episodes_to_95"]
-        tag = f"trial {trial.number}: "
-        if result.error:
-            trial.set_user_attr("error", result.error)
-            say(tag + f"numerical failure ({result.error.splitlines()[0]}); scored 0")
-            return 0.0
-        if result.stopped:
-            say(tag + f"pruned at {s['episodes_done']} episodes, success "
-                f"{s['mean_success']:.1%}")
-            raise optuna.TrialPruned()
-        value = score(spec.objective, s["mean_success"], s["success_per_seed"], e95)
-        say(tag + f"success {s['mean_success']:.1%} after {s['episodes_done']} episodes"
-            f" (95 % at {e95 if e95 else '-'}) value {value:.5f}")
-        return value
+        return _scored(trial, spec, result, say)
 
     return objective
+
+
+def _refuse_unwanted(trial: Any, spec: SweepSpec, stopped: bool, interrupted: str) -> None:
+    """A trial that must not run: after a signal (it fails unstarted), or past the study's
+    number of trials (another worker took the last)."""
+    from optuna.trial import TrialState
+
+    if stopped:
+        trial.set_user_attr("failure", interrupted)
+        raise KeyboardInterrupt
+    earlier = [t for t in trial.study.get_trials(deepcopy=False)
+               if t.number < trial.number and t.state != TrialState.FAIL]
+    if len(earlier) >= spec.trials:
+        trial.set_user_attr("surplus", True)
+        raise SurplusTrialError(f"the study has its {spec.trials} trials")
+
+
+def _suggest(trial: Any, spec: SweepSpec) -> dict[str, Any]:
+    """The trial's value of every key of the space."""
+    values: dict[str, Any] = {}
+    for p in spec.space.params:
+        if p.kind == "categorical":
+            values[p.key] = trial.suggest_categorical(p.key, list(p.choices))
+        elif p.kind == "int":
+            values[p.key] = trial.suggest_int(p.key, int(p.low), int(p.high),
+                                              step=int(p.step or 1), log=p.log)
+        else:
+            values[p.key] = trial.suggest_float(p.key, p.low, p.high, step=p.step, log=p.log)
+    return values
+
+
+def _trial_folder(trial: Any, spec: SweepSpec, say: Callable[[str], None]) -> Path:
+    """The trial's own folder (never one holding an earlier run), recorded on the trial; a
+    retry of a failed trial says whose."""
+    folder = claim_folder(Path(spec.folder) / "trials" / f"{trial.number:04d}")
+    if folder.name != f"{trial.number:04d}":
+        say(f"trial {trial.number}: trials/{trial.number:04d} holds an earlier run (a "
+            f"lost storage, or another with this study name); its runs go to {folder}")
+    trial.set_user_attr("folder", str(folder.resolve()))
+    retry_of = trial.study._storage.get_trial(trial._trial_id).system_attrs.get(
+        "failed_trial")
+    if retry_of is not None:  # a copy of a failed trial: its attributes came along
+        trial.set_user_attr("retry_of", retry_of)
+        trial.set_user_attr("failure", None)
+    return folder
+
+
+def _scored(trial: Any, spec: SweepSpec, result: Any, say: Callable[[str], None]) -> float:
+    """The trial's value from its seeds' result (0 for a numerical failure; pruned raises)."""
+    import optuna
+
+    s = result.summary()
+    for k in ("mean_success", "success_per_seed", "episodes_done", "episodes_to_95",
+              "train_seconds", "eval_seconds"):
+        trial.set_user_attr(k, s[k])
+    e95 = s["episodes_to_95"]
+    tag = f"trial {trial.number}: "
+    if result.error:
+        trial.set_user_attr("error", result.error)
+        say(tag + f"numerical failure ({result.error.splitlines()[0]}); scored 0")
+        return 0.0
+    if result.stopped:
+        say(tag + f"pruned at {s['episodes_done']} episodes, success "
+            f"{s['mean_success']:.1%}")
+        raise optuna.TrialPruned()
+    value = score(spec.objective, s["mean_success"], s["success_per_seed"], e95)
+    say(tag + f"success {s['mean_success']:.1%} after {s['episodes_done']} episodes"
+        f" (95 % at {e95 if e95 else '-'}) value {value:.5f}")
+    return value
 
 
 def claim_folder(folder: Path) -> Path:
