@@ -180,21 +180,27 @@ EVAL_SAMPLE_BYTES = 100
 """bytes of one 1 ms sample in ``eval.mcap`` (zstd chunks; 120 MB for 1.2 million samples)"""
 
 
-def check_trace_disk(folder, n_samples: int) -> None:  # folder: pathlib.Path
-    """Refuse a streamed evaluation trace of ``n_samples`` 1 ms samples that would not fit
-    in the free space of ``folder``'s file system: memory no longer bounds it."""
+def free_disk(folder):  # folder: pathlib.Path -> (pathlib.Path, int | None)
+    """``folder``, or its nearest existing parent, and the bytes free on its file system
+    (None where the OS does not say)."""
     import shutil
     from pathlib import Path
 
-    need = int(min(n_samples * EVAL_SAMPLE_BYTES, 2**62))
     where = Path(folder).absolute()
     while not where.exists() and where != where.parent:
         where = where.parent
     try:
-        free = shutil.disk_usage(where).free
+        return where, shutil.disk_usage(where).free
     except OSError:
-        return
-    if need > free:
+        return where, None
+
+
+def check_trace_disk(folder, n_samples: int) -> None:  # folder: pathlib.Path
+    """Refuse a streamed evaluation trace of ``n_samples`` 1 ms samples that would not fit
+    in the free space of ``folder``'s file system: memory no longer bounds it."""
+    need = int(min(n_samples * EVAL_SAMPLE_BYTES, 2**62))
+    where, free = free_disk(folder)
+    if free is not None and need > free:
         raise ResourceError(
             f"this evaluation's trace needs about {human(need)} of disk, more than the "
             f"{human(free)} free in {where}: lower --starts or --duration, or trace fewer "
@@ -212,19 +218,10 @@ def check_runs(cfg, n_episodes: int, n_runs: int, folder, what: str) -> None:
     """``check`` of one run's training estimate, and the disk: ``n_runs`` checkpoints of
     ``cfg`` must fit in the free space of ``folder``'s file system (a sweep trial, a study
     cell, before it allocates anything)."""
-    import shutil
-    from pathlib import Path
-
     check(training_estimate(cfg, n_episodes), what)
     need = checkpoint_bytes(cfg) * max(n_runs, 1)
-    where = Path(folder).absolute()
-    while not where.exists() and where != where.parent:
-        where = where.parent
-    try:
-        free = shutil.disk_usage(where).free
-    except OSError:
-        return
-    if need > free:
+    where, free = free_disk(folder)
+    if free is not None and need > free:
         raise ResourceError(
             f"{what} needs about {human(need)} of disk for its checkpoints, more than the "
             f"{human(free)} free in {where}: lower the table's bins (learning.n_bins, "
