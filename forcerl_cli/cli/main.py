@@ -133,6 +133,10 @@ def main() -> None:
     """The console entry point: run one command, then exit the process."""
     from forcerl_cli.sim import kernel_cache
 
+    # started: from here the command handles Ctrl-C itself (a saved run, exit 130), and the
+    # start-up hook of ``forcerl_cli/__init__`` ("nothing was done") no longer speaks for it
+    sys.excepthook = sys.__excepthook__
+
     # before numba compiles on a cold cache (a first run), one line says why it waits
     kernel_cache.announce_with(lambda line: typer.echo(line, err=True))
     try:
