@@ -452,9 +452,9 @@ def test_a_recording_that_fails_to_open_stops_the_command_before_training(tiny, 
                           "--rerun-save", "/dev/full"], cwd=tmp_path, env=env,
                          capture_output=True, text=True, timeout=120)
     assert res.returncode == 2, res
-    lines = [ln for ln in res.stderr.splitlines() if "re_sdk" not in ln]
-    assert lines == [lines[0]] and lines[0].startswith("error: rerun: /dev/full: cannot "
-                                                       "record"), res.stderr
+    lines = res.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: rerun: /dev/full: cannot "
+                                                   "record"), res.stderr
     assert "No space left on device" in lines[0] and res.stdout == ""
     run_dir = next(tmp_path.glob("runs/*/*"))
     assert json.loads((run_dir / "run.json").read_text())["episodes_done"] == 0
