@@ -58,6 +58,13 @@ def viewer_listening(port: int = DEFAULT_PORT, host: str = "127.0.0.1",
         return False
 
 
+def quiet_rerun_log() -> None:
+    """Keep Rerun's own log (its WARN lines on stderr, such as the data a failed sink drops)
+    to errors, unless the user set ``RUST_LOG``: a recording that fails is forcerl's one
+    error line.  Called before rerun is first imported (it reads the variable then)."""
+    os.environ.setdefault("RUST_LOG", "error")
+
+
 def say(msg: str) -> None:
     print(f"rerun: {msg}", file=sys.stderr, flush=True)
 
@@ -118,6 +125,7 @@ def plan_sinks(*, live: bool = False, save: Path | None = None, spawn: bool = Fa
 def open_planned(kind: str, plan: SinkPlan, *, say: Callable[[str], None] = say,
                  recording_id: str | None = None) -> Any:
     """A ``RecordingStream`` with the forcerl blueprint and the sinks of ``plan``."""
+    quiet_rerun_log()
     import rerun as rr
 
     sinks: list[Any] = []

@@ -43,10 +43,10 @@ def _child(conn: Any) -> None:
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent stops training and closes us
-    # the child's failures reach the user as the parent's one line: keep Rerun's own log
-    # (its WARN lines on stderr) to errors, unless the user set RUST_LOG
-    os.environ.setdefault("RUST_LOG", "error")
     try:
+        from forcerl_cli.viz.rerun_log import quiet_rerun_log
+
+        quiet_rerun_log()  # its failures reach the user as the parent's one line
         import rerun  # noqa: F401  (the point of the process: overlap this import)
 
         sink, status = _serve(conn)
