@@ -256,12 +256,26 @@ MIN_START_ACCEPTANCE = 1e-4
 draws per start at most, far inside the kernel's 10^6 (``kernels.MAX_START_TRIES``)"""
 
 
-@functools.lru_cache(maxsize=256)
+START_REGION_COARSE = 64  # a first, coarse grid (4,096 poses): enough for a wide region
+"""a domain-randomised run validates one effective config per episode, each with its own
+wall position and tilt (no cache hit): the coarse grid keeps that check well under 1 ms"""
+
+
 def _start_share(l1: float, l2: float, x1: float, x_min: float, tilt: float) -> float:
-    """The share of the grid's arm angles whose tool lies in [x_min, x1) (wall frame)."""
+    """The share of arm angles whose tool lies in [x_min, x1) (wall frame): on the coarse
+    grid when that share is far above ``MIN_START_ACCEPTANCE`` (100 times), else on the
+    fine grid."""
+    coarse = _grid_share(l1, l2, x1, x_min, tilt, START_REGION_COARSE)
+    if coarse >= 100.0 * MIN_START_ACCEPTANCE:
+        return coarse
+    return _grid_share(l1, l2, x1, x_min, tilt, START_REGION_GRID)
+
+
+@functools.lru_cache(maxsize=256)
+def _grid_share(l1: float, l2: float, x1: float, x_min: float, tilt: float, n: int) -> float:
+    """The share of an n x n grid of arm angles whose tool lies in [x_min, x1) (wall frame)."""
     import numpy as np
 
-    n = START_REGION_GRID
     q = math.pi - 2.0 * math.pi * (np.arange(n) + 0.5) / n
     q1, q2 = q[:, None], q[None, :]
     x = l1 * np.cos(q1) + l2 * np.cos(q1 + q2)
