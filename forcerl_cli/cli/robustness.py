@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from .common import emit_json, plain_path, user_errors
+from .common import emit_json, finite, plain_path, user_errors
 
 
 @user_errors
@@ -19,12 +19,22 @@ def robustness(
                                  help="Folder for summary.json, table.md and "
                                  "success_vs_level.png [default: RUN/robustness/<suite>/ for "
                                  "one target, runs/robustness/<stamp>-<suite>/ for several]."),
+    starts: int = typer.Option(None, "--starts", help="Random starts per condition "
+                               "[default: each run's evaluation.starts, 200]."),
+    duration: float = typer.Option(None, "--duration", callback=finite,
+                                   help="Horizon of each test [s] [default: each run's "
+                                   "evaluation.duration, 6]."),
+    eval_seed: int = typer.Option(None, "--eval-seed", help="Seed of the starts and of the "
+                                  "perturbation stream [default: each run's evaluation.seed]; "
+                                  "another seed gives other, held-out starts."),
     json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
 ) -> None:
-    """Success of the greedy policy under each perturbation level, then all at once."""
-    from forcerl_cli.experiments.robustness_runs import run_robustness
+    """Success of the greedy policy under each perturbation level, each fixed combination of
+    factors, then all at once; for a seed group the mean and the worst seed."""
+    from forcerl_cli.experiments.robustness_runs import Budget, run_robustness
 
-    summary, table, folder = run_robustness(list(runs), suite, out_dir)
+    budget = Budget(n_starts=starts, duration=duration, eval_seed=eval_seed)
+    summary, table, folder = run_robustness(list(runs), suite, out_dir, budget)
     if json_out:
         emit_json(summary)
         return

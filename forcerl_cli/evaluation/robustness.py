@@ -29,7 +29,6 @@ import numpy as np
 from forcerl_cli.config import ExperimentConfig, Factor, PerturbationParams, read_yaml
 from forcerl_cli.errors import ConfigError, suggest
 from forcerl_cli.evaluation.protocol import OUTCOMES
-from forcerl_cli.evaluation.stats import wilson_interval
 from forcerl_cli.sim import layouts as lay
 from forcerl_cli.sim.perturbation import Draw, at_levels, fixed
 
@@ -41,17 +40,36 @@ STREAM_TAG = 0x70B
 
 # -- suites -----------------------------------------------------------------------------------
 @dataclass(frozen=True, slots=True)
+class Condition:
+    """One condition of a suite: ``kind`` nominal, factor (``name`` at ``level``),
+    combination (``name``: every factor of ``levels`` at its level at once) or all (every
+    factor of the suite drawn per start in the range of its levels)."""
+
+    kind: str
+    name: str
+    level: float | None = None
+    levels: dict[str, float] | None = None
+
+
+NOMINAL = Condition("nominal", "nominal")
+
+
+@dataclass(frozen=True, slots=True)
 class Suite:
-    """Factors and their levels; ``labels`` maps a factor to a display name and unit."""
+    """Factors and their levels, and named combinations of factors at fixed levels."""
 
     name: str
     factors: dict[str, tuple[float, ...]]
+    combinations: dict[str, dict[str, float]] = dataclasses.field(default_factory=dict)
 
-    def conditions(self) -> list[tuple[str, float | None]]:
-        """(factor, level) for every level of every factor, then (ALL, None)."""
-        out: list[tuple[str, float | None]] = [(f, v) for f, levels in self.factors.items()
-                                               for v in levels]
-        return out + [(ALL, None)]
+    def conditions(self) -> list[Condition]:
+        """Nominal, every level of every factor, every combination, then all at once (if
+        the suite has factors)."""
+        out = [NOMINAL] + [Condition("factor", f, v) for f, levels in self.factors.items()
+                           for v in levels]
+        out += [Condition("combination", name, levels=dict(levels))
+                for name, levels in self.combinations.items()]
+        return out + ([Condition(ALL, ALL)] if self.factors else [])
 
 
 def default_suite_path() -> Path:
@@ -62,63 +80,119 @@ def _factor_names() -> list[str]:
     return [f.name for f in dataclasses.fields(PerturbationParams) if f.type in ("Factor", Factor)]
 
 
-SUITE_KEYS = ("name", "factors")
-SUITE_HOLDS = "a suite: {name: NAME, factors: {perturbation_key: [level, ...], ...}}"
+SUITE_KEYS = ("name", "factors", "combinations")
+SUITE_HOLDS = ("a suite: {name: NAME, factors: {perturbation_key: [level, ...], ...}, "
+               "combinations: {NAME: {perturbation_key: level, ...}, ...}}")
+RESERVED = ("nominal", ALL)
+"""condition names a combination cannot take"""
 
 
 def load_suite(path: str | Path | None = None) -> Suite:
     """Read (``config.read_yaml``, the safe loader) and check a suite file (default: the
-    suite shipped with forcerl)."""
+    suite shipped with forcerl).  The levels' ranges are checked against an experiment by
+    ``check_suite``."""
     path = default_suite_path() if path is None else Path(path)
     raw = read_yaml(path, holds=SUITE_HOLDS, kind="suite file")
-    if not isinstance(raw.get("factors"), dict) or not raw["factors"]:
+    factors_raw, combos_raw = raw.get("factors", {}), raw.get("combinations", {})
+    if (not isinstance(factors_raw, dict) or not isinstance(combos_raw, dict)
+            or not (factors_raw or combos_raw)):
         raise ConfigError(f"{path}: a suite is a mapping with 'factors': "
-                          "{perturbation_key: [level, ...], ...}")
+                          "{perturbation_key: [level, ...], ...} and/or 'combinations': "
+                          "{NAME: {perturbation_key: level, ...}, ...}")
     names = _factor_names()
-    factors, problems = {}, []
-    for key, levels in raw["factors"].items():
+    factors, combinations, problems = {}, {}, []
+    for key, levels in factors_raw.items():
         try:
             factors[key] = _levels(path, key, levels, names)
         except ConfigError as exc:
             problems += exc.problems
-    has = "; a suite has name and factors"
+    for name, levels in combos_raw.items():
+        try:
+            combinations[name] = _combination(path, name, levels, names)
+        except ConfigError as exc:
+            problems += exc.problems
+    has = "; a suite has " + ", ".join(SUITE_KEYS)
     problems += [f"{path}: unknown key {k!r}{suggest(k, SUITE_KEYS, has)}"
                  for k in sorted(set(raw) - set(SUITE_KEYS))]
     if problems:  # every problem at once, one line each, as for an experiment file
         raise ConfigError(problems)
-    return Suite(name=str(raw.get("name", path.stem)), factors=factors)
+    return Suite(name=str(raw.get("name", path.stem)), factors=factors,
+                 combinations=combinations)
+
+
+def _unknown_factor(path: Path, where: str, key: Any, names: list[str]) -> ConfigError:
+    listing = "; valid: " + ", ".join(names)
+    return ConfigError(f"{path}: {where}unknown factor {key!r}"
+                       f"{suggest(str(key), names, listing)}")
+
+
+def _number(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
 
 
 def _levels(path: Path, key: str, levels: Any, names: list[str]) -> tuple[float, ...]:
     """The levels of factor ``key`` of a suite file, checked."""
     if key not in names:
-        listing = "; valid: " + ", ".join(names)
-        raise ConfigError(f"{path}: unknown factor {key!r}{suggest(key, names, listing)}")
-    if not isinstance(levels, list) or not levels or not all(
-            isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
-            for v in levels):
+        raise _unknown_factor(path, "", key, names)
+    if not isinstance(levels, list) or not levels or not all(_number(v) for v in levels):
         raise ConfigError(f"{path}: factors.{key} = {levels!r}: must be a list of numbers")
     return tuple(float(v) for v in levels)
 
 
+def _combination(path: Path, name: Any, levels: Any, names: list[str]) -> dict[str, float]:
+    """Combination ``name`` of a suite file: two or more factors, each at one level."""
+    where = f"combinations.{name}"
+    if not isinstance(name, str) or not name.strip() or name in RESERVED or name in names:
+        raise ConfigError(f"{path}: {where}: a combination's name must be a text other than "
+                          f"{', '.join(RESERVED)} and the factors' keys")
+    if not isinstance(levels, dict) or len(levels) < 2:
+        raise ConfigError(f"{path}: {where} = {levels!r}: must map two or more factors to "
+                          "one level each, e.g. {wall_tilt: -10, angle_noise: 0.01} (one "
+                          "factor alone is a level: list it under factors)")
+    problems = [_unknown_factor(path, f"{where}: ", k, names).problems[0]
+                for k in levels if k not in names]
+    problems += [f"{path}: {where}.{k} = {v!r}: must be one number" for k, v in levels.items()
+                 if k in names and not _number(v)]
+    if problems:
+        raise ConfigError(problems)
+    return {k: float(v) for k, v in levels.items()}
+
+
 def check_suite(cfg: ExperimentConfig, suite: Suite) -> None:
-    """Every level (and the all-at-once ranges) must be a valid perturbation of ``cfg``."""
-    for factor, level in suite.conditions():
-        condition_config(cfg, suite, factor, level)
+    """Every level, combination and the all-at-once ranges must be a valid perturbation of
+    ``cfg`` (its ranges: ``config.PerturbationParams``); every problem at once."""
+    problems: list[str] = []
+    for condition in suite.conditions():
+        if condition.kind == ALL and problems:
+            break  # its ranges are the levels': their problems are said once, above
+        try:
+            condition_config(cfg, suite, condition)
+        except ConfigError as exc:
+            problems += exc.problems
+    if problems:
+        raise ConfigError(problems)
 
 
-def condition_config(cfg: ExperimentConfig, suite: Suite, factor: str,
-                     level: float | None) -> ExperimentConfig:
-    """``cfg`` without its own perturbation, with ``factor`` at ``level`` (ALL: every factor
-    of the suite as the range of its levels); validated like a config file."""
+def condition_config(cfg: ExperimentConfig, suite: Suite,
+                     condition: Condition) -> ExperimentConfig:
+    """``cfg`` without its own perturbation, under ``condition`` (ALL: every factor of the
+    suite as the range of its levels); validated like a config file."""
     base = dataclasses.replace(cfg, perturbation=PerturbationParams())
-    if factor == ALL:
-        pt = dataclasses.replace(base.perturbation, **{
-            k: Factor((min(v), max(v))) for k, v in suite.factors.items()})
-        out = dataclasses.replace(base, perturbation=pt)
-    else:
-        out = at_levels(base, {factor: float(level)})
-    where = f"suite {suite.name}: {factor}" + ("" if level is None else f" = {level:g}")
+    if condition.kind == "nominal":
+        return base
+    where = f"suite {suite.name}" + {"combination": f": combination {condition.name}",
+                                      ALL: ": all at once"}.get(condition.kind, "")
+    levels = (condition.levels or {}) if condition.kind == "combination" else {
+        condition.name: float(condition.level or 0.0)}
+    try:  # the perturbation's own rules, then the rules that tie it to the experiment
+        if condition.kind == ALL:
+            out = dataclasses.replace(base, perturbation=dataclasses.replace(
+                base.perturbation, **{k: Factor((min(v), max(v)))
+                                      for k, v in suite.factors.items()}))
+        else:
+            out = at_levels(base, levels)
+    except ConfigError as exc:
+        raise ConfigError([f"{where}: {p}" for p in exc.problems]) from None
     return ExperimentConfig.from_mapping(out.to_mapping(), source=where)
 
 
@@ -190,10 +264,14 @@ def outcome_of(blown_up: bool, first_contact: int, recess: int, success: int) ->
 # -- running ----------------------------------------------------------------------------------
 @dataclass(frozen=True, slots=True)
 class ConditionResult:
+    """The outcomes of one condition's ``n`` starts (``factor``: the condition's name)."""
+
     factor: str
     level: float | None
     n: int
     outcomes: dict[str, int]
+    kind: str = "factor"
+    levels: dict[str, float] | None = None
 
     @property
     def successes(self) -> int:
@@ -202,12 +280,6 @@ class ConditionResult:
     @property
     def rate(self) -> float:
         return self.successes / self.n
-
-    def row(self) -> dict[str, Any]:
-        lo, hi = wilson_interval(self.successes, self.n)
-        return {"factor": self.factor, "level": self.level, "starts": self.n,
-                "successes": self.successes, "success_rate": self.rate,
-                "ci95": [lo, hi], "outcomes": dict(self.outcomes)}
 
 
 def perturbation_streams(cfg: ExperimentConfig, n: int) -> list[np.random.Generator]:
@@ -221,7 +293,8 @@ def condition_starts(ccfg: ExperimentConfig, streams: list[np.random.Generator]
     """Draws (one per start, from its stream) and the usual starts of a condition.
 
     Starts are sampled like ``protocol.evaluation_starts`` (generator seeded by
-    ``evaluation.seed``), each in front of the wall its draw gives.
+    ``evaluation.seed``), each in front of the wall its draw gives (moved, tilted:
+    ``CompiledArm.sample_start``), the wall every evaluation path then tests.
     """
     from forcerl_cli.sim.compiled import CompiledArm
     from forcerl_cli.sim.perturbation import sample
@@ -238,39 +311,19 @@ def condition_starts(ccfg: ExperimentConfig, streams: list[np.random.Generator]
 def evaluate_suite(cfg: ExperimentConfig, policy: Evaluator, suite: Suite,
                    progress: Callable[[str, float | None], None] | None = None
                    ) -> list[ConditionResult]:
-    """Every condition of ``suite`` (one factor at a time, then all at once) for ``policy``."""
+    """Every condition of ``suite`` (``Suite.conditions``: nominal, one factor at a time,
+    the combinations, all at once) for ``policy``."""
     check_suite(cfg, suite)
     n = cfg.evaluation.starts
     results = []
-    for factor, level in [(None, None)] + suite.conditions():
-        if factor is None:  # nominal
-            ccfg = dataclasses.replace(cfg, perturbation=PerturbationParams())
-            name: str = "nominal"
-        else:
-            ccfg = condition_config(cfg, suite, factor, level)
-            name = factor
+    for condition in suite.conditions():
+        ccfg = condition_config(cfg, suite, condition)
         if progress:
-            progress(name, level)
+            progress(condition.name, condition.level)
         streams = perturbation_streams(cfg, n)
         draws, starts = condition_starts(ccfg, streams)
         outs = policy.outcomes(ccfg, draws, starts, streams)
         counts = {o: outs.count(o) for o in OUTCOMES if outs.count(o)}
-        results.append(ConditionResult(name, level, n, counts))
+        results.append(ConditionResult(condition.name, condition.level, n, counts,
+                                       condition.kind, condition.levels))
     return results
-
-
-def format_table(rows: dict[str, list[ConditionResult]]) -> str:
-    """Success per condition, one column per policy (or run)."""
-    names = list(rows)
-    first = rows[names[0]]
-    head = "| condition | " + " | ".join(names) + " |"
-    lines = [head, "|---|" + "---|" * len(names)]
-    for i, c in enumerate(first):
-        label = c.factor if c.level is None else f"{c.factor} = {c.level:g}"
-        cells = []
-        for name in names:
-            r = rows[name][i]
-            lo, hi = wilson_interval(r.successes, r.n)
-            cells.append(f"{100 * r.rate:.1f} % ({100 * lo:.0f}-{100 * hi:.0f})")
-        lines.append(f"| {label} | " + " | ".join(cells) + " |")
-    return "\n".join(lines)

@@ -28,7 +28,7 @@ from forcerl_cli.sim.actions import action_force
 from forcerl_cli.sim.contact import pressing_stage2, to_wall_frame, update_latch, wall_force
 from forcerl_cli.sim.integrators import INTEGRATORS
 from forcerl_cli.sim.model import forward_dynamics, forward_kinematics, jacobian
-from forcerl_cli.sim.perturbation import delay_substeps, tilt_rad
+from forcerl_cli.sim.perturbation import delay_substeps, effective_config, tilt_rad
 
 
 @dataclass
@@ -96,13 +96,21 @@ def reference_step(cfg: ExperimentConfig, state: ArmState, action: int) -> tuple
 def inside_wall(cfg: ExperimentConfig, q1: float, q2: float) -> str | None:
     """Why a start pose is refused (the tool inside the wall), or None if it is allowed.
 
-    The rule for every given start (env reset, evaluation ``--start``): beyond the floor
-    x2, or beyond the face x1 outside the opening |y| < gap_half.
+    The rule for every given start (env reset, evaluation ``--start``, the robustness
+    conditions), on the wall ``cfg`` simulates (``perturbation.effective_config``: moved,
+    tilted): in the wall's frame (u, w), beyond the floor x2, or beyond the face x1 outside
+    the opening |w| < gap_half.  The random starts (``kernels.sample_start``) lie in front
+    of x1 in that frame.
     """
+    cfg = effective_config(cfg)
     x, y = forward_kinematics(cfg.arm, np.array([q1, q2]))
-    w = cfg.wall
-    if x > w.x2 or (x > w.x1 and abs(y) >= w.gap_half):
+    w, tilt = cfg.wall, tilt_rad(cfg)
+    u, v = to_wall_frame(w, tilt, np.array([x, y]))
+    if u > w.x2 or (u > w.x1 and abs(v) >= w.gap_half):
+        deg = cfg.perturbation.wall_tilt.lo
+        turned = f", tilted {deg:g} deg about ({w.x1:g}, 0)" if tilt else ""
         return (f"start q = ({q1:g}, {q2:g}) rad puts the tool at ({x:.3f}, {y:.3f}) m, inside "
                 f"the wall (stage 1 at x = {w.x1:g} m outside |y| < {w.gap_half:g} m, stage 2 "
-                f"at x = {w.x2:g} m); choose angles with the tool in front of it, e.g. (1, 1)")
+                f"at x = {w.x2:g} m{turned}); choose angles with the tool in front of it, "
+                "e.g. (1, 1)")
     return None
