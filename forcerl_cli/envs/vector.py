@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -48,6 +49,120 @@ dict literal (a table there costs 0.6 us more per step), and
 ``tests/test_env.py`` checks every key of 16 single envs against this env's"""
 
 
+@dataclasses.dataclass
+class SteppingChooser:
+    """Chooses, from measured step times, whether the vector env steps its copies with the
+    serial kernel or the threaded one; the two give the same result bit for bit, so the choice
+    changes only the speed.
+
+    The threaded kernel wins on idle CPUs and loses badly when another process holds one of
+    them: each step then waits for a thread the OS has descheduled.  So the choice is measured,
+    and measured again while stepping:
+
+    - *calibration*: the two kernels take turns in blocks of ``block`` steps (the first block
+      of each not counted: threads waking up), until each has run ``calibrate_seconds`` and
+      ``min_blocks`` counted blocks (a kernel measured enough takes no more turns).  The
+      threaded kernel is chosen when its mean step time is below ``margin`` times the serial
+      one's.
+    - *running*: the chosen kernel runs in windows of ``window_seconds`` of stepping time.  A
+      window whose mean step, times ``margin``, is slower than the other kernel's mean at the
+      last calibration starts a new calibration at once, and so does the end of
+      ``recheck_seconds`` of stepping time since the last one.  A calibration that keeps the
+      choice doubles ``recheck_seconds`` (up to ``max_recheck_seconds``), one that switches
+      restores it: a kernel that keeps losing is tried less and less often, so probing it
+      costs at most a few per cent.
+
+    ``threaded`` says which kernel the next step takes, ``record(seconds)`` the time it took.
+    Times are passed in, so that the decisions are a function of the times alone (tested with
+    made-up times); the env times its kernel calls with ``time.perf_counter``.
+    """
+
+    block: int = 4
+    min_blocks: int = 3
+    calibrate_seconds: float = 0.02
+    window_seconds: float = 0.25
+    recheck_seconds: float = 1.0
+    max_recheck_seconds: float = 32.0
+    margin: float = 0.95
+    threaded: bool = False
+    calibrating: bool = True
+    means: dict[bool, float] = dataclasses.field(default_factory=dict)
+    """the mean step time of each kernel (True: threaded) at the last calibration [s]"""
+    switches: int = 0
+    """how often the choice changed after the first calibration"""
+
+    def __post_init__(self) -> None:
+        self._interval = self.recheck_seconds
+        self._start_calibration()
+
+    def _start_calibration(self) -> None:
+        self.calibrating = True
+        self._sums = {False: 0.0, True: 0.0}
+        self._counts = {False: 0, True: 0}
+        self._blocks = {False: -1, True: -1}  # the first block of each is a warm-up
+        self._in_block = 0
+        self._block_sum = 0.0
+        self._chosen_before = self.threaded if self.means else None  # None: the first
+        self.threaded = False
+
+    def threaded_won(self, means: dict[bool, float]) -> bool:
+        """Whether mean step times ``means`` choose the threaded kernel."""
+        return means[True] < self.margin * means[False]
+
+    def record(self, seconds: float) -> None:
+        """The step just taken, with the kernel ``threaded`` named, took ``seconds``."""
+        if self.calibrating:
+            self._record_calibration(seconds)
+            return
+        self._window_sum += seconds
+        self._window_steps += 1
+        self._since_check += seconds
+        if self._window_sum < self.window_seconds:
+            return
+        mean = self._window_sum / self._window_steps
+        self._window_sum, self._window_steps = 0.0, 0
+        other_was_faster = self.margin * mean > self.means[not self.threaded]
+        if other_was_faster or self._since_check >= self._interval:
+            self._start_calibration()
+
+    def _record_calibration(self, seconds: float) -> None:
+        kind = self.threaded
+        self._in_block += 1
+        self._block_sum += seconds
+        if self._in_block < self.block:
+            return
+        if self._blocks[kind] >= 0:  # not the warm-up block
+            self._sums[kind] += self._block_sum
+            self._counts[kind] += self._in_block
+        self._blocks[kind] += 1
+        self._in_block, self._block_sum = 0, 0.0
+        todo = [k for k in (not kind, kind)  # turns, and none for a kernel measured enough
+                if self._blocks[k] < self.min_blocks or self._sums[k] < self.calibrate_seconds]
+        if todo:
+            self.threaded = todo[0]
+            return
+        self.means = {k: self._sums[k] / self._counts[k] for k in (False, True)}
+        self.threaded = self.threaded_won(self.means)
+        if self._chosen_before is None or self.threaded != self._chosen_before:
+            self.switches += self._chosen_before is not None
+            self._interval = self.recheck_seconds
+        else:
+            self._interval = min(2.0 * self._interval, self.max_recheck_seconds)
+        self.calibrating = False
+        self._window_sum, self._window_steps, self._since_check = 0.0, 0, 0.0
+
+
+def check_threads(threads: Any) -> int | None:
+    """``threads`` of the vector env, checked: None, or an integer in [1, thread_count()]."""
+    top = kernels.thread_count()
+    ok = threads is None or (isinstance(threads, int | np.integer)
+                             and not isinstance(threads, bool) and 1 <= threads <= top)
+    if not ok:
+        raise ConfigError(f"threads {threads!r}: must be None (measure and choose) or an "
+                          f"integer from 1 (serial) to {top} (NUMBA_NUM_THREADS)")
+    return None if threads is None else int(threads)
+
+
 class WallPushVectorEnv(VectorEnv):
     """``num_envs`` independent arms of ``WallPushEnv``, all stepped by one compiled call.
 
@@ -66,6 +181,16 @@ class WallPushVectorEnv(VectorEnv):
     whose copies ``gymnasium.make`` wraps in ``TimeLimit``, does), with the warning of
     ``WallPushEnv`` when that is not the experiment's ``episodes.steps``; ``env.spec`` then
     carries the limit in use.
+
+    ``threads`` says how the copies are stepped, with the same result bit for bit either way:
+    1 steps them one after the other on the calling thread; k > 1 spreads them over k of
+    numba's threads (at most ``NUMBA_NUM_THREADS``, default one per CPU); None (the default)
+    measures both while stepping and keeps the faster (``SteppingChooser``), measuring again
+    from time to time, so that a busy machine, where a thread of the threaded kernel waits for
+    a CPU at every step, makes it step serially.  Fewer than ``kernels.PARALLEL_MIN_COPIES``
+    copies, or one numba thread, step serially under None.  ``chooser`` is that
+    ``SteppingChooser`` (None when nothing is chosen), ``stepping_threads`` the number of
+    threads the next step uses.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10,
@@ -75,7 +200,7 @@ class WallPushVectorEnv(VectorEnv):
     def __init__(self, num_envs: int = 1, cfg: ExperimentConfig | None = None, *,
                  experiment: str | Path | None = None, overrides: Sequence[str] = (),
                  observation: str = "discrete", render_mode: str | None = None,
-                 max_episode_steps: int | None = None):
+                 max_episode_steps: int | None = None, threads: int | None = None):
         if int(num_envs) < 1:
             raise ConfigError(f"num_envs {num_envs!r}: must be >= 1")
         self.cfg = resolve_config(cfg, experiment, overrides)
@@ -107,9 +232,12 @@ class WallPushVectorEnv(VectorEnv):
         self._t = np.zeros(n, np.int64)
         self._autoreset = np.zeros(n, np.bool_)
         self._rngs: list[np.random.Generator] = [seeding.np_random(None)[0] for _ in range(n)]
-        # many copies on several CPUs: one thread per CPU, the same result bit for bit
-        self._vector_step = (kernels.env_vector_step_parallel if kernels.use_parallel(n)
-                             else kernels.env_vector_step)
+        # many copies on several CPUs: serial or threaded, the same result bit for bit
+        self.threads = check_threads(threads)
+        self._serial_step = kernels.env_vector_step
+        self._threaded_step = kernels.vector_step_on(self.threads or kernels.thread_count())
+        self.chooser = (SteppingChooser() if self.threads is None and kernels.use_parallel(n)
+                         else None)
 
     @property  # type: ignore[override]
     def spec(self) -> Any:
@@ -160,14 +288,27 @@ class WallPushVectorEnv(VectorEnv):
         for i in np.flatnonzero(resetting):
             kernels.sample_start(self._p[i], self._rngs[i], self._st[i])
         reward, terminated, truncated = np.empty(n), np.empty(n, np.bool_), np.empty(n, np.bool_)
-        bad = self._vector_step(self._p, self._st, a, resetting, self._nsub, self._t,
-                                self.horizon, self._bonus, self._end_on_success,
-                                self._ev, self._obs, reward, terminated, truncated)
+        args = (self._p, self._st, a, resetting, self._nsub, self._t, self.horizon, self._bonus,
+                self._end_on_success, self._ev, self._obs, reward, terminated, truncated)
+        chooser = self.chooser
+        if chooser is None:
+            bad = (self._serial_step if (self.threads or 1) == 1 else self._threaded_step)(*args)
+        else:
+            t0 = time.perf_counter()
+            bad = (self._threaded_step if chooser.threaded else self._serial_step)(*args)
+            chooser.record(time.perf_counter() - t0)
         if bad >= 0:
             raise ValueError(f"actions[{bad}] = {a[bad]}: must be an integer in "
                              f"[0, {self._n_actions})")
         self._autoreset = terminated | truncated
         return self._observation(), reward, terminated, truncated, self._info()
+
+    @property
+    def stepping_threads(self) -> int:
+        """The number of threads the next step uses: 1 (serial) or the threaded kernel's."""
+        if self.chooser is None:
+            return self.threads or 1
+        return kernels.thread_count() if self.chooser.threaded else 1
 
     @property
     def params(self) -> np.ndarray:

@@ -23,6 +23,7 @@ import numpy as np
 from numba import njit, prange
 
 from forcerl_cli.config import ExperimentConfig
+from forcerl_cli.config.sections import REWARD_STEP_COST, REWARDS
 from forcerl_cli.errors import SimulationError
 from forcerl_cli.sim.contact import WALL_SLIP
 from forcerl_cli.sim.layouts import (  # noqa: F401 (EV_*, O_* are used by the envs too)
@@ -133,7 +134,7 @@ MAX_START_TRIES = 1_000_000
 """draws of ``sample_start`` before it gives up (validation asks for a start region that
 takes at most ~10^4 draws: ``config.start_region_problem``)"""
 
-COMPILED_IN = "ded5f6bdf5b0fdca"
+COMPILED_IN = "7f531e9070606c1b"
 """Digest of every constant numba compiles into these kernels: the upper-case names of this
 module, its own and those it imports from ``layouts``, ``contact`` and ``model``.  numba keys
 its on-disk cache on the bytes of this file alone, so a constant changed in another module
@@ -172,7 +173,11 @@ _load_numba_without_blas_check()
 # perturbation terms (docs/perturbations.md); all 0 when off
 (P_TILT_ON, P_TILT_C, P_TILT_S, P_MU, P_FDIR, P_DELAY, P_SENSE, P_QN, P_DQN, P_QQ, P_DQQ,
  P_FN, P_FQ) = range(47, 60)
-N_PARAMS = 60
+# the env's reward (``learning.reward``: code REWARDS.index, and its step cost [m])
+P_REWARD, P_STEP_COST = 60, 61
+N_PARAMS = 62
+FURTHEST_X, SPARSE, PROGRESS = (float(REWARDS.index(r)) for r in REWARDS)
+"""the codes of ``learning.reward`` in ``p[P_REWARD]``"""
 
 
 def pack(cfg: ExperimentConfig, draw: Draw | None = None) -> np.ndarray:
@@ -206,6 +211,7 @@ def pack(cfg: ExperimentConfig, draw: Draw | None = None) -> np.ndarray:
     p[P_START_XMIN], p[P_STEPS] = ep.start_x_min, ep.steps
     p[P_ALPHA], p[P_LR_MODE], p[P_GAMMA] = lr.alpha, LR_CODES[lr.learning_rate], lr.gamma
     p[P_TERMINAL] = TERMINAL_CODES[lr.terminal]
+    p[P_REWARD], p[P_STEP_COST] = REWARDS.index(lr.reward), REWARD_STEP_COST
     p[P_EPS0], p[P_EPS_DECAY], p[P_EPS_MIN] = lr.epsilon, lr.epsilon_decay, lr.epsilon_min
     pt = cfg.perturbation
     tilt = math.radians(pt.wall_tilt.lo)
@@ -983,6 +989,46 @@ def env_step_many(P, st, actions, step_mask, n_substeps, ev, obs):
 
 
 @njit(cache=True, inline="always")
+def _potential(p, x, y):
+    # mirrors: task.potential (0 unless learning.reward is progress)
+    if p[P_REWARD] != PROGRESS:
+        return 0.0
+    u, w = _to_wall(p, x, y)
+    return -math.sqrt((u - p[P_X2]) ** 2 + w * w)
+
+
+@njit(cache=True, inline="always")
+def _step_reward(p, x0, y0, e, bonus, end_on_success):
+    # mirrors: task.step_reward; (x0, y0) is the tool before the step, ``e`` its events
+    success = e[EV_SUCCESS] != 0.0
+    blown_up = e[EV_STATUS] != OK
+    if p[P_REWARD] == FURTHEST_X:
+        if blown_up:
+            return 0.0
+        return e[EV_REWARD] + bonus if success else e[EV_REWARD]
+    phi0 = _potential(p, x0, y0)
+    if blown_up:  # as bad as never succeeding, from here on
+        return -p[P_STEP_COST] / (1.0 - p[P_GAMMA]) - phi0
+    r = -p[P_STEP_COST] + bonus if success else -p[P_STEP_COST]
+    if success and end_on_success:  # Phi of a terminal state is 0
+        return r - phi0
+    return r + p[P_GAMMA] * _potential(p, e[EV_X], e[EV_Y]) - phi0
+
+
+@njit(cache=True)
+def env_reward(p, x0, y0, e, bonus, end_on_success):
+    """The env's reward of the step whose events ``env_step`` wrote into ``e``, the tool at
+    (``x0``, ``y0``) [m] before it (``learning.reward``, code ``p[P_REWARD]``).
+
+    mirrors: task.step_reward.  furthest_x: ``e[EV_REWARD]`` plus ``bonus`` at success, 0 on
+    a blow-up; sparse and progress: ``-p[P_STEP_COST]`` plus ``bonus`` at success, plus
+    (progress) gamma Phi(s') - Phi(s) with Phi(s') = 0 after a terminal step, and
+    ``-p[P_STEP_COST] / (1 - gamma) - Phi(s)`` on a blow-up.
+    """
+    return _step_reward(p, x0, y0, e, bonus, end_on_success)
+
+
+@njit(cache=True, inline="always")
 def _vector_copy(p, st, action, resetting, n_substeps, t, i, horizon, bonus, end_on_success,
                  e, obs, reward, terminated, truncated):
     # copy i of ``env_vector_step`` (row i of t, reward, terminated and truncated)
@@ -992,12 +1038,12 @@ def _vector_copy(p, st, action, resetting, n_substeps, t, i, horizon, bonus, end
         t[i] = 0
         reward[i], terminated[i], truncated[i] = 0.0, False, False
         return
+    x0, y0 = e[EV_X], e[EV_Y]  # the tool before the step (its last observation)
     _env_step(p, st, action, n_substeps, False, e, obs)
     t[i] += 1
     success = e[EV_SUCCESS] != 0.0
     blown_up = e[EV_STATUS] != OK
-    r = e[EV_REWARD] + bonus if success else e[EV_REWARD]
-    reward[i] = 0.0 if blown_up else r
+    reward[i] = _step_reward(p, x0, y0, e, bonus, end_on_success)
     terminated[i] = blown_up or (success and end_on_success)
     truncated[i] = t[i] >= horizon
 
@@ -1072,8 +1118,36 @@ def integrator_arg(p: np.ndarray) -> bool | None:
 
 
 def use_parallel(n_copies: int) -> bool:
-    """Whether a vector env of ``n_copies`` steps with ``env_vector_step_parallel``."""
+    """Whether a vector env of ``n_copies`` may step with ``env_vector_step_parallel`` (at
+    least ``PARALLEL_MIN_COPIES`` copies and more than one numba thread); whether it does is
+    the env's choice (its ``threads``)."""
     return n_copies >= PARALLEL_MIN_COPIES and numba.config.NUMBA_NUM_THREADS > 1
+
+
+def thread_count() -> int:
+    """The number of numba threads the threaded kernels may use (``NUMBA_NUM_THREADS``,
+    default: one per CPU)."""
+    return int(numba.config.NUMBA_NUM_THREADS)
+
+
+def vector_step_on(threads: int):
+    """``env_vector_step`` for one thread, else ``env_vector_step_parallel`` on ``threads``
+    of numba's threads (1 <= threads <= ``thread_count()``).  Below all of them, every call
+    sets numba's thread count for the call and restores it (about 8 us); with all of them it
+    is the kernel itself."""
+    if threads <= 1:
+        return env_vector_step
+    if threads >= numba.config.NUMBA_NUM_THREADS:
+        return env_vector_step_parallel
+
+    def on_some_threads(*args):
+        before = numba.get_num_threads()
+        numba.set_num_threads(threads)
+        try:
+            return env_vector_step_parallel(*args)
+        finally:
+            numba.set_num_threads(before)
+    return on_some_threads
 
 
 class _CompileNotice(numba.core.event.Listener):

@@ -1,0 +1,179 @@
+"""The vector env's choice between its serial and threaded kernels: the same result bit for bit
+whichever steps, a choice made from measured step times (here made-up ones, so the decisions
+are checked without a clock), and the ``threads`` option's checks."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from forcerl_cli.envs import ENV_ID, WallPushVectorEnv
+from forcerl_cli.envs.vector import SteppingChooser
+from forcerl_cli.errors import ConfigError
+from forcerl_cli.sim import kernels
+
+SERIAL, THREADED = 400e-6, 200e-6  # step times of an idle machine [s]
+
+
+def drive(chooser: SteppingChooser, serial: float, threaded: float, steps: int) -> list[bool]:
+    """``steps`` steps whose kernel takes ``serial`` or ``threaded`` seconds; which ran."""
+    used = []
+    for _ in range(steps):
+        used.append(chooser.threaded)
+        chooser.record(threaded if chooser.threaded else serial)
+    return used
+
+
+def test_calibration_takes_turns_and_chooses_the_faster_kernel():
+    chooser = SteppingChooser()
+    used = drive(chooser, SERIAL, THREADED, 400)
+    # blocks of 4, taking turns, from the serial kernel
+    assert used[:16] == [False] * 4 + [True] * 4 + [False] * 4 + [True] * 4
+    assert not chooser.calibrating and chooser.threaded
+    assert chooser.means == {False: pytest.approx(SERIAL), True: pytest.approx(THREADED)}
+    assert all(used[-100:])
+
+    slow = SteppingChooser()
+    drive(slow, SERIAL, 3 * SERIAL, 400)
+    assert not slow.calibrating and not slow.threaded
+    # within the margin the serial kernel stays: threading must win clearly
+    close = SteppingChooser()
+    drive(close, SERIAL, 0.97 * SERIAL, 400)
+    assert not close.threaded
+
+
+def calibrate(chooser: SteppingChooser, serial: float, threaded: float) -> int:
+    """Steps until the chooser's calibration ends; how many."""
+    steps = 0
+    while chooser.calibrating:
+        chooser.record(threaded if chooser.threaded else serial)
+        steps += 1
+    return steps
+
+
+def test_a_kernel_measured_enough_takes_no_more_turns():
+    """A threaded kernel 20x slower (another process on a CPU) is measured in few steps."""
+    chooser = SteppingChooser()
+    used = drive(chooser, SERIAL, 20 * SERIAL, 2000)  # 0.8 s: before the first re-check
+    assert sum(used) == chooser.block * (chooser.min_blocks + 1)  # warm-up + counted blocks
+    assert not chooser.threaded and not chooser.calibrating
+
+
+def test_contention_that_starts_while_threaded_switches_to_serial_within_a_window():
+    chooser = SteppingChooser()
+    drive(chooser, SERIAL, THREADED, 400)
+    assert chooser.threaded
+    # another process takes a CPU: every threaded step now waits for its thread
+    slow = 10 * SERIAL
+    used = drive(chooser, SERIAL, slow, 400)
+    # at most one window (and one step over) of the slow kernel, and its calibration turns
+    assert sum(used) * slow <= chooser.window_seconds + slow * (1 + 4 * chooser.block)
+    assert not chooser.threaded and chooser.switches == 1
+    assert not any(used[-100:])
+    # the other process ends: a later re-check finds threading faster again
+    used = drive(chooser, SERIAL, THREADED, 20_000)
+    assert chooser.threaded and chooser.switches == 2 and all(used[-100:])
+
+
+def test_rechecks_of_a_losing_kernel_grow_rarer_and_cost_little():
+    """Serial keeps winning: each re-check that keeps it doubles the interval (up to its cap),
+    so over a long run the probes of the threaded kernel take a small share of the time."""
+    chooser = SteppingChooser()
+    slow = 10 * SERIAL
+    calibrate(chooser, SERIAL, slow)
+    starts, probe_time, total, was = [], 0.0, 0.0, False
+    for i in range(200_000):  # 80 s of serial steps
+        if chooser.calibrating and not was:
+            starts.append(i)
+        was = chooser.calibrating
+        seconds = slow if chooser.threaded else SERIAL
+        probe_time += seconds if chooser.threaded else 0.0
+        total += seconds
+        chooser.record(seconds)
+    assert chooser.switches == 0 and not chooser.threaded
+    assert probe_time / total < 0.02
+    gaps = np.diff(starts) * SERIAL  # stepping time between re-checks [s]
+    assert len(gaps) >= 4 and all(np.diff(gaps) > 0)
+    # a re-check waits for the end of its window; a calibration adds a few steps
+    late = chooser.window_seconds + 0.05
+    assert 2 * chooser.recheck_seconds <= gaps[0] <= 2 * chooser.recheck_seconds + late
+    assert gaps.max() <= chooser.max_recheck_seconds + late
+
+
+def test_a_window_slower_than_the_other_kernel_rechecks_at_once():
+    chooser = SteppingChooser()
+    calibrate(chooser, SERIAL, 3 * SERIAL)
+    assert not chooser.threaded
+    # the serial kernel slows below the threaded one's last mean: one window, then a re-check
+    window_steps = int(chooser.window_seconds / (4 * SERIAL)) + 1
+    drive(chooser, 4 * SERIAL, 3 * SERIAL, window_steps - 1)
+    assert not chooser.calibrating
+    drive(chooser, 4 * SERIAL, 3 * SERIAL, 1)
+    assert chooser.calibrating
+    # a slower window that the other kernel would not beat by the margin re-checks nothing
+    steady = SteppingChooser()
+    calibrate(steady, SERIAL, 3 * SERIAL)
+    drive(steady, 3 * SERIAL, 3 * SERIAL, window_steps * 2)
+    assert not steady.calibrating
+
+
+def run(vec: WallPushVectorEnv, steps: int, chooser: SteppingChooser | None = None):
+    """Observations, rewards, flags and info of ``steps`` random-action steps, and the
+    threads each step used."""
+    obs, info = vec.reset(seed=3)
+    if chooser is not None:
+        vec.chooser = chooser
+    rng = np.random.default_rng(11)
+    out, threads = [(obs, info)], []
+    for _ in range(steps):
+        threads.append(vec.stepping_threads)
+        out.append(vec.step(rng.integers(0, vec.single_action_space.n, vec.num_envs)))
+    return out, threads
+
+
+def assert_same(a, b):
+    for x, y in zip(a, b, strict=True):
+        for u, v in zip(x, y, strict=True):
+            if isinstance(u, dict):
+                assert u.keys() == v.keys()
+                for key in u:
+                    np.testing.assert_array_equal(u[key], v[key])
+            else:
+                np.testing.assert_array_equal(u, v)
+
+
+@pytest.mark.skipif(kernels.thread_count() < 2, reason="one numba thread")
+def test_serial_threaded_and_switching_give_the_same_steps_bit_for_bit():
+    """Episodes of 12 steps, so that copies reset often; 16 copies with different physics."""
+    kw = {"experiment": "fast", "max_episode_steps": 12}
+    serial, used = run(WallPushVectorEnv(16, threads=1, **kw), 90)
+    assert set(used) == {1}
+    threaded, used = run(WallPushVectorEnv(16, threads=kernels.thread_count(), **kw), 90)
+    assert set(used) == {kernels.thread_count()}
+    assert_same(serial, threaded)
+    # a chooser that re-checks at every step: the kernels take turns within the episodes
+    turns = SteppingChooser(block=1, min_blocks=1, calibrate_seconds=0.0, window_seconds=0.0,
+                            recheck_seconds=0.0)
+    switching, used = run(WallPushVectorEnv(16, **kw), 90, turns)
+    assert set(used) == {1, kernels.thread_count()}
+    assert_same(serial, switching)
+
+
+def test_few_copies_or_one_thread_step_serially_by_default():
+    vec = WallPushVectorEnv(kernels.PARALLEL_MIN_COPIES - 1, experiment="fast")
+    assert vec.chooser is None and vec.stepping_threads == 1
+    assert WallPushVectorEnv(16, experiment="fast", threads=1).chooser is None
+
+
+@pytest.mark.parametrize("threads", [0, -1, True, 1.5, "2", kernels.thread_count() + 1])
+def test_threads_must_be_none_or_a_thread_count(threads):
+    top = kernels.thread_count()
+    message = (f"threads {threads!r}: must be None (measure and choose) or an integer from 1 "
+               f"(serial) to {top} (NUMBA_NUM_THREADS)")
+    with pytest.raises(ConfigError) as err:
+        WallPushVectorEnv(4, experiment="fast", threads=threads)
+    assert str(err.value) == message
+    with pytest.raises(ConfigError, match="threads"):
+        gym.make_vec(ENV_ID, num_envs=4, vectorization_mode="vector_entry_point",
+                     threads=threads)
