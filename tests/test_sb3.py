@@ -24,6 +24,15 @@ TINY = {"dqn": ["sb3.learning_starts=20", "sb3.buffer_size=2000"],
 
 
 
+def load(run, training=False):
+    """The agent of an SB3 run folder as evaluate (policy) or resume (everything) loads it."""
+    from forcerl_cli.learners import sb3_files
+    from forcerl_cli.learners.sb3 import make_env
+
+    cfg, info = sb3_files.load_sb3_run(run)
+    return sb3_files.load_model(run, cfg, info, env=make_env(cfg, 0) if training else None)
+
+
 def train(tmp_path, algo, n=30, *extra):
     res = invoke("train", "fast", f"learning.algorithm={algo}", *TINY[algo], *extra, "-n", n,
                  "--eval-every", 10, "--eval-starts", 5, "--json", "--runs-dir",
@@ -38,15 +47,19 @@ def test_train_and_evaluate_each_algorithm(tmp_path, algo):
     run = Path(s["run_dir"])
     assert s["algorithm"] == algo and s["episodes_done"] >= 30 and s["env_steps"] >= 30
     files = {p.name for p in run.iterdir()}
-    assert {"config.yaml", "run.json", "model.zip", "episodes.csv", "evaluations.csv"} <= files
-    assert ("replay_buffer.pkl" in files) == (algo == "dqn")
+    assert {"config.yaml", "run.json", "sb3_checkpoint.npz", "episodes.csv",
+            "evaluations.csv"} <= files
+    assert not files & {"model.zip", "replay_buffer.pkl"}  # no pickle
+    with np.load(run / "sb3_checkpoint.npz", allow_pickle=False) as npz:
+        assert ("buffer/observations" in npz.files) == (algo == "dqn")
     info = json.loads((run / "run.json").read_text())
     assert info["algorithm"] == algo and info["env_steps"] == s["env_steps"]
     ev = read_evaluations(run)
     # every 10 episodes; with n_envs copies several episodes can end in one step
     late = ev["episode"] - [10, 20, 30]
     assert len(late) == 3 and np.all((late >= 0) & (late < len(TINY[algo]) + 4))
-    # model round trip: evaluate loads model.zip and gives the last in-training evaluation
+    # model round trip: evaluate loads the checkpoint and gives the last in-training
+    # evaluation
     res = invoke("evaluate", run, "--starts", 5, "--json")
     assert res.exit_code == 0, res.output
     summary = json.loads(res.stdout)
@@ -65,10 +78,7 @@ def test_continuous_observation(tmp_path):
     s = train(tmp_path, "dqn", 20, "learning.observation=continuous")
     cfg = load_experiment(Path(s["run_dir"]) / "config.yaml")
     assert cfg.learning.observation == "continuous"
-    from forcerl_cli.learners import sb3_files
-
-    model = sb3_files.load_model(Path(s["run_dir"]), cfg,
-                                 json.loads((Path(s["run_dir"]) / "run.json").read_text()))
+    model = load(Path(s["run_dir"]))
     assert model.observation_space.shape == (13,)
 
 
@@ -77,11 +87,7 @@ def test_same_seed_same_result(tmp_path):
     assert (a / "episodes.csv").read_text() == (b / "episodes.csv").read_text()
     ea, eb = read_evaluations(a), read_evaluations(b)
     assert np.array_equal(ea["successes"], eb["successes"])
-    from forcerl_cli.learners import sb3_files
-
-    cfg = load_experiment(a / "config.yaml")
-    ma, mb = (sb3_files.load_model(d, cfg, json.loads((d / "run.json").read_text()))
-              for d in (a, b))
+    ma, mb = (load(d) for d in (a, b))
     for (ka, va), (_, vb) in zip(ma.policy.state_dict().items(),
                                  mb.policy.state_dict().items(), strict=True):
         assert np.array_equal(va.numpy(), vb.numpy()), ka
@@ -105,13 +111,8 @@ def test_resume_continues_counters_schedule_and_buffer(tmp_path):
     # schedule at the env steps before it
     before = np.cumsum(rows[:, 5]) - 1
     assert np.allclose(eps, np.maximum(0.05, 1 - 0.95 * before / 300))
-    from forcerl_cli.learners import sb3_files
-
-    cfg = load_experiment(run / "config.yaml")
     info = json.loads((run / "run.json").read_text())
-    from forcerl_cli.learners.sb3 import make_env
-
-    model = sb3_files.load_model(run, cfg, info, env=make_env(cfg, 0))
+    model = load(run, training=True)
     assert model.num_timesteps == r["env_steps"] == info["env_steps"]
     # kept across the resume; SB3 stops each learn() call (train, resume) before storing
     # the transition of its last step
@@ -119,15 +120,46 @@ def test_resume_continues_counters_schedule_and_buffer(tmp_path):
     assert list(read_evaluations(run)["episode"]) == [10, 20, 30, 40, 50]
 
 
-def test_tampered_model_is_refused(tmp_path):
+def test_a_damaged_checkpoint_or_edited_config_is_refused(tmp_path):
+    """What is read back is checked against the agent config.yaml builds: a NaN weight, an
+    array of the wrong shape, an edited hyperparameter: one line, exit 2, for evaluate and
+    resume alike."""
     run = Path(train(tmp_path, "dqn", 10)["run_dir"])
-    (run / "model.zip").write_bytes((run / "model.zip").read_bytes() + b"x")
-    for cmd in (["evaluate", run], ["resume", run, "-n", 5]):
-        res = invoke(*cmd)
-        assert res.exit_code == 2
-        assert res.output.strip().splitlines() == [
-            f"error: {run / 'model.zip'}: SHA-256 differs from the one in run.json; the file "
-            "was changed after forcerl wrote it, and it holds pickles: refusing to load it"]
+    ckpt = run / "sb3_checkpoint.npz"
+    good = ckpt.read_bytes()
+
+    def rewrite(change):
+        with np.load(ckpt, allow_pickle=False) as npz:
+            arrays = {k: npz[k] for k in npz.files}
+        change(arrays)
+        np.savez(ckpt, **arrays)
+
+    def refused(needle):
+        for cmd in (["evaluate", run, "--starts", 3], ["resume", run, "-n", 5]):
+            res = invoke(*cmd)
+            assert res.exit_code == 2, res.output
+            lines = res.output.strip().splitlines()
+            assert len(lines) == 1 and needle in lines[0], lines
+        ckpt.write_bytes(good)
+
+    key = "policy/q_net.q_net.0.weight"
+
+    def nan(a):
+        a[key] = a[key].copy()
+        a[key][0, 0] = np.nan
+
+    rewrite(nan)
+    refused(f"{ckpt}: {key} holds a NaN or an infinity")
+    rewrite(lambda a: a.update({key: a[key][:, :3]}))
+    refused(f"{ckpt}: {key} has shape")
+    rewrite(lambda a: a.update({"buffer/actions": np.full_like(a["buffer/actions"], 99)}))
+    res = invoke("resume", run, "-n", 5)  # evaluate reads the policy alone, resume all
+    assert res.exit_code == 2 and res.output.strip().splitlines() == [
+        f"error: {ckpt}: buffer/actions outside [0, 37)"]
+    ckpt.write_bytes(good)
+    cfg = run / "config.yaml"
+    cfg.write_text(cfg.read_text().replace("learning_rate: 0.001", "learning_rate: 0.002"))
+    refused("edited since the checkpoint was written (changed: sb3.learning_rate)")
 
 
 @pytest.mark.parametrize("override,needle", [
@@ -198,12 +230,10 @@ def test_batched_probe_equals_evaluate_policy(tmp_path):
     counts the successes evaluate_policy counts, start by start."""
     from forcerl_cli.evaluation.any_policy import evaluate_policy
     from forcerl_cli.evaluation.during_training import ModelProbe
-    from forcerl_cli.learners import sb3_files
-
     for obs in ("discrete", "continuous"):
         run = Path(train(tmp_path, "dqn", 40, f"learning.observation={obs}")["run_dir"])
         cfg = load_experiment(run / "config.yaml")
-        model = sb3_files.load_model(run, cfg, json.loads((run / "run.json").read_text()))
+        model = load(run)
         probe = ModelProbe(cfg, 30)
         res = evaluate_policy(cfg, model, observation=obs, starts=probe.starts)
         assert probe.successes(model) == res.successes

@@ -26,20 +26,22 @@ from forcerl_cli.sim.layouts import TRANSITIONS
 Spec = Mapping[str, tuple[str, int | None]]
 
 
-def read_npz(path: Path, spec: Spec, shapes: Mapping[str, tuple[int, ...]]) -> dict[str, Any]:
+def read_npz(path: Path, spec: Spec, shapes: Mapping[str, tuple[int, ...]],
+             what: str = "Q-table") -> dict[str, Any]:
     """The members of an ``.npz`` named in ``spec``, headers checked before any data is read.
 
     ``shapes`` pins exact shapes (a ``-1`` entry: any length on that axis).  Members not in
-    ``spec`` are ignored; a member of the wrong kind, rank or shape is refused.
+    ``spec`` are ignored; a member of the wrong kind, rank or shape is refused.  ``what``
+    names the file in the messages.
     """
     path = Path(path)
     out: dict[str, Any] = {}
     try:
         zf = zipfile.ZipFile(path)
     except FileNotFoundError:
-        raise CheckpointError(f"{path}: no Q-table in this run folder") from None
+        raise CheckpointError(f"{path}: no {what} in this run folder") from None
     except (zipfile.BadZipFile, OSError, ValueError, EOFError) as exc:
-        raise CheckpointError(f"{path}: corrupt or truncated Q-table file ({exc})") from None
+        raise CheckpointError(f"{path}: corrupt or truncated {what} file ({exc})") from None
     with zf:
         names = {n.removesuffix(".npy"): n for n in zf.namelist()}
         for key, (kinds, ndim) in spec.items():

@@ -1,18 +1,21 @@
 """Stable-Baselines3 agents (DQN, PPO, A2C) on ``envs.WallPushEnv`` behind the learner seam.
 
-The same run folder as a table's (``runs.folder``), with the SB3 model in place of
+The same run folder as a table's (``runs.folder``), with the SB3 agent in place of
 ``qtable.npz``:
 
-==================  ==============================================================
-model.zip           ``model.save``: SB3's zip (network weights, optimiser, counters)
-replay_buffer.pkl   DQN only: ``model.save_replay_buffer``
-episodes.csv        one row per training episode, the table's columns (epsilon: DQN's
-                    exploration rate; 0 for PPO and A2C, which sample their policy)
-tensorboard/        with ``sb3.tensorboard: true``: SB3's TensorBoard log, one run
-                    ``<ALGO>_1`` that ``resume`` continues (same folder, env-step axis)
-==================  ==============================================================
+=====================  ===========================================================
+sb3_checkpoint.npz     the agent as plain arrays, no pickle (``sb3_checkpoint``):
+                       weights, optimizer state, counters, random generators and
+                       DQN's replay buffer; the rest is rebuilt from config.yaml
+episodes.csv           one row per training episode, the table's columns (epsilon:
+                       DQN's exploration rate; 0 for PPO and A2C, which sample their
+                       policy)
+tensorboard/           with ``sb3.tensorboard: true``: SB3's TensorBoard log, one run
+                       ``<ALGO>_1`` that ``resume`` continues (same folder, env-step axis)
+=====================  ===========================================================
 
-run.json records the SHA-256 of model.zip and replay_buffer.pkl (``sb3_files``).
+An older forcerl wrote ``model.zip`` and ``replay_buffer.pkl`` (pickles) instead; they are
+opened only with ``--trust-pickles`` (``sb3_files``), and a resume converts the run.
 
 **Logging.** ``sb3.verbose`` (0, 1, 2) is SB3's: its training table and messages go to
 stderr, beside the progress bar, so stdout keeps the summary (and ``--json``) alone.  The
@@ -35,14 +38,16 @@ the schedules over its own, longer total.
 **Determinism.** torch runs on one thread (``torch.set_num_threads(1)``) on the CPU, and
 the model is seeded with the run's seed (Python, numpy, torch, the env starts), so the
 same config and seed give the same weights, episodes and evaluations on one machine
-(``tests/test_sb3.py``).  A resumed run continues the counters and the buffer but not the
-random streams of an uninterrupted one, so it is not bit-identical to a longer run.
+(``tests/test_sb3.py``).  A resume continues the counters, the buffer and every random
+stream (torch's, numpy's, Python's, the action space's, each env's) from the checkpoint, so
+the same resume of the same folder gives the same result.  It is not bit-identical to one
+longer run: SB3's ``learn`` drops the transition of the step its callback stops it at,
+resets the envs when it starts again (a new start in place of the episode that was under
+way in the other copies) and, for DQN, starts its train-frequency count afresh.
 """
 
 from __future__ import annotations
 
-import contextlib
-import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -51,56 +56,14 @@ from typing import Any
 import numpy as np
 
 from forcerl_cli.config import ExperimentConfig
-from forcerl_cli.errors import ConfigError, SimulationError
-from forcerl_cli.io import storage
+from forcerl_cli.errors import SimulationError
+from forcerl_cli.learners import sb3_checkpoint
 from forcerl_cli.learners.base import Chunk, EpisodeFilter, episode_rows
-from forcerl_cli.learners.sb3_files import MODEL_FILE, REPLAY_FILE, load_model, sb3_module, sha256
+from forcerl_cli.learners.sb3_checkpoint import CHECKPOINT_FILE
+from forcerl_cli.learners.sb3_files import load_model, remove_pickles
+from forcerl_cli.learners.sb3_model import make_env, new_model, sb3_output, tensorboard_dir
 
-TENSORBOARD_DIR = "tensorboard"
-
-
-def make_env(cfg: ExperimentConfig, seed: int) -> Any:
-    """The SB3 vector env: ``sb3.n_envs`` copies of ``WallPushEnv``, seeded seed, seed+1, ..."""
-    from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor
-
-    from forcerl_cli.envs import WallPushEnv
-
-    n = int(cfg.sb3.get("n_envs", 1))
-    obs = cfg.learning.observation
-    env = VecMonitor(DummyVecEnv([lambda: WallPushEnv(cfg, observation=obs)
-                                  for _ in range(n)]))  # episode returns for SB3's logger
-    env.seed(seed)
-    return env
-
-
-def tensorboard_dir(cfg: ExperimentConfig, run_dir: Path | None) -> str | None:
-    """Where SB3 writes its TensorBoard log (``tensorboard_log``): the run folder's
-    ``tensorboard/`` with ``sb3.tensorboard: true``, else None (no log)."""
-    if run_dir is None or not cfg.sb3.get("tensorboard"):
-        return None
-    return str(Path(run_dir) / TENSORBOARD_DIR)
-
-
-def sb3_output() -> contextlib.AbstractContextManager[Any]:
-    """SB3 prints (its ``verbose`` table and messages) to stdout: send them to stderr."""
-    return contextlib.redirect_stdout(sys.stderr)
-
-
-def new_model(cfg: ExperimentConfig, run_dir: Path | None = None) -> Any:
-    """A fresh SB3 model of ``learning.algorithm`` with the ``sb3`` hyperparameters, logging
-    to TensorBoard in ``run_dir`` if the experiment asks for it."""
-    from forcerl_cli.sb3_params import algorithm_class, constructor_kwargs
-
-    sb3_module()
-    cls = algorithm_class(cfg.learning.algorithm)
-    kwargs = {"verbose": 0} | constructor_kwargs(cfg.sb3)
-    try:
-        with sb3_output():
-            return cls("MlpPolicy", make_env(cfg, cfg.seed), seed=cfg.seed, device="cpu",
-                       tensorboard_log=tensorboard_dir(cfg, run_dir), **kwargs)
-    except (TypeError, ValueError, AssertionError) as exc:
-        raise ConfigError(f"sb3: {cfg.learning.algorithm.upper()} refused the "
-                          f"hyperparameters: {str(exc).splitlines()[0]}") from None
+__all__ = ["SB3Learner", "make_env", "new_model"]
 
 
 class SB3Learner:
@@ -113,7 +76,8 @@ class SB3Learner:
         self._done = int(info.get("episodes_done", 0))
         self._filter = EpisodeFilter(cfg, float(info.get("filtered", 0.0)),
                                      float(info.get("filtered_heavy", 0.0)))
-        self._saved = folder  # the folder whose model.zip start() loads
+        self._saved = folder  # the folder whose checkpoint start() loads
+        self._pickles = info.get("format") == "pickle"  # an older run, converted at save
         self._info = info
         self._probe: Any = None
         self._recent: list[int] = []
@@ -140,10 +104,12 @@ class SB3Learner:
         if self._saved is None:
             self.model = new_model(self.cfg, folder)
             return
+        # a checkpoint restores the envs' streams; an older run's zip gets new ones
+        seed = self.cfg.seed + (self._done if self._pickles else 0)
         with sb3_output():
             self.model = load_model(self._saved, self.cfg, self._info,
-                                    env=make_env(self.cfg, self.cfg.seed + self._done))
-        # the folder it logs to now (the zip holds the path of the first training)
+                                    env=make_env(self.cfg, seed), run_log=folder)
+        # the folder it logs to now (an older run's zip holds the path of its first one)
         self.model.tensorboard_log = tensorboard_dir(self.cfg, folder)
 
     def train(self, n: int, take: Callable[[Chunk], bool], every: int | None) -> None:
@@ -186,17 +152,14 @@ class SB3Learner:
         return rows
 
     def save(self, folder: Path) -> dict[str, Any]:
-        if self.model is None:  # nothing trained yet: model.zip appears once it has trained
+        if self.model is None:  # nothing trained yet: the checkpoint appears once it has
             return {}
-        model, out = self.model, {}
-        with storage.atomic_open(folder / MODEL_FILE) as f:
-            model.save(f)
-        out["model_sha256"] = sha256(folder / MODEL_FILE)
-        if hasattr(model, "save_replay_buffer") and model.replay_buffer is not None:
-            with storage.atomic_open(folder / REPLAY_FILE) as f:
-                model.save_replay_buffer(f)
-            out["replay_sha256"] = sha256(folder / REPLAY_FILE)
-        return out
+        sb3_checkpoint.save(folder / CHECKPOINT_FILE, self.model, self.cfg,
+                            episodes_done=self._done, filtered=self.filtered)
+        if not self._pickles:
+            return {}
+        self._pickles = False  # converted: the checkpoint above replaces the pickles
+        return remove_pickles(folder)
 
     def greedy_successes(self, n_starts: int | None) -> tuple[int, int]:
         if self._probe is None:

@@ -1,42 +1,46 @@
-"""SB3 model files in a run folder: ``model.zip`` and DQN's ``replay_buffer.pkl``.
+"""An SB3 run folder's learner files, opened without running code from them.
 
-Both hold pickles (SB3's zip stores cloudpickled schedules and spaces; the replay buffer is
-a pickle), and unpickling runs code from the file.  forcerl loads them only from a run
-folder whose ``run.json`` names the SB3 algorithm of ``config.yaml`` and records the
-SHA-256 of each file as forcerl wrote it; ``load_sb3_run`` checks both before anything is
-unpickled.  Do not resume or evaluate run folders from untrusted sources.
+Runs written by this forcerl hold one ``sb3_checkpoint.npz`` (``learners.sb3_checkpoint``:
+plain arrays and JSON scalars, no pickle), whose agent is rebuilt from the run's validated
+``config.yaml`` and then filled from the checked arrays.
+
+Runs written by an older forcerl hold ``model.zip`` (SB3's zip: cloudpickled schedules and
+spaces) and DQN's ``replay_buffer.pkl`` (a pickle).  Unpickling runs code from the file,
+and a SHA-256 in the same folder's run.json proves nothing (whoever crafted the file can
+rewrite it), so they are loaded only with ``trust_pickles`` (``--trust-pickles``), and then
+only when their recorded hashes match.  ``forcerl resume --trust-pickles`` converts such a
+run: its next checkpoint is ``sb3_checkpoint.npz`` and the pickles are removed.
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
+import os
 from pathlib import Path
 from typing import Any
 
 from forcerl_cli.config import ExperimentConfig, load_experiment
 from forcerl_cli.errors import CheckpointError, ConfigError
 from forcerl_cli.io import storage
+from forcerl_cli.learners import sb3_checkpoint
+from forcerl_cli.learners.sb3_checkpoint import CHECKPOINT_FILE
+from forcerl_cli.learners.sb3_model import make_env, new_model, sb3_module, sb3_output
 
 MODEL_FILE = "model.zip"
 REPLAY_FILE = "replay_buffer.pkl"
-
-
-def sb3_module() -> Any:
-    """``stable_baselines3`` with torch set to one thread, or the one-line install hint."""
-    from forcerl_cli.sb3_params import algorithm_class
-
-    algorithm_class("dqn")  # raises the ConfigError with the install hint if missing
-    import stable_baselines3
-    import torch
-
-    torch.set_num_threads(1)
-    return stable_baselines3
+PICKLE_FILES = (MODEL_FILE, REPLAY_FILE)
+TRUST_FLAG = "--trust-pickles"
+TRUST_HELP = ("Load a model.zip / replay_buffer.pkl (an SB3 run written by an older forcerl). "
+              "These hold pickles: loading one runs code from the file. Only for folders "
+              "you made yourself or trust.")
 
 
 def is_sb3_run(run_dir: Path) -> bool:
-    """A run folder of an SB3 learner (a model file and no Q-table)."""
+    """A run folder of an SB3 learner (its checkpoint, or an older model file; no Q-table)."""
     run_dir = Path(run_dir)
-    return (run_dir / MODEL_FILE).exists() and not (run_dir / storage.QTABLE_FILE).exists()
+    return ((run_dir / CHECKPOINT_FILE).exists() or (run_dir / MODEL_FILE).exists()) \
+        and not (run_dir / storage.QTABLE_FILE).exists()
 
 
 def sha256(path: Path) -> str:
@@ -47,8 +51,13 @@ def sha256(path: Path) -> str:
     return h.hexdigest()
 
 
-def load_sb3_run(run_dir: Path) -> tuple[ExperimentConfig, dict[str, Any]]:
-    """The config and run.json of an SB3 run folder, checked before any unpickling."""
+def load_sb3_run(run_dir: Path, trust_pickles: bool = False
+                 ) -> tuple[ExperimentConfig, dict[str, Any]]:
+    """The config of an SB3 run folder and its run.json, whose counters
+    (``episodes_done``, ``env_steps``, ``filtered``, ``filtered_heavy``) are the
+    checkpoint's own; ``format`` says which files ``load_model`` reads (``npz`` or
+    ``pickle``).  Checked before anything else is read; a folder with only pickles is
+    refused without ``trust_pickles``."""
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
         raise CheckpointError(f"{run_dir}: no such run folder")
@@ -56,8 +65,8 @@ def load_sb3_run(run_dir: Path) -> tuple[ExperimentConfig, dict[str, Any]]:
     try:
         cfg = load_experiment(run_dir / storage.CONFIG_FILE)
     except ConfigError as exc:
-        raise CheckpointError(f"{run_dir / storage.CONFIG_FILE}: invalid: {exc.problems[0]}"
-                              ) from None
+        first = exc.problems[0].removeprefix(f"{run_dir / storage.CONFIG_FILE}: ")
+        raise CheckpointError(f"{run_dir / storage.CONFIG_FILE}: invalid: {first}") from None
     from forcerl_cli.sb3_params import ALGORITHMS
 
     algo = cfg.learning.algorithm
@@ -65,6 +74,26 @@ def load_sb3_run(run_dir: Path) -> tuple[ExperimentConfig, dict[str, Any]]:
         raise CheckpointError(f"{run_dir}: run.json names algorithm "
                               f"{info.get('algorithm')!r}, config.yaml {algo!r}; not an SB3 "
                               "run written by forcerl")
+    if (run_dir / CHECKPOINT_FILE).exists():
+        meta = sb3_checkpoint.read_meta(run_dir / CHECKPOINT_FILE, cfg)
+        info = info | {"format": "npz", "episodes_done": meta["episodes_done"],
+                       "env_steps": meta["num_timesteps"], "filtered": meta["filtered"],
+                       "filtered_heavy": meta["filtered_heavy"],
+                       "substeps": meta["num_timesteps"] * cfg.simulation.substeps_per_step,
+                       "checkpoint_meta": meta}
+    else:
+        _check_pickles(run_dir, info, trust_pickles)
+        info = info | {"format": "pickle"}
+    storage.check_episode_rows(run_dir, int(info.get("episodes_done", 0)))
+    return cfg, info
+
+
+def _check_pickles(run_dir: Path, info: dict[str, Any], trust: bool) -> None:
+    if not trust:
+        raise CheckpointError(
+            f"{run_dir / MODEL_FILE}: an SB3 model in SB3's zip, which holds pickles: "
+            f"loading it runs code from the file; refused without {TRUST_FLAG} (only for a "
+            "run you made yourself or trust)")
     for name, key in ((MODEL_FILE, "model_sha256"), (REPLAY_FILE, "replay_sha256")):
         path = run_dir / name
         want = info.get(key)
@@ -79,20 +108,36 @@ def load_sb3_run(run_dir: Path) -> tuple[ExperimentConfig, dict[str, Any]]:
             raise CheckpointError(f"{path}: SHA-256 differs from the one in run.json; the file "
                                   "was changed after forcerl wrote it, and it holds pickles: "
                                   "refusing to load it")
-    storage.check_episode_rows(run_dir, int(info.get("episodes_done", 0)))
-    return cfg, info
 
 
-def load_model(run_dir: Path, cfg: ExperimentConfig, info: dict[str, Any],
-               env: Any = None) -> Any:
-    """The saved model (and DQN's replay buffer) of a checked run folder."""
+def load_model(run_dir: Path, cfg: ExperimentConfig, info: dict[str, Any], env: Any = None,
+               *, run_log: Path | None = None) -> Any:
+    """The saved agent of a folder checked by ``load_sb3_run`` (``info`` is what it
+    returned).  Without ``env``, the policy alone (to evaluate it); with ``env``, everything
+    a resume continues: optimizer, counters, DQN's replay buffer, random generators."""
+    run_dir = Path(run_dir)
+    sb3_module()
+    if info.get("format") == "npz":
+        model = new_model(cfg, run_log, env=env if env is not None else make_env(cfg, cfg.seed))
+        sb3_checkpoint.load_into(run_dir / CHECKPOINT_FILE, model, cfg, info["checkpoint_meta"],
+                                 training=env is not None)
+        return model
+    if info.get("format") != "pickle":
+        raise CheckpointError(f"{run_dir}: not checked by load_sb3_run")
     from forcerl_cli.sb3_params import algorithm_class
 
-    sb3_module()
     cls = algorithm_class(cfg.learning.algorithm)
-    model = cls.load(Path(run_dir) / MODEL_FILE, env=env, device="cpu")
+    with sb3_output():
+        model = cls.load(run_dir / MODEL_FILE, env=env, device="cpu")
     if env is not None and info.get("replay_sha256") and hasattr(model, "load_replay_buffer"):
-        model.load_replay_buffer(Path(run_dir) / REPLAY_FILE)
+        model.load_replay_buffer(run_dir / REPLAY_FILE)
     return model
 
 
+def remove_pickles(run_dir: Path) -> dict[str, Any]:
+    """Delete an older run's pickles once its checkpoint is ``sb3_checkpoint.npz``; the
+    run.json fields that named them (cleared)."""
+    for name in PICKLE_FILES:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(Path(run_dir) / name)
+    return {"model_sha256": None, "replay_sha256": None}

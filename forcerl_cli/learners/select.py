@@ -28,15 +28,16 @@ def learner_for(cfg: ExperimentConfig) -> Learner:
     return SB3Learner(cfg)
 
 
-def open_learner(folder: Path) -> tuple[ExperimentConfig, Learner]:
+def open_learner(folder: Path, trust_pickles: bool = False) -> tuple[ExperimentConfig, Learner]:
     """The config and the learner saved in a run folder, checked (``qtable.load_run``,
-    ``sb3_files.load_sb3_run``); a folder with its config only starts at episode 0."""
+    ``sb3_files.load_sb3_run``: an older SB3 run's pickles only with ``trust_pickles``); a
+    folder with its config only starts at episode 0."""
     from forcerl_cli.learners import sb3_files
 
     if sb3_files.is_sb3_run(folder):
         from forcerl_cli.learners.sb3 import SB3Learner
 
-        cfg, info = sb3_files.load_sb3_run(folder)
+        cfg, info = sb3_files.load_sb3_run(folder, trust_pickles)
         return cfg, SB3Learner(cfg, info, folder)
     from forcerl_cli.learners.tabular import TabularLearner
 

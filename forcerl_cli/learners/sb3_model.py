@@ -1,0 +1,76 @@
+"""An SB3 agent built from a run's validated config: its vector env and a fresh model.
+
+Everything an SB3 model needs besides its arrays (the algorithm, its hyperparameters, the
+spaces, the optimizer's settings) comes from the config here; a checkpoint
+(``sb3_checkpoint``) then fills in the arrays.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import sys
+from pathlib import Path
+from typing import Any
+
+from forcerl_cli.config import ExperimentConfig
+from forcerl_cli.errors import ConfigError
+
+TENSORBOARD_DIR = "tensorboard"
+
+
+def sb3_module() -> Any:
+    """``stable_baselines3`` with torch set to one thread, or the one-line install hint."""
+    from forcerl_cli.sb3_params import algorithm_class
+
+    algorithm_class("dqn")  # raises the ConfigError with the install hint if missing
+    import stable_baselines3
+    import torch
+
+    torch.set_num_threads(1)
+    return stable_baselines3
+
+
+def make_env(cfg: ExperimentConfig, seed: int) -> Any:
+    """The SB3 vector env: ``sb3.n_envs`` copies of ``WallPushEnv``, seeded seed, seed+1, ..."""
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor
+
+    from forcerl_cli.envs import WallPushEnv
+
+    n = int(cfg.sb3.get("n_envs", 1))
+    obs = cfg.learning.observation
+    env = VecMonitor(DummyVecEnv([lambda: WallPushEnv(cfg, observation=obs)
+                                  for _ in range(n)]))  # episode returns for SB3's logger
+    env.seed(seed)
+    return env
+
+
+def tensorboard_dir(cfg: ExperimentConfig, run_dir: Path | None) -> str | None:
+    """Where SB3 writes its TensorBoard log (``tensorboard_log``): the run folder's
+    ``tensorboard/`` with ``sb3.tensorboard: true``, else None (no log)."""
+    if run_dir is None or not cfg.sb3.get("tensorboard"):
+        return None
+    return str(Path(run_dir) / TENSORBOARD_DIR)
+
+
+def sb3_output() -> contextlib.AbstractContextManager[Any]:
+    """SB3 prints (its ``verbose`` table and messages) to stdout: send them to stderr."""
+    return contextlib.redirect_stdout(sys.stderr)
+
+
+def new_model(cfg: ExperimentConfig, run_dir: Path | None = None, env: Any = None) -> Any:
+    """A fresh SB3 model of ``learning.algorithm`` with the ``sb3`` hyperparameters, on
+    ``env`` (default: ``make_env`` at the run's seed), logging to TensorBoard in
+    ``run_dir`` if the experiment asks for it.  Seeded with the run's seed."""
+    from forcerl_cli.sb3_params import algorithm_class, constructor_kwargs
+
+    sb3_module()
+    cls = algorithm_class(cfg.learning.algorithm)
+    kwargs = {"verbose": 0} | constructor_kwargs(cfg.sb3)
+    try:
+        with sb3_output():
+            return cls("MlpPolicy", env if env is not None else make_env(cfg, cfg.seed),
+                       seed=cfg.seed, device="cpu",
+                       tensorboard_log=tensorboard_dir(cfg, run_dir), **kwargs)
+    except (TypeError, ValueError, AssertionError) as exc:
+        raise ConfigError(f"sb3: {cfg.learning.algorithm.upper()} refused the "
+                          f"hyperparameters: {str(exc).splitlines()[0]}") from None
