@@ -4,6 +4,9 @@ are checked without a clock), and the ``threads`` option's checks."""
 
 from __future__ import annotations
 
+import itertools
+import math
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -25,14 +28,23 @@ def drive(chooser: SteppingChooser, serial: float, threaded: float, steps: int) 
     return used
 
 
+def runs_of(used: list[bool]) -> list[tuple[bool, int]]:
+    """The kernels in turn and how many steps each turn took."""
+    return [(kind, len(list(steps))) for kind, steps in itertools.groupby(used)]
+
+
 def test_calibration_takes_turns_and_chooses_the_faster_kernel():
     chooser = SteppingChooser()
-    used = drive(chooser, SERIAL, THREADED, 400)
-    # blocks of 4, taking turns, from the serial kernel
-    assert used[:16] == [False] * 4 + [True] * 4 + [False] * 4 + [True] * 4
+    steps = calibrate(chooser, SERIAL, THREADED)
+    turns = runs_of(drive(SteppingChooser(), SERIAL, THREADED, steps))
+    assert [kind for kind, _ in turns[:4]] == [False, True, False, True]  # serial first
+    # blocks of block_seconds; a kernel's first turn has one step more, not counted
+    block = {False: chooser.block_seconds / SERIAL, True: chooser.block_seconds / THREADED}
+    for i, (kind, n) in enumerate(turns):
+        assert block[kind] <= n - (i < 2) <= block[kind] + 1
     assert not chooser.calibrating and chooser.threaded
     assert chooser.means == {False: pytest.approx(SERIAL), True: pytest.approx(THREADED)}
-    assert all(used[-100:])
+    assert all(drive(chooser, SERIAL, THREADED, 400))
 
     slow = SteppingChooser()
     drive(slow, SERIAL, 3 * SERIAL, 400)
@@ -55,9 +67,10 @@ def calibrate(chooser: SteppingChooser, serial: float, threaded: float) -> int:
 def test_a_kernel_measured_enough_takes_no_more_turns():
     """A threaded kernel 20x slower (another process on a CPU) is measured in few steps."""
     chooser = SteppingChooser()
-    used = drive(chooser, SERIAL, 20 * SERIAL, 2000)  # 0.8 s: before the first re-check
-    assert sum(used) == chooser.block * (chooser.min_blocks + 1)  # warm-up + counted blocks
-    assert not chooser.threaded and not chooser.calibrating
+    slow = 20 * SERIAL
+    used = drive(chooser, SERIAL, slow, 2000)  # 0.8 s: before the first re-check
+    assert sum(used) == 1 + math.ceil(chooser.calibrate_seconds / slow)  # warm-up + counted
+    assert not chooser.threaded and not chooser.calibrating and chooser.calibrations == 1
 
 
 def test_contention_that_starts_while_threaded_switches_to_serial_within_a_window():
@@ -68,7 +81,7 @@ def test_contention_that_starts_while_threaded_switches_to_serial_within_a_windo
     slow = 10 * SERIAL
     used = drive(chooser, SERIAL, slow, 400)
     # at most one window (and one step over) of the slow kernel, and its calibration turns
-    assert sum(used) * slow <= chooser.window_seconds + slow * (1 + 4 * chooser.block)
+    assert sum(used) * slow <= chooser.window_seconds + chooser.calibrate_seconds + 4 * slow
     assert not chooser.threaded and chooser.switches == 1
     assert not any(used[-100:])
     # the other process ends: a later re-check finds threading faster again
@@ -76,11 +89,14 @@ def test_contention_that_starts_while_threaded_switches_to_serial_within_a_windo
     assert chooser.threaded and chooser.switches == 2 and all(used[-100:])
 
 
-def test_rechecks_of_a_losing_kernel_grow_rarer_and_cost_little():
+@pytest.mark.parametrize("factor", [10, 100])
+def test_rechecks_of_a_losing_kernel_grow_rarer_and_cost_little(factor):
     """Serial keeps winning: each re-check that keeps it doubles the interval (up to its cap),
-    so over a long run the probes of the threaded kernel take a small share of the time."""
+    and no interval is shorter than the last probe's loss over ``max_probe_share``, so over a
+    long run the probes of the threaded kernel take a small share of the time, however slow
+    it is."""
     chooser = SteppingChooser()
-    slow = 10 * SERIAL
+    slow = factor * SERIAL
     calibrate(chooser, SERIAL, slow)
     starts, probe_time, total, was = [], 0.0, 0.0, False
     for i in range(200_000):  # 80 s of serial steps
@@ -92,12 +108,14 @@ def test_rechecks_of_a_losing_kernel_grow_rarer_and_cost_little():
         total += seconds
         chooser.record(seconds)
     assert chooser.switches == 0 and not chooser.threaded
-    assert probe_time / total < 0.02
-    gaps = np.diff(starts) * SERIAL  # stepping time between re-checks [s]
-    assert len(gaps) >= 4 and all(np.diff(gaps) > 0)
+    assert probe_time / total < chooser.max_probe_share
+    gaps = np.diff(starts) * SERIAL  # stepping time between re-checks [s], about
+    assert len(gaps) >= 3 and all(np.diff(gaps) > 0)
     # a re-check waits for the end of its window; a calibration adds a few steps
     late = chooser.window_seconds + 0.05
-    assert 2 * chooser.recheck_seconds <= gaps[0] <= 2 * chooser.recheck_seconds + late
+    probe_loss = (1 + math.ceil(chooser.calibrate_seconds / slow)) * (slow - SERIAL)
+    first = 2 * max(chooser.recheck_seconds, probe_loss / chooser.max_probe_share)
+    assert first <= gaps[0] <= first + late
     assert gaps.max() <= chooser.max_recheck_seconds + late
 
 
@@ -153,8 +171,8 @@ def test_serial_threaded_and_switching_give_the_same_steps_bit_for_bit():
     assert set(used) == {kernels.thread_count()}
     assert_same(serial, threaded)
     # a chooser that re-checks at every step: the kernels take turns within the episodes
-    turns = SteppingChooser(block=1, min_blocks=1, calibrate_seconds=0.0, window_seconds=0.0,
-                            recheck_seconds=0.0)
+    turns = SteppingChooser(block_seconds=0.0, calibrate_seconds=0.0, window_seconds=0.0,
+                            recheck_seconds=0.0, max_probe_share=math.inf)
     switching, used = run(WallPushVectorEnv(16, **kw), 90, turns)
     assert set(used) == {1, kernels.thread_count()}
     assert_same(serial, switching)

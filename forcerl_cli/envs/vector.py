@@ -59,30 +59,31 @@ class SteppingChooser:
     them: each step then waits for a thread the OS has descheduled.  So the choice is measured,
     and measured again while stepping:
 
-    - *calibration*: the two kernels take turns in blocks of ``block`` steps (the first block
-      of each not counted: threads waking up), until each has run ``calibrate_seconds`` and
-      ``min_blocks`` counted blocks (a kernel measured enough takes no more turns).  The
-      threaded kernel is chosen when its mean step time is below ``margin`` times the serial
-      one's.
+    - *calibration*: the two kernels take turns in blocks of at least ``block_seconds`` (the
+      first step of each not counted: threads waking up), until each has run
+      ``calibrate_seconds`` (a kernel measured enough takes no more turns, so a slow one costs
+      a few of its steps).  The threaded kernel is chosen when its mean step time is below
+      ``margin`` times the serial one's.
     - *running*: the chosen kernel runs in windows of ``window_seconds`` of stepping time.  A
       window whose mean step, times ``margin``, is slower than the other kernel's mean at the
-      last calibration starts a new calibration at once, and so does the end of
-      ``recheck_seconds`` of stepping time since the last one.  A calibration that keeps the
-      choice doubles ``recheck_seconds`` (up to ``max_recheck_seconds``), one that switches
-      restores it: a kernel that keeps losing is tried less and less often, so probing it
-      costs at most a few per cent.
+      last calibration starts a new calibration at once, and so does the end of the re-check
+      interval: ``recheck_seconds`` of stepping time, doubled by every calibration that keeps
+      the choice (up to ``max_recheck_seconds``), restored by one that switches, and never
+      shorter than the time the last calibration lost to the slower kernel over
+      ``max_probe_share``.  So a kernel that keeps losing is tried less and less often, and
+      probing it costs at most about ``max_probe_share`` of the stepping time.
 
     ``threaded`` says which kernel the next step takes, ``record(seconds)`` the time it took.
     Times are passed in, so that the decisions are a function of the times alone (tested with
     made-up times); the env times its kernel calls with ``time.perf_counter``.
     """
 
-    block: int = 4
-    min_blocks: int = 3
+    block_seconds: float = 0.002
     calibrate_seconds: float = 0.02
     window_seconds: float = 0.25
     recheck_seconds: float = 1.0
     max_recheck_seconds: float = 32.0
+    max_probe_share: float = 0.02
     margin: float = 0.95
     threaded: bool = False
     calibrating: bool = True
@@ -90,6 +91,8 @@ class SteppingChooser:
     """the mean step time of each kernel (True: threaded) at the last calibration [s]"""
     switches: int = 0
     """how often the choice changed after the first calibration"""
+    calibrations: int = 0
+    """how many calibrations ended"""
 
     def __post_init__(self) -> None:
         self._interval = self.recheck_seconds
@@ -97,10 +100,11 @@ class SteppingChooser:
 
     def _start_calibration(self) -> None:
         self.calibrating = True
-        self._sums = {False: 0.0, True: 0.0}
+        self._sums = {False: 0.0, True: 0.0}  # counted time and steps of each kernel
         self._counts = {False: 0, True: 0}
-        self._blocks = {False: -1, True: -1}  # the first block of each is a warm-up
-        self._in_block = 0
+        self._warm = {False: False, True: False}  # its uncounted first step taken
+        self._spent = {False: 0.0, True: 0.0}  # all its time in this calibration
+        self._steps = {False: 0, True: 0}
         self._block_sum = 0.0
         self._chosen_before = self.threaded if self.means else None  # None: the first
         self.threaded = False
@@ -125,29 +129,40 @@ class SteppingChooser:
         if other_was_faster or self._since_check >= self._interval:
             self._start_calibration()
 
+    def _measured(self, kind: bool) -> bool:
+        return self._counts[kind] > 0 and self._sums[kind] >= self.calibrate_seconds
+
     def _record_calibration(self, seconds: float) -> None:
         kind = self.threaded
-        self._in_block += 1
-        self._block_sum += seconds
-        if self._in_block < self.block:
-            return
-        if self._blocks[kind] >= 0:  # not the warm-up block
-            self._sums[kind] += self._block_sum
-            self._counts[kind] += self._in_block
-        self._blocks[kind] += 1
-        self._in_block, self._block_sum = 0, 0.0
-        todo = [k for k in (not kind, kind)  # turns, and none for a kernel measured enough
-                if self._blocks[k] < self.min_blocks or self._sums[k] < self.calibrate_seconds]
+        self._spent[kind] += seconds
+        self._steps[kind] += 1
+        if not self._warm[kind]:
+            self._warm[kind] = True
+        else:
+            self._sums[kind] += seconds
+            self._counts[kind] += 1
+            self._block_sum += seconds
+        if self._block_sum < self.block_seconds and not self._measured(kind):
+            return  # the block goes on
+        self._block_sum = 0.0
+        todo = [k for k in (not kind, kind) if not self._measured(k)]  # turns
         if todo:
             self.threaded = todo[0]
             return
+        self._finish_calibration()
+
+    def _finish_calibration(self) -> None:
         self.means = {k: self._sums[k] / self._counts[k] for k in (False, True)}
         self.threaded = self.threaded_won(self.means)
+        self.calibrations += 1
         if self._chosen_before is None or self.threaded != self._chosen_before:
             self.switches += self._chosen_before is not None
-            self._interval = self.recheck_seconds
+            interval = self.recheck_seconds
         else:
-            self._interval = min(2.0 * self._interval, self.max_recheck_seconds)
+            interval = min(2.0 * self._interval, self.max_recheck_seconds)
+        loser = not self.threaded
+        lost = self._spent[loser] - self._steps[loser] * self.means[self.threaded]
+        self._interval = max(interval, lost / self.max_probe_share)
         self.calibrating = False
         self._window_sum, self._window_steps, self._since_check = 0.0, 0, 0.0
 
