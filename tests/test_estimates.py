@@ -34,7 +34,7 @@ def test_a_huge_dqn_buffer_is_refused_before_anything_is_written(tmp_path):
               cwd=tmp_path)
     line = one_error_line(res)
     assert "the replay buffer alone takes 4.6 GiB: lower sb3.buffer_size" in line
-    assert not list(tmp_path.rglob("replay_buffer.pkl")) and not list(tmp_path.rglob("run.json"))
+    assert not list(tmp_path.rglob("sb3_checkpoint.npz")) and not list(tmp_path.rglob("run.json"))
 
 
 # -- sweeps and studies estimate every trial and cell, disk included -------------

@@ -297,7 +297,7 @@ def test_a_sweep_over_sb3_hyperparameters_trains_real_agents(tmp_path, monkeypat
     assert cfg.sb3["learning_rate"] == best.params["sb3.learning_rate"]
     assert cfg.sb3["gamma"] == best.params["sb3.gamma"]
     assert cfg.sb3["buffer_size"] == 2000  # the base experiment's own values are kept
-    model = Path(best.user_attrs["folder"]) / "s0" / "model.zip"
+    model = Path(best.user_attrs["folder"]) / "s0" / "sb3_checkpoint.npz"
     assert model.is_file()  # a real SB3 agent was trained and saved
 
 

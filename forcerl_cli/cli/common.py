@@ -96,6 +96,12 @@ MEMORY_LIMIT = typer.Option(
     "env FORCERL_MEMORY_LIMIT) [default: half the available memory].")
 
 
+TRUST_PICKLES = typer.Option(
+    False, "--trust-pickles", help="Load an SB3 run written by an older forcerl (model.zip, "
+    "replay_buffer.pkl). These hold pickles, and loading a pickle runs code from the file: "
+    "only for folders you made yourself or trust.")
+
+
 def split_experiment_args(args: list[str] | None) -> tuple[str | None, list[str]]:
     """``[FILE] [key=value ...]`` -> (file or None for the built-in default, overrides)."""
     args = list(args or [])

@@ -127,7 +127,7 @@ def training_estimate(cfg, n_episodes: int) -> Estimate:  # cfg: ExperimentConfi
     }
     buffer = replay_buffer_bytes(cfg)
     if buffer:
-        # held, and serialised once more when a checkpoint writes replay_buffer.pkl
+        # held, and read once more when a resume loads it from sb3_checkpoint.npz
         parts["replay buffer"] = (2 * buffer, "sb3.buffer_size")
     if lr.replay_sweeps:
         parts["transition store"] = (2 * n_episodes * steps * N_TRANS * 8,
@@ -141,8 +141,9 @@ OBS_COLUMNS = 13  # the continuous observation's columns (envs.wallpush.observat
 def replay_buffer_bytes(cfg) -> int:  # cfg: ExperimentConfig
     """The bytes of an off-policy SB3 agent's replay buffer (a DQN's): SB3 allocates all of
     ``sb3.buffer_size`` transitions at once (observation and next observation, the action,
-    reward, done and timeout), however few the run fills, and ``replay_buffer.pkl`` holds
-    all of it; 0 for the table and the on-policy agents."""
+    reward, done and timeout), however few the run fills, and ``sb3_checkpoint.npz`` holds
+    its filled rows (all of them once it is full); 0 for the table and the on-policy
+    agents."""
     if cfg.learning.algorithm != "dqn":
         return 0
     size = int((cfg.sb3 or {}).get("buffer_size", 0) or 0)

@@ -31,9 +31,6 @@ MODEL_FILE = "model.zip"
 REPLAY_FILE = "replay_buffer.pkl"
 PICKLE_FILES = (MODEL_FILE, REPLAY_FILE)
 TRUST_FLAG = "--trust-pickles"
-TRUST_HELP = ("Load a model.zip / replay_buffer.pkl (an SB3 run written by an older forcerl). "
-              "These hold pickles: loading one runs code from the file. Only for folders "
-              "you made yourself or trust.")
 
 
 def is_sb3_run(run_dir: Path) -> bool:
@@ -91,9 +88,10 @@ def load_sb3_run(run_dir: Path, trust_pickles: bool = False
 def _check_pickles(run_dir: Path, info: dict[str, Any], trust: bool) -> None:
     if not trust:
         raise CheckpointError(
-            f"{run_dir / MODEL_FILE}: an SB3 model in SB3's zip, which holds pickles: "
-            f"loading it runs code from the file; refused without {TRUST_FLAG} (only for a "
-            "run you made yourself or trust)")
+            f"{run_dir / MODEL_FILE}: an SB3 model written by an older forcerl, in SB3's "
+            f"zip, which holds pickles: loading it runs code from the file; refused without "
+            f"{TRUST_FLAG} (evaluate, resume, robustness; only for a run you made yourself or "
+            "trust: a resume with it rewrites the run without pickles)")
     for name, key in ((MODEL_FILE, "model_sha256"), (REPLAY_FILE, "replay_sha256")):
         path = run_dir / name
         want = info.get(key)
