@@ -271,6 +271,15 @@ def test_an_env_policy_runs_every_tilted_and_moved_condition():
     assert all(r.n == 200 and sum(r.outcomes.values()) == 200 for r in res)
 
 
+def test_evaluate_on_an_experiment_with_a_fixed_tilt_and_offset_takes_its_own_starts():
+    from forcerl_cli.evaluation.any_policy import evaluate_policy
+
+    cfg = load_experiment("fast", ["perturbation.wall_tilt=-10", "perturbation.wall_x_offset=0.02",
+                                   "evaluation.starts=200", "evaluation.duration=0.5"])
+    res = evaluate_policy(cfg, lambda obs: 18)  # the env path draws and checks its starts
+    assert len(res.starts) == 200
+
+
 # -- the default suite end to end ---------------------------------------------------------------
 EVAL_SEED = 24
 """an evaluation seed whose first starts of the default suite include some beyond the

@@ -1,12 +1,18 @@
 """Robustness: a learned policy under a suite of perturbations (docs/perturbations.md).
 
 A suite names perturbation factors (keys of the ``perturbation`` section) and, for each, the
-levels to test.  ``evaluate_suite`` runs the usual test simulation (starts from
-``evaluation.seed``, ``evaluation.starts`` of them, ``evaluation.duration``) once per level of
-each factor, the other factors nominal, and once with every factor at once (each start
-draws every factor uniformly between its lowest and highest level).  Sensor noise and the
-"all at once" draws come from a perturbation stream of their own, seeded by the evaluation
-seed and the start index, so every policy sees the same perturbed starts and the same noise.
+levels to test, and named combinations: several factors, each at one level, tested as one
+condition.  ``evaluate_suite`` runs the usual test simulation (starts from
+``evaluation.seed``, ``evaluation.starts`` of them, ``evaluation.duration``) nominal, once
+per level of each factor (the other factors nominal), once per combination (its factors at
+their levels, the others nominal), and once with every factor at once (each start draws
+every factor uniformly between its lowest and highest level).  Every level is checked
+against the experiment (``check_suite``: the ranges of ``config.PerturbationParams``).
+Each start lies in front of the wall of its condition (moved, tilted), the one wall every
+evaluation path tests (``sim.simulation.inside_wall`` checks the same wall).  Sensor noise
+and the "all at once" draws come from a perturbation stream of their own, seeded by the
+evaluation seed and the start index, so every policy sees the same perturbed starts and the
+same noise.
 
 A policy is anything with ``outcomes(cfg, p_list, starts, streams) -> list[str]``
 (``Evaluator``); ``TableEvaluator`` runs a learned guide table through

@@ -1,11 +1,14 @@
 """``forcerl robustness`` as a library call: runs or seed groups under a perturbation suite.
 
 Each target (a run folder, or a seed group: every seed, then the mean with a 95 %
-t-interval) is evaluated under every condition of the suite
-(``evaluation.robustness.evaluate_suite``).  The result is written as ``summary.json``,
-``table.md`` and one figure ``success_vs_level.png`` (success against level, one panel per
-factor, one line per target) into ``<target>/robustness/<suite>/`` for a single target, or
-into ``out_dir`` for several.
+t-interval and the worst seed) is evaluated under every condition of the suite
+(``evaluation.robustness.evaluate_suite``: nominal, each level, each fixed combination, all
+at once), the suite first checked against every run's experiment.  ``Budget`` sets the
+starts, horizon and evaluation seed of every run at once.  The result is written as
+``summary.json``, ``table.md`` and one figure ``success_vs_level.png`` (success against
+level, one panel per factor and one of the combinations, one line per target, the worst
+seed marked) into ``<target>/robustness/<suite>/`` for a single target, or into ``out_dir``
+for several.
 """
 
 from __future__ import annotations
@@ -81,25 +84,28 @@ class Target:
     runs: list[tuple[int, ExperimentConfig, Evaluator]]
 
 
-def _load_policy(run: Path, budget: Budget) -> tuple[ExperimentConfig, Evaluator]:
-    """A table run's guide (compiled path) or an SB3 run's model (through the env)."""
+def _load_policy(run: Path, budget: Budget, trust_pickles: bool = False
+                 ) -> tuple[ExperimentConfig, Evaluator]:
+    """A table run's guide (compiled path) or an SB3 run's model (through the env; an older
+    run's pickles only with ``trust_pickles``)."""
     from forcerl_cli.learners import qtable, sb3_files
 
     if sb3_files.is_sb3_run(run):
-        cfg, info = sb3_files.load_sb3_run(run)
+        cfg, info = sb3_files.load_sb3_run(run, trust_pickles)
         model = sb3_files.load_model(run, cfg, info)
         return budget.apply(cfg), EnvEvaluator(model, cfg.learning.observation)
     cfg, agent, _ = qtable.load_run(run)
     return budget.apply(cfg), TableEvaluator(agent.guide)
 
 
-def load_target(target: Path, budget: Budget = Budget()) -> Target:
+def load_target(target: Path, budget: Budget = Budget(), trust_pickles: bool = False
+                ) -> Target:
     """Every run of ``target`` (a run, or each seed of a group in seed order)."""
     target = Path(target)
     runs = group_runs(target)[1] if is_group(target) else [target]
     loaded = []
     for run in runs:
-        cfg, policy = _load_policy(run, budget)
+        cfg, policy = _load_policy(run, budget, trust_pickles)
         loaded.append((cfg.seed, cfg, policy))
     return Target(target, loaded)
 
@@ -162,8 +168,8 @@ def format_table(columns: list[Column]) -> str:
 
 
 def run_robustness(targets: list[Path], suite_path: Path | None = None,
-                   out_dir: Path | None = None, budget: Budget = Budget()
-                   ) -> tuple[dict[str, Any], str, Path]:
+                   out_dir: Path | None = None, budget: Budget = Budget(),
+                   trust_pickles: bool = False) -> tuple[dict[str, Any], str, Path]:
     """Evaluate every target; write the summary, table and figure; return them.  The suite
     is checked against every run's experiment before any is evaluated."""
     from forcerl_cli.viz.robustness_figure import success_vs_level
@@ -174,7 +180,7 @@ def run_robustness(targets: list[Path], suite_path: Path | None = None,
         if not Path(t).is_dir():
             raise EvaluationError(f"{t}: no such run folder or seed group")
     suite = load_suite(suite_path)
-    loaded = [load_target(t, budget) for t in targets]
+    loaded = [load_target(t, budget, trust_pickles) for t in targets]
     for target in loaded:
         for _, cfg, _ in target.runs:
             check_suite(cfg, suite)
