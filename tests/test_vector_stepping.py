@@ -1,6 +1,7 @@
 """The vector env's choice between its serial and threaded kernels: the same result bit for bit
 whichever steps, a choice made from measured step times (here made-up ones, so the decisions
-are checked without a clock), and the ``threads`` option's checks."""
+are checked without a clock), and the ``threads`` option's checks; and its random starts,
+drawn in bulk, equal to the Generator's own."""
 
 from __future__ import annotations
 
@@ -11,10 +12,12 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
+from forcerl_cli import load_experiment
 from forcerl_cli.envs import ENV_ID, WallPushVectorEnv
 from forcerl_cli.envs.vector import SteppingChooser
-from forcerl_cli.errors import ConfigError
+from forcerl_cli.errors import ConfigError, SimulationError
 from forcerl_cli.sim import kernels
+from forcerl_cli.sim import layouts as lay
 
 SERIAL, THREADED = 400e-6, 200e-6  # step times of an idle machine [s]
 
@@ -195,3 +198,40 @@ def test_threads_must_be_none_or_a_thread_count(threads):
     with pytest.raises(ConfigError, match="threads"):
         gym.make_vec(ENV_ID, num_envs=4, vectorization_mode="vector_entry_point",
                      threads=threads)
+
+
+@pytest.mark.parametrize("overrides", [[], ["perturbation.wall_tilt=7", "wall.x1=0.55"]])
+def test_starts_from_bulk_draws_equal_the_generators_own(overrides):
+    """``kernels.sample_start_from`` on numbers drawn by ``Generator.random(k)`` gives the
+    starts ``kernels.sample_start`` draws from the same Generator, also across refills of a
+    buffer too short for one start (two numbers: one pose a time)."""
+    p = kernels.pack(load_experiment("fast", overrides))
+    for size in (2, 64):
+        mine, theirs = np.random.default_rng(4), np.random.default_rng(4)
+        u, used = np.empty(size), size
+        for _ in range(50):
+            st_a, st_b = np.zeros(lay.N_STATE), np.full(lay.N_STATE, 7.0)
+            kernels.sample_start(p, theirs, st_a)
+            tries = kernels.MAX_START_TRIES
+            while True:
+                if used == size:
+                    u[:], used = mine.random(size), 0
+                after = kernels.sample_start_from(p, u, used, tries, st_b)
+                if after >= 0:
+                    used = after
+                    break
+                tries -= (size - used) // 2
+                used = size
+            np.testing.assert_array_equal(st_a, st_b)
+        assert theirs.random() == (u[used] if used < size else mine.random())
+
+
+def test_starts_from_bulk_draws_give_up_after_their_tries():
+    p = kernels.pack(load_experiment("fast"))
+    p[:] = np.nan  # parameters that are not finite: no pose is a start
+    st = np.zeros(lay.N_STATE)
+    u = np.random.default_rng(0).random(64)
+    assert kernels.sample_start_from(p, u, 0, 40, st) == -1  # the numbers ran out first
+    with pytest.raises(SimulationError, match="no random start found"):
+        kernels.sample_start_from(p, u, 0, 5, st)  # the tries did
+    assert not st.any()

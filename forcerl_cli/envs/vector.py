@@ -43,6 +43,10 @@ from forcerl_cli.sim.layouts import (
     S_Q2,
 )
 
+UNIFORMS = 64
+"""uniform numbers drawn at a time per copy for its random starts (an even number: a start
+tries a pose of two); a start takes about 2-8"""
+
 INFO_KEYS = {"x": EV_X, "y": EV_Y, "vx": EV_VX, "vy": EV_VY, "fx": EV_FX, "fy": EV_FY}
 """the float ``info`` keys and their event slots; the single env writes the same keys as a
 dict literal (a table there costs 0.6 us more per step), and
@@ -247,6 +251,9 @@ class WallPushVectorEnv(VectorEnv):
         self._t = np.zeros(n, np.int64)
         self._autoreset = np.zeros(n, np.bool_)
         self._rngs: list[np.random.Generator] = [seeding.np_random(None)[0] for _ in range(n)]
+        # each copy's next uniform numbers, drawn from its Generator in bulk (``_draw_start``)
+        self._uniforms = np.empty((n, UNIFORMS))
+        self._used = np.full(n, UNIFORMS)
         # many copies on several CPUs: serial or threaded, the same result bit for bit
         self.threads = check_threads(threads)
         self._serial_step = kernels.env_vector_step
@@ -276,6 +283,7 @@ class WallPushVectorEnv(VectorEnv):
             if len(seeds) != n:
                 raise ConfigError(f"reset seed: {len(seeds)} seeds for {n} envs")
             self._rngs = [seeding.np_random(s)[0] for s in seeds]
+            self._used[:] = UNIFORMS  # nothing drawn from the new Generators yet
             self._np_random, self._np_random_seed = seeding.np_random(seeds[0])
         q = None if not options else options.get("q")
         if q is not None:
@@ -286,7 +294,7 @@ class WallPushVectorEnv(VectorEnv):
                 self._st[i, S_Q1], self._st[i, S_Q2] = start_pose(self.cfg, poses[i])
         else:
             for i in range(n):
-                kernels.sample_start(self._p[i], self._rngs[i], self._st[i])
+                self._draw_start(i)
         self._t[:] = 0
         self._autoreset[:] = False
         step_none = np.zeros(n, np.bool_)
@@ -301,7 +309,7 @@ class WallPushVectorEnv(VectorEnv):
         a = np.asarray(actions, dtype=np.int64).reshape(n)
         resetting = self._autoreset
         for i in np.flatnonzero(resetting):
-            kernels.sample_start(self._p[i], self._rngs[i], self._st[i])
+            self._draw_start(i)
         reward, terminated, truncated = np.empty(n), np.empty(n, np.bool_), np.empty(n, np.bool_)
         args = (self._p, self._st, a, resetting, self._nsub, self._t, self.horizon, self._bonus,
                 self._end_on_success, self._ev, self._obs, reward, terminated, truncated)
@@ -317,6 +325,21 @@ class WallPushVectorEnv(VectorEnv):
                              f"[0, {self._n_actions})")
         self._autoreset = terminated | truncated
         return self._observation(), reward, terminated, truncated, self._info()
+
+    def _draw_start(self, i: int) -> None:
+        """Copy i's random start, as ``kernels.sample_start`` with its Generator would draw it:
+        from the same numbers, drawn ``UNIFORMS`` at a time (``kernels.sample_start_from``)."""
+        tries = kernels.MAX_START_TRIES
+        u, used = self._uniforms[i], int(self._used[i])
+        while True:
+            if used == UNIFORMS:
+                u[:], used = self._rngs[i].random(UNIFORMS), 0
+            after = kernels.sample_start_from(self._p[i], u, used, tries, self._st[i])
+            if after >= 0:
+                self._used[i] = after
+                return
+            tries -= (UNIFORMS - used) // 2
+            used = UNIFORMS
 
     @property
     def stepping_threads(self) -> int:

@@ -134,7 +134,7 @@ MAX_START_TRIES = 1_000_000
 """draws of ``sample_start`` before it gives up (validation asks for a start region that
 takes at most ~10^4 draws: ``config.start_region_problem``)"""
 
-COMPILED_IN = "7f531e9070606c1b"
+COMPILED_IN = "781ababcf9a09054"
 """Digest of every constant numba compiles into these kernels: the upper-case names of this
 module, its own and those it imports from ``layouts``, ``contact`` and ``model``.  numba keys
 its on-disk cache on the bytes of this file alone, so a constant changed in another module
@@ -552,6 +552,28 @@ def measured_state_index(p, st, rng, tmp):
     return state_index(p, tmp)
 
 
+NO_START = ("no random start found in 1,000,000 draws: the start region "
+            "[episodes.start_x_min, wall.x1) is empty or too small to sample, or the "
+            "parameters are not finite")
+"""the error of a random start not found in ``MAX_START_TRIES`` draws"""
+
+
+@njit(cache=True, inline="always")
+def _start_accepted(p, q1, q2):
+    # whether the drawn pose (q1, q2) is a start: in [start_x_min, wall.x1)
+    x, y, _, _, _, _, _, _, _, _ = _kin(p, q1, q2)
+    u, _ = _to_wall(p, x, y)
+    return p[P_START_XMIN] <= x and u < p[P_X1]
+
+
+@njit(cache=True, inline="always")
+def _start_at_rest(st, q1, q2):
+    st[S_Q1], st[S_Q2], st[S_DQ1], st[S_DQ2] = q1, q2, 0.0, 0.0
+    st[S_IN_RECESS], st[S_HOLD] = 0.0, 0.0
+    if st.shape[0] >= N_STATE:
+        st[S_CMD_X], st[S_CMD_Y] = 0.0, 0.0  # nothing commanded yet
+
+
 @njit(cache=True)
 def sample_start(p, rng, st):
     """mirrors: task.sample_start.  Resets ``st`` to a random start at rest.
@@ -560,24 +582,13 @@ def sample_start(p, rng, st):
     to hit (validation refuses those) or parameters that are not finite (NaN written into
     an env's ``params``) end in one error, not in a loop no signal interrupts.
     """
-    x1, xmin = p[P_X1], p[P_START_XMIN]
-    found = False
     for _ in range(MAX_START_TRIES):
         q1 = math.pi - 2.0 * math.pi * rng.random()
         q2 = math.pi - 2.0 * math.pi * rng.random()
-        x, y, _, _, _, _, _, _, _, _ = _kin(p, q1, q2)
-        u, _ = _to_wall(p, x, y)
-        if xmin <= x and u < x1:
-            found = True
-            break
-    if not found:
-        raise SimulationError("no random start found in 1,000,000 draws: the start region "
-                              "[episodes.start_x_min, wall.x1) is empty or too small to "
-                              "sample, or the parameters are not finite")
-    st[S_Q1], st[S_Q2], st[S_DQ1], st[S_DQ2] = q1, q2, 0.0, 0.0
-    st[S_IN_RECESS], st[S_HOLD] = 0.0, 0.0
-    if st.shape[0] >= N_STATE:
-        st[S_CMD_X], st[S_CMD_Y] = 0.0, 0.0  # nothing commanded yet
+        if _start_accepted(p, q1, q2):
+            _start_at_rest(st, q1, q2)
+            return
+    raise SimulationError(NO_START)
 
 
 # -- learning --------------------------------------------------------------------------------
@@ -1108,6 +1119,29 @@ def env_vector_step_parallel(P, st, actions, resetting, n_substeps, t, horizon, 
         _vector_copy_call(P[i], st[i], actions[i], resetting[i], n_substeps, t, i, horizon,
                           bonus, end_on_success, ev[i], obs[i], reward, terminated, truncated)
     return -1
+
+
+@njit(cache=True)
+def sample_start_from(p, u, pos, tries, st):
+    """mirrors: sample_start, with its uniform draws read in order from ``u[pos:]``:
+    ``Generator.random(k)`` gives the numbers of k calls of ``random()``, so a vector env draws
+    them in bulk and passes no Generator to the kernel (unboxing one costs about 11 us a call).
+
+    At most ``tries`` draws of a pose.  Returns the position after the last number used, with
+    ``st`` the start at rest; or -1 when ``u`` runs out first (``st`` untouched: the caller
+    draws more and goes on with ``tries`` less the ``(len(u) - pos) // 2`` poses tried); a
+    ``SimulationError`` when the tries run out first.
+    """
+    for _ in range(tries):
+        if pos + 2 > u.shape[0]:
+            return -1
+        q1 = math.pi - 2.0 * math.pi * u[pos]
+        q2 = math.pi - 2.0 * math.pi * u[pos + 1]
+        pos += 2
+        if _start_accepted(p, q1, q2):
+            _start_at_rest(st, q1, q2)
+            return pos
+    raise SimulationError(NO_START)
 
 
 def integrator_arg(p: np.ndarray) -> bool | None:
