@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from .common import emit_json, finite, plain_path, user_errors
+from .common import TRUST_PICKLES, emit_json, finite, plain_path, user_errors
 
 
 @user_errors
@@ -28,13 +28,14 @@ def robustness(
                                   "perturbation stream [default: each run's evaluation.seed]; "
                                   "another seed gives other, held-out starts."),
     json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
+    trust_pickles: bool = TRUST_PICKLES,
 ) -> None:
     """Success of the greedy policy under each perturbation level, each fixed combination of
     factors, then all at once; for a seed group the mean and the worst seed."""
     from forcerl_cli.experiments.robustness_runs import Budget, run_robustness
 
     budget = Budget(n_starts=starts, duration=duration, eval_seed=eval_seed)
-    summary, table, folder = run_robustness(list(runs), suite, out_dir, budget)
+    summary, table, folder = run_robustness(list(runs), suite, out_dir, budget, trust_pickles)
     if json_out:
         emit_json(summary)
         return
