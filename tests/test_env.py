@@ -123,14 +123,14 @@ def test_truncation_after_episode_steps_or_max_episode_steps():
     assert episode_lengths(WallPushEnv(experiment="thesis", max_episode_steps=3)) == [(3, True)] * 2
 
 
-def test_default_experiment_is_fast_and_the_registered_spec_carries_its_limit():
-    assert DEFAULT_EXPERIMENT == "fast" and WallPushEnv().cfg.name == "fast"
+def test_default_experiment_is_fast_progress_and_the_registered_spec_carries_its_limit():
+    assert DEFAULT_EXPERIMENT == "fast-progress" and WallPushEnv().cfg.name == "fast-progress"
     steps = load_experiment(DEFAULT_EXPERIMENT).episodes.steps
     assert gym.spec(ENV_ID).max_episode_steps == DEFAULT_MAX_EPISODE_STEPS == steps
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         env = gym.make(ENV_ID)
-        assert env.unwrapped.cfg.name == "fast"
+        assert env.unwrapped.cfg.name == "fast-progress"
         assert env.spec.max_episode_steps == steps
         assert episode_lengths(env, 3) == [(steps, True)] * 3
 

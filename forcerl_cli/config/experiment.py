@@ -336,6 +336,10 @@ def _learning_problems(cfg: ExperimentConfig) -> list[str]:
 
 
 def perturbation_problems(cfg: Any) -> list[str]:
+    gamma = cfg.sb3.get("gamma", lr.gamma)
+    if lr.reward != "furthest_x" and gamma != lr.gamma:
+        out.append(f"sb3.gamma = {gamma!r}: must be learning.gamma = {lr.gamma!r}, the "
+                   f"discount of learning.reward = {lr.reward!r} (set both)")
     """Rules tying the perturbation to the rest of the experiment (one line each)."""
     pt, w, sim, arm = cfg.perturbation, cfg.wall, cfg.simulation, cfg.arm
     out = []

@@ -29,6 +29,11 @@ AT_LEAST_1: Check = (lambda v: v >= 1, "must be >= 1")
 FROZEN = {"frozen": True, "slots": True, "kw_only": True}
 
 
+REWARDS = ("furthest_x", "sparse", "progress")
+"""``learning.reward``'s choices; ``REWARDS.index(reward)`` is its kernel code"""
+REWARD_STEP_COST = 0.1
+"""the cost of one learning step with ``learning.reward`` sparse or progress [m]"""
+
 @dataclass(**FROZEN)
 class ArmParams(Section):
     """The 2-link planar elbow manipulator (thesis Table 3.1 by default)."""
@@ -180,6 +185,17 @@ class LearningParams(Section):
 
 
 @dataclass(**FROZEN)
+    reward: str = _f(
+        "furthest_x",
+        "the reward of a step: furthest_x (thesis: the largest tool x over the step [m], plus "
+        "success_bonus at success); sparse (-REWARD_STEP_COST per step, success_bonus at "
+        "success, -REWARD_STEP_COST / (1 - gamma) on a blow-up) or progress (sparse plus the "
+        "potential-based shaping gamma Phi(s') - Phi(s), Phi = minus the tool's distance to "
+        "the centre of the recess floor [m], Phi = 0 after a terminal step): with either, "
+        "success is worth more than never succeeding for every gamma; the SB3 learners and "
+        "the env only (the table learns furthest_x)",
+        choices=REWARDS,
+    )
 class EpisodeParams(Section):
     """Training episodes."""
 

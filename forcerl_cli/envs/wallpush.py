@@ -20,7 +20,6 @@ from forcerl_cli.sim.layouts import (
     EV_FX,
     EV_FY,
     EV_LATCH,
-    EV_REWARD,
     EV_STATE,
     EV_STATUS,
     EV_SUCCESS,
@@ -129,12 +128,14 @@ class WallPushEnv(gym.Env):
     Registered as ``forcerl/WallPush-v0``
     (``gymnasium.make("forcerl/WallPush-v0", experiment=...)``).
 
-    The default experiment is ``fast`` (``registration.DEFAULT_EXPERIMENT``): the task that
-    is learned, in the fewest steps.  Tabular Q-learning reaches 97 % greedy success in 1,000
-    episodes of it (DQN 94 %, PPO 98 %), against 61 % on ``recommended`` and 1 % on
-    ``thesis`` (the README's results table).  Its steps cost the same as ``recommended``'s
-    (0.5 s of 500 substeps of 1 ms); a ``thesis`` step is 5 times cheaper, but its episodes
-    are 5 times longer (30 x 0.1 s), so every preset simulates 3 s per episode.  Its 256
+    The default experiment is ``fast-progress`` (``registration.DEFAULT_EXPERIMENT``):
+    ``fast``'s task, the one learned in the fewest steps (tabular Q-learning reaches 97 %
+    greedy success in 1,000 episodes of it, against 61 % on ``recommended`` and 1 % on
+    ``thesis``: the README's results table), with the ``progress`` reward at gamma 0.99,
+    which agents learn with their own default settings (Rewards, below).  Its steps cost
+    the same as ``recommended``'s (0.5 s of 500 substeps of 1 ms); a ``thesis`` step is 5
+    times cheaper, but its episodes are 5 times longer (30 x 0.1 s), so every preset
+    simulates 3 s per episode.  Its 256
     states (tool position bins) are fewer than the 625 joint-angle bins of ``recommended``
     and ``thesis``.
 
@@ -171,15 +172,28 @@ class WallPushEnv(gym.Env):
 
     Rewards
     -------
-    The learner's: the largest tool x over the step's substeps [m], plus
-    ``learning.success_bonus`` on the step that reaches success.
+    ``learning.reward`` of the experiment (``kernels.env_reward``; its reference is
+    ``rl.task.step_reward``), gamma = ``learning.gamma``, c = 0.1 [m] per step:
+
+    - ``furthest_x`` (the thesis's, the tabular learner's): the largest tool x over the
+      step's substeps [m], plus ``learning.success_bonus`` on the step that reaches success;
+    - ``sparse``: -c, plus ``learning.success_bonus`` at success;
+    - ``progress`` (``fast-progress``, the default): ``sparse``'s plus the potential-based
+      shaping gamma Phi(s') - Phi(s), Phi = minus the tool's distance to the centre of the
+      recess floor [m] (in the wall's frame), Phi(s') = 0 after a terminal step.
+
+    With ``sparse`` and ``progress`` a blow-up pays -c / (1 - gamma) - Phi(s), and success
+    is worth more than never succeeding for every gamma; with ``furthest_x``, never
+    succeeding earns about 0.6 m a step, which agents with gamma near 1 prefer to success
+    (``docs/environment.md``, "The reward").  ``info["success"]`` reports success with all.
 
     Episode end
     -----------
     ``terminated`` when the step reaches success (pressing the recess floor longer than
     ``simulation.success_hold``), as the learner's episode ends, except with
     ``learning.terminal: continue``, where success does not end it; and when the integrator
-    blows up (``info["blown_up"]``, reward 0: nothing of that state is physical).
+    blows up (``info["blown_up"]``; reward 0 with ``furthest_x``: nothing of that state is
+    physical).
 
     ``truncated`` after the episode limit.  Constructed directly, that is the constructor's
     ``max_episode_steps``, else the experiment's ``episodes.steps``.  Through
@@ -271,13 +285,13 @@ class WallPushEnv(gym.Env):
         e = self._ev.tolist()
         success = e[EV_SUCCESS] != 0.0
         blown_up = e[EV_STATUS] != OK
-        reward = e[EV_REWARD] + self._bonus if success else e[EV_REWARD]
-        if blown_up:
-            reward = 0.0
         terminated = self._ended = blown_up or (success and self._end_on_success)
         obs = int(e[EV_STATE]) if not self._continuous else self._obs.astype(np.float32)
+        x0, y0 = self._ev[EV_X], self._ev[EV_Y]  # the tool before the step
         truncated = self._horizon is not None and self._t >= self._horizon
         return obs, reward, terminated, truncated, self._info(e)
+        reward = kernels.env_reward(self._p, x0, y0, self._ev, self._bonus,
+                                    self._end_on_success)
 
     def render(self) -> np.ndarray | None:
         if self.render_mode != "rgb_array":

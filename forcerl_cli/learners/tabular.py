@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from forcerl_cli.config import ExperimentConfig
+from forcerl_cli.errors import ConfigError
 from forcerl_cli.evaluation.during_training import next_eval
 from forcerl_cli.learners import qtable
 from forcerl_cli.learners.base import Chunk
@@ -21,6 +22,10 @@ class TabularLearner:
     """Q-learning on the discretised state table."""
 
     def __init__(self, cfg: ExperimentConfig, state: AgentState | None = None):
+        if cfg.learning.reward != "furthest_x":
+            raise ConfigError(f"learning.reward = {cfg.learning.reward!r}: the tabular "
+                              "learner learns the thesis's reward only (furthest_x); choose "
+                              "an SB3 learner for it (learning.algorithm dqn, ppo or a2c)")
         self.cfg = cfg
         self.state = state if state is not None else AgentState.new(cfg)
         self._probe: Any = None

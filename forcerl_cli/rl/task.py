@@ -13,6 +13,11 @@ action a in 0..N-1     theta = (a - m) pi / m, m = (N - 1) / 2
 F_ctrl                 |F| (cos theta, sin theta)
 reward of a step       largest tool x over its substeps [m]
 learning reward        reward + success_bonus on a success step
+env reward             ``learning.reward``: the learning reward (furthest_x), or
+                       -c + success_bonus [success] + gamma Phi(s') - Phi(s)
+                       (progress; sparse: Phi = 0), c = REWARD_STEP_COST [m]
+Phi(s)                 minus the tool's distance to the recess floor's centre
+                       (x2, 0) in the wall's frame [m]; 0 after a terminal step
 success                pressing stage 2 for more than ``success_hold``
 =====================  ======================================================
 """
@@ -24,6 +29,7 @@ import math
 import numpy as np
 
 from forcerl_cli.config import ExperimentConfig
+from forcerl_cli.config.sections import REWARD_STEP_COST
 from forcerl_cli.sim.contact import to_wall_frame
 from forcerl_cli.sim.model import forward_kinematics
 
@@ -81,3 +87,42 @@ def sample_start(cfg: ExperimentConfig, rng: np.random.Generator) -> np.ndarray:
     raise SimulationError("no random start found in 1,000,000 draws: the start region "
                           "[episodes.start_x_min, wall.x1) is empty or too small to sample, "
                           "or the parameters are not finite")
+
+
+def potential(cfg: ExperimentConfig, x: float, y: float) -> float:
+    """Phi of the progress reward at tool (x, y): minus the distance [m] to the centre of the
+    recess floor, (x2, 0) in the frame of the (tilted) wall; 0 for the other rewards."""
+    if cfg.learning.reward != "progress":
+        return 0.0
+    u, w = to_wall_frame(cfg.wall, math.radians(cfg.perturbation.wall_tilt.lo),
+                         np.array([x, y]))
+    return -math.sqrt((u - cfg.wall.x2) ** 2 + w * w)
+
+
+def step_reward(cfg: ExperimentConfig, before: tuple[float, float],
+                after: tuple[float, float], furthest_x: float, success: bool,
+                blown_up: bool) -> float:
+    """The env's reward of one step (``learning.reward``), the tool at ``before`` and
+    ``after`` (x, y) [m], its largest x ``furthest_x`` [m].
+
+    furthest_x (thesis): ``furthest_x``, plus ``success_bonus`` at success; 0 on a blow-up.
+    sparse and progress: -c per step, plus ``success_bonus`` at success; progress adds
+    gamma Phi(after) - Phi(before) (Ng et al. 1999: the optimal policies stay those of
+    sparse), with Phi = 0 after a terminal step (success ending the episode, a blow-up).
+    A blow-up pays -c / (1 - gamma) - Phi(before): as much as never succeeding.  So, with
+    success ending the episode, every success is worth more than never succeeding, for
+    every gamma in [0, 1); the thesis's reward pays never succeeding about
+    0.6 / (1 - gamma) m, more than success for gamma near 1.
+    """
+    lr = cfg.learning
+    if lr.reward == "furthest_x":
+        if blown_up:
+            return 0.0
+        return furthest_x + lr.success_bonus if success else furthest_x
+    phi0 = potential(cfg, *before)
+    if blown_up:
+        return -REWARD_STEP_COST / (1.0 - lr.gamma) - phi0
+    r = -REWARD_STEP_COST + lr.success_bonus if success else -REWARD_STEP_COST
+    if success and lr.terminal != "continue":
+        return r - phi0
+    return r + lr.gamma * potential(cfg, *after) - phi0
