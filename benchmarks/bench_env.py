@@ -1,12 +1,15 @@
 """Environment speed: env-steps per second of WallPushEnv and WallPushVectorEnv beside
 Gymnasium's own Acrobot-v1, all measured in the same run.
 
-    python benchmarks/bench_env.py [--seconds 0.005] [--repeats 100] [--experiment thesis]
+    python benchmarks/bench_env.py [--seconds 1] [--repeats 5] [--contention]
+                                   [--experiment thesis]
 
 One step of ours is one learning step (``thesis``: 0.1 s = 100 substeps of 1 ms); one
-Acrobot-v1 step is one 0.2 s RK4 step of its own.  The contenders run in turn, ``--repeats``
-times each; many short runs, and the best rate of each, keep a busy machine's preemptions
-out of the figures.  Prints:
+Acrobot-v1 step is one 0.2 s RK4 step of its own.  Every figure is sustained
+(``sustained.py``): the median of ``--repeats`` windows of ``--seconds`` each, the contenders
+in turn, with the 1-minute load average over its windows beside it; the ratios are medians of
+the per-repeat ratios, with the worst repeat.  ``--contention`` runs it all while a busy
+process holds one CPU.  Prints:
 
 - the physics alone: ``kernels.env_step_many`` over 256 copies in one compiled call, per
   env-step (no Python in the loop);
@@ -14,18 +17,23 @@ out of the figures.  Prints:
   and its Python overhead per step beyond the physics [us] (target <= 5 us unwrapped),
   measured on steps of one substep (``simulation.step_duration = dt``), where the physics is
   a small, separately timed part, so that the noise of the physics does not swamp it;
-- the vector env with 64 copies (``make_vec(..., vectorization_mode="vector_entry_point")``);
-- Acrobot-v1 single (``gymnasium.make``) and ``make_vec(..., vectorization_mode="sync")`` x64;
-- the ratio of our vector env to Acrobot's sync vector env (target >= 5).
+- the vector env with 64 copies (``make_vec(..., vectorization_mode="vector_entry_point")``):
+  as made (``threads=None``: it measures and chooses), serial (``threads=1``) and threaded
+  (all of numba's threads);
+- Acrobot-v1 single (``gymnasium.make``) and ``make_vec(..., vectorization_mode="sync")`` x64,
+  random actions: the anchor;
+- the ratio of our vector env to Acrobot's sync vector env (targets: >= 10x on an idle
+  machine, >= 7x with ``--contention``).
 """
 
 from __future__ import annotations
 
 import argparse
-import time
+import os
 
 import gymnasium as gym
 import numpy as np
+import sustained
 
 import forcerl_cli  # noqa: F401  (registers forcerl/WallPush-v0)
 from forcerl_cli.envs import ENV_ID, WallPushEnv
@@ -33,32 +41,6 @@ from forcerl_cli.sim import kernels
 from forcerl_cli.sim import layouts as lay
 
 N_VEC = 64
-
-
-def sized(fn, seconds: float) -> int:
-    """The ``n`` for which ``fn(n)`` takes about ``seconds`` (after a warm-up call)."""
-    fn(10)  # compiled code loaded, caches warm
-    n = 10
-    while True:
-        t0 = time.perf_counter()
-        fn(n)
-        dt = time.perf_counter() - t0
-        if dt > 0.002:
-            return max(1, int(n * seconds / dt))
-        n *= 4
-
-
-def best_rates(contenders: dict, seconds: float, repeats: int) -> dict[str, float]:
-    """Largest steps per second of each ``fn(n) -> steps done``, the contenders timed in
-    turn ``repeats`` times, so that a busy machine slows them alike."""
-    sizes = {name: sized(fn, seconds) for name, fn in contenders.items()}
-    best = dict.fromkeys(contenders, 0.0)
-    for _ in range(repeats):
-        for name, fn in contenders.items():
-            t0 = time.perf_counter()
-            steps = fn(sizes[name])
-            best[name] = max(best[name], steps / (time.perf_counter() - t0))
-    return best
 
 
 def single(env, actions: np.ndarray):
@@ -112,65 +94,84 @@ def physics(cfg, n_copies: int = 256):
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seconds", type=float, default=0.005, help="length of one timed run [s]")
-    ap.add_argument("--repeats", type=int, default=100)
+    sustained.add_arguments(ap)
     ap.add_argument("--experiment", default="thesis")
     args = ap.parse_args()
-    sec, rep = args.seconds, args.repeats
-    ours = WallPushEnv(experiment=args.experiment)
+    sustained.check_arguments(ap, args)
+    with sustained.Contention(args.contention) as contention:
+        report(args.experiment, args.seconds, args.repeats, contention)
+
+
+def vec_env(experiment: str, steps: int, threads: int | None):
+    return gym.make_vec(ENV_ID, num_envs=N_VEC, vectorization_mode="vector_entry_point",
+                        experiment=experiment, max_episode_steps=steps, threads=threads)
+
+
+def report(experiment: str, sec: float, rep: int, contention: sustained.Contention) -> None:
+    ours = WallPushEnv(experiment=experiment)
     cfg = ours.cfg
     rng = np.random.default_rng(0)
     acts = rng.integers(0, cfg.control.n_actions, 4096)
     vec_acts = rng.integers(0, cfg.control.n_actions, (256, N_VEC))
-    nsub = cfg.simulation.substeps_per_step
+    nsub, steps = cfg.simulation.substeps_per_step, cfg.episodes.steps
+    auto = vec_env(experiment, steps, None)
+    threads = kernels.thread_count()
 
     # the Python overhead alone: steps of one substep, so that the physics is ~1 % of them
-    tiny = WallPushEnv(experiment=args.experiment,
-                       overrides=[f"simulation.step_duration={cfg.simulation.dt}"])
-    r = best_rates({
+    one = [f"simulation.step_duration={cfg.simulation.dt}"]
+    tiny = WallPushEnv(experiment=experiment, overrides=one)
+    f = sustained.measure({
         "tiny_phys": physics(tiny.cfg),
         "tiny": single(tiny, acts),
-        "tiny_made": single(gym.make(ENV_ID, experiment=args.experiment,
-                                     overrides=[f"simulation.step_duration={cfg.simulation.dt}"],
+        "tiny_made": single(gym.make(ENV_ID, experiment=experiment, overrides=one,
                                      max_episode_steps=tiny.cfg.episodes.steps), acts),
         "phys": physics(cfg),
         "raw": single(ours, acts),
-        "made": single(gym.make(ENV_ID, experiment=args.experiment,
-                                max_episode_steps=cfg.episodes.steps), acts),
-        "vec": vector(gym.make_vec(ENV_ID, num_envs=N_VEC,
-                                   vectorization_mode="vector_entry_point",
-                                   experiment=args.experiment,
-                                   max_episode_steps=cfg.episodes.steps), vec_acts),
+        "made": single(gym.make(ENV_ID, experiment=experiment, max_episode_steps=steps), acts),
+        "vec": vector(auto, vec_acts),
+        "vec_serial": vector(vec_env(experiment, steps, 1), vec_acts),
+        "vec_threaded": vector(vec_env(experiment, steps, threads), vec_acts),
         "acro": single(gym.make("Acrobot-v1"), rng.integers(0, 3, 4096)),
         "acro_vec": vector(gym.make_vec("Acrobot-v1", num_envs=N_VEC,
                                         vectorization_mode="sync"),
                            rng.integers(0, 3, (256, N_VEC))),
     }, sec, rep)
-    phys, raw, made, vec, acro, acro_vec = (r[k] for k in ("phys", "raw", "made", "vec", "acro",
-                                                          "acro_vec"))
     us = 1e6
-    over = us / r["tiny"] - us / r["tiny_phys"]
-    over_made = us / r["tiny_made"] - us / r["tiny_phys"]
+    over = us / f["tiny"].median - us / f["tiny_phys"].median
+    over_made = us / f["tiny_made"].median - us / f["tiny_phys"].median
     print(f"environment speed, experiment {cfg.name} ({nsub} substeps of "
           f"{cfg.simulation.dt * 1e3:g} ms per env-step, {cfg.simulation.integrator}), "
-          f"best of {rep}:")
-    print(f"  physics alone (kernel, 256 copies) : {phys:12,.0f} env-steps/s "
-          f"({us / phys:6.2f} us/step, {1e9 / phys / nsub:.1f} ns/substep)")
-    print(f"  WallPushEnv unwrapped              : {raw:12,.0f} env-steps/s "
-          f"({us / raw:6.2f} us/step)")
-    print(f"  WallPushEnv via gymnasium.make     : {made:12,.0f} env-steps/s "
-          f"({us / made:6.2f} us/step)")
+          f"median of {rep} windows of {sec:g} s, {contention.text()}, "
+          f"{len(os.sched_getaffinity(0))} CPUs, {threads} numba threads:")
+
+    def line(label: str, key: str, per: str) -> None:
+        fig = f[key]
+        per_us = us / fig.median * (N_VEC if "vector" in per else 1)
+        print(f"  {label:40s}: {fig.median:10,.0f} env-steps/s ({per_us:7.1f} us {per}; "
+              f"worst {fig.worst:,.0f}; {fig.load_text()})")
+
+    line("physics alone (kernel, 256 copies)", "phys", "per step")
+    line("WallPushEnv unwrapped", "raw", "per step")
+    line("WallPushEnv via gymnasium.make", "made", "per step")
     print(f"  Python overhead per step beyond the physics (measured on 1-substep steps): "
           f"unwrapped {over:.2f} us (target <= 5), via gymnasium.make {over_made:.2f} us")
-    print(f"  WallPushVectorEnv x{N_VEC}             : {vec:12,.0f} env-steps/s "
-          f"({us / vec * N_VEC:6.1f} us per vector step)")
-    print(f"  Acrobot-v1 via gymnasium.make      : {acro:12,.0f} env-steps/s "
-          f"({us / acro:6.2f} us/step)")
-    print(f"  Acrobot-v1 make_vec sync x{N_VEC}      : {acro_vec:12,.0f} env-steps/s "
-          f"({us / acro_vec * N_VEC:6.1f} us per vector step)")
-    print(f"  ratio WallPushVectorEnv / Acrobot sync vector env: {vec / acro_vec:.1f}x "
-          "(target >= 5)")
-    print(f"  ratio WallPushEnv (make) / Acrobot-v1 (make): {made / acro:.2f}x")
+    line(f"WallPushVectorEnv x{N_VEC}, threads=None", "vec", "per vector step")
+    line(f"WallPushVectorEnv x{N_VEC}, threads=1", "vec_serial", "per vector step")
+    line(f"WallPushVectorEnv x{N_VEC}, threads={threads}", "vec_threaded", "per vector step")
+    line("Acrobot-v1 via gymnasium.make", "acro", "per step")
+    line(f"Acrobot-v1 make_vec sync x{N_VEC} (anchor)", "acro_vec", "per vector step")
+    chooser = auto.unwrapped.chooser
+    if chooser is not None:
+        print(f"  threads=None chose {auto.unwrapped.stepping_threads} thread(s) at the end, "
+              f"{chooser.switches} switch(es) after its first calibration")
+    target = 7 if contention.process is not None else 10
+    for label, key in (("threads=None", "vec"), ("threads=1", "vec_serial"),
+                       (f"threads={threads}", "vec_threaded")):
+        print(f"  ratio WallPushVectorEnv ({label}) / Acrobot sync vector env: "
+              f"{sustained.ratio_text(f[key], f['acro_vec'])}"
+              + (f" (target >= {target}x)" if key == "vec" else ""))
+    print(f"  ratio WallPushEnv (make) / Acrobot-v1 (make): "
+          f"{sustained.ratio_text(f['made'], f['acro'])}")
 
 
 if __name__ == "__main__":

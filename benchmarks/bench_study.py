@@ -5,14 +5,16 @@ cached) and reports the wall time against ideal = (sum over cells of training + 
 time) / cores, the target being <= 1.3 x ideal (docs/speed.md, "`forcerl study`"); then the same
 study through the library alone (``study_cells.run_cells_local`` called in a fresh
 interpreter, without the CLI), which shows what the command adds.
-Prints the load average too: on a shared machine every figure stretches.
+Every figure is the median of ``--repeat`` runs (at least 5; the worst beside it), each run
+a whole command, with the 1-minute load average over the runs: on a shared machine every
+figure stretches.  ``--contention`` runs it all while a busy process holds one CPU.
 
-    python benchmarks/bench_study.py [--repeat 3] [--seeds 0-9] [--entries fast ...] [--floor]
+    python benchmarks/bench_study.py [--repeat 5] [--seeds 0-9] [--entries fast ...] [--floor]
     python benchmarks/bench_study.py --entries fast fast:learning.success_bonus=10 \
         fast:learning.epsilon_min=0.1 --skip-library     # 30 cells: the fixed costs amortised
 
 The fixed costs of one command weigh less the more cells a study has, so the ratio falls with
-its size.  ``--floor`` measures them in fresh interpreters (best of ``--repeat``): the command
+its size.  ``--floor`` measures them in fresh interpreters (median of ``--repeat``): the command
 up to its first check (interpreter, CLI imports, argument parsing: ``study`` of a missing
 file); numba's start-up with the cached kernels loaded (the warm-up the pool forks after,
 timed in its process); the rest outside the pool (entries, table, figure and exit: the wall
@@ -28,11 +30,14 @@ import argparse
 import json
 import math
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+import sustained
 
 ROOT = Path(__file__).resolve().parents[1]
 LIBRARY = """
@@ -54,25 +59,25 @@ def once(cmd: list[str], cwd: Path) -> tuple[float, dict]:
     return wall, json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def best_of(cmd: list[str], cwd: Path, repeat: int, ok: tuple[int, ...] = (0,)) -> float:
+def median_of(cmd: list[str], cwd: Path, repeat: int, ok: tuple[int, ...] = (0,)) -> float:
     env = dict(os.environ, PYTHONPATH=str(ROOT), RERUN="off")
-    best = math.inf
+    times = []
     for _ in range(repeat):
         t0 = time.perf_counter()
         rc = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True).returncode
-        best = min(best, time.perf_counter() - t0)
+        times.append(time.perf_counter() - t0)
         if rc not in ok:
             raise SystemExit(f"{' '.join(cmd)}: exit {rc}")
-    return best
+    return statistics.median(times)
 
 
 def fixed_costs(cwd: Path, repeat: int) -> tuple[float, float]:
     """(the command up to its first check, numba's start-up with the kernels loaded)."""
     py = sys.executable
-    start = best_of([py, "-m", "forcerl_cli", "study", "no-such-file.yaml", "--seeds", "0-9"],
-                    cwd, repeat, ok=(2,))
+    start = median_of([py, "-m", "forcerl_cli", "study", "no-such-file.yaml", "--seeds", "0-9"],
+                      cwd, repeat, ok=(2,))
     env = dict(os.environ, PYTHONPATH=str(ROOT), RERUN="off")
-    warm = min(float(subprocess.run(
+    warm = statistics.median(float(subprocess.run(
         [py, "-c", "import time; from forcerl_cli.experiments import study_cells as s; "
          "t = time.perf_counter(); s._warm_kernels(); print(time.perf_counter() - t)"],
         cwd=cwd, env=env, capture_output=True, text=True, check=True).stdout)
@@ -96,7 +101,7 @@ def cell_seconds(study: dict) -> tuple[float, float]:
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--repeat", type=int, default=sustained.MIN_REPEATS)
     ap.add_argument("--seeds", default="0-9")
     ap.add_argument("--entries", nargs="+", default=["fast"],
                     help="study entries (default: fast)")
@@ -104,24 +109,35 @@ def main() -> None:
                     help="skip the study through the library alone")
     ap.add_argument("--floor", action="store_true",
                     help="also measure the fixed costs and the lowest reachable ratio")
+    ap.add_argument("--contention", action="store_true",
+                    help="a busy process holds one CPU (pinned to it) for the whole run")
     args = ap.parse_args()
+    if args.repeat < sustained.MIN_REPEATS:
+        ap.error(f"--repeat {args.repeat}: must be >= {sustained.MIN_REPEATS} (a median)")
+    with sustained.Contention(args.contention) as contention:
+        print(contention.text())
+        measure(args)
+
+
+def measure(args: argparse.Namespace) -> None:
     cores = os.cpu_count() or 1
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         new = [sys.executable, "-m", "forcerl_cli", "study", *args.entries, "--seeds", args.seeds,
                "--json", "--runs-dir", str(tmp / "runs")]
         once(new, tmp)  # warm the kernel cache
-        best = None
+        runs, loads = [], []
         for _ in range(args.repeat):
+            loads.append(sustained.load())
             wall, study = once(new, tmp)
             work, during = cell_seconds(study)
-            if best is None or wall < best[0]:
-                best = (wall, work, during, study["rows"][0]["wall_seconds"])
-        wall, work, during, inner = best
-        print(f"load average before: {os.getloadavg()[0]:.2f} on {cores} cores")
+            runs.append((wall, work, during, study["rows"][0]["wall_seconds"]))
+        runs.sort(key=lambda r: r[0])
+        wall, work, during, inner = runs[len(runs) // 2]  # the median run by wall time
+        print(f"load average {min(loads):.2f}-{max(loads):.2f} on {cores} cores")
         print(f"forcerl study {' '.join(args.entries)} --seeds {args.seeds}: "
-              f"wall {wall:.2f} s (best of "
-              f"{args.repeat}), pool part {inner:.2f} s; cells' train+eval {work:.2f} s, "
+              f"wall {wall:.2f} s (median of {args.repeat}, worst {runs[-1][0]:.2f} s), "
+              f"pool part {inner:.2f} s; cells' train+eval {work:.2f} s, "
               f"ideal {work / cores:.2f} s; wall / ideal = {wall / (work / cores):.2f} "
               f"(pool part / ideal = {inner / (work / cores):.2f}; target <= 1.3)")
         full = work + during
@@ -150,8 +166,8 @@ def main() -> None:
         if args.skip_library or args.entries != ["fast"]:
             return
         lib = [sys.executable, "-c", LIBRARY, args.seeds, str(tmp / "lib")]
-        best_lib = min(once(lib, tmp)[0] for _ in range(args.repeat))
-        print(f"the library alone (run_cells_local, no CLI): wall {best_lib:.2f} s")
+        lib_wall = statistics.median(once(lib, tmp)[0] for _ in range(args.repeat))
+        print(f"the library alone (run_cells_local, no CLI): wall {lib_wall:.2f} s (median)")
 
 
 if __name__ == "__main__":

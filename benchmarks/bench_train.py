@@ -1,13 +1,16 @@
 """Training speed: ns per simulated substep, episodes per second, end-to-end wall times.
 
-    python benchmarks/bench_train.py [--repeats 5] [--skip-cold]
+    python benchmarks/bench_train.py [--seconds 1] [--repeats 5] [--contention] [--skip-cold]
 
 Prints, for experiments/thesis.yaml (1000 episodes, about 3 million substeps):
-the training loop alone (best and median of the repeats, in wall time and in CPU time of
-this process, which a busy machine disturbs less), `forcerl train` end to end with the
-compiled code cached, the first, compiling run (numba cache in an empty temporary folder,
-NUMBA_CACHE_DIR) and what compiling adds to it, and the peak memory of a few episodes with
-the 4-D table (25^4 x 37).
+the training loop alone (sustained, ``sustained.py``: the median and the worst of
+``--repeats`` windows of at least ``--seconds`` each, every window whole 1000-episode runs
+from a fresh table, in wall time and in CPU time of this process, which a busy machine
+disturbs less), `forcerl train` end to end with the compiled code cached (median and worst of
+the repeats), the first, compiling run (numba cache in an empty temporary folder each time,
+NUMBA_CACHE_DIR; median of the repeats) and what compiling adds to it, and the peak memory
+of a few episodes with the 4-D table (25^4 x 37).  The 1-minute load average is printed
+beside each figure.
 """
 
 from __future__ import annotations
@@ -22,28 +25,39 @@ import tempfile
 import time
 from pathlib import Path
 
+import sustained
+
 ROOT = Path(__file__).resolve().parents[1]
 THESIS = ROOT / "experiments" / "thesis.yaml"
 
 
-def loop_figures(repeats: int) -> None:
+def loop_figures(seconds: float, repeats: int) -> None:
     from forcerl_cli import load_experiment
     from forcerl_cli.rl.learning import AgentState, train
 
     cfg = load_experiment(THESIS)
     list(train(cfg, AgentState.new(cfg), 1))  # compile / load the cache
-    ns, cpu, eps = [], [], []
+    ns, cpu, eps, loads = [], [], [], []
     for _ in range(repeats):
-        agent = AgentState.new(cfg)
-        c0 = time.process_time()
-        seconds = sum(c.seconds for c in train(cfg, agent, 1000))
-        cpu.append(1e9 * (time.process_time() - c0) / agent.substeps)
-        ns.append(1e9 * seconds / agent.substeps)
-        eps.append(1000 / seconds)
-    print(f"training loop, thesis.yaml, 1000 episodes, {agent.substeps:,} substeps:")
-    print(f"  ns per substep: best {min(ns):.1f}, median {statistics.median(ns):.1f}")
-    print(f"  CPU ns per substep: best {min(cpu):.1f}, median {statistics.median(cpu):.1f}")
-    print(f"  episodes per s: best {max(eps):,.0f}, median {statistics.median(eps):,.0f}")
+        loads.append(sustained.load())
+        spent = cpu_spent = 0.0
+        substeps = episodes = 0
+        while spent < seconds:  # whole runs of 1000 episodes, fresh tables, >= seconds
+            agent = AgentState.new(cfg)
+            c0 = time.process_time()
+            spent += sum(c.seconds for c in train(cfg, agent, 1000))
+            cpu_spent += time.process_time() - c0
+            substeps += agent.substeps
+            episodes += 1000
+        ns.append(1e9 * spent / substeps)
+        cpu.append(1e9 * cpu_spent / substeps)
+        eps.append(episodes / spent)
+    load = f"load {min(loads):.1f}-{max(loads):.1f}"
+    print(f"training loop, thesis.yaml, 1000 episodes, {agent.substeps:,} substeps, "
+          f"median of {repeats} windows >= {seconds:g} s:")
+    print(f"  ns per substep: median {statistics.median(ns):.1f}, worst {max(ns):.1f} ({load})")
+    print(f"  CPU ns per substep: median {statistics.median(cpu):.1f}, worst {max(cpu):.1f}")
+    print(f"  episodes per s: median {statistics.median(eps):,.0f}, worst {min(eps):,.0f}")
 
 
 def cli_seconds(env: dict[str, str], cwd: str) -> float:
@@ -56,17 +70,19 @@ def cli_seconds(env: dict[str, str], cwd: str) -> float:
 def end_to_end(repeats: int, cold: bool) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         env = dict(os.environ)
-        first = None
+        firsts: list[float] = []
         if cold:
-            env["NUMBA_CACHE_DIR"] = str(Path(tmp) / "numba-cache")
-            first = cli_seconds(env, tmp)
-            print(f"forcerl train thesis.yaml, first (compiling) run: {first:.2f} s")
-        times = [cli_seconds(env, tmp) for _ in range(repeats)]
-        print(f"forcerl train thesis.yaml, cached: best {min(times):.2f} s, "
-              f"median {statistics.median(times):.2f} s")
-        if first is not None:
-            print(f"  compiling adds {first - min(times):.2f} s to the first run "
-                  "(target: first run <= 8 s)")
+            for i in range(repeats):  # an empty numba cache each time
+                env["NUMBA_CACHE_DIR"] = str(Path(tmp) / f"numba-cache-{i}")
+                firsts.append(cli_seconds(env, tmp))
+        times, loads = sustained.timed_repeats(lambda: cli_seconds(env, tmp), repeats)
+        print(f"forcerl train thesis.yaml, cached: {sustained.seconds_text(times, loads)}")
+        if firsts:
+            first = statistics.median(firsts)
+            print(f"forcerl train thesis.yaml, first (compiling) run: median {first:.2f} s, "
+                  f"worst {max(firsts):.2f} s (n={repeats})")
+            print(f"  compiling adds {first - statistics.median(times):.2f} s to the first run "
+                  "(median vs median; target: first run <= 8 s)")
 
 
 def four_d_memory() -> None:
@@ -85,12 +101,15 @@ def four_d_memory() -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--skip-cold", action="store_true", help="skip the compiling run")
+    sustained.add_arguments(ap)
+    ap.add_argument("--skip-cold", action="store_true", help="skip the compiling runs")
     args = ap.parse_args()
-    loop_figures(args.repeats)
-    end_to_end(args.repeats, cold=not args.skip_cold)
-    four_d_memory()
+    sustained.check_arguments(ap, args)
+    with sustained.Contention(args.contention) as contention:
+        print(contention.text())
+        loop_figures(args.seconds, args.repeats)
+        end_to_end(args.repeats, cold=not args.skip_cold)
+        four_d_memory()
 
 
 if __name__ == "__main__":
