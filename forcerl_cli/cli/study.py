@@ -93,6 +93,7 @@ def study(
                    "bootstrap interval):")
         typer.echo(format_speed(done))
     if len(rows) < len(parsed) or any(r.get("status") == RunStatus.INTERRUPTED for r in rows):
-        typer.echo(f"interrupted after {len(rows)} of {len(parsed)} entries; the interrupted "
-                   "group's seeds saved their checkpoints (not evaluated)")
+        typer.echo(f"interrupted after {len(rows)} of {len(parsed)} entries: the running "
+                   "seeds saved their checkpoints (not evaluated), seeds not begun are at "
+                   "episode 0 in their groups; the same command continues the study")
     typer.echo(f"study: {folder / 'study.json'}\ncurves: {folder / 'success_curves.png'}")

@@ -39,6 +39,7 @@ from forcerl_cli.learners.select import is_tabular
 from forcerl_cli.runs.folder import RunStatus
 
 ATTR = STUDY_MARK
+STUDY_FILE = "study.json"
 
 
 def run_cell(raw: dict[str, Any], run_dir: str, episodes: int,
@@ -284,8 +285,6 @@ def _finish(entries: list[StudyEntry], cfgs: list[ExperimentConfig], groups: lis
             wall: float, extra: dict[str, Any] | None = None,
             draw: Callable[[list[dict[str, Any]], Path], Any] = _draw_curves,
             command: str = "") -> list[dict[str, Any]]:
-    from forcerl_cli.io import storage
-
     rows = []
     for i, (e, cfg, group) in enumerate(zip(entries, cfgs, groups, strict=True)):
         cells = [results[(i, s)] for s in seeds]
@@ -298,59 +297,187 @@ def _finish(entries: list[StudyEntry], cfgs: list[ExperimentConfig], groups: lis
     status = RunStatus.of_all([r["status"] for r in rows]) if len(rows) == len(entries) \
         else RunStatus.INTERRUPTED
     draw([r for r in rows if "curve" in r], folder / "success_curves.png")
-    storage.write_text_atomic(folder / "study.json", json.dumps(
+    _write_study(folder, seeds, command, status, entries, rows, extra)
+    return rows
+
+
+def _write_study(folder: Path, seeds: list[int], command: str, status: RunStatus,
+                 entries: list[StudyEntry], rows: list[dict[str, Any]],
+                 extra: dict[str, Any] | None) -> None:
+    from forcerl_cli.io import storage
+
+    storage.write_text_atomic(folder / STUDY_FILE, json.dumps(
         {"seeds": seeds, "command": command, "status": status.value,
          "entries": [e.label for e in entries], "rows": rows} | (extra or {}),
         indent=2) + "\n")
-    return rows
 
 
 def run_cells_local(entries: list[StudyEntry], seeds: list[int], runs_dir: Path,
                     n_starts: int | None = None, episodes: int | None = None,
                     workers: int | None = None, progress: Callable[[str], None] | None = None,
                     command: str = "") -> tuple[Path, list[dict[str, Any]]]:
-    """Every cell of every entry in one process pool; write ``study.json``."""
-    from forcerl_cli.io import storage
-    from forcerl_cli.runs.groups import SeedGroup
+    """Every cell of every entry in one process pool; write ``study.json``.
+
+    A study stopped by Ctrl-C, SIGTERM or SIGHUP leaves every cell resumable: a running
+    cell saves its checkpoint, a cell not yet begun gets its folder at episode 0, and each
+    group's ``group.json`` records every seed's status and episodes.  The same command then
+    continues that study (``_interrupted_study``: the same entries, configs, seeds and
+    starts) in its folders; no cell is trained twice."""
     from forcerl_cli.runs.signals import stop_on_sigint
 
     cfgs = _configs(entries, episodes)
     _check_resources(cfgs, runs_dir)  # every cell's estimate, before any starts
     t0 = time.perf_counter()
-    groups = [SeedGroup.create(runs_dir, c, seeds, c.episodes.count, command,
-                               plan_runs=False).folder for c in cfgs]
-    jobs = [((i, s), (dataclasses.replace(c, seed=s).to_mapping(), str(g / f"s{s}"),
-                      c.episodes.count, n_starts, command))
-            for i, (c, g) in enumerate(zip(cfgs, groups, strict=True)) for s in seeds]
-    jobs = [jobs[k] for k in cell_order(cfgs, len(seeds))]
-    n = max(1, min(workers or os.cpu_count() or 1, len(jobs)))
-    if progress:
-        progress(f"{len(jobs)} cells ({len(entries)} experiments x {len(seeds)} seeds) on "
-                 f"{n} workers")
-    results: dict[tuple[int, int], dict[str, Any]] = {}
-    if n == 1:
-        for key, job in jobs:
-            results[key] = run_cell(*job)
-        folder = storage.new_stamped_dir(Path(runs_dir) / "studies")
-        return folder, _finish(entries, cfgs, groups, results, seeds, folder,
-                               time.perf_counter() - t0, command=command)
-    from forcerl_cli.runs import workers as wk
+    ident = _identity(entries, cfgs, seeds, n_starts)
+    with _LocalStudy.open(Path(runs_dir), entries, cfgs, seeds, ident, command,
+                          progress) as study:
+        groups = [g.folder for g in study.groups]
+        jobs = [((i, s), (dataclasses.replace(c, seed=s).to_mapping(), str(g / f"s{s}"),
+                          c.episodes.count, n_starts, command))
+                for i, (c, g) in enumerate(zip(cfgs, groups, strict=True)) for s in seeds]
+        jobs = [jobs[k] for k in cell_order(cfgs, len(seeds))]
+        n = max(1, min(workers or os.cpu_count() or 1, len(jobs)))
+        if progress:
+            progress(f"{len(jobs)} cells ({len(entries)} experiments x {len(seeds)} seeds) on "
+                     f"{n} workers")
+        results: dict[tuple[int, int], dict[str, Any]] = {}
+        if n == 1:
+            with stop_on_sigint() as stop:
+                for key, job in jobs:
+                    results[key] = _not_begun(job) if stop[0] else run_cell(*job)
+            return study.folder, study.finish(results, time.perf_counter() - t0)
+        from forcerl_cli.runs import workers as wk
 
-    drawer = _Drawer()
-    try:
-        ctx = _pool_context()
-        stop_event = ctx.Event()
-        pool = ProcessPoolExecutor(max_workers=n, mp_context=ctx, initializer=wk.init,
-                                   initargs=(os.getpid(), stop_event))
-        with stop_on_sigint(lambda signum: stop_event.set()), pool:
-            futures = {key: pool.submit(run_cell, *job) for key, job in jobs}
-            results = {key: f.result() for key, f in futures.items()}
-        folder = storage.new_stamped_dir(Path(runs_dir) / "studies")
-        rows = _finish(entries, cfgs, groups, results, seeds, folder, time.perf_counter() - t0,
-                       draw=drawer.draw, command=command)
-    finally:
-        drawer.close()
-    return folder, rows
+        drawer = _Drawer()
+        try:
+            ctx = _pool_context()
+            stop_event = ctx.Event()
+            pool = ProcessPoolExecutor(max_workers=n, mp_context=ctx, initializer=wk.init,
+                                       initargs=(os.getpid(), stop_event))
+            with stop_on_sigint(lambda signum: stop_event.set()), pool:
+                futures = {key: pool.submit(run_cell, *job) for key, job in jobs}
+                results = {key: f.result() for key, f in futures.items()}
+            rows = study.finish(results, time.perf_counter() - t0, draw=drawer.draw)
+        finally:
+            drawer.close()
+        return study.folder, rows
+
+
+def _not_begun(job: tuple[Any, ...]) -> dict[str, Any]:
+    """The row of a cell the study was stopped before (``run_cell``'s, status created)."""
+    return {"seed": int(job[0]["seed"]), "run_dir": job[1], "status": RunStatus.CREATED.value,
+            "episodes_done": 0}
+
+
+
+def _study_key(ident: dict[str, Any]) -> str:
+    """A study's identity (entries, their configs, seeds, starts) as one digest."""
+    import hashlib
+
+    return hashlib.sha256(json.dumps(ident, sort_keys=True).encode()).hexdigest()[:16]
+
+
+@dataclasses.dataclass
+class _LocalStudy:
+    """A local study's folder (``runs/studies/<stamp>/``, locked while it runs), its groups
+    and ``study.json``; an interrupted one with the same identity is continued."""
+
+    folder: Path
+    groups: list[Any]
+    entries: list[StudyEntry]
+    cfgs: list[ExperimentConfig]
+    seeds: list[int]
+    key: str
+    command: str
+    lock: Any
+
+    @classmethod
+    def open(cls, runs_dir: Path, entries: list[StudyEntry], cfgs: list[ExperimentConfig],
+             seeds: list[int], ident: dict[str, Any], command: str,
+             progress: Callable[[str], None] | None) -> _LocalStudy:
+        from forcerl_cli.io import storage
+        from forcerl_cli.runs.groups import RUNNING, SeedGroup
+
+        key = _study_key(ident)
+        found = _interrupted_study(runs_dir / "studies", key, cfgs, seeds, command)
+        if found is not None:
+            folder, lock, groups = found
+            if progress:
+                progress(f"continuing the interrupted study {folder}")
+        else:
+            folder = storage.new_stamped_dir(runs_dir / "studies")
+            lock = _study_lock(folder, command)
+            groups = [SeedGroup.create(runs_dir, c, seeds, c.episodes.count, command,
+                                       extra=RUNNING) for c in cfgs]
+        study = cls(folder, groups, entries, cfgs, seeds, key, command, lock)
+        study._write(RunStatus.RUNNING, [])
+        return study
+
+    def __enter__(self) -> _LocalStudy:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.lock.release()
+
+    def finish(self, results: dict[tuple[int, int], dict[str, Any]], wall: float,
+               draw: Callable[[list[dict[str, Any]], Path], Any] = _draw_curves
+               ) -> list[dict[str, Any]]:
+        """The rows; every group's ``group.json`` finished (a cell never begun gets its run
+        at episode 0 first) and ``study.json`` written."""
+        for i, group in enumerate(self.groups):
+            cells = {s: results[(i, s)] for s in self.seeds}
+            begun = {s: c for s, c in cells.items() if c["status"] != RunStatus.CREATED}
+            if len(begun) == len(cells):
+                group.finish(list(cells.values()))
+            else:
+                group.stopped(begun, self.command)
+        rows = _finish(self.entries, self.cfgs, [g.folder for g in self.groups], results,
+                       self.seeds, self.folder, wall, draw=draw, command=self.command,
+                       extra=self._extra())
+        return rows
+
+    def _extra(self) -> dict[str, Any]:
+        return {"identity": self.key, "groups": [str(g.folder) for g in self.groups]}
+
+    def _write(self, status: RunStatus, rows: list[dict[str, Any]]) -> None:
+        _write_study(self.folder, self.seeds, self.command, status, self.entries, rows,
+                     self._extra())
+
+
+def _study_lock(folder: Path, command: str) -> Any:
+    from forcerl_cli.io.lock import RunLock
+
+    return RunLock(folder, command).acquire()
+
+
+def _interrupted_study(studies: Path, key: str, cfgs: list[ExperimentConfig], seeds: list[int],
+                       command: str) -> tuple[Path, Any, list[Any]] | None:
+    """The newest local study in ``studies`` with identity ``key`` that was interrupted (or
+    killed: ``running``, its lock free) and whose groups are all still there, locked for
+    this process; None if there is none."""
+    from forcerl_cli.errors import ForcerlError
+    from forcerl_cli.runs.groups import SeedGroup
+
+    candidates = sorted(studies.glob(f"*/{STUDY_FILE}"), reverse=True) \
+        if studies.is_dir() else []
+    for path in candidates:
+        try:
+            saved = json.loads(path.read_text())
+            if not isinstance(saved, dict) or saved.get("identity") != key or \
+                    saved.get("status") not in (RunStatus.INTERRUPTED, RunStatus.RUNNING) or \
+                    len(saved["groups"]) != len(cfgs):
+                continue
+            lock = _study_lock(path.parent, command)
+            try:
+                groups = [SeedGroup.reopen(Path(g), c, seeds)
+                          for g, c in zip(saved["groups"], cfgs, strict=True)]
+            except BaseException:
+                lock.release()
+                raise
+        except (OSError, ValueError, KeyError, TypeError, ForcerlError):
+            continue  # unreadable, moved, or in use by another process: not this one
+        return path.parent, lock, groups
+    return None
 
 
 # -- distributed ---------------------------------------------------------------------------

@@ -118,17 +118,9 @@ def new_run_dir(cfg: ExperimentConfig, root: Path = Path("runs"),
     """
     if prepare is None:
         return new_stamped_dir(Path(root) / cfg.name, f"-s{cfg.seed}")
-    from forcerl_cli.io.lock import sweep_stale_temporaries
-
     base = Path(root) / cfg.name
     check_folder_name(base)
-    try:
-        base.mkdir(parents=True, exist_ok=True)
-        sweep_stale_temporaries(base)
-        tmp = Path(tempfile.mkdtemp(dir=base, prefix=f".new.pid{os.getpid()}.", suffix=".tmp"))
-        os.chmod(tmp, 0o777 & ~_UMASK)
-    except OSError as exc:
-        raise os_error(base, exc, "cannot create the folder") from None
+    tmp = new_temp_dir(base)
     try:
         prepare(tmp)
         stamp = time.strftime("%Y%m%d-%H%M%S") + f"-s{cfg.seed}"
@@ -143,6 +135,21 @@ def new_run_dir(cfg: ExperimentConfig, root: Path = Path("runs"),
             raise StorageError(f"{base}: cannot create the run folder: "
                                f"{exc.strerror or exc.__class__.__name__}") from None
         raise
+
+
+def new_temp_dir(base: Path) -> Path:
+    """A hidden temporary folder in ``base`` (created if missing; the temporaries of dead
+    writers there are removed first), named for this process, with the umask's mode."""
+    from forcerl_cli.io.lock import sweep_stale_temporaries
+
+    try:
+        base.mkdir(parents=True, exist_ok=True)
+        sweep_stale_temporaries(base)
+        tmp = Path(tempfile.mkdtemp(dir=base, prefix=f".new.pid{os.getpid()}.", suffix=".tmp"))
+        os.chmod(tmp, 0o777 & ~_UMASK)
+    except OSError as exc:
+        raise os_error(base, exc, "cannot create the folder") from None
+    return tmp
 
 
 def _renamed_to_new(tmp: Path, d: Path) -> bool:

@@ -8,10 +8,17 @@ s<seed>/        an ordinary run folder (``runs.folder``), resumable on its own
 eval/<name>/    the group evaluation: every seed and the mean with a t-interval
 ==============  ==============================================================
 
+A seed's folder appears when its worker begins it, whole (``training.create_whole``: filled
+under a hidden temporary name, then renamed), with its episode-0 checkpoint and a status:
+a folder that exists is always resumable.  ``group.json`` says ``status: running`` until
+the group ends.
+
 Ctrl-C, SIGTERM or SIGHUP stops every worker (``workers``): each running seed saves its
 checkpoint, seeds not yet started are created at episode 0, and ``group.json`` records
 ``status: interrupted`` with each seed's real ``episodes_done``.  Every run folder is
-resumable on its own.
+resumable on its own.  A leader killed outright (SIGKILL) stops its workers too: each
+running seed saves its checkpoint and no worker begins another seed, so a seed that had
+not begun has no folder (``group.json`` still names it).
 """
 
 from __future__ import annotations
@@ -29,9 +36,11 @@ from forcerl_cli.config import ExperimentConfig
 from forcerl_cli.errors import CheckpointError, ConfigError
 from forcerl_cli.io import storage
 from forcerl_cli.io.outputs import NO_OUTPUTS, OutputOptions
-from forcerl_cli.runs.folder import RunFolder, RunStatus, plan
+from forcerl_cli.runs.folder import RunStatus, plan
 
 GROUP_FILE = "group.json"
+RUNNING = {"status": RunStatus.RUNNING.value}
+"""``group.json``'s status while its leader trains (``finish`` records how it ended)"""
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -66,11 +75,11 @@ class SeedGroup:
 
     @classmethod
     def create(cls, runs_dir: Path, cfg: ExperimentConfig, seeds: list[int], episodes: int,
-               command: str, *, folder: Path | None = None, plan_runs: bool = True,
+               command: str, *, folder: Path | None = None, plan_runs: bool = False,
                extra: dict[str, Any] | None = None) -> SeedGroup:
         """A new group in ``folder`` (default ``runs_dir/<name>/<timestamp>-seeds<spec>``);
-        with ``plan_runs`` each seed's folder gets its config and command at once
-        (``runs.folder.plan``), so the group is complete before any worker starts."""
+        the seeds' folders are created by whatever trains them (with ``plan_runs`` each
+        gets its config and command at once, ``runs.folder.plan``)."""
         if folder is None:
             folder = storage.new_stamped_dir(Path(runs_dir) / cfg.name,
                                              f"-seeds{group_spec(seeds)}")
@@ -85,6 +94,19 @@ class SeedGroup:
         group._write()
         return group
 
+    @classmethod
+    def reopen(cls, folder: Path, cfg: ExperimentConfig, seeds: list[int]) -> SeedGroup:
+        """The group in ``folder``, to continue training ``cfg`` over ``seeds`` (a
+        ``CheckpointError`` if its ``group.json`` is unreadable or names other seeds);
+        ``status: running`` again until it finishes."""
+        manifest, _ = group_runs(folder)
+        if manifest.get("seeds") != list(seeds) or manifest.get("experiment") != cfg.name:
+            raise CheckpointError(f"{folder}: holds another seed group")
+        group = cls(Path(folder), cfg, list(seeds), manifest)
+        group.manifest.update(RUNNING, updated=storage.now())
+        group._write()
+        return group
+
     @property
     def runs(self) -> list[Path]:
         """The run folders, in seed order."""
@@ -94,13 +116,23 @@ class SeedGroup:
         return dataclasses.replace(self.cfg, seed=seed)
 
     def finish(self, summaries: list[dict[str, Any]], stopped: bool = False) -> None:
-        """Record the group's status and each seed's real ``episodes_done``."""
+        """Record the group's status and each seed's real ``episodes_done`` and status."""
         status = RunStatus.of_all(x["status"] for x in summaries)
         self.manifest.update(
             status=RunStatus.INTERRUPTED.value if stopped else status.value,
             episodes_done={f"s{x['seed']}": x["episodes_done"] for x in summaries},
+            run_status={f"s{x['seed']}": str(x["status"]) for x in summaries},
             updated=storage.now())
         self._write()
+
+    def stopped(self, summaries: dict[int, dict[str, Any]], command: str) -> list[dict[str, Any]]:
+        """Finish a stopped group: every seed without a summary gets its state from its
+        folder (``seed_state``: a seed that never began is created at episode 0), then
+        ``finish``; the summaries in seed order."""
+        out = [summaries.get(s) or seed_state(d, self.config(s), command)
+               for s, d in zip(self.seeds, self.runs, strict=True)]
+        self.finish(out, stopped=True)
+        return out
 
     def _write(self) -> None:
         storage.write_text_atomic(self.folder / GROUP_FILE,
@@ -113,33 +145,36 @@ def _train_one(raw: dict[str, Any], run_dir: str, episodes: int, outputs: Output
     with ``outputs.trace`` the run writes its ``train.mcap`` as a single run does.  None
     when the group was stopped before this seed began.
     """
-    from forcerl_cli.learners.select import is_tabular
+    from forcerl_cli.learners.select import is_tabular, learner_for
     from forcerl_cli.runs import workers
-    from forcerl_cli.runs.training import StepSink, train_new
+    from forcerl_cli.runs.training import StepSink, create_whole, train_run
 
-    if workers.stop_requested():
+    if workers.stop_requested():  # stopped, or the leader is gone: no folder for this seed
         return None
     cfg = ExperimentConfig.from_mapping(raw, source=f"{run_dir}/config.yaml")
-    hooks = []
-    if outputs.trace and is_tabular(cfg):  # the table's step log feeds the trace
-        from forcerl_cli.io.trace_sinks import McapSink
-
-        hooks.append(StepSink(McapSink(Path(run_dir), cfg, 0, episodes, outputs.trace_episodes,
-                                       command=command)))
     with workers.busy():
-        return train_new(Path(run_dir), cfg, episodes, hooks, command=command,
-                         should_stop=workers.stop_requested).to_json()
+        learner = learner_for(cfg)
+        with create_whole(Path(run_dir), cfg, command=command, learner=learner) as run:
+            hooks = []
+            if outputs.trace and is_tabular(cfg):  # the table's step log feeds the trace
+                from forcerl_cli.io.trace_sinks import McapSink
+
+                hooks.append(StepSink(McapSink(run.path, cfg, 0, episodes,
+                                               outputs.trace_episodes, command=command)))
+            return train_run(run, learner, episodes, hooks,
+                             should_stop=workers.stop_requested).to_json()
 
 
-def _seed_state(run_dir: Path, cfg: ExperimentConfig, command: str) -> dict[str, Any]:
+def seed_state(run_dir: Path, cfg: ExperimentConfig, command: str) -> dict[str, Any]:
     """A seed's summary from its run folder (its worker was stopped before it reported);
-    a seed that never started is created now (episode 0), so it is resumable."""
+    a seed that never started is created now (episode 0, status ``created``), so it is
+    resumable and ``forcerl evaluate GROUP`` finds every seed."""
     from forcerl_cli.errors import ForcerlError
     from forcerl_cli.learners.select import learner_for
+    from forcerl_cli.runs.training import create_whole
 
     if not (run_dir / storage.RUN_FILE).exists():
-        with RunFolder.create_at(run_dir, cfg, command=command,
-                                 learner=learner_for(cfg)) as run:
+        with create_whole(run_dir, cfg, command=command, learner=learner_for(cfg)) as run:
             info = run.info
     else:
         try:
@@ -165,11 +200,11 @@ def train_group(cfg: ExperimentConfig, seeds: list[int], runs_dir: Path, episode
     from forcerl_cli.io import resources
 
     resources.check(resources.training_estimate(cfg, episodes), f"training {cfg.name}")
-    group = SeedGroup.create(runs_dir, cfg, seeds, episodes, command)
+    group = SeedGroup.create(runs_dir, cfg, seeds, episodes, command, extra=RUNNING)
     jobs = [(group.config(s).to_mapping(), str(d), episodes, outputs, command)
             for s, d in zip(seeds, group.runs, strict=True)]
     results, errors, stopped = _run_pool(jobs, workers or min(len(seeds), os.cpu_count() or 1))
-    summaries = [r if r is not None else _seed_state(d, group.config(s), command)
+    summaries = [r if r is not None else seed_state(d, group.config(s), command)
                  for s, d, r in zip(seeds, group.runs, results, strict=True)]
     group.finish(summaries, stopped)
     real = [e for e in errors if not isinstance(e, KeyboardInterrupt | BrokenProcessPool)]

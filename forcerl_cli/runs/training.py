@@ -228,15 +228,50 @@ def train_run(run: RunFolder, learner: Learner, n: int, hooks: Sequence[Any] = (
     return s.summary()
 
 
+def create_whole(folder: Path, cfg: ExperimentConfig, *, command: str,
+                 learner: Learner) -> RunFolder:
+    """A new run in ``folder`` (``RunFolder.create_at``; a seed of a group, a study cell)
+    that appears whole: a missing folder is filled under a hidden temporary name beside it
+    and then renamed, so a kill at any moment leaves no folder or one with its episode-0
+    checkpoint and a status.  A folder that appeared meanwhile is refused, never reused."""
+    import errno
+    import shutil
+
+    from forcerl_cli.io import storage
+
+    folder = Path(folder)
+    if folder.exists() or folder.is_symlink():
+        return RunFolder.create_at(folder, cfg, command=command, learner=learner)
+    tmp = storage.new_temp_dir(folder.parent)
+    try:
+        run = RunFolder.create_at(tmp, cfg, command=command, learner=learner)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    try:  # atomic; refused if another writer made the folder meanwhile
+        tmp.rename(folder)
+    except BaseException as exc:
+        run.close()
+        shutil.rmtree(tmp, ignore_errors=True)
+        if isinstance(exc, OSError) and exc.errno in (errno.EEXIST, errno.ENOTEMPTY):
+            raise storage.CheckpointError(
+                f"{folder}: already exists; a new run never reuses a folder") from None
+        if isinstance(exc, OSError):
+            raise storage.os_error(folder, exc, "cannot create the folder") from None
+        raise
+    run.path = folder  # the lock is held on the open file, which moved with the folder
+    return run
+
+
 def train_new(folder: Path, cfg: ExperimentConfig, n: int, hooks: Sequence[Any] = (), *,
               learner: Learner | None = None, command: str = "", **options: Any
               ) -> RunSummary:
-    """A new run in ``folder`` (``RunFolder.create_at``: a seed of a group, a study cell)
+    """A new run in ``folder`` (``create_whole``: a seed of a group, a study cell)
     trained for ``n`` episodes by ``learner`` (default: a new one for ``cfg``)."""
     from forcerl_cli.learners.select import learner_for
 
     learner = learner if learner is not None else learner_for(cfg)
-    with RunFolder.create_at(folder, cfg, command=command, learner=learner) as run:
+    with create_whole(folder, cfg, command=command, learner=learner) as run:
         return train_run(run, learner, n, hooks, **options)
 
 

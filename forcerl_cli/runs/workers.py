@@ -5,6 +5,12 @@
 - on Linux, ``prctl(PR_SET_PDEATHSIG, SIGTERM)`` asks the kernel to send the worker SIGTERM
   when the leader dies, however it dies (SIGKILL included); everywhere, a watch thread
   polls the parent PID as a fallback and ends an idle worker at once;
+- a worker whose leader is gone is *orphaned*: ``stop_requested()`` is true from then on
+  (it also compares ``os.getppid()`` itself, so a chunk boundary notices the death even
+  before the watch thread does), so a training seed stops at its next chunk with its
+  checkpoint saved, and the worker takes no further job from the pool's queue (a job
+  already queued returns at once without creating its folder); the worker exits as soon
+  as its run is saved;
 - SIGINT is ignored while idle: a Ctrl-C in the terminal reaches the whole process group,
   and only the leader decides what stops (a worker dying of it would break the pool);
 - ``stop_requested()`` reads an event the leader sets on Ctrl-C, SIGTERM or SIGHUP
@@ -36,7 +42,10 @@ WATCH_SECONDS = 0.5
 GRACE_SECONDS = 120.0  # a busy worker's time to checkpoint after the leader died
 
 _stop: Any = None
+_parent: int | None = None  # the leader's PID, once this process follows one
+_orphaned = threading.Event()  # the leader is gone: no new work, stop at the next chunk
 _busy = threading.Event()
+_idle = threading.Event()  # set whenever no run is in training
 
 
 def _die_with_parent(parent_pid: int) -> None:
@@ -51,12 +60,22 @@ def _die_with_parent(parent_pid: int) -> None:
 def _watch(parent_pid: int) -> None:
     while os.getppid() == parent_pid:
         time.sleep(WATCH_SECONDS)
+    _orphaned.set()  # from here no job starts (``stop_requested``)
     if _busy.is_set():  # training: the SIGTERM makes it checkpoint and stop
         os.kill(os.getpid(), signal.SIGTERM)
-        deadline = time.monotonic() + GRACE_SECONDS
-        while _busy.is_set() and time.monotonic() < deadline:
-            time.sleep(0.1)
+        _idle.wait(GRACE_SECONDS)  # its run saved (the grace only bounds a stuck save)
     os._exit(1)
+
+
+def orphaned() -> bool:
+    """Whether this process followed a leader that is gone (checked directly, not only by
+    the watch thread: the portable check between chunks)."""
+    if _orphaned.is_set():
+        return True
+    if _parent is not None and os.getppid() != _parent:
+        _orphaned.set()
+        return True
+    return False
 
 
 def init(parent_pid: int, stop_event: Any) -> None:
@@ -68,8 +87,13 @@ def init(parent_pid: int, stop_event: Any) -> None:
 
 def follow_parent(parent_pid: int) -> None:
     """In a child: ignore Ctrl-C (the leader decides what stops) and die with the leader."""
+    global _parent
+    _parent = parent_pid
+    _idle.set()
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     _die_with_parent(parent_pid)
+    if os.getppid() != parent_pid:  # the leader died before the kernel could be asked
+        _orphaned.set()
 
 
 INTERRUPTED_EXIT = 130  # a worker stopped by a signal, its trial failed or queued again
@@ -119,17 +143,20 @@ def run_alongside(jobs: int, target: Any, args: tuple, here: Any) -> list[int]:
 
 
 def stop_requested() -> bool:
-    return _stop is not None and _stop.is_set()
+    """The leader asked its workers to stop, or is gone (``orphaned``)."""
+    return (_stop is not None and _stop.is_set()) or orphaned()
 
 
 @contextlib.contextmanager
 def busy() -> Any:
     """Marks the worker as training (the parent watch then lets it checkpoint first)."""
+    _idle.clear()
     _busy.set()
     try:
         yield
     finally:
         _busy.clear()
+        _idle.set()
 
 
 def pool(n: int) -> tuple[ProcessPoolExecutor, Any]:
