@@ -7,7 +7,7 @@ from pathlib import Path
 import typer
 
 from . import sinks as so
-from .common import MEMORY_LIMIT, command_line, emit_json, finite, user_errors
+from .common import MEMORY_LIMIT, TRUST_PICKLES, command_line, emit_json, finite, user_errors
 
 
 @user_errors
@@ -40,6 +40,7 @@ def evaluate(
     allow_mixed_budgets: bool = typer.Option(
         False, "--allow-mixed-budgets", help="Average a seed group whose seeds trained "
         "different numbers of episodes (e.g. after an interrupted group)."),
+    trust_pickles: bool = TRUST_PICKLES,
 ) -> None:
     """Run the test simulation and report success with a 95 % interval."""
     from forcerl_cli.experiments.eval_request import EvalRequest, PolicySpec, checked_start
@@ -54,7 +55,7 @@ def evaluate(
         n_starts=starts, start=checked_start(start) if start else None,
         duration=duration, lookup=lookup, baselines=baselines, hold_force=hold_force, name=name,
         out_dir=out_dir, trace=out.eval_trace, allow_mixed_budgets=allow_mixed_budgets,
-        trace_file=True, command=command_line()))
+        trace_file=True, command=command_line(), trust_pickles=trust_pickles))
     outputs = so.evaluation_outputs(report, out)
     if json_out:
         emit_json(report.summary)

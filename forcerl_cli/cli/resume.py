@@ -7,7 +7,7 @@ from pathlib import Path
 import typer
 
 from . import sinks as so
-from .common import MEMORY_LIMIT, command_line, user_errors
+from .common import MEMORY_LIMIT, TRUST_PICKLES, command_line, user_errors
 from .train import report, train_with_hooks
 
 
@@ -23,7 +23,7 @@ def resume(
     trace: bool = so.TRACE, trace_episodes: str = so.TRACE_EPISODES, rerun: bool = so.RERUN,
     rerun_save: Path = so.RERUN_SAVE, rerun_spawn: bool = so.RERUN_SPAWN,
     eval_every: int = so.EVAL_EVERY, eval_starts: int = so.EVAL_STARTS,
-    memory_limit: str = MEMORY_LIMIT,
+    memory_limit: str = MEMORY_LIMIT, trust_pickles: bool = TRUST_PICKLES,
 ) -> None:
     """Continue a run in place: Q-table, RNG, epsilon schedule and curves carry on."""
     from forcerl_cli.io.outputs import OutputOptions
@@ -37,7 +37,8 @@ def resume(
         from forcerl_cli.runs.signals import stop_on_sigint
 
         # signals from here on stop the run cleanly, even while it loads and compiles
-        with stop_on_sigint(), RunFolder.open(run_dir, command=command_line()) as run:
+        with stop_on_sigint(), RunFolder.open(run_dir, command=command_line(),
+                                              trust_pickles=trust_pickles) as run:
             n = episodes or run.cfg.episodes.count
             done = run.learner.episodes_done
             resources.check(resources.training_estimate(run.cfg, done + n),

@@ -91,6 +91,9 @@ class EvalRequest:
     group's trace is left to the caller (``write_eval_trace`` of the results)"""
     command: str = ""
     """the command line recorded in the trace"""
+    trust_pickles: bool = False
+    """load an older SB3 run's ``model.zip`` (pickles: runs code from the file;
+    ``learners.sb3_files``)"""
 
 
 def checked_start(text: str) -> tuple[float, float]:

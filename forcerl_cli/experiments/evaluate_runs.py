@@ -477,7 +477,7 @@ def _evaluate_run(req: EvalRequest, run_dir: Path, open_stream: Any = None
         guide = agent.guide if policy.kind == "greedy" else None
         return cfg, policy, start, [_run_one(req, cfg, policy, guide, starts, stream)], \
             agent.episodes_done
-    cfg, info = sb3_files.load_sb3_run(run_dir)
+    cfg, info = sb3_files.load_sb3_run(run_dir, req.trust_pickles)
     policy, starts, start = _options(req, cfg, "greedy", streamed=open_stream is not None)
     stream = open_stream(cfg, policy, start) if open_stream else None
     done = int(info.get("episodes_done", 0))

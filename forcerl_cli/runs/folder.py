@@ -8,7 +8,7 @@ command.txt      the command lines that produced and extended the run
 run.json         one schema for every learner and command (``RUN_KEYS``)
 episodes.csv     one row per training episode (``layouts.EPISODES``)
 evaluations.csv  the greedy evaluation during training (``runs.evaluations``)
-learner files    ``qtable.npz`` for the table, ``model.zip`` (+ replay buffer) for SB3
+learner files    ``qtable.npz`` for the table, ``sb3_checkpoint.npz`` for SB3
 ===============  ===========================================================
 
 ``RunFolder.create`` / ``create_at`` / ``open`` take the folder's lock (``io.lock.RunLock``)
@@ -111,8 +111,8 @@ def _mkdir(folder: Path) -> Path:
 
 
 RUN_FILES = (storage.CONFIG_FILE, storage.COMMAND_FILE, storage.RUN_FILE,
-             storage.EPISODES_FILE, EVALUATIONS_FILE, storage.QTABLE_FILE, "model.zip",
-             "replay_buffer.pkl")
+             storage.EPISODES_FILE, EVALUATIONS_FILE, storage.QTABLE_FILE,
+             "sb3_checkpoint.npz", "model.zip", "replay_buffer.pkl")
 """The files of a run folder, none of which is ever opened through a symbolic link."""
 
 
@@ -173,7 +173,7 @@ class RunFolder:
         return cls(folder, cfg, info, lock, learner)
 
     @classmethod
-    def open(cls, folder: Path, *, command: str) -> RunFolder:
+    def open(cls, folder: Path, *, command: str, trust_pickles: bool = False) -> RunFolder:
         """An existing run, to continue: its learner is loaded and checked
         (``learners.select.open_learner``), rows of ``episodes.csv`` and
         ``evaluations.csv`` past its checkpoint (left by a killed writer) are dropped, and
@@ -186,7 +186,7 @@ class RunFolder:
         lock = RunLock(folder, command).acquire()
         try:
             _refuse_links(folder)
-            cfg, learner = open_learner(folder)
+            cfg, learner = open_learner(folder, trust_pickles)
             done = learner.episodes_done
             storage.check_episode_rows(folder, done)  # a corrupt file is not appended to
             storage.truncate_episodes(folder, done)
