@@ -118,6 +118,35 @@ def test_a_resume_continues_the_saved_random_streams(tmp_path):
     assert model.num_timesteps == info["env_steps"] and model.replay_buffer.pos > 0
 
 
+@pytest.mark.parametrize("algo, extra", [
+    ("ppo", ["sb3.n_envs=4", "sb3.n_steps=8", "sb3.batch_size=16", "sb3.n_epochs=2"]),
+    ("a2c", ["sb3.n_envs=4", "sb3.n_steps=4"])])
+def test_on_policy_agents_resume_with_their_optimizer_state(tmp_path, algo, extra):
+    """PPO (Adam) and A2C (RMSprop): the optimizer's state is in the checkpoint, loaded back
+    as saved, and a resume continues the counters."""
+    from forcerl_cli.learners import sb3_files
+    from forcerl_cli.learners.sb3 import make_env
+
+    res = invoke("train", "fast", f"learning.algorithm={algo}", *extra, "-n", 20, "--json",
+                 "--eval-every", 0, "--runs-dir", tmp_path / "runs")
+    assert res.exit_code == 0, res.output
+    run = Path(json.loads(res.stdout)["run_dir"])
+    cfg, info = sb3_files.load_sb3_run(run)
+    model = sb3_files.load_model(run, cfg, info, env=make_env(cfg, cfg.seed))
+    state = model.policy.optimizer.state_dict()["state"]
+    with np.load(run / "sb3_checkpoint.npz", allow_pickle=False) as npz:
+        saved = [k for k in npz.files if k.startswith("optimizer/")]
+        assert saved and len(saved) == sum(len(v) for v in state.values())
+        for k in saved:
+            _, i, key = k.split("/")
+            assert np.array_equal(state[int(i)][key].numpy(), npz[k]), k
+    assert model._n_updates == info["checkpoint_meta"]["n_updates"] > 0
+    res = invoke("resume", run, "-n", 10, "--json", "--eval-every", 0)
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.stdout)
+    assert out["episodes_done"] >= 30 and out["env_steps"] > info["env_steps"]
+
+
 class _WritesMarker:
     def __init__(self, marker):
         self.marker = str(marker)
