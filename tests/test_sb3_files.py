@@ -183,6 +183,29 @@ def test_a_crafted_model_zip_runs_no_code_without_the_flag(tmp_path):
     assert marker.read_text() == "code from the file ran"  # the file was a real exploit
 
 
+def test_a_run_json_one_checkpoint_behind_is_continued_not_refused(tmp_path):
+    """A kill between the checkpoint's rename and run.json's leaves run.json one checkpoint
+    behind: the checkpoint holds its own count, so the run continues from it (and run.json
+    is rewritten); a run.json ahead of its checkpoint is never written by forcerl: refused."""
+    run = train(tmp_path, 10)
+    older = (run / "run.json").read_text()
+    res = invoke("resume", run, "-n", 10, "--json", "--eval-every", 0)
+    assert res.exit_code == 0, res.output
+    done = json.loads(res.stdout)["episodes_done"]
+    (run / "run.json").write_text(older)  # as if killed before run.json's rename
+    res, ev = evaluate(run)
+    assert res.exit_code == 0, res.output
+    assert ev["episodes_done"] == done
+    res = invoke("resume", run, "-n", 5, "--json", "--eval-every", 0)
+    assert res.exit_code == 0, res.output
+    assert json.loads(res.stdout)["episodes_done"] >= done + 5
+    assert json.loads((run / "run.json").read_text())["episodes_done"] >= done + 5
+    ahead = json.loads((run / "run.json").read_text())
+    (run / "run.json").write_text(json.dumps(ahead | {"episodes_done": 10**15}))
+    res = invoke("resume", run, "-n", 5)
+    assert res.exit_code == 2 and "ahead of its checkpoint's" in res.output, res.output
+
+
 @pytest.mark.slow
 def test_kill_9_during_checkpoints_always_leaves_a_resumable_run(tmp_path):
     """A resume that checkpoints after every env step (--checkpoint-seconds 0) killed with

@@ -73,6 +73,12 @@ def load_sb3_run(run_dir: Path, trust_pickles: bool = False
                               "run written by forcerl")
     if (run_dir / CHECKPOINT_FILE).exists():
         meta = sb3_checkpoint.read_meta(run_dir / CHECKPOINT_FILE, cfg)
+        said = int(info.get("episodes_done", 0))
+        if said > meta["episodes_done"]:  # behind is a kill between the two; ahead, never
+            raise CheckpointError(
+                f"{run_dir / storage.RUN_FILE}: episodes_done = {said}, ahead of its "
+                f"checkpoint's {meta['episodes_done']} (which episodes.csv is checked "
+                "against); forcerl writes run.json after the checkpoint, never before")
         info = info | {"format": "npz", "episodes_done": meta["episodes_done"],
                        "env_steps": meta["num_timesteps"], "filtered": meta["filtered"],
                        "filtered_heavy": meta["filtered_heavy"],
