@@ -7,6 +7,9 @@ from __future__ import annotations
 
 import itertools
 import math
+import os
+import subprocess
+import sys
 
 import gymnasium as gym
 import numpy as np
@@ -235,3 +238,30 @@ def test_starts_from_bulk_draws_give_up_after_their_tries():
     with pytest.raises(SimulationError, match="no random start found"):
         kernels.sample_start_from(p, u, 0, 5, st)  # the tries did
     assert not st.any()
+
+
+SOME_THREADS = """
+import numba, numpy as np
+from forcerl_cli.envs import WallPushVectorEnv
+out = []
+for threads in (1, 2):
+    vec = WallPushVectorEnv(9, experiment="fast", threads=threads)
+    obs, _ = vec.reset(seed=1)
+    rng = np.random.default_rng(2)
+    steps = [vec.step(rng.integers(0, 37, 9))[:4] for _ in range(20)]
+    out.append(np.concatenate([np.concatenate([np.ravel(x) for x in s]) for s in steps]))
+    assert vec.stepping_threads == threads
+assert numba.get_num_threads() == 3, numba.get_num_threads()  # restored after every step
+assert np.array_equal(out[0], out[1])
+print("ok")
+"""
+
+
+@pytest.mark.slow
+def test_fewer_threads_than_numbas_restores_its_thread_count():
+    """threads=2 of 3: numba's thread count is set for each step and restored after it."""
+    env = dict(os.environ, NUMBA_NUM_THREADS="3")
+    out = subprocess.run([sys.executable, "-c", SOME_THREADS], env=env, capture_output=True,
+                         text=True, timeout=600)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "ok"
