@@ -184,6 +184,25 @@ def test_serial_threaded_and_switching_give_the_same_steps_bit_for_bit():
     assert_same(serial, switching)
 
 
+@pytest.mark.skipif(kernels.thread_count() < 2, reason="one numba thread")
+def test_the_env_times_its_steps_and_its_chooser_decides():
+    """By default the env feeds its kernel calls' times to its chooser, which ends its first
+    calibration within a few hundred steps (each kernel needs 20 ms) and then names a kernel
+    that the next step uses."""
+    vec = WallPushVectorEnv(64, experiment="thesis")
+    assert vec.threads is None and vec.chooser is not None and vec.chooser.calibrating
+    vec.reset(seed=0)
+    actions = np.zeros(64, np.int64)
+    for _ in range(5000):
+        vec.step(actions)
+        if vec.chooser.calibrations:
+            break
+    chooser = vec.chooser
+    assert chooser.calibrations == 1 and set(chooser.means) == {False, True}
+    assert all(mean > 0 for mean in chooser.means.values())
+    assert vec.stepping_threads == (kernels.thread_count() if chooser.threaded else 1)
+
+
 def test_few_copies_or_one_thread_step_serially_by_default():
     vec = WallPushVectorEnv(kernels.PARALLEL_MIN_COPIES - 1, experiment="fast")
     assert vec.chooser is None and vec.stepping_threads == 1
