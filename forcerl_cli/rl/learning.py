@@ -226,15 +226,27 @@ def _finish_chunk(cfg: ExperimentConfig, agent: AgentState, ep_out: np.ndarray,
 
 
 # -- compiled ----------------------------------------------------------------------------
+CALL_SUBSTEPS = 2_000_000
+"""the most substeps one call of the training kernel simulates in an episode longer than
+this (about 0.1 s of work): ``kernels.train_steps`` then runs it in parts"""
+
+
 def train(cfg: ExperimentConfig, agent: AgentState, n_episodes: int,
-          chunk_seconds: float = 0.2) -> Iterator[TrainingChunk]:
+          chunk_seconds: float = 0.2, call_substeps: int = CALL_SUBSTEPS
+          ) -> Iterator[TrainingChunk]:
     """Train ``n_episodes`` more episodes with the compiled kernel, yielding chunks.
 
     The state is consistent after every yield.  Raises ``SimulationError`` if the
-    integrator blows up; the Q-table is then unusable and must not be saved.
+    integrator blows up; the Q-table is then unusable and must not be saved.  An episode
+    of more than ``call_substeps`` substeps is trained in calls of at most that many
+    (``_train_long``), with a chunk of no episodes after each, so a signal stops it.
     """
     from forcerl_cli.sim import kernels
 
+    long = cfg.episodes.steps * cfg.simulation.substeps_per_step > call_substeps
+    if long and getattr(cfg.simulation, "engine", "native") == "native":
+        yield from _train_long(cfg, agent, n_episodes, call_substeps)
+        return
     p = kernels.pack(cfg)
     steps = cfg.episodes.steps
     chunk = 4
@@ -301,6 +313,56 @@ def _run_kernel(cfg: ExperimentConfig, p: np.ndarray, agent: AgentState, n: int,
         if replay:
             kernels.replay_sweeps(pe, agent.Q, agent.guide, trans, n_trans, V, acc, cnt)
     return kernels.OK, n, total, n_trans
+
+
+def _train_long(cfg: ExperimentConfig, agent: AgentState, n_episodes: int,
+                call_substeps: int) -> Iterator[TrainingChunk]:
+    """``n_episodes`` episodes, each in calls of ``kernels.train_steps`` of at most
+    ``call_substeps`` substeps: the same draws and results as ``train_episodes``.  An
+    episode works on copies of the table and the generator, taken over by ``agent`` when
+    it ends: after a chunk of no episodes (between two calls) ``agent`` still holds the
+    state before the episode, the checkpoint a stopped run saves."""
+    import copy
+
+    from forcerl_cli.sim import kernels
+
+    p0 = kernels.pack(cfg)
+    steps, replay = cfg.episodes.steps, cfg.learning.replay_sweeps > 0
+    per_call = max(1, call_substeps // cfg.simulation.substeps_per_step)
+    nothing = (lay.EPISODE_OUT.zeros(0), lay.STEP_LOG.zeros(0))
+    for _ in range(n_episodes):
+        Q, visits, guide = agent.Q.copy(), agent.visits.copy(), agent.guide.copy()
+        rng = copy.deepcopy(agent.rng)
+        draw = sample(cfg, rng) if cfg.perturbation.randomised else None
+        p = p0 if draw is None else kernels.pack(cfg, draw)
+        n_trans = len(agent.transitions)
+        trans = np.concatenate([agent.transitions, lay.TRANSITIONS.zeros(steps)]) if replay \
+            else agent.transitions
+        st, carry = lay.STATE.zeros(1)[0], lay.EPISODE_CARRY.zeros(1)[0]
+        ep_out, logs, t, substeps = lay.EPISODE_OUT.zeros(1), [], 0, 0
+        while True:
+            log = lay.STEP_LOG.zeros(min(per_call, steps - t))
+            t0 = time.perf_counter()
+            status, k, sub, n_trans, ended = kernels.train_steps(
+                p, Q, visits, guide, rng, agent.episodes_done, t, per_call, st, carry,
+                ep_out[0], log, trans, n_trans, kernels.integrator_arg(p))
+            if status == lay.OK and ended and replay:
+                kernels.replay_sweeps(p, Q, guide, trans, n_trans, np.zeros(len(Q)),
+                                      np.zeros_like(Q), np.zeros_like(Q))
+            seconds = time.perf_counter() - t0
+            if status != lay.OK:
+                raise SimulationError(_blow_up_message(cfg, agent.episodes_done))
+            logs.append(log[:k])
+            t, substeps = t + k, substeps + sub
+            if ended:
+                break
+            yield _finish_chunk(cfg, agent, *nothing, 0, seconds)  # agent: before the episode
+        for mine, done in ((agent.Q, Q), (agent.visits, visits), (agent.guide, guide)):
+            mine[...] = done
+        agent.rng.bit_generator.state = rng.bit_generator.state
+        agent.transitions = trans[:n_trans]
+        agent.substeps += substeps
+        yield _finish_chunk(cfg, agent, ep_out, np.concatenate(logs), substeps, seconds)
 
 
 def table_view(cfg: ExperimentConfig, flat: np.ndarray) -> np.ndarray:

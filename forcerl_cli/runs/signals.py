@@ -1,4 +1,10 @@
-"""Ctrl-C, SIGTERM and SIGHUP as a flag a training loop checks between chunks."""
+"""Ctrl-C, SIGTERM and SIGHUP as a flag a training loop checks between chunks.
+
+A handler runs only between two compiled calls, so every call a chunk makes is bounded: a
+table's chunk aims at 0.2 s of episodes, and an episode longer than
+``rl.learning.CALL_SUBSTEPS`` substeps is trained in calls of at most that many (its
+chunks between them hold no episode, and a run stopped there saves the last whole one).
+"""
 
 from __future__ import annotations
 

@@ -28,6 +28,11 @@ from forcerl_cli.errors import SimulationError
 from forcerl_cli.sim.contact import WALL_SLIP
 from forcerl_cli.sim.layouts import (  # noqa: F401 (EV_*, O_* are used by the envs too)
     BLOWN_UP,
+    C_EPSILON,
+    C_REWARD_SUM,
+    C_STATE,
+    C_STEPS,
+    C_SUCCEEDED,
     EO_EPSILON,
     EO_MEAN_REWARD,
     EO_STEPS,
@@ -134,7 +139,7 @@ MAX_START_TRIES = 1_000_000
 """draws of ``sample_start`` before it gives up (validation asks for a start region that
 takes at most ~10^4 draws: ``config.start_region_problem``)"""
 
-COMPILED_IN = "781ababcf9a09054"
+COMPILED_IN = "cd80c00c4a36d214"
 """Digest of every constant numba compiles into these kernels: the upper-case names of this
 module, its own and those it imports from ``layouts``, ``contact`` and ``model``.  numba keys
 its on-disk cache on the bytes of this file alone, so a constant changed in another module
@@ -671,6 +676,72 @@ def replay_sweeps(p, Q, guide, trans, n_trans, V, acc, cnt):
         guide[s] = _argmax(Q[s])
 
 
+@njit(cache=True, inline="always")
+def _episode_epsilon(p, ep):
+    eps = p[P_EPS0]
+    if p[P_EPS_DECAY] > 0.0:
+        eps = max(p[P_EPS_MIN], p[P_EPS0] - p[P_EPS_DECAY] * ep)
+    return eps
+
+
+@njit(cache=True, inline="always")
+def _episode_steps(p, Q, visits, guide, rng, st, tmp, s, eps, ep, t0, t1, total, log, trans,
+                   n_trans, rk4):
+    """Steps ``t0 .. t1 - 1`` of training episode ``ep`` from state index ``s`` (``log[t -
+    t0]`` gets step t), ``total`` the reward sum so far: the steps of ``train_episodes``,
+    shared with ``train_steps``.  Returns (status, s, reward sum, steps executed, a step
+    succeeded, the episode is done, substeps simulated, transitions stored)."""
+    replay = p[P_REPLAY] > 0.0
+    n_act = int(p[P_NACT])
+    nsub = int(p[P_NSUB])
+    substeps = 0
+    done_steps = 0
+    succeeded = False
+    done = False
+    for t in range(t0, t1):
+        row = log[t - t0]
+        row[L_Q1], row[L_Q2], row[L_DQ1], row[L_DQ2] = st[S_Q1], st[S_Q2], st[S_DQ1], st[S_DQ2]
+        if rng.random() > eps:
+            a = guide[s]
+        else:
+            a = int(rng.random() * n_act)
+            if a > n_act - 1:
+                a = n_act - 1
+        r, success, status = learning_step(p, st, a, rk4)
+        substeps += nsub
+        if status != OK:
+            return status, s, total, done_steps, succeeded, done, substeps, n_trans
+        s_next = measured_state_index(p, st, rng, tmp)
+        r_learn = r + p[P_BONUS] if success else r
+        updated, done = q_update(p, Q, visits, guide, s, a, r_learn, s_next, success)
+        if replay and updated:
+            tr = trans[n_trans]
+            tr[T_S], tr[T_A], tr[T_R], tr[T_S2] = s, a, r_learn, s_next
+            tr[T_DONE] = 1.0 if done else 0.0
+            n_trans += 1
+        row[L_EPISODE], row[L_STEP], row[L_STATE], row[L_ACTION] = ep, t, s, a
+        row[L_REWARD], row[L_QVALUE] = r, Q[s, a]
+        row[L_SUCCESS] = 1.0 if success else 0.0
+        x, y, _, _, _, _, _, _, _, _ = _kin(p, st[S_Q1], st[S_Q2])
+        row[L_X], row[L_Y] = x, y
+        total += r
+        done_steps += 1
+        s = s_next
+        if success:
+            succeeded = True
+        if done:
+            break
+    return OK, s, total, done_steps, succeeded, done, substeps, n_trans
+
+
+@njit(cache=True, inline="always")
+def _episode_row(row, total, done_steps, succeeded, eps):
+    row[EO_MEAN_REWARD] = total / done_steps
+    row[EO_STEPS] = done_steps
+    row[EO_SUCCESS] = 1.0 if succeeded else 0.0
+    row[EO_EPSILON] = eps
+
+
 @njit(cache=True)
 def train_episodes(p, Q, visits, guide, rng, first_episode, n_episodes, ep_out, log, trans,
                    n_trans, rk4):
@@ -684,61 +755,59 @@ def train_episodes(p, Q, visits, guide, rng, first_episode, n_episodes, ep_out, 
     Returns (status, episodes completed, substeps simulated, transitions stored).
     """
     _check_integrator(p, rk4)
-    replay = p[P_REPLAY] > 0.0
     steps = int(p[P_STEPS])
-    n_act = int(p[P_NACT])
-    nsub = int(p[P_NSUB])
     st = np.zeros(N_STATE)
     tmp = np.zeros(4)
     substeps = 0
     for i in range(n_episodes):
         ep = first_episode + i
-        eps = p[P_EPS0]
-        if p[P_EPS_DECAY] > 0.0:
-            eps = max(p[P_EPS_MIN], p[P_EPS0] - p[P_EPS_DECAY] * ep)
+        eps = _episode_epsilon(p, ep)
         sample_start(p, rng, st)
         s = measured_state_index(p, st, rng, tmp)
-        total = 0.0
-        done_steps = 0
-        succeeded = False
-        for t in range(steps):
-            row = log[i * steps + t]
-            row[L_Q1], row[L_Q2], row[L_DQ1], row[L_DQ2] = st[S_Q1], st[S_Q2], st[S_DQ1], st[S_DQ2]
-            if rng.random() > eps:
-                a = guide[s]
-            else:
-                a = int(rng.random() * n_act)
-                if a > n_act - 1:
-                    a = n_act - 1
-            r, success, status = learning_step(p, st, a, rk4)
-            substeps += nsub
-            if status != OK:
-                return status, i, substeps, n_trans
-            s_next = measured_state_index(p, st, rng, tmp)
-            r_learn = r + p[P_BONUS] if success else r
-            updated, done = q_update(p, Q, visits, guide, s, a, r_learn, s_next, success)
-            if replay and updated:
-                tr = trans[n_trans]
-                tr[T_S], tr[T_A], tr[T_R], tr[T_S2] = s, a, r_learn, s_next
-                tr[T_DONE] = 1.0 if done else 0.0
-                n_trans += 1
-            row[L_EPISODE], row[L_STEP], row[L_STATE], row[L_ACTION] = ep, t, s, a
-            row[L_REWARD], row[L_QVALUE] = r, Q[s, a]
-            row[L_SUCCESS] = 1.0 if success else 0.0
-            x, y, _, _, _, _, _, _, _, _ = _kin(p, st[S_Q1], st[S_Q2])
-            row[L_X], row[L_Y] = x, y
-            total += r
-            done_steps += 1
-            s = s_next
-            if success:
-                succeeded = True
-            if done:
-                break
-        ep_out[i, EO_MEAN_REWARD] = total / done_steps
-        ep_out[i, EO_STEPS] = done_steps
-        ep_out[i, EO_SUCCESS] = 1.0 if succeeded else 0.0
-        ep_out[i, EO_EPSILON] = eps
+        status, s, total, done_steps, succeeded, _, sub, n_trans = _episode_steps(
+            p, Q, visits, guide, rng, st, tmp, s, eps, ep, 0, steps, 0.0,
+            log[i * steps:(i + 1) * steps], trans, n_trans, rk4)
+        substeps += sub
+        if status != OK:
+            return status, i, substeps, n_trans
+        _episode_row(ep_out[i], total, done_steps, succeeded, eps)
     return OK, n_episodes, substeps, n_trans
+
+
+@njit(cache=True)
+def train_steps(p, Q, visits, guide, rng, ep, t0, n_steps, st, carry, ep_row, log, trans,
+                n_trans, rk4):
+    """Steps ``t0 .. t0 + n_steps - 1`` of training episode ``ep``: one episode of
+    ``train_episodes`` split into calls of bounded work, with the same draws in the same
+    order, so that the loop calling it sees a signal between two calls of a long episode.
+
+    ``t0 == 0`` begins the episode (its start is sampled); between calls ``st`` (the arm)
+    and ``carry`` (``layouts.EPISODE_CARRY``) hold it.  ``log[j]`` gets step ``t0 + j``.
+    When the episode ends, ``ep_row`` gets its ``EO_*`` row.  ``rk4``:
+    ``integrator_arg(p)``.  Returns (status, steps executed, substeps simulated, transitions
+    stored, the episode ended).
+    """
+    _check_integrator(p, rk4)
+    steps = int(p[P_STEPS])
+    tmp = np.zeros(4)
+    if t0 == 0:
+        carry[C_EPSILON] = _episode_epsilon(p, ep)
+        sample_start(p, rng, st)
+        carry[C_STATE] = measured_state_index(p, st, rng, tmp)
+        carry[C_REWARD_SUM], carry[C_STEPS], carry[C_SUCCEEDED] = 0.0, 0.0, 0.0
+    t1 = min(t0 + n_steps, steps)
+    eps = carry[C_EPSILON]
+    status, s, total, n, succeeded, done, sub, n_trans = _episode_steps(
+        p, Q, visits, guide, rng, st, tmp, int(carry[C_STATE]), eps, ep, t0, t1,
+        carry[C_REWARD_SUM], log, trans, n_trans, rk4)
+    carry[C_STATE], carry[C_REWARD_SUM] = s, total
+    carry[C_STEPS] += n
+    if succeeded:
+        carry[C_SUCCEEDED] = 1.0
+    ended = done or t0 + n == steps
+    if status == OK and ended:
+        _episode_row(ep_row, total, int(carry[C_STEPS]), carry[C_SUCCEEDED] != 0.0, eps)
+    return status, n, sub, n_trans, ended
 
 
 # -- evaluation ------------------------------------------------------------------------------

@@ -224,6 +224,16 @@ EPISODE_OUT = Layout("episode output", (
 EO_MEAN_REWARD, EO_STEPS, EO_SUCCESS, EO_EPSILON = range(EPISODE_OUT.n)
 N_EP_OUT = EPISODE_OUT.n
 
+# -- a training episode between two calls (``carry`` of ``kernels.train_steps``) -----------
+EPISODE_CARRY = Layout("episode carry", (
+    Field("state", "i64", "", "discrete state index the next step starts from"),
+    Field("epsilon", "f64", "", "exploration rate of the episode"),
+    Field("reward_sum", "f64", "m", "sum of the rewards of the steps so far"),
+    Field("steps", "i64", "", "learning steps executed so far"),
+    Field("succeeded", "bool", "", "a step so far ended in success"),
+))
+C_STATE, C_EPSILON, C_REWARD_SUM, C_STEPS, C_SUCCEEDED = range(EPISODE_CARRY.n)
+
 # -- the episode rows (``episodes.csv``, ``TrainingChunk.episodes``, /train/episode) ------
 EPISODES = Layout("episodes", (
     Field("episode", "i64", "", "training episode, from 1"),
@@ -386,7 +396,8 @@ POLICY_CODES = {"greedy": POLICY_GUIDE, "random": POLICY_RANDOM, "constant": POL
 
 def _check() -> None:
     for layout, prefix in ((STEP_LOG, "L_"), (RECORD, "R_"), (TRANSITIONS, "T_"),
-                           (EPISODE_OUT, "EO_"), (ENV_EVENTS, "EV_"), (OBSERVATION, "O_"),
+                           (EPISODE_OUT, "EO_"), (EPISODE_CARRY, "C_"), (ENV_EVENTS, "EV_"),
+                           (OBSERVATION, "O_"),
                            (STATE, "S_"), (GAINS, "G_")):
         for name, i in _consts(layout, prefix).items():
             got = globals().get(name.replace("Q_VALUE", "QVALUE"))
