@@ -12,7 +12,8 @@ from pathlib import Path
 import pytest
 
 PKG = Path(__file__).resolve().parents[1] / "forcerl_cli"
-KERNEL_IMPORTERS = ["envs/vector.py", "envs/wallpush.py", "rl/learning.py", "sim/compiled.py"]
+KERNEL_IMPORTERS = ["envs/vector.py", "envs/wallpush.py", "rl/learning.py", "sim/compiled.py",
+                    "sim/mujoco_engine.py", "sim/mujoco_kernels.py"]
 """the modules that may import ``sim.kernels`` (the ``forbidden`` contract says the same)"""
 
 
@@ -44,7 +45,7 @@ def test_layers_contract_kept():
 def test_only_kernels_imports_numba():
     importers = [path.relative_to(PKG).as_posix() for path in PKG.rglob("*.py")
                  if any(n == "numba" or n.startswith("numba.") for n in _imports(path))]
-    assert sorted(set(importers)) == ["sim/kernels.py"]
+    assert sorted(set(importers)) == ["sim/kernels.py", "sim/mujoco_kernels.py"]
 
 
 def test_only_the_compiled_face_the_envs_and_training_import_the_kernels():

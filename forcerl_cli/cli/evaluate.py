@@ -35,6 +35,9 @@ def evaluate(
     name: str = typer.Option(None, "--name", help="Folder name under eval/."),
     out_dir: Path = typer.Option(None, "--out", help="With --experiment: write eval/ here."),
     json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
+    engine: str = typer.Option(None, "--engine", help="Test on this physics engine, native or "
+                               "mujoco (default: the run's own), e.g. a natively trained "
+                               "table on MuJoCo (docs/engines.md)."),
     trace: str = so.EVAL_TRACE, rerun: bool = so.RERUN, rerun_save: Path = so.RERUN_SAVE,
     rerun_spawn: bool = so.RERUN_SPAWN, memory_limit: str = MEMORY_LIMIT,
     allow_mixed_budgets: bool = typer.Option(
@@ -55,7 +58,7 @@ def evaluate(
         n_starts=starts, start=checked_start(start) if start else None,
         duration=duration, lookup=lookup, baselines=baselines, hold_force=hold_force, name=name,
         out_dir=out_dir, trace=out.eval_trace, allow_mixed_budgets=allow_mixed_budgets,
-        trace_file=True, command=command_line(), trust_pickles=trust_pickles))
+        trace_file=True, command=command_line(), engine=engine, trust_pickles=trust_pickles))
     outputs = so.evaluation_outputs(report, out)
     if json_out:
         emit_json(report.summary)

@@ -20,6 +20,10 @@ EXAMPLES: dict[str, tuple[tuple[str, str], ...]] = {
     "addrun": (
         ("forcerl addrun RUN -n 500", "500 more episodes (the same as resume)"),
     ),
+    "scene": (
+        ("forcerl scene thesis --out scene.xml", "the thesis task as a MuJoCo scene"),
+        ("forcerl scene recommended wall.side_walls=true", "print the MJCF, side walls"),
+    ),
     "validate": (
         ("forcerl validate fast", "the resolved preset with every default"),
         ("forcerl validate experiments/thesis.yaml learning.alpha=0.2", "a file, an override"),

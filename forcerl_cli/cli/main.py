@@ -15,6 +15,7 @@ from .replay import replay
 from .report import report
 from .resume import resume
 from .robustness import robustness
+from .scene import scene
 from .study import study
 from .sweep import sweep
 from .train import train
@@ -127,6 +128,7 @@ _command(study)
 _command(robustness)
 _command(sweep)
 _command(watch)
+_command(scene)
 
 
 def main() -> None:

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields
+from importlib.util import find_spec
 from typing import Any
 
 from forcerl_cli.config.fields import SECTION_NAMES, Factor, Section
@@ -28,11 +29,11 @@ AT_LEAST_1: Check = (lambda v: v >= 1, "must be >= 1")
 
 FROZEN = {"frozen": True, "slots": True, "kw_only": True}
 
-
 REWARDS = ("furthest_x", "sparse", "progress")
 """``learning.reward``'s choices; ``REWARDS.index(reward)`` is its kernel code"""
 REWARD_STEP_COST = 0.1
 """the cost of one learning step with ``learning.reward`` sparse or progress [m]"""
+
 
 @dataclass(**FROZEN)
 class ArmParams(Section):
@@ -101,6 +102,14 @@ class SimParams(Section):
     )
     max_joint_speed: float = _f(
         200.0, "a joint faster than this means the integrator blew up [rad/s]", POS
+    )
+    engine: str = _f(
+        "native",
+        "the physics engine: native (forcerl's compiled kernels) or mujoco (the same task "
+        "as a MuJoCo scene, docs/engines.md; needs the extra: pip install -e '.[mujoco]')",
+        (lambda v: v != "mujoco" or find_spec("mujoco") is not None,
+         "MuJoCo is not installed: pip install -e '.[mujoco]'"),
+        choices=("native", "mujoco"),
     )
 
     @property
@@ -176,15 +185,6 @@ class LearningParams(Section):
         "absorb (target r / (1 - gamma)), continue (no early end)",
         choices=("skip", "terminal", "absorb", "continue"),
     )
-
-    def epsilon_at(self, episode: int) -> float:
-        """Exploration probability of the 0-based ``episode``."""
-        if self.epsilon_decay == 0.0:
-            return self.epsilon
-        return max(self.epsilon_min, self.epsilon - self.epsilon_decay * episode)
-
-
-@dataclass(**FROZEN)
     reward: str = _f(
         "furthest_x",
         "the reward of a step: furthest_x (thesis: the largest tool x over the step [m], plus "
@@ -196,6 +196,15 @@ class LearningParams(Section):
         "the env only (the table learns furthest_x)",
         choices=REWARDS,
     )
+
+    def epsilon_at(self, episode: int) -> float:
+        """Exploration probability of the 0-based ``episode``."""
+        if self.epsilon_decay == 0.0:
+            return self.epsilon
+        return max(self.epsilon_min, self.epsilon - self.epsilon_decay * episode)
+
+
+@dataclass(**FROZEN)
 class EpisodeParams(Section):
     """Training episodes."""
 

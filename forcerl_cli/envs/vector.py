@@ -107,8 +107,7 @@ class SteppingChooser:
         self._sums = {False: 0.0, True: 0.0}  # counted time and steps of each kernel
         self._counts = {False: 0, True: 0}
         self._warm = {False: False, True: False}  # its uncounted first step taken
-        self._spent = {False: 0.0, True: 0.0}  # all its time in this calibration
-        self._steps = {False: 0, True: 0}
+        self._steps = {False: 0, True: 0}  # all its steps in this calibration
         self._block_sum = 0.0
         self._chosen_before = self.threaded if self.means else None  # None: the first
         self.threaded = False
@@ -138,7 +137,6 @@ class SteppingChooser:
 
     def _record_calibration(self, seconds: float) -> None:
         kind = self.threaded
-        self._spent[kind] += seconds
         self._steps[kind] += 1
         if not self._warm[kind]:
             self._warm[kind] = True
@@ -164,8 +162,9 @@ class SteppingChooser:
             interval = self.recheck_seconds
         else:
             interval = min(2.0 * self._interval, self.max_recheck_seconds)
+        # its steps at the loser's counted mean: a first call that compiled does not count
         loser = not self.threaded
-        lost = self._spent[loser] - self._steps[loser] * self.means[self.threaded]
+        lost = self._steps[loser] * (self.means[loser] - self.means[self.threaded])
         self._interval = max(interval, lost / self.max_probe_share)
         self.calibrating = False
         self._window_sum, self._window_steps, self._since_check = 0.0, 0, 0.0
@@ -223,6 +222,10 @@ class WallPushVectorEnv(VectorEnv):
         if int(num_envs) < 1:
             raise ConfigError(f"num_envs {num_envs!r}: must be >= 1")
         self.cfg = resolve_config(cfg, experiment, overrides)
+        if self.cfg.simulation.engine != "native":  # docs/engines.md
+            raise ConfigError(f"simulation.engine = {self.cfg.simulation.engine!r}: the vector "
+                              "env steps the native kernels only; use simulation.engine=native "
+                              "(or WallPushEnv copies)")
         self.observation_mode = check_observation(observation)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ConfigError(f"render_mode {render_mode!r}: must be rgb_array or None")

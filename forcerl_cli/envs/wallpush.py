@@ -243,6 +243,11 @@ class WallPushEnv(gym.Env):
         self.observation_space = observation_space(self.cfg, observation)
         self._max_steps = max_episode_steps
         self._p = kernels.pack(self.cfg)
+        self._env_step = kernels.env_step
+        if self.cfg.simulation.engine == "mujoco":  # the same step on MuJoCo (docs/engines.md)
+            from forcerl_cli.sim.mujoco_engine import MujocoArm
+
+            self._env_step = MujocoArm(self.cfg, params=self._p).env_step
         self._nsub = self.cfg.simulation.substeps_per_step
         self._n_actions = self.cfg.control.n_actions
         self._bonus = self.cfg.learning.success_bonus
@@ -280,18 +285,18 @@ class WallPushEnv(gym.Env):
         a = int(action)
         if not 0 <= a < self._n_actions:
             raise ValueError(f"action {action!r}: must be an integer in [0, {self._n_actions})")
-        kernels.env_step(self._p, self._st, a, self._nsub, False, self._ev, self._obs)
+        x0, y0 = self._ev[EV_X], self._ev[EV_Y]  # the tool before the step
+        self._env_step(self._p, self._st, a, self._nsub, False, self._ev, self._obs)
         self._t += 1
+        reward = kernels.env_reward(self._p, x0, y0, self._ev, self._bonus,
+                                    self._end_on_success)
         e = self._ev.tolist()
         success = e[EV_SUCCESS] != 0.0
         blown_up = e[EV_STATUS] != OK
         terminated = self._ended = blown_up or (success and self._end_on_success)
         obs = int(e[EV_STATE]) if not self._continuous else self._obs.astype(np.float32)
-        x0, y0 = self._ev[EV_X], self._ev[EV_Y]  # the tool before the step
         truncated = self._horizon is not None and self._t >= self._horizon
         return obs, reward, terminated, truncated, self._info(e)
-        reward = kernels.env_reward(self._p, x0, y0, self._ev, self._bonus,
-                                    self._end_on_success)
 
     def render(self) -> np.ndarray | None:
         if self.render_mode != "rgb_array":
@@ -333,8 +338,8 @@ class WallPushEnv(gym.Env):
         Returns the step's events by name (``layouts.StepEvents``; substep indices count
         from this call's first substep).
         """
-        kernels.env_step(self._p, self._st, int(action), n_substeps, stop_at_success,
-                         self._ev, self._obs)
+        self._env_step(self._p, self._st, int(action), n_substeps, stop_at_success,
+                       self._ev, self._obs)
         return StepEvents(*self._ev.tolist())
 
     def current_observation(self) -> Any:

@@ -8,11 +8,13 @@ enters the library.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from forcerl_cli.errors import EvaluationError
+from forcerl_cli.config import ExperimentConfig
+from forcerl_cli.errors import ConfigError, EvaluationError
 from forcerl_cli.evaluation.any_policy import is_python_policy
 from forcerl_cli.evaluation.protocol import Policy, parse_policy, parse_start
 
@@ -94,6 +96,22 @@ class EvalRequest:
     trust_pickles: bool = False
     """load an older SB3 run's ``model.zip`` (pickles: runs code from the file;
     ``learners.sb3_files``)"""
+    engine: str | None = None
+    """the physics engine to test on, native or mujoco (None: the run's own; ``on_engine``):
+    a policy trained on one engine tested on the other (docs/engines.md)"""
+
+
+def on_engine(cfg: ExperimentConfig, engine: str | None) -> ExperimentConfig:
+    """``cfg`` simulated on ``engine`` (``simulation.engine``; None keeps its own), checked
+    as the config checks it (a known engine, installed)."""
+    if engine is None or engine == cfg.simulation.engine:
+        return cfg
+    try:
+        return dataclasses.replace(cfg, simulation=dataclasses.replace(cfg.simulation,
+                                                                       engine=engine))
+    except ConfigError as exc:
+        raise EvaluationError("; ".join(p.removeprefix("simulation.") for p in exc.problems),
+                              field="engine") from None
 
 
 def checked_start(text: str) -> tuple[float, float]:

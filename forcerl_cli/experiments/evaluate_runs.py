@@ -40,6 +40,7 @@ from forcerl_cli.experiments.eval_request import (
     EvalRequest,
     PolicySpec,
     finite_option,
+    on_engine,
 )
 from forcerl_cli.experiments.eval_request import checked_start as checked_start  # re-export
 from forcerl_cli.learners.select import is_tabular
@@ -58,6 +59,8 @@ class EvalContext:
     run_dir: str | None = None
     seed: int | None = None
     episodes_done: int | None = None
+    engine: str | None = None
+    """the engine tested on, when not native (``runs.folder.engine_name``)"""
 
     def to_json(self) -> dict[str, Any]:
         return {k: v for k, v in dataclasses.asdict(self).items() if v is not None}
@@ -269,7 +272,12 @@ def _name(req: EvalRequest, cfg: ExperimentConfig, policy: Policy,
     """The folder name under eval/ (``eval_name``), known before evaluating."""
     lookup = cfg.evaluation.lookup if req.lookup is None else req.lookup
     return req.name or eval_name(policy, start=start, lookup=lookup, hold_force=req.hold_force,
-                                 **_apart(req, cfg, start))
+                                 **_apart(req, cfg, start)) + _engine_suffix(cfg)
+
+
+def _engine_suffix(cfg: ExperimentConfig) -> str:
+    """What an evaluation folder's name adds for a test on another engine than native."""
+    return "" if cfg.simulation.engine == "native" else f"-{cfg.simulation.engine}"
 
 
 def _apart(req: EvalRequest, cfg: ExperimentConfig,
@@ -278,6 +286,13 @@ def _apart(req: EvalRequest, cfg: ExperimentConfig,
     n = None if start or req.n_starts in (None, cfg.evaluation.starts) else req.n_starts
     d = None if req.duration in (None, cfg.evaluation.duration) else req.duration
     return {"n_starts": n, "duration": d}
+
+
+def _engine(cfg: ExperimentConfig) -> str | None:
+    """The engine a test ran on, for its summary (None for native, as before engines)."""
+    from forcerl_cli.runs.folder import engine_name
+
+    return None if cfg.simulation.engine == "native" else engine_name(cfg)
 
 
 def _baselines(req: EvalRequest, cfg: ExperimentConfig, starts: np.ndarray | None,
@@ -337,7 +352,8 @@ def _evaluate_one_run(req: EvalRequest, run_dir: Path) -> EvalReport:
         results += _baselines(req, cfg, starts, policy, stream)
         name = _name(req, cfg, policy, start)
         ctx = EvalContext(run_dir=str(run_dir), experiment=cfg.name, seed=cfg.seed,
-                          episodes_done=done, fingerprint=cfg.fingerprint())
+                          episodes_done=done, fingerprint=cfg.fingerprint(),
+                          engine=_engine(cfg))
         folder = write_evaluation(run_dir / "eval" / name, results, ctx.to_json(),
                                   trace=stream)
     except BaseException:
@@ -351,10 +367,10 @@ def _evaluate_one_run(req: EvalRequest, run_dir: Path) -> EvalReport:
 
 def _evaluate_experiment(req: EvalRequest, experiment: Path) -> EvalReport:
     """A policy on an experiment alone, written to ``out_dir``/eval/ if given."""
-    cfg = load_experiment(experiment)
+    cfg = on_engine(load_experiment(experiment), req.engine)
     policy, starts, start = _options(req, cfg, "constant:0", streamed=req.trace_file)
     name = _name(req, cfg, policy, start)
-    ctx = EvalContext(experiment=cfg.name, fingerprint=cfg.fingerprint())
+    ctx = EvalContext(experiment=cfg.name, fingerprint=cfg.fingerprint(), engine=_engine(cfg))
     folder = None if req.out_dir is None else Path(req.out_dir) / "eval" / name
     made = _missing_dirs(folder)
     stream = _open_stream(req, cfg, folder)
@@ -434,9 +450,11 @@ def _evaluate_group(req: EvalRequest, group: Path) -> EvalReport:
                                   f"the group's first run ({cfg0.fingerprint()}); the seeds do "
                                   "not share one physics")
         name = req.name or eval_name(policy, lookup=r.lookup, hold_force=req.hold_force,
-                                     **_apart(req, cfg))
-        write_evaluation(run / "eval" / name, [r], {"run_dir": str(run), "seed": cfg.seed,
-                                                     "episodes_done": done})
+                                     **_apart(req, cfg)) + _engine_suffix(cfg)
+        head = {"run_dir": str(run), "seed": cfg.seed, "episodes_done": done}
+        if _engine(cfg) is not None:
+            head["engine"] = _engine(cfg)
+        write_evaluation(run / "eval" / name, [r], head)
         per_seed[cfg.seed] = r
         rows.append(SeedRow(seed=cfg.seed, episodes_done=done, result=r))
     if cfg0 is None:
@@ -457,7 +475,8 @@ def _evaluate_group(req: EvalRequest, group: Path) -> EvalReport:
     labels = [f"seed {s} {r.policy.name}" for s, r in per_seed.items()]
     labels += [b.policy.name for b in baselines]
     return EvalReport(results=results, labels=labels, folder=folder, config=cfg0,
-                      context=EvalContext(experiment=cfg0.name, fingerprint=cfg0.fingerprint()),
+                      context=EvalContext(experiment=cfg0.name, fingerprint=cfg0.fingerprint(),
+                                          engine=_engine(cfg0)),
                       group=summary)
 
 
@@ -471,6 +490,7 @@ def _evaluate_run(req: EvalRequest, run_dir: Path, open_stream: Any = None
 
     if not sb3_files.is_sb3_run(run_dir):
         cfg, agent, _ = qtable.load_run(run_dir)
+        cfg = on_engine(cfg, req.engine)
         policy, starts, start = _options(req, cfg, "greedy",
                                          streamed=open_stream is not None)
         stream = open_stream(cfg, policy, start) if open_stream else None
@@ -478,6 +498,7 @@ def _evaluate_run(req: EvalRequest, run_dir: Path, open_stream: Any = None
         return cfg, policy, start, [_run_one(req, cfg, policy, guide, starts, stream)], \
             agent.episodes_done
     cfg, info = sb3_files.load_sb3_run(run_dir, req.trust_pickles)
+    cfg = on_engine(cfg, req.engine)
     policy, starts, start = _options(req, cfg, "greedy", streamed=open_stream is not None)
     stream = open_stream(cfg, policy, start) if open_stream else None
     done = int(info.get("episodes_done", 0))

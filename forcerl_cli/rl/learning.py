@@ -251,8 +251,9 @@ def train(cfg: ExperimentConfig, agent: AgentState, n_episodes: int,
     steps = cfg.episodes.steps
     chunk = 4
     left = n_episodes
+    episodes = _episodes_kernel(cfg, None, p)
     # load (or compile) the kernel before the clock starts: train_seconds is the loop alone
-    kernels.train_episodes(p, agent.Q, agent.visits, agent.guide, agent.rng, 0, 0,
+    episodes(p, agent.Q, agent.visits, agent.guide, agent.rng, 0, 0,
                            lay.EPISODE_OUT.zeros(0), lay.STEP_LOG.zeros(0), agent.transitions, 0,
                            kernels.integrator_arg(p))
     replay = cfg.learning.replay_sweeps > 0
@@ -270,7 +271,7 @@ def train(cfg: ExperimentConfig, agent: AgentState, n_episodes: int,
             trans = np.concatenate([trans, lay.TRANSITIONS.zeros(n * steps)])
         t0 = time.perf_counter()
         status, done, substeps, n_trans = _run_kernel(cfg, p, agent, n, ep_out, log, trans,
-                                                      n_trans)
+                                                      n_trans, episodes)
         seconds = time.perf_counter() - t0
         agent.transitions = trans[:n_trans]
         if status != lay.OK:
@@ -287,23 +288,28 @@ def train(cfg: ExperimentConfig, agent: AgentState, n_episodes: int,
 
 def _run_kernel(cfg: ExperimentConfig, p: np.ndarray, agent: AgentState, n: int,
                 ep_out: np.ndarray, log: np.ndarray, trans: np.ndarray,
-                n_trans: int) -> tuple[int, int, int, int]:
+                n_trans: int, episodes: Any = None) -> tuple[int, int, int, int]:
     """``n`` episodes of ``kernels.train_episodes``; one call per episode with ranged
     perturbation factors (with the parameters of that episode's draw, from ``agent.rng``)
-    or with replay sweeps (``kernels.replay_sweeps`` after each episode)."""
+    or with replay sweeps (``kernels.replay_sweeps`` after each episode).  ``episodes``:
+    ``_episodes_kernel``'s choice for the unperturbed config."""
     from forcerl_cli.sim import kernels
+
+    episodes = _episodes_kernel(cfg, None, p) if episodes is None else episodes
 
     replay = cfg.learning.replay_sweeps > 0
     if not (cfg.perturbation.randomised or replay):
-        return kernels.train_episodes(p, agent.Q, agent.visits, agent.guide, agent.rng,
+        return episodes(p, agent.Q, agent.visits, agent.guide, agent.rng,
                                       agent.episodes_done, n, ep_out, log, trans, n_trans,
                                       kernels.integrator_arg(p))
     if replay:  # the sweeps' scratch: V(x), and the sum and count of each (s, a)'s targets
         V, acc, cnt = np.zeros(len(agent.Q)), np.zeros_like(agent.Q), np.zeros_like(agent.Q)
     steps, total = cfg.episodes.steps, 0
     for i in range(n):
-        pe = kernels.pack(cfg, sample(cfg, agent.rng)) if cfg.perturbation.randomised else p
-        status, _, sub, n_trans = kernels.train_episodes(
+        draw = sample(cfg, agent.rng) if cfg.perturbation.randomised else None
+        pe = p if draw is None else kernels.pack(cfg, draw)
+        run = episodes if draw is None else _episodes_kernel(cfg, draw, pe)
+        status, _, sub, n_trans = run(
             pe, agent.Q, agent.visits, agent.guide, agent.rng, agent.episodes_done + i, 1,
             ep_out[i:i + 1], log[i * steps:(i + 1) * steps], trans, n_trans,
             kernels.integrator_arg(pe))
@@ -313,6 +319,18 @@ def _run_kernel(cfg: ExperimentConfig, p: np.ndarray, agent: AgentState, n: int,
         if replay:
             kernels.replay_sweeps(pe, agent.Q, agent.guide, trans, n_trans, V, acc, cnt)
     return kernels.OK, n, total, n_trans
+
+
+def _episodes_kernel(cfg: ExperimentConfig, draw: Any, p: np.ndarray) -> Any:
+    """``kernels.train_episodes``, or its MuJoCo twin for ``simulation.engine: mujoco``
+    (``sim.mujoco_engine``, built for ``draw`` and its packed ``p``)."""
+    if cfg.simulation.engine == "mujoco":
+        from forcerl_cli.sim.mujoco_engine import MujocoArm
+
+        return MujocoArm(cfg, draw, params=p).train_episodes
+    from forcerl_cli.sim import kernels
+
+    return kernels.train_episodes
 
 
 def _train_long(cfg: ExperimentConfig, agent: AgentState, n_episodes: int,

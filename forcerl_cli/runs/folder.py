@@ -69,7 +69,7 @@ _ALLOWED: dict[RunStatus, frozenset[RunStatus]] = {
 }
 
 RUN_KEYS = ("forcerl_version", "experiment", "seed", "fingerprint", "algorithm", "observation",
-            "status", "episodes_done", "episodes_budget", "env_steps", "substeps",
+            "engine", "status", "episodes_done", "episodes_budget", "env_steps", "substeps",
             "train_seconds", "eval_seconds", "filtered", "filtered_heavy", "created",
             "updated")
 """run.json's keys, the same for every learner and command (then ``error``,
@@ -85,11 +85,22 @@ def new_info(cfg: ExperimentConfig) -> dict[str, Any]:
     now = storage.now()
     values = {"forcerl_version": __version__, "experiment": cfg.name, "seed": cfg.seed,
               "fingerprint": cfg.fingerprint(), "algorithm": cfg.learning.algorithm,
-              "observation": cfg.learning.observation, "status": RunStatus.CREATED.value,
+              "observation": cfg.learning.observation, "engine": engine_name(cfg),
+              "status": RunStatus.CREATED.value,
               "episodes_done": 0, "episodes_budget": 0, "env_steps": 0, "substeps": 0,
               "train_seconds": 0.0, "eval_seconds": 0.0, "filtered": 0.0,
               "filtered_heavy": 0.0, "created": now, "updated": now}
     return {k: values[k] for k in RUN_KEYS}
+
+
+def engine_name(cfg: ExperimentConfig) -> str:
+    """The physics engine a run trains on, with its version: ``native`` or ``mujoco 4.0.1``
+    (docs/engines.md)."""
+    if cfg.simulation.engine == "native":
+        return "native"
+    from forcerl_cli.sim.mujoco_engine import version
+
+    return f"mujoco {version()}"
 
 
 def plan(folder: Path, cfg: ExperimentConfig, command: str) -> Path:

@@ -63,6 +63,13 @@ class CompiledArm:
         self.p = kernels.pack(cfg, draw) if params is None else params
         """the packed kernel parameters (``kernels.pack``; ``params`` when given, e.g. an
         env's ``params`` as it simulates them)"""
+        self._rollout = kernels.rollout
+        self._mujoco = None
+        if cfg.simulation.engine == "mujoco":  # the same calls on MuJoCo (docs/engines.md)
+            from forcerl_cli.sim.mujoco_engine import MujocoArm
+
+            self._mujoco = MujocoArm(cfg, draw, params=self.p)
+            self._rollout = self._mujoco.rollout
 
     def sample_start(self, rng: np.random.Generator) -> tuple[float, float]:
         """One random start (q1, q2) [rad] (``task.sample_start``: at rest, tool x in
@@ -92,7 +99,7 @@ class CompiledArm:
         guide = _NO_GUIDE if guide is None else guide
         actions = _NO_ACTIONS if actions is None else actions
         rec = lay.RECORD.zeros(n_substeps if record else 1)
-        summary = lay.RolloutSummary(*self._k.rollout(
+        summary = lay.RolloutSummary(*self._rollout(
             self.p, st, n_substeps, policy, guide, action, actions, lookup_every_substep, rng,
             rec, record, stop_at_success))
         rows = None
@@ -112,7 +119,12 @@ class CompiledArm:
     def greedy_success(self, q: Any, guide: np.ndarray, n_substeps: int,
                        rng: np.random.Generator) -> bool:
         """Whether the greedy policy of ``guide`` succeeds from ``q`` within ``n_substeps``
-        (``kernels.greedy_success``: stepped by the training kernel's ``learning_step``)."""
+        (``kernels.greedy_success``: stepped by the training kernel's ``learning_step``;
+        on MuJoCo, the rollout that stops at success)."""
+        if self._mujoco is not None:
+            r = self.rollout(q, n_substeps, policy=lay.POLICY_GUIDE, rng=rng, guide=guide,
+                             stop_at_success=True)
+            return r.summary.status == lay.OK and r.summary.success >= 0
         _, success = self._k.greedy_success(self.p, start_state(q), guide, n_substeps, rng,
                                             self._k.integrator_arg(self.p))
         return bool(success)
@@ -122,6 +134,9 @@ class CompiledArm:
         """The force regulator for ``n_substeps`` from ``state`` (in place): the first
         regulated substep is substep ``first_substep`` of the run, ``f_measured`` [N] the
         normal force measured before it, ``gains`` a ``layouts.GAINS`` row."""
+        if self._mujoco is not None:
+            raise EvaluationError("the force hand-over (--hold-force) runs on the native "
+                                  "engine only: simulation.engine=native")
         rows = lay.RECORD.zeros(n_substeps)
         status, n = self._k.regulate(self.p, state, n_substeps, first_substep, f_ref, gains,
                                      f_measured, rows, True)

@@ -44,6 +44,13 @@ def announce() -> None:
             _announcer(NOTICE)
 
 
+def tell(text: str) -> None:
+    """``text`` through the registered ``say`` (none registered: nothing), for the other
+    compiled loops' own first-run notice (``sim.mujoco_kernels``)."""
+    if _announcer is not None:
+        _announcer(text)
+
+
 def cache_dir() -> Path:
     """The folder numba caches ``kernels`` in: ``NUMBA_CACHE_DIR/<package>_<hash>`` when set,
     else the ``__pycache__`` beside it if writable, else the user's cache folder (numba's
