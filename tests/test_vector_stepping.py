@@ -125,6 +125,24 @@ def test_rechecks_of_a_losing_kernel_grow_rarer_and_cost_little(factor):
     assert gaps.max() <= chooser.max_recheck_seconds + late
 
 
+def test_a_first_call_that_compiles_does_not_put_off_the_rechecks():
+    """The threaded kernel's first call compiles it (10 s here): that is no measure of it, so
+    the next re-check still comes after about ``recheck_seconds`` of stepping."""
+    chooser = SteppingChooser()
+    compiled = False
+    stepping = 0.0
+    while chooser.calibrations < 2:
+        if chooser.threaded and not compiled:
+            seconds, compiled = 10.0, True
+        else:
+            seconds = 3 * SERIAL if chooser.threaded else SERIAL
+        if chooser.calibrations == 1 and not chooser.calibrating:
+            stepping += seconds
+        chooser.record(seconds)
+    assert chooser.recheck_seconds <= stepping <= chooser.recheck_seconds + 0.3
+    assert not chooser.threaded
+
+
 def test_a_window_slower_than_the_other_kernel_rechecks_at_once():
     chooser = SteppingChooser()
     calibrate(chooser, SERIAL, 3 * SERIAL)
