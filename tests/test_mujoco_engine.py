@@ -251,6 +251,25 @@ def test_a_native_table_is_tested_on_mujoco_and_the_run_records_its_engine(tmp_p
     assert bad.exit_code == 2 and "--engine" in bad.stderr and "native, mujoco" in bad.stderr
 
 
+@pytest.mark.slow
+def test_robustness_on_mujoco_matches_native_condition_by_condition(tmp_path):
+    """``forcerl robustness RUN --engine mujoco``: the shipped suite (every perturbation
+    level and combination) on MuJoCo gives the natively measured rates, written apart."""
+    out = cli("train", "fast", "-n", "40", "evaluation.starts=3", cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    run = next((tmp_path / "runs" / "fast").iterdir())
+    summaries = {}
+    for engine in ("native", "mujoco"):
+        result = invoke("robustness", run, "--engine", engine, "--starts", "4", "--duration",
+                        "2", "--json")
+        assert result.exit_code == 0, result.output
+        summaries[engine] = json.loads(result.stdout)
+        assert summaries[engine]["engine"] == engine
+    a, b = (summaries[e]["columns"][0]["conditions"] for e in ("native", "mujoco"))
+    assert len(a) > 10 and a == b
+    assert (run / "robustness" / "default-mujoco" / "summary.json").is_file()
+
+
 def test_a_cold_cache_is_announced_in_one_line_a_warm_one_not(tmp_path):
     """Before the MuJoCo loops compile (no cached loop of the current sources), one line
     says why the command waits; with them cached (the tests above), nothing."""

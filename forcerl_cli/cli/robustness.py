@@ -28,13 +28,15 @@ def robustness(
                                   "perturbation stream [default: each run's evaluation.seed]; "
                                   "another seed gives other, held-out starts."),
     json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
+    engine: str = typer.Option(None, "--engine", help="Test on this physics engine, native or "
+                               "mujoco [default: each run's own] (docs/engines.md)."),
     trust_pickles: bool = TRUST_PICKLES,
 ) -> None:
     """Success of the greedy policy under each perturbation level, each fixed combination of
     factors, then all at once; for a seed group the mean and the worst seed."""
     from forcerl_cli.experiments.robustness_runs import Budget, run_robustness
 
-    budget = Budget(n_starts=starts, duration=duration, eval_seed=eval_seed)
+    budget = Budget(n_starts=starts, duration=duration, eval_seed=eval_seed, engine=engine)
     summary, table, folder = run_robustness(list(runs), suite, out_dir, budget, trust_pickles)
     if json_out:
         emit_json(summary)

@@ -32,6 +32,7 @@ from forcerl_cli.evaluation.robustness import (
     load_suite,
 )
 from forcerl_cli.evaluation.stats import mean_t_interval, wilson_interval
+from forcerl_cli.experiments.eval_request import on_engine
 from forcerl_cli.io import storage
 from forcerl_cli.runs.groups import group_runs, is_group
 
@@ -40,11 +41,14 @@ from forcerl_cli.runs.groups import group_runs, is_group
 class Budget:
     """The test budget of every condition, when not each run's own: ``n_starts``
     (``evaluation.starts``), ``duration`` [s] (``evaluation.duration``) and ``eval_seed``
-    (``evaluation.seed``: other starts, e.g. held out from those settings were chosen on)."""
+    (``evaluation.seed``: other starts, e.g. held out from those settings were chosen on);
+    ``engine``, the physics engine to test on (``simulation.engine``: a policy trained on one
+    engine tested on the other, docs/engines.md)."""
 
     n_starts: int | None = None
     duration: float | None = None
     eval_seed: int | None = None
+    engine: str | None = None
 
     def __post_init__(self) -> None:
         checks = (("n_starts", self.n_starts, lambda v: isinstance(v, int) and v >= 1,
@@ -58,6 +62,7 @@ class Budget:
                 raise EvaluationError(f"{name} = {value!r}: {allowed}", field=name)
 
     def apply(self, cfg: ExperimentConfig) -> ExperimentConfig:
+        cfg = on_engine(cfg, self.engine)
         given = {"starts": self.n_starts, "duration": self.duration, "seed": self.eval_seed}
         given = {k: v for k, v in given.items() if v is not None}
         if not given:
@@ -189,13 +194,15 @@ def run_robustness(targets: list[Path], suite_path: Path | None = None,
     if len(set(labels)) < len(labels):
         columns = [Column(f"{c.label} ({Path(t).name})", c.conditions, c.seeds)
                    for c, t in zip(columns, targets, strict=True)]
+    name = suite.name if budget.engine is None else f"{suite.name}-{budget.engine}"
     if out_dir is None:
-        out_dir = (Path(targets[0]) / "robustness" / suite.name if len(targets) == 1
-                   else Path("runs") / "robustness" / f"{storage.now()}-{suite.name}")
+        out_dir = (Path(targets[0]) / "robustness" / name if len(targets) == 1
+                   else Path("runs") / "robustness" / f"{storage.now()}-{name}")
     out_dir.mkdir(parents=True, exist_ok=True)
     summary = {"suite": suite.name, "factors": {k: list(v) for k, v in suite.factors.items()},
                "combinations": {k: dict(v) for k, v in suite.combinations.items()},
                "targets": [str(t) for t in targets],
+               **({} if budget.engine is None else {"engine": budget.engine}),
                "columns": [{"label": c.label, "seeds": c.seeds, "conditions": c.conditions}
                            for c in columns]}
     table = format_table(columns)
