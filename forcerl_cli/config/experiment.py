@@ -122,6 +122,7 @@ class ExperimentConfig:
         """Hash of everything that decides what a Q-table entry means."""
         m = self.to_mapping()
         key = {s: m[s] for s in FINGERPRINT_SECTIONS}
+        del key["simulation"]["engine"]  # a table means the same on either engine
         key["learning"] = {k: m["learning"][k] for k in FINGERPRINT_LEARNING_KEYS}
         blob = json.dumps(key, sort_keys=True).encode()
         return hashlib.sha256(blob).hexdigest()[:16]
@@ -315,6 +316,9 @@ def _simulation_problems(cfg: ExperimentConfig) -> list[str]:
             f"simulation.dt = {sim.dt!r}: must divide simulation.step_duration = "
             f"{sim.step_duration!r} into a whole number of substeps"
         )
+    if sim.engine == "mujoco" and sim.integrator != "semi_implicit_euler":
+        out.append(f"simulation.integrator = {sim.integrator!r}: the mujoco engine steps "
+                   "semi_implicit_euler only (MuJoCo's Euler); use simulation.engine=native")
     if sim.success_hold < sim.dt:
         out.append(f"simulation.success_hold = {sim.success_hold!r}: must be >= "
                    f"simulation.dt = {sim.dt!r} [s]")

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields
+from importlib.util import find_spec
 from typing import Any
 
 from forcerl_cli.config.fields import SECTION_NAMES, Factor, Section
@@ -101,6 +102,14 @@ class SimParams(Section):
     )
     max_joint_speed: float = _f(
         200.0, "a joint faster than this means the integrator blew up [rad/s]", POS
+    )
+    engine: str = _f(
+        "native",
+        "the physics engine: native (forcerl's compiled kernels) or mujoco (the same task "
+        "as a MuJoCo scene, docs/engines.md; needs the extra: pip install -e '.[mujoco]')",
+        (lambda v: v != "mujoco" or find_spec("mujoco") is not None,
+         "MuJoCo is not installed: pip install -e '.[mujoco]'"),
+        choices=("native", "mujoco"),
     )
 
     @property

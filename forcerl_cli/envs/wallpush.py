@@ -243,6 +243,11 @@ class WallPushEnv(gym.Env):
         self.observation_space = observation_space(self.cfg, observation)
         self._max_steps = max_episode_steps
         self._p = kernels.pack(self.cfg)
+        self._env_step = kernels.env_step
+        if self.cfg.simulation.engine == "mujoco":  # the same step on MuJoCo (docs/engines.md)
+            from forcerl_cli.sim.mujoco_engine import MujocoArm
+
+            self._env_step = MujocoArm(self.cfg, params=self._p).env_step
         self._nsub = self.cfg.simulation.substeps_per_step
         self._n_actions = self.cfg.control.n_actions
         self._bonus = self.cfg.learning.success_bonus
@@ -281,7 +286,7 @@ class WallPushEnv(gym.Env):
         if not 0 <= a < self._n_actions:
             raise ValueError(f"action {action!r}: must be an integer in [0, {self._n_actions})")
         x0, y0 = self._ev[EV_X], self._ev[EV_Y]  # the tool before the step
-        kernels.env_step(self._p, self._st, a, self._nsub, False, self._ev, self._obs)
+        self._env_step(self._p, self._st, a, self._nsub, False, self._ev, self._obs)
         self._t += 1
         reward = kernels.env_reward(self._p, x0, y0, self._ev, self._bonus,
                                     self._end_on_success)
@@ -333,8 +338,8 @@ class WallPushEnv(gym.Env):
         Returns the step's events by name (``layouts.StepEvents``; substep indices count
         from this call's first substep).
         """
-        kernels.env_step(self._p, self._st, int(action), n_substeps, stop_at_success,
-                         self._ev, self._obs)
+        self._env_step(self._p, self._st, int(action), n_substeps, stop_at_success,
+                       self._ev, self._obs)
         return StepEvents(*self._ev.tolist())
 
     def current_observation(self) -> Any:
