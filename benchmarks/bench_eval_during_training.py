@@ -8,6 +8,9 @@ Each figure is a whole run, not a rate; the 1-minute load average over its runs 
 beside it.  Run from the repository root:
 
     PYTHONPATH=$PWD python benchmarks/bench_eval_during_training.py [--sb3] [--command]
+    PYTHONPATH=$PWD python benchmarks/bench_eval_during_training.py --contention
+
+``--contention`` runs it all while a busy process holds one CPU.
 """
 
 from __future__ import annotations
@@ -62,6 +65,12 @@ def load_text() -> str:
 
 
 def main() -> None:
+    with sustained.Contention("--contention" in sys.argv) as contention:
+        print(contention.text())
+        table()
+
+
+def table() -> None:
     whole = "--command" in sys.argv
     print("| experiment | episodes | evaluations | training loop | evaluating | ratio |"
           + (" `forcerl train`, evaluation off -> default |" if whole else "") + " load |")
