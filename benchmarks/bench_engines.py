@@ -15,6 +15,12 @@ slowest repeat and the 1-minute load average over the windows:
 - per learning step: one Python call of the native ``kernels.learning_step`` and of the
   MuJoCo engine's ``learning_step`` (100 substeps each).
 
+With ``--vector``, three vector envs of 64 copies, each stepped with random actions, in
+env steps per second of all copies: Gymnasium's ``Reacher-v5`` (MuJoCo, 2 substeps of 10 ms
+a step; needs ``imageio``, Gymnasium's MuJoCo extra) in Gymnasium's sync vector env, the
+thesis task's ``WallPushEnv`` on the MuJoCo engine in the same sync vector env (100 substeps
+of 1 ms a step), and the native ``WallPushVectorEnv``.
+
 Before the timings it prints the push oracle's events (always +x from q = (1, 1), 3 s) on
 the native engine, the MuJoCo engine and MuJoCo's own contact wall (``mujoco_contact``: the
 scene's boxes with ``solref`` (-k, -b), no native law), read from the substep record.
@@ -30,6 +36,7 @@ import statistics
 import sys
 import time
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -48,6 +55,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seconds", type=float, default=1.0, help="one window [s] (>= 1)")
     ap.add_argument("--repeats", type=int, default=5, help="windows per figure (>= 5)")
+    ap.add_argument("--vector", action="store_true",
+                    help="also time vector envs of 64 copies (Reacher-v5 needs imageio)")
     args = ap.parse_args(argv)
     if args.seconds < 1.0 or args.repeats < 5:
         ap.error("--seconds must be >= 1 and --repeats >= 5 (sustained figures)")
@@ -140,6 +149,8 @@ def main(argv: list[str] | None = None) -> int:
         for name, work in step.items():
             rates[f"step {name}"].append(_window(work, args.seconds))
     loads.append(os.getloadavg()[0])
+    if args.vector:
+        _vectors(args)
     print(f"# {mujoco.__version__=}, {args.repeats} windows of >= {args.seconds:g} s each, "
           f"1-min load average {min(loads):.1f}-{max(loads):.1f}, {os.cpu_count()} CPUs")
     print(f"{'contender':<22} {'median':>12} {'slowest':>12}")
@@ -149,6 +160,40 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{name:<22} {scale / statistics.median(r):>9.0f} {unit:<10} "
               f"{scale / min(r):>7.0f}")
     return 0
+
+
+def _vectors(args: argparse.Namespace, n: int = 64) -> None:
+    """Env steps per second of all ``n`` copies, Reacher-v5 against the thesis task."""
+    import gymnasium as gym
+
+    from forcerl_cli.envs.vector import WallPushVectorEnv
+    from forcerl_cli.envs.wallpush import WallPushEnv
+
+    def wallpush() -> WallPushEnv:
+        return WallPushEnv(experiment="thesis", overrides=["simulation.engine=mujoco"])
+
+    envs = {"Reacher-v5, sync": gym.make_vec("Reacher-v5", n, vectorization_mode="sync"),
+            "WallPush on MuJoCo, sync": gym.vector.SyncVectorEnv([wallpush] * n),
+            "WallPush native vector": WallPushVectorEnv(n, experiment="thesis")}
+    rates: dict[str, list[float]] = {k: [] for k in envs}
+    for env in envs.values():
+        env.reset(seed=0)
+        env.action_space.seed(0)
+
+    def stepper(env: Any) -> Callable[[], int]:
+        def work() -> int:
+            env.step(env.action_space.sample())
+            return n
+        return work
+
+    loads = []
+    for _ in range(args.repeats):
+        loads.append(os.getloadavg()[0])
+        for name, env in envs.items():
+            rates[name].append(_window(stepper(env), args.seconds))
+    print(f"# vector envs of {n} copies, load {min(loads):.1f}-{max(loads):.1f}")
+    for name, r in rates.items():
+        print(f"{name:<26} {statistics.median(r):>10.0f} env steps/s (slowest {min(r):.0f})")
 
 
 if __name__ == "__main__":
