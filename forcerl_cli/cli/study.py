@@ -96,4 +96,6 @@ def study(
         typer.echo(f"interrupted after {len(rows)} of {len(parsed)} entries: the running "
                    "seeds saved their checkpoints (not evaluated), seeds not begun are at "
                    "episode 0 in their groups; the same command continues the study")
-    typer.echo(f"study: {folder / 'study.json'}\ncurves: {folder / 'success_curves.png'}")
+    typer.echo(f"study: {folder / 'study.json'}")
+    if (folder / "success_curves.png").exists():
+        typer.echo(f"curves: {folder / 'success_curves.png'}")

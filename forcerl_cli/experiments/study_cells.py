@@ -296,7 +296,9 @@ def _finish(entries: list[StudyEntry], cfgs: list[ExperimentConfig], groups: lis
         rows.append(row)
     status = RunStatus.of_all([r["status"] for r in rows]) if len(rows) == len(entries) \
         else RunStatus.INTERRUPTED
-    draw([r for r in rows if "curve" in r], folder / "success_curves.png")
+    curves = [r for r in rows if "curve" in r]
+    if curves:  # none when every entry was interrupted
+        draw(curves, folder / "success_curves.png")
     _write_study(folder, seeds, command, status, entries, rows, extra)
     return rows
 
