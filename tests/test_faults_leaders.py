@@ -112,3 +112,26 @@ def test_ctrl_c_of_a_study_leaves_every_seed_resumable_and_the_same_command_cont
         rows = read_episodes(group / f"s{s}")["episode"]
         assert list(rows) == list(range(1, n + 1))  # each episode once
     assert json.loads((group / "group.json").read_text())["status"] == "completed"
+
+
+def test_a_killed_study_is_continued_by_the_same_command(tmp_path):
+    n = 3000
+    command = ["study", "fast", "--seeds", "0-2", "--episodes", n, "--starts", "2",
+               "--jobs", "2"]
+    proc = spawn(*command, cwd=tmp_path)
+    wait_for(lambda: list(tmp_path.glob("runs/fast/*/s*/run.json")), proc, timeout=180)
+    workers = alive_children(proc.pid)
+    proc.kill()
+    proc.wait(timeout=30)
+    assert not _survivors(workers, timeout=300), "a study worker outlived its leader"
+    proc.communicate(timeout=30)
+    (study,) = tmp_path.glob("runs/studies/*")
+    assert json.loads((study / "study.json").read_text())["status"] == "running"
+    again = cli(*command, cwd=tmp_path, timeout=600)
+    assert again.returncode == 0, again.stderr
+    assert f"continuing the interrupted study {study.relative_to(tmp_path)}" in again.stderr
+    assert list(tmp_path.glob("runs/studies/*")) == [study]
+    assert json.loads((study / "study.json").read_text())["status"] == "completed"
+    (group,) = tmp_path.glob("runs/fast/*-seeds0-2")
+    for s in range(3):  # each episode once, whichever session trained it
+        assert list(read_episodes(group / f"s{s}")["episode"]) == list(range(1, n + 1))
