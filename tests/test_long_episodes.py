@@ -76,3 +76,51 @@ def test_ctrl_c_inside_a_long_episode_saves_a_checkpoint_resume_accepts(tmp_path
     res = cli("resume", run, "-n", "1", "--no-trace", "--json", cwd=tmp_path, timeout=600)
     assert res.returncode == 0, res.stderr
     assert json.loads(res.stdout)["episodes_done"] == 1
+
+
+def _arms(cfg, part_steps):
+    """The compiled arm of ``cfg`` and a second one that splits at ``part_steps`` steps."""
+    from forcerl_cli.sim.compiled import CompiledArm
+
+    whole, parts = CompiledArm(cfg), CompiledArm(cfg)
+    parts.call_substeps = part_steps * cfg.simulation.substeps_per_step
+    calls = []
+    inner = parts._rollout
+
+    def counted(*args):
+        calls.append(args[2])
+        return inner(*args)
+
+    parts._rollout = counted
+    return whole, parts, calls
+
+
+@pytest.mark.parametrize("name, overrides, splits", [
+    ("fast", [], True),
+    ("thesis", [], True),
+    ("robust", [], True),
+    ("thesis", ["perturbation.delay=20"], True),  # 20 ms: within one 100 ms step
+    # the greedy action chosen every substep: the delay line holds several commands at a
+    # step boundary, so that rollout runs in one call
+    ("thesis", ["perturbation.delay=20", "evaluation.lookup=substep"], False),
+])
+def test_a_test_rollout_in_parts_equals_the_rollout_in_one_call(name, overrides, splits):
+    from forcerl_cli.sim import layouts as lay
+    from forcerl_cli.sim.compiled import evaluation_starts, start_rng
+
+    cfg = load_experiment(name, overrides)
+    whole, parts, calls = _arms(cfg, 3)
+    n = round(cfg.evaluation.duration / cfg.simulation.dt)
+    guide = np.random.default_rng(1).integers(0, cfg.control.n_actions, cfg.n_states)
+    for i, q in enumerate(evaluation_starts(cfg, 6)):
+        for policy, stop in ((lay.POLICY_GUIDE, True), (lay.POLICY_GUIDE, False),
+                             (lay.POLICY_RANDOM, False), (lay.POLICY_CONSTANT, True)):
+            a, b = (arm.rollout(q, n, policy=policy, rng=start_rng(cfg, i), guide=guide,
+                                action=cfg.control.n_actions // 2, stop_at_success=stop,
+                                lookup_every_substep=cfg.evaluation.lookup == "substep")
+                    for arm in (whole, parts))
+            assert a.summary == b.summary and np.array_equal(a.state, b.state)
+        assert whole.greedy_success(q, guide, n, start_rng(cfg, i)) == \
+            parts.greedy_success(q, guide, n, start_rng(cfg, i))
+    assert min(calls) <= 3 * cfg.simulation.substeps_per_step < n  # it did split some
+    assert (max(calls) == n) != splits  # and, with the greedy action per substep, not those

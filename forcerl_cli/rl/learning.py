@@ -226,23 +226,21 @@ def _finish_chunk(cfg: ExperimentConfig, agent: AgentState, ep_out: np.ndarray,
 
 
 # -- compiled ----------------------------------------------------------------------------
-CALL_SUBSTEPS = 2_000_000
-"""the most substeps one call of the training kernel simulates in an episode longer than
-this (about 0.1 s of work): ``kernels.train_steps`` then runs it in parts"""
-
-
 def train(cfg: ExperimentConfig, agent: AgentState, n_episodes: int,
-          chunk_seconds: float = 0.2, call_substeps: int = CALL_SUBSTEPS
+          chunk_seconds: float = 0.2, call_substeps: int | None = None
           ) -> Iterator[TrainingChunk]:
     """Train ``n_episodes`` more episodes with the compiled kernel, yielding chunks.
 
     The state is consistent after every yield.  Raises ``SimulationError`` if the
     integrator blows up; the Q-table is then unusable and must not be saved.  An episode
-    of more than ``call_substeps`` substeps is trained in calls of at most that many
-    (``_train_long``), with a chunk of no episodes after each, so a signal stops it.
+    of more than ``call_substeps`` (default ``compiled.CALL_SUBSTEPS``) substeps is trained
+    in calls of at most that many (``_train_long``), with a chunk of no episodes after each,
+    so a signal stops it.
     """
     from forcerl_cli.sim import kernels
+    from forcerl_cli.sim.compiled import CALL_SUBSTEPS
 
+    call_substeps = CALL_SUBSTEPS if call_substeps is None else call_substeps
     long = cfg.episodes.steps * cfg.simulation.substeps_per_step > call_substeps
     if long and getattr(cfg.simulation, "engine", "native") == "native":
         yield from _train_long(cfg, agent, n_episodes, call_substeps)

@@ -2,8 +2,9 @@
 
 A handler runs only between two compiled calls, so every call a chunk makes is bounded: a
 table's chunk aims at 0.2 s of episodes, and an episode longer than
-``rl.learning.CALL_SUBSTEPS`` substeps is trained in calls of at most that many (its
-chunks between them hold no episode, and a run stopped there saves the last whole one).
+``sim.compiled.CALL_SUBSTEPS`` substeps is trained in calls of at most that many (its
+chunks between them hold no episode, and a run stopped there saves the last whole one);
+the greedy probe and unrecorded test rollouts are split the same way (``CompiledArm``).
 """
 
 from __future__ import annotations

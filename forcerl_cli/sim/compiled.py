@@ -43,6 +43,12 @@ class Regulated:
     record: lay.Rows
 
 
+CALL_SUBSTEPS = 2_000_000
+"""the most substeps one compiled call simulates where a long simulation splits exactly
+into whole steps (about 0.1 s of work), so that a signal handler runs between two calls: a
+training episode (``rl.learning``), a test rollout or a probe start (``CompiledArm``)"""
+
+
 def start_state(q: Any, dq: Any = (0.0, 0.0)) -> np.ndarray:
     """A simulation state (``layouts.STATE``) at joint angles ``q`` [rad] and speeds ``dq``
     [rad/s] (default at rest), outside the recess, nothing commanded yet."""
@@ -64,6 +70,8 @@ class CompiledArm:
         """the packed kernel parameters (``kernels.pack``; ``params`` when given, e.g. an
         env's ``params`` as it simulates them)"""
         self._rollout = kernels.rollout
+        self.call_substeps = CALL_SUBSTEPS
+        """a longer unrecorded rollout or probe runs in calls of at most this many"""
         self._mujoco = None
         if cfg.simulation.engine == "mujoco":  # the same calls on MuJoCo (docs/engines.md)
             from forcerl_cli.sim.mujoco_engine import MujocoArm
@@ -98,6 +106,11 @@ class CompiledArm:
         st = start_state(q) if state is None else np.array(state, dtype=np.float64)
         guide = _NO_GUIDE if guide is None else guide
         actions = _NO_ACTIONS if actions is None else actions
+        if not record and n_substeps > self.call_substeps and \
+                self._splits(policy, lookup_every_substep):
+            return Rollout(self._rollout_parts(st, n_substeps, policy, guide, action, actions,
+                                               lookup_every_substep, rng, stop_at_success),
+                           None, st)
         rec = lay.RECORD.zeros(n_substeps if record else 1)
         summary = lay.RolloutSummary(*self._rollout(
             self.p, st, n_substeps, policy, guide, action, actions, lookup_every_substep, rng,
@@ -107,6 +120,41 @@ class CompiledArm:
             n = summary.substeps
             rows = lay.RECORD.rows(rec if n == n_substeps else rec[:n].copy())
         return Rollout(summary, rows, st)
+
+    def _part(self) -> int:
+        """Substeps of one call of a split simulation: whole steps, ``call_substeps`` at most
+        (one step at least)."""
+        nsub = self.cfg.simulation.substeps_per_step
+        return max(nsub, self.call_substeps // nsub * nsub)
+
+    def _splits(self, policy: int, lookup_every_substep: bool) -> bool:
+        """Whether a rollout split at step boundaries simulates exactly what one call does:
+        native, actions not given by step number, and a command delay line that holds the
+        last step's command alone at each boundary (no delay, or one no longer than a step
+        while the command changes only at steps)."""
+        nsub, delay = self.cfg.simulation.substeps_per_step, int(self.p[self._k.P_DELAY])
+        per_substep = lookup_every_substep and policy == lay.POLICY_GUIDE
+        return self._mujoco is None and policy != lay.POLICY_SEQUENCE and \
+            (delay == 0 or (delay <= nsub and not per_substep))
+
+    def _rollout_parts(self, st: np.ndarray, n: int, policy: int, guide: np.ndarray,
+                       action: int, actions: np.ndarray, lookup: bool,
+                       rng: np.random.Generator, stop: bool) -> lay.RolloutSummary:
+        """The rollout of ``n`` substeps in calls of ``_part()`` substeps, its summary
+        joined from theirs (each event at its first substep, the peak over all)."""
+        rec = lay.RECORD.zeros(1)
+        events, peak, last, stage1, done = [-1, -1, -1], 0.0, 0.0, 0, 0
+        while True:
+            s = lay.RolloutSummary(*self._rollout(
+                self.p, st, min(self._part(), n - done), policy, guide, action, actions,
+                lookup, rng, rec, False, stop))
+            events = [e if e >= 0 or k < 0 else done + k
+                      for e, k in zip(events, (s.first_contact, s.recess, s.success),
+                                      strict=True)]
+            peak, last, stage1 = max(peak, s.peak_force), s.final_force, max(stage1, s.stage1)
+            done += s.substeps
+            if s.status != lay.OK or done >= n or (stop and s.success >= 0):
+                return lay.RolloutSummary(s.status, *events, peak, last, stage1, done)
 
     def replay(self, state: np.ndarray, actions: np.ndarray) -> Rollout:
         """The exact 1 ms simulation of ``actions`` (one per step duration) from ``state``
@@ -125,9 +173,13 @@ class CompiledArm:
             r = self.rollout(q, n_substeps, policy=lay.POLICY_GUIDE, rng=rng, guide=guide,
                              stop_at_success=True)
             return r.summary.status == lay.OK and r.summary.success >= 0
-        _, success = self._k.greedy_success(self.p, start_state(q), guide, n_substeps, rng,
-                                            self._k.integrator_arg(self.p))
-        return bool(success)
+        st, rk4, done = start_state(q), self._k.integrator_arg(self.p), 0
+        while True:  # in calls of whole steps (``_part``): the same steps as one call
+            m = min(self._part(), n_substeps - done)
+            status, success = self._k.greedy_success(self.p, st, guide, m, rng, rk4)
+            done += m
+            if status != lay.OK or success or done >= n_substeps:
+                return bool(success)
 
     def regulate(self, state: np.ndarray, n_substeps: int, *, first_substep: int,
                  f_ref: float, gains: np.ndarray, f_measured: float) -> Regulated:
