@@ -67,6 +67,11 @@ def test_forcerl_scene_writes_a_file_mujoco_loads(tmp_path):
     assert len(walls) == 5
     assert all(np.allclose(g.solref, [-1e4, -30.0]) for g in walls)
     assert m.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER
+    assert m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_EULERDAMP
+    assert np.allclose(m.dof_armature, [0.167, 0.019]) and np.allclose(m.dof_damping, [3, 0.6])
+    assert not m.dof_frictionloss.any()
+    coulomb = mujoco.MjModel.from_xml_string(scene_xml(_cfg("coulomb")))
+    assert np.allclose(coulomb.dof_frictionloss, [0.3, 0.1])
 
 
 @pytest.mark.parametrize("name", sorted(ARMS))
@@ -161,12 +166,16 @@ def test_perturbations_mean_the_same_on_mujoco(name):
         assert np.abs(a.record["q1"] - b.record["q1"]).max() < 1e-9
 
 
-def test_training_on_mujoco_learns_the_native_table():
-    """The same seed trains the same episodes on both engines: the same outcomes, the
-    Q-table within 1e-9."""
+@pytest.mark.parametrize("extra", [[], ["perturbation.wall_x_offset=[-0.02, 0.02]",
+                                         "perturbation.payload_mass_scale=[0.8, 1.2]",
+                                         "perturbation.delay=[0, 20]"]],
+                         ids=["plain", "randomised"])
+def test_training_on_mujoco_learns_the_native_table(extra):
+    """The same seed trains the same episodes on both engines (with ranged perturbations
+    too: a scene per episode's draw): the same outcomes, the Q-table within 1e-9."""
     tables, outcomes = [], []
     for engine in ("native", "mujoco"):
-        cfg = load_experiment("fast", [f"simulation.engine={engine}"])
+        cfg = load_experiment("fast", [*extra, f"simulation.engine={engine}"])
         agent = learning.AgentState.new(cfg)
         chunks = list(learning.train(cfg, agent, 60))
         tables.append(agent.Q)
