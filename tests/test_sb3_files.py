@@ -55,11 +55,20 @@ def test_an_older_run_needs_trust_pickles_and_a_resume_converts_it(tmp_path):
     run = train(tmp_path)
     _, before = evaluate(run)
     as_older_forcerl(run)
-    for cmd in (["evaluate", run], ["resume", run, "-n", 2], ["robustness", run]):
+    for cmd in (["evaluate", run], ["resume", run, "-n", 2], ["robustness", run],
+                ["report", run]):
         res = invoke(*cmd)
         assert res.exit_code == 2, res.output
         (line,) = res.output.strip().splitlines()
         assert line.startswith(f"error: {run / 'model.zip'}: {FLAG_LINE}"), line
+    from forcerl_cli.errors import CheckpointError
+    from forcerl_cli.viz import watch
+
+    with pytest.raises(CheckpointError, match="refused without --trust-pickles"):
+        watch.load_greedy(run)
+    assert watch.load_greedy(run, trust_pickles=True).with_model().model is not None
+    res = invoke("report", run, "--trust-pickles")
+    assert res.exit_code == 0, res.output
     res, trusted = evaluate(run, "--trust-pickles")
     assert res.exit_code == 0, res.output
     assert trusted["successes"] == before["successes"]  # the same weights
@@ -175,7 +184,8 @@ def test_a_crafted_model_zip_runs_no_code_without_the_flag(tmp_path):
 
     info = json.loads((run / "run.json").read_text())
     (run / "run.json").write_text(json.dumps(info | {"model_sha256": sha256(zpath)}))
-    for cmd in (["evaluate", run], ["resume", run, "-n", 2], ["robustness", run]):
+    for cmd in (["evaluate", run], ["resume", run, "-n", 2], ["robustness", run],
+                ["report", run]):
         res = invoke(*cmd)
         assert res.exit_code == 2 and FLAG_LINE in res.output, res.output
         assert not marker.exists()

@@ -11,7 +11,7 @@ import typer
 if TYPE_CHECKING:
     from forcerl_cli.evaluation.protocol import EvaluationResult
 
-from .common import finite, user_errors
+from .common import TRUST_PICKLES, finite, user_errors
 
 
 @user_errors
@@ -22,6 +22,7 @@ def report(
     hold_force: float = typer.Option(None, "--hold-force", callback=finite,
                                      help="Hand over to the force regulator at success and "
                                      "plot its convergence [N]."),
+    trust_pickles: bool = TRUST_PICKLES,
 ) -> None:
     """Write the guide heatmap, force, position, path and learning-curve figures."""
     from forcerl_cli.experiments.evaluate_runs import checked_start as parse_start
@@ -31,7 +32,7 @@ def report(
     if is_group(run_dir):  # a seed group: each seed's figures, then the group's curves
         from forcerl_cli.viz.group_figures import group_figures
 
-        got = group_figures(run_dir, *group_runs(run_dir), at, hold_force)
+        got = group_figures(run_dir, *group_runs(run_dir), at, hold_force, trust_pickles)
         for run, seed_files, result in got.seeds:
             _tested(result, hold_force, f"{run.name}: ")
             for f in seed_files:
@@ -42,7 +43,7 @@ def report(
     else:
         from forcerl_cli.viz.figures import make_figures
 
-        files, result = make_figures(run_dir, at, hold_force)
+        files, result = make_figures(run_dir, at, hold_force, trust_pickles)
         _tested(result, hold_force)
     for f in files:
         typer.echo(f"written: {f}")

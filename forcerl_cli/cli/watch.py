@@ -8,7 +8,7 @@ from typing import Any
 
 import typer
 
-from .common import finite, user_errors
+from .common import TRUST_PICKLES, finite, user_errors
 from .sinks import free_path
 
 DEFAULT_STARTS = 3
@@ -36,6 +36,7 @@ def watch(
                              "to a viewer (without a viewer, the stream goes to RUN/watch.rrd "
                              "and says so).", metavar="FILE.rrd"),
     spawn: bool = typer.Option(False, "--spawn", help="Start a Rerun viewer and stream to it."),
+    trust_pickles: bool = TRUST_PICKLES,
 ) -> None:
     """Stream the greedy policy's episodes (arm, wall, forces, tool path) live to Rerun."""
     from forcerl_cli.errors import EvaluationError
@@ -48,7 +49,7 @@ def watch(
         raise EvaluationError("--start is one given start: give it without --starts and --seed")
     from forcerl_cli.viz import watch as w
 
-    greedy = w.load_greedy(_run_folder(run_dir))
+    greedy = w.load_greedy(_run_folder(run_dir), trust_pickles)
     q = _starts(greedy.cfg, start, starts, seed)
     plan = viz.plan_sinks(live=rrd is None and not spawn, save=rrd, spawn=spawn,
                           fallback=free_path(run_dir, "watch", ".rrd"), port=port)

@@ -96,8 +96,8 @@ def _check_pickles(run_dir: Path, info: dict[str, Any], trust: bool) -> None:
         raise CheckpointError(
             f"{run_dir / MODEL_FILE}: an SB3 model written by an older forcerl, in SB3's "
             f"zip, which holds pickles: loading it runs code from the file; refused without "
-            f"{TRUST_FLAG} (evaluate, resume, robustness; only for a run you made yourself or "
-            "trust: a resume with it rewrites the run without pickles)")
+            f"{TRUST_FLAG} (only for a run you made yourself or trust: a resume with it "
+            "rewrites the run without pickles)")
     for name, key in ((MODEL_FILE, "model_sha256"), (REPLAY_FILE, "replay_sha256")):
         path = run_dir / name
         want = info.get(key)

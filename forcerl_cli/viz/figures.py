@@ -291,8 +291,10 @@ def force_convergence(cfg: ExperimentConfig, trace: Trace, f_ref: float, path: P
 
 
 def make_figures(run_dir: Path, start: tuple[float, float] = THESIS_START,
-                 hold_force: float | None = None) -> tuple[list[Path], EvaluationResult]:
-    """Write every figure of a run into ``run_dir/figures``; returns the files and the test."""
+                 hold_force: float | None = None, trust_pickles: bool = False
+                 ) -> tuple[list[Path], EvaluationResult]:
+    """Write every figure of a run into ``run_dir/figures``; returns the files and the test
+    (an older SB3 run's pickles are loaded only with ``trust_pickles``)."""
     from forcerl_cli.io import storage
     from forcerl_cli.learners import qtable, sb3_files
     from forcerl_cli.runs.evaluations import read_evaluations
@@ -305,7 +307,7 @@ def make_figures(run_dir: Path, start: tuple[float, float] = THESIS_START,
             raise EvaluationError(f"--hold-force {hold_force:g}: {run_dir} is an SB3 run, whose "
                                   "test keeps no trace to draw the force after the hand-over "
                                   "from; drop --hold-force")
-        return _sb3_figures(run_dir, start)
+        return _sb3_figures(run_dir, start, trust_pickles)
     cfg, agent, _ = qtable.load_run(run_dir)
     out = run_dir / FIGURES_DIR
     out.mkdir(exist_ok=True)
@@ -332,7 +334,7 @@ def make_figures(run_dir: Path, start: tuple[float, float] = THESIS_START,
     return files, result
 
 
-def _sb3_figures(run_dir: Path, start: tuple[float, float]
+def _sb3_figures(run_dir: Path, start: tuple[float, float], trust_pickles: bool = False
                  ) -> tuple[list[Path], EvaluationResult]:
     """The figures of an SB3 run: the learning curve and the evaluation curve, and the test
     from ``start`` (force, x and y, path) where the evaluation keeps its trace (no guide
@@ -342,7 +344,7 @@ def _sb3_figures(run_dir: Path, start: tuple[float, float]
     from forcerl_cli.learners import sb3_files
     from forcerl_cli.runs.evaluations import read_evaluations
 
-    cfg, info = sb3_files.load_sb3_run(run_dir)
+    cfg, info = sb3_files.load_sb3_run(run_dir, trust_pickles)
     model = sb3_files.load_model(run_dir, cfg, info)
     out = run_dir / FIGURES_DIR
     out.mkdir(exist_ok=True)

@@ -47,9 +47,11 @@ class GroupFigures:
 
 def group_figures(group: Path, manifest: dict, runs: list[Path],
                   start: tuple[float, float] = THESIS_START,
-                  hold_force: float | None = None) -> GroupFigures:
+                  hold_force: float | None = None, trust_pickles: bool = False
+                  ) -> GroupFigures:
     """Each seed's figures (with the test from ``start``), then the group's; ``manifest``
-    and ``runs`` as ``runs.groups.group_runs`` reads them."""
+    and ``runs`` as ``runs.groups.group_runs`` reads them (``trust_pickles``:
+    ``make_figures``)."""
     from forcerl_cli.config import load_experiment
     from forcerl_cli.io import storage
     from forcerl_cli.runs.evaluations import read_evaluations
@@ -57,7 +59,7 @@ def group_figures(group: Path, manifest: dict, runs: list[Path],
     got = GroupFigures()
     curves, evals = {}, {}
     for run in runs:
-        files, result = make_figures(run, start, hold_force)
+        files, result = make_figures(run, start, hold_force, trust_pickles)
         got.seeds.append((run, files, result))
         done = int(storage.read_run_json(run).get("episodes_done", 0))
         curves[run.name] = storage.read_episodes(run, done)

@@ -65,15 +65,16 @@ class Greedy:
             self, model=sb3_files.load_model(self.run_dir, self.cfg, self.info))
 
 
-def load_greedy(run_dir: Path) -> Greedy:
+def load_greedy(run_dir: Path, trust_pickles: bool = False) -> Greedy:
     """The run's config and greedy policy, checked as ``forcerl evaluate`` checks them (the
-    checkpoint, or the SB3 model file's hash; the model itself is loaded by ``with_model``)."""
+    checkpoint; an older SB3 run's pickles only with ``trust_pickles``; the model itself is
+    loaded by ``with_model``)."""
     from forcerl_cli.learners import qtable, sb3_files
 
     if not sb3_files.is_sb3_run(run_dir):
         cfg, agent, _ = qtable.load_run(run_dir)
         return Greedy(cfg, "table", run_dir, guide=agent.guide)
-    cfg, info = sb3_files.load_sb3_run(run_dir)
+    cfg, info = sb3_files.load_sb3_run(run_dir, trust_pickles)
     return Greedy(cfg, cfg.learning.algorithm, run_dir, info=info)
 
 
