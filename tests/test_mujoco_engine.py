@@ -215,13 +215,31 @@ def test_the_env_on_mujoco_reproduces_the_push_oracle():
     assert np.abs(native[2] - mj[2]).max() < 1e-6
 
 
-def test_rk4_and_the_vector_env_are_refused_on_mujoco_in_one_line():
+def test_rk4_is_refused_on_mujoco_in_one_line():
     with pytest.raises(ConfigError, match="semi_implicit_euler only"):
         load_experiment("thesis", ["simulation.engine=mujoco", "simulation.integrator=rk4"])
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_the_vector_env_on_mujoco_steps_as_the_native_one(threads):
+    """8 copies, 50 random steps with autoresets: the same observations, flags and rewards
+    (within 1e-12) as the native vector env, copy after copy or on 2 threads."""
     from forcerl_cli.envs.vector import WallPushVectorEnv
 
-    with pytest.raises(ConfigError, match="native kernels only"):
-        WallPushVectorEnv(2, experiment="fast", overrides=["simulation.engine=mujoco"])
+    runs = []
+    for engine in ("native", "mujoco"):
+        env = WallPushVectorEnv(8, experiment="fast", threads=threads,
+                                overrides=[f"simulation.engine={engine}"])
+        env.reset(seed=list(range(8)))
+        rng = np.random.default_rng(0)
+        runs.append([tuple(np.copy(v) for v in env.step(rng.integers(0, 37, 8))[:4])
+                     for _ in range(50)])
+    ends = 0
+    for (o1, r1, te1, tr1), (o2, r2, te2, tr2) in zip(*runs, strict=True):
+        assert np.array_equal(o1, o2) and np.array_equal(te1, te2)
+        assert np.array_equal(tr1, tr2) and np.abs(r1 - r2).max() < 1e-12
+        ends += int(te1.sum() + tr1.sum())
+    assert ends > 0  # autoresets happened
 
 
 def test_without_mujoco_the_engine_names_the_install(tmp_path):

@@ -222,10 +222,6 @@ class WallPushVectorEnv(VectorEnv):
         if int(num_envs) < 1:
             raise ConfigError(f"num_envs {num_envs!r}: must be >= 1")
         self.cfg = resolve_config(cfg, experiment, overrides)
-        if self.cfg.simulation.engine != "native":  # docs/engines.md
-            raise ConfigError(f"simulation.engine = {self.cfg.simulation.engine!r}: the vector "
-                              "env steps the native kernels only; use simulation.engine=native "
-                              "(or WallPushEnv copies)")
         self.observation_mode = check_observation(observation)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ConfigError(f"render_mode {render_mode!r}: must be rgb_array or None")
@@ -261,6 +257,12 @@ class WallPushVectorEnv(VectorEnv):
         self.threads = check_threads(threads)
         self._serial_step = kernels.env_vector_step
         self._threaded_step = kernels.vector_step_on(self.threads or kernels.thread_count())
+        if self.cfg.simulation.engine == "mujoco":  # the same steps on MuJoCo (docs/engines.md)
+            from forcerl_cli.sim.mujoco_engine import MujocoVector
+
+            on_mujoco = MujocoVector(self.cfg, n, self.threads or kernels.thread_count())
+            self._serial_step = on_mujoco.serial_step
+            self._threaded_step = on_mujoco.threaded_step
         self.chooser = (SteppingChooser() if self.threads is None and kernels.use_parallel(n)
                          else None)
 

@@ -104,3 +104,44 @@ class MujocoArm:
         out = np.empty((n_substeps, 4))
         self._mk.plain_steps(n_substeps, fcx, fcy, self.mj, out)
         return out
+
+
+class MujocoVector:
+    """``n`` copies of one config on MuJoCo for the vector env (``envs.vector``): a model
+    and data per copy, stepped by one compiled call (``serial_step``), or by ``threads``
+    threads at once, each a slice of the copies in a call that releases the GIL
+    (``threaded_step``; ``mj_step`` is safe on distinct data): the same result bit for bit.
+    Both take the arguments of ``kernels.env_vector_step`` (each copy's law from its row of
+    ``P``)."""
+
+    def __init__(self, cfg: ExperimentConfig, n: int, threads: int = 1):
+        self.arms = [MujocoArm(cfg) for _ in range(n)]
+        self.mjs = tuple(arm.mj for arm in self.arms)
+        self._mk = self.arms[0]._mk
+        k = max(1, min(threads, n))
+        bounds = [round(i * n / k) for i in range(k + 1)]
+        self._slices = [slice(a, b) for a, b in zip(bounds, bounds[1:], strict=False) if b > a]
+        self._pool = None
+
+    def serial_step(self, *args: Any) -> int:
+        return self._mk.env_vector_step(*args, self.mjs)
+
+    def threaded_step(self, P, st, actions, resetting, n_substeps, t, horizon, bonus,
+                      end_on_success, ev, obs, reward, terminated, truncated) -> int:
+        if len(self._slices) == 1:
+            return self.serial_step(P, st, actions, resetting, n_substeps, t, horizon, bonus,
+                                    end_on_success, ev, obs, reward, terminated, truncated)
+        bad = kernels._first_bad_action(P, actions, resetting)
+        if bad >= 0:  # nothing is stepped, as in one call
+            return bad
+        if self._pool is None:
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._pool = ThreadPoolExecutor(len(self._slices))
+        done = [self._pool.submit(
+            self._mk.env_vector_step, P[s], st[s], actions[s], resetting[s], n_substeps, t[s],
+            horizon, bonus, end_on_success, ev[s], obs[s], reward[s], terminated[s],
+            truncated[s], self.mjs[s]) for s in self._slices]
+        for f in done:
+            f.result()
+        return -1

@@ -368,3 +368,38 @@ def env_step(p, st, action, n_substeps, stop_at_success, ev, obs, mj):
     ev[k.EV_F_SUCCESS], ev[k.EV_PEAK], ev[k.EV_LAST] = f_success, peak, last
     ev[k.EV_STAGE1] = stage1
     k.env_observe(p, st, ev, obs)
+
+
+@njit(cache=True)
+def _vector_copy(p, st, action, resetting, n_substeps, t, i, horizon, bonus, end_on_success,
+                 e, obs, reward, terminated, truncated, mj):
+    # mirrors: kernels._vector_copy (copy i of the vector env's step) on copy i's MuJoCo data
+    if resetting:
+        k.env_observe(p, st, e, obs)
+        e[k.EV_SUCCESS], e[k.EV_STATUS] = 0.0, OK
+        t[i] = 0
+        reward[i], terminated[i], truncated[i] = 0.0, False, False
+        return
+    x0, y0 = e[k.EV_X], e[k.EV_Y]  # the tool before the step (its last observation)
+    env_step(p, st, action, n_substeps, False, e, obs, mj)
+    t[i] += 1
+    success = e[k.EV_SUCCESS] != 0.0
+    reward[i] = k._step_reward(p, x0, y0, e, bonus, end_on_success)
+    terminated[i] = e[k.EV_STATUS] != OK or (success and end_on_success)
+    truncated[i] = t[i] >= horizon
+
+
+@njit(cache=True, nogil=True)
+def env_vector_step(P, st, actions, resetting, n_substeps, t, horizon, bonus, end_on_success,
+                    ev, obs, reward, terminated, truncated, mjs):
+    """The vector env's step on MuJoCo, copy after copy; mirrors ``kernels.env_vector_step``
+    (the same arguments, ``mjs[i]`` copy i's MuJoCo data last).  It releases the GIL, so
+    that threads may step slices of the copies at once (``mujoco_engine.MujocoVector``)."""
+    bad = k._first_bad_action(P, actions, resetting)
+    if bad >= 0:
+        return bad
+    for i in range(st.shape[0]):
+        _vector_copy(P[i], st[i], actions[i], resetting[i], n_substeps, t, i, horizon, bonus,
+                     end_on_success, ev[i], obs[i], reward, terminated, truncated, mjs[i])
+    return -1
+
