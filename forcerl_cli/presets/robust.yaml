@@ -1,8 +1,20 @@
 # Training that survives the sim-to-real factors (docs/model.md, "Perturbations"): `fast`
-# trained for 2,000 episodes with domain randomisation over the default robustness suite's
-# ranges (experiments/suites/default.yaml).  Every episode draws each ranged factor
-# uniformly from the run's generator, so training stays deterministic and resumable.
-# `forcerl evaluate` tests the nominal task; `forcerl robustness RUN` sweeps the suite.
+# trained for 12,000 episodes (epsilon 0.9 -> 0.2 over them) with domain randomisation over
+# ranges wider than the default robustness suite's (experiments/suites/default.yaml), so
+# that every level the suite tests lies inside the training range, not at its edge.  Every
+# episode draws each ranged factor uniformly from the run's generator, so training stays
+# deterministic and resumable.  `forcerl evaluate` tests the nominal task; `forcerl
+# robustness RUN` runs the suite (docs/robustness.md).
+#
+# Chosen on training seeds 0-9 with evaluation starts of evaluation.seed = 1001 (100 per
+# condition), on the suite's hardest levels and its six combinations: the suite's own ranges
+# at 2,000 episodes (the earlier preset) left 30 of 38 conditions below 90 % on some seed
+# (worst 40 %); these wider ranges at 6,000 episodes 9 of 20 (worst 70 %); friction up to 0.6
+# and 12,000 episodes 2 of 20 (worst 58 %, one seed on stiff-sticky-tilted-late); 24,000
+# episodes did not do better (3 of 20, worst 64 %).
+# Held out (training seeds 300-309, evaluation.seed = 424242, 200 starts per condition):
+#   python benchmarks/robust_claim.py --seeds 300-309 --eval-seed 424242
+# gives the table in docs/robustness.md, "The robust preset, on held-out seeds".
 name: robust
 seed: 0
 wall:
@@ -21,19 +33,19 @@ learning:
   learning_rate: mean
   gamma: 0.9
   epsilon: 0.9
-  epsilon_decay: 0.00035
+  epsilon_decay: 0.0000583
   epsilon_min: 0.2
   success_bonus: 20.0
   terminal: absorb
 episodes:
-  count: 2000
+  count: 12000
   steps: 6
 perturbation:
-  wall_x_offset: [-0.05, 0.02]
-  wall_tilt: [-10, 10]
+  wall_x_offset: [-0.06, 0.025]     # suite: -0.05 ... 0.02 m
+  wall_tilt: [-15, 15]              # suite: -10 ... 10 deg
   angle_noise: [0, 0.01]
   force_noise: [0, 1.0]
   delay: [0, 20]
-  viscous_scale: [0.5, 2.0]
-  wall_stiffness_scale: [0.1, 10]
-  wall_friction: [0, 0.3]
+  viscous_scale: [0.4, 2.5]         # suite: 0.5 ... 2
+  wall_stiffness_scale: [0.05, 20]  # suite: 0.1 ... 10
+  wall_friction: [0, 0.6]           # suite: 0 ... 0.3
