@@ -60,7 +60,7 @@ class Claim:
 
 CLAIMS = (
     Claim("thesis", "`thesis` (as written)", "thesis", "500-509",
-          "none (the thesis's values)"),
+          "none, the thesis's values"),
     Claim("recommended", "`recommended` (the thesis task, its gaps fixed)", "recommended",
           "500-509", "0-9"),
     Claim("fast", "`fast` (beyond the thesis)", "fast", "500-509", "0-9"),
@@ -110,7 +110,9 @@ def measure(claim: Claim, runs_dir: Path, eval_seed: int, quick: bool,
             "success_mean": row["success_mean"], "success_ci95": row["success_ci95"],
             "success_per_seed": per_seed, "worst_seed": min(per_seed),
             "worst_seed_id": row["seeds"][per_seed.index(min(per_seed))],
-            "plus_x": plus_x["success_rate"], "wall_seconds": time.perf_counter() - t0}
+            "plus_x": plus_x["success_rate"], "train_seconds_per_seed":
+                row["train_seconds_per_seed"], "env_steps_per_seed": row["env_steps_per_seed"],
+            "wall_seconds": time.perf_counter() - t0}
 
 
 def pct(x: float) -> str:

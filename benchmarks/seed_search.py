@@ -46,7 +46,7 @@ def main() -> None:
     ap.add_argument("--starts", type=int, default=200, help="evaluation starts per seed")
     ap.add_argument("--floor", type=float, default=0.9, help="count the seeds below this")
     ap.add_argument("--jobs", type=int, default=2, help="worker processes [default: 2]")
-    args = ap.parse_args()
+    args = ap.parse_intermixed_args()
     seeds = parse_seeds(args.seeds)
     print(f"{args.experiment}, seeds {args.seeds}, {args.starts} starts each")
     with Pool(args.jobs) as pool:

@@ -1,10 +1,21 @@
-# Found by forcerl sweep (docs/sweeps.md, "What the sweep found", sweep 3): on held-out seeds 100-109,
-# evaluated on other starts (evaluation.seed=777), 98.4 % mean greedy success after its 300
-# episodes (95 % t-interval 97.2-99.7 %, per seed 94.0-100 %); 95 % first reached at 150
-# episodes, and at least 97.6 % at every 25 episodes from 200 on.
-# best trial 53 of sweep 'fast-300-robust': objective 0.96658, mean greedy success 97.9% over seeds [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14]
-# episodes to 95 %: 200; trial folder /tmp/sweep3-runs/sweeps/fast-300-robust/trials/0053
-# searched: learning.tool_bin_width=0.1674, learning.success_bonus=13.85, learning.epsilon=0.5509, learning.epsilon_decay=0.00345, learning.epsilon_min=0.05386, learning.learning_rate=mean, learning.alpha=0.6203, learning.gamma=0.7782, learning.replay_sweeps=26, learning.terminal=absorb, simulation.step_duration=0.5, episodes.steps=17
+# `fast` for 300 episodes: 26 x 0.5 s steps, 0.14 m tool bins, 26 replay sweeps, epsilon from
+# 0.55 down to 0.054 by episode 248 (docs/sweeps.md, "fast-300: chosen on the worst seed").
+# How it was chosen: sweep 3's pick (trial 53 of 'fast-300-robust', found on seeds 0-14 and
+# picked on 20-39) had seeds at 60 % on seeds 0-29; a search by hand that ranked variants by
+# their worst seed (tuning seeds 0-29, then 30-59; the default evaluation starts, seed
+# 20250401) changed four of its keys: tool_bin_width 0.167 -> 0.14, episodes.steps 17 -> 26,
+# gamma 0.778 -> 0.85, epsilon_decay 0.00345 -> 0.002.  On the tuning seeds 0-59: 98.5 %
+# mean, worst seed 92.5 %; on seeds 60-119 (checked after the choice): 98.5 %, worst 75 %
+# (one seed below 90 %):
+#   python benchmarks/seed_search.py experiments/fast-300.yaml --seeds 0-59
+# What it achieves, on held-out training seeds 500-519 and evaluation starts never used
+# (evaluation.seed=61061, 200 each), after 300 episodes:
+#   python benchmarks/claims.py --only fast-300
+# 94.7 % mean (95 % t-interval 88.8-100 %), worst seed 44.5 % (seed 509; one more at 81 %,
+# the other 18 at 94.5-100 %): the target (mean >= 95 %, every seed >= 90 %) is NOT met.
+# Sweep 3's settings on the same seeds and starts: 95.4 % (93.2-97.6 %), worst 83 %, five
+# seeds below 90 %.  Training: 3,213 env steps per run on average (trial 53: 2,583), 2.2 s
+# per run on a loaded machine (load 11-15).
 name: fast-300
 seed: 0
 arm:
@@ -42,21 +53,21 @@ simulation:
 learning:
   state: tool_position
   n_bins: 25
-  tool_bin_width: 0.1674221853420033
+  tool_bin_width: 0.14
   velocity_bins: 0
   velocity_limit: 1.0
   alpha: 0.620333904042553
   learning_rate: mean
-  gamma: 0.7782373785789326
+  gamma: 0.85
   epsilon: 0.5508501587505857
-  epsilon_decay: 0.0034504988305325505
+  epsilon_decay: 0.002
   epsilon_min: 0.053857150171662135
   success_bonus: 13.846029512344444
   replay_sweeps: 26
   terminal: absorb
 episodes:
   count: 300
-  steps: 17
+  steps: 26
   start_x_min: 0.1
   filter_lambda: 0.01
   filter_lambda_heavy: 0.001
