@@ -19,7 +19,8 @@ With ``--vector``, three vector envs of 64 copies, each stepped with random acti
 env steps per second of all copies: Gymnasium's ``Reacher-v5`` (MuJoCo, 2 substeps of 10 ms
 a step; needs ``imageio``, Gymnasium's MuJoCo extra) in Gymnasium's sync vector env, the
 thesis task's ``WallPushEnv`` on the MuJoCo engine in the same sync vector env (100 substeps
-of 1 ms a step), and the native ``WallPushVectorEnv``.
+of 1 ms a step), ``WallPushVectorEnv`` on MuJoCo (its copies in one compiled call or on
+threads, as its chooser measures) and the native ``WallPushVectorEnv``.
 
 Before the timings it prints the push oracle's events (always +x from q = (1, 1), 3 s) on
 the native engine, the MuJoCo engine and MuJoCo's own contact wall (``mujoco_contact``: the
@@ -174,11 +175,15 @@ def _vectors(args: argparse.Namespace, n: int = 64) -> None:
 
     envs = {"Reacher-v5, sync": gym.make_vec("Reacher-v5", n, vectorization_mode="sync"),
             "WallPush on MuJoCo, sync": gym.vector.SyncVectorEnv([wallpush] * n),
+            "WallPush MuJoCo vector": WallPushVectorEnv(n, experiment="thesis", overrides=[
+                "simulation.engine=mujoco"]),
             "WallPush native vector": WallPushVectorEnv(n, experiment="thesis")}
     rates: dict[str, list[float]] = {k: [] for k in envs}
-    for env in envs.values():
+    for env in envs.values():  # reset, and step until every kernel is compiled or loaded
         env.reset(seed=0)
         env.action_space.seed(0)
+        for _ in range(60):  # (the vector env's chooser measures both of its kernels)
+            env.step(env.action_space.sample())
 
     def stepper(env: Any) -> Callable[[], int]:
         def work() -> int:
