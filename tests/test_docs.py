@@ -358,7 +358,7 @@ def test_tested_versions_are_the_bounds() -> None:
     does, and leaves none of pyproject's dependencies out."""
     project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
     reqs = [*project["dependencies"], *project["optional-dependencies"]["sb3"],
-            *project["optional-dependencies"]["sweep"]]
+            *project["optional-dependencies"]["sweep"], *project["optional-dependencies"]["mujoco"]]
     bounds = {re.split(r"[<>=!~]", r, maxsplit=1)[0].strip(): r[len(re.split(r"[<>=!~]", r,
               maxsplit=1)[0]):].strip() for r in reqs}
     section = (ROOT / "README.md").read_text().split("## Tested versions", 1)[1]
