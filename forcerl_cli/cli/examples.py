@@ -52,6 +52,8 @@ EXAMPLES: dict[str, tuple[tuple[str, str], ...]] = {
         ("forcerl robustness RUN", "the shipped suite of perturbations"),
         ("forcerl robustness GROUP RUN --suite experiments/suites/default.yaml",
          "two columns, a given suite"),
+        ("forcerl robustness GROUP --starts 50 --eval-seed 7",
+         "a quick check on held-out starts, the worst seed per condition"),
     ),
     "sweep": (
         ("forcerl sweep fast --space experiments/spaces/fast-learning.yaml --trials 20",

@@ -34,8 +34,9 @@ def _finite(value: float | None) -> float | None:
 
 CHECKPOINT_SECONDS = typer.Option(
     10.0, "--checkpoint-seconds", min=0.0, callback=_finite,
-    help="Save qtable.npz, episodes.csv and run.json at least this often while training "
-    "(and always at the end and on Ctrl-C); 0 = after every chunk of episodes.")
+    help="Save the checkpoint (qtable.npz or sb3_checkpoint.npz), episodes.csv and run.json "
+    "at least this often while training (and always at the end and on Ctrl-C); 0 = after "
+    "every chunk of episodes.")
 TRACE = typer.Option(True, "--trace/--no-trace",
                      help="Write train.mcap (one message per step and per episode).")
 TRACE_EPISODES = typer.Option(
