@@ -12,9 +12,15 @@
 # (worst 40 %); these wider ranges at 6,000 episodes 9 of 20 (worst 70 %); friction up to 0.6
 # and 12,000 episodes 2 of 20 (worst 58 %, one seed on stiff-sticky-tilted-late); 24,000
 # episodes did not do better (3 of 20, worst 64 %).
-# Held out (training seeds 300-309, evaluation.seed = 424242, 200 starts per condition):
+# Held out (training seeds 300-309, evaluation.seed = 424242, 200 starts per condition,
+# the default suite):
 #   python benchmarks/robust_claim.py --seeds 300-309 --eval-seed 424242
-# gives the table in docs/robustness.md, "The robust preset, on held-out seeds".
+# mean of the seeds: nominal 99.4 %, every level and combination >= 92 % but
+# stiff-sticky-tilted-late (82.3 %), all at once 95.5 %; but the worst seed falls below 90 %
+# in 10 of the 38 conditions (lowest: 53.5 %, seed 303, stiff-sticky-tilted-late), and only
+# 4 of the 10 seeds keep 90 % everywhere: the per-seed bar is NOT met (docs/robustness.md,
+# "The robust preset, on held-out seeds").  Training: 12,000 episodes, 81 s per run on
+# average on 2 shared cores (load about 12).
 name: robust
 seed: 0
 wall:
