@@ -179,6 +179,11 @@ class LearningParams(Section):
         "visited Q(s, a) to the mean of its targets r + gamma max Q(s', .) (Dyna-Q with the "
         "samples as the model); 0 = off (thesis)", NONNEG
     )
+    greedy_min_visits: int = _f(
+        0, "the greedy (guide) action of a state is the best of its actions updated at "
+        "least this many times, or of all its actions when none is; 0 = the best of all "
+        "(thesis); e.g. 2: an action tried once cannot win on a single lucky sample", NONNEG
+    )
     terminal: str = _f(
         "skip",
         "success transition: skip (listing: never updated), terminal (target r), "

@@ -73,6 +73,18 @@ def argmax_first(row: np.ndarray) -> int:
     return int(np.argmax(row))
 
 
+def greedy_action(cfg: ExperimentConfig, agent: AgentState, s: int) -> int:
+    """The guide action of state ``s``: the first argmax of Q(s, .) over the actions updated
+    at least ``learning.greedy_min_visits`` times, over all actions when none is (or the
+    key is 0)."""
+    m = cfg.learning.greedy_min_visits
+    row = agent.Q[s]
+    enough = agent.visits[s] >= m
+    if m <= 0 or not enough.any():
+        return argmax_first(row)
+    return argmax_first(np.where(enough, row, -np.inf))
+
+
 def q_update(cfg: ExperimentConfig, agent: AgentState, s: int, a: int, r: float, s_next: int,
              success: bool) -> tuple[bool, bool]:
     """Eq. 4.3, Q(s,a) <- (1 - alpha) Q(s,a) + alpha (r + gamma max_a' Q(s',a')).
@@ -98,7 +110,7 @@ def q_update(cfg: ExperimentConfig, agent: AgentState, s: int, a: int, r: float,
     elif lr.learning_rate == "mean":
         alpha = 1.0 / agent.visits[s, a]
     agent.Q[s, a] = (1.0 - alpha) * agent.Q[s, a] + alpha * target
-    agent.guide[s] = argmax_first(agent.Q[s])
+    agent.guide[s] = greedy_action(cfg, agent, s)
     return True, done
 
 
@@ -113,7 +125,7 @@ def replay_sweeps(cfg: ExperimentConfig, agent: AgentState) -> None:
     Each sweep: V(x) = max_a Q(x, a) for all states, then every visited
     Q(s, a) = mean over its transitions of r + gamma V(s') (the terminal target when the
     transition ended the episode).  Afterwards the guide of every visited state is its
-    argmax.  Unvisited pairs keep their value.
+    greedy action (``greedy_action``).  Unvisited pairs keep their value.
     """
     if len(agent.transitions) == 0:
         return
@@ -132,7 +144,7 @@ def replay_sweeps(cfg: ExperimentConfig, agent: AgentState) -> None:
             sums[i] += t
         agent.Q.reshape(-1)[uniq] = sums / counts
     for x in np.unique(s):
-        agent.guide[x] = argmax_first(agent.Q[x])
+        agent.guide[x] = greedy_action(cfg, agent, int(x))
 
 
 def epsilon_greedy(agent: AgentState, s: int, epsilon: float, n_actions: int) -> int:
@@ -256,7 +268,7 @@ def train(cfg: ExperimentConfig, agent: AgentState, n_episodes: int,
                            kernels.integrator_arg(p))
     replay = cfg.learning.replay_sweeps > 0
     if replay:  # over no transitions: changes nothing
-        kernels.replay_sweeps(p, agent.Q, agent.guide, agent.transitions, 0,
+        kernels.replay_sweeps(p, agent.Q, agent.visits, agent.guide, agent.transitions, 0,
                               np.zeros(len(agent.Q)), np.zeros_like(agent.Q),
                               np.zeros_like(agent.Q))
     while left > 0:
@@ -315,7 +327,8 @@ def _run_kernel(cfg: ExperimentConfig, p: np.ndarray, agent: AgentState, n: int,
         if status != kernels.OK:
             return status, i, total, n_trans
         if replay:
-            kernels.replay_sweeps(pe, agent.Q, agent.guide, trans, n_trans, V, acc, cnt)
+            kernels.replay_sweeps(pe, agent.Q, agent.visits, agent.guide, trans, n_trans, V,
+                                  acc, cnt)
     return kernels.OK, n, total, n_trans
 
 
@@ -363,7 +376,7 @@ def _train_long(cfg: ExperimentConfig, agent: AgentState, n_episodes: int,
                 p, Q, visits, guide, rng, agent.episodes_done, t, per_call, st, carry,
                 ep_out[0], log, trans, n_trans, kernels.integrator_arg(p))
             if status == lay.OK and ended and replay:
-                kernels.replay_sweeps(p, Q, guide, trans, n_trans, np.zeros(len(Q)),
+                kernels.replay_sweeps(p, Q, visits, guide, trans, n_trans, np.zeros(len(Q)),
                                       np.zeros_like(Q), np.zeros_like(Q))
             seconds = time.perf_counter() - t0
             if status != lay.OK:

@@ -139,7 +139,7 @@ MAX_START_TRIES = 1_000_000
 """draws of ``sample_start`` before it gives up (validation asks for a start region that
 takes at most ~10^4 draws: ``config.start_region_problem``)"""
 
-COMPILED_IN = "cd80c00c4a36d214"
+COMPILED_IN = "afa685a79a43a6fd"
 """Digest of every constant numba compiles into these kernels: the upper-case names of this
 module, its own and those it imports from ``layouts``, ``contact`` and ``model``.  numba keys
 its on-disk cache on the bytes of this file alone, so a constant changed in another module
@@ -180,7 +180,8 @@ _load_numba_without_blas_check()
  P_FN, P_FQ) = range(47, 60)
 # the env's reward (``learning.reward``: code REWARDS.index, and its step cost [m])
 P_REWARD, P_STEP_COST = 60, 61
-N_PARAMS = 62
+P_GREEDY_MIN = 62  # learning.greedy_min_visits
+N_PARAMS = 63
 FURTHEST_X, SPARSE, PROGRESS = (float(REWARDS.index(r)) for r in REWARDS)
 """the codes of ``learning.reward`` in ``p[P_REWARD]``"""
 
@@ -213,6 +214,7 @@ def pack(cfg: ExperimentConfig, draw: Draw | None = None) -> np.ndarray:
     if lr.state == "tool_position":
         p[P_TOOL_X0], p[P_TOOL_Y0] = cfg.tool_grid_origin
     p[P_BONUS], p[P_REPLAY] = lr.success_bonus, lr.replay_sweeps
+    p[P_GREEDY_MIN] = lr.greedy_min_visits
     p[P_START_XMIN], p[P_STEPS] = ep.start_x_min, ep.steps
     p[P_ALPHA], p[P_LR_MODE], p[P_GAMMA] = lr.alpha, LR_CODES[lr.learning_rate], lr.gamma
     p[P_TERMINAL] = TERMINAL_CODES[lr.terminal]
@@ -606,6 +608,23 @@ def _argmax(row):
     return arg
 
 
+@njit(cache=True, inline="always")
+def _greedy(p, Q, visits, s):
+    """The guide action of state ``s``: the first argmax over the actions with at least
+    ``learning.greedy_min_visits`` updates, over all when none has.  mirrors:
+    learning.greedy_action."""
+    m = p[P_GREEDY_MIN]
+    if m <= 0.0:
+        return _argmax(Q[s])
+    best, arg = 0.0, -1
+    for i in range(Q.shape[1]):
+        if visits[s, i] >= m and (arg < 0 or Q[s, i] > best):
+            best, arg = Q[s, i], i
+    if arg < 0:
+        return _argmax(Q[s])
+    return arg
+
+
 @njit(cache=True)
 def q_update(p, Q, visits, guide, s, a, r, s_next, success):
     """Eq. 4.3 with the terminal rule and learning-rate schedule of the config.
@@ -632,7 +651,7 @@ def q_update(p, Q, visits, guide, s, a, r, s_next, success):
         if inv > alpha:
             alpha = inv
     Q[s, a] = (1.0 - alpha) * Q[s, a] + alpha * target
-    guide[s] = _argmax(Q[s])
+    guide[s] = _greedy(p, Q, visits, s)
     return True, done
 
 
@@ -644,7 +663,7 @@ def _terminal_target(p, r):
 
 
 @njit(cache=True)
-def replay_sweeps(p, Q, guide, trans, n_trans, V, acc, cnt):
+def replay_sweeps(p, Q, visits, guide, trans, n_trans, V, acc, cnt):
     """Replay sweeps over the stored transitions.  mirrors: learning.replay_sweeps.
 
     Each sweep sets V(x) = max_a Q(x, a) for every state, then every visited Q(s, a) to the
@@ -673,7 +692,7 @@ def replay_sweeps(p, Q, guide, trans, n_trans, V, acc, cnt):
                 cnt[s, a] = -1.0  # written: later duplicates of (s, a) skip
     for i in range(n_trans):
         s = int(trans[i, T_S])
-        guide[s] = _argmax(Q[s])
+        guide[s] = _greedy(p, Q, visits, s)
 
 
 @njit(cache=True, inline="always")
