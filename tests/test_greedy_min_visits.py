@@ -1,6 +1,8 @@
 """``learning.greedy_min_visits``: the guide action is the best of the actions sampled often
 enough, so one lucky sample cannot make an action greedy."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -10,6 +12,7 @@ from forcerl_cli.errors import ConfigError
 from forcerl_cli.rl.learning import AgentState, q_update, reference_train, replay_sweeps, train
 
 FAST = preset_path("fast")
+FAST_300 = Path(__file__).parent.parent / "experiments" / "fast-300.yaml"
 
 
 def test_a_negative_count_is_refused_with_the_key_and_what_is_allowed():
@@ -76,3 +79,29 @@ def test_compiled_training_matches_the_reference(overrides):
     assert rich.any()
     assert (fast.visits[rich, fast.guide[rich]] >= m).all()
     assert (fast.guide != fast.Q.argmax(axis=1)).any()  # and it changed some greedy action
+
+
+@pytest.mark.parametrize("replay", [0, 3])
+def test_hold_start_credit_compiled_matches_the_reference(replay):
+    # seed 2 of the 300-episode preset holds across a step boundary in its first 3 episodes
+    overrides = ["seed=2", "learning.epsilon=0.3", f"learning.replay_sweeps={replay}"]
+    cfg = load_experiment(FAST_300, [*overrides, "learning.success_credit=hold_start"])
+    ref, fast = AgentState.new(cfg), AgentState.new(cfg)
+    reference_train(cfg, ref, 3)
+    for _ in train(cfg, fast, 3):
+        pass
+    step_cfg = load_experiment(FAST_300, overrides)  # the success credited to its step
+    step = AgentState.new(step_cfg)
+    for _ in train(step_cfg, step, 3):
+        pass
+    assert not np.array_equal(step.Q, fast.Q)  # a carried hold was credited
+    np.testing.assert_allclose(fast.Q, ref.Q, rtol=1e-9, atol=1e-12)
+    np.testing.assert_array_equal(fast.visits, ref.visits)
+    np.testing.assert_array_equal(fast.guide, ref.guide)
+    np.testing.assert_allclose(fast.transitions, ref.transitions, rtol=1e-9, atol=1e-12)
+    assert fast.rng.bit_generator.state == ref.rng.bit_generator.state
+
+
+def test_hold_start_credit_needs_an_ending_success():
+    with pytest.raises(ConfigError, match=r"success_credit.*terminal or absorb.*'skip'"):
+        load_experiment({}, ["learning.success_credit=hold_start", "learning.terminal=skip"])

@@ -3,6 +3,7 @@ stops a run inside an episode of any length, with the same results as one call."
 
 import json
 import signal
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,6 +12,8 @@ from clirun import cli, spawn, wait_for
 from forcerl_cli.config import load_experiment
 from forcerl_cli.learners.qtable import load_run
 from forcerl_cli.rl.learning import AgentState, train
+
+FAST_300 = str(Path(__file__).parents[1] / "experiments" / "fast-300.yaml")
 
 
 def _trained(cfg, n, **options):
@@ -24,6 +27,9 @@ def _trained(cfg, n, **options):
     ("fast", ["learning.replay_sweeps=2"]),  # the replay store and its sweeps
     ("thesis", []),
     ("robust", []),  # a perturbation draw per episode, sensing noise
+    # a hold carried across a step boundary, credited to the step before (seed 2, episode 3)
+    (FAST_300, ["seed=2", "learning.epsilon=0.3", "learning.replay_sweeps=3",
+                "learning.success_credit=hold_start"]),
 ])
 def test_an_episode_trained_in_parts_equals_the_episode_in_one_call(name, overrides):
     cfg = load_experiment(name, overrides)

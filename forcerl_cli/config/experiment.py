@@ -330,6 +330,11 @@ def _learning_problems(cfg: ExperimentConfig) -> list[str]:
     out = []
     if lr.velocity_bins == 1:
         out.append("learning.velocity_bins = 1: must be 0 (off) or >= 2")
+    if lr.success_credit == "hold_start" and (lr.terminal not in ("terminal", "absorb")
+                                              or sim.engine != "native"):
+        out.append(f"learning.success_credit = 'hold_start': needs learning.terminal terminal "
+                   f"or absorb (got {lr.terminal!r}) and simulation.engine native (got "
+                   f"{sim.engine!r})")
     if lr.epsilon_decay > 0 and lr.epsilon_min > lr.epsilon:
         out.append(f"learning.epsilon_min = {lr.epsilon_min!r}: must be <= "
                    f"learning.epsilon = {lr.epsilon!r}")

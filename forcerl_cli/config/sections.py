@@ -184,6 +184,15 @@ class LearningParams(Section):
         "least this many times, or of all its actions when none is; 0 = the best of all "
         "(thesis); e.g. 2: an action tried once cannot win on a single lucky sample", NONNEG
     )
+    success_credit: str = _f(
+        "step",
+        "which step a success is learned as: step (thesis: the step in which the hold "
+        "completes, whatever its action) or hold_start (a success step that begins with the "
+        "tool already holding is not learned; the step before it, in which the hold began, "
+        "becomes the success transition, its reward plus success_bonus, with terminal "
+        "terminal or absorb)",
+        choices=("step", "hold_start"),
+    )
     terminal: str = _f(
         "skip",
         "success transition: skip (listing: never updated), terminal (target r), "

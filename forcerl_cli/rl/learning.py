@@ -104,14 +104,43 @@ def q_update(cfg: ExperimentConfig, agent: AgentState, s: int, a: int, r: float,
     else:
         target = r + lr.gamma * agent.Q[s_next].max()
     agent.visits[s, a] += 1
-    alpha = lr.alpha
-    if lr.learning_rate == "count":
-        alpha = max(alpha, 1.0 / agent.visits[s, a])
-    elif lr.learning_rate == "mean":
-        alpha = 1.0 / agent.visits[s, a]
+    alpha = step_size(cfg, int(agent.visits[s, a]))
     agent.Q[s, a] = (1.0 - alpha) * agent.Q[s, a] + alpha * target
     agent.guide[s] = greedy_action(cfg, agent, s)
     return True, done
+
+
+def step_size(cfg: ExperimentConfig, n: int) -> float:
+    """The learning rate alpha of the ``n``-th update of a pair (``learning.learning_rate``)."""
+    lr = cfg.learning
+    if lr.learning_rate == "count":
+        return max(lr.alpha, 1.0 / n)
+    if lr.learning_rate == "mean":
+        return 1.0 / n
+    return lr.alpha
+
+
+@dataclass(frozen=True)
+class Previous:
+    """The episode's last updated step: its pair, reward and Q(s, a) before the update."""
+
+    s: int
+    a: int
+    r: float
+    q_before: float
+
+
+def credit_previous(cfg: ExperimentConfig, agent: AgentState, prev: Previous) -> None:
+    """``learning.success_credit: hold_start``: a success step that began with the tool
+    already holding is not learned; the episode's previous update, the step in which the
+    hold began, is redone as the success transition (target ``terminal_target`` of its
+    reward plus ``success_bonus``), and so is its stored transition when it is the last."""
+    r = prev.r + cfg.learning.success_bonus
+    alpha = step_size(cfg, int(agent.visits[prev.s, prev.a]))
+    agent.Q[prev.s, prev.a] = (1.0 - alpha) * prev.q_before + alpha * terminal_target(cfg, r)
+    agent.guide[prev.s] = greedy_action(cfg, agent, prev.s)
+    if cfg.learning.replay_sweeps:
+        agent.transitions[-1, lay.T_R], agent.transitions[-1, lay.T_DONE] = r, 1.0
 
 
 def terminal_target(cfg: ExperimentConfig, r: Any) -> Any:
@@ -167,13 +196,22 @@ def reference_train(cfg: ExperimentConfig, agent: AgentState, n_episodes: int) -
         state = ArmState(sample_start(ecfg, agent.rng), np.zeros(2))
         s = state_index(ecfg, *measured_joints(ecfg, state.q, state.dq, agent.rng))
         rewards, succeeded = [], False
+        prev: Previous | None = None
         for _ in range(cfg.episodes.steps):
+            carried = cfg.learning.success_credit == "hold_start" and state.hold > 0
             a = epsilon_greedy(agent, s, eps, cfg.control.n_actions)
             r, success = reference_step(ecfg, state, a)
             _check_state(cfg, state.dq, ep)
             s_next = state_index(ecfg, *measured_joints(ecfg, state.q, state.dq, agent.rng))
             r_learn = r + cfg.learning.success_bonus if success else r
-            updated, done = q_update(cfg, agent, s, a, r_learn, s_next, success)
+            if success and carried and prev is not None:
+                credit_previous(cfg, agent, prev)
+                updated, done = False, True
+            else:
+                q_before = float(agent.Q[s, a])
+                updated, done = q_update(cfg, agent, s, a, r_learn, s_next, success)
+                if updated:
+                    prev = Previous(s, a, r, q_before)
             if cfg.learning.replay_sweeps and updated:
                 row = lay.TRANSITIONS.zeros(1)
                 row[0, [lay.T_S, lay.T_A, lay.T_R, lay.T_S2, lay.T_DONE]] = (

@@ -29,6 +29,7 @@ from forcerl_cli.sim.contact import WALL_SLIP
 from forcerl_cli.sim.layouts import (  # noqa: F401 (EV_*, O_* are used by the envs too)
     BLOWN_UP,
     C_EPSILON,
+    C_PREV_STATE,
     C_REWARD_SUM,
     C_STATE,
     C_STEPS,
@@ -139,7 +140,7 @@ MAX_START_TRIES = 1_000_000
 """draws of ``sample_start`` before it gives up (validation asks for a start region that
 takes at most ~10^4 draws: ``config.start_region_problem``)"""
 
-COMPILED_IN = "afa685a79a43a6fd"
+COMPILED_IN = "0692043459e4c42f"
 """Digest of every constant numba compiles into these kernels: the upper-case names of this
 module, its own and those it imports from ``layouts``, ``contact`` and ``model``.  numba keys
 its on-disk cache on the bytes of this file alone, so a constant changed in another module
@@ -181,7 +182,8 @@ _load_numba_without_blas_check()
 # the env's reward (``learning.reward``: code REWARDS.index, and its step cost [m])
 P_REWARD, P_STEP_COST = 60, 61
 P_GREEDY_MIN = 62  # learning.greedy_min_visits
-N_PARAMS = 63
+P_CREDIT_HOLD = 63  # learning.success_credit: 1 = hold_start
+N_PARAMS = 64
 FURTHEST_X, SPARSE, PROGRESS = (float(REWARDS.index(r)) for r in REWARDS)
 """the codes of ``learning.reward`` in ``p[P_REWARD]``"""
 
@@ -215,6 +217,7 @@ def pack(cfg: ExperimentConfig, draw: Draw | None = None) -> np.ndarray:
         p[P_TOOL_X0], p[P_TOOL_Y0] = cfg.tool_grid_origin
     p[P_BONUS], p[P_REPLAY] = lr.success_bonus, lr.replay_sweeps
     p[P_GREEDY_MIN] = lr.greedy_min_visits
+    p[P_CREDIT_HOLD] = float(lr.success_credit == "hold_start")
     p[P_START_XMIN], p[P_STEPS] = ep.start_x_min, ep.steps
     p[P_ALPHA], p[P_LR_MODE], p[P_GAMMA] = lr.alpha, LR_CODES[lr.learning_rate], lr.gamma
     p[P_TERMINAL] = TERMINAL_CODES[lr.terminal]
@@ -643,16 +646,36 @@ def q_update(p, Q, visits, guide, s, a, r, s_next, success):
     else:
         target = r + gamma * Q[s_next, _argmax(Q[s_next])]
     visits[s, a] += 1
-    alpha = p[P_ALPHA]
-    if p[P_LR_MODE] == LR_MEAN:
-        alpha = 1.0 / visits[s, a]
-    elif p[P_LR_MODE] == LR_COUNT:
-        inv = 1.0 / visits[s, a]
-        if inv > alpha:
-            alpha = inv
+    alpha = _alpha(p, visits[s, a])
     Q[s, a] = (1.0 - alpha) * Q[s, a] + alpha * target
     guide[s] = _greedy(p, Q, visits, s)
     return True, done
+
+
+@njit(cache=True, inline="always")
+def _alpha(p, n):
+    """The learning rate of an update that is the ``n``-th of its (s, a)."""
+    alpha = p[P_ALPHA]
+    if p[P_LR_MODE] == LR_MEAN or (p[P_LR_MODE] == LR_COUNT and 1.0 / n > alpha):
+        alpha = 1.0 / n
+    return alpha
+
+
+@njit(cache=True)
+def credit_previous(p, Q, visits, guide, prev, trans, n_trans, stored):
+    """``learning.success_credit: hold_start``: redo the last update of the episode,
+    ``prev`` = (s, a, r, Q(s, a) before it), as the success transition (target
+    ``_terminal_target`` of r + success_bonus); ``stored``: it is the last of the ``n_trans``
+    stored transitions, which becomes that success too.  mirrors: learning.credit_previous.
+    """
+    s, a = int(prev[0]), int(prev[1])
+    r = prev[2] + p[P_BONUS]
+    alpha = _alpha(p, visits[s, a])
+    Q[s, a] = (1.0 - alpha) * prev[3] + alpha * _terminal_target(p, r)
+    guide[s] = _greedy(p, Q, visits, s)
+    if stored:
+        trans[n_trans - 1, T_R] = r
+        trans[n_trans - 1, T_DONE] = 1.0
 
 
 @njit(cache=True)
@@ -705,11 +728,13 @@ def _episode_epsilon(p, ep):
 
 @njit(cache=True, inline="always")
 def _episode_steps(p, Q, visits, guide, rng, st, tmp, s, eps, ep, t0, t1, total, log, trans,
-                   n_trans, rk4):
+                   n_trans, prev, rk4):
     """Steps ``t0 .. t1 - 1`` of training episode ``ep`` from state index ``s`` (``log[t -
     t0]`` gets step t), ``total`` the reward sum so far: the steps of ``train_episodes``,
-    shared with ``train_steps``.  Returns (status, s, reward sum, steps executed, a step
-    succeeded, the episode is done, substeps simulated, transitions stored)."""
+    shared with ``train_steps``.  ``prev``: (s, a, r, Q(s, a) before) of the episode's
+    last updated step, s = -1 before the first (``credit_previous``).  Returns (status, s,
+    reward sum, steps executed, a step succeeded, the episode is done, substeps simulated,
+    transitions stored)."""
     replay = p[P_REPLAY] > 0.0
     n_act = int(p[P_NACT])
     nsub = int(p[P_NSUB])
@@ -720,6 +745,7 @@ def _episode_steps(p, Q, visits, guide, rng, st, tmp, s, eps, ep, t0, t1, total,
     for t in range(t0, t1):
         row = log[t - t0]
         row[L_Q1], row[L_Q2], row[L_DQ1], row[L_DQ2] = st[S_Q1], st[S_Q2], st[S_DQ1], st[S_DQ2]
+        carried = p[P_CREDIT_HOLD] != 0.0 and st[S_HOLD] > 0.0 and prev[0] >= 0.0
         if rng.random() > eps:
             a = guide[s]
         else:
@@ -732,7 +758,14 @@ def _episode_steps(p, Q, visits, guide, rng, st, tmp, s, eps, ep, t0, t1, total,
             return status, s, total, done_steps, succeeded, done, substeps, n_trans
         s_next = measured_state_index(p, st, rng, tmp)
         r_learn = r + p[P_BONUS] if success else r
-        updated, done = q_update(p, Q, visits, guide, s, a, r_learn, s_next, success)
+        if success and carried:  # the hold began in the step before: that one succeeded
+            credit_previous(p, Q, visits, guide, prev, trans, n_trans, replay)
+            updated, done = False, True
+        else:
+            q_before = Q[s, a]
+            updated, done = q_update(p, Q, visits, guide, s, a, r_learn, s_next, success)
+            if updated:
+                prev[0], prev[1], prev[2], prev[3] = s, a, r, q_before
         if replay and updated:
             tr = trans[n_trans]
             tr[T_S], tr[T_A], tr[T_R], tr[T_S2] = s, a, r_learn, s_next
@@ -777,15 +810,17 @@ def train_episodes(p, Q, visits, guide, rng, first_episode, n_episodes, ep_out, 
     steps = int(p[P_STEPS])
     st = np.zeros(N_STATE)
     tmp = np.zeros(4)
+    prev = np.zeros(4)
     substeps = 0
     for i in range(n_episodes):
+        prev[0] = -1.0
         ep = first_episode + i
         eps = _episode_epsilon(p, ep)
         sample_start(p, rng, st)
         s = measured_state_index(p, st, rng, tmp)
         status, s, total, done_steps, succeeded, _, sub, n_trans = _episode_steps(
             p, Q, visits, guide, rng, st, tmp, s, eps, ep, 0, steps, 0.0,
-            log[i * steps:(i + 1) * steps], trans, n_trans, rk4)
+            log[i * steps:(i + 1) * steps], trans, n_trans, prev, rk4)
         substeps += sub
         if status != OK:
             return status, i, substeps, n_trans
@@ -814,11 +849,12 @@ def train_steps(p, Q, visits, guide, rng, ep, t0, n_steps, st, carry, ep_row, lo
         sample_start(p, rng, st)
         carry[C_STATE] = measured_state_index(p, st, rng, tmp)
         carry[C_REWARD_SUM], carry[C_STEPS], carry[C_SUCCEEDED] = 0.0, 0.0, 0.0
+        carry[C_PREV_STATE] = -1.0
     t1 = min(t0 + n_steps, steps)
     eps = carry[C_EPSILON]
     status, s, total, n, succeeded, done, sub, n_trans = _episode_steps(
         p, Q, visits, guide, rng, st, tmp, int(carry[C_STATE]), eps, ep, t0, t1,
-        carry[C_REWARD_SUM], log, trans, n_trans, rk4)
+        carry[C_REWARD_SUM], log, trans, n_trans, carry[C_PREV_STATE:C_PREV_STATE + 4], rk4)
     carry[C_STATE], carry[C_REWARD_SUM] = s, total
     carry[C_STEPS] += n
     if succeeded:

@@ -231,8 +231,13 @@ EPISODE_CARRY = Layout("episode carry", (
     Field("reward_sum", "f64", "m", "sum of the rewards of the steps so far"),
     Field("steps", "i64", "", "learning steps executed so far"),
     Field("succeeded", "bool", "", "a step so far ended in success"),
+    Field("prev_state", "i64", "", "state of the last updated step (-1: none yet)"),
+    Field("prev_action", "i64", "", "its action"),
+    Field("prev_reward", "f64", "m", "its reward"),
+    Field("prev_q", "f64", "", "its Q(s, a) before its update"),
 ))
-C_STATE, C_EPSILON, C_REWARD_SUM, C_STEPS, C_SUCCEEDED = range(EPISODE_CARRY.n)
+(C_STATE, C_EPSILON, C_REWARD_SUM, C_STEPS, C_SUCCEEDED, C_PREV_STATE, C_PREV_ACTION,
+ C_PREV_REWARD, C_PREV_Q) = range(EPISODE_CARRY.n)
 
 # -- the episode rows (``episodes.csv``, ``TrainingChunk.episodes``, /train/episode) ------
 EPISODES = Layout("episodes", (
