@@ -275,6 +275,29 @@ def test_an_edited_config_is_refused_naming_the_changed_keys(run):
     assert invoke("resume", run, "-n", "2", "--no-trace").exit_code == 0
 
 
+def _drop_from_saved_config(run, key):
+    """The Q-table as an earlier forcerl wrote it: its resolved config without ``key``."""
+    members = npz_members(run / "qtable.npz")
+    saved = json.loads(str(members["resume_config"]))
+    del saved[key]
+    members["resume_config"] = np.array(json.dumps(saved, sort_keys=True))
+    with open(run / "qtable.npz", "wb") as f:
+        np.savez(f, **members)
+
+
+def test_a_run_from_before_a_new_key_resumes_when_the_key_is_at_its_default(run):
+    # learning.terminal is at its default in this run: a key the older checkpoint lacks
+    _drop_from_saved_config(run, "learning.terminal")
+    assert invoke("resume", run, "-n", "2", "--no-trace").exit_code == 0
+
+
+def test_a_run_from_before_a_new_key_is_refused_when_the_key_is_set(run):
+    # learning.replay_sweeps is 1 here, not its default 0: the older run did not train so
+    _drop_from_saved_config(run, "learning.replay_sweeps")
+    assert "learning.replay_sweeps" in exit_2_one_line(
+        invoke("resume", run, "-n", "2", "--no-trace"))
+
+
 @pytest.mark.parametrize("args,needle", [
     (["validate", "name=../../x"], "plain folder name"),
     (["validate", "name=a\x07b"], "control characters"),

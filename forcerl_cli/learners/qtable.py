@@ -77,9 +77,15 @@ def resume_config(cfg: ExperimentConfig) -> dict[str, Any]:
 
 
 def changed_keys(saved: dict[str, Any], cfg: ExperimentConfig) -> list[str]:
-    """Keys whose value in ``cfg`` differs from the checkpoint's ``saved`` mapping."""
+    """Keys whose value in ``cfg`` differs from the checkpoint's ``saved`` mapping.
+
+    A key the checkpoint does not hold came with a later forcerl; at its default it means
+    what the run was trained under (every new key's default keeps the old behaviour), so
+    it is no change."""
     now = resume_config(cfg)
-    return sorted(k for k in set(saved) | set(now) if saved.get(k) != now.get(k))
+    default = resume_config(ExperimentConfig())
+    return sorted(k for k in set(saved) | set(now) if saved.get(k) != now.get(k)
+                  and not (k not in saved and k in default and now.get(k) == default[k]))
 
 
 _NPZ_SPEC: checks.Spec = {
