@@ -90,7 +90,7 @@ def test_hold_start_credit_compiled_matches_the_reference(replay):
     reference_train(cfg, ref, 3)
     for _ in train(cfg, fast, 3):
         pass
-    step_cfg = load_experiment(FAST_300, overrides)  # the success credited to its step
+    step_cfg = load_experiment(FAST_300, [*overrides, "learning.success_credit=step"])
     step = AgentState.new(step_cfg)
     for _ in train(step_cfg, step, 3):
         pass
