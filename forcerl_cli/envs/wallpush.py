@@ -125,6 +125,8 @@ class WallPushEnv(gym.Env):
     ``WallPushEnv(experiment="fast", overrides=["wall.x1=0.55"])`` with a preset name or a
     YAML path and the dotted ``key=value`` overrides of the CLI.  A bad experiment or
     override raises the CLI's one-line ``ConfigError``.  ``env.cfg`` is the resolved config.
+    ``overrides=["simulation.engine=mujoco"]`` runs the same task on MuJoCo
+    (``docs/engines.md``).
     Registered as ``forcerl/WallPush-v0``
     (``gymnasium.make("forcerl/WallPush-v0", experiment=...)``).
 
