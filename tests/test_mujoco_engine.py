@@ -15,6 +15,7 @@ from clirun import cli, invoke  # noqa: E402
 
 from forcerl_cli import load_experiment  # noqa: E402
 from forcerl_cli.config import ConfigError  # noqa: E402
+from forcerl_cli.evaluation.handover import regulator_gains  # noqa: E402
 from forcerl_cli.rl import learning  # noqa: E402
 from forcerl_cli.sim import layouts as lay  # noqa: E402
 from forcerl_cli.sim import model  # noqa: E402
@@ -213,6 +214,58 @@ def test_the_env_on_mujoco_reproduces_the_push_oracle():
     assert abs(mj[0][1] - 1049) <= 20
     assert np.abs(native[1] - mj[1]).max() < 1e-9
     assert np.abs(native[2] - mj[2]).max() < 1e-6
+
+
+def _regulated(engine, st, n, f0):
+    cfg = _cfg("thesis", (), engine)
+    out = CompiledArm(cfg).regulate(st.copy(), n, first_substep=7, f_ref=5.0,
+                                    gains=regulator_gains(cfg), f_measured=f0)
+    return out.status, np.column_stack([out.record[c] for c in ("t", "q1", "dq1", "fx", "fcx",
+                                                                "fcy")])
+
+
+def test_the_force_regulator_on_mujoco_is_the_native_one():
+    """The PI hand-over from 12 random states of the native push oracle (free, on stage 1,
+    in the opening, on the floor), 1.5 s each: the same substeps, the contact force and
+    the commands within 1e-10 N (they agree to about 3e-12 N)."""
+    cfg = _cfg()
+    push = CompiledArm(cfg).rollout((1.0, 1.0), 3000, policy=lay.POLICY_CONSTANT,
+                                    action=(cfg.control.n_actions - 1) // 2,
+                                    rng=np.random.default_rng(0), record=True).record
+    rng = np.random.default_rng(11)
+    touched = 0
+    for j in sorted(rng.choice(np.arange(700, 3000), 12, replace=False)):
+        st = start_state((push["q1"][j], push["q2"][j]), (push["dq1"][j], push["dq2"][j]))
+        st[lay.S_IN_RECESS] = push["in_recess"][j]
+        f0 = float(push["fx"][j])
+        (s_n, native), (s_m, mj) = _regulated("native", st, 1500, f0), _regulated(
+            "mujoco", st, 1500, f0)
+        assert s_n == s_m == lay.OK and native.shape == mj.shape == (1500, 6)
+        assert np.array_equal(native[:, 0], mj[:, 0])
+        assert np.abs(native[:, 3] - mj[:, 3]).max() < 1e-10
+        assert np.abs(native[:, 4:] - mj[:, 4:]).max() < 1e-10
+        touched += bool(native[:, 3].any())
+    assert touched >= 10  # the regulator pressed on the wall, not in free motion
+
+
+@pytest.mark.parametrize("where", [["--start", "1,1"], ["--starts", "6"]])
+def test_hold_force_on_mujoco_settles_as_natively(where):
+    """``forcerl evaluate --hold-force 5 --engine mujoco``: the same hand-overs, settling
+    times and overshoots as natively (within 1e-9 s / 1e-9 N)."""
+    runs = {}
+    for engine in ("native", "mujoco"):
+        result = invoke("evaluate", "--experiment", "fast", "--policy", "constant:0", *where,
+                        "--hold-force", "5", "--engine", engine, "--json")
+        assert result.exit_code == 0, result.output
+        runs[engine] = json.loads(result.stdout)
+    a, b = runs["native"], runs["mujoco"]
+    assert b["engine"].startswith("mujoco") and a["handovers"] == b["handovers"] >= 1
+    assert a["settled"] == b["settled"] and a["successes"] == b["successes"]
+    for key in ("median_settling_s", "median_overshoot_n", "median_time_to_success_s"):
+        assert abs(a[key] - b[key]) < 1e-9, key
+    if "steady_state_error_n" in a:
+        assert abs(a["steady_state_error_n"] - b["steady_state_error_n"]) < 1e-9
+        assert abs(a["final_force_n"] - b["final_force_n"]) < 1e-9
 
 
 def test_rk4_is_refused_on_mujoco_in_one_line():

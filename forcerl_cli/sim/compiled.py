@@ -186,12 +186,10 @@ class CompiledArm:
         """The force regulator for ``n_substeps`` from ``state`` (in place): the first
         regulated substep is substep ``first_substep`` of the run, ``f_measured`` [N] the
         normal force measured before it, ``gains`` a ``layouts.GAINS`` row."""
-        if self._mujoco is not None:
-            raise EvaluationError("the force hand-over (--hold-force) runs on the native "
-                                  "engine only: simulation.engine=native")
         rows = lay.RECORD.zeros(n_substeps)
-        status, n = self._k.regulate(self.p, state, n_substeps, first_substep, f_ref, gains,
-                                     f_measured, rows, True)
+        regulate = self._k.regulate if self._mujoco is None else self._mujoco.regulate
+        status, n = regulate(self.p, state, n_substeps, first_substep, f_ref, gains,
+                             f_measured, rows, True)
         return Regulated(int(status), lay.RECORD.rows(rows[:n]))
 
 

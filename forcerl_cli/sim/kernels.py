@@ -974,6 +974,24 @@ def greedy_success(p, st, guide, n_substeps, rng, rk4):
 
 
 
+@njit(cache=True, inline="always")
+def _regulator_command(p, st, f_ref, gains, f_meas, integral):
+    # the PI law of ``regulate`` at state ``st``: (u_x, u_y, the integral after it)
+    dt = p[P_DT]
+    _, _, J11, J12, J21, J22, _, _, _, _ = _kin(p, st[S_Q1], st[S_Q2])
+    vx = J11 * st[S_DQ1] + J12 * st[S_DQ2]
+    vy = J21 * st[S_DQ1] + J22 * st[S_DQ2]
+    e = f_ref - f_meas
+    ux = f_ref + gains[G_KP] * e + gains[G_KI] * (integral + e * dt) - gains[G_DAMPING] * vx
+    if ux > gains[G_FORCE_LIMIT]:
+        ux = gains[G_FORCE_LIMIT]
+    elif ux < 0.0:
+        ux = 0.0
+    else:
+        integral += e * dt
+    return ux, -gains[G_TANGENTIAL_DAMPING] * vy, integral
+
+
 @njit(cache=True)
 def regulate(p, st, n_substeps, k0, f_ref, gains, f_meas, rec, record, rng=None):
     """Force hand-over: PI on the measured normal contact force, damped tangentially.
@@ -987,23 +1005,10 @@ def regulate(p, st, n_substeps, k0, f_ref, gains, f_meas, rec, record, rng=None)
     recorded force stays the true one.  Returns (status, substeps simulated).
     """
     dt = p[P_DT]
-    kp, ki, dn = gains[G_KP], gains[G_KI], gains[G_DAMPING]
-    dtan, umax = gains[G_TANGENTIAL_DAMPING], gains[G_FORCE_LIMIT]
     integral = 0.0
     for k in range(n_substeps):
         q1, q2, dq1, dq2 = st[S_Q1], st[S_Q2], st[S_DQ1], st[S_DQ2]
-        _, _, J11, J12, J21, J22, _, _, _, _ = _kin(p, q1, q2)
-        vx = J11 * dq1 + J12 * dq2
-        vy = J21 * dq1 + J22 * dq2
-        e = f_ref - f_meas
-        ux = f_ref + kp * e + ki * (integral + e * dt) - dn * vx
-        if ux > umax:
-            ux = umax
-        elif ux < 0.0:
-            ux = 0.0
-        else:
-            integral += e * dt
-        uy = -dtan * vy
+        ux, uy, integral = _regulator_command(p, st, f_ref, gains, f_meas, integral)
         x, y, vx, vy, fx, fy = substep(p, st, ux, uy, p[P_RK4] != 0.0)
         f_meas = fx
         if rng is not None:

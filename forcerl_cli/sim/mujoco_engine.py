@@ -4,9 +4,9 @@ stepped by the compiled loops of ``sim.mujoco_kernels`` (``docs/engines.md``).
 ``MujocoArm(cfg, draw)`` builds the scene of one config and one perturbation draw (the
 folded factors in the scene, the other terms in the packed parameters, as natively) and
 offers the calls of the native kernels it replaces, with their arguments: ``rollout`` (the
-summary tuple of ``kernels.rollout``) and ``learning_step``.  ``sim.compiled.CompiledArm``
-picks it when ``simulation.engine`` is ``mujoco``, so every caller of the compiled face runs
-on either engine.
+summary tuple of ``kernels.rollout``), ``learning_step`` and ``regulate`` (the force
+hand-over).  ``sim.compiled.CompiledArm`` picks it when ``simulation.engine`` is
+``mujoco``, so every caller of the compiled face runs on either engine.
 
 In the engine, MuJoCo's constraints are off: the wall's force is the native law applied
 through the ``wall_x``/``wall_y`` actuators and Coulomb friction the native smoothed law
@@ -94,6 +94,12 @@ class MujocoArm:
     def env_step(self, p, st, action, n_substeps, stop_at_success, ev, obs) -> None:
         """``kernels.env_step`` on MuJoCo (the same arguments and results)."""
         self._mk.env_step(p, st, action, n_substeps, stop_at_success, ev, obs, self.mj)
+
+    def regulate(self, p, st, n_substeps, k0, f_ref, gains, f_meas, rec, record):
+        """``kernels.regulate`` on MuJoCo (the same arguments, no sensor noise; the same
+        status and substeps simulated)."""
+        return self._mk.regulate(p, st, n_substeps, k0, f_ref, gains, f_meas, rec, record,
+                                 self.mj)
 
     def plain_steps(self, st: np.ndarray, n_substeps: int, fcx: float,
                     fcy: float) -> np.ndarray:

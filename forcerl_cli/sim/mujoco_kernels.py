@@ -252,6 +252,28 @@ def rollout(p, st, n_substeps, policy, guide, const_action, actions, lookup_ever
 
 
 @njit(cache=True)
+def regulate(p, st, n_substeps, k0, f_ref, gains, f_meas, rec, record, mj):
+    """Force hand-over on MuJoCo; mirrors ``kernels.regulate`` (the same arguments without
+    the sensor noise, MuJoCo's ``mj`` last; the same status and substeps simulated).  The
+    damping terms take the tool's velocity from the kinematics of ``st`` before the substep,
+    as natively; the measured force is the wall's force of the substep before."""
+    put_state(st, mj)
+    dt = p[k.P_DT]
+    integral = 0.0
+    for j in range(n_substeps):
+        q1, q2, dq1, dq2 = st[S_Q1], st[S_Q2], st[S_DQ1], st[S_DQ2]
+        ux, uy, integral = k._regulator_command(p, st, f_ref, gains, f_meas, integral)
+        x, y, vx, vy, fx, fy = substep(p, st, ux, uy, mj)
+        f_meas = fx
+        if record:
+            k._record_row(rec[j], (k0 + j) * dt, q1, q2, dq1, dq2, x, y, vx, vy, fx, fy, ux,
+                          uy, -1.0, st)
+        if k._blown_up(p, st):
+            return BLOWN_UP, j + 1
+    return OK, n_substeps
+
+
+@njit(cache=True)
 def plain_steps(n_substeps, fcx, fcy, mj, out):
     """``n_substeps`` of plain ``mj_step1``/``mj_step2`` with a constant tool force and no
     wall law (the floor of the engine's cost, ``benchmarks/bench_engines.py``): ``out[j]``
