@@ -200,12 +200,15 @@ def test_disk_full_at_the_first_append_of_episodes_csv(tmp_path):
         assert not csv.exists() or csv.read_text().startswith(EPISODES.csv_header)
         info = json.loads((run_dir / "run.json").read_text())
         assert info["status"] == "failed" and "No space left" in info["error"]
-        assert info["episodes_done"] == 0 and "lost_traces" not in info
+        # the last checkpoint stands (episode 0, or a later one if a time-based checkpoint
+        # came before the disk filled up: that depends on the machine's speed), with its rows
+        done = info["episodes_done"]
+        assert "lost_traces" not in info
         (disk / "filler").unlink()
         ok = cli("resume", run_dir, "-n", "5", "--json", "--no-trace", cwd=tmp_path)
         assert ok.returncode == 0, ok.stderr
-        assert json.loads(ok.stdout)["episodes_done"] == 5
-        assert storage.read_episodes(run_dir)["episode"].tolist() == [1, 2, 3, 4, 5]
+        assert json.loads(ok.stdout)["episodes_done"] == done + 5
+        assert storage.read_episodes(run_dir)["episode"].tolist() == list(range(1, done + 6))
 
 
 class _FillTheDisk:
