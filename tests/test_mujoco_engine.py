@@ -249,9 +249,10 @@ def test_the_force_regulator_on_mujoco_is_the_native_one():
 
 
 @pytest.mark.parametrize("where", [["--start", "1,1"], ["--starts", "6"]])
-def test_hold_force_on_mujoco_settles_as_natively(where):
+def test_hold_force_on_mujoco_settles_as_natively(where, tmp_path, monkeypatch):
     """``forcerl evaluate --hold-force 5 --engine mujoco``: the same hand-overs, settling
     times and overshoots as natively (within 1e-9 s / 1e-9 N)."""
+    monkeypatch.chdir(tmp_path)  # a single --start is traced into ./eval.mcap
     runs = {}
     for engine in ("native", "mujoco"):
         result = invoke("evaluate", "--experiment", "fast", "--policy", "constant:0", *where,
