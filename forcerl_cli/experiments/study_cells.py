@@ -13,7 +13,10 @@ queue: the process that creates the study enqueues one waiting trial per cell; e
 trials (the storage hands each to one process), runs the cell and stores its result in the
 trial's user attributes.  A worker that dies mid-cell is failed and its cell queued again
 (``optuna_storage``).  When no cell is waiting or running, each process writes the table of
-all cells.
+all cells.  Each entry's folder is a seed group (``SeedGroup.shared``): every worker writes its
+``group.json`` and every seed's episode-0 folder before its first cell and rewrites
+``group.json`` under the group's lock after each cell, so ``forcerl evaluate GROUP`` works
+however the study ends.
 """
 
 from __future__ import annotations
@@ -550,7 +553,13 @@ def _cell_worker(url: str, name: str, ident: dict[str, Any], runs_dir: str,
             i = int(trial.suggest_int("cell", 0, len(jobs_meta) - 1))
             raw, run_dir, episodes, n_starts, command = jobs_meta[i]
             trial.set_user_attr("folder", str(Path(run_dir).resolve()))
-            row = run_cell(raw, run_dir, episodes, n_starts, command) if not stop[0] else None
+            row = None
+            try:
+                if not stop[0]:
+                    row = run_cell(raw, run_dir, episodes, n_starts, command)
+            finally:  # the cell's group.json says how far every seed got, however it ended
+                groups[str(Path(run_dir).parent)].refresh(
+                    command, stopped=row is None or row["status"] != RunStatus.COMPLETED)
             if row is None or row["status"] != RunStatus.COMPLETED:  # stopped by a signal
                 study.enqueue_trial({"cell": i})  # first: the cell never lacks a trial
                 trial.set_user_attr("failure", INTERRUPTED)
@@ -564,8 +573,32 @@ def _cell_worker(url: str, name: str, ident: dict[str, Any], runs_dir: str,
     def pending(study: Any) -> bool:
         return bool(study.get_trials(deepcopy=False, states=(TrialState.WAITING,)))
 
-    work(lambda: _open_queue(url, name, ident, order, heartbeat), objective_for, pending, url,
-         say, catch=(SurplusTrialError,))
+    groups: dict[str, Any] = {}
+
+    def open_queue() -> Any:
+        study = _open_queue(url, name, ident, order, heartbeat)
+        groups.update(_share_groups(jobs_meta))  # before any cell: once the study is known
+        return study
+
+    work(open_queue, objective_for, pending, url, say, catch=(SurplusTrialError,))
+
+
+def _share_groups(jobs_meta: list[tuple[dict[str, Any], str, int, int | None, str]]
+                  ) -> dict[str, Any]:
+    """Every entry's seed group of a distributed study (``SeedGroup.shared``: its
+    ``group.json`` and every seed's folder at episode 0, under the group's lock), by folder."""
+    from forcerl_cli.runs.groups import SeedGroup
+
+    cells: dict[str, list[tuple[dict[str, Any], str, int, int | None, str]]] = {}
+    for job in jobs_meta:
+        cells.setdefault(str(Path(job[1]).parent), []).append(job)
+    out = {}
+    for folder, jobs in cells.items():
+        raw, _, episodes, _, command = jobs[0]
+        cfg = ExperimentConfig.from_mapping(raw, source=f"{folder}/config.yaml")
+        out[folder] = SeedGroup.shared(Path(folder), cfg, [int(j[0]["seed"]) for j in jobs],
+                                       episodes, command)
+    return out
 
 
 def _cell_child(loud: bool, *args: Any) -> None:
@@ -618,8 +651,8 @@ def run_cells_distributed(entries: list[StudyEntry], seeds: list[int], runs_dir:
     if missing:
         raise ConfigError(f"study {name!r}: {missing} cells failed twice (see the failed "
                           "trials' 'failure' attribute)")
-    for g in groups:
-        g.mkdir(parents=True, exist_ok=True)
+    for g in _share_groups(meta).values():  # every seed completed: group.json says so
+        g.refresh(command)
     folder.mkdir(parents=True, exist_ok=True)
     rows = _finish(entries, cfgs, groups, results, seeds, folder, time.perf_counter() - t0,
                    {"storage": redact(url), "study_name": name}, command=command)

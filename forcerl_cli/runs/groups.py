@@ -23,9 +23,12 @@ not begun has no folder (``group.json`` still names it).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import fcntl
 import json
 import os
+from collections.abc import Iterator
 from concurrent.futures import FIRST_EXCEPTION, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
@@ -39,6 +42,8 @@ from forcerl_cli.io.outputs import NO_OUTPUTS, OutputOptions
 from forcerl_cli.runs.folder import RunStatus, plan
 
 GROUP_FILE = "group.json"
+GROUP_LOCK = ".group.lock"
+"""held (blocking) by whichever process of a distributed study rewrites ``group.json``"""
 RUNNING = {"status": RunStatus.RUNNING.value}
 """``group.json``'s status while its leader trains (``finish`` records how it ended)"""
 
@@ -106,6 +111,44 @@ class SeedGroup:
         group.manifest.update(RUNNING, updated=storage.now())
         group._write()
         return group
+
+    @classmethod
+    def shared(cls, folder: Path, cfg: ExperimentConfig, seeds: list[int], episodes: int,
+               command: str) -> SeedGroup:
+        """The group in ``folder`` shared by the workers of a distributed study: under the
+        group lock, ``group.json`` is written if missing (a ``CheckpointError`` if it names
+        other seeds) and every seed without a folder is created at episode 0 (status
+        ``created``), so every seed is resumable and ``forcerl evaluate GROUP`` finds each
+        one however the study stops.  Each worker calls it before it takes a cell."""
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        with group_lock(folder):
+            if is_group(folder):
+                manifest, _ = group_runs(folder)
+                if manifest.get("seeds") != list(seeds) or \
+                        manifest.get("experiment") != cfg.name:
+                    raise CheckpointError(f"{folder}: holds another seed group")
+                group = cls(folder, cfg, list(seeds), manifest)
+            else:
+                group = cls.create(folder.parent, cfg, seeds, episodes, command,
+                                   folder=folder, extra=RUNNING)
+            for seed, run in zip(seeds, group.runs, strict=True):
+                if not run.exists() and not run.is_symlink():
+                    seed_state(run, group.config(seed), command)
+        return group
+
+    def refresh(self, command: str, stopped: bool = False) -> None:
+        """Rewrite ``group.json`` under the group lock from every seed's folder (its status
+        and ``episodes_done``, ``seed_state``): what a distributed study's worker does after
+        each cell; ``stopped`` records the group as interrupted."""
+        with group_lock(self.folder):
+            with contextlib.suppress(CheckpointError):  # another worker's latest manifest
+                self.manifest = group_runs(self.folder)[0]
+            self.finish([seed_state(d, self.config(s), command)
+                         for s, d in zip(self.seeds, self.runs, strict=True)], stopped)
+            if not stopped and self.manifest["status"] != RunStatus.COMPLETED:
+                self.manifest.update(RUNNING)  # other cells are still waiting or training
+                self._write()
 
     @property
     def runs(self) -> list[Path]:
@@ -241,6 +284,25 @@ def _run_pool(jobs: list[tuple[Any, ...]], n: int
             except BaseException as exc:  # noqa: BLE001 (its run folder says how far it got)
                 errors.append(exc)
     return results, errors, stop[0]
+
+
+@contextlib.contextmanager
+def group_lock(folder: Path) -> Iterator[None]:
+    """An exclusive ``flock`` on ``folder/.group.lock``, waited for (never through a link):
+    one writer of ``group.json`` at a time among the processes that share the folder."""
+    from forcerl_cli.errors import ForcerlError
+
+    path = Path(folder) / GROUP_LOCK
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o600)
+    except OSError as exc:
+        raise ForcerlError(f"{path}: cannot open the group lock: {exc.strerror} (forcerl "
+                           "opens no file of a run folder through a link)") from None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)  # releases the lock
 
 
 def is_group(path: Path) -> bool:
