@@ -767,15 +767,9 @@ def _episode_steps(p, Q, visits, guide, rng, st, tmp, s, eps, ep, t0, t1, total,
             if updated:
                 prev[0], prev[1], prev[2], prev[3] = s, a, r, q_before
         if replay and updated:
-            tr = trans[n_trans]
-            tr[T_S], tr[T_A], tr[T_R], tr[T_S2] = s, a, r_learn, s_next
-            tr[T_DONE] = 1.0 if done else 0.0
+            _store_transition(trans[n_trans], s, a, r_learn, s_next, done)
             n_trans += 1
-        row[L_EPISODE], row[L_STEP], row[L_STATE], row[L_ACTION] = ep, t, s, a
-        row[L_REWARD], row[L_QVALUE] = r, Q[s, a]
-        row[L_SUCCESS] = 1.0 if success else 0.0
-        x, y, _, _, _, _, _, _, _, _ = _kin(p, st[S_Q1], st[S_Q2])
-        row[L_X], row[L_Y] = x, y
+        _log_step(p, row, st, ep, t, s, a, r, Q[s, a], success)
         total += r
         done_steps += 1
         s = s_next
@@ -784,6 +778,23 @@ def _episode_steps(p, Q, visits, guide, rng, st, tmp, s, eps, ep, t0, t1, total,
         if done:
             break
     return OK, s, total, done_steps, succeeded, done, substeps, n_trans
+
+
+@njit(cache=True, inline="always")
+def _store_transition(tr, s, a, r_learn, s_next, done):
+    """One replay-store row (``layouts.TRANSITIONS``)."""
+    tr[T_S], tr[T_A], tr[T_R], tr[T_S2] = s, a, r_learn, s_next
+    tr[T_DONE] = 1.0 if done else 0.0
+
+
+@njit(cache=True, inline="always")
+def _log_step(p, row, st, ep, t, s, a, r, q, success):
+    """One step-log row (``layouts.STEP_LOG``): the step, its reward, Q and the tool's place."""
+    row[L_EPISODE], row[L_STEP], row[L_STATE], row[L_ACTION] = ep, t, s, a
+    row[L_REWARD], row[L_QVALUE] = r, q
+    row[L_SUCCESS] = 1.0 if success else 0.0
+    x, y, _, _, _, _, _, _, _, _ = _kin(p, st[S_Q1], st[S_Q2])
+    row[L_X], row[L_Y] = x, y
 
 
 @njit(cache=True, inline="always")

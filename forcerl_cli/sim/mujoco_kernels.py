@@ -323,15 +323,9 @@ def train_episodes(p, Q, visits, guide, rng, first_episode, n_episodes, ep_out, 
             r_learn = r + p[k.P_BONUS] if success else r
             updated, done = k.q_update(p, Q, visits, guide, s, a, r_learn, s_next, success)
             if replay and updated:
-                tr = trans[n_trans]
-                tr[k.T_S], tr[k.T_A], tr[k.T_R], tr[k.T_S2] = s, a, r_learn, s_next
-                tr[k.T_DONE] = 1.0 if done else 0.0
+                k._store_transition(trans[n_trans], s, a, r_learn, s_next, done)
                 n_trans += 1
-            row[k.L_EPISODE], row[k.L_STEP], row[k.L_STATE], row[k.L_ACTION] = ep, t, s, a
-            row[k.L_REWARD], row[k.L_QVALUE] = r, Q[s, a]
-            row[k.L_SUCCESS] = 1.0 if success else 0.0
-            x, y, _, _, _, _, _, _, _, _ = k._kin(p, st[S_Q1], st[S_Q2])
-            row[k.L_X], row[k.L_Y] = x, y
+            k._log_step(p, row, st, ep, t, s, a, r, Q[s, a], success)
             total += r
             done_steps += 1
             s = s_next
@@ -339,10 +333,7 @@ def train_episodes(p, Q, visits, guide, rng, first_episode, n_episodes, ep_out, 
                 succeeded = True
             if done:
                 break
-        ep_out[i, k.EO_MEAN_REWARD] = total / done_steps
-        ep_out[i, k.EO_STEPS] = done_steps
-        ep_out[i, k.EO_SUCCESS] = 1.0 if succeeded else 0.0
-        ep_out[i, k.EO_EPSILON] = eps
+        k._episode_row(ep_out[i], total, done_steps, succeeded, eps)
     return OK, n_episodes, substeps, n_trans
 
 
