@@ -199,13 +199,18 @@ def free_disk(folder):  # folder: pathlib.Path -> (pathlib.Path, int | None)
 def check_trace_disk(folder, n_samples: int) -> None:  # folder: pathlib.Path
     """Refuse a streamed evaluation trace of ``n_samples`` 1 ms samples that would not fit
     in the free space of ``folder``'s file system: memory no longer bounds it."""
-    need = int(min(n_samples * EVAL_SAMPLE_BYTES, 2**62))
+    _check_disk(int(min(n_samples * EVAL_SAMPLE_BYTES, 2**62)), folder,
+                "this evaluation's trace", "lower --starts or --duration, or trace fewer "
+                "starts (--trace)")
+
+
+def _check_disk(need: int, folder, what: str, advice: str, purpose: str = "") -> None:
+    """Refuse ``need`` bytes that would not fit in the free space of ``folder``'s file
+    system, in one line naming ``what`` needs them (``purpose``: for what) and ``advice``."""
     where, free = free_disk(folder)
     if free is not None and need > free:
-        raise ResourceError(
-            f"this evaluation's trace needs about {human(need)} of disk, more than the "
-            f"{human(free)} free in {where}: lower --starts or --duration, or trace fewer "
-            "starts (--trace)")
+        raise ResourceError(f"{what} needs about {human(need)} of disk{purpose}, more than "
+                            f"the {human(free)} free in {where}: {advice}")
 
 
 def checkpoint_bytes(cfg) -> int:  # cfg: ExperimentConfig
@@ -220,10 +225,6 @@ def check_runs(cfg, n_episodes: int, n_runs: int, folder, what: str) -> None:
     ``cfg`` must fit in the free space of ``folder``'s file system (a sweep trial, a study
     cell, before it allocates anything)."""
     check(training_estimate(cfg, n_episodes), what)
-    need = checkpoint_bytes(cfg) * max(n_runs, 1)
-    where, free = free_disk(folder)
-    if free is not None and need > free:
-        raise ResourceError(
-            f"{what} needs about {human(need)} of disk for its checkpoints, more than the "
-            f"{human(free)} free in {where}: lower the table's bins (learning.n_bins, "
-            "learning.velocity_bins, learning.tool_bin_width) or sb3.buffer_size")
+    _check_disk(checkpoint_bytes(cfg) * max(n_runs, 1), folder, what,
+                "lower the table's bins (learning.n_bins, learning.velocity_bins, "
+                "learning.tool_bin_width) or sb3.buffer_size", " for its checkpoints")
