@@ -11,7 +11,8 @@ ranges; ``ExperimentConfig`` adds the cross-field rules), so a config built in P
 changed with ``dataclasses.replace``, is checked as strictly as a file.
 
 The package, one job a module: ``fields`` (a field's value: coercion and checks),
-``sections`` (the section dataclasses), ``experiment`` (``ExperimentConfig``: the
+``sections`` (the section dataclasses), ``spatial`` (``SpatialConfig``: a robot
+from its MJCF in 3-D, its sections and rules), ``experiment`` (``ExperimentConfig``: the
 cross-field rules, export, fingerprint), ``loading`` (files, presets, overrides,
 ``--explain``).  Everything is imported from here: ``from forcerl_cli.config import ...``.
 """
@@ -45,14 +46,16 @@ from forcerl_cli.config.sections import (
     SimParams,
     WallParams,
 )
+from forcerl_cli.config.spatial import SpatialConfig, is_spatial
 from forcerl_cli.errors import ConfigError, suggest
 
 __all__ = [
     "DEFAULT_PRESET", "FINGERPRINT_LEARNING_KEYS", "FINGERPRINT_SECTIONS", "MAX_INT",
     "SB3_SECTION", "SECTIONS", "TOP_LEVEL", "TOP_LEVEL_DOC", "ArmParams", "ConfigError",
     "ControlParams", "EpisodeParams", "EvaluationParams", "ExperimentConfig", "Factor",
-    "LearningParams", "PerturbationParams", "SimParams", "WallParams", "apply_overrides",
+    "LearningParams", "PerturbationParams", "SimParams", "SpatialConfig", "WallParams",
+    "apply_overrides",
     "explain", "field_types", "load_experiment", "name_problem", "parse_overrides",
-    "perturbation_problems", "preset_names", "preset_path", "read_yaml", "resolve_experiment",
-    "suggest",
+    "is_spatial", "perturbation_problems", "preset_names", "preset_path", "read_yaml",
+    "resolve_experiment", "suggest",
 ]

@@ -21,6 +21,8 @@ from forcerl_cli import safe_yaml
 from forcerl_cli.config.experiment import ExperimentConfig
 from forcerl_cli.config.fields import Factor
 from forcerl_cli.config.sections import SB3_SECTION, SECTIONS, TOP_LEVEL, TOP_LEVEL_DOC
+from forcerl_cli.config.sections import SECTIONS as PLANAR_SECTIONS
+from forcerl_cli.config.spatial import SPATIAL_SECTIONS, SpatialConfig, is_spatial_mapping
 from forcerl_cli.errors import ConfigError, suggest
 
 
@@ -45,6 +47,7 @@ def apply_overrides(raw: dict[str, Any], overrides: Iterable[str]) -> dict[str, 
     """Return a copy of ``raw`` with dotted ``key=value`` overrides applied."""
     raw = json.loads(json.dumps(raw, default=str)) if raw else {}
     problems = []
+    SECTIONS = SPATIAL_SECTIONS if is_spatial_mapping(raw) else PLANAR_SECTIONS  # noqa: N806
     for path, value, text in parse_overrides(overrides):
         if len(path) == 1:
             if path[0] in SECTIONS:
@@ -140,8 +143,9 @@ def preset_path(name: str) -> Path:
 def load_experiment(
     path_or_mapping: str | Path | Mapping[str, Any] | None = None,
     overrides: Iterable[str] = (),
-) -> ExperimentConfig:
-    """Load, override and validate an experiment.
+) -> ExperimentConfig | SpatialConfig:
+    """Load, override and validate an experiment (planar, or spatial: a file with a
+    ``scene`` section, ``config.spatial``).
 
     Parameters
     ----------
@@ -157,14 +161,34 @@ def load_experiment(
         path_or_mapping = resolve_experiment(path_or_mapping)
         raw, source = read_yaml(path_or_mapping), str(path_or_mapping)
     overrides = list(overrides)
+    if is_spatial_mapping(raw) and not isinstance(path_or_mapping, Mapping):
+        raw = _model_path_resolved(raw, Path(path_or_mapping).parent)  # the file's own
     raw = apply_overrides(raw, overrides)
     if "name" not in raw and not isinstance(path_or_mapping, Mapping):
         raw["name"] = Path(path_or_mapping).stem
+    kind: Any = ExperimentConfig
+    if is_spatial_mapping(raw):
+        kind = SpatialConfig
+        raw = _model_path_resolved(raw, None)  # an override's: from the working directory
     try:
-        return ExperimentConfig.from_mapping(raw, source=source)
+        return kind.from_mapping(raw, source=source)
     except ConfigError as exc:
         raise ConfigError([_blame_override(p, source, overrides) for p in exc.problems]
                           ) from None
+
+
+def _model_path_resolved(raw: dict[str, Any], base: Path | None) -> dict[str, Any]:
+    """``raw`` with a relative ``scene.model`` file made absolute: taken from the experiment
+    file's folder (``base``), else the working directory, so that a run folder's config.yaml
+    names the same file from wherever it is resumed."""
+    scene = raw.get("scene")
+    model = scene.get("model") if isinstance(scene, Mapping) else None
+    if not isinstance(model, str) or ":" in model.split("/")[0] or not model.endswith(".xml"):
+        return raw
+    path = Path(model).expanduser()
+    if not path.is_absolute():
+        path = (base or Path.cwd()) / path
+    return {**raw, "scene": {**scene, "model": str(path.resolve())}}
 
 
 def _blame_override(problem: str, source: str, overrides: list[str]) -> str:
