@@ -1,20 +1,27 @@
 """Hyperparameters of the Stable-Baselines3 learners (the ``sb3:`` section of an experiment).
 
 The keys are the keyword arguments of the algorithm's constructor (``inspect.signature`` of
-``stable_baselines3.DQN`` / ``PPO`` / ``A2C``), checked against its annotations: an unknown
-key gets the nearest valid one suggested, an ill-typed value one line naming what is
-allowed.  forcerl's own keys: ``n_envs`` (parallel environments of PPO and A2C) and
-``tensorboard`` (true: SB3's TensorBoard log in the run folder's ``tensorboard/``, which
-``resume`` continues; it needs the ``tensorboard`` package).  ``verbose`` is SB3's (0 silent,
-1 its training table, 2 also debug lines), printed on stderr so that stdout (``--json``)
-stays clean.  Keys that forcerl sets itself (``policy``, ``env``, ``seed``, ``device``,
-``tensorboard_log``, ...) are refused.
+``stable_baselines3.DQN`` / ``PPO`` / ``A2C`` / ``SAC`` / ``TD3``), checked against its
+annotations: an unknown key gets the nearest valid one suggested, an ill-typed value one
+line naming what is allowed.  forcerl's own keys: ``n_envs`` (parallel environments of PPO
+and A2C) and ``tensorboard`` (true: SB3's TensorBoard log in the run folder's
+``tensorboard/``, which ``resume`` continues; it needs the ``tensorboard`` package).
+``verbose`` is SB3's (0 silent, 1 its training table, 2 also debug lines), printed on
+stderr so that stdout (``--json``) stays clean.  Keys that forcerl sets itself
+(``policy``, ``env``, ``seed``, ``device``, ``tensorboard_log``, ...) are refused.
 
-``DEFAULTS`` are tuned for this task (6 steps of 0.5 s per episode, budgets of 1,000 to
-10,000 episodes = 6,000 to 60,000 environment steps).  Starting point: the rl-zoo3
+**Actions.**  DQN needs discrete actions (a force direction's index), SAC and TD3
+continuous ones (a Box(3) force of an experiment in space with ``control.actions:
+continuous``); PPO and A2C take either.  Any other pairing is one ``ConfigError`` naming
+``learning.algorithm``, its value and the algorithms the actions allow (``resolve``).
+
+``DEFAULTS`` are tuned for the planar task (6 steps of 0.5 s per episode, budgets of 1,000
+to 10,000 episodes = 6,000 to 60,000 environment steps).  Starting point: the rl-zoo3
 hyperparameters for CartPole-v1 (a short-horizon discrete-action task of similar size), with
 the horizon-dependent keys scaled to our budgets; then a small search on seeds 100-102 (not
-the table's seeds), documented in docs/deep-rl.md.
+the table's seeds), documented in docs/deep-rl.md.  SAC and TD3 have no planar task, and
+an experiment in space (``spatial=True``) starts every algorithm from SB3's own defaults
+(``SPATIAL_DEFAULTS``, empty until a measurement gives a reason to change one).
 
 Importing this module is cheap; Stable-Baselines3 is imported only to check a config that
 chooses one of its algorithms.  Without it installed, that config gets one line saying
@@ -33,7 +40,13 @@ from typing import Any
 
 from forcerl_cli.errors import ConfigError, suggest
 
-ALGORITHMS = ("dqn", "ppo", "a2c")
+ALGORITHMS = ("dqn", "ppo", "a2c", "sac", "td3")
+DISCRETE_ONLY = ("dqn",)
+"""algorithms whose action is an index (a force direction)"""
+CONTINUOUS_ONLY = ("sac", "td3")
+"""algorithms whose action is a Box (a force vector)"""
+TABLE = "q_learning"
+ACTIONS = ("discrete", "continuous")
 INSTALL_HINT = ("pip install -e '.[sb3]' (Stable-Baselines3 and a CPU torch: "
                 "pip install 'stable-baselines3>=2.9,<2.10' torch==2.13.0)")
 TENSORBOARD_HINT = "pip install -e '.[sb3]' (or pip install 'tensorboard>=2.22,<3')"
@@ -57,6 +70,8 @@ BOUNDS: dict[str, tuple[Callable[[float], bool], str]] = {
     "ent_coef": _NONNEGATIVE, "vf_coef": _NONNEGATIVE, "learning_starts": _NONNEGATIVE,
     "batch_size": _COUNT, "n_steps": _COUNT, "n_epochs": _COUNT, "buffer_size": _COUNT,
     "target_update_interval": _COUNT, "train_freq": _COUNT, "n_envs": _COUNT,
+    "policy_delay": _COUNT, "target_policy_noise": _NONNEGATIVE,
+    "target_noise_clip": _NONNEGATIVE,
     "gradient_steps": (lambda v: v >= 1 or v == -1, "must be >= 1 or -1 (as many as steps)"),
     "verbose": (lambda v: v in (0, 1, 2),
                 "must be 0 (silent), 1 (SB3's training table) or 2 (also debug lines)"),
@@ -98,7 +113,15 @@ DEFAULTS: dict[str, dict[str, Any]] = {
         "ent_coef": 0.01,
         "policy_kwargs": {"net_arch": [64, 64]},
     },
+    "sac": {},
+    "td3": {},
 }
+"""the planar task's defaults (SAC and TD3: SB3's own; they need the continuous actions
+that only an experiment in space has)"""
+SPATIAL_DEFAULTS: dict[str, dict[str, Any]] = {a: {} for a in ALGORITHMS}
+"""an experiment in space: SB3's own defaults for every algorithm"""
+_AUTO_KEYS = ("ent_coef", "target_entropy")
+"""SAC's keys that take a number or the text ``auto`` (``ent_coef`` also ``auto_<start>``)"""
 
 
 def algorithm_class(algorithm: str) -> type:
@@ -111,9 +134,40 @@ def algorithm_class(algorithm: str) -> type:
     return getattr(stable_baselines3, algorithm.upper())
 
 
-def resolve(algorithm: str, given: Mapping[str, Any], source: str = "<config>"
-            ) -> dict[str, Any]:
-    """The sb3 section with the defaults of ``algorithm`` filled in, or a ``ConfigError``."""
+def action_problem(algorithm: str, actions: str, spatial: bool) -> str | None:
+    """Why ``algorithm`` cannot act on ``actions`` (``discrete`` or ``continuous``), or None.
+    ``spatial``: an experiment in space (only there can actions be continuous)."""
+    need = _needs(algorithm)
+    if need is None or need == actions:
+        return None
+    fit = [a for a in (TABLE, *ALGORITHMS) if _needs(a) in (None, actions)]
+    where = ("control.actions: continuous, an experiment in space" if not spatial
+             else f"control.actions: {need}")
+    here = (f"this experiment's control.actions is {actions}" if spatial
+            else "a planar experiment's actions are discrete")
+    return (f"learning.algorithm = {algorithm!r}: {_name(algorithm)} needs {need} actions "
+            f"({where}); {here}: choose one of {', '.join(fit)}")
+
+
+def _needs(algorithm: str) -> str | None:
+    """The actions ``algorithm`` needs, or None if it takes either."""
+    if algorithm in CONTINUOUS_ONLY:
+        return "continuous"
+    return "discrete" if algorithm in DISCRETE_ONLY or algorithm == TABLE else None
+
+
+def _name(algorithm: str) -> str:
+    return "the Q-table" if algorithm == TABLE else algorithm.upper()
+
+
+def resolve(algorithm: str, given: Mapping[str, Any], source: str = "<config>", *,
+            spatial: bool = False, actions: str = "discrete") -> dict[str, Any]:
+    """The sb3 section with the defaults of ``algorithm`` filled in, or a ``ConfigError``.
+    ``spatial``: an experiment in space (``SPATIAL_DEFAULTS``), whose ``control.actions``
+    is ``actions``; a planar experiment's actions are discrete."""
+    why = action_problem(algorithm, actions, spatial)
+    if why:
+        raise ConfigError(f"{source}: {why}")
     if algorithm not in ALGORITHMS:
         if given:
             raise ConfigError(f"{source}: sb3 = {dict(given)!r}: hyperparameters of an SB3 "
@@ -127,12 +181,14 @@ def resolve(algorithm: str, given: Mapping[str, Any], source: str = "<config>"
         key = str(key)
         hint, unknown = _annotation(algorithm, params, key)
         if not unknown:
-            given[key] = value = _number_from_text(value, hint)
+            # SAC's "auto" keys take text too: a number spelled as text is still a number
+            given[key] = value = _number_from_text(value, float if key in _AUTO_KEYS else hint)
         if unknown:
             problems.append(f"{source}: sb3.{key} = {value!r}: {unknown}" if key in RESERVED
                             else f"{source}: {unknown}")
         else:
-            why = _type_problem(key, value, hint) or _bound_problem(key, value)
+            why = (_type_problem(key, value, hint) or _bound_problem(key, value)
+                   or _auto_problem(key, value))
             if why:
                 problems.append(f"{source}: sb3.{key} = {value!r}: {why}")
     if given.get("tensorboard") is True and not _tensorboard_installed():
@@ -140,7 +196,7 @@ def resolve(algorithm: str, given: Mapping[str, Any], source: str = "<config>"
                         f"installed: {TENSORBOARD_HINT}")
     if problems:
         raise ConfigError(problems)
-    out = {k: v for k, v in DEFAULTS[algorithm].items()}
+    out = dict((SPATIAL_DEFAULTS if spatial else DEFAULTS)[algorithm])
     out.update({str(k): v for k, v in given.items()})
     return out
 
@@ -168,6 +224,22 @@ def _tensorboard_installed() -> bool:
     except ImportError:
         return False
     return True
+
+
+def _auto_problem(key: str, value: Any) -> str | None:
+    """SAC's ``ent_coef`` and ``target_entropy`` as text: ``auto`` (``ent_coef`` also
+    ``auto_<start>``, a learned coefficient starting at that number > 0)."""
+    if key not in _AUTO_KEYS or not isinstance(value, str) or value == "auto":
+        return None
+    start = value.removeprefix("auto_") if key == "ent_coef" else None
+    try:
+        if start is not None and start != value and math.isfinite(float(start)) \
+                and float(start) > 0:
+            return None
+    except ValueError:
+        pass
+    return ("must be a number >= 0, auto or auto_<start> (a learned coefficient from "
+            "start > 0)" if key == "ent_coef" else "must be a number or auto")
 
 
 def _bound_problem(key: str, value: Any) -> str | None:

@@ -327,7 +327,10 @@ def _simulation_problems(cfg: ExperimentConfig) -> list[str]:
 
 def _learning_problems(cfg: ExperimentConfig) -> list[str]:
     lr, sim = cfg.learning, cfg.simulation
-    out = []
+    from forcerl_cli.sb3_params import action_problem
+
+    why = action_problem(lr.algorithm, "discrete", spatial=False)  # SAC, TD3: none here
+    out = [] if why is None else [why]
     if lr.velocity_bins == 1:
         out.append("learning.velocity_bins = 1: must be 0 (off) or >= 2")
     if lr.success_credit == "hold_start" and (lr.terminal not in ("terminal", "absorb")

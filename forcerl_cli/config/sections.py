@@ -129,9 +129,10 @@ class LearningParams(Section):
     algorithm: str = _f(
         "q_learning",
         "the learner: q_learning (the thesis's table) or a Stable-Baselines3 algorithm on the "
-        "Gymnasium environment (dqn, ppo, a2c; pip install -e '.[sb3]'), whose "
-        "hyperparameters come from the sb3 section",
-        choices=("q_learning", "dqn", "ppo", "a2c"),
+        "Gymnasium environment (dqn, ppo, a2c; sac and td3 need the continuous actions of "
+        "an experiment in space; pip install -e '.[sb3]'), whose hyperparameters come from "
+        "the sb3 section",
+        choices=("q_learning", "dqn", "ppo", "a2c", "sac", "td3"),
     )
     observation: str = _f(
         "discrete",

@@ -5,16 +5,25 @@ before any data is read, never with ``allow_pickle``) holds everything a run con
 from, so it is opened without running any code from the file:
 
 ===============================  ==========================================================
-``policy/<name>``                every tensor of ``model.policy.state_dict()`` (the networks,
-                                 DQN's target network)
-``optimizer/<i>/<key>``          the optimizer's state of parameter ``i`` (Adam's ``step``,
-                                 ``exp_avg``, ``exp_avg_sq``; RMSprop's ``square_avg``)
-``buffer/<field>``               DQN's replay buffer: ``observations``, ``next_observations``,
-                                 ``actions``, ``rewards``, ``dones``, ``timeouts``, the
-                                 filled rows only (all of them once it is full)
+``policy/<name>``                every tensor of ``model.policy.state_dict()`` (the networks:
+                                 DQN's target network; SAC's and TD3's ``actor``,
+                                 ``critic``, ``critic_target``, TD3's ``actor_target``)
+``optimizer/<i>/<key>``          the policy's optimizer's state of parameter ``i`` (DQN,
+                                 PPO, A2C: Adam's ``step``, ``exp_avg``, ``exp_avg_sq``;
+                                 RMSprop's ``square_avg``)
+``optimizer_actor/<i>/<key>``,   SAC's and TD3's two optimizers (Adam), the same keys
+``optimizer_critic/<i>/<key>``
+``optimizer_ent_coef/0/<key>``,  SAC's learned entropy coefficient (``ent_coef: auto``): its
+``extra/log_ent_coef``           optimizer's state and the log of the coefficient
+``buffer/<field>``               an off-policy agent's replay buffer (DQN, SAC, TD3):
+                                 ``observations``, ``next_observations``, ``actions`` (DQN:
+                                 the index; SAC, TD3: the Box action scaled to [-1, 1],
+                                 float32), ``rewards``, ``dones``, ``timeouts``, the filled
+                                 rows only (all of them once it is full)
 ``rng/torch``                    ``torch.get_rng_state()`` (uint8)
 ``rng/numpy``, ``rng/python``    the global numpy (MT19937 key) and Python generators
-                                 (SB3 draws DQN's exploration and the batches from numpy's)
+                                 (SB3 draws DQN's exploration and the batches from numpy's;
+                                 SAC's and TD3's warm-up actions from the action space's)
 ``ep_info``                      SB3's last episode returns and lengths (its logger's means)
 ``meta``                         JSON: ``format_version``, ``algorithm``, the fingerprint,
                                  ``episodes_done``, ``filtered``, ``filtered_heavy``,
@@ -30,7 +39,9 @@ Nothing else is stored: the algorithm, its hyperparameters, the spaces and the o
 settings are rebuilt from the run's validated ``config.yaml`` (``sb3.new_model``), and the
 arrays are loaded into that fresh model.  Every array read back is checked against the
 model built from the config: its name, dtype and shape, finite values, actions and
-discrete observations in range, flags 0 or 1 (``load_into``).
+discrete observations in range, flags 0 or 1 (``load_into``).  ``model_arrays`` and
+``load_into`` know nothing of forcerl's config (they are tested on Gymnasium's
+``Pendulum-v1``); ``save`` and ``read_meta`` add and check what ties a file to its run.
 
 The file is **self-describing**: it holds its own ``episodes_done`` and ``num_timesteps``,
 so a run is continued from the file, whatever run.json says.  The run folder writes the
@@ -60,6 +71,12 @@ from forcerl_cli.learners.qtable import changed_keys, resume_config
 
 CHECKPOINT_FILE = "sb3_checkpoint.npz"
 FORMAT_VERSION = 1
+_OPTIMIZERS = ("optimizer", "optimizer_actor", "optimizer_critic", "optimizer_ent_coef")
+"""the member prefix of each optimizer an SB3 agent may have (``_optimizers``)"""
+_EXTRA = ("log_ent_coef",)
+"""tensors of the algorithm outside the policy's state_dict (SAC's ``log_ent_coef``)"""
+_SCALED_BOUND = 1.0 + 1e-6
+"""a Box action in the replay buffer is scaled to [-1, 1] (float32 rounding allowed)"""
 _OPTIMIZER_KEYS = ("step", "exp_avg", "exp_avg_sq", "max_exp_avg_sq", "square_avg",
                    "momentum_buffer", "grad_avg")
 """the per-parameter state of torch's Adam and RMSprop (SB3's optimizers)"""
@@ -73,15 +90,51 @@ _META_FLOATS = ("filtered", "filtered_heavy", "progress_remaining")
 def save(path: Path, model: Any, cfg: ExperimentConfig, *, episodes_done: int,
          filtered: tuple[float, float]) -> None:
     """Write the checkpoint of ``model`` atomically (temporary file, fsync, rename)."""
+    arrays, meta = model_arrays(model)
+    meta = {"format_version": FORMAT_VERSION, "forcerl_version": __version__,
+            "algorithm": cfg.learning.algorithm, "config_fingerprint": cfg.fingerprint(),
+            "episodes_done": int(episodes_done), "filtered": float(filtered[0]),
+            "filtered_heavy": float(filtered[1])} | meta
+    arrays["meta"] = np.array(json.dumps(meta))
+    arrays["resume_config"] = np.array(json.dumps(resume_config(cfg), sort_keys=True))
+    with atomic_open(Path(path)) as f:
+        np.savez(f, **arrays)
+
+
+def _optimizers(model: Any) -> dict[str, Any]:
+    """The agent's optimizers by member prefix (``_OPTIMIZERS``): the policy's (DQN, PPO,
+    A2C), the actor's and the critic's (SAC, TD3), SAC's entropy coefficient's."""
+    out = {"optimizer": getattr(model.policy, "optimizer", None),
+           "optimizer_actor": getattr(getattr(model.policy, "actor", None), "optimizer", None),
+           "optimizer_critic": getattr(getattr(model.policy, "critic", None), "optimizer",
+                                       None),
+           "optimizer_ent_coef": getattr(model, "ent_coef_optimizer", None)}
+    return {k: v for k, v in out.items() if v is not None}
+
+
+def _extras(model: Any) -> dict[str, Any]:
+    """The agent's tensors outside its policy (``_EXTRA``) that it has."""
+    import torch
+
+    return {k: t for k in _EXTRA if torch.is_tensor(t := getattr(model, k, None))}
+
+
+def model_arrays(model: Any) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """Everything ``model`` continues from as arrays (the members of the module docstring
+    but ``meta`` and ``resume_config``) and its scalars (``meta``'s counters, buffer
+    position and generator states), whatever env it trains on."""
     import torch
 
     arrays: dict[str, np.ndarray] = {}
     for name, t in model.policy.state_dict().items():
         arrays[f"policy/{name}"] = t.detach().cpu().numpy()
-    for i, state in model.policy.optimizer.state_dict()["state"].items():
-        for key, value in state.items():
-            arrays[f"optimizer/{int(i)}/{key}"] = np.asarray(
-                value.detach().cpu().numpy() if torch.is_tensor(value) else value)
+    for prefix, opt in _optimizers(model).items():
+        for i, state in opt.state_dict()["state"].items():
+            for key, value in state.items():
+                arrays[f"{prefix}/{int(i)}/{key}"] = np.asarray(
+                    value.detach().cpu().numpy() if torch.is_tensor(value) else value)
+    for name, t in _extras(model).items():
+        arrays[f"extra/{name}"] = t.detach().cpu().numpy().copy()
     buffer = getattr(model, "replay_buffer", None)
     pos = full = None
     if buffer is not None:
@@ -101,10 +154,7 @@ def save(path: Path, model: Any, cfg: ExperimentConfig, *, episodes_done: int,
                                   for e in ep_info], dtype=np.float64).reshape(-1, 3)
     env = model.get_env()
     meta = {
-        "format_version": FORMAT_VERSION, "forcerl_version": __version__,
-        "algorithm": cfg.learning.algorithm, "config_fingerprint": cfg.fingerprint(),
-        "episodes_done": int(episodes_done), "filtered": float(filtered[0]),
-        "filtered_heavy": float(filtered[1]), "num_timesteps": int(model.num_timesteps),
+        "num_timesteps": int(model.num_timesteps),
         "n_updates": int(model._n_updates), "episode_num": int(model._episode_num),
         "n_calls": _opt_int(getattr(model, "_n_calls", None)),
         "exploration_rate": _opt_float(getattr(model, "exploration_rate", None)),
@@ -118,10 +168,7 @@ def save(path: Path, model: Any, cfg: ExperimentConfig, *, episodes_done: int,
         "env_rngs": [g.bit_generator.state for g in env.get_attr("np_random")]
         if env is not None else None,
     }
-    arrays["meta"] = np.array(json.dumps(meta))
-    arrays["resume_config"] = np.array(json.dumps(resume_config(cfg), sort_keys=True))
-    with atomic_open(Path(path)) as f:
-        np.savez(f, **arrays)
+    return arrays, meta
 
 
 def _opt_int(v: Any) -> int | None:
@@ -178,11 +225,11 @@ def _need(path: Path, meta: dict[str, Any], key: str, ok: Any, what: str) -> Non
         raise CheckpointError(f"{path}: meta {key} = {meta.get(key)!r}: expected {what}")
 
 
-def load_into(path: Path, model: Any, cfg: ExperimentConfig, meta: dict[str, Any], *,
-              training: bool) -> None:
+def load_into(path: Path, model: Any, meta: dict[str, Any], *, training: bool) -> None:
     """Load the arrays of a checked checkpoint into ``model``, a fresh model built from the
-    run's config.  ``training``: the optimizer, the replay buffer, the counters and the
-    random generators too (a resume); else the policy alone (an evaluation)."""
+    run's config; ``meta``: its checked scalars (``read_meta``).  ``training``: the
+    optimizers, the replay buffer, the counters and the random generators too (a resume);
+    else the policy alone (an evaluation)."""
     import torch
 
     path = Path(path)
@@ -193,7 +240,15 @@ def load_into(path: Path, model: Any, cfg: ExperimentConfig, meta: dict[str, Any
     _no_strangers(path, names, "policy/", want)
     buffer = getattr(model, "replay_buffer", None) if training else None
     if training:
-        want |= _optimizer_members(path, names, model)
+        for prefix, opt in _optimizers(model).items():
+            want |= _optimizer_members(path, names, prefix, opt)
+        extras = _extras(model)
+        want |= {f"extra/{k}": (_np_dtype(t), tuple(t.shape)) for k, t in extras.items()}
+        _no_strangers(path, names, "extra/", want)
+        stray = sorted(n for n in names if n.split("/")[0] in _OPTIMIZERS and n not in want)
+        if stray:
+            raise CheckpointError(f"{path}: {stray[0]} is not a part of the optimizers the "
+                                  "run's config builds")
         want |= _buffer_members(path, names, buffer, meta, int(meta["num_timesteps"]))
         want |= {"rng/torch": (np.dtype(np.uint8), tuple(torch.get_rng_state().shape)),
                  "rng/numpy": (np.dtype(np.uint32), (624,)),
@@ -218,9 +273,13 @@ def load_into(path: Path, model: Any, cfg: ExperimentConfig, meta: dict[str, Any
         data[f"policy/{k}"])) for k in policy}, strict=True)
     if not training:
         return
-    _load_optimizer(path, model, data)
+    for prefix, opt in _optimizers(model).items():
+        _load_optimizer(path, prefix, opt, data)
+    with torch.no_grad():
+        for k, t in extras.items():
+            t.copy_(torch.from_numpy(np.array(data[f"extra/{k}"])))
     if buffer is not None:
-        _load_buffer(path, buffer, data, meta, cfg)
+        _load_buffer(path, buffer, data, meta)
     _restore_counters(path, model, meta)
     _restore_rngs(path, model, data, meta)
 
@@ -263,40 +322,40 @@ def _rows(path: Path, names: set[str], key: str, width: int) -> int:
     return int(shape[0])
 
 
-def _optimizer_members(path: Path, names: set[str], model: Any
+def _optimizer_members(path: Path, names: set[str], prefix: str, opt: Any
                        ) -> dict[str, tuple[np.dtype, tuple[int, ...]]]:
-    """The optimizer's state members present, each checked against its parameter: the
-    same keys for every parameter (none before the first update), ``step`` a scalar."""
-    params = [p for g in model.policy.optimizer.param_groups for p in g["params"]]
+    """The state members of the optimizer ``opt`` (stored under ``prefix``) present, each
+    checked against its parameter: the same keys for every parameter (none before the
+    first update), ``step`` a scalar."""
+    params = [p for g in opt.param_groups for p in g["params"]]
     found: dict[int, set[str]] = {}
     for n in names:
-        if not n.startswith("optimizer/"):
+        if not n.startswith(f"{prefix}/"):
             continue
         parts = n.split("/")
         if len(parts) != 3 or not parts[1].isdigit() or int(parts[1]) >= len(params) \
                 or parts[2] not in _OPTIMIZER_KEYS:
-            raise CheckpointError(f"{path}: {n} is not a part of the optimizer the run's "
+            raise CheckpointError(f"{path}: {n} is not a part of the optimizers the run's "
                                   "config builds")
         found.setdefault(int(parts[1]), set()).add(parts[2])
     if found and (len(found) != len(params) or len({frozenset(v) for v in found.values()}) != 1
                   or "step" not in next(iter(found.values()))):
-        raise CheckpointError(f"{path}: the optimizer's state covers {len(found)} of "
+        raise CheckpointError(f"{path}: the state of {prefix} covers {len(found)} of "
                               f"{len(params)} parameters unevenly")
     out = {}
     for i, keys in found.items():
         p = params[i]
         for k in keys:
-            out[f"optimizer/{i}/{k}"] = (_np_dtype(p), () if k == "step" else tuple(p.shape))
+            out[f"{prefix}/{i}/{k}"] = (_np_dtype(p), () if k == "step" else tuple(p.shape))
     return out
 
 
-def _load_optimizer(path: Path, model: Any, data: dict[str, np.ndarray]) -> None:
+def _load_optimizer(path: Path, prefix: str, opt: Any, data: dict[str, np.ndarray]) -> None:
     import torch
 
-    opt = model.policy.optimizer
     state: dict[int, dict[str, Any]] = {}
     for k, arr in data.items():
-        if k.startswith("optimizer/"):
+        if k.startswith(f"{prefix}/"):
             _, i, key = k.split("/")
             if key == "step" and not float(arr) >= 0:
                 raise CheckpointError(f"{path}: {k} = {float(arr)}: expected >= 0")
@@ -305,7 +364,7 @@ def _load_optimizer(path: Path, model: Any, data: dict[str, np.ndarray]) -> None
     try:
         opt.load_state_dict({"state": state, "param_groups": current["param_groups"]})
     except (ValueError, RuntimeError, KeyError) as exc:
-        raise CheckpointError(f"{path}: the optimizer's state does not fit ({exc})") from None
+        raise CheckpointError(f"{path}: the state of {prefix} does not fit ({exc})") from None
 
 
 def _buffer_members(path: Path, names: set[str], buffer: Any, meta: dict[str, Any],
@@ -335,14 +394,18 @@ def _buffer_members(path: Path, names: set[str], buffer: Any, meta: dict[str, An
     return want
 
 
-def _load_buffer(path: Path, buffer: Any, data: dict[str, np.ndarray], meta: dict[str, Any],
-                 cfg: ExperimentConfig) -> None:
+def _load_buffer(path: Path, buffer: Any, data: dict[str, np.ndarray], meta: dict[str, Any]
+                 ) -> None:
     from gymnasium import spaces
 
-    n_actions = cfg.control.n_actions
-    acts = data["buffer/actions"]
-    if acts.size and (acts.min() < 0 or acts.max() >= n_actions):
-        raise CheckpointError(f"{path}: buffer/actions outside [0, {n_actions})")
+    acts, space = data["buffer/actions"], buffer.action_space
+    if isinstance(space, spaces.Discrete):
+        n_actions = int(space.n)
+        if acts.size and (acts.min() < 0 or acts.max() >= n_actions):
+            raise CheckpointError(f"{path}: buffer/actions outside [0, {n_actions})")
+    elif acts.size and np.abs(acts).max() > _SCALED_BOUND:
+        raise CheckpointError(f"{path}: buffer/actions outside [-1, 1] (a Box action is "
+                              "stored scaled)")
     if isinstance(buffer.observation_space, spaces.Discrete):
         n = int(buffer.observation_space.n)
         for k in ("buffer/observations", "buffer/next_observations"):

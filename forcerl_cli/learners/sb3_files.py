@@ -123,7 +123,7 @@ def load_model(run_dir: Path, cfg: ExperimentConfig, info: dict[str, Any], env: 
     sb3_module()
     if info.get("format") == "npz":
         model = new_model(cfg, run_log, env=env if env is not None else make_env(cfg, cfg.seed))
-        sb3_checkpoint.load_into(run_dir / CHECKPOINT_FILE, model, cfg, info["checkpoint_meta"],
+        sb3_checkpoint.load_into(run_dir / CHECKPOINT_FILE, model, info["checkpoint_meta"],
                                  training=env is not None)
         return model
     if info.get("format") != "pickle":
