@@ -93,10 +93,11 @@ RESERVED = ("nominal", ALL)
 """condition names a combination cannot take"""
 
 
-def load_suite(path: str | Path | None = None) -> Suite:
+def load_suite(path: str | Path | None = None, names: list[str] | None = None) -> Suite:
     """Read (``config.read_yaml``, the safe loader) and check a suite file (default: the
-    suite shipped with forcerl).  The levels' ranges are checked against an experiment by
-    ``check_suite``."""
+    suite shipped with forcerl).  ``names``: the factors a suite may name (default: the
+    planar experiment's; a spatial one's: ``evaluation.spatial.factor_names``).  The levels'
+    ranges are checked against an experiment by ``check_suite``."""
     path = default_suite_path() if path is None else Path(path)
     raw = read_yaml(path, holds=SUITE_HOLDS, kind="suite file")
     factors_raw, combos_raw = raw.get("factors", {}), raw.get("combinations", {})
@@ -105,7 +106,7 @@ def load_suite(path: str | Path | None = None) -> Suite:
         raise ConfigError(f"{path}: a suite is a mapping with 'factors': "
                           "{perturbation_key: [level, ...], ...} and/or 'combinations': "
                           "{NAME: {perturbation_key: level, ...}, ...}")
-    names = _factor_names()
+    names = _factor_names() if names is None else names
     factors, combinations, problems = {}, {}, []
     for key, levels in factors_raw.items():
         try:
@@ -164,7 +165,7 @@ def _combination(path: Path, name: Any, levels: Any, names: list[str]) -> dict[s
     return {k: float(v) for k, v in levels.items()}
 
 
-def check_suite(cfg: ExperimentConfig, suite: Suite) -> None:
+def check_suite(cfg: Any, suite: Suite) -> None:
     """Every level, combination and the all-at-once ranges must be a valid perturbation of
     ``cfg`` (its ranges: ``config.PerturbationParams``); every problem at once."""
     problems: list[str] = []
@@ -179,11 +180,11 @@ def check_suite(cfg: ExperimentConfig, suite: Suite) -> None:
         raise ConfigError(problems)
 
 
-def condition_config(cfg: ExperimentConfig, suite: Suite,
-                     condition: Condition) -> ExperimentConfig:
-    """``cfg`` without its own perturbation, under ``condition`` (ALL: every factor of the
-    suite as the range of its levels); validated like a config file."""
-    base = dataclasses.replace(cfg, perturbation=PerturbationParams())
+def condition_config(cfg: Any, suite: Suite, condition: Condition) -> Any:
+    """``cfg`` (an ``ExperimentConfig`` or a ``SpatialConfig``) without its own perturbation,
+    under ``condition`` (ALL: every factor of the suite as the range of its levels);
+    validated like a config file."""
+    base = dataclasses.replace(cfg, perturbation=type(cfg.perturbation)())
     if condition.kind == "nominal":
         return base
     where = f"suite {suite.name}" + {"combination": f": combination {condition.name}",
@@ -199,7 +200,7 @@ def condition_config(cfg: ExperimentConfig, suite: Suite,
             out = at_levels(base, levels)
     except ConfigError as exc:
         raise ConfigError([f"{where}: {p}" for p in exc.problems]) from None
-    return ExperimentConfig.from_mapping(out.to_mapping(), source=where)
+    return type(cfg).from_mapping(out.to_mapping(), source=where)
 
 
 # -- policies ---------------------------------------------------------------------------------

@@ -417,6 +417,27 @@ def _check_run_folder(path: Path) -> None:
                               f"{hint}")
 
 
+def mixed_budgets(group: Path, runs: list[Path], allowed: bool) -> bool:
+    """The seeds of ``group`` trained different numbers of episodes (from run.json, tables
+    and SB3 runs alike): refused unless ``allowed`` (``allow_mixed_budgets``)."""
+    from forcerl_cli.io import storage
+
+    budgets = {}
+    for run in runs:
+        info = storage.read_run_json(run)
+        # an SB3 run with n_envs copies may end a few episodes past its budget
+        budgets[int(info.get("seed", len(budgets)))] = int(
+            info.get("episodes_budget", info.get("episodes_done", 0)))
+    mixed = len(set(budgets.values())) > 1
+    if mixed and not allowed:
+        shown = ", ".join(f"seed {s}: {n}" for s, n in budgets.items())
+        raise EvaluationError(f"{group}: the seeds trained different numbers of episodes "
+                              f"({shown}); resume the short ones, or pass "
+                              "allow_mixed_budgets to average them anyway",
+                              also=("allow_mixed_budgets",))
+    return mixed
+
+
 def _evaluate_group(req: EvalRequest, group: Path) -> EvalReport:
     from forcerl_cli.io import storage
 
@@ -428,19 +449,7 @@ def _evaluate_group(req: EvalRequest, group: Path) -> EvalReport:
     per_seed: dict[int, EvaluationResult] = {}
     cfg0 = None
     rows: list[SeedRow] = []
-    budgets = {}
-    for run in runs:  # episodes trained per seed, from run.json (tables and SB3 runs alike)
-        info = storage.read_run_json(run)
-        # an SB3 run with n_envs copies may end a few episodes past its budget
-        budgets[int(info.get("seed", len(budgets)))] = int(
-            info.get("episodes_budget", info.get("episodes_done", 0)))
-    mixed = len(set(budgets.values())) > 1
-    if mixed and not req.allow_mixed_budgets:
-        shown = ", ".join(f"seed {s}: {n}" for s, n in budgets.items())
-        raise EvaluationError(f"{group}: the seeds trained different numbers of episodes "
-                              f"({shown}); resume the short ones, or pass "
-                              "allow_mixed_budgets to average them anyway",
-                              also=("allow_mixed_budgets",))
+    mixed = mixed_budgets(group, runs, req.allow_mixed_budgets)
     for run in runs:
         cfg, policy, _, (r,), done = _evaluate_run(req, run)
         if cfg0 is None:

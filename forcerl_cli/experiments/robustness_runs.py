@@ -16,6 +16,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -23,6 +24,7 @@ from typing import Any
 from forcerl_cli.config import ExperimentConfig
 from forcerl_cli.errors import EvaluationError
 from forcerl_cli.evaluation.robustness import (
+    ConditionResult,
     EnvEvaluator,
     Evaluator,
     Suite,
@@ -115,10 +117,13 @@ def load_target(target: Path, budget: Budget = Budget(), trust_pickles: bool = F
     return Target(target, loaded)
 
 
-def evaluate_target(target: Target, suite: Suite, label: str | None = None) -> Column:
+def evaluate_target(target: Target, suite: Suite, label: str | None = None,
+                    runner: Callable[..., list[ConditionResult]] = evaluate_suite) -> Column:
     """A run (Wilson intervals) or a seed group (mean of seeds, t-intervals), with the
-    worst seed of each condition (the lowest seed number among equals)."""
-    per_run = [evaluate_suite(cfg, policy, suite) for _, cfg, policy in target.runs]
+    worst seed of each condition (the lowest seed number among equals).  ``runner(cfg,
+    policy, suite)`` evaluates one run's policy under the suite (a spatial run's:
+    ``evaluation.spatial.evaluate_spatial_suite``)."""
+    per_run = [runner(cfg, policy, suite) for _, cfg, policy in target.runs]
     seeds = [seed for seed, _, _ in target.runs]
     conds = []
     for i, c in enumerate(per_run[0]):
@@ -177,19 +182,34 @@ def run_robustness(targets: list[Path], suite_path: Path | None = None,
                    trust_pickles: bool = False) -> tuple[dict[str, Any], str, Path]:
     """Evaluate every target; write the summary, table and figure; return them.  The suite
     is checked against every run's experiment before any is evaluated."""
-    from forcerl_cli.viz.robustness_figure import success_vs_level
+    check_targets(targets)
+    suite = load_suite(suite_path)
+    loaded = [load_target(t, budget, trust_pickles) for t in targets]
+    return robustness_of(loaded, suite, out_dir, budget)
 
+
+def check_targets(targets: list[Path]) -> None:
+    """At least one target, each an existing folder."""
     if not targets:
         raise EvaluationError("robustness: give at least one run folder or seed group")
     for t in targets:
         if not Path(t).is_dir():
             raise EvaluationError(f"{t}: no such run folder or seed group")
-    suite = load_suite(suite_path)
-    loaded = [load_target(t, budget, trust_pickles) for t in targets]
+
+
+def robustness_of(loaded: list[Target], suite: Suite, out_dir: Path | None = None,
+                  budget: Budget = Budget(),
+                  runner: Callable[..., list[ConditionResult]] = evaluate_suite
+                  ) -> tuple[dict[str, Any], str, Path]:
+    """The loaded targets under ``suite`` (``runner``: ``evaluate_target``'s), written as
+    ``run_robustness`` writes them."""
+    from forcerl_cli.viz.robustness_figure import success_vs_level
+
+    targets = [t.path for t in loaded]
     for target in loaded:
         for _, cfg, _ in target.runs:
             check_suite(cfg, suite)
-    columns = [evaluate_target(t, suite) for t in loaded]
+    columns = [evaluate_target(t, suite, runner=runner) for t in loaded]
     labels = [c.label for c in columns]
     if len(set(labels)) < len(labels):
         columns = [Column(f"{c.label} ({Path(t).name})", c.conditions, c.seeds)
