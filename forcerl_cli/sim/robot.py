@@ -50,7 +50,7 @@ _JOINT_KINDS = {
 }
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # identity: its spec and arrays do not compare
 class Robot:
     """A robot loaded from its MJCF, ready for a scene to add to.
 
