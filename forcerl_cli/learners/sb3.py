@@ -1,4 +1,5 @@
-"""Stable-Baselines3 agents (DQN, PPO, A2C) on ``envs.WallPushEnv`` behind the learner seam.
+"""Stable-Baselines3 agents behind the learner seam: DQN, PPO and A2C on ``envs.WallPushEnv``;
+on a spatial experiment's ``envs.spatial.SpatialEnv`` also SAC and TD3 (continuous actions).
 
 The same run folder as a table's (``runs.folder``), with the SB3 agent in place of
 ``qtable.npz``:
@@ -8,8 +9,8 @@ sb3_checkpoint.npz     the agent as plain arrays, no pickle (``sb3_checkpoint``)
                        weights, optimizer state, counters, random generators and
                        DQN's replay buffer; the rest is rebuilt from config.yaml
 episodes.csv           one row per training episode, the table's columns (epsilon:
-                       DQN's exploration rate; 0 for PPO and A2C, which sample their
-                       policy)
+                       DQN's exploration rate; 0 for PPO, A2C, SAC and TD3, which
+                       explore by their own noise)
 tensorboard/           with ``sb3.tensorboard: true``: SB3's TensorBoard log, one run
                        ``<ALGO>_1`` that ``resume`` continues (same folder, env-step axis)
 =====================  ===========================================================
@@ -55,13 +56,20 @@ from typing import Any
 
 import numpy as np
 
-from forcerl_cli.config import ExperimentConfig
+from forcerl_cli.config import ExperimentConfig, is_spatial
 from forcerl_cli.errors import SimulationError
 from forcerl_cli.learners import sb3_checkpoint
 from forcerl_cli.learners.base import Chunk, EpisodeFilter, episode_rows
 from forcerl_cli.learners.sb3_checkpoint import CHECKPOINT_FILE
 from forcerl_cli.learners.sb3_files import load_model, remove_pickles
-from forcerl_cli.learners.sb3_model import make_env, new_model, sb3_output, tensorboard_dir
+from forcerl_cli.learners.sb3_model import (
+    make_env,
+    new_model,
+    sb3_output,
+    spatial_act,
+    substeps_per_step,
+    tensorboard_dir,
+)
 
 __all__ = ["SB3Learner", "make_env", "new_model"]
 
@@ -92,7 +100,7 @@ class SB3Learner:
 
     @property
     def substeps(self) -> int:
-        return self.env_steps * self.cfg.simulation.substeps_per_step
+        return self.env_steps * substeps_per_step(self.cfg)
 
     @property
     def filtered(self) -> tuple[float, float]:
@@ -134,7 +142,7 @@ class SB3Learner:
         bonus = self.cfg.learning.success_bonus
         rows = []
         for i, d in enumerate(dones):
-            success = bool(infos[i].get("success"))
+            success = bool(infos[i].get("success", infos[i].get("is_success")))
             acc[i] += (rewards[i] - (bonus if success else 0.0), 1)
             if d:
                 self._done += 1
@@ -146,9 +154,10 @@ class SB3Learner:
                 self.model.logger.record("rollout/success_rate", float(np.mean(self._recent)))
                 acc[i] = 0.0
             if infos[i].get("blown_up"):
+                lower = "scene.contact_stiffness" if is_spatial(self.cfg) else "wall.stiffness"
                 raise SimulationError(
                     f"the simulation blew up in episode {self._done + 1}: lower "
-                    f"wall.stiffness or simulation.dt (= {self.cfg.simulation.dt:g} s)")
+                    f"{lower} or simulation.dt (= {self.cfg.simulation.dt:g} s)")
         return rows
 
     def save(self, folder: Path) -> dict[str, Any]:
@@ -162,11 +171,27 @@ class SB3Learner:
         return remove_pickles(folder)
 
     def greedy_successes(self, n_starts: int | None) -> tuple[int, int]:
+        if is_spatial(self.cfg):
+            result = self.greedy_result(n_starts or self.cfg.evaluation.eval_starts)
+            return result.successes, result.n_starts
         if self._probe is None:
             from forcerl_cli.evaluation.during_training import ModelProbe
 
             self._probe = ModelProbe(self.cfg, n_starts)
         return self._probe.successes(self.model), len(self._probe.starts)
+
+    def greedy_result(self, n_starts: int | None) -> Any:
+        """The greedy policy through the test protocol: ``any_policy.evaluate_policy`` on
+        the planar env, ``evaluation.spatial.evaluate_spatial_policy`` on a spatial one."""
+        if is_spatial(self.cfg):
+            from forcerl_cli.evaluation.spatial import evaluate_spatial_policy
+
+            return evaluate_spatial_policy(self.cfg, spatial_act(self.cfg, self.model),
+                                           n_starts, name="greedy")
+        from forcerl_cli.evaluation.any_policy import evaluate_policy
+
+        return evaluate_policy(self.cfg, self.model, observation=self.cfg.learning.observation,
+                               n_starts=n_starts, name="greedy")
 
     def note_evaluation(self, row: dict[str, Any]) -> None:
         for key in ("success_rate", "ci_low", "ci_high", "episode"):  # as SB3's EvalCallback

@@ -25,7 +25,13 @@ from forcerl_cli.errors import CheckpointError, ConfigError
 from forcerl_cli.io import storage
 from forcerl_cli.learners import sb3_checkpoint
 from forcerl_cli.learners.sb3_checkpoint import CHECKPOINT_FILE
-from forcerl_cli.learners.sb3_model import make_env, new_model, sb3_module, sb3_output
+from forcerl_cli.learners.sb3_model import (
+    make_env,
+    new_model,
+    sb3_module,
+    sb3_output,
+    substeps_per_step,
+)
 
 MODEL_FILE = "model.zip"
 REPLAY_FILE = "replay_buffer.pkl"
@@ -82,7 +88,7 @@ def load_sb3_run(run_dir: Path, trust_pickles: bool = False
         info = info | {"format": "npz", "episodes_done": meta["episodes_done"],
                        "env_steps": meta["num_timesteps"], "filtered": meta["filtered"],
                        "filtered_heavy": meta["filtered_heavy"],
-                       "substeps": meta["num_timesteps"] * cfg.simulation.substeps_per_step,
+                       "substeps": meta["num_timesteps"] * substeps_per_step(cfg),
                        "checkpoint_meta": meta}
     else:
         _check_pickles(run_dir, info, trust_pickles)

@@ -2,7 +2,10 @@
 
 Everything an SB3 model needs besides its arrays (the algorithm, its hyperparameters, the
 spaces, the optimizer's settings) comes from the config here; a checkpoint
-(``sb3_checkpoint``) then fills in the arrays.
+(``sb3_checkpoint``) then fills in the arrays.  A planar experiment's env is
+``envs.WallPushEnv``, a spatial one's ``envs.spatial.SpatialEnv`` (``make_env`` branches on
+``config.is_spatial``), whose greedy policy ``spatial_act`` turns into the spatial test
+protocol's (``evaluation.spatial``).
 """
 
 from __future__ import annotations
@@ -12,7 +15,9 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from forcerl_cli.config import ExperimentConfig
+import numpy as np
+
+from forcerl_cli.config import ExperimentConfig, is_spatial
 from forcerl_cli.errors import ConfigError
 
 TENSORBOARD_DIR = "tensorboard"
@@ -31,17 +36,53 @@ def sb3_module() -> Any:
 
 
 def make_env(cfg: ExperimentConfig, seed: int) -> Any:
-    """The SB3 vector env: ``sb3.n_envs`` copies of ``WallPushEnv``, seeded seed, seed+1, ..."""
+    """The SB3 vector env: ``sb3.n_envs`` copies of ``WallPushEnv`` (a spatial experiment:
+    ``SpatialEnv``), seeded seed, seed+1, ..."""
     from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor
 
-    from forcerl_cli.envs import WallPushEnv
-
     n = int(cfg.sb3.get("n_envs", 1))
-    obs = cfg.learning.observation
-    env = VecMonitor(DummyVecEnv([lambda: WallPushEnv(cfg, observation=obs)
-                                  for _ in range(n)]))  # episode returns for SB3's logger
+    if is_spatial(cfg):
+        from forcerl_cli.envs.spatial import SpatialEnv
+
+        ranged = cfg.perturbation.randomised
+        if ranged:
+            value = getattr(cfg.perturbation, ranged[0]).as_yaml()
+            raise ConfigError(f"perturbation.{ranged[0]} = {value!r}: an SB3 agent on a "
+                              "spatial experiment trains on fixed values (give one value; "
+                              "ranges per episode: learning.algorithm q_learning)")
+        factory: Any = lambda: SpatialEnv(cfg)  # noqa: E731
+    else:
+        from forcerl_cli.envs import WallPushEnv
+
+        obs = cfg.learning.observation
+        factory = lambda: WallPushEnv(cfg, observation=obs)  # noqa: E731
+    env = VecMonitor(DummyVecEnv([factory for _ in range(n)]))  # returns for SB3's logger
     env.seed(seed)
     return env
+
+
+def substeps_per_step(cfg: ExperimentConfig) -> int:
+    """Physics substeps per env step, planar or spatial."""
+    sim: Any = cfg.simulation
+    return int(sim.substeps if is_spatial(cfg) else sim.substeps_per_step)
+
+
+def spatial_act(cfg: Any, model: Any) -> Any:
+    """The greedy (deterministic) policy of ``model`` on a spatial experiment ``cfg``, as the
+    spatial test protocol calls it: observations (n, n_obs) -> direction indices (n,) or
+    forces (n, 3) [N], a continuous action scaled as the env scales it
+    (``envs.spatial.forces``)."""
+    from forcerl_cli.envs.spatial import forces
+
+    continuous, force = cfg.control.actions == "continuous", cfg.control.force
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        a, _ = model.predict(np.asarray(obs, dtype=np.float32), deterministic=True)
+        if continuous:
+            return forces(a, len(obs), force)
+        return np.asarray(a, dtype=np.int64).reshape(len(obs))
+
+    return act
 
 
 def tensorboard_dir(cfg: ExperimentConfig, run_dir: Path | None) -> str | None:

@@ -1,0 +1,141 @@
+"""The learners side by side on a spatial experiment, each trained through the CLI.
+
+Every learner is ``forcerl train EXPERIMENT learning.algorithm=ALGO`` (with
+``control.actions`` set for it) on each seed, with the greedy evaluation during training
+every ``--eval-every`` episodes on ``--eval-starts`` starts (``evaluations.csv``: success
+against env steps and wall time), then ``forcerl evaluate RUN --starts N`` on the
+experiment's evaluation starts (``evaluation.seed``, the same for every learner).  The SB3
+agents keep SB3's own defaults (an experiment in space: ``sb3_params.SPATIAL_DEFAULTS``);
+``--set`` adds overrides for every learner.
+
+A learner is ``ALGO`` or ``ALGO:ACTIONS`` (``discrete`` or ``continuous``); the table
+(``q_learning``) and DQN act on discrete directions, SAC and TD3 on continuous forces,
+PPO and A2C on either (default: discrete).
+
+    python benchmarks/spatial_learners.py --learners q_learning,sac,td3,ppo --seeds 0,1 \\
+        --episodes 2000 --eval-every 250
+    python benchmarks/spatial_learners.py --experiment panda-surface --learners sac \\
+        --seeds 10,11,12 --episodes 1000
+
+The table: per learner and seed, the greedy success at each evaluation point (its env
+steps), the final success on the full evaluation starts, and the env steps and training
+seconds at which the in-training evaluation first reached 50 / 80 / 95 %; then each
+learner's mean and worst seed.  ``--json FILE`` writes the rows.  Wall times taken while
+other jobs share the machine say so in the output's first line (``--note``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+THRESHOLDS = (0.5, 0.8, 0.95)
+DEFAULT_ACTIONS = {"q_learning": "discrete", "dqn": "discrete", "ppo": "discrete",
+                   "a2c": "discrete", "sac": "continuous", "td3": "continuous"}
+
+
+def forcerl(*args: Any) -> dict[str, Any]:
+    """Run the CLI with ``--json``; its summary, or exit with its error line."""
+    cmd = [sys.executable, "-m", "forcerl_cli", *map(str, args), "--json"]
+    res = subprocess.run(cmd, capture_output=True, text=True)
+    if res.returncode != 0:
+        sys.exit(f"{' '.join(cmd)}: {res.stderr.strip().splitlines()[-1:]}")
+    return json.loads(res.stdout)
+
+
+def learner(spec: str) -> tuple[str, str]:
+    algo, _, actions = spec.partition(":")
+    if algo not in DEFAULT_ACTIONS or actions not in ("", "discrete", "continuous"):
+        sys.exit(f"--learners {spec!r}: ALGO[:discrete|:continuous], ALGO one of "
+                 f"{', '.join(DEFAULT_ACTIONS)}")
+    return algo, actions or DEFAULT_ACTIONS[algo]
+
+
+def first_reach(ev: dict[str, Any], threshold: float) -> tuple[int | None, float | None]:
+    """(env steps, wall seconds) of the first evaluation at or above ``threshold``."""
+    for rate, steps, secs in zip(ev["success_rate"], ev["env_steps"], ev["wall_seconds"],
+                                 strict=True):
+        if rate >= threshold - 1e-12:
+            return int(steps), float(secs)
+    return None, None
+
+
+def measure(experiment: str, spec: str, seed: int, args: argparse.Namespace
+            ) -> dict[str, Any]:
+    from forcerl_cli.runs.evaluations import read_evaluations
+
+    algo, actions = learner(spec)
+    runs = Path(args.runs_dir) / f"{experiment}-{algo}-{actions}"
+    s = forcerl("train", experiment, f"learning.algorithm={algo}",
+                f"control.actions={actions}", *args.set, "--seed", seed, "-n", args.episodes,
+                "--eval-every", args.eval_every, "--eval-starts", args.eval_starts, "-q",
+                "--runs-dir", runs)
+    run = Path(s["run_dir"])
+    ev = read_evaluations(run)
+    final = forcerl("evaluate", run, "--starts", args.final_starts)
+    row: dict[str, Any] = {
+        "experiment": experiment, "learner": f"{algo}:{actions}", "seed": seed,
+        "episodes": int(s["episodes_done"]), "env_steps": int(s["env_steps"]),
+        "train_seconds": float(s.get("train_seconds", 0.0)),
+        "curve": [(int(n), float(r)) for n, r in zip(ev["env_steps"], ev["success_rate"],
+                                                     strict=True)],
+        "final": float(final["success_rate"]), "final_starts": int(final["n_starts"]),
+        "run_dir": str(run)}
+    for t in THRESHOLDS:
+        row[f"steps_{round(t * 100)}"], row[f"seconds_{round(t * 100)}"] = first_reach(ev, t)
+    print(json.dumps(row), file=sys.stderr, flush=True)
+    return row
+
+
+def _reach(row: dict[str, Any], t: float) -> str:
+    n, secs = row[f"steps_{round(t * 100)}"], row[f"seconds_{round(t * 100)}"]
+    return "-" if n is None else f"{n:,} / {secs:.0f} s"
+
+
+def table(rows: list[dict[str, Any]]) -> str:
+    head = ("| learner | seed | greedy success during training (env steps: rate) | final | "
+            + " | ".join(f"to {round(t * 100)} % (steps / s)" for t in THRESHOLDS) + " |")
+    out = [head, "|" + "---|" * (4 + len(THRESHOLDS))]
+    for r in rows:
+        curve = ", ".join(f"{n:,}: {rate:.2f}" for n, rate in r["curve"])
+        out.append(f"| {r['learner']} | {r['seed']} | {curve} | {r['final']:.1%} | "
+                   + " | ".join(_reach(r, t) for t in THRESHOLDS) + " |")
+    for name in dict.fromkeys(r["learner"] for r in rows):
+        mine = [r for r in rows if r["learner"] == name]
+        finals = [r["final"] for r in mine]
+        out.append(f"| {name} | mean of {len(mine)} | | {sum(finals) / len(finals):.1%} "
+                   f"(worst {min(finals):.1%}, seed {mine[finals.index(min(finals))]['seed']})"
+                   " |" + " |" * len(THRESHOLDS))
+    return "\n".join(out)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--experiment", default="panda")
+    ap.add_argument("--learners", default="q_learning,sac,td3,ppo")
+    ap.add_argument("--seeds", default="0,1")
+    ap.add_argument("--episodes", type=int, default=1000)
+    ap.add_argument("--eval-every", type=int, default=100)
+    ap.add_argument("--eval-starts", type=int, default=20)
+    ap.add_argument("--final-starts", type=int, default=100)
+    ap.add_argument("--set", nargs="*", default=[], help="key=value for every learner")
+    ap.add_argument("--runs-dir", default="runs/spatial-learners")
+    ap.add_argument("--note", default="", help="printed first, e.g. 'machine shared'")
+    ap.add_argument("--json", type=Path)
+    args = ap.parse_args(argv)
+    rows = [measure(args.experiment, spec, int(seed), args)
+            for spec in args.learners.split(",") for seed in args.seeds.split(",")]
+    if args.note:
+        print(args.note)
+    print(table(rows))
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
