@@ -13,6 +13,8 @@ import pytest
 mujoco = pytest.importorskip("mujoco", reason="the spatial task needs the extra: "
                              "pip install -e '.[mujoco]'")
 
+from clirun import invoke  # noqa: E402
+
 from forcerl_cli.errors import ConfigError  # noqa: E402
 from forcerl_cli.sim import robot as robot_module  # noqa: E402
 from forcerl_cli.sim.robot import load_robot  # noqa: E402
@@ -186,8 +188,7 @@ def _arm(tmp_path, bodies=HINGES, tail="", name="arm.xml"):
 def _one_line(exc_info, field):
     err = exc_info.value
     assert isinstance(err, ConfigError) and len(err.problems) == 1
-    assert "\n" not in err.problems[0] and err.field == field
-    assert err.problems[0].startswith(field)
+    assert "\n" not in err.problems[0] and err.problems[0].startswith(f"{field} = ")
     return err.problems[0]
 
 
@@ -272,3 +273,14 @@ def test_a_menagerie_robot_without_the_package_says_how_to_install_it(monkeypatc
     with pytest.raises(ConfigError) as e:
         load_robot("menagerie:franka_emika_panda", "attachment_site")
     assert "pip install mujoco-menagerie" in _one_line(e, "scene.model")
+
+
+def test_the_command_line_shows_a_bad_model_as_one_error_line(tmp_path):
+    """An override naming a model that cannot be used: one error line, exit 2, no
+    traceback, whichever command reads it."""
+    (tmp_path / "bad.xml").write_text("<mujoco><worldbody><body></mujoco>")
+    res = invoke("validate", "panda", f"scene.model={tmp_path / 'bad.xml'}")
+    assert res.exit_code == 2 and res.stdout == "", res.output
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: scene.model = "), res.stderr
+    assert "not a MuJoCo model: XML parse error" in lines[0]

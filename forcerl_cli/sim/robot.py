@@ -127,7 +127,7 @@ def _frozen(a: np.ndarray) -> np.ndarray:
 
 
 def _model_error(model: str, why: str) -> ConfigError:
-    return ConfigError(f"scene.model = {model!r}: {why}", field="scene.model")
+    return ConfigError(f"scene.model = {model!r}: {why}")
 
 
 def _one_line(exc: BaseException) -> str:
@@ -218,8 +218,7 @@ def _chain(model: str, tool_site: str, m: mujoco.MjModel
         listed = f"its sites: {', '.join(s for s in sites if s)}" if any(sites) else \
             "it has no sites"
         raise ConfigError(f"scene.tool_site = {tool_site!r}: not a site of {model} ({listed})"
-                          f"{suggest(tool_site, [s for s in sites if s], '')}",
-                          field="scene.tool_site")
+                          f"{suggest(tool_site, [s for s in sites if s], '')}")
     chain: list[int] = []
     body = int(m.site_bodyid[sites.index(tool_site)])
     while body != 0:
