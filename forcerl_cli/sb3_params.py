@@ -161,11 +161,11 @@ def _name(algorithm: str) -> str:
 
 
 def resolve(algorithm: str, given: Mapping[str, Any], source: str = "<config>", *,
-            spatial: bool = False, actions: str = "discrete") -> dict[str, Any]:
+            spatial: bool = False, actions: str | None = None) -> dict[str, Any]:
     """The sb3 section with the defaults of ``algorithm`` filled in, or a ``ConfigError``.
-    ``spatial``: an experiment in space (``SPATIAL_DEFAULTS``), whose ``control.actions``
-    is ``actions``; a planar experiment's actions are discrete."""
-    why = action_problem(algorithm, actions, spatial)
+    ``spatial``: an experiment in space (``SPATIAL_DEFAULTS``); ``actions``: its
+    ``control.actions``, checked against the algorithm (None: the config checks them)."""
+    why = None if actions is None else action_problem(algorithm, actions, spatial)
     if why:
         raise ConfigError(f"{source}: {why}")
     if algorithm not in ALGORITHMS:
