@@ -19,7 +19,9 @@ def evaluate(
     policy: str = typer.Option(None, "--policy", "-p", help="greedy (default for a run), random "
                                "or constant:ANGLE_DEG (default without a run: constant:0 = +x); "
                                "with --experiment also a Python policy MODULE:ATTR or "
-                               "FILE.py:ATTR (a callable obs -> action, or SB3's predict)."),
+                               "FILE.py:ATTR (a callable obs -> action, or SB3's predict). "
+                               "A spatial experiment: greedy, random or constant:K (force "
+                               "direction K; default without a run: constant:down)."),
     observation: str = typer.Option("discrete", "--observation", help="What a Python policy "
                                     "sees: discrete (state index) or continuous (float vector)."),
     starts: int = typer.Option(None, "--starts", help="Random starts from the evaluation seed "
@@ -46,6 +48,31 @@ def evaluate(
     trust_pickles: bool = TRUST_PICKLES,
 ) -> None:
     """Run the test simulation and report success with a 95 % interval."""
+    from forcerl_cli.errors import EvaluationError
+    from forcerl_cli.experiments import spatial_runs as sr
+
+    if sr.is_spatial_target(run_dir) or sr.is_spatial_experiment(experiment):
+        planar = {"--observation": observation != "discrete", "--start": start,
+                  "--lookup": lookup, "--hold-force": hold_force, "--engine": engine,
+                  "--trace": trace, "--rerun": rerun, "--rerun-save": rerun_save,
+                  "--rerun-spawn": rerun_spawn}
+        given = [k for k, v in planar.items() if v not in (None, False)]
+        if given:
+            raise EvaluationError(
+                f"{', '.join(given)}: not for a spatial experiment (its test takes --policy, "
+                "--starts, --duration, --baselines, --name, --out); forcerl watch RUN shows "
+                "a spatial policy acting")
+        report = sr.run_spatial_evaluation(sr.SpatialEvalRequest(
+            run_dir=run_dir, experiment=experiment, policy=policy, n_starts=starts,
+            duration=duration, baselines=baselines, name=name, out_dir=out_dir,
+            allow_mixed_budgets=allow_mixed_budgets, trust_pickles=trust_pickles))
+        if json_out:
+            emit_json(report.summary)
+            return
+        typer.echo(report.table())
+        if report.folder is not None:
+            typer.echo(f"written: {report.folder}")
+        return
     from forcerl_cli.experiments.eval_request import EvalRequest, PolicySpec, checked_start
     from forcerl_cli.experiments.evaluate_runs import run_evaluation
     from forcerl_cli.io.outputs import OutputOptions

@@ -14,7 +14,7 @@ def robustness(
     runs: list[Path] = typer.Argument(..., help="Run folders or seed groups (one column each).",
                                        metavar="RUN"),
     suite: Path = typer.Option(None, "--suite", help="Suite file [default: the shipped "
-                               "experiments/suites/default.yaml]."),
+                               "suites/default.yaml; for spatial runs suites/spatial.yaml]."),
     out_dir: Path = typer.Option(None, "--out", callback=plain_path,
                                  help="Folder for summary.json, table.md and "
                                  "success_vs_level.png [default: RUN/robustness/<suite>/ for "
@@ -35,9 +35,11 @@ def robustness(
     """Success of the greedy policy under each perturbation level, each fixed combination of
     factors, then all at once; for a seed group the mean and the worst seed."""
     from forcerl_cli.experiments.robustness_runs import Budget, run_robustness
+    from forcerl_cli.experiments.spatial_runs import is_spatial_target, run_spatial_robustness
 
     budget = Budget(n_starts=starts, duration=duration, eval_seed=eval_seed, engine=engine)
-    summary, table, folder = run_robustness(list(runs), suite, out_dir, budget, trust_pickles)
+    run = run_spatial_robustness if any(is_spatial_target(r) for r in runs) else run_robustness
+    summary, table, folder = run(list(runs), suite, out_dir, budget, trust_pickles)
     if json_out:
         emit_json(summary)
         return
