@@ -9,6 +9,9 @@ and A2C) and ``tensorboard`` (true: SB3's TensorBoard log in the run folder's
 ``verbose`` is SB3's (0 silent, 1 its training table, 2 also debug lines), printed on
 stderr so that stdout (``--json``) stays clean.  Keys that forcerl sets itself
 (``policy``, ``env``, ``seed``, ``device``, ``tensorboard_log``, ...) are refused.
+SAC's and TD3's ``action_noise`` (an object in SB3) is a number here: the standard
+deviation of Gaussian noise added to each component of the action in its [-1, 1] scale
+(SB3's ``NormalActionNoise``), or null (none, SB3's default).
 
 **Actions.**  DQN needs discrete actions (a force direction's index), SAC and TD3
 continuous ones (a Box(3) force of an experiment in space with ``control.actions:
@@ -70,13 +73,15 @@ BOUNDS: dict[str, tuple[Callable[[float], bool], str]] = {
     "ent_coef": _NONNEGATIVE, "vf_coef": _NONNEGATIVE, "learning_starts": _NONNEGATIVE,
     "batch_size": _COUNT, "n_steps": _COUNT, "n_epochs": _COUNT, "buffer_size": _COUNT,
     "target_update_interval": _COUNT, "train_freq": _COUNT, "n_envs": _COUNT,
-    "policy_delay": _COUNT, "target_policy_noise": _NONNEGATIVE,
+    "policy_delay": _COUNT, "target_policy_noise": _NONNEGATIVE, "action_noise": _NONNEGATIVE,
     "target_noise_clip": _NONNEGATIVE,
     "gradient_steps": (lambda v: v >= 1 or v == -1, "must be >= 1 or -1 (as many as steps)"),
     "verbose": (lambda v: v in (0, 1, 2),
                 "must be 0 (silent), 1 (SB3's training table) or 2 (also debug lines)"),
 }
 """the allowed values of the numeric hyperparameters (a number given for them is checked)"""
+ACTION_DIM = 3
+"""the continuous action's components (a tool force): the size of ``action_noise``"""
 ACTIVATIONS = ("tanh", "relu", "elu", "leaky_relu")
 """policy_kwargs.activation_fn may name one of these (torch.nn.Tanh, ReLU, ...)"""
 
@@ -262,6 +267,8 @@ def _annotation(algorithm: str, params: Mapping[str, inspect.Parameter], key: st
         return None, RESERVED_HINTS.get(key, "set by forcerl, not by the experiment")
     if key in OWN_KEYS:
         return OWN_KEYS[key], None
+    if key == "action_noise" and key in params:
+        return float | None, None  # a number here (the noise's std), an object in SB3
     if key in params and key != "self":
         return params[key].annotation, None
     valid = [n for n in params if n not in RESERVED and n != "self"] + list(OWN_KEYS)
@@ -372,6 +379,11 @@ def constructor_kwargs(sb3: Mapping[str, Any]) -> dict[str, Any]:
             continue
         if key == "train_freq" and isinstance(value, list):
             value = tuple(value)
+        if key == "action_noise" and value is not None:
+            import numpy as np
+            from stable_baselines3.common.noise import NormalActionNoise
+
+            value = NormalActionNoise(np.zeros(ACTION_DIM), np.full(ACTION_DIM, float(value)))
         if key == "policy_kwargs":
             value = dict(value)
             if "activation_fn" in value:

@@ -120,10 +120,13 @@ def test_sac_keys_and_actions_are_checked():
                              spatial=True, actions="continuous")
     assert out == {"ent_coef": 0.001, "target_entropy": "auto"}  # SB3's defaults otherwise
     assert sb3_params.resolve("td3", {}, spatial=True, actions="continuous") == {}
+    noise = sb3_params.constructor_kwargs(sb3_params.resolve(
+        "td3", {"action_noise": 0.2}, spatial=True, actions="continuous"))["action_noise"]
+    assert np.array_equal(noise._sigma, [0.2, 0.2, 0.2])  # Gaussian, on each component
     bad = [("sac", {"ent_coef": "autox"}, "sb3.ent_coef = 'autox': must be a number >= 0, "
             "auto or auto_<start>"),
            ("td3", {"policy_delay": 0}, "sb3.policy_delay = 0: must be >= 1"),
-           ("td3", {"action_noise": 0.1}, "sb3.action_noise = 0.1: must be null"),
+           ("td3", {"action_noise": -0.1}, "sb3.action_noise = -0.1: must be >= 0"),
            ("sac", {"n_step": 3}, "unknown key sb3.n_step for sac; did you mean 'n_steps'?")]
     for algo, given, needle in bad:
         with pytest.raises(ConfigError) as exc:
@@ -149,3 +152,55 @@ def test_a_planar_experiment_refuses_sac_in_one_line():
     assert ("learning.algorithm = 'td3': TD3 needs continuous actions (control.actions: "
             "continuous, an experiment in space); a planar experiment's actions are "
             "discrete: choose one of q_learning, dqn, ppo, a2c") in res.output
+
+
+# -- on the spatial env, through the CLI ----------------------------------------------------
+SPATIAL = ["control.actions=continuous", "episodes.steps=20", "episodes.count=40",
+           "sb3.learning_starts=40", "sb3.batch_size=32", "sb3.buffer_size=5000",
+           "sb3.policy_kwargs={net_arch: [32, 32]}"]
+"""a tiny budget that still updates the networks: 20-step episodes, updates from step 40"""
+
+
+def train_spatial(tmp_path, algo, n, *extra):
+    from clirun import invoke
+
+    res = invoke("train", "panda", f"learning.algorithm={algo}", *SPATIAL, *extra, "-n", n,
+                 "--eval-every", 5, "--eval-starts", 3, "--json", "--runs-dir",
+                 tmp_path / "runs")
+    assert res.exit_code == 0, res.output
+    import json
+
+    return json.loads(res.stdout)
+
+
+def spatial_arrays(run):
+    with np.load(run / "sb3_checkpoint.npz", allow_pickle=False) as npz:
+        return {k: npz[k] for k in npz.files if k != "meta"}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("algo", ["sac", "td3"])
+def test_spatial_training_is_deterministic_resumes_and_evaluates(tmp_path, algo):
+    import json
+    from pathlib import Path
+
+    from clirun import invoke
+
+    from forcerl_cli.runs.evaluations import read_evaluations
+
+    a, b = (Path(train_spatial(tmp_path, algo, 10, "seed=2")["run_dir"]) for _ in range(2))
+    xa, xb = spatial_arrays(a), spatial_arrays(b)
+    assert xa.keys() == xb.keys() and all(np.array_equal(xa[k], xb[k]) for k in xa)
+    assert {f"buffer/{f}" for f in ("observations", "actions")} <= xa.keys()
+    assert xa["buffer/actions"].dtype == np.float32 and xa["buffer/actions"].shape[1:] == (1, 3)
+    assert any(k.startswith("optimizer_critic/") for k in xa)  # it did update
+    assert ("extra/log_ent_coef" in xa) == (algo == "sac")
+    first = json.loads((a / "run.json").read_text())
+    res = invoke("resume", a, "-n", 5, "--eval-every", 5, "--eval-starts", 3, "--json")
+    assert res.exit_code == 0, res.output
+    r = json.loads(res.stdout)
+    assert r["episodes_done"] == 15 and r["env_steps"] > first["env_steps"]
+    assert list(read_evaluations(a)["episode"])[-1] >= 15
+    res = invoke("evaluate", a, "--starts", 3, "--json")
+    assert res.exit_code == 0, res.output
+    assert json.loads(res.stdout)["n_starts"] == 3
