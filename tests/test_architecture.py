@@ -45,7 +45,8 @@ def test_layers_contract_kept():
 def test_only_kernels_imports_numba():
     importers = [path.relative_to(PKG).as_posix() for path in PKG.rglob("*.py")
                  if any(n == "numba" or n.startswith("numba.") for n in _imports(path))]
-    assert sorted(set(importers)) == ["sim/kernels.py", "sim/mujoco_kernels.py"]
+    assert sorted(set(importers)) == ["sim/kernels.py", "sim/mujoco_kernels.py",
+                                      "sim/spatial_kernels.py"]
 
 
 def test_only_the_compiled_face_the_envs_and_training_import_the_kernels():

@@ -91,7 +91,9 @@ class SceneParams(Section):
                          NONNEG)
     contact_stiffness: float = _f(3.0e4, "contact spring constant k (MuJoCo solref -k) [N/m]",
                                   POS)
-    contact_damping: float = _f(100.0, "contact damper b (MuJoCo solref -b) [N s/m]", NONNEG)
+    contact_damping: float = _f(350.0, "contact damper b (MuJoCo solref -b; about 2 sqrt(k), "
+                                "critical: an underdamped tool chatters on the floor) [N s/m]",
+                                NONNEG)
     start_x: float = _f(0.55, "centre x of the box of tool start positions, world [m]")
     start_y: float = _f(0.0, "centre y of the box of tool start positions, world [m]")
     start_z: float = _f(0.33, "centre z of the box of tool start positions, world [m]")
@@ -113,8 +115,8 @@ class SceneParams(Section):
 @dataclass(**FROZEN)
 class ControllerParams(Section):
     """What makes the arm a torque-controlled robot under a Cartesian tool force:
-    tau = J^T F + N^T tau_posture, with gravity compensation and joint damping in the model
-    (``docs/spatial.md``, "The controller")."""
+    tau = J^T (F - D v) + N^T tau_posture, with gravity compensation and joint damping in the
+    model (``docs/spatial.md``, "The controller")."""
 
     gravity_compensation: float = _f(1.0, "share of gravity compensated on the arm's bodies "
                                      "(MuJoCo gravcomp): 1 = full, 0 = none [-]", UNIT_CLOSED)
@@ -124,6 +126,9 @@ class ControllerParams(Section):
     posture_damping: float = _f(1.0, "null-space posture damper [N m s/rad]", NONNEG)
     posture: str = _f("home", "the posture the null-space term holds: the model's keyframe of "
                       "this name, else its qpos0", NONEMPTY)
+    tool_damping: float = _f(60.0, "Cartesian damper on the tool's velocity, tau += -J^T D v: "
+                             "a free tool moves along the force at about force / D [N s/m]",
+                             NONNEG)
 
 
 @dataclass(**FROZEN)
@@ -338,7 +343,9 @@ class SpatialConfig:
             from forcerl_cli import sb3_params
 
             algorithm = kwargs.get("learning", SpatialLearningParams()).algorithm
-            kwargs["sb3"] = sb3_params.resolve(algorithm, kwargs.get("sb3", {}), source)
+            actions = kwargs.get("control", SpatialControlParams()).actions
+            kwargs["sb3"] = sb3_params.resolve(algorithm, kwargs.get("sb3", {}), source,
+                                               spatial=True, actions=actions)
         try:
             return cls(**kwargs)
         except ConfigError as exc:  # the cross-field rules

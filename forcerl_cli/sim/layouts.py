@@ -380,6 +380,63 @@ GAINS = Layout("regulator gains", (
 ))
 G_KP, G_KI, G_DAMPING, G_TANGENTIAL_DAMPING, G_FORCE_LIMIT = range(GAINS.n)
 
+# -- the spatial arm (``sim.spatial``, ``sim.spatial_kernels``; docs/spatial.md) -------------
+# One row per copy of the arm, beside its MuJoCo data: what the task keeps across substeps.
+SPATIAL_CARRY = Layout("spatial carry", (
+    Field("latch", "bool", "", "the tool has passed the plate's top through the opening "
+          "(cleared when it leaves above the top)"),
+    Field("hold", "i64", "", "plate: substeps in a row with the floor's force above "
+          "force_threshold"),
+    Field("slid", "f64", "m", "surface: distance slid with the normal force in band, "
+          "uninterrupted"),
+    Field("floor_force", "f64", "N", "the floor's (surface: the plate's) normal force, last "
+          "substep"),
+    # the last commanded force, which a command delay still applies at a step's start
+    Field("cmd_x", "f64", "N", "last commanded tool force x, world"),
+    Field("cmd_y", "f64", "N", "last commanded tool force y, world"),
+    Field("cmd_z", "f64", "N", "last commanded tool force z, world"),
+    Field("applied_x", "f64", "N", "tool force applied in the last substep x, world"),
+    Field("applied_y", "f64", "N", "tool force applied in the last substep y, world"),
+    Field("applied_z", "f64", "N", "tool force applied in the last substep z, world"),
+    Field("vx", "f64", "m/s", "tool velocity x at the step's end, world"),
+    Field("vy", "f64", "m/s", "tool velocity y at the step's end, world"),
+    Field("vz", "f64", "m/s", "tool velocity z at the step's end, world"),
+))
+(SC_LATCH, SC_HOLD, SC_SLID, SC_FLOOR_FORCE, SC_CMD_X, SC_CMD_Y, SC_CMD_Z, SC_APPLIED_X,
+ SC_APPLIED_Y, SC_APPLIED_Z, SC_VX, SC_VY, SC_VZ) = range(SPATIAL_CARRY.n)
+N_SPATIAL_CARRY = SPATIAL_CARRY.n
+
+SPATIAL_TAIL = (
+    Field("tool_x", "f64", "m", "tool position x, world"),
+    Field("tool_y", "f64", "m", "tool position y, world"),
+    Field("tool_z", "f64", "m", "tool position z, world"),
+    Field("tool_vx", "f64", "m/s", "tool velocity x, world"),
+    Field("tool_vy", "f64", "m/s", "tool velocity y, world"),
+    Field("tool_vz", "f64", "m/s", "tool velocity z, world"),
+    Field("ft_fx", "f64", "N", "wrist force x on the tool body, sensor frame"),
+    Field("ft_fy", "f64", "N", "wrist force y on the tool body, sensor frame"),
+    Field("ft_fz", "f64", "N", "wrist force z on the tool body, sensor frame"),
+    Field("ft_tx", "f64", "N m", "wrist torque x on the tool body, sensor frame"),
+    Field("ft_ty", "f64", "N m", "wrist torque y on the tool body, sensor frame"),
+    Field("ft_tz", "f64", "N m", "wrist torque z on the tool body, sensor frame"),
+    Field("latch", "f64", "", "the latch, 0 or 1"),
+)
+"""the observation's columns after the joints' (``spatial_obs``)"""
+
+
+def spatial_obs(joints: tuple[str, ...]) -> Layout:
+    """The spatial arm's observation for the arm joints ``joints``: q (one per joint), dq,
+    then ``SPATIAL_TAIL`` (tool position and velocity, wrist F/T, latch)."""
+    head = tuple(Field(f"q_{j}", "f64", "rad", f"angle of joint {j}") for j in joints)
+    head += tuple(Field(f"dq_{j}", "f64", "rad/s", f"speed of joint {j}") for j in joints)
+    return Layout("spatial observation", head + SPATIAL_TAIL)
+
+
+SPATIAL_OBS = spatial_obs(tuple(f"joint{i}" for i in range(1, 8)))
+"""the observation of the built-in Panda (7 joints); another arm's: ``spatial_obs``"""
+SPO_TOOL, SPO_TOOL_V, SPO_FT, SPO_LATCH = 0, 3, 6, 12
+"""offsets of the tail's groups after the 2 n_joints joint columns"""
+
 # -- named codes of the kernels --------------------------------------------------------------
 OK, BLOWN_UP = 0, 1
 """status of a kernel: fine, or the integrator diverged"""
@@ -402,7 +459,7 @@ POLICY_CODES = {"greedy": POLICY_GUIDE, "random": POLICY_RANDOM, "constant": POL
 def _check() -> None:
     for layout, prefix in ((STEP_LOG, "L_"), (RECORD, "R_"), (TRANSITIONS, "T_"),
                            (EPISODE_OUT, "EO_"), (EPISODE_CARRY, "C_"), (ENV_EVENTS, "EV_"),
-                           (OBSERVATION, "O_"),
+                           (OBSERVATION, "O_"), (SPATIAL_CARRY, "SC_"),
                            (STATE, "S_"), (GAINS, "G_")):
         for name, i in _consts(layout, prefix).items():
             got = globals().get(name.replace("Q_VALUE", "QVALUE"))

@@ -1,0 +1,183 @@
+"""The spatial arm's physics (sim/spatial.py and its kernels): what a user of the Panda task
+relies on.  One compiled build serves every test (the arms share numba's kernels)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import mujoco
+import numpy as np
+import pytest
+
+from forcerl_cli.config.spatial import SpatialConfig
+from forcerl_cli.sim import spatial_reference as ref
+from forcerl_cli.sim.layouts import BLOWN_UP, OK
+from forcerl_cli.sim.spatial import SpatialArm
+
+ABOVE = (0.58, -0.02, 0.30)
+"""above the default opening's centre (plate (0.55, 0, 0.25), opening (0.03, -0.02))"""
+BESIDE = (0.50, 0.05, 0.30)
+"""above the plate, 5 cm from the opening's edge"""
+
+
+def config(**scene) -> SpatialConfig:
+    cfg = SpatialConfig()
+    return dataclasses.replace(cfg, scene=dataclasses.replace(cfg.scene, **scene))
+
+
+@pytest.fixture(scope="module")
+def arm() -> SpatialArm:
+    return SpatialArm(SpatialConfig(), n_copies=2)
+
+
+def push(arm: SpatialArm, force, steps: int):
+    """``steps`` steps of one constant force (3,) on every copy; the last step's results and
+    whether each copy succeeded at some step."""
+    forces = np.tile(np.asarray(force, dtype=np.float64), (arm.n, 1))
+    ever = np.zeros(arm.n, dtype=bool)
+    first = np.full(arm.n, -1)
+    for k in range(steps):
+        r, s, st = arm.step(forces)
+        first[s & ~ever] = k
+        ever |= s
+        assert (st == OK).all()
+    return ever, first
+
+
+def test_at_rest_with_gravity_compensation_the_tool_does_not_drift(arm):
+    arm.reset(0, arm.tool_home())
+    arm.reset(1, ABOVE)
+    start = [arm.tool_position(i) for i in range(2)]
+    push(arm, (0.0, 0.0, 0.0), 20)  # 1 s
+    for i in range(2):
+        assert np.linalg.norm(arm.tool_position(i) - start[i]) < 1e-3
+
+
+def test_a_cartesian_force_moves_the_tool_along_it_and_the_posture_holds(arm):
+    home = arm.info.home
+    for direction in ((1, 0, 0), (0, -1, 0), (0, 0, 1), (-1, 1, 0)):
+        arm.reset(0, arm.tool_home())
+        arm.reset(1, arm.tool_home())
+        x0 = arm.tool_position(0)
+        f = 10.0 * np.asarray(direction, dtype=np.float64) / np.linalg.norm(direction)
+        push(arm, f, 4)  # 0.2 s
+        moved = arm.tool_position(0) - x0
+        assert moved @ f / (np.linalg.norm(moved) * 10.0) > 0.98  # along the force
+        assert np.linalg.norm(moved) > 0.015  # about force / tool_damping, once accelerated
+        q = arm.datas[0].qpos[arm.info.qadr]
+        J = np.zeros((3, arm.model.nv))
+        mujoco.mj_jacSite(arm.models[0], arm.datas[0], J, None, arm.info.site)
+        J = J[:, arm.info.dofs]
+        null = np.eye(len(q)) - np.linalg.pinv(J) @ J  # the redundant motions
+        assert np.linalg.norm(null @ (q - home)) < 0.05  # rad
+
+
+def test_pressing_on_the_plate_gives_the_commanded_normal_force_and_no_success(arm):
+    arm.reset(0, BESIDE)
+    arm.reset(1, BESIDE)
+    ever, _ = push(arm, (0.0, 0.0, -10.0), 30)
+    applied, contact, floor = arm.last_forces(0)
+    assert np.allclose(applied, (0.0, 0.0, -10.0))
+    assert contact[2] == pytest.approx(10.0, rel=0.1)  # quasi-static: the plate holds F
+    assert floor == 0.0 and not ever.any()  # beside the opening: never the floor
+    assert arm.carry(0)["latch"] == 0.0
+
+
+def test_pushed_down_above_the_opening_the_tool_latches_and_succeeds(arm):
+    arm.reset(0, ABOVE)
+    arm.reset(1, ABOVE)
+    ever, first = push(arm, (0.0, 0.0, -10.0), 20)
+    assert ever.all() and arm.carry(0)["latch"] == 1.0
+    assert ((first + 1) * 0.05 <= 0.8).all()  # measured: 0.65 s (5 cm at ~0.17 m/s, 0.1 s hold)
+    _, _, floor = arm.last_forces(0)
+    assert floor == pytest.approx(10.0, rel=0.1)
+
+
+def test_a_peg_in_hole_clearance_of_1_mm_is_passable_straight_down():
+    tight = SpatialArm(config(clearance=0.001), n_copies=1)
+    tight.reset(0, ABOVE)
+    ever, _ = push(tight, (0.0, 0.0, -10.0), 30)
+    assert ever.all()
+
+
+def test_discrete_actions_are_forces_along_sphere_directions_both_poles_among_them(arm):
+    d = arm.directions
+    assert d.shape == (26, 3) and np.allclose(np.linalg.norm(d, axis=1), 1.0)
+    assert np.allclose(d[0], (0, 0, 1)) and np.allclose(d[-1], (0, 0, -1))
+    assert np.allclose(arm.forces_of(np.array([25, 0])), [[0, 0, -10], [0, 0, 10]])
+    clipped = arm.forces_of(np.array([[30.0, 40.0, 0.0], [1.0, 0.0, 0.0]]))
+    assert np.allclose(clipped, [[6.0, 8.0, 0.0], [1.0, 0.0, 0.0]])  # norm <= force
+
+
+def test_ik_puts_the_tool_at_the_start_within_1_mm(arm):
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        start = arm.sample_start(rng)
+        arm.reset(0, start)
+        assert np.linalg.norm(arm.tool_position(0) - start) < 1e-3
+        assert not arm.datas[0].qvel.any()
+
+
+def test_the_compiled_step_is_the_reference_step(arm):
+    """Kernel and reference from one state, over 16 steps (400 substeps) with contact."""
+    arm.reset(0, ABOVE)
+    arm.reset(1, ABOVE)
+    twin = mujoco.MjData(arm.models[1])
+    mujoco.mj_copyData(twin, arm.models[1], arm.datas[1])
+    carry = arm.C[1].copy()
+    copy = ref.Copy(arm.models[1], twin, arm.P[1], carry, arm.info.dofs, arm.info.qadr,
+                    arm.info.home)
+    rng = np.random.default_rng(0)
+    contact = False
+    for k in range(16):
+        f = np.array([0.0, 0.0, -10.0]) if k < 13 else 10.0 * arm.directions[rng.integers(26)]
+        r, s, st = arm.step(np.stack([f, f]))
+        r_ref, s_ref, st_ref = ref.learning_step(copy, f)
+        assert r[1] == pytest.approx(r_ref, abs=1e-12) and s[1] == s_ref and st[1] == st_ref
+        assert np.allclose(arm.datas[1].qpos, twin.qpos, rtol=0, atol=1e-12)
+        assert np.allclose(arm.datas[1].qvel, twin.qvel, rtol=0, atol=1e-10)
+        assert np.allclose(arm.C[1], carry, rtol=0, atol=1e-9)
+        contact = contact or twin.ncon > 0
+        out = np.zeros((2, arm.n_obs))
+        arm.observe(out)
+        assert np.allclose(out[1], ref.observe(copy), rtol=0, atol=1e-9)
+    assert contact
+
+
+def test_same_starts_and_actions_give_the_same_run_bit_for_bit_and_a_state_resumes_it(arm):
+    other = SpatialArm(SpatialConfig(), n_copies=2)
+
+    def run(a, steps, seed):
+        rng = np.random.default_rng(seed)
+        out = np.zeros((2, a.n_obs))
+        for _ in range(steps):
+            a.step(rng.integers(0, 26, 2))
+        a.observe(out)
+        return out
+
+    for a in (arm, other):
+        a.reset(0, ABOVE)
+        a.reset(1, BESIDE)
+    first = run(arm, 8, 5)
+    assert np.array_equal(first, run(other, 8, 5))
+    saved = [arm.state(i) for i in range(2)]
+    later = run(arm, 6, 6)
+    for i in range(2):
+        other.set_state(i, saved[i])
+    assert np.array_equal(later, run(other, 6, 6))
+
+
+def test_a_tool_faster_than_max_tool_speed_ends_as_blown_up():
+    cfg = SpatialConfig()
+    fast = SpatialArm(dataclasses.replace(
+        cfg, simulation=dataclasses.replace(cfg.simulation, max_tool_speed=0.05)), n_copies=1)
+    fast.reset(0, ABOVE)
+    statuses = [int(fast.step(np.array([[0.0, 0.0, -10.0]]))[2][0]) for _ in range(3)]
+    assert BLOWN_UP in statuses
+
+
+def test_an_unreachable_start_is_one_config_error(arm):
+    from forcerl_cli.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="cannot reach"):
+        arm.reset(0, (3.0, 0.0, 0.3))
