@@ -4,8 +4,8 @@ A spatial run (its ``config.yaml`` has a ``scene`` section: ``learners.spatial_t
 is_spatial_run``) holds a Q-table over 3-D tool bins (``learners.spatial_table``) or an SB3
 model (``learners.sb3_files``); ``load_spatial_policy`` turns either into a policy of the
 spatial test protocol (``evaluation.spatial``): the table's greedy action in the bin of the
-observed tool position and latch, the model's deterministic ``predict`` (a continuous
-action scaled to a force as the env scales it, ``envs.spatial.forces``).
+observed tool position and latch, the model's deterministic ``predict``
+(``learners.sb3_model.spatial_act``).
 
 ``run_spatial_evaluation`` evaluates a run, a seed group (every seed, the mean with its
 95 % t-interval and the worst seed) or a built-in policy on an experiment alone, and writes
@@ -109,31 +109,16 @@ def table_policy(cfg: SpatialConfig, guide: np.ndarray, grid: Any) -> ActFor:
     return act_for
 
 
-def model_policy(cfg: SpatialConfig, model: Any) -> ActFor:
-    """An SB3 model's deterministic ``predict``; a continuous action in [-1, 1]^3 becomes
-    the force the env makes of it (``envs.spatial.forces``)."""
-    from forcerl_cli.envs.spatial import forces
-
-    continuous = cfg.control.actions == "continuous"
-
-    def act(obs: np.ndarray) -> np.ndarray:
-        a, _ = model.predict(obs.astype(np.float32), deterministic=True)
-        if continuous:
-            return forces(a, len(obs), cfg.control.force)
-        return np.asarray(a, dtype=np.int64).reshape(len(obs))
-
-    return lambda _: act
-
-
 def load_spatial_policy(run: Path, trust_pickles: bool = False) -> SpatialPolicy:
     """The greedy policy of a spatial run folder (a Q-table or an SB3 model), checked."""
     from forcerl_cli.learners import sb3_files, spatial_table
+    from forcerl_cli.learners.sb3_model import spatial_act
 
     run = Path(run)
     if sb3_files.is_sb3_run(run):
         cfg, info = sb3_files.load_sb3_run(run, trust_pickles)
-        model = sb3_files.load_model(run, cfg, info)
-        return SpatialPolicy(cfg, model_policy(cfg, model),  # type: ignore[arg-type]
+        act = spatial_act(cfg, sb3_files.load_model(run, cfg, info))
+        return SpatialPolicy(cfg, lambda _: act,  # type: ignore[arg-type]
                              int(info.get("episodes_done", 0)))
     cfg, learner = spatial_table.load_run(run)
     if learner is None:
@@ -205,7 +190,7 @@ def _policies(req: SpatialEvalRequest, default: str, have_run: bool) -> list[str
     return [main, *extra]
 
 
-def run_spatial_evaluation(req: SpatialEvalRequest) -> EvalReport:
+def run_spatial_evaluation(req: SpatialEvalRequest) -> SpatialEvalReport:
     """Evaluate what ``req`` names (module docstring) and write the results."""
     from forcerl_cli.evaluation.protocol import write_evaluation
 
@@ -241,21 +226,39 @@ def run_spatial_evaluation(req: SpatialEvalRequest) -> EvalReport:
     return _report(results, folder, cfg, ctx)
 
 
+@dataclass(frozen=True, slots=True, kw_only=True)
+class SpatialEvalReport(EvalReport):
+    """``EvalReport`` with a seed group's worst seed beside its mean."""
+
+    worst: dict[str, Any] | None = None
+
+    @property
+    def summary(self) -> dict[str, Any]:
+        out = EvalReport.summary.fget(self)  # type: ignore[attr-defined]
+        return out if self.worst is None else out | {"worst": self.worst}
+
+    def table(self) -> str:
+        text = EvalReport.table(self)
+        if self.worst is not None:
+            text += (f"\nworst seed: {self.worst['seed']}, "
+                     f"{self.worst['success_rate']:.1%}")
+        return text
+
+
 def _report(results: list[SpatialResult], folder: Path | None, cfg: SpatialConfig,
             ctx: EvalContext, group: GroupSummary | None = None,
-            labels: list[str] | None = None) -> EvalReport:
-    return EvalReport(results=results,  # type: ignore[arg-type]
-                      labels=labels or [r.policy.name for r in results], folder=folder,
-                      config=cfg, context=ctx, group=group)  # type: ignore[arg-type]
+            labels: list[str] | None = None) -> SpatialEvalReport:
+    worst = None
+    if group is not None:
+        w = min(group.seeds, key=lambda r: (r.result.success_rate, r.seed))
+        worst = {"seed": w.seed, "success_rate": w.result.success_rate}
+    return SpatialEvalReport(results=results,  # type: ignore[arg-type]
+                             labels=labels or [r.policy.name for r in results], folder=folder,
+                             config=cfg, context=ctx, group=group,  # type: ignore[arg-type]
+                             worst=worst)
 
 
-def worst_seed(rows: list[SeedRow]) -> dict[str, Any]:
-    """The seed with the lowest success rate (the lowest seed number among equals)."""
-    w = min(rows, key=lambda r: (r.result.success_rate, r.seed))
-    return {"seed": w.seed, "success_rate": w.result.success_rate}
-
-
-def _evaluate_group(req: SpatialEvalRequest, group: Path) -> EvalReport:
+def _evaluate_group(req: SpatialEvalRequest, group: Path) -> SpatialEvalReport:
     """Every seed of a spatial seed group, each written to its own eval/, then the mean
     (95 % t-interval) and the worst seed into the group's eval/."""
     from forcerl_cli.evaluation.protocol import write_evaluation
@@ -295,14 +298,15 @@ def _evaluate_group(req: SpatialEvalRequest, group: Path) -> EvalReport:
                            baselines=tuple(baselines),  # type: ignore[arg-type]
                            mixed_budgets=mixed)
     folder = Path(group) / "eval" / name
-    folder.mkdir(parents=True, exist_ok=True)
-    storage.write_text_atomic(folder / "summary.json", json.dumps(
-        summary.to_json() | {"worst": worst_seed(rows)}, indent=2) + "\n")
     results = [r.result for r in rows] + baselines
     labels = [f"seed {r.seed} {texts[0]}" for r in rows] + [b.policy.name for b in baselines]
-    return _report(results, folder, cfg0, EvalContext(experiment=cfg0.name,  # type: ignore[arg-type]
-                                                      fingerprint=cfg0.fingerprint()),
-                   summary, labels)
+    report = _report(results, folder, cfg0, EvalContext(experiment=cfg0.name,
+                                                        fingerprint=cfg0.fingerprint()),
+                     summary, labels)
+    folder.mkdir(parents=True, exist_ok=True)
+    storage.write_text_atomic(folder / "summary.json",
+                              json.dumps(report.summary, indent=2) + "\n")
+    return report
 
 
 # -- forcerl robustness ------------------------------------------------------------------------
