@@ -8,7 +8,7 @@ import typer
 
 from . import sinks as so
 from .common import MEMORY_LIMIT, TRUST_PICKLES, command_line, user_errors
-from .train import report, train_with_hooks
+from .train import refuse_spatial_outputs, report, train_with_hooks
 
 
 @user_errors
@@ -39,6 +39,7 @@ def resume(
         # signals from here on stop the run cleanly, even while it loads and compiles
         with stop_on_sigint(), RunFolder.open(run_dir, command=command_line(),
                                               trust_pickles=trust_pickles) as run:
+            refuse_spatial_outputs(run.cfg, out)
             n = episodes or run.cfg.episodes.count
             done = run.learner.episodes_done
             resources.check(resources.training_estimate(run.cfg, done + n),

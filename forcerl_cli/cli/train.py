@@ -65,6 +65,7 @@ def train(
         from forcerl_cli.runs.folder import RunFolder
 
         cfg = load_from_args(args)
+        refuse_spatial_outputs(cfg, out)
         n = episodes or cfg.episodes.count
         resources.check(resources.training_estimate(cfg, n), f"training {cfg.name}")
         learner = learner_for(cfg)
@@ -78,6 +79,23 @@ def train(
                                        checkpoint_seconds=checkpoint_seconds)
     report(summary, json_out)
     so.recording_kept(rerun_proc, summary["run_dir"])
+
+
+def refuse_spatial_outputs(cfg: Any, out: Any) -> None:
+    """What a spatial run cannot record while it trains: a trace of its steps, Rerun (as
+    an SB3 run, it writes no train.mcap)."""
+    from forcerl_cli.config import is_spatial
+
+    if not is_spatial(cfg):
+        return
+    traced = out.trace and out.trace_episodes != "none"
+    asked = [flag for flag, on in (("--trace-episodes", traced), ("--rerun", out.rerun),
+                                   ("--rerun-save", out.rerun_save is not None),
+                                   ("--rerun-spawn", out.rerun_spawn)) if on]
+    if asked:
+        raise ForcerlError(f"{', '.join(asked)}: a spatial experiment's training records no "
+                           "step trace and no Rerun views yet; train without, then watch the "
+                           "policy with forcerl evaluate RUN")
 
 
 class ProgressHook:

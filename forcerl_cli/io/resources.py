@@ -24,6 +24,7 @@ import math
 import os
 from dataclasses import dataclass
 
+from forcerl_cli.config.spatial import is_spatial
 from forcerl_cli.errors import ForcerlError
 
 ENV = "FORCERL_MEMORY_LIMIT"
@@ -111,6 +112,8 @@ def limit() -> tuple[int, str]:
 
 
 def training_estimate(cfg, n_episodes: int) -> Estimate:  # cfg: ExperimentConfig
+    if is_spatial(cfg):
+        return spatial_training_estimate(cfg, n_episodes)
     n_s, n_a = cfg.n_states, cfg.control.n_actions
     lr, steps = cfg.learning, cfg.episodes.steps
     bins_key = ("learning.velocity_bins" if lr.velocity_bins else
@@ -132,6 +135,20 @@ def training_estimate(cfg, n_episodes: int) -> Estimate:  # cfg: ExperimentConfi
     if lr.replay_sweeps:
         parts["transition store"] = (2 * n_episodes * steps * N_TRANS * 8,
                                      "learning.replay_sweeps (0 = no store) or episodes.count")
+    return Estimate(parts)
+
+
+def spatial_training_estimate(cfg, n_episodes: int) -> Estimate:  # cfg: SpatialConfig
+    """A spatial run: the table over 3-D tool bins (``rl.spatial_task``) and the pending
+    episode rows (an SB3 agent's networks and buffers are not counted yet)."""
+    parts = {"episode rows": (min(n_episodes, PENDING_ROWS) * N_EPISODE_COLUMNS * 8 * 2,
+                              "--checkpoint-seconds")}
+    if cfg.learning.algorithm == "q_learning":
+        from forcerl_cli.rl.spatial_task import table_shape
+
+        *bins, n_a = table_shape(cfg)
+        n_s = math.prod(bins)
+        parts["Q-table"] = (2 * n_s * n_a * 8 * 2 + n_s * 8 * 2, "learning.tool_bin_width")
     return Estimate(parts)
 
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, cast
 
-from forcerl_cli.config import ExperimentConfig
+from forcerl_cli.config import ExperimentConfig, is_spatial
 from forcerl_cli.learners.base import Learner
 
 TABLE = "q_learning"
@@ -18,7 +18,12 @@ def is_tabular(cfg: ExperimentConfig) -> bool:
 
 
 def learner_for(cfg: ExperimentConfig) -> Learner:
-    """A new learner of ``cfg``'s algorithm, at episode 0."""
+    """A new learner of ``cfg``'s algorithm, at episode 0 (a spatial experiment's table:
+    ``learners.spatial_table``)."""
+    if is_tabular(cfg) and is_spatial(cfg):
+        from forcerl_cli.learners.spatial_table import SpatialTableLearner
+
+        return cast(Learner, SpatialTableLearner(cast(Any, cfg)))
     if is_tabular(cfg):
         from forcerl_cli.learners.tabular import TabularLearner
 
@@ -39,6 +44,11 @@ def open_learner(folder: Path, trust_pickles: bool = False) -> tuple[ExperimentC
 
         cfg, info = sb3_files.load_sb3_run(folder, trust_pickles)
         return cfg, SB3Learner(cfg, info, folder)
+    from forcerl_cli.learners import spatial_table
+
+    if spatial_table.is_spatial_run(folder):
+        cfg, spatial = spatial_table.load_run(folder)
+        return cfg, cast(Learner, spatial) if spatial is not None else learner_for(cfg)
     from forcerl_cli.learners.tabular import TabularLearner
 
     table = TabularLearner.load(folder)

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from forcerl_cli import __version__
-from forcerl_cli.config import ExperimentConfig
+from forcerl_cli.config import ExperimentConfig, is_spatial
 from forcerl_cli.errors import ForcerlError
 from forcerl_cli.io import storage
 from forcerl_cli.io.lock import RunLock
@@ -85,18 +85,39 @@ def new_info(cfg: ExperimentConfig) -> dict[str, Any]:
     now = storage.now()
     values = {"forcerl_version": __version__, "experiment": cfg.name, "seed": cfg.seed,
               "fingerprint": cfg.fingerprint(), "algorithm": cfg.learning.algorithm,
-              "observation": cfg.learning.observation, "engine": engine_name(cfg),
+              "observation": observation_name(cfg), "engine": engine_name(cfg),
               "status": RunStatus.CREATED.value,
               "episodes_done": 0, "episodes_budget": 0, "env_steps": 0, "substeps": 0,
               "train_seconds": 0.0, "eval_seconds": 0.0, "filtered": 0.0,
               "filtered_heavy": 0.0, "created": now, "updated": now}
-    return {k: values[k] for k in RUN_KEYS}
+    return {k: values[k] for k in RUN_KEYS} | robot_info(cfg)
+
+
+def robot_info(cfg: ExperimentConfig) -> dict[str, Any]:
+    """A spatial run's robot as run.json records it: ``{"robot": {"model": source,
+    "sha256": digest of the model file}}`` (``sim.robot.Robot``); nothing for a planar run."""
+    if not is_spatial(cfg):
+        return {}
+    from forcerl_cli.sim.robot import load_robot
+
+    sc: Any = cfg.scene  # type: ignore[attr-defined]
+    robot = load_robot(sc.model, sc.tool_site)
+    return {"robot": {"model": robot.source, "sha256": robot.sha256,
+                      "tool_site": sc.tool_site}}
+
+
+def observation_name(cfg: ExperimentConfig) -> str:
+    """run.json's ``observation``: the planar ``learning.observation``; for a spatial run
+    ``tool_position`` (the table's 3-D bins) or ``vector`` (an SB3 agent's observation)."""
+    if is_spatial(cfg):
+        return "tool_position" if cfg.learning.algorithm == "q_learning" else "vector"
+    return cfg.learning.observation
 
 
 def engine_name(cfg: ExperimentConfig) -> str:
     """The physics engine a run trains on, with its version: ``native`` or ``mujoco 4.0.1``
-    (docs/engines.md)."""
-    if cfg.simulation.engine == "native":
+    (docs/engines.md); a spatial run is always on MuJoCo."""
+    if not is_spatial(cfg) and cfg.simulation.engine == "native":
         return "native"
     from forcerl_cli.sim.mujoco_engine import version
 

@@ -26,7 +26,7 @@ from forcerl_cli import __version__
 from forcerl_cli.config import ExperimentConfig
 from forcerl_cli.errors import ForcerlError, SimulationError
 from forcerl_cli.learners.base import Chunk, Learner
-from forcerl_cli.runs.folder import RunFolder, RunStatus
+from forcerl_cli.runs.folder import RunFolder, RunStatus, observation_name
 from forcerl_cli.runs.signals import stop_on_sigint
 from forcerl_cli.runs.summary import RunSummary, peak_rss_mib
 
@@ -177,7 +177,7 @@ def _begin(s: _Session) -> list[str]:
     run.set_status(RunStatus.RUNNING)
     run.info.update(forcerl_version=__version__, experiment=cfg.name, seed=cfg.seed,
                     fingerprint=cfg.fingerprint(), algorithm=cfg.learning.algorithm,
-                    observation=cfg.learning.observation)
+                    observation=observation_name(cfg))
     run.info.pop("error", None)
     traces = [str(p.name) for h in s.hooks if str(p := getattr(h, "path", "")).endswith(".mcap")]
     if traces:
