@@ -175,7 +175,7 @@ def train_spatial(tmp_path, algo, n, *extra):
 
 def spatial_arrays(run):
     with np.load(run / "sb3_checkpoint.npz", allow_pickle=False) as npz:
-        return {k: npz[k] for k in npz.files if k != "meta"}
+        return {k: npz[k] for k in npz.files if k not in ("meta", "ep_info")}  # wall times
 
 
 @pytest.mark.slow
