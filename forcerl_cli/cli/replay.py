@@ -1,4 +1,5 @@
-"""``forcerl replay``: any forcerl trace (train*.mcap, eval.mcap) into the Rerun views."""
+"""``forcerl replay``: any forcerl trace (train*.mcap, eval.mcap, a spatial trace) into the
+Rerun views (a spatial trace into the 3-D views of ``viz.rerun_spatial``)."""
 
 from __future__ import annotations
 
@@ -50,6 +51,10 @@ def replay(
     t0 = time.perf_counter()
     trace = join_sessions([read_trace(f) for f in files], warn=viz.say)
     trace_file = files[0]
+    if trace.kind == "spatial":  # its episodes checked before "valid" is said
+        from forcerl_cli.io.spatial_trace import read_episodes
+
+        read_episodes(trace)
     t_read = time.perf_counter() - t0
     if viz.rerun_disabled():
         typer.echo(f"{trace_file}: valid {trace.kind} trace; RERUN=off, nothing recorded")
@@ -58,7 +63,12 @@ def replay(
     out = rrd if rrd is not None or live or spawn else default
     rec = viz.open_recording(trace.kind, live=live, save=out, spawn=spawn,
                              fallback=default)
-    counts = viz.replay(trace, rec)
+    if trace.kind == "spatial":  # a 3-D task: the arm's poses from its qpos
+        from forcerl_cli.viz import rerun_spatial
+
+        counts = rerun_spatial.replay(trace, rec)
+    else:
+        counts = viz.replay(trace, rec)
     rec.flush()
     rec.disconnect()
     target = getattr(rec, "recording_target", None)

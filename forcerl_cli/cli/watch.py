@@ -23,7 +23,8 @@ def watch(
                                f"forcerl evaluate's [default: {DEFAULT_STARTS}]."),
     seed: int = typer.Option(None, "--seed", help="Seed of those starts [default: "
                              "evaluation.seed, forcerl evaluate's]."),
-    start: str = typer.Option(None, "--start", help="One given start Q1,Q2 [rad], e.g. 1,1."),
+    start: str = typer.Option(None, "--start", help="One given start Q1,Q2 [rad], e.g. 1,1 "
+                              "(a spatial run: the tool's X,Y,Z [m])."),
     duration: float = typer.Option(None, "--duration", callback=finite,
                                    help="Horizon of each episode [s] (default: "
                                    "evaluation.duration, 6)."),
@@ -36,6 +37,9 @@ def watch(
                              "to a viewer (without a viewer, the stream goes to RUN/watch.rrd "
                              "and says so).", metavar="FILE.rrd"),
     spawn: bool = typer.Option(False, "--spawn", help="Start a Rerun viewer and stream to it."),
+    trace: Path = typer.Option(None, "--trace", help="A spatial run: also write the episodes "
+                               "as a spatial trace, which forcerl replay shows again.",
+                               metavar="FILE.mcap"),
     trust_pickles: bool = TRUST_PICKLES,
 ) -> None:
     """Stream the greedy policy's episodes (arm, wall, forces, tool path) live to Rerun."""
@@ -47,6 +51,15 @@ def watch(
                               "(unset RERUN)")
     if start is not None and (starts is not None or seed is not None):
         raise EvaluationError("--start is one given start: give it without --starts and --seed")
+    from forcerl_cli.learners.spatial_table import is_spatial_run
+
+    if is_spatial_run(_run_folder(run_dir)):
+        _watch_spatial(run_dir, starts, seed, start, duration, speed, port, rrd, spawn,
+                       trace, trust_pickles)
+        return
+    if trace is not None:
+        raise EvaluationError("--trace writes the episodes of a spatial run; a planar run's "
+                              "are traced by forcerl evaluate RUN --trace")
     from forcerl_cli.viz import watch as w
 
     greedy = w.load_greedy(_run_folder(run_dir), trust_pickles)
@@ -82,6 +95,93 @@ def watch(
     typer.echo(f"watched {_count(len(q), 'greedy episode')} of {run_dir} ({greedy.learner}): "
                f"{_count(successes, 'success')} -> {' and '.join(sinks)} "
                f"({time.perf_counter() - t0:.1f} s)")
+
+
+def _watch_spatial(run_dir: Path, n: int | None, seed: int | None, start: str | None,
+                   duration: float | None, speed: float | None, port: int, rrd: Path | None,
+                   spawn: bool, trace: Path | None, trust_pickles: bool) -> None:
+    """``forcerl watch`` of a spatial run: its greedy episodes in the 3-D views
+    (``viz.watch_spatial``), and with ``trace`` a spatial trace of them."""
+    from forcerl_cli.evaluation.spatial import spatial_draw, test_steps
+    from forcerl_cli.io.spatial_trace import SpatialTraceWriter
+    from forcerl_cli.sim.spatial import SpatialArm
+    from forcerl_cli.viz import rerun_log as viz
+    from forcerl_cli.viz import rerun_spatial as rs
+    from forcerl_cli.viz import watch_spatial as ws
+
+    greedy = ws.load_spatial_greedy(run_dir, trust_pickles)
+    cfg = greedy.cfg
+    test_steps(cfg, duration)  # a bad horizon before anything is built
+    if start is not None:
+        points = _spatial_start(start)
+    else:
+        points = ws.starts_of(cfg, DEFAULT_STARTS if n is None else n, seed)
+    plan = viz.plan_sinks(live=rrd is None and not spawn, save=rrd, spawn=spawn,
+                          fallback=free_path(run_dir, "watch", ".rrd"), port=port)
+    if speed is not None and speed > 0 and rrd is not None and not spawn:
+        viz.say(f"--speed {speed:g} paces a live viewer; {rrd} is written at once")
+    arm = SpatialArm(cfg, n_copies=1, draw=spatial_draw(cfg))
+    arm.reset(0, points[0])  # a start the arm cannot reach: one line, before any file
+    writer = (SpatialTraceWriter(trace, cfg, arm.model.nq, arm.model.nv, source="watch",
+                                 command="forcerl watch")
+              if trace is not None else None)
+    rec = viz.open_planned("spatial", plan)
+    views = rs.EpisodeViews(rec, cfg, arm.model, arm.info,
+                            (1.0 if speed is None else speed) if plan.live else 0.0)
+    successes = 0
+
+    def each(w: Any) -> None:
+        nonlocal successes
+        views.show(w.episode, ws.outcome_line(w))
+        if writer is not None:
+            writer.add(w.episode)
+        successes += w.outcome == "success"
+        x, y, z = w.start
+        typer.echo(f"episode {w.index + 1}/{len(points)}: start ({x:.3f}, {y:.3f}, {z:.3f}) "
+                   f"m: {ws.outcome_line(w)}")
+
+    t0 = time.perf_counter()
+    try:
+        ws.play(greedy, points, duration, seed, each, arm=arm)
+    except KeyboardInterrupt:
+        if writer is not None:  # the episodes shown so far
+            writer.close()
+        typer.echo(f"error: interrupted after {views.shown} of {len(points)} episodes",
+                   err=True)
+        raise typer.Exit(code=130) from None
+    except BaseException:
+        if writer is not None:
+            writer.abort()
+        raise
+    finally:
+        rec.flush()
+        rec.disconnect()
+    if writer is not None:
+        writer.close()
+    target = getattr(rec, "recording_target", None)
+    sinks = (["a live viewer"] if plan.live else []) + ([str(target)] if target else [])
+    sinks += [str(trace)] if trace is not None else []
+    typer.echo(f"watched {_count(len(points), 'greedy episode')} of {run_dir} "
+               f"({greedy.learner}): {_count(successes, 'success')} -> {' and '.join(sinks)} "
+               f"({time.perf_counter() - t0:.1f} s)")
+
+
+def _spatial_start(text: str) -> Any:
+    """``'X,Y,Z'`` -> a (1, 3) start [m], refusing anything else in one line."""
+    import math
+
+    import numpy as np
+
+    from forcerl_cli.errors import EvaluationError
+
+    try:
+        xyz = [float(v) for v in text.split(",")]
+    except ValueError:
+        xyz = []
+    if len(xyz) != 3 or not all(math.isfinite(v) for v in xyz):
+        raise EvaluationError(f"start {text!r}: a spatial run's start is the tool's X,Y,Z, "
+                              "three finite numbers [m], e.g. 0.55,0,0.33", field="start")
+    return np.array([xyz])
 
 
 def _run_folder(path: Path) -> Path:

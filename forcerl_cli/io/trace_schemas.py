@@ -18,7 +18,17 @@ topic              schema                 one message per
 /eval/sim          forcerl.ArmSample      1 ms substep of a traced evaluation run
 /eval/event        forcerl.Event          first contact, recess entered, success, hand-over
 /eval/run          forcerl.EvalRun        evaluation run (one start)
+/spatial/sim       forcerl.SpatialSample  learning step of a traced spatial episode
+/spatial/run       forcerl.SpatialRun     spatial episode (one start)
 =================  =====================  ===============================================
+
+A spatial trace (kind ``spatial``, the 3-D tasks) holds one ``/spatial/sim`` message per
+learning step of each episode, the first at the episode's start (step 0, t = 0), and one
+``/spatial/run`` per episode.  Its ``qpos_*``/``qvel_*`` fields are the scene model's whole
+``qpos``/``qvel`` (``nq`` and ``nv`` in the ``forcerl.run`` metadata; the fields past them
+are 0), from which a replay recomputes every body's pose with the scene's model; the
+metadata record ``forcerl.draw`` holds the perturbation draw the scene was built with
+(empty: none).
 
 Clock: ``log_time = publish_time`` is simulated time in ns.  In a training trace it is the
 run's cumulative training time (global learning step x step duration, continued across
@@ -103,9 +113,69 @@ SCHEMAS: dict[str, list[tuple[str, str, str]]] = {
         ("q2_start", "f64", "start angle q2 [rad]"),
     ],
 }
+# -- spatial traces ------------------------------------------------------------------------------
+SPATIAL_KIND = "spatial"
+"""the ``kind`` of a spatial trace (``forcerl.run`` metadata)"""
+SPATIAL_MAX_NQ = 16
+"""the most ``qpos`` (and ``qvel``) entries a spatial trace holds: a model with more is refused"""
+
+
+def _vector(prefix: str, n: int, unit: str, what: str) -> list[lay.Field]:
+    return [lay.Field(f"{prefix}_{i}", "f64", unit, f"{what}[{i}] (0 past its size)")
+            for i in range(n)]
+
+
+SPATIAL_SAMPLE = lay.Layout("spatial trace sample", (
+    lay.Field("step", "i64", "", "learning steps done in the episode (0: its start)"),
+    lay.Field("t", "f64", "s", "time since the start of the episode"),
+    *_vector("qpos", SPATIAL_MAX_NQ, "rad", "the model's qpos (m for a slide joint)"),
+    *_vector("qvel", SPATIAL_MAX_NQ, "rad/s", "the model's qvel (m/s for a slide joint)"),
+    lay.Field("tool_x", "f64", "m", "tool position, world x"),
+    lay.Field("tool_y", "f64", "m", "tool position, world y"),
+    lay.Field("tool_z", "f64", "m", "tool position, world z"),
+    lay.Field("cmd_x", "f64", "N", "commanded tool force, world x"),
+    lay.Field("cmd_y", "f64", "N", "commanded tool force, world y"),
+    lay.Field("cmd_z", "f64", "N", "commanded tool force, world z"),
+    lay.Field("contact_x", "f64", "N", "contact force on the tool, world x"),
+    lay.Field("contact_y", "f64", "N", "contact force on the tool, world y"),
+    lay.Field("contact_z", "f64", "N", "contact force on the tool, world z"),
+    lay.Field("floor_force", "f64", "N", "normal force on the recess floor (surface task: on "
+              "the plate)"),
+    lay.Field("latch", "bool", "", "the tool is in the opening (the observation's latch)"),
+    lay.Field("success", "bool", "", "the episode has succeeded by this step"),
+    lay.Field("reward", "f64", "", "reward of the step (0 at the start)"),
+    lay.Field("status", "i64", "", "the step's status code (0 = running)"),
+))
+"""the fields of one ``/spatial/sim`` message after ``run`` (``SpatialSample``)"""
+
+SCHEMAS["SpatialSample"] = [
+    ("run", "u32", "episode number in this file, from 0 (see /spatial/run)"),
+    *SPATIAL_SAMPLE.schema_fields(),
+]
+SCHEMAS["SpatialRun"] = [
+    ("run", "u32", "episode number in this file, from 0"),
+    ("start", "u32", "start index of the evaluation, from 0"),
+    ("policy", "str", "policy that acted"),
+    ("success", "bool", "the episode succeeded"),
+    ("steps", "u32", "learning steps simulated"),
+    ("success_time", "f64", "time of success [s], -1 = never"),
+    ("start_x", "f64", "tool start, world x [m]"),
+    ("start_y", "f64", "tool start, world y [m]"),
+    ("start_z", "f64", "tool start, world z [m]"),
+    ("peak_floor_force", "f64", "peak floor normal force [N]"),
+    ("plate_x", "f64", "the plate's top-face centre, world x [m]"),
+    ("plate_y", "f64", "the plate's top-face centre, world y [m]"),
+    ("plate_z", "f64", "the plate's top-face centre, world z [m]"),
+    ("plate_qw", "f64", "the plate's orientation, quaternion w"),
+    ("plate_qx", "f64", "the plate's orientation, quaternion x"),
+    ("plate_qy", "f64", "the plate's orientation, quaternion y"),
+    ("plate_qz", "f64", "the plate's orientation, quaternion z"),
+]
+
 TOPICS = {"/train/step": "TrainStep", "/train/episode": "TrainEpisode",
           "/train/sim": "ArmSample", "/eval/sim": "ArmSample", "/eval/event": "Event",
-          "/eval/run": "EvalRun"}
+          "/eval/run": "EvalRun", "/spatial/sim": "SpatialSample",
+          "/spatial/run": "SpatialRun"}
 _WIRE = {"f64": 1, "u32": 5, "bool": 0, "str": 2}
 NP_KINDS = {"f64": "<f8", "u32": "<u4", "bool": "u1"}
 

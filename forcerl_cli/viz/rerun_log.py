@@ -166,10 +166,15 @@ def open_recording(kind: str, *, live: bool = False, save: Path | None = None,
 
 # -- blueprint ---------------------------------------------------------------------------------
 def blueprint(kind: str) -> Any:
-    """The Rerun views: arm and wall, learning curves, heatmaps; evaluation signals."""
+    """The Rerun views: arm and wall, learning curves, heatmaps; evaluation signals; the 3-D
+    views of a spatial experiment (``kind`` spatial: ``rerun_spatial.blueprint``)."""
     import rerun as rr
     import rerun.blueprint as rrb
 
+    if kind == "spatial":
+        from forcerl_cli.viz.rerun_spatial import blueprint as spatial_blueprint
+
+        return spatial_blueprint()
     whole = rrb.TimeAxis(view_range=rr.TimeRange(start=rrb.TimeRangeBoundary.infinite(),
                                                  end=rrb.TimeRangeBoundary.infinite()))
     arm = rrb.Vertical(

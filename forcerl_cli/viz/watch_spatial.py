@@ -1,0 +1,168 @@
+"""``forcerl watch`` of a spatial run: its greedy policy acting in 3-D, episode by episode.
+
+The episodes are those of the spatial test protocol (``evaluation.spatial``): the same
+starts (drawn from ``evaluation.seed``, or ``--seed``), the same sensor-noise stream per
+start ([seed, ``NOISE_TAG``, j]), the horizon ``evaluation.duration`` in whole learning
+steps, each ended at success or blow-up, the outcome classified the same way.  They are
+stepped through the face ``sim.spatial.SpatialArm`` (one copy, reset per episode), recorded
+step by step (``io.spatial_trace.EpisodeRecorder``: the whole ``qpos``/``qvel``, the tool,
+the commanded and contact forces, the floor force, latch, success, reward) and shown in the
+3-D views of ``viz.rerun_spatial``; optionally written as a spatial trace as well, which
+``forcerl replay`` shows again.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from forcerl_cli.io.spatial_trace import EpisodeRecorder, SpatialEpisode
+
+Act = Callable[[np.ndarray], Any]
+"""a policy: observations (1, n_obs) -> actions ((1,) index or (1, 3) force [N])"""
+
+
+@dataclasses.dataclass(frozen=True)
+class SpatialGreedy:
+    """The greedy policy of a spatial run: a table's guide over its tool grid, or an SB3
+    model."""
+
+    cfg: Any
+    learner: str
+    """``table`` or the SB3 algorithm"""
+    run_dir: Path
+    act_for: Callable[[Any], Act]
+    """the policy on an arm (``SpatialArm``: its observation's columns by name)"""
+
+
+def load_spatial_greedy(run_dir: Path, trust_pickles: bool = False) -> SpatialGreedy:
+    """The run's config and greedy policy, checked as ``forcerl evaluate`` checks them."""
+    from forcerl_cli.errors import CheckpointError
+    from forcerl_cli.learners import sb3_files, spatial_table
+
+    run_dir = Path(run_dir)
+    if sb3_files.is_sb3_run(run_dir):
+        cfg, info = sb3_files.load_sb3_run(run_dir, trust_pickles)
+        model = sb3_files.load_model(run_dir, cfg, info)
+
+        def sb3_act(arm: Any) -> Act:
+            return lambda obs: model.predict(obs, deterministic=True)[0]
+
+        return SpatialGreedy(cfg, cfg.learning.algorithm, run_dir, sb3_act)
+    cfg, learner = spatial_table.load_run(run_dir)
+    if learner is None:
+        raise CheckpointError(f"{run_dir}: a spatial {cfg.learning.algorithm} run without its "
+                              "checkpoint; nothing to watch")
+    guide, grid = learner.guide.copy(), learner.grid
+
+    def table_act(arm: Any) -> Act:
+        pos, latch = spatial_table.obs_columns(arm)
+        return lambda obs: guide[grid.index(obs[:, pos], obs[:, latch])]
+
+    return SpatialGreedy(cfg, "table", run_dir, table_act)
+
+
+def starts_of(cfg: Any, n: int, seed: int | None) -> np.ndarray:
+    """The first ``n`` evaluation starts (n, 3) [m] of ``seed`` (default ``evaluation.seed``)."""
+    from forcerl_cli.evaluation.spatial import evaluation_starts
+
+    return evaluation_starts(cfg, n, seed)
+
+
+def sample(rec: EpisodeRecorder, arm: Any, t: float, reward: float = 0.0,
+           success: bool = False, status: int = 0) -> None:
+    """Copy 0 of ``arm`` now, into ``rec``."""
+    from forcerl_cli.sim.layouts import SC_LATCH
+
+    command, contact, floor = arm.last_forces(0)
+    d = arm.datas[0]
+    rec.add(t=t, qpos=d.qpos, qvel=d.qvel, tool=arm.tool_position(0), command=command,
+            contact=contact, floor_force=floor, latch=arm.C[0, SC_LATCH] > 0.5,
+            success=success, reward=reward, status=status)
+
+
+@dataclasses.dataclass(frozen=True)
+class Watched:
+    """One watched episode: what happened (as the test protocol says it) and its record."""
+
+    index: int
+    start: np.ndarray
+    outcome: str
+    success_s: float | None
+    episode: SpatialEpisode
+
+
+def play(greedy: SpatialGreedy, starts: np.ndarray, duration: float | None, seed: int | None,
+         show: Callable[[Watched], None], arm: Any = None) -> Any:
+    """Each start's greedy episode (module docstring), handed to ``show`` as soon as it is
+    simulated; returns the arm (its model is the scene's)."""
+    from forcerl_cli.evaluation.outcomes import classify
+    from forcerl_cli.evaluation.spatial import (
+        CONTACT_N,
+        NOISE_TAG,
+        _checked_actions,
+        spatial_draw,
+        test_steps,
+    )
+    from forcerl_cli.sim.layouts import OK
+    from forcerl_cli.sim.spatial import SpatialArm
+    from forcerl_cli.sim.spatial_scene import quat_of
+
+    cfg = greedy.cfg
+    ev_seed = cfg.evaluation.seed if seed is None else seed
+    n_steps = test_steps(cfg, duration)
+    step_s = cfg.simulation.step_duration
+    arm = arm or SpatialArm(cfg, n_copies=1, draw=spatial_draw(cfg))
+    act = greedy.act_for(arm)
+    obs = np.zeros((1, arm.n_obs))
+    for j, start in enumerate(np.asarray(starts, dtype=np.float64).reshape(-1, 3)):
+        arm.seed_noise(0, [ev_seed, NOISE_TAG, j])
+        arm.reset(0, start)
+        R, p = arm.plate(0)
+        rec = EpisodeRecorder(start=start, plate=np.r_[p, quat_of(R)], policy="greedy",
+                              index=j)
+        sample(rec, arm, 0.0)
+        latched = touched = blown = False
+        success_k = -1
+        for k in range(n_steps):
+            arm.observe(obs)
+            reward, success, status = arm.step(_checked_actions(cfg, act(obs.copy()), 1))
+            _, contact, floor = arm.last_forces(0)
+            latched |= arm.carry(0)["latch"] > 0.5
+            touched |= float(np.linalg.norm(contact)) > CONTACT_N or floor > CONTACT_N
+            sample(rec, arm, (k + 1) * step_s, float(reward[0]), bool(success[0]),
+                   int(status[0]))
+            if status[0] != OK:
+                blown = True
+                break
+            if success[0]:
+                success_k = k
+                break
+        outcome = classify(blown_up=blown, success=success_k >= 0, recess=latched,
+                           contact=touched)
+        show(Watched(j, start, outcome, (success_k + 1) * step_s if success_k >= 0 else None,
+                     rec.episode()))
+    return arm
+
+
+OUTCOME_TEXT = {
+    "success": "success",
+    "no_contact": "never touched the plate",
+    "stage1_only": "touched the plate only",
+    "recess_no_hold": "went through the opening without the press held",
+    "blown_up": "simulation blew up",
+}
+"""the spatial protocol's outcomes (``evaluation.outcomes.OUTCOMES``) in words"""
+
+
+def outcome_line(w: Watched) -> str:
+    """``success at 1.35 s, peak floor force 12.0 N`` and the like."""
+    what = OUTCOME_TEXT.get(w.outcome, w.outcome)
+    if w.success_s is not None:
+        what += f" at {w.success_s:.2f} s"
+    floor = w.episode.columns["floor_force"]
+    return f"{what}, peak floor force {float(np.max(floor)) if len(floor) else 0.0:.1f} N"
