@@ -70,8 +70,8 @@ def table(rows: list[dict[str, Any]]) -> str:
     """Greedy success per algorithm and checkpoint: every seed, the mean, the worst."""
     lines = ["| algorithm | env steps | seeds | per seed | mean | worst |",
              "|---|---|---|---|---|---|"]
-    keys = sorted({(r["algo"], r["steps"]) for r in rows},
-                  key=lambda k: (ALGOS.index(k[0]), k[1]))
+    keys = sorted({(r["algo"], r["steps"]) for r in rows},  # others' (sac, td3) last
+                  key=lambda k: (ALGOS.index(k[0]) if k[0] in ALGOS else len(ALGOS), k))
     for algo, steps in keys:
         cell = sorted((r for r in rows if (r["algo"], r["steps"]) == (algo, steps)),
                       key=lambda r: r["seed"])

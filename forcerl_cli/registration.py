@@ -1,5 +1,7 @@
 """Registering ``forcerl/WallPush-v0`` with Gymnasium, without making ``import forcerl_cli``
-pay for importing gymnasium (about 90 ms, most of it numpy; the CLI needs neither).
+pay for importing gymnasium (about 90 ms, most of it numpy; the CLI needs neither).  The
+spatial envs ``forcerl/PandaPlate-v0`` and ``forcerl/PandaSurface-v0`` (``envs/spatial.py``)
+are registered alongside; their experiments are read, and MuJoCo imported, only at ``make``.
 
 If gymnasium is already imported, ``register_envs`` runs at once; otherwise a one-shot
 import hook runs it right after gymnasium's own import, so
@@ -30,14 +32,32 @@ DEFAULT_MAX_EPISODE_STEPS = 6
 """the registered ``max_episode_steps``: ``episodes.steps`` of ``DEFAULT_EXPERIMENT`` (a test
 checks that they agree; reading the preset here would cost every ``import gymnasium``)"""
 
+PLATE_ENV_ID = "forcerl/PandaPlate-v0"
+SURFACE_ENV_ID = "forcerl/PandaSurface-v0"
+SPATIAL_ENTRY_POINT = "forcerl_cli.envs.spatial:SpatialEnv"
+SPATIAL_VECTOR_ENTRY_POINT = "forcerl_cli.envs.spatial:SpatialVectorEnv"
+PLATE_EXPERIMENT = "panda"
+"""the experiment of ``forcerl/PandaPlate-v0`` when given none"""
+SURFACE_EXPERIMENT = "panda-surface"
+"""the experiment of ``forcerl/PandaSurface-v0``: read at ``make``, so that registering it
+costs nothing"""
+
 
 def register_envs() -> None:
-    """Register ``forcerl/WallPush-v0`` (single and vector entry point); idempotent."""
+    """Register ``forcerl/WallPush-v0`` and the spatial envs (single and vector entry
+    points); idempotent.  The spatial envs truncate at their experiment's ``episodes.steps``
+    themselves, so their specs hold no ``max_episode_steps``."""
     from gymnasium.envs.registration import register, registry
 
     if ENV_ID not in registry:
         register(id=ENV_ID, entry_point=ENTRY_POINT, vector_entry_point=VECTOR_ENTRY_POINT,
                  max_episode_steps=DEFAULT_MAX_EPISODE_STEPS, disable_env_checker=False)
+    for env_id, experiment in ((PLATE_ENV_ID, PLATE_EXPERIMENT),
+                               (SURFACE_ENV_ID, SURFACE_EXPERIMENT)):
+        if env_id not in registry:
+            register(id=env_id, entry_point=SPATIAL_ENTRY_POINT,
+                     vector_entry_point=SPATIAL_VECTOR_ENTRY_POINT, kwargs={"cfg": experiment},
+                     disable_env_checker=False)
 
 
 class _AfterGymnasium(importlib.abc.MetaPathFinder):

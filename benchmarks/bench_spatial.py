@@ -1,0 +1,162 @@
+"""Spatial speed: the Panda's env and vector env beside Gymnasium's Pusher-v5 (a 7-joint
+MuJoCo arm), at equal physics substeps per env step, all measured in the same run.
+
+    python benchmarks/bench_spatial.py [--seconds 1] [--repeats 5] [--contention]
+                                       [--experiment panda]
+
+Pusher-v5 steps MuJoCo 5 times per env step (frame_skip 5); for the comparison the spatial
+experiment's ``simulation.step_duration`` is set to 5 x ``simulation.dt`` (5 substeps per env
+step, instead of the preset's own).  Every figure is sustained (``sustained.py``): the median
+of ``--repeats`` windows of ``--seconds`` each, the contenders in turn, with the 1-minute
+load average over its windows beside it; the ratios are medians of the per-repeat ratios,
+with the worst repeat.  ``--contention`` runs it all while a busy process holds one CPU.
+Random actions everywhere (drawn once, before timing).  Prints, in env-steps/s and
+substeps/s:
+
+- Pusher-v5 single (``gymnasium.make``) and ``make_vec(..., vectorization_mode="sync")`` x64:
+  the anchor;
+- ``SpatialEnv`` single (``gymnasium.make``) and ``SpatialVectorEnv`` x64 (``make_vec``'s
+  vector entry point), 5 substeps per step;
+- the face alone (``SpatialArm.step``, one copy, on the calling thread): substeps/s, and the
+  cost of one learning step at the experiment's own settings (its ``step_duration``), one
+  copy and per copy of 64 stepped together;
+- the ratio of our vector env to Pusher-v5's sync vector env (target >= 3x).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+
+import gymnasium as gym
+import numpy as np
+import sustained
+
+import forcerl_cli  # noqa: F401  (registers the envs)
+from forcerl_cli import load_experiment
+from forcerl_cli.registration import PLATE_ENV_ID
+from forcerl_cli.sim.spatial import SpatialArm
+
+N_VEC = 64
+PUSHER = "Pusher-v5"
+PUSHER_SUBSTEPS = 5  # Pusher-v5's frame_skip
+
+
+def single(env, actions: np.ndarray):
+    env.reset(seed=0)
+
+    def run(n: int) -> int:
+        for i in range(n):
+            _, _, terminated, truncated, _ = env.step(actions[i % len(actions)])
+            if terminated or truncated:
+                env.reset()
+        return n
+    return run
+
+
+def vector(env, actions: np.ndarray):
+    env.reset(seed=0)  # then next-step autoreset, as in training
+
+    def run(n: int) -> int:
+        for i in range(n):
+            env.step(actions[i % len(actions)])
+        return n * env.num_envs
+    return run
+
+
+def random_actions(space: gym.Space, shape: tuple[int, ...], rng: np.random.Generator
+                   ) -> np.ndarray:
+    """``shape`` random actions of ``space`` (Discrete or Box), drawn from ``rng``."""
+    if isinstance(space, gym.spaces.Discrete):
+        return rng.integers(0, int(space.n), shape)
+    return rng.uniform(space.low, space.high, (*shape, *space.shape)).astype(space.dtype)
+
+
+def face(cfg, n_copies: int, rng: np.random.Generator):
+    """``SpatialArm.step`` of ``n_copies`` copies from random starts, random actions,
+    every copy restarted after ``episodes.steps`` steps (as the envs reset)."""
+    arm = SpatialArm(cfg, n_copies=n_copies)
+    starts = [arm.sample_start(rng) for _ in range(n_copies)]
+    if cfg.control.actions == "discrete":
+        acts = rng.integers(0, cfg.control.n_actions, (256, n_copies))
+    else:
+        acts = rng.uniform(-cfg.control.force, cfg.control.force, (256, n_copies, 3)) / np.sqrt(3)
+    state = {"t": cfg.episodes.steps}
+
+    def run(n: int) -> int:
+        for k in range(n):
+            if state["t"] == cfg.episodes.steps:
+                for i, s in enumerate(starts):
+                    arm.reset(i, s)
+                state["t"] = 0
+            arm.step(acts[k % len(acts)])
+            state["t"] += 1
+        return n * n_copies
+    return run
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sustained.add_arguments(ap)
+    ap.add_argument("--experiment", default="panda")
+    args = ap.parse_args()
+    sustained.check_arguments(ap, args)
+    with sustained.Contention(args.contention) as contention:
+        report(args.experiment, args.seconds, args.repeats, contention)
+
+
+def report(experiment: str, sec: float, rep: int, contention: sustained.Contention) -> None:
+    own = load_experiment(experiment)
+    dt = own.simulation.dt
+    five = [f"simulation.step_duration={PUSHER_SUBSTEPS * dt!r}"]
+    cfg = load_experiment(experiment, five)
+    rng = np.random.default_rng(0)
+    ours = gym.make(PLATE_ENV_ID, cfg=cfg)
+    ours_vec = gym.make_vec(PLATE_ENV_ID, num_envs=N_VEC, vectorization_mode="vector_entry_point",
+                            cfg=cfg)
+    pusher = gym.make(PUSHER)
+    pusher_vec = gym.make_vec(PUSHER, num_envs=N_VEC, vectorization_mode="sync")
+    f = sustained.measure({
+        "pusher": single(pusher, random_actions(pusher.action_space, (4096,), rng)),
+        "pusher_vec": vector(pusher_vec, random_actions(pusher_vec.single_action_space,
+                                                        (256, N_VEC), rng)),
+        "ours": single(ours, random_actions(ours.action_space, (4096,), rng)),
+        "ours_vec": vector(ours_vec, random_actions(ours_vec.single_action_space,
+                                                    (256, N_VEC), rng)),
+        "face5": face(cfg, 1, rng),
+        "face_own": face(own, 1, rng),
+        "face_own64": face(own, N_VEC, rng),
+    }, sec, rep)
+    us = 1e6
+    print(f"spatial speed, experiment {own.name} (model {own.scene.model}, dt {dt * 1e3:g} ms) "
+          f"against {PUSHER} (frame_skip {PUSHER_SUBSTEPS}, dt 10 ms), "
+          f"{PUSHER_SUBSTEPS} substeps per env step for both; median of {rep} windows of "
+          f"{sec:g} s, {contention.text()}, {len(os.sched_getaffinity(0))} CPUs:")
+    print(f"  {'contender':44s} {'env-steps/s':>12s} {'substeps/s':>12s}  (worst; load)")
+
+    def line(label: str, key: str, substeps: int) -> None:
+        fig = f[key]
+        print(f"  {label:44s} {fig.median:12,.0f} {fig.median * substeps:12,.0f}  "
+              f"(worst {fig.worst:,.0f}; {fig.load_text()})")
+
+    line(f"{PUSHER} via gymnasium.make", "pusher", PUSHER_SUBSTEPS)
+    line(f"{PUSHER} make_vec sync x{N_VEC} (anchor)", "pusher_vec", PUSHER_SUBSTEPS)
+    line("SpatialEnv via gymnasium.make", "ours", PUSHER_SUBSTEPS)
+    line(f"SpatialVectorEnv x{N_VEC} (make_vec)", "ours_vec", PUSHER_SUBSTEPS)
+    line("SpatialArm.step, 1 copy (the face)", "face5", PUSHER_SUBSTEPS)
+    nsub = own.simulation.substeps
+    print(f"  a learning step at {own.name}'s own settings ({nsub} substeps of "
+          f"{dt * 1e3:g} ms = {own.simulation.step_duration * 1e3:g} ms):")
+    for label, key in (("1 copy", "face_own"), (f"{N_VEC} copies, per copy", "face_own64")):
+        fig = f[key]
+        print(f"    {label:42s} {us / fig.median:9.1f} us per step, "
+              f"{fig.median * nsub:12,.0f} substeps/s  (worst {us / fig.worst:.1f} us; "
+              f"{fig.load_text()})")
+    print(f"  ratio SpatialVectorEnv / {PUSHER} sync vector env: "
+          f"{sustained.ratio_text(f['ours_vec'], f['pusher_vec'])} (target >= 3x)")
+    print(f"  ratio SpatialEnv / {PUSHER} (make): "
+          f"{sustained.ratio_text(f['ours'], f['pusher'])}")
+
+
+if __name__ == "__main__":
+    main()
