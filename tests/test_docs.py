@@ -219,7 +219,7 @@ PARSERS = [
 ]
 
 
-NEEDS_TORCH = re.compile(r"stable_baselines3|learning\.algorithm=(dqn|ppo|a2c)")
+NEEDS_TORCH = re.compile(r"stable_baselines3|learning\.algorithm=(dqn|ppo|a2c|sac|td3)")
 """an example that imports torch (training SB3, or checking an SB3 learner's keys): slow"""
 
 
