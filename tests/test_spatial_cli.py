@@ -9,7 +9,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from clirun import invoke
 
 pytest.importorskip("mujoco")
@@ -89,3 +88,12 @@ def test_what_a_spatial_run_cannot_record_is_refused(tmp_path):
                                  "--trace-episodes", "all"))
     assert "--trace-episodes" in line and "spatial" in line
     assert not (tmp_path / "panda").exists()
+
+
+@pytest.mark.parametrize("args", [("train", "panda", "--seeds", "0-1"),
+                                  ("study", "panda", "--seeds", "0"),
+                                  ("sweep", "panda", "--space", "space.yaml")])
+def test_groups_studies_and_sweeps_of_a_spatial_experiment_are_refused(args, tmp_path):
+    line = one_error_line(invoke(*args, "--runs-dir", tmp_path))
+    assert "spatial experiment (panda) is not supported yet" in line
+    assert not any(tmp_path.iterdir())

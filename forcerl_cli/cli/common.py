@@ -180,3 +180,14 @@ def _experiment_help() -> str:
 
 
 EXPERIMENT_HELP = _experiment_help()
+
+
+def refuse_spatial(cfg: Any, what: str) -> None:
+    """``what`` (a seed group, a study, a sweep) does not run a spatial experiment yet."""
+    from forcerl_cli.config import is_spatial
+    from forcerl_cli.errors import ConfigError
+
+    if is_spatial(cfg):
+        raise ConfigError(f"{what}: a spatial experiment ({cfg.name}) is not supported yet; "
+                          f"train one run per seed (forcerl train {cfg.name} seed=N) and "
+                          "measure each with forcerl evaluate RUN")

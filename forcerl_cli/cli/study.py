@@ -8,7 +8,14 @@ import typer
 
 from forcerl_cli.sim import kernel_cache
 
-from .common import MEMORY_LIMIT, PRESETS, command_line, emit_json, user_errors
+from .common import (
+    MEMORY_LIMIT,
+    PRESETS,
+    command_line,
+    emit_json,
+    refuse_spatial,
+    user_errors,
+)
 
 
 @user_errors
@@ -49,6 +56,8 @@ def study(
     from forcerl_cli.runs.groups import parse_seeds
 
     parsed = [parse_entry(e) for e in entries]
+    for entry in parsed:
+        refuse_spatial(entry.config(), "forcerl study")
     seed_list = parse_seeds(seeds)
 
     def say(msg: str) -> None:

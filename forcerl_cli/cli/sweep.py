@@ -8,7 +8,14 @@ import typer
 
 from forcerl_cli.sim import kernel_cache
 
-from .common import PRESETS, command_line, emit_json, plain_path, user_errors
+from .common import (
+    PRESETS,
+    command_line,
+    emit_json,
+    plain_path,
+    refuse_spatial,
+    user_errors,
+)
 
 ACTIONS = ("show", "best")
 
@@ -77,6 +84,7 @@ def sweep(
     _check_choice("pruner", pruner, PRUNERS)
     path, overrides = split_experiment_args(args)
     cfg = load_experiment(path, overrides)
+    refuse_spatial(cfg, "forcerl sweep")
     sp = load_space(space, cfg.to_mapping())
     for o in sp.replaces(overrides):
         typer.echo(f"warning: the space {space} searches {o.partition('=')[0].strip()}: each "

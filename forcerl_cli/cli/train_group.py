@@ -9,7 +9,7 @@ import typer
 from forcerl_cli.io.outputs import OutputOptions
 from forcerl_cli.sim import kernel_cache
 
-from .common import command_line, emit_json, load_from_args
+from .common import command_line, emit_json, load_from_args, refuse_spatial
 from .sinks import warn_untraced_episodes
 
 
@@ -21,6 +21,7 @@ def train_group_command(args: list[str] | None, seeds: str, episodes: int | None
     from forcerl_cli.runs.groups import parse_seeds, train_group
 
     cfg = load_from_args(args)
+    refuse_spatial(cfg, "--seeds")
     seed_list = parse_seeds(seeds)
     n = episodes or cfg.episodes.count
     warn_untraced_episodes(outputs, 0, n, tabular=is_tabular(cfg))

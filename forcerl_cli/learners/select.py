@@ -59,12 +59,13 @@ def greedy_result(learner: Learner, n_starts: int | None) -> Any:
     """The learner's greedy policy through the evaluation protocol on ``n_starts`` test
     starts (``evaluation.protocol.evaluate`` for the table, ``any_policy`` for SB3)."""
     cfg, known = learner.cfg, cast(Any, learner)  # the learner of this very branch
+    if is_tabular(cfg) and is_spatial(cfg):
+        from forcerl_cli.learners.spatial_table import greedy_evaluation
+
+        return greedy_evaluation(known, n_starts)
     if is_tabular(cfg):
         from forcerl_cli.evaluation.protocol import evaluate, parse_policy
 
         return evaluate(cfg, parse_policy("greedy", cfg.control.n_actions),
                         guide=known.state.guide, n_starts=n_starts)
-    from forcerl_cli.evaluation.any_policy import evaluate_policy
-
-    return evaluate_policy(cfg, known.model, observation=cfg.learning.observation,
-                           n_starts=n_starts, name="greedy")
+    return known.greedy_result(n_starts)  # SB3Learner: the planar or the spatial protocol

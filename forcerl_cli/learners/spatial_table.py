@@ -84,7 +84,6 @@ class SpatialTableLearner:
         self.arm_states = np.zeros((0, 0))
         self.arm: Any = None
         self._obs: np.ndarray | None = None
-        self._eval: Any = None
 
     # -- the seam ---------------------------------------------------------------------------
     @classmethod
@@ -139,9 +138,21 @@ class SpatialTableLearner:
         return {}
 
     def greedy_successes(self, n_starts: int | None) -> tuple[int, int]:
-        n = self.cfg.evaluation.eval_starts if n_starts is None else n_starts
-        ok = greedy_rollouts(self.cfg, self.guide, self.grid, n, cache=self)
-        return int(ok.sum()), n
+        """The greedy table through the spatial test protocol (``evaluation.spatial``) on
+        the first ``n_starts`` (default ``evaluation.eval_starts``) evaluation starts."""
+        res = greedy_evaluation(self, n_starts)
+        return res.successes, res.n_starts
+
+    def greedy_act(self) -> Callable[[np.ndarray], np.ndarray]:
+        """The greedy policy: observations (n, n_obs) -> the guide's direction indices."""
+        pos, latch = obs_columns(self.arm) if self.arm is not None else self._columns()
+        guide, grid = self.guide.copy(), self.grid
+        return lambda obs: guide[grid.index(obs[:, pos], obs[:, latch])]
+
+    def _columns(self) -> tuple[list[int], int]:
+        from forcerl_cli.sim.spatial import SpatialArm
+
+        return obs_columns(SpatialArm(self.cfg, n_copies=1))
 
     def note_evaluation(self, row: dict[str, Any]) -> None:
         pass
@@ -289,41 +300,6 @@ def obs_columns(arm: Any) -> tuple[list[int], int]:
     return pos, names.index("latch")
 
 
-def greedy_rollouts(cfg: SpatialConfig, guide: np.ndarray, grid: ToolGrid, n_starts: int,
-                    cache: Any = None) -> np.ndarray:
-    """Success (bool per start) of the greedy table on the first ``n_starts`` evaluation
-    starts (drawn from ``evaluation.seed``), each for ``evaluation.duration``; ``cache``
-    keeps the evaluation arm between calls (an attribute ``_eval``)."""
-    from forcerl_cli.sim.spatial import SpatialArm
-
-    n_copies = min(n_starts, N_COPIES)
-    arm = getattr(cache, "_eval", None)
-    if arm is None or arm.n != n_copies:
-        arm = SpatialArm(cfg, n_copies=n_copies)
-        if cache is not None:
-            cache._eval = arm
-    start_rng = np.random.Generator(np.random.PCG64(cfg.evaluation.seed))
-    starts = np.array([arm.sample_start(start_rng) for _ in range(n_starts)])
-    horizon = max(1, round(cfg.evaluation.duration / cfg.simulation.step_duration))
-    pos, latch = obs_columns(arm)
-    obs = np.zeros((n_copies, arm.n_obs))
-    out = np.zeros(n_starts, bool)
-    for first in range(0, n_starts, n_copies):
-        batch = starts[first:first + n_copies]
-        k = len(batch)
-        for i in range(n_copies):
-            arm.reset(i, batch[min(i, k - 1)])
-        done = np.zeros(n_copies, bool)
-        for _ in range(horizon):
-            arm.observe(obs)
-            _, success, status = arm.step(guide[grid.index(obs[:, pos], obs[:, latch])])
-            out[first:first + k] |= (success & ~done)[:k]
-            done |= success | (status != OK)
-            if done[:k].all():
-                break
-    return out
-
-
 RESUME_FREE = ("name", "episodes.count", "evaluation")
 
 
@@ -383,11 +359,13 @@ def check_rows(folder: Path, learner: SpatialTableLearner) -> None:
 
 
 def greedy_evaluation(learner: SpatialTableLearner, n_starts: int | None) -> Any:
-    """The greedy table through the spatial test protocol: what a study's or a sweep's
-    cell measures; neither runs a spatial experiment yet, so it is refused."""
-    raise ConfigError("a study or a sweep of a spatial experiment is not supported yet; "
-                      "train seeds with forcerl train EXPERIMENT --seeds 0-4 and compare "
-                      "them with forcerl evaluate")
+    """The greedy table's ``evaluation.spatial.SpatialResult`` on the first ``n_starts``
+    (default ``evaluation.eval_starts``) evaluation starts."""
+    from forcerl_cli.evaluation.spatial import evaluate_spatial_policy
+
+    n = learner.cfg.evaluation.eval_starts if n_starts is None else n_starts
+    return evaluate_spatial_policy(learner.cfg, learner.greedy_act(), n_starts=n,
+                                   name="greedy")
 
 
 def is_spatial_run(folder: Path) -> bool:
