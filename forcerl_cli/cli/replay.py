@@ -61,13 +61,16 @@ def replay(
         return
     default = trace_file.with_suffix(".replay.rrd")
     out = rrd if rrd is not None or live or spawn else default
-    rec = viz.open_recording(trace.kind, live=live, save=out, spawn=spawn,
-                             fallback=default)
     if trace.kind == "spatial":  # a 3-D task: the arm's poses from its qpos
         from forcerl_cli.viz import rerun_spatial
 
+        rec = viz.open_recording(trace.kind, live=live, save=out, spawn=spawn,
+                                 fallback=default,
+                                 layout=rerun_spatial.layout(rerun_spatial.trace_config(trace)))
         counts = rerun_spatial.replay(trace, rec)
     else:
+        rec = viz.open_recording(trace.kind, live=live, save=out, spawn=spawn,
+                                 fallback=default)
         counts = viz.replay(trace, rec)
     rec.flush()
     rec.disconnect()

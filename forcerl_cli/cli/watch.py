@@ -125,7 +125,7 @@ def _watch_spatial(run_dir: Path, n: int | None, seed: int | None, start: str | 
     writer = (SpatialTraceWriter(trace, cfg, arm.model.nq, arm.model.nv, source="watch",
                                  command="forcerl watch")
               if trace is not None else None)
-    rec = viz.open_planned("spatial", plan)
+    rec = viz.open_planned("spatial", plan, layout=rs.layout(cfg))
     views = rs.EpisodeViews(rec, cfg, arm.model, arm.info,
                             (1.0 if speed is None else speed) if plan.live else 0.0)
     successes = 0

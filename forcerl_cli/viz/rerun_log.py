@@ -123,8 +123,9 @@ def plan_sinks(*, live: bool = False, save: Path | None = None, spawn: bool = Fa
 
 
 def open_planned(kind: str, plan: SinkPlan, *, say: Callable[[str], None] = say,
-                 recording_id: str | None = None) -> Any:
-    """A ``RecordingStream`` with the forcerl blueprint and the sinks of ``plan``."""
+                 recording_id: str | None = None, layout: Any = None) -> Any:
+    """A ``RecordingStream`` with the forcerl blueprint (``layout``, else ``blueprint(kind)``)
+    and the sinks of ``plan``."""
     quiet_rerun_log()
     import rerun as rr
 
@@ -148,7 +149,8 @@ def open_planned(kind: str, plan: SinkPlan, *, say: Callable[[str], None] = say,
     rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
     if sinks:
         try:
-            rec.set_sinks(*sinks, default_blueprint=blueprint(kind))
+            rec.set_sinks(*sinks, default_blueprint=blueprint(kind) if layout is None
+                          else layout)
         except RuntimeError as exc:  # Rerun's own: "Failed to create file: ..."
             raise StorageError(f"{target}: cannot record: {str(exc).split(',')[0]}") from None
     rec.recording_target = target  # type: ignore[attr-defined]
@@ -158,10 +160,10 @@ def open_planned(kind: str, plan: SinkPlan, *, say: Callable[[str], None] = say,
 def open_recording(kind: str, *, live: bool = False, save: Path | None = None,
                    spawn: bool = False, fallback: Path | None = None,
                    port: int = DEFAULT_PORT, say: Callable[[str], None] = say,
-                   recording_id: str | None = None) -> Any:
+                   recording_id: str | None = None, layout: Any = None) -> Any:
     """``open_planned(kind, plan_sinks(...))``: the recording in this process."""
     plan = plan_sinks(live=live, save=save, spawn=spawn, fallback=fallback, port=port, say=say)
-    return open_planned(kind, plan, say=say, recording_id=recording_id)
+    return open_planned(kind, plan, say=say, recording_id=recording_id, layout=layout)
 
 
 # -- blueprint ---------------------------------------------------------------------------------

@@ -329,12 +329,29 @@ def text(rec: Any, step: int, sim_time: float, line: str) -> None:
 
 
 # -- blueprint -----------------------------------------------------------------------------------
-def blueprint() -> Any:
-    """The 3-D view of the scene beside the curves and the log."""
+EYE_OFFSET = (0.9, -0.9, 0.55)
+"""where the 3-D view's camera starts, from the plate's top centre [m] (in front of the arm,
+to its right, above)"""
+
+
+def layout(cfg: Any) -> Any:
+    """``blueprint`` with the camera on the experiment's plate."""
+    sc = cfg.scene
+    return blueprint((sc.plate_x, sc.plate_y, sc.plate_z))
+
+
+def blueprint(target: Any = None) -> Any:
+    """The 3-D view of the scene beside the curves and the log; its camera looks at
+    ``target`` (world [m], the plate's top centre; None: the scene's centre)."""
     import rerun.blueprint as rrb
 
+    eye = None
+    if target is not None:
+        look = np.asarray(target, dtype=np.float64)
+        eye = rrb.EyeControls3D(position=look + np.array(EYE_OFFSET), look_target=look,
+                                eye_up=[0.0, 0.0, 1.0])
     world = rrb.Vertical(
-        rrb.Spatial3DView(origin="/world", name="Arm and plate (3-D)"),
+        rrb.Spatial3DView(origin="/world", name="Arm and plate (3-D)", eye_controls=eye),
         rrb.TextLogView(origin="/log", name="Log"), row_shares=[4, 1])
     curves = rrb.Vertical(
         rrb.TimeSeriesView(origin="/spatial/height", name="Tool height above the plate [m]"),

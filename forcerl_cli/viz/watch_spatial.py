@@ -46,13 +46,11 @@ def load_spatial_greedy(run_dir: Path, trust_pickles: bool = False) -> SpatialGr
 
     run_dir = Path(run_dir)
     if sb3_files.is_sb3_run(run_dir):
+        from forcerl_cli.learners.sb3_model import spatial_act
+
         cfg, info = sb3_files.load_sb3_run(run_dir, trust_pickles)
-        model = sb3_files.load_model(run_dir, cfg, info)
-
-        def sb3_act(arm: Any) -> Act:
-            return lambda obs: model.predict(obs, deterministic=True)[0]
-
-        return SpatialGreedy(cfg, cfg.learning.algorithm, run_dir, sb3_act)
+        act = spatial_act(cfg, sb3_files.load_model(run_dir, cfg, info))
+        return SpatialGreedy(cfg, cfg.learning.algorithm, run_dir, lambda arm: act)
     cfg, learner = spatial_table.load_run(run_dir)
     if learner is None:
         raise CheckpointError(f"{run_dir}: a spatial {cfg.learning.algorithm} run without its "
