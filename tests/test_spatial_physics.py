@@ -181,3 +181,22 @@ def test_an_unreachable_start_is_one_config_error(arm):
 
     with pytest.raises(ConfigError, match="cannot reach"):
         arm.reset(0, (3.0, 0.0, 0.3))
+
+
+def test_surface_task_pressing_at_an_angle_slides_in_band_and_succeeds():
+    cfg = config(task="surface")
+    cfg = dataclasses.replace(cfg, control=dataclasses.replace(cfg.control, force=15.0))
+    surface = SpatialArm(cfg, n_copies=1)
+    normal = -surface.directions[:, 2] * 15.0
+    slide = int(np.argmin(np.abs(normal - cfg.scene.target_force)))  # 10.2 N into the plate
+    surface.reset(0, (0.55, 0.0, 0.29))
+    landed, succeeded, slid = False, False, 0.0
+    for _ in range(40):
+        landed = landed or surface.carry(0)["floor_force"] > 0.0
+        _, s, st = surface.step(np.array([slide if landed else len(normal) - 1]))
+        assert st[0] == OK
+        slid = max(slid, surface.carry(0)["slid"])
+        succeeded = succeeded or bool(s[0])
+    assert succeeded and slid >= cfg.scene.slide_distance  # measured: after 1.35-1.55 s
+    _, contact, _ = surface.last_forces(0)
+    assert contact[2] == pytest.approx(normal[slide], rel=0.1)  # steady contact, no hopping

@@ -387,8 +387,8 @@ SPATIAL_CARRY = Layout("spatial carry", (
           "(cleared when it leaves above the top)"),
     Field("hold", "i64", "", "plate: substeps in a row with the floor's force above "
           "force_threshold"),
-    Field("slid", "f64", "m", "surface: distance slid with the normal force in band, "
-          "uninterrupted"),
+    Field("slid", "f64", "m", "surface: distance slid along the plate over the steps in a row "
+          "whose mean normal force was in band"),
     Field("floor_force", "f64", "N", "the floor's (surface: the plate's) normal force, last "
           "substep"),
     # the last commanded force, which a command delay still applies at a step's start

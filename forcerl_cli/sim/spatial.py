@@ -45,6 +45,7 @@ from forcerl_cli.sim.layouts import (
 from forcerl_cli.sim.spatial_scene import (
     SceneInfo,
     build_scene,
+    contact_law,
     factor,
     goal_of,
     plate_pose,
@@ -178,14 +179,10 @@ class SpatialArm:
         """Copy i under the perturbation ``draw`` from its next ``reset`` on: the plate's
         pose, friction, contact stiffness, command delay and sensor noise."""
         cfg, m = self.cfg, self.models[i]
-        sc = cfg.scene
         self.P[i] = pack(cfg, self.info, m, draw)
-        k = sc.contact_stiffness * factor(cfg, draw, "stiffness_scale")
-        mu = sc.friction * factor(cfg, draw, "friction_scale")
-        for g in range(m.ngeom):
-            if int(m.geom_contype[g]) & 4 or int(m.geom_conaffinity[g]) & 4:
-                m.geom_solref[g] = (-k, -sc.contact_damping)
-                m.geom_friction[g, 0] = mu
+        solref, friction = contact_law(cfg, draw)
+        m.pair_solref[:] = solref
+        m.pair_friction[:] = friction
         self._draws[i] = draw
         self._set_noise(i, draw)
 

@@ -15,7 +15,8 @@ A substep (``substep``): ``mj_step1`` (kinematics and velocities at the current 
 tool site's Jacobian J (3 x n, the arm's columns) and the tool's velocity J dq; the latch;
 the controller tau = J^T F + N^T tau_posture written into ``qfrc_applied``; ``mj_step2``
 (constraint forces, the acceleration-stage sensors, the implicitfast integration); then the
-floor's normal force (the ``touch`` sensor) and the success counter.  A learning step
+floor's normal force (the ``touch`` sensor) and the plate task's success counter; the surface
+task's distance slid is counted per learning step (``slide_after``).  A learning step
 (``learning_step``) holds one force for ``simulation.step_duration`` and ends with
 ``mj_forward``, so that the observation, the sensors and the contact forces are those of
 the state the step ends in.
@@ -248,17 +249,6 @@ def substep(p, c, F, a, dofs, qadr, home, w):
             c[SC_HOLD] += 1.0
         else:
             c[SC_HOLD] = 0.0
-    else:
-        lo, hi = p[P_TARGET] * (1.0 - p[P_TOL]), p[P_TARGET] * (1.0 + p[P_TOL])
-        if lo <= f <= hi:
-            r = P_R
-            vn = vel[0] * p[r + 2] + vel[1] * p[r + 5] + vel[2] * p[r + 8]
-            tx = vel[0] - vn * p[r + 2]
-            ty = vel[1] - vn * p[r + 5]
-            tz = vel[2] - vn * p[r + 8]
-            c[SC_SLID] += math.sqrt(tx * tx + ty * ty + tz * tz) * p[P_DT]
-        else:
-            c[SC_SLID] = 0.0
     return x, y_, z, u, v, h, math.sqrt(vel[0] ** 2 + vel[1] ** 2 + vel[2] ** 2)
 
 
@@ -269,11 +259,15 @@ def _work(nv, n):
             np.zeros(3))
 
 
-@njit(cache=True, inline="always")
-def _succeeded(p, c):
-    if p[P_TASK] == TASK_PLATE:
-        return c[SC_HOLD] >= p[P_HOLD]
-    return c[SC_SLID] >= p[P_SLIDE]
+@njit(cache=True)
+def slide_after(p, slid, mean_force, path):
+    """Surface task: the distance slid after a step whose plate normal force averaged
+    ``mean_force`` over its substeps and whose tool moved ``path`` along the plate: more by
+    ``path`` with the mean in target_force x (1 +- force_tolerance), else back to 0.
+    mirrors: spatial_reference.slide_after."""
+    if p[P_TARGET] * (1.0 - p[P_TOL]) <= mean_force <= p[P_TARGET] * (1.0 + p[P_TOL]):
+        return slid + path
+    return 0.0
 
 
 @njit(cache=True)
@@ -309,16 +303,20 @@ def learning_step(p, c, F, a, dofs, qadr, home):
     best = -np.inf
     success = False
     phi0 = 0.0
+    slid = c[SC_SLID]
+    force_sum, path, u0, v0 = 0.0, 0.0, 0.0, 0.0
     for j in range(nsub):
         if j == n_delay:
             U[0], U[1], U[2] = F[0], F[1], F[2]
-        slid = c[SC_SLID]
         x, y, z, u, v, h, speed = substep(p, c, U, a, dofs, qadr, home, w)
+        force_sum += c[SC_FLOOR_FORCE]
         if j == 0:
             phi0 = potential(p, x, y, z, h, slid)
         else:
             best = max(best, depth_term(p, c[SC_LATCH] != 0.0, u, v, h))
-        if _succeeded(p, c):
+            path += math.sqrt((u - u0) ** 2 + (v - v0) ** 2)
+        u0, v0 = u, v
+        if p[P_TASK] == TASK_PLATE and c[SC_HOLD] >= p[P_HOLD]:
             success = True
         if not speed <= vmax:
             return best, success, BLOWN_UP
@@ -326,6 +324,10 @@ def learning_step(p, c, F, a, dofs, qadr, home):
     if not speed <= vmax:
         return best, success, BLOWN_UP
     best = max(best, depth_term(p, c[SC_LATCH] != 0.0, u, v, h))
+    if p[P_TASK] == TASK_SURFACE:
+        path += math.sqrt((u - u0) ** 2 + (v - v0) ** 2)
+        c[SC_SLID] = slide_after(p, slid, force_sum / nsub, path)
+        success = c[SC_SLID] >= p[P_SLIDE]
     bonus = p[P_BONUS] if success else 0.0
     if p[P_REWARD] == REWARD_PROGRESS:
         phi1 = potential(p, x, y, z, h, c[SC_SLID])

@@ -115,21 +115,16 @@ def substep(c: Copy, F: np.ndarray) -> tuple[np.ndarray, tuple[float, float, flo
     c["floor_force"] = f
     if p[sk.P_TASK] == sk.TASK_PLATE:
         c["hold"] = c["hold"] + 1.0 if latch and f >= p[sk.P_FTHR] else 0.0
-    else:
-        target, tol = p[sk.P_TARGET], p[sk.P_TOL]
-        if target * (1.0 - tol) <= f <= target * (1.0 + tol):
-            n = p[sk.P_R:sk.P_R + 9].reshape(3, 3)[:, 2]
-            tangential = v - (v @ n) * n
-            c["slid"] = c["slid"] + math.sqrt(tangential @ tangential) * p[sk.P_DT]
-        else:
-            c["slid"] = 0.0
     return x, (u, w, h), math.sqrt(v @ v)
 
 
-def succeeded(c: Copy) -> bool:
-    if c.p[sk.P_TASK] == sk.TASK_PLATE:
-        return c["hold"] >= c.p[sk.P_HOLD]
-    return c["slid"] >= c.p[sk.P_SLIDE]
+def slide_after(p: np.ndarray, slid: float, mean_force: float, path: float) -> float:
+    """Surface task: the distance slid after a step of mean plate force ``mean_force`` and
+    path ``path`` along the plate: more by ``path`` with the mean in the band, else 0."""
+    target, tol = p[sk.P_TARGET], p[sk.P_TOL]
+    if target * (1.0 - tol) <= mean_force <= target * (1.0 + tol):
+        return slid + path
+    return 0.0
 
 
 def finish(c: Copy) -> tuple[np.ndarray, tuple[float, float, float], float]:
@@ -151,22 +146,30 @@ def learning_step(c: Copy, F: np.ndarray) -> tuple[float, bool, int]:
     applied = np.array([c["cmd_x"], c["cmd_y"], c["cmd_z"]])
     c["cmd_x"], c["cmd_y"], c["cmd_z"] = F
     best, success, phi0 = -math.inf, False, 0.0
+    slid, forces, plane = c["slid"], [], []  # plane: the tool's (u, v) on the plate
     for j in range(int(p[sk.P_NSUB])):
         if j == int(p[sk.P_DELAY]):
             applied = np.array(F, dtype=np.float64)
-        slid = c["slid"]
         x, (u, w, h), speed = substep(c, applied)
+        forces.append(c["floor_force"])
+        plane.append((u, w))
         if j == 0:
             phi0 = potential(p, x, h, slid)
         else:
             best = max(best, depth_term(p, c["latch"] != 0.0, u, w, h))
-        success = success or succeeded(c)
+        if p[sk.P_TASK] == sk.TASK_PLATE and c["hold"] >= p[sk.P_HOLD]:
+            success = True
         if not speed <= p[sk.P_VMAX]:
             return best, success, BLOWN_UP
     x, (u, w, h), speed = finish(c)
     if not speed <= p[sk.P_VMAX]:
         return best, success, BLOWN_UP
     best = max(best, depth_term(p, c["latch"] != 0.0, u, w, h))
+    if p[sk.P_TASK] == sk.TASK_SURFACE:
+        plane.append((u, w))
+        path = sum(math.dist(a, b) for a, b in zip(plane, plane[1:], strict=False))
+        c["slid"] = slide_after(p, slid, sum(forces) / len(forces), path)
+        success = c["slid"] >= p[sk.P_SLIDE]
     bonus = p[sk.P_BONUS] if success else 0.0
     if p[sk.P_REWARD] == sk.REWARD_PROGRESS:
         phi1 = potential(p, x, h, c["slid"])

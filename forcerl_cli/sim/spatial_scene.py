@@ -7,9 +7,9 @@ addresses and poses the kernels need); ``scene_xml(cfg)`` the same model as MJCF
 ``forcerl scene panda`` and MuJoCo's own viewer.  What it adds to the robot's ``MjSpec``:
 
 - the tool: a body ``forcerl_tool`` fixed at the tool site (no joint), holding a sphere of
-  ``scene.tool_radius`` centred on the site, the only robot geom that meets the scene
-  (contype ``TOOL_BIT``; the scene's geoms have conaffinity ``TOOL_BIT`` and contype 0, and
-  that bit is cleared from the robot's own geoms' contype), and the site ``forcerl_ft`` of
+  ``scene.tool_radius`` centred on the site, the only robot geom that meets the scene (by
+  explicit contact pairs, one per scene geom: the tool and the scene's geoms have contype
+  and conaffinity 0, so nothing else collides with them), and the site ``forcerl_ft`` of
   the wrist force/torque sensor (MuJoCo's ``force`` and ``torque`` sensors: the force the
   tool body exchanges with the link that holds it, in that site's frame);
 - the plate: one mocap body ``forcerl_plate`` whose frame is the plate's top-face centre, z
@@ -23,9 +23,10 @@ addresses and poses the kernels need); ``scene_xml(cfg)`` the same model as MJCF
   the floor inset by half the tool's radius from the recess walls (the sphere's floor contact
   lies at least a radius from a wall, a wall contact at the wall), so it sums the floor's
   normal force alone; on the surface task the site covers the plate's top;
-- contact: ``solref`` = (-contact_stiffness, -contact_damping), MuJoCo's direct form (a
-  stiffness and damping per unit of the contact's effective mass, not N/m), friction
-  ``scene.friction`` x ``friction_scale``, ``condim`` 3;
+- contact (the pairs): ``solref`` = (-contact_stiffness, -contact_damping), MuJoCo's direct
+  form (a stiffness and damping per unit of the contact's effective mass, not N/m), friction
+  ``scene.friction`` x ``friction_scale``, ``condim`` 3, elliptic cones, and the frictional
+  dimensions' own light damping ``solreffriction`` (``FRICTION_DAMPING``);
 - the controller's model terms: ``gravcomp`` = ``controller.gravity_compensation`` on every
   body the arm's joints move, joint damping ``controller.joint_damping`` on the arm's dofs;
   MuJoCo's timestep ``simulation.dt`` and the ``implicitfast`` integrator: joint damping
@@ -47,11 +48,13 @@ import numpy as np
 from forcerl_cli.config.spatial import SpatialConfig, SpatialPerturbationParams
 from forcerl_cli.sim.robot import Robot, load_robot
 
-TOOL_BIT = 4
-"""the collision bit the tool and the scene share (the Panda's links use 2)"""
-
 WALL = 0.01
 """thickness of the recess walls and floor [m]"""
+
+FRICTION_DAMPING = 3.0
+"""the damping of the contacts' frictional dimensions, MuJoCo's ``solreffriction`` (-1, -this)
+[1/s]: with the normal's damping there, a sliding tool hops (MuJoCo's soft friction pushes
+the surfaces apart); at 3 it slides in steady contact (docs/spatial.md)"""
 
 TOOL_MASS = 0.01
 """mass of the tool sphere [kg] (the F/T sensor sees its weight, 0.1 N)"""
@@ -126,6 +129,17 @@ def plate_pose(cfg: SpatialConfig, draw: Mapping[str, Any] | None = None
                   sc.plate_y + factor(cfg, draw, "plate_shift_y"), sc.plate_z])
     p = p + factor(cfg, draw, "plate_offset") * R[:, 2]
     return R, p
+
+
+def contact_law(cfg: SpatialConfig, draw: Mapping[str, Any] | None = None
+                ) -> tuple[list[float], list[float]]:
+    """(solref, friction) of the tool's contacts under ``draw``: (-k, -b) with the stiffness
+    scaled by ``stiffness_scale``, and MuJoCo's five friction coefficients with the sliding
+    one ``friction`` x ``friction_scale``."""
+    sc = cfg.scene
+    k = sc.contact_stiffness * factor(cfg, draw, "stiffness_scale")
+    mu = sc.friction * factor(cfg, draw, "friction_scale")
+    return [-k, -sc.contact_damping], [mu, mu, 0.005, 0.0001, 0.0001]
 
 
 def goal_of(cfg: SpatialConfig, R: np.ndarray, p: np.ndarray) -> np.ndarray:
@@ -208,34 +222,34 @@ def _spec(cfg: SpatialConfig, draw: Mapping[str, Any] | None
     joint_ids = [plain.joint(j).id for j in robot.joints]
     dofs = np.array([plain.jnt_dofadr[j] for j in joint_ids], dtype=np.int64)
     moved = {plain.body(b).name for b in _moved_bodies(plain, dofs)}
-    for g in spec.geoms:
-        g.contype = int(g.contype) & ~TOOL_BIT
     for b in spec.bodies:
         if b.name in moved:
             b.gravcomp = ctl.gravity_compensation
     for name in robot.joints:
         spec.joint(name).damping = [ctl.joint_damping, 0.0, 0.0]  # linear term only
-    k = sc.contact_stiffness * factor(cfg, draw, "stiffness_scale")
-    mu = sc.friction * factor(cfg, draw, "friction_scale")
-    contact = {"contype": 0, "conaffinity": TOOL_BIT, "condim": 3,
-               "solref": [-k, -sc.contact_damping], "friction": [mu, 0.005, 0.0001],
-               "rgba": [0.55, 0.6, 0.7, 1.0]}
+    contact = {"contype": 0, "conaffinity": 0, "rgba": [0.55, 0.6, 0.7, 1.0]}
     holder = spec.body(plain.body(int(plain.site_bodyid[site.id])).name)
     tool = holder.add_body(name=TOOL_BODY, pos=plain.site_pos[site.id].tolist(),
                            quat=plain.site_quat[site.id].tolist(),
                            gravcomp=ctl.gravity_compensation)
     tool.add_geom(name=TOOL_GEOM, type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[sc.tool_radius],
-                  mass=TOOL_MASS, **{**contact, "contype": TOOL_BIT, "conaffinity": 0,
-                                     "rgba": [0.9, 0.5, 0.1, 1.0]})
+                  mass=TOOL_MASS, **{**contact, "rgba": [0.9, 0.5, 0.1, 1.0]})
     tool.add_site(name=FT_SITE, size=[0.005])
     R, p = plate_pose(cfg, draw)
+    before = {g.name for g in spec.geoms}
     _plate(spec, cfg, R, p, contact)
+    solref, friction = contact_law(cfg, draw)
+    for g in spec.geoms:
+        if g.name not in before:  # the scene's: one explicit contact pair with the tool each
+            spec.add_pair(geomname1=g.name, geomname2=TOOL_GEOM, condim=3, friction=friction,
+                          solref=solref, solreffriction=[-1.0, -FRICTION_DAMPING])
     for name, kind, obj in ((SENSORS[0], mujoco.mjtSensor.mjSENS_FORCE, FT_SITE),
                             (SENSORS[1], mujoco.mjtSensor.mjSENS_TORQUE, FT_SITE),
                             (SENSORS[2], mujoco.mjtSensor.mjSENS_TOUCH, FLOOR_SITE)):
         spec.add_sensor(name=name, type=kind, objtype=mujoco.mjtObj.mjOBJ_SITE, objname=obj)
     spec.option.timestep = sim.dt
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
     spec.option.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_AUTORESET)
     return spec, robot, R, p
 
