@@ -119,7 +119,9 @@ def test_ik_puts_the_tool_at_the_start_within_1_mm(arm):
 
 
 def test_the_compiled_step_is_the_reference_step(arm):
-    """Kernel and reference from one state, over 16 steps (400 substeps) with contact."""
+    """Kernel and reference from one state, over 16 steps (400 substeps) with contact and a
+    command delay."""
+    arm.set_draw(1, {"delay": 0.02})  # the command starts 10 substeps late
     arm.reset(0, ABOVE)
     arm.reset(1, ABOVE)
     twin = mujoco.MjData(arm.models[1])
@@ -141,6 +143,7 @@ def test_the_compiled_step_is_the_reference_step(arm):
         out = np.zeros((2, arm.n_obs))
         arm.observe(out)
         assert np.allclose(out[1], ref.observe(copy), rtol=0, atol=1e-9)
+    arm.set_draw(1, None)
     assert contact
 
 
@@ -200,3 +203,35 @@ def test_surface_task_pressing_at_an_angle_slides_in_band_and_succeeds():
     assert succeeded and slid >= cfg.scene.slide_distance  # measured: after 1.35-1.55 s
     _, contact, _ = surface.last_forces(0)
     assert contact[2] == pytest.approx(normal[slide], rel=0.1)  # steady contact, no hopping
+
+
+def test_a_draw_moves_the_plate_and_set_draw_is_the_same_as_a_drawn_arm():
+    draw = {"plate_offset": -0.01, "friction_scale": 0.5, "stiffness_scale": 2.0}
+    drawn = SpatialArm(SpatialConfig(), n_copies=1, draw=draw)
+    plain = SpatialArm(SpatialConfig(), n_copies=2)
+    plain.set_draw(1, draw)
+    for a in (drawn, plain):
+        for i in range(a.n):
+            a.reset(i, BESIDE)
+        push(a, (0.0, 0.0, -10.0), 12)
+    on_top = 0.25 + 0.012  # the plate's top and the tool's radius
+    assert plain.tool_position(0)[2] == pytest.approx(on_top, abs=1e-3)
+    assert plain.tool_position(1)[2] == pytest.approx(on_top - 0.01, abs=1e-3)  # 1 cm lower
+    assert np.array_equal(plain.state(1), drawn.state(0))
+
+
+def test_sensor_noise_enters_the_observation_only():
+    noisy = SpatialArm(SpatialConfig(), n_copies=2)
+    noisy.set_draw(1, {"joint_noise": 0.01, "velocity_noise": 0.1, "ft_noise": 1.0})
+    for i in range(2):
+        noisy.reset(i, BESIDE)
+    out = np.zeros((2, noisy.n_obs))
+    for _ in range(6):
+        noisy.step(np.full(2, 25))
+    noisy.observe(out)
+    assert np.array_equal(noisy.state(0), noisy.state(1))  # the same physics
+    nj = noisy.n_joints
+    error = out[1] - out[0]
+    assert 0.0 < np.std(error[:nj]) < 0.03 and 0.0 < np.std(error[nj:2 * nj]) < 0.3
+    assert np.array_equal(error[2 * nj:2 * nj + 6], np.zeros(6))  # tool pose: no noise
+    assert 0.0 < np.abs(error[2 * nj + 6:2 * nj + 9]).max() < 5.0  # wrist forces noised
