@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import typer
 
@@ -48,7 +49,6 @@ def evaluate(
     trust_pickles: bool = TRUST_PICKLES,
 ) -> None:
     """Run the test simulation and report success with a 95 % interval."""
-    from forcerl_cli.errors import EvaluationError
     from forcerl_cli.experiments import spatial_runs as sr
 
     if sr.is_spatial_target(run_dir) or sr.is_spatial_experiment(experiment):
@@ -56,37 +56,28 @@ def evaluate(
                   "--lookup": lookup, "--hold-force": hold_force, "--engine": engine,
                   "--trace": trace, "--rerun": rerun, "--rerun-save": rerun_save,
                   "--rerun-spawn": rerun_spawn}
-        given = [k for k, v in planar.items() if v not in (None, False)]
-        if given:
-            raise EvaluationError(
-                f"{', '.join(given)}: not for a spatial experiment (its test takes --policy, "
-                "--starts, --duration, --baselines, --name, --out); forcerl watch RUN shows "
-                "a spatial policy acting")
-        report = sr.run_spatial_evaluation(sr.SpatialEvalRequest(
+        report: Any = sr.run_spatial_evaluation(sr.SpatialEvalRequest(
             run_dir=run_dir, experiment=experiment, policy=policy, n_starts=starts,
             duration=duration, baselines=baselines, name=name, out_dir=out_dir,
-            allow_mixed_budgets=allow_mixed_budgets, trust_pickles=trust_pickles))
-        if json_out:
-            emit_json(report.summary)
-            return
-        typer.echo(report.table())
-        if report.folder is not None:
-            typer.echo(f"written: {report.folder}")
-        return
-    from forcerl_cli.experiments.eval_request import EvalRequest, PolicySpec, checked_start
-    from forcerl_cli.experiments.evaluate_runs import run_evaluation
-    from forcerl_cli.io.outputs import OutputOptions
+            allow_mixed_budgets=allow_mixed_budgets, trust_pickles=trust_pickles,
+            refused=tuple(k for k, v in planar.items() if v not in (None, False))))
+        outputs: list[str] = []
+    else:
+        from forcerl_cli.experiments.eval_request import EvalRequest, PolicySpec, checked_start
+        from forcerl_cli.experiments.evaluate_runs import run_evaluation
+        from forcerl_cli.io.outputs import OutputOptions
 
-    out = OutputOptions(trace=False, eval_trace=so.parse_eval_trace(trace), rerun=rerun,
-                        rerun_save=rerun_save, rerun_spawn=rerun_spawn)
-    report = run_evaluation(EvalRequest(
-        run_dir=run_dir, experiment=experiment,
-        policy=PolicySpec.parse(policy) if policy else None, observation=observation,
-        n_starts=starts, start=checked_start(start) if start else None,
-        duration=duration, lookup=lookup, baselines=baselines, hold_force=hold_force, name=name,
-        out_dir=out_dir, trace=out.eval_trace, allow_mixed_budgets=allow_mixed_budgets,
-        trace_file=True, command=command_line(), engine=engine, trust_pickles=trust_pickles))
-    outputs = so.evaluation_outputs(report, out)
+        out = OutputOptions(trace=False, eval_trace=so.parse_eval_trace(trace), rerun=rerun,
+                            rerun_save=rerun_save, rerun_spawn=rerun_spawn)
+        report = run_evaluation(EvalRequest(
+            run_dir=run_dir, experiment=experiment,
+            policy=PolicySpec.parse(policy) if policy else None, observation=observation,
+            n_starts=starts, start=checked_start(start) if start else None,
+            duration=duration, lookup=lookup, baselines=baselines, hold_force=hold_force,
+            name=name, out_dir=out_dir, trace=out.eval_trace,
+            allow_mixed_budgets=allow_mixed_budgets, trace_file=True, command=command_line(),
+            engine=engine, trust_pickles=trust_pickles))
+        outputs = so.evaluation_outputs(report, out)
     if json_out:
         emit_json(report.summary)
         return

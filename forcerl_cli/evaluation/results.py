@@ -92,22 +92,12 @@ class Trace:
     events: dict[str, float | None]
 
 
-@dataclass(frozen=True, slots=True, kw_only=True)
-class EvaluationResult:
-    """One policy over a set of starts.
+class Outcomes:
+    """The success figures of a result whose ``starts`` each have an ``outcome``
+    (``OUTCOMES``): ``EvaluationResult``, and the spatial ``SpatialResult``."""
 
-    ``starts`` are the per-start ``StartResult`` rows, in start order; ``traces`` maps a
-    start index to its ``Trace`` (only the starts asked for with ``trace``).
-    """
-
-    policy: Policy
-    duration_s: float
-    lookup: str
-    evaluation_seed: int | None
-    """seed of the random starts; None for given starts"""
-    hold_force_n: float | None
-    starts: tuple[StartResult, ...]
-    traces: dict[int, Trace] = field(default_factory=dict)
+    __slots__ = ()
+    starts: Any
 
     @property
     def n_starts(self) -> int:
@@ -128,6 +118,24 @@ class EvaluationResult:
 
     def outcome_counts(self) -> dict[str, int]:
         return {o: sum(r.outcome == o for r in self.starts) for o in OUTCOMES}
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class EvaluationResult(Outcomes):
+    """One policy over a set of starts.
+
+    ``starts`` are the per-start ``StartResult`` rows, in start order; ``traces`` maps a
+    start index to its ``Trace`` (only the starts asked for with ``trace``).
+    """
+
+    policy: Policy
+    duration_s: float
+    lookup: str
+    evaluation_seed: int | None
+    """seed of the random starts; None for given starts"""
+    hold_force_n: float | None
+    starts: tuple[StartResult, ...]
+    traces: dict[int, Trace] = field(default_factory=dict)
 
     def summary(self) -> dict[str, Any]:
         """JSON-ready summary (``summary.json``, ``--json``)."""

@@ -43,7 +43,8 @@ import numpy as np
 
 from forcerl_cli.config.spatial import SpatialConfig, SpatialPerturbationParams
 from forcerl_cli.errors import EvaluationError
-from forcerl_cli.evaluation.outcomes import OUTCOMES, classify
+from forcerl_cli.evaluation.outcomes import classify
+from forcerl_cli.evaluation.results import Outcomes
 from forcerl_cli.evaluation.robustness import (
     ConditionResult,
     Suite,
@@ -52,7 +53,6 @@ from forcerl_cli.evaluation.robustness import (
     load_suite,
     perturbation_streams,
 )
-from forcerl_cli.evaluation.stats import wilson_interval
 from forcerl_cli.sim.layouts import OK, SC_LATCH
 
 Act = Callable[[np.ndarray], Any]
@@ -126,7 +126,7 @@ class PolicyName:
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
-class SpatialResult:
+class SpatialResult(Outcomes):
     """One policy over a set of starts of a spatial experiment (the planar
     ``EvaluationResult``'s summary and rows, so ``protocol.write_evaluation`` and
     ``protocol.format_table`` write and show it)."""
@@ -136,26 +136,6 @@ class SpatialResult:
     evaluation_seed: int | None
     """seed of the starts; None for given starts"""
     starts: tuple[SpatialStart, ...]
-
-    @property
-    def n_starts(self) -> int:
-        return len(self.starts)
-
-    @property
-    def successes(self) -> int:
-        return sum(s.outcome == "success" for s in self.starts)
-
-    @property
-    def success_rate(self) -> float:
-        return self.successes / self.n_starts if self.n_starts else math.nan
-
-    @property
-    def success_ci95(self) -> tuple[float, float]:
-        """95 % Wilson interval of the success rate."""
-        return wilson_interval(self.successes, self.n_starts)
-
-    def outcome_counts(self) -> dict[str, int]:
-        return {o: sum(s.outcome == o for s in self.starts) for o in OUTCOMES}
 
     def summary(self) -> dict[str, Any]:
         """JSON-ready summary (``summary.json``, ``--json``)."""
@@ -320,9 +300,9 @@ def builtin_policy(cfg: SpatialConfig, text: str, seed: int | None = None) -> tu
     default ``evaluation.seed``) or ``constant:K`` (always direction K, ``SpatialArm``'s
     ``directions``; ``constant:down``: the one nearest -z); for continuous control the force
     is ``control.force`` along that direction.  Returns (name, act)."""
-    from forcerl_cli.sim.spatial import SpatialArm
+    from forcerl_cli.sim.spatial import sphere_directions
 
-    directions = np.asarray(SpatialArm(cfg, n_copies=1).directions, dtype=np.float64)
+    directions = sphere_directions(cfg.control.n_actions)  # SpatialArm.directions
     n_dir = len(directions)
     kind, _, arg = text.strip().partition(":")
     discrete = cfg.control.actions == "discrete"

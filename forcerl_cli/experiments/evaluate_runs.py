@@ -417,6 +417,16 @@ def _check_run_folder(path: Path) -> None:
                               f"{hint}")
 
 
+def same_physics(run: Path, cfg: Any, first: Any) -> Any:
+    """``first``, the config of a group's first run (``cfg`` when it is None), refusing a
+    run whose fingerprint differs from it: the seeds of a group share one physics."""
+    if first is not None and cfg.fingerprint() != first.fingerprint():
+        raise CheckpointError(f"{run}: config fingerprint {cfg.fingerprint()} differs from "
+                              f"the group's first run ({first.fingerprint()}); the seeds do "
+                              "not share one physics")
+    return cfg if first is None else first
+
+
 def mixed_budgets(group: Path, runs: list[Path], allowed: bool) -> bool:
     """The seeds of ``group`` trained different numbers of episodes (from run.json, tables
     and SB3 runs alike): refused unless ``allowed`` (``allow_mixed_budgets``)."""
@@ -452,12 +462,7 @@ def _evaluate_group(req: EvalRequest, group: Path) -> EvalReport:
     mixed = mixed_budgets(group, runs, req.allow_mixed_budgets)
     for run in runs:
         cfg, policy, _, (r,), done = _evaluate_run(req, run)
-        if cfg0 is None:
-            cfg0 = cfg
-        elif cfg.fingerprint() != cfg0.fingerprint():
-            raise CheckpointError(f"{run}: config fingerprint {cfg.fingerprint()} differs from "
-                                  f"the group's first run ({cfg0.fingerprint()}); the seeds do "
-                                  "not share one physics")
+        cfg0 = same_physics(run, cfg, cfg0)
         name = req.name or eval_name(policy, lookup=r.lookup, hold_force=req.hold_force,
                                      **_apart(req, cfg)) + _engine_suffix(cfg)
         head = {"run_dir": str(run), "seed": cfg.seed, "episodes_done": done}

@@ -4,8 +4,8 @@ A spatial run (its ``config.yaml`` has a ``scene`` section: ``learners.spatial_t
 is_spatial_run``) holds a Q-table over 3-D tool bins (``learners.spatial_table``) or an SB3
 model (``learners.sb3_files``); ``load_spatial_policy`` turns either into a policy of the
 spatial test protocol (``evaluation.spatial``): the table's greedy action in the bin of the
-observed tool position and latch, the model's deterministic ``predict``
-(``learners.sb3_model.spatial_act``).
+observed tool position and latch (``SpatialTableLearner.greedy_act``), the model's
+deterministic ``predict`` (``learners.sb3_model.spatial_act``).
 
 ``run_spatial_evaluation`` evaluates a run, a seed group (every seed, the mean with its
 95 % t-interval and the worst seed) or a built-in policy on an experiment alone, and writes
@@ -21,8 +21,6 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
-
-import numpy as np
 
 from forcerl_cli.config import load_experiment, name_problem
 from forcerl_cli.config.spatial import SpatialConfig, is_spatial
@@ -42,6 +40,7 @@ from forcerl_cli.experiments.evaluate_runs import (
     GroupSummary,
     SeedRow,
     mixed_budgets,
+    same_physics,
 )
 from forcerl_cli.experiments.robustness_runs import (
     Budget,
@@ -94,21 +93,6 @@ class SpatialPolicy:
     episodes_done: int
 
 
-def table_policy(cfg: SpatialConfig, guide: np.ndarray, grid: Any) -> ActFor:
-    """The greedy table: the action ``guide`` holds for the bin (``rl.spatial_task.
-    ToolGrid``) of the observed tool position and latch."""
-    from forcerl_cli.learners.spatial_table import obs_columns
-    from forcerl_cli.sim.spatial import SpatialArm
-
-    pos, latch = obs_columns(SpatialArm(cfg, n_copies=1))
-    table = np.asarray(guide, dtype=np.int64)
-
-    def act_for(_: SpatialConfig) -> Any:
-        return lambda obs: table[grid.index(obs[:, pos], obs[:, latch])]
-
-    return act_for
-
-
 def load_spatial_policy(run: Path, trust_pickles: bool = False) -> SpatialPolicy:
     """The greedy policy of a spatial run folder (a Q-table or an SB3 model), checked."""
     from forcerl_cli.learners import sb3_files, spatial_table
@@ -124,8 +108,8 @@ def load_spatial_policy(run: Path, trust_pickles: bool = False) -> SpatialPolicy
     if learner is None:
         raise CheckpointError(f"{run}: a {cfg.learning.algorithm} run without its SB3 "
                               "checkpoint; nothing to evaluate yet")
-    return SpatialPolicy(cfg, table_policy(cfg, learner.guide, learner.grid),
-                         learner.episodes_done)
+    act = learner.greedy_act()
+    return SpatialPolicy(cfg, lambda _: act, learner.episodes_done)
 
 
 # -- forcerl evaluate --------------------------------------------------------------------------
@@ -146,6 +130,8 @@ class SpatialEvalRequest:
     out_dir: Path | None = None
     allow_mixed_budgets: bool = False
     trust_pickles: bool = False
+    refused: tuple[str, ...] = ()
+    """options of the planar test that were given (the CLI's flags): refused"""
 
 
 def _budget(req: SpatialEvalRequest, cfg: SpatialConfig) -> SpatialConfig:
@@ -194,6 +180,11 @@ def run_spatial_evaluation(req: SpatialEvalRequest) -> SpatialEvalReport:
     """Evaluate what ``req`` names (module docstring) and write the results."""
     from forcerl_cli.evaluation.protocol import write_evaluation
 
+    if req.refused:
+        raise EvaluationError(
+            f"{', '.join(req.refused)}: not for a spatial experiment (its test takes --policy, "
+            "--starts, --duration, --baselines, --name, --out); forcerl watch RUN shows a "
+            "spatial policy acting")
     if req.name is not None and name_problem(req.name):
         raise EvaluationError(f"name {req.name!r}: {name_problem(req.name)}", field="name")
     if (req.run_dir is None) == (req.experiment is None):
@@ -275,12 +266,7 @@ def _evaluate_group(req: SpatialEvalRequest, group: Path) -> SpatialEvalReport:
     for run in runs:
         policy = load_spatial_policy(run, req.trust_pickles)
         cfg = _budget(req, policy.cfg)
-        if cfg0 is None:
-            cfg0 = cfg
-        elif cfg.fingerprint() != cfg0.fingerprint():
-            raise CheckpointError(f"{run}: config fingerprint {cfg.fingerprint()} differs from "
-                                  f"the group's first run ({cfg0.fingerprint()}); the seeds do "
-                                  "not share one scene")
+        cfg0 = same_physics(run, cfg, cfg0)
         r = _one(cfg, texts[0], policy.act_for)
         name = _eval_name(req, cfg, r.policy.name, policy.cfg)
         write_evaluation(run / "eval" / name, [r],  # type: ignore[list-item]
