@@ -16,7 +16,8 @@ substeps/s:
 - Pusher-v5 single (``gymnasium.make``) and ``make_vec(..., vectorization_mode="sync")`` x64:
   the anchor;
 - ``SpatialEnv`` single (``gymnasium.make``) and ``SpatialVectorEnv`` x64 (``make_vec``'s
-  vector entry point), 5 substeps per step;
+  vector entry point; ``threads=1``, one compiled call per step, and ``threads=2``, two
+  groups of 32 copies stepped at once), 5 substeps per step;
 - the face alone (``SpatialArm.step``, one copy, on the calling thread): substeps/s, and the
   cost of one learning step at the experiment's own settings (its ``step_duration``), one
   copy and per copy of 64 stepped together;
@@ -112,8 +113,9 @@ def report(experiment: str, sec: float, rep: int, contention: sustained.Contenti
     cfg = load_experiment(experiment, five)
     rng = np.random.default_rng(0)
     ours = gym.make(PLATE_ENV_ID, cfg=cfg)
-    ours_vec = gym.make_vec(PLATE_ENV_ID, num_envs=N_VEC, vectorization_mode="vector_entry_point",
-                            cfg=cfg)
+    ours_vec, ours_vec2 = (gym.make_vec(PLATE_ENV_ID, num_envs=N_VEC, cfg=cfg, threads=k,
+                                        vectorization_mode="vector_entry_point")
+                           for k in (1, 2))
     pusher = gym.make(PUSHER)
     pusher_vec = gym.make_vec(PUSHER, num_envs=N_VEC, vectorization_mode="sync")
     f = sustained.measure({
@@ -123,6 +125,8 @@ def report(experiment: str, sec: float, rep: int, contention: sustained.Contenti
         "ours": single(ours, random_actions(ours.action_space, (4096,), rng)),
         "ours_vec": vector(ours_vec, random_actions(ours_vec.single_action_space,
                                                     (256, N_VEC), rng)),
+        "ours_vec2": vector(ours_vec2, random_actions(ours_vec.single_action_space,
+                                                      (256, N_VEC), rng)),
         "face5": face(cfg, 1, rng),
         "face_own": face(own, 1, rng),
         "face_own64": face(own, N_VEC, rng),
@@ -142,7 +146,8 @@ def report(experiment: str, sec: float, rep: int, contention: sustained.Contenti
     line(f"{PUSHER} via gymnasium.make", "pusher", PUSHER_SUBSTEPS)
     line(f"{PUSHER} make_vec sync x{N_VEC} (anchor)", "pusher_vec", PUSHER_SUBSTEPS)
     line("SpatialEnv via gymnasium.make", "ours", PUSHER_SUBSTEPS)
-    line(f"SpatialVectorEnv x{N_VEC} (make_vec)", "ours_vec", PUSHER_SUBSTEPS)
+    line(f"SpatialVectorEnv x{N_VEC} (make_vec), threads=1", "ours_vec", PUSHER_SUBSTEPS)
+    line(f"SpatialVectorEnv x{N_VEC} (make_vec), threads=2", "ours_vec2", PUSHER_SUBSTEPS)
     line("SpatialArm.step, 1 copy (the face)", "face5", PUSHER_SUBSTEPS)
     nsub = own.simulation.substeps
     print(f"  a learning step at {own.name}'s own settings ({nsub} substeps of "
@@ -152,8 +157,9 @@ def report(experiment: str, sec: float, rep: int, contention: sustained.Contenti
         print(f"    {label:42s} {us / fig.median:9.1f} us per step, "
               f"{fig.median * nsub:12,.0f} substeps/s  (worst {us / fig.worst:.1f} us; "
               f"{fig.load_text()})")
-    print(f"  ratio SpatialVectorEnv / {PUSHER} sync vector env: "
-          f"{sustained.ratio_text(f['ours_vec'], f['pusher_vec'])} (target >= 3x)")
+    for k, key in ((1, "ours_vec"), (2, "ours_vec2")):
+        print(f"  ratio SpatialVectorEnv (threads={k}) / {PUSHER} sync vector env: "
+              f"{sustained.ratio_text(f[key], f['pusher_vec'])} (target >= 3x)")
     print(f"  ratio SpatialEnv / {PUSHER} (make): "
           f"{sustained.ratio_text(f['ours'], f['pusher'])}")
 

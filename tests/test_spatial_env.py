@@ -86,12 +86,13 @@ def test_reset_seed_decides_the_episode():
     assert np.array_equal(b.reset(seed=7)[0], oa)
 
 
-def test_vector_env_equals_sync_vector_env_of_single_envs():
+@pytest.mark.parametrize("threads", [1, 2])
+def test_vector_env_equals_sync_vector_env_of_single_envs(threads):
     # short episodes, all started above the opening, two pushing down: both episode ends
     # (success, truncation) and next-step autoresets from random starts happen in the steps
     cfg = load_experiment("panda", ["episodes.steps=5"])
     n = 4
-    vec = SpatialVectorEnv(cfg, n)
+    vec = SpatialVectorEnv(cfg, n, threads=threads)
     ser = SyncVectorEnv([lambda: SpatialEnv(cfg) for _ in range(n)])
     assert vec.metadata["autoreset_mode"] == ser.metadata["autoreset_mode"]
     options = {"start": above_opening(cfg)}

@@ -10,6 +10,7 @@ vector env ``num_envs`` copies in one compiled call per step.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -227,6 +228,66 @@ class SpatialEnv(gym.Env):
         return None
 
 
+class CopyGroups:
+    """``n`` copies of the arm as ``threads`` faces (``SpatialArm``) of consecutive copies,
+    stepped at once on ``threads`` threads (a face's compiled step releases the GIL); with
+    one thread, one face steps every copy in one compiled call.  The copies are independent,
+    so the grouping changes nothing but the speed (tested bit for bit).  Copy i's default
+    sensor-noise stream is the face's ``[cfg.seed, i]`` whatever its group."""
+
+    def __init__(self, cfg: SpatialConfig, n: int, threads: int):
+        sizes = [n // threads + (g < n % threads) for g in range(threads)]
+        self.arms = [SpatialArm(cfg, n_copies=k, draw=None) for k in sizes]
+        self.bounds = np.concatenate([[0], np.cumsum(sizes)]).tolist()
+        self.where = [(g, i - self.bounds[g]) for g in range(threads)
+                      for i in range(self.bounds[g], self.bounds[g + 1])]
+        for i, (g, j) in enumerate(self.where):
+            if g > 0:
+                self.arms[g].seed_noise(j, [cfg.seed, i])
+        self._pool = ThreadPoolExecutor(threads - 1) if threads > 1 else None
+        self._reward = np.zeros(n)
+        self._success = np.zeros(n, np.bool_)
+        self._status = np.zeros(n, np.int64)
+
+    def arm_of(self, i: int) -> tuple[SpatialArm, int]:
+        """The face holding copy i, and the copy's index in it."""
+        g, j = self.where[i]
+        return self.arms[g], j
+
+    def step(self, act: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Every copy's learning step: (reward, success, status), each (n,), fresh arrays."""
+        b = self.bounds
+        if self._pool is None:
+            out = [self.arms[0].step(act)]
+        else:
+            rest = [self._pool.submit(arm.step, act[b[g]:b[g + 1]])
+                    for g, arm in enumerate(self.arms) if g > 0]
+            out = [self.arms[0].step(act[:b[1]])] + [f.result() for f in rest]
+        for g, (r, s, st) in enumerate(out):
+            self._reward[b[g]:b[g + 1]], self._success[b[g]:b[g + 1]] = r, s
+            self._status[b[g]:b[g + 1]] = st
+        return self._reward.copy(), self._success.copy(), self._status.copy()
+
+    def observe(self, out: np.ndarray) -> None:
+        b = self.bounds
+        for g, arm in enumerate(self.arms):
+            arm.observe(out[b[g]:b[g + 1]])
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown()
+
+
+def check_threads(threads: Any, n: int) -> int:
+    """``threads`` of the vector env, checked: an integer from 1 to ``num_envs`` (more than
+    the CPUs is allowed, and slower)."""
+    if (isinstance(threads, bool) or not isinstance(threads, int | np.integer)
+            or not 1 <= threads <= n):
+        raise ConfigError(f"threads {threads!r}: must be an integer from 1 (one compiled call "
+                          f"per step) to num_envs = {n} (one group of copies per thread)")
+    return int(threads)
+
+
 class SpatialVectorEnv(VectorEnv):
     """``num_envs`` copies of ``SpatialEnv``, all stepped by one compiled call per step.
 
@@ -238,13 +299,18 @@ class SpatialVectorEnv(VectorEnv):
     so that the copies see bit for bit what ``num_envs`` envs seeded ``s + i`` and stepped
     alike see (tested).  ``reset(options={"start": ...})`` takes one tool position for all
     copies, or one per copy, shape (num_envs, 3) [m].
+
+    ``threads`` (default 1) steps the copies in that many groups at once, one face each
+    (``CopyGroups``): faster on idle CPUs, slower where another process holds one (each
+    step waits for its slowest thread); the result is the same bit for bit.  ``arm`` is the
+    first group's face (its ``directions``, ``obs_names``), ``groups`` all of them.
     """
 
     metadata: dict[str, Any] = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
 
     def __init__(self, cfg: SpatialConfig | str | Path | None = None, num_envs: int = 1, *,
                  overrides: Sequence[str] = (), render_mode: str | None = None,
-                 max_episode_steps: int | None = None):
+                 max_episode_steps: int | None = None, threads: int = 1):
         if isinstance(num_envs, bool) or int(num_envs) < 1:
             raise ConfigError(f"num_envs {num_envs!r}: must be >= 1")
         self.cfg = resolve_spatial(cfg, overrides)
@@ -255,7 +321,9 @@ class SpatialVectorEnv(VectorEnv):
             raise ConfigError(f"max_episode_steps {max_episode_steps!r}: must be >= 1")
         self.num_envs = n = int(num_envs)
         self.render_mode = render_mode
-        self.arm = SpatialArm(self.cfg, n_copies=n, draw=None)
+        self.threads = check_threads(threads, n)
+        self.groups = CopyGroups(self.cfg, n, self.threads)
+        self.arm = self.groups.arms[0]
         self.obs_names: tuple[str, ...] = tuple(self.arm.obs_names)
         self.single_action_space = action_space(self.cfg)
         self.action_space = batch_space(self.single_action_space, n)
@@ -281,19 +349,22 @@ class SpatialVectorEnv(VectorEnv):
             self._np_random, self._np_random_seed = seeding.np_random(seeds[0])
             for i, s in enumerate(seeds):
                 if s is not None:
-                    self.arm.seed_noise(i, [s, NOISE_TAG])
+                    arm, j = self.groups.arm_of(i)
+                    arm.seed_noise(j, [s, NOISE_TAG])
         given = None if not options else options.get("start")
         if given is not None:
             a = np.asarray(given, dtype=np.float64)
             starts = np.broadcast_to(a.reshape(-1, 3) if a.size != 3 else a, (n, 3))
             for i in range(n):
-                self.arm.reset(i, start_option(starts[i]))
+                arm, j = self.groups.arm_of(i)
+                arm.reset(j, start_option(starts[i]))
         else:
             for i in range(n):
-                self.arm.reset(i, self.arm.sample_start(self._rngs[i]))
+                arm, j = self.groups.arm_of(i)
+                arm.reset(j, arm.sample_start(self._rngs[i]))
         self._t[:] = 0
         self._autoreset[:] = False
-        self.arm.observe(self._obs)
+        self.groups.observe(self._obs)
         z = np.zeros(n, np.bool_)
         return self._obs.astype(np.float32), self._info(z, z, np.full(n, OK, np.int64))
 
@@ -307,15 +378,13 @@ class SpatialVectorEnv(VectorEnv):
         resetting = np.flatnonzero(self._autoreset)
         fresh = []
         for i in resetting:  # posed now, so that the shared step runs them from a sane state
-            self.arm.reset(int(i), self.arm.sample_start(self._rngs[i]))
-            fresh.append(self.arm.state(int(i)).copy())
-        reward, success, status = self.arm.step(act)
-        reward = np.array(reward, dtype=np.float64)
-        success = np.array(success, dtype=np.bool_)
-        status = np.array(status, dtype=np.int64)
-        for i, s in zip(resetting, fresh, strict=True):  # ... and put back, unstepped
-            self.arm.set_state(int(i), s)
-        self.arm.observe(self._obs)
+            arm, j = self.groups.arm_of(int(i))
+            arm.reset(j, arm.sample_start(self._rngs[i]))
+            fresh.append((arm, j, arm.state(j).copy()))
+        reward, success, status = self.groups.step(act)
+        for arm, j, state in fresh:  # ... and put back, unstepped
+            arm.set_state(j, state)
+        self.groups.observe(self._obs)
         self._t += 1
         self._t[resetting] = 0
         reward[resetting] = 0.0
@@ -328,6 +397,9 @@ class SpatialVectorEnv(VectorEnv):
         self._autoreset = terminated | truncated
         return (self._obs.astype(np.float32), reward, terminated, truncated,
                 self._info(success, blown, status))
+
+    def close_extras(self, **kwargs: Any) -> None:
+        self.groups.close()
 
     def _info(self, success: np.ndarray, blown: np.ndarray, status: np.ndarray
               ) -> dict[str, Any]:
