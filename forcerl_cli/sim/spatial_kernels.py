@@ -133,39 +133,35 @@ def _solve3(A, b, x):
 
 
 @njit(cache=True)
-def controller(p, a, J, qpos, qvel, dofs, qadr, home, F, v, tau, X, tp, y):
+def controller(p, a, JT, qpos, qvel, dofs, qadr, home, F, v, tau, X, A):
     """The joint torques of the arm's dofs (``tau``): tau = J^T (F - D v) + N^T tau_posture,
     N^T = I - J^T Lambda J M^-1 the dynamically consistent null-space projector, Lambda =
     (J M^-1 J^T + lambda I)^-1 the tool's Cartesian mass, tau_posture = -posture_stiffness
-    (q - home) - posture_damping dq.  J (3 x nv) is the tool site's Jacobian at the state
-    of ``mj_step1``, whose factorisation of M ``mj_solveM`` uses; ``X`` (3 x nv), ``tp`` and
-    ``y`` (nv) are work arrays.  mirrors: spatial_reference.controller."""
+    (q - home) - posture_damping dq.  ``JT`` (4 x nv) holds J (3 x nv, the tool site's
+    Jacobian at the state of ``mj_step1``, whose factorisation of M ``mj_solveM`` uses) and
+    below it tau_posture, written here; ``X`` (4 x nv) and ``A`` (3 x 5) are work arrays.
+    mirrors: spatial_reference.controller."""
     n = dofs.shape[0]
+    nv = JT.shape[1]
     kp, kd = p[P_KP], p[P_KD]
-    tp[:] = 0.0
+    for k in range(nv):
+        JT[3, k] = 0.0
     for i in range(n):
-        tp[dofs[i]] = -kp * (qpos[qadr[i]] - home[i]) - kd * qvel[dofs[i]]
-    _solve_m(a[A_MODEL], a[A_DATA], X.ctypes.data, J.ctypes.data, np.int32(3))
-    _solve_m(a[A_MODEL], a[A_DATA], y.ctypes.data, tp.ctypes.data, np.int32(1))
-    A = np.empty((3, 3))
-    b = np.empty(3)
-    z = np.empty(3)
-    for r in range(3):
-        s = 0.0
-        for k in range(J.shape[1]):
-            s += J[r, k] * y[k]
-        b[r] = s
-        for c in range(3):
+        JT[3, dofs[i]] = -kp * (qpos[qadr[i]] - home[i]) - kd * qvel[dofs[i]]
+    _solve_m(a[A_MODEL], a[A_DATA], X.ctypes.data, JT.ctypes.data, np.int32(4))
+    for r in range(3):  # A = [J M^-1 J^T + lambda I | J M^-1 tau_posture | z]
+        for c in range(4):
             s = 0.0
-            for k in range(J.shape[1]):
-                s += J[r, k] * X[c, k]
+            for k in range(nv):
+                s += JT[r, k] * X[c, k]
             A[r, c] = s + (p[P_LAMBDA] if r == c else 0.0)
-    _solve3(A, b, z)
-    g0, g1, g2 = F[0] - p[P_DX] * v[0], F[1] - p[P_DX] * v[1], F[2] - p[P_DX] * v[2]
+    _solve3(A, A[:, 3], A[:, 4])
+    g0 = F[0] - p[P_DX] * v[0] - A[0, 4]
+    g1 = F[1] - p[P_DX] * v[1] - A[1, 4]
+    g2 = F[2] - p[P_DX] * v[2] - A[2, 4]
     for i in range(n):
         k = dofs[i]
-        tau[i] = (J[0, k] * (g0 - z[0]) + J[1, k] * (g1 - z[1]) + J[2, k] * (g2 - z[2])
-                  + tp[k])
+        tau[i] = JT[0, k] * g0 + JT[1, k] * g1 + JT[2, k] * g2 + JT[3, k]
 
 
 @njit(cache=True, inline="always")
@@ -223,7 +219,7 @@ def substep(p, c, F, a, dofs, qadr, home, w):
     force F (3, world); ``w`` its work arrays (``_work``).  Returns (x, y, z, u, v, h, speed)
     of the tool at the substep's start (u, v, h: in the plate's frame, h the height above
     its top).  mirrors: spatial_reference.substep."""
-    J, X, tp, y, tau, vel = w
+    J, X, A, tau, vel = w
     qpos = _view(a[A_QPOS], int(p[P_NQ]))
     qvel = _view(a[A_QVEL], int(p[P_NV]))
     qfrc = _view(a[A_QFRC], int(p[P_NV]))
@@ -237,7 +233,7 @@ def substep(p, c, F, a, dofs, qadr, home, w):
     u, v, h = _local(p, x, y_, z)
     latch = latch_after(p, c[SC_LATCH] != 0.0, u, v, h)
     c[SC_LATCH] = 1.0 if latch else 0.0
-    controller(p, a, J, qpos, qvel, dofs, qadr, home, F, vel, tau, X, tp, y)
+    controller(p, a, J, qpos, qvel, dofs, qadr, home, F, vel, tau, X, A)
     for i in range(dofs.shape[0]):
         qfrc[dofs[i]] = tau[i]
     c[SC_APPLIED_X], c[SC_APPLIED_Y], c[SC_APPLIED_Z] = F[0], F[1], F[2]
@@ -254,9 +250,9 @@ def substep(p, c, F, a, dofs, qadr, home, w):
 
 @njit(cache=True)
 def _work(nv, n):
-    """The work arrays of ``substep``: J, X (3 x nv), tp, y (nv), tau (n), v (3)."""
-    return (np.zeros((3, nv)), np.zeros((3, nv)), np.zeros(nv), np.zeros(nv), np.zeros(n),
-            np.zeros(3))
+    """The work arrays of ``substep``: J with tau_posture below it, X (4 x nv), A (3 x 5),
+    tau (n), v (3)."""
+    return np.zeros((4, nv)), np.zeros((4, nv)), np.zeros((3, 5)), np.zeros(n), np.zeros(3)
 
 
 @njit(cache=True)

@@ -8,8 +8,9 @@ addresses and poses the kernels need); ``scene_xml(cfg)`` the same model as MJCF
 
 - the tool: a body ``forcerl_tool`` fixed at the tool site (no joint), holding a sphere of
   ``scene.tool_radius`` centred on the site, the only robot geom that meets the scene (by
-  explicit contact pairs, one per scene geom: the tool and the scene's geoms have contype
-  and conaffinity 0, so nothing else collides with them), and the site ``forcerl_ft`` of
+  explicit contact pairs, one per scene geom; every geom, the robot's own among them, has
+  contype and conaffinity 0, so nothing else collides: a user's arm loses its
+  self-collision, and MuJoCo's broad phase has nothing to do), and the site ``forcerl_ft`` of
   the wrist force/torque sensor (MuJoCo's ``force`` and ``torque`` sensors: the force the
   tool body exchanges with the link that holds it, in that site's frame);
 - the plate: one mocap body ``forcerl_plate`` whose frame is the plate's top-face centre, z
@@ -222,6 +223,8 @@ def _spec(cfg: SpatialConfig, draw: Mapping[str, Any] | None
     joint_ids = [plain.joint(j).id for j in robot.joints]
     dofs = np.array([plain.jnt_dofadr[j] for j in joint_ids], dtype=np.int64)
     moved = {plain.body(b).name for b in _moved_bodies(plain, dofs)}
+    for g in spec.geoms:  # only the tool touches anything (and MuJoCo skips the rest)
+        g.contype, g.conaffinity = 0, 0
     for b in spec.bodies:
         if b.name in moved:
             b.gravcomp = ctl.gravity_compensation
