@@ -34,6 +34,7 @@ EXAMPLES: dict[str, tuple[tuple[str, str], ...]] = {
         ("forcerl evaluate RUN --start 1,1 --trace 0", "one start, traced into eval.mcap"),
         ("forcerl evaluate GROUP", "a seed group: the spread over seeds"),
         ("forcerl evaluate --experiment fast --policy random", "a baseline, no run"),
+        ("forcerl evaluate --experiment panda --policy constant:down", "spatial: push down"),
     ),
     "report": (
         ("forcerl report RUN", "the figures into RUN/figures/"),
@@ -54,6 +55,7 @@ EXAMPLES: dict[str, tuple[tuple[str, str], ...]] = {
          "two columns, a given suite"),
         ("forcerl robustness GROUP --starts 50 --eval-seed 7",
          "a quick check on held-out starts, the worst seed per condition"),
+        ("forcerl robustness SPATIAL_RUN --starts 50", "a spatial run: suites/spatial.yaml"),
     ),
     "sweep": (
         ("forcerl sweep fast --space experiments/spaces/fast-learning.yaml --trials 20",
