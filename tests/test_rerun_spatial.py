@@ -4,6 +4,7 @@ verify``), every link capsule where MuJoCo has it, a spatial trace that round-tr
 
 import shutil
 import subprocess
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -219,3 +220,6 @@ def test_watch_refuses_a_bad_spatial_start_in_one_line(spatial_run, rerun_on):
     res = invoke("watch", spatial_run, "--start", "1,1", "--rrd", "x.rrd")
     assert res.exit_code == 2 and "X,Y,Z" in res.stderr
     assert len(res.stderr.strip().splitlines()) == 1
+    far = invoke("watch", spatial_run, "--start", "0.55,0,2.5", "--rrd", "x.rrd")
+    assert far.exit_code == 2 and "cannot reach it" in far.stderr
+    assert not Path("x.rrd").exists()  # refused before any file was made

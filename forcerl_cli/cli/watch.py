@@ -102,6 +102,7 @@ def _watch_spatial(run_dir: Path, n: int | None, seed: int | None, start: str | 
                    spawn: bool, trace: Path | None, trust_pickles: bool) -> None:
     """``forcerl watch`` of a spatial run: its greedy episodes in the 3-D views
     (``viz.watch_spatial``), and with ``trace`` a spatial trace of them."""
+    from forcerl_cli.errors import StorageError
     from forcerl_cli.evaluation.spatial import spatial_draw, test_steps
     from forcerl_cli.io.spatial_trace import SpatialTraceWriter
     from forcerl_cli.sim.spatial import SpatialArm
@@ -116,12 +117,16 @@ def _watch_spatial(run_dir: Path, n: int | None, seed: int | None, start: str | 
         points = _spatial_start(start)
     else:
         points = ws.starts_of(cfg, DEFAULT_STARTS if n is None else n, seed)
+    arm = SpatialArm(cfg, n_copies=1, draw=spatial_draw(cfg))
+    arm.reset(0, points[0])  # a start the arm cannot reach: one line, before any file
+    if trace is not None and (trace.is_dir() or not trace.parent.is_dir()):
+        raise StorageError(f"{trace}: cannot write the trace there: "
+                           + ("it is a folder; give a file.mcap" if trace.is_dir()
+                              else f"no folder {trace.parent}"))
     plan = viz.plan_sinks(live=rrd is None and not spawn, save=rrd, spawn=spawn,
                           fallback=free_path(run_dir, "watch", ".rrd"), port=port)
     if speed is not None and speed > 0 and rrd is not None and not spawn:
         viz.say(f"--speed {speed:g} paces a live viewer; {rrd} is written at once")
-    arm = SpatialArm(cfg, n_copies=1, draw=spatial_draw(cfg))
-    arm.reset(0, points[0])  # a start the arm cannot reach: one line, before any file
     writer = (SpatialTraceWriter(trace, cfg, arm.model.nq, arm.model.nv, source="watch",
                                  command="forcerl watch")
               if trace is not None else None)

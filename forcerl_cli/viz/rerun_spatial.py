@@ -329,7 +329,7 @@ def text(rec: Any, step: int, sim_time: float, line: str) -> None:
 
 
 # -- blueprint -----------------------------------------------------------------------------------
-EYE_OFFSET = (0.9, -0.9, 0.55)
+EYE_OFFSET = (0.55, -0.75, 0.4)
 """where the 3-D view's camera starts, from the plate's top centre [m] (in front of the arm,
 to its right, above)"""
 
@@ -351,7 +351,8 @@ def blueprint(target: Any = None) -> Any:
         eye = rrb.EyeControls3D(position=look + np.array(EYE_OFFSET), look_target=look,
                                 eye_up=[0.0, 0.0, 1.0])
     world = rrb.Vertical(
-        rrb.Spatial3DView(origin="/world", name="Arm and plate (3-D)", eye_controls=eye),
+        rrb.Spatial3DView(origin="/world", name="Arm and plate (3-D)", eye_controls=eye,
+                          background=[48, 52, 60]),  # light links stand out on it
         rrb.TextLogView(origin="/log", name="Log"), row_shares=[4, 1])
     curves = rrb.Vertical(
         rrb.TimeSeriesView(origin="/spatial/height", name="Tool height above the plate [m]"),
