@@ -47,6 +47,16 @@ def forcerl(*args: Any) -> dict[str, Any]:
     return json.loads(res.stdout)
 
 
+def commit() -> str:
+    """The repository's HEAD, with ``+changes`` when its tracked files differ from it."""
+    def git(*a: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run(["git", *a], capture_output=True, text=True,
+                              cwd=Path(__file__).parent)
+
+    head = git("rev-parse", "--short", "HEAD").stdout.strip() or "unknown"
+    return head + ("+changes" if git("diff", "--quiet", "HEAD").returncode else "")
+
+
 def learner(spec: str) -> tuple[str, str]:
     algo, _, actions = spec.partition(":")
     if algo not in DEFAULT_ACTIONS or actions not in ("", "discrete", "continuous"):
@@ -69,6 +79,7 @@ def measure(experiment: str, spec: str, seed: int, args: argparse.Namespace
     from forcerl_cli.runs.evaluations import read_evaluations
 
     algo, actions = learner(spec)
+    code = commit()  # what the run trains with (the physics may change between runs)
     runs = Path(args.runs_dir) / f"{experiment}-{algo}-{actions}"
     s = forcerl("train", experiment, f"learning.algorithm={algo}",
                 f"control.actions={actions}", *args.set, "--seed", seed, "-n", args.episodes,
@@ -84,7 +95,7 @@ def measure(experiment: str, spec: str, seed: int, args: argparse.Namespace
         "curve": [(int(n), float(r)) for n, r in zip(ev["env_steps"], ev["success_rate"],
                                                      strict=True)],
         "final": float(final["success_rate"]), "final_starts": int(final["n_starts"]),
-        "run_dir": str(run)}
+        "run_dir": str(run), "commit": code}
     for t in THRESHOLDS:
         row[f"steps_{round(t * 100)}"], row[f"seconds_{round(t * 100)}"] = first_reach(ev, t)
     print(json.dumps(row), file=sys.stderr, flush=True)
@@ -97,17 +108,18 @@ def _reach(row: dict[str, Any], t: float) -> str:
 
 
 def table(rows: list[dict[str, Any]]) -> str:
-    head = ("| learner | seed | greedy success during training (env steps: rate) | final | "
+    head = ("| learner | seed | commit | greedy success during training (env steps: rate) | final | "
             + " | ".join(f"to {round(t * 100)} % (steps / s)" for t in THRESHOLDS) + " |")
-    out = [head, "|" + "---|" * (4 + len(THRESHOLDS))]
+    out = [head, "|" + "---|" * (5 + len(THRESHOLDS))]
     for r in rows:
         curve = ", ".join(f"{n:,}: {rate:.2f}" for n, rate in r["curve"])
-        out.append(f"| {r['learner']} | {r['seed']} | {curve} | {r['final']:.1%} | "
+        out.append(f"| {r['learner']} | {r['seed']} | {r.get('commit', '?')} | {curve} | "
+                   f"{r['final']:.1%} | "
                    + " | ".join(_reach(r, t) for t in THRESHOLDS) + " |")
     for name in dict.fromkeys(r["learner"] for r in rows):
         mine = [r for r in rows if r["learner"] == name]
         finals = [r["final"] for r in mine]
-        out.append(f"| {name} | mean of {len(mine)} | | {sum(finals) / len(finals):.1%} "
+        out.append(f"| {name} | mean of {len(mine)} | | | {sum(finals) / len(finals):.1%} "
                    f"(worst {min(finals):.1%}, seed {mine[finals.index(min(finals))]['seed']})"
                    " |" + " |" * len(THRESHOLDS))
     return "\n".join(out)
