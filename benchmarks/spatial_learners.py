@@ -108,7 +108,8 @@ def _reach(row: dict[str, Any], t: float) -> str:
 
 
 def table(rows: list[dict[str, Any]]) -> str:
-    head = ("| learner | seed | commit | greedy success during training (env steps: rate) | final | "
+    head = ("| learner | seed | commit | greedy success during training (env steps: rate) "
+            "| final | "
             + " | ".join(f"to {round(t * 100)} % (steps / s)" for t in THRESHOLDS) + " |")
     out = [head, "|" + "---|" * (5 + len(THRESHOLDS))]
     for r in rows:
