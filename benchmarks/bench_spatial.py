@@ -21,7 +21,9 @@ substeps/s:
 - the face alone (``SpatialArm.step``, one copy, on the calling thread): substeps/s, and the
   cost of one learning step at the experiment's own settings (its ``step_duration``), one
   copy and per copy of 64 stepped together;
-- the ratio of our vector env to Pusher-v5's sync vector env (target >= 3x).
+- the ratio of our vector env to Pusher-v5's sync vector env (target >= 3x);
+- where the time goes, in CPU time per call: ``mj_step`` of either model, ``mj_forward`` of
+  ours, the face's step of 5 substeps, its ``observe`` and its action conversion.
 """
 
 from __future__ import annotations
@@ -96,6 +98,48 @@ def face(cfg, n_copies: int, rng: np.random.Generator):
     return run
 
 
+def cpu_us(fn, calls: int = 2000, repeats: int = sustained.MIN_REPEATS) -> float:
+    """Median CPU time of one call of ``fn`` [us] (``time.process_time``: what the process
+    itself spent, less sensitive to a shared machine than wall time) over ``repeats``."""
+    import statistics
+    import time
+
+    out = []
+    for _ in range(repeats):
+        t0 = time.process_time()
+        for _ in range(calls):
+            fn()
+        out.append((time.process_time() - t0) / calls * 1e6)
+    return statistics.median(out)
+
+
+def physics_breakdown(cfg, pusher) -> None:
+    """CPU time of MuJoCo's calls on both models and of the face's step (5 substeps)."""
+    import mujoco
+
+    arm = SpatialArm(cfg, n_copies=1)
+    m, d = arm.model, arm.datas[0]
+    pm, pd = pusher.unwrapped.model, pusher.unwrapped.data
+    rng = np.random.default_rng(1)
+    arm.reset(0, arm.sample_start(rng))
+    down = np.array([len(arm.directions) - 1])
+    obs = np.zeros((1, arm.n_obs))
+    print("  CPU time per call (median of 5 x 2000 calls, time.process_time):")
+    print(f"    mj_step, the Panda scene {cpu_us(lambda: mujoco.mj_step(m, d)):6.1f} us;  "
+          f"mj_step, Pusher-v5's model {cpu_us(lambda: mujoco.mj_step(pm, pd)):6.1f} us;  "
+          f"mj_forward, the Panda scene {cpu_us(lambda: mujoco.mj_forward(m, d)):6.1f} us")
+    pusher.reset(seed=0)
+    a = pusher.action_space.sample()
+    print(f"    {PUSHER} env.step (gymnasium.make, {PUSHER_SUBSTEPS} mj_steps and its Python) "
+          f"{cpu_us(lambda: pusher.step(a), 50, 5):6.1f} us (50 calls a repeat: within its "
+          "100-step episode)")
+    arm.reset(0, arm.sample_start(rng))
+    print(f"    SpatialArm.step, {cfg.simulation.substeps} substeps, 1 copy "
+          f"{cpu_us(lambda: arm.step(down), 500):6.1f} us;  observe "
+          f"{cpu_us(lambda: arm.observe(obs)):5.1f} us;  forces_of "
+          f"{cpu_us(lambda: arm.forces_of(down)):5.1f} us")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sustained.add_arguments(ap)
@@ -162,6 +206,7 @@ def report(experiment: str, sec: float, rep: int, contention: sustained.Contenti
               f"{sustained.ratio_text(f[key], f['pusher_vec'])} (target >= 3x)")
     print(f"  ratio SpatialEnv / {PUSHER} (make): "
           f"{sustained.ratio_text(f['ours'], f['pusher'])}")
+    physics_breakdown(cfg, pusher)
 
 
 if __name__ == "__main__":
