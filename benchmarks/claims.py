@@ -38,8 +38,13 @@ from typing import Any
 ROOT = Path(__file__).resolve().parent.parent
 
 HELD_OUT_EVAL_SEED = 61061
-"""the evaluation starts of every claim: a seed no setting was chosen on (the presets were
-tuned on the default ``evaluation.seed``, 20250401, and sweeps checked on 777)"""
+"""the evaluation starts of every claim without its own: a seed no setting was chosen on
+(the presets were tuned on the default ``evaluation.seed``, 20250401, and sweeps checked on
+777)"""
+
+FAST_300_EVAL_SEED = 73073
+"""fast-300's evaluation starts: its settings were chosen on seeds 500-519 with the starts
+of ``HELD_OUT_EVAL_SEED`` (and on 0-119 with the default starts), so its claim needs others"""
 
 
 @dataclass(frozen=True)
@@ -53,6 +58,16 @@ class Claim:
     """training seeds, disjoint from those its settings were chosen on"""
     chosen_on: str
     """the seeds its settings were chosen on (said in the table)"""
+    eval_seed: int | None = None
+    """its own evaluation starts, when the shared ones (``HELD_OUT_EVAL_SEED``) were spent
+    on choosing its settings; None: the shared ones (or ``--eval-seed``)"""
+
+    def starts_seed(self, asked: int | None) -> int:
+        """The ``evaluation.seed`` it is measured on: ``asked`` (``--eval-seed``) if given,
+        else its own or the shared one."""
+        if asked is not None:
+            return asked
+        return HELD_OUT_EVAL_SEED if self.eval_seed is None else self.eval_seed
 
     def entry(self, eval_seed: int) -> str:
         return f"{self.experiment}:evaluation.seed={eval_seed}"
@@ -65,7 +80,7 @@ CLAIMS = (
           "500-509", "0-9"),
     Claim("fast", "`fast` (beyond the thesis)", "fast", "500-509", "0-9"),
     Claim("fast-300", "`experiments/fast-300.yaml` (`fast` tuned for 300 episodes)",
-          "experiments/fast-300.yaml", "500-519", "0-59"),
+          "experiments/fast-300.yaml", "600-619", "0-119,500-519", FAST_300_EVAL_SEED),
 )
 """the rows this script measures; the robust, SB3 and speed rows have their own scripts"""
 
@@ -143,8 +158,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="measure only this row (repeatable)")
     ap.add_argument("--quick", action="store_true",
                     help="a smoke run: 2 seeds, 20 episodes, 10 starts (not a claim)")
-    ap.add_argument("--eval-seed", type=int, default=HELD_OUT_EVAL_SEED,
-                    help=f"the evaluation starts' seed [default: {HELD_OUT_EVAL_SEED}]")
+    ap.add_argument("--eval-seed", type=int,
+                    help="the evaluation starts' seed of every row [default: each row's own, "
+                    f"{HELD_OUT_EVAL_SEED} for most]")
     ap.add_argument("--runs-dir", type=Path, help="keep the run folders here")
     ap.add_argument("--json", action="store_true", help="print the rows as one JSON object")
     args = ap.parse_args(argv)
@@ -152,7 +168,8 @@ def main(argv: list[str] | None = None) -> int:
     log: list[str] = []
     with tempfile.TemporaryDirectory(prefix="forcerl-claims-") as tmp:
         runs_dir = args.runs_dir or Path(tmp)
-        rows = [measure(c, runs_dir, args.eval_seed, args.quick, log) for c in claims]
+        rows = [measure(c, runs_dir, c.starts_seed(args.eval_seed), args.quick, log)
+                for c in claims]
     if args.json:
         print(json.dumps({"quick": args.quick, "rows": rows, "commands": log}, indent=1))
         return 0

@@ -1,21 +1,26 @@
 # `fast` for 300 episodes: 26 x 0.5 s steps, 0.14 m tool bins, 26 replay sweeps, epsilon from
-# 0.55 down to 0.054 by episode 248 (docs/sweeps.md, "fast-300: chosen on the worst seed").
+# 0.55 down to 0 by episode 276, a success credited to the step in which the hold began
+# (learning.success_credit: hold_start) (docs/sweeps.md, "fast-300: chosen on the worst seed").
 # How it was chosen: sweep 3's pick (trial 53 of 'fast-300-robust', found on seeds 0-14 and
 # picked on 20-39) had seeds at 60 % on seeds 0-29; a search by hand that ranked variants by
 # their worst seed (tuning seeds 0-29, then 30-59; the default evaluation starts, seed
 # 20250401) changed four of its keys: tool_bin_width 0.167 -> 0.14, episodes.steps 17 -> 26,
-# gamma 0.778 -> 0.85, epsilon_decay 0.00345 -> 0.002.  On the tuning seeds 0-59: 98.5 %
-# mean, worst seed 92.5 %; on seeds 60-119 (checked after the choice): 98.5 %, worst 75 %
-# (one seed below 90 %):
-#   python benchmarks/seed_search.py experiments/fast-300.yaml --seeds 0-59
-# What it achieves, on held-out training seeds 500-519 and evaluation starts never used
-# (evaluation.seed=61061, 200 each), after 300 episodes:
+# gamma 0.778 -> 0.85, epsilon_decay 0.00345 -> 0.002.  Those settings missed the per-seed
+# target on held-out seeds 500-519 (worst 44.5 %), so these seeds are tuning seeds too; on
+# tuning seeds 0-119 and 500-519 (default starts) success_credit hold_start with
+# epsilon_min 0 gave 98.4 % mean, worst seed 90.5 % (seed 519), none below 90 %, and beat
+# every variant of it tried there (success_bonus 8 / 20, episodes.steps 22, epsilon 0.7,
+# gamma 0.87, epsilon_decay 0.0022: 3-4 seeds below 90 % or a worst seed of 76.5-89 %):
+#   B="learning.success_credit=hold_start learning.epsilon_min=0"   # what the file now holds
+#   python benchmarks/seed_search.py experiments/fast-300.yaml --seeds 0-119,500-519 "$B" \
+#       "$B learning.success_bonus=20" "$B learning.success_bonus=8" "$B episodes.steps=22" \
+#       "$B learning.epsilon=0.7" "$B learning.gamma=0.87" "$B learning.epsilon_decay=0.0022"
+# What it achieves, on held-out training seeds 600-619 and evaluation starts never used
+# (evaluation.seed=73073, 200 each), after 300 episodes:
 #   python benchmarks/claims.py --only fast-300
-# 94.7 % mean (95 % t-interval 88.8-100 %), worst seed 44.5 % (seed 509; one more at 81 %,
-# the other 18 at 94.5-100 %): the target (mean >= 95 %, every seed >= 90 %) is NOT met.
-# Sweep 3's settings on the same seeds and starts: 95.4 % (93.2-97.6 %), worst 83 %, five
-# seeds below 90 %.  Training: 3,213 env steps per run on average (trial 53: 2,583), 2.2 s
-# per run on a loaded machine (load 11-15).
+# 97.3 % mean (95 % t-interval 95.5-99.1 %), worst seed 83.5 % (seed 602; the other 19 at
+# 92-100 %): the mean target (>= 95 %) is met, the per-seed one (every seed >= 90 %) is NOT.
+# Training: 3,120 env steps per run on average, 9.7 s per run on a machine at load ~20.
 name: fast-300
 seed: 0
 arm:
@@ -61,9 +66,10 @@ learning:
   gamma: 0.85
   epsilon: 0.5508501587505857
   epsilon_decay: 0.002
-  epsilon_min: 0.053857150171662135
+  epsilon_min: 0.0
   success_bonus: 13.846029512344444
   replay_sweeps: 26
+  success_credit: hold_start
   terminal: absorb
 episodes:
   count: 300

@@ -42,6 +42,9 @@ def test_every_claim_is_measured_on_seeds_its_settings_were_not_chosen_on():
         assert len(parse_seeds(c.seeds)) >= 10, c.key
         assert not chosen & set(parse_seeds(c.seeds)), c.key
     assert claims.HELD_OUT_EVAL_SEED not in (20250401, 777)  # the starts settings were chosen on
+    # fast-300 was chosen on the shared held-out starts too: its claim has starts of its own
+    (fast_300,) = (c for c in claims.CLAIMS if c.key == "fast-300")
+    assert fast_300.starts_seed(None) not in (20250401, 777, claims.HELD_OUT_EVAL_SEED)
 
 
 @pytest.mark.slow
