@@ -72,15 +72,16 @@ def cache_dir() -> Path:
     return user / "numba" / subpath
 
 
-def is_cold() -> bool:
-    """Whether no cached kernel matches the current ``kernels.py``: no index file
-    (``kernels.*.nbi``) in ``cache_dir()`` holds the source's hash, numba's own freshness
-    stamp.  False when numba's JIT is switched off (nothing compiles)."""
+def is_cold(source: Path = KERNELS) -> bool:
+    """Whether no cached kernel matches the current ``kernels.py`` (or another kernel module
+    of ``sim/``, ``source``): no index file (``kernels.*.nbi``) in ``cache_dir()`` holds the
+    source's hash, numba's own freshness stamp.  False when numba's JIT is switched off
+    (nothing compiles)."""
     if os.environ.get("NUMBA_DISABLE_JIT", "0") not in ("", "0"):
         return False
-    stamp = hashlib.sha256(KERNELS.read_bytes()).digest()
+    stamp = hashlib.sha256(source.read_bytes()).digest()
     try:
-        indexes = list(cache_dir().glob("kernels.*.nbi"))
+        indexes = list(cache_dir().glob(f"{source.stem}.*.nbi"))
     except OSError:
         return True
     for index in indexes:

@@ -25,6 +25,7 @@ from __future__ import annotations
 import copy
 import math
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
 
 import mujoco
@@ -32,6 +33,7 @@ import numpy as np
 
 from forcerl_cli.config.spatial import SpatialConfig
 from forcerl_cli.errors import ConfigError
+from forcerl_cli.sim import kernel_cache
 from forcerl_cli.sim import spatial_kernels as sk
 from forcerl_cli.sim.layouts import (
     N_SPATIAL_CARRY,
@@ -59,6 +61,20 @@ IK_REACH = 1e-3
 IK_ITERATIONS = 200
 IK_DAMPING = 0.05
 """lambda of the IK's damped least squares, (J J^T + lambda^2 I)^-1 [m]"""
+
+NOTICE = ("first run of the spatial arm: compiling its MuJoCo loops into numba's cache, "
+          "about 30 s, once (later runs load them in a fraction of a second)")
+_announced: list[bool] = []
+
+
+def announce_if_cold() -> None:
+    """``NOTICE`` on stderr, once per process, when no compiled loop of the current
+    ``spatial_kernels.py`` is cached (``kernel_cache.is_cold``)."""
+    if not _announced:
+        _announced.append(True)
+        if kernel_cache.is_cold(Path(sk.__file__)):
+            kernel_cache.tell(NOTICE)
+
 
 INTEGRATION = int(mujoco.mjtState.mjSTATE_INTEGRATION)
 """the MuJoCo state a checkpoint keeps (``mj_getState``): everything integration reads"""
@@ -133,6 +149,7 @@ class SpatialArm:
         from forcerl_cli.sim import mujoco_kernels
 
         mujoco_kernels.load_library(mujoco)
+        announce_if_cold()
         self.cfg = cfg
         self.n = n_copies
         self.model, self.info = build_scene(cfg, draw)
