@@ -75,3 +75,23 @@ def test_the_same_seed_gives_the_same_table_bit_for_bit(cfg):
     assert a.visits.sum() == 5 * 16 and a.Q.any()
     other = _trained(load_experiment("panda", ["episodes.steps=2", "seed=1"]), 5)
     assert not np.array_equal(other.pending, a.pending)
+
+
+ABOVE_THE_OPENING = ("scene.start_x=0.58", "scene.start_y=-0.02", "scene.start_z=0.29",
+                     "scene.start_half_x=0.004", "scene.start_half_y=0.004",
+                     "scene.start_half_z=0.01")
+"""starts in a 8 x 8 x 20 mm box 4 cm above the opening: the table need only learn down"""
+
+
+@pytest.mark.slow
+def test_the_table_learns_to_press_the_floor_from_above_the_opening(tmp_path):
+    import json
+
+    from clirun import invoke
+
+    res = invoke("train", "panda", *ABOVE_THE_OPENING, "episodes.count=160", "episodes.steps=30",
+                 "evaluation.eval_every=160", "evaluation.eval_starts=16",
+                 "evaluation.duration=1.5", "--runs-dir", tmp_path, "--json", "-q")
+    assert res.exit_code == 0, res.output
+    summary = json.loads(res.stdout)
+    assert summary["greedy_n_starts"] == 16 and summary["greedy_success"] >= 0.9

@@ -115,7 +115,7 @@ def load_checkpoint(path: Path, cfg: ExperimentConfig) -> AgentState:
         Q=np.ascontiguousarray(data["Q"].reshape(n_s, -1), dtype=np.float64),
         visits=np.ascontiguousarray(data["visits"].reshape(n_s, -1), dtype=np.int64),
         guide=np.ascontiguousarray(data["guide"].reshape(n_s), dtype=np.int64),
-        rng=_generator(path, data),
+        rng=saved_generator(path, data),
         episodes_done=checks.scalar_int(path, data, "episodes_done"),
         filtered=checks.scalar_float(path, data, "filtered"),
         filtered_heavy=checks.scalar_float(path, data, "filtered_heavy"),
@@ -169,7 +169,7 @@ def _check_trained_under(path: Path, data: dict[str, np.ndarray], cfg: Experimen
             "with (train a new run for other values)")
 
 
-def _generator(path: Path, data: dict[str, np.ndarray]) -> np.random.Generator:
+def saved_generator(path: Path, data: dict[str, np.ndarray]) -> np.random.Generator:
     """The run's random generator, continued from its saved PCG64 state."""
     rng = np.random.Generator(np.random.PCG64())
     try:

@@ -44,6 +44,7 @@ from forcerl_cli.evaluation.during_training import next_eval
 from forcerl_cli.io import checks
 from forcerl_cli.io.storage import CONFIG_FILE, EPISODES_FILE, QTABLE_FILE, atomic_open
 from forcerl_cli.learners.base import Chunk, EpisodeFilter, episode_rows
+from forcerl_cli.learners.qtable import resume_config, saved_generator
 from forcerl_cli.rl.spatial_task import ToolGrid, q_update, table_shape
 from forcerl_cli.sim.layouts import OK
 
@@ -275,7 +276,7 @@ class SpatialTableLearner:
                                   f"{N_COPIES} finite arm states")
         self.Q, self.guide = Q, np.ascontiguousarray(guide, np.int64)
         self.visits = np.ascontiguousarray(visits, np.int64)
-        self.rng = _generator(path, data)
+        self.rng = saved_generator(path, data)
         self.episodes_done, self.started = done, started
         self.substeps, self.env_steps = int(counts[2]), int(counts[3])
         self.filter = EpisodeFilter(cfg, float(filt[0]), float(filt[1]))  # type: ignore
@@ -300,22 +301,6 @@ def obs_columns(arm: Any) -> tuple[list[int], int]:
     return pos, names.index("latch")
 
 
-RESUME_FREE = ("name", "episodes.count", "evaluation")
-
-
-def resume_config(cfg: SpatialConfig) -> dict[str, Any]:
-    """The resolved config as dotted keys, without ``RESUME_FREE`` (what a resume must not
-    change, as for the planar table: ``learners.qtable.resume_config``)."""
-    out: dict[str, Any] = {}
-    for section, value in cfg.to_mapping().items():
-        if isinstance(value, dict) and section != "sb3":
-            out.update({f"{section}.{k}": v for k, v in value.items()})
-        else:
-            out[section] = value
-    return {k: v for k, v in out.items()
-            if k not in RESUME_FREE and k.split(".")[0] not in RESUME_FREE}
-
-
 def _check_trained_under(path: Path, data: dict[str, Any], cfg: SpatialConfig) -> None:
     saved = checks.parse_json(path, str(data["resume_config"]))
     if not isinstance(saved, dict):
@@ -334,18 +319,6 @@ def _check_trained_under(path: Path, data: dict[str, Any], cfg: SpatialConfig) -
             f"{path.parent / CONFIG_FILE}: edited since the checkpoint was written "
             f"(changed: {shown}); a run continues only under the config it was trained "
             "with (train a new run for other values)")
-
-
-def _generator(path: Path, data: dict[str, Any]) -> np.random.Generator:
-    rng = np.random.Generator(np.random.PCG64())
-    try:
-        state = checks.parse_json(path, str(data["rng_state"]))
-        if not isinstance(state, dict) or state.get("bit_generator") != "PCG64":
-            raise ValueError("not a PCG64 state")
-        rng.bit_generator.state = state
-    except (ValueError, TypeError, KeyError, OverflowError, CheckpointError) as exc:
-        raise CheckpointError(f"{path}: corrupt random-generator state ({exc})") from None
-    return rng
 
 
 def check_rows(folder: Path, learner: SpatialTableLearner) -> None:

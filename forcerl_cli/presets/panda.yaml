@@ -1,7 +1,10 @@
 # The thesis task in space: a 7-joint Franka Emika Panda (the package's MJCF, docs/model.md),
 # gravity-compensated and torque-controlled, learns with a Q-table over 3-D tool-position bins
 # to find a plate of unknown pose, the opening in it, and to press the recess floor below
-# (docs/spatial.md).  The values below are the defaults of config/spatial.py, written out.
+# (docs/spatial.md).  The scene, controller and simulation are config/spatial.py's defaults;
+# the action set and the learner are tuned for the table (docs/spatial.md, "Training"):
+# 10 force directions of 20 N (a free tool moves about 1.7 cm per 0.05 s step), 4 cm bins,
+# epsilon 0.05 (the zero-initialised table explores by its optimism), 40-step episodes.
 name: panda
 seed: 0
 scene:
@@ -10,10 +13,16 @@ scene:
   task: plate
 control:
   actions: discrete
-  n_actions: 26
-  force: 10.0
+  n_actions: 10
+  force: 20.0
 learning:
   algorithm: q_learning
+  tool_bin_width: 0.04
+  epsilon: 0.05
+  epsilon_decay: 0.0
 episodes:
-  count: 3000
-  steps: 60
+  count: 5000
+  steps: 40
+evaluation:
+  eval_every: 500
+  eval_starts: 50
