@@ -223,3 +223,30 @@ def test_watch_refuses_a_bad_spatial_start_in_one_line(spatial_run, rerun_on):
     far = invoke("watch", spatial_run, "--start", "0.55,0,2.5", "--rrd", "x.rrd")
     assert far.exit_code == 2 and "cannot reach it" in far.stderr
     assert not Path("x.rrd").exists()  # refused before any file was made
+
+
+def test_a_live_viewer_gets_the_episode_at_the_speed_asked(scripted, rerun_on, tmp_path):
+    """Paced at 2x real time, the episode's chunks wait for their simulated time: the last
+    is sent when half the episode's duration has passed on the clock."""
+    import rerun as rr
+
+    from forcerl_cli.viz import rerun_spatial as rs
+
+    arm, ep = scripted
+    now = [0.0]
+    waits = []
+
+    def sleep(s):
+        waits.append(s)
+        now[0] += s
+
+    rec = rr.RecordingStream("forcerl-test")
+    rec.save(str(tmp_path / "live.rrd"))
+    views = rs.EpisodeViews(rec, arm.cfg, arm.model, arm.info, speed=2.0, chunk_s=0.1,
+                            sleep=sleep, clock=lambda: now[0])
+    views.show(ep)
+    rec.flush()
+    rec.disconnect()
+    duration = float(ep.columns["t"][-1])
+    assert len(waits) == -(-len(ep) // 2)  # chunks of 2 samples (0.1 s of 0.05 s steps)
+    assert now[0] == pytest.approx(duration / 2.0)
