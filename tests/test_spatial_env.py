@@ -79,7 +79,7 @@ def test_reset_seed_decides_the_episode():
     oa, _ = a.reset(seed=7)
     ob, _ = b.reset(seed=7)
     assert np.array_equal(oa, ob)
-    for action in (3, 11, 20):
+    for action in (1, 3, 5):  # any preset has at least 6 directions
         assert all(np.array_equal(x, y) for x, y in zip(a.step(action)[:4], b.step(action)[:4],
                                                          strict=True))
     assert not np.array_equal(b.reset(seed=8)[0], oa)
