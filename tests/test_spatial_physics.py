@@ -184,6 +184,8 @@ def test_an_unreachable_start_is_one_config_error(arm):
 
     with pytest.raises(ConfigError, match="cannot reach"):
         arm.reset(0, (3.0, 0.0, 0.3))
+    with pytest.raises(ConfigError, match="inside the plate"):
+        arm.reset(0, (0.45, 0.0, 0.255))  # the sphere's centre 5 mm above the top
 
 
 def test_surface_task_pressing_at_an_angle_slides_in_band_and_succeeds():

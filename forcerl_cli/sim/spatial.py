@@ -259,15 +259,24 @@ class SpatialArm:
                               f"tool cannot reach it ({miss * 1000:.1f} mm short); move "
                               "scene.start_x/y/z or shrink scene.start_half_x/y/z",
                               field="scene.start_x")
+        R, p = self.plate(i)
+        u, v, h = R.T @ (xyz - p)
+        sc = self.cfg.scene
+        half = 0.5 * sc.plate_size + sc.tool_radius
+        in_opening = (sc.task == "plate" and abs(u - sc.opening_u) < sc.opening_half
+                      and abs(v - sc.opening_v) < sc.opening_half)
+        if (abs(u) < half and abs(v) < half and not in_opening
+                and -sc.plate_thickness - sc.tool_radius < h < sc.tool_radius):
+            raise ConfigError(f"start ({xyz[0]:.4g}, {xyz[1]:.4g}, {xyz[2]:.4g}) m: the tool "
+                              f"would start inside the plate ({h * 1000:.1f} mm from its "
+                              "top); move scene.start_z or the plate", field="scene.start_z")
         m, d, info = self.models[i], self.datas[i], self.info
         mujoco.mj_resetData(m, d)
-        R, p = self.plate(i)
         d.mocap_pos[info.plate_mocap] = p
         d.mocap_quat[info.plate_mocap] = quat_of(R)
         d.qpos[info.qadr] = q
         mujoco.mj_forward(m, d)
         self.C[i] = 0.0
-        u, v, h = R.T @ (xyz - p)
         self.C[i, SC_LATCH] = 1.0 if sk.latch_after(self.P[i], False, u, v, h) else 0.0
 
     def plate(self, i: int) -> tuple[np.ndarray, np.ndarray]:
