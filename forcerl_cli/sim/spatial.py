@@ -348,7 +348,9 @@ class SpatialArm:
         return np.concatenate([s, self.C[i]])
 
     def set_state(self, i: int, s: Any) -> None:
-        """Copy i set to a ``state`` (checked: float64, its size, finite)."""
+        """Copy i set to a ``state`` (checked: float64, its size, finite).  The copy's draw
+        (``set_draw``: its plate pose for the latch and rewards, friction, delay, noise) is
+        not part of it: set the draw first."""
         a = np.asarray(s)
         if a.dtype != np.float64 or a.shape != (self.state_size,) or not np.all(np.isfinite(a)):
             raise ValueError(f"state: expected {self.state_size} finite float64, got shape "
