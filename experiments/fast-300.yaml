@@ -10,7 +10,7 @@
 # tuning seeds 0-119 and 500-519 (default starts) success_credit hold_start with
 # epsilon_min 0 gave 98.4 % mean, worst seed 90.5 % (seed 519), none below 90 %, and beat
 # every variant of it tried there (success_bonus 8 / 20, episodes.steps 22, epsilon 0.7,
-# gamma 0.87, epsilon_decay 0.0022: 3-4 seeds below 90 % or a worst seed of 76.5-89 %):
+# gamma 0.87, epsilon_decay 0.0022: 1-4 seeds below 90 %, the worst at 76.5-89 %):
 #   B="learning.success_credit=hold_start learning.epsilon_min=0"   # what the file now holds
 #   python benchmarks/seed_search.py experiments/fast-300.yaml --seeds 0-119,500-519 "$B" \
 #       "$B learning.success_bonus=20" "$B learning.success_bonus=8" "$B episodes.steps=22" \
