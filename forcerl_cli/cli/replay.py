@@ -34,8 +34,9 @@ def _the_traces(path: Path) -> list[Path]:
 @user_errors
 def replay(
     trace_file: Path = typer.Argument(..., help="A trace written by forcerl (train.mcap, "
-                                      "train.2.mcap, eval.mcap), or a folder holding one "
-                                      "(a run, an evaluation).", metavar="FILE.mcap"),
+                                      "train.2.mcap, eval.mcap, a spatial run's watch "
+                                      "--trace), or a folder holding one (a run, an "
+                                      "evaluation).", metavar="FILE.mcap"),
     rrd: Path = typer.Option(None, "--rrd", callback=plain_path,
                              help="Write the recording here [default: "
                              "FILE.replay.rrd "
