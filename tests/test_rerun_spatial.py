@@ -250,3 +250,17 @@ def test_a_live_viewer_gets_the_episode_at_the_speed_asked(scripted, rerun_on, t
     duration = float(ep.columns["t"][-1])
     assert len(waits) == -(-len(ep) // 2)  # chunks of 2 samples (0.1 s of 0.05 s steps)
     assert now[0] == pytest.approx(duration / 2.0)
+
+
+@needs_rerun_exe
+def test_replay_says_when_the_robot_changed_since_the_trace(cfg, scripted, rerun_on, tmp_path):
+    from forcerl_cli.io import spatial_trace as st
+
+    arm, ep = scripted
+    same = st.write(tmp_path / "same.mcap", cfg, [ep], arm.model.nq, arm.model.nv,
+                    robot=arm.info.robot.sha256)
+    other = st.write(tmp_path / "other.mcap", cfg, [ep], arm.model.nq, arm.model.nv,
+                     robot="0" * 64)
+    assert invoke("replay", same, "--rrd", "a.rrd").stderr == ""
+    res = invoke("replay", other, "--rrd", "b.rrd")
+    assert res.exit_code == 0 and "the robot's model (builtin:panda) has changed" in res.stderr

@@ -68,7 +68,7 @@ def replay(
         rec = viz.open_recording(trace.kind, live=live, save=out, spawn=spawn,
                                  fallback=default,
                                  layout=rerun_spatial.layout(rerun_spatial.trace_config(trace)))
-        counts = rerun_spatial.replay(trace, rec)
+        counts = rerun_spatial.replay(trace, rec, say=viz.say)
     else:
         rec = viz.open_recording(trace.kind, live=live, save=out, spawn=spawn,
                                  fallback=default)

@@ -8,7 +8,7 @@ from typing import Any
 
 import typer
 
-from .common import TRUST_PICKLES, finite, user_errors
+from .common import TRUST_PICKLES, command_line, finite, user_errors
 from .sinks import free_path
 
 DEFAULT_STARTS = 3
@@ -117,7 +117,8 @@ def _watch_spatial(run_dir: Path, n: int | None, seed: int | None, start: str | 
         points = _spatial_start(start)
     else:
         points = ws.starts_of(cfg, DEFAULT_STARTS if n is None else n, seed)
-    arm = SpatialArm(cfg, n_copies=1, draw=spatial_draw(cfg))
+    draw = spatial_draw(cfg)
+    arm = SpatialArm(cfg, n_copies=1, draw=draw)
     arm.reset(0, points[0])  # a start the arm cannot reach: one line, before any file
     if trace is not None and (trace.is_dir() or not trace.parent.is_dir()):
         raise StorageError(f"{trace}: cannot write the trace there: "
@@ -127,8 +128,9 @@ def _watch_spatial(run_dir: Path, n: int | None, seed: int | None, start: str | 
                           fallback=free_path(run_dir, "watch", ".rrd"), port=port)
     if speed is not None and speed > 0 and rrd is not None and not spawn:
         viz.say(f"--speed {speed:g} paces a live viewer; {rrd} is written at once")
-    writer = (SpatialTraceWriter(trace, cfg, arm.model.nq, arm.model.nv, source="watch",
-                                 command="forcerl watch")
+    writer = (SpatialTraceWriter(trace, cfg, arm.model.nq, arm.model.nv, draw=draw,
+                                 source="watch", command=command_line(),
+                                 robot=arm.info.robot.sha256)
               if trace is not None else None)
     rec = viz.open_planned("spatial", plan, layout=rs.layout(cfg))
     views = rs.EpisodeViews(rec, cfg, arm.model, arm.info,

@@ -120,10 +120,12 @@ class SpatialTraceWriter:
     """A spatial trace written episode by episode (``add``), under a temporary name until
     ``close`` (``TraceWriter``).  ``nq``/``nv`` are the scene model's; a model with more than
     ``SPATIAL_MAX_NQ`` of either is refused at once.  ``draw`` is the perturbation draw the
-    scene was built with (None: none), ``source`` what made the episodes."""
+    scene was built with (None: none), ``source`` what made the episodes, ``robot`` the
+    SHA-256 of the robot's model file (a replay says when it has changed)."""
 
     def __init__(self, path: Path, cfg: Any, nq: int, nv: int, *, draw: Mapping[str, float]
-                 | None = None, source: str = "evaluation", command: str = ""):
+                 | None = None, source: str = "evaluation", command: str = "",
+                 robot: str = ""):
         from forcerl_cli import __version__
 
         if max(nq, nv) > SPATIAL_MAX_NQ:
@@ -134,7 +136,8 @@ class SpatialTraceWriter:
         run_md = {"trace_format": TRACE_FORMAT, "kind": SPATIAL_KIND,
                   "forcerl_version": __version__, "experiment": str(cfg.name),
                   "seed": str(cfg.seed), "fingerprint": cfg.fingerprint(),
-                  "command": command, "source": source, "nq": str(nq), "nv": str(nv)}
+                  "command": command, "source": source, "nq": str(nq), "nv": str(nv),
+                  "robot_sha256": robot}
         config_md = flatten(cfg.to_mapping()) | {"_yaml": cfg.to_yaml()}
         draw_md = {str(k): repr(float(v)) for k, v in dict(draw or {}).items()}
         self.path = Path(path)

@@ -447,10 +447,11 @@ class EpisodeViews:
         return n
 
 
-def replay(trace: Any, rec: Any) -> dict[str, int]:
+def replay(trace: Any, rec: Any, say: Any = None) -> dict[str, int]:
     """A spatial trace (``mcap_reader.Trace`` of kind ``spatial``) into ``rec``: the scene
     rebuilt from the trace's config and draw, each episode's poses recomputed from its
-    ``qpos``; returns the counts logged."""
+    ``qpos``; ``say`` is told when the robot's model file has changed since the trace was
+    written; returns the counts logged."""
     from forcerl_cli.errors import TraceError
     from forcerl_cli.io.spatial_trace import draw_of, read_episodes
     from forcerl_cli.sim.spatial_scene import build_scene
@@ -463,6 +464,10 @@ def replay(trace: Any, rec: Any) -> dict[str, int]:
         raise TraceError(f"{trace.path}: the trace's model has nq = {md.get('nq')}, nv = "
                          f"{md.get('nv')}; the scene built from its config has nq = "
                          f"{model.nq}, nv = {model.nv} (the robot's file changed?)")
+    was = md.get("robot_sha256", "")
+    if was and was != info.robot.sha256 and say is not None:
+        say(f"{trace.path}: the robot's model ({info.robot.source}) has changed since the "
+            "trace was written; the poses are those of today's model")
     views = EpisodeViews(rec, cfg, model, info)
     samples = sum(views.show(ep) for ep in episodes)
     return {"episodes": len(episodes), "samples": samples}
