@@ -162,6 +162,7 @@ class SpatialArm:
         self.n_joints = info.n_joints
         self.directions = sphere_directions(cfg.control.n_actions)
         self.force = cfg.control.force
+        self._direction_forces = self.directions * self.force
         self.continuous = cfg.control.actions == "continuous"
         self.P = np.tile(pack(cfg, info, self.model, draw), (n_copies, 1))
         self.C = np.zeros((n_copies, N_SPATIAL_CARRY))
@@ -191,6 +192,7 @@ class SpatialArm:
         self._sigma[i] = [factor(self.cfg, draw, "joint_noise"),
                           factor(self.cfg, draw, "velocity_noise"),
                           factor(self.cfg, draw, "ft_noise")]
+        self._noisy = np.flatnonzero(self._sigma.any(axis=1)).tolist()
 
     def set_draw(self, i: int, draw: Mapping[str, Any] | None) -> None:
         """Copy i under the perturbation ``draw`` from its next ``reset`` on: the plate's
@@ -292,10 +294,10 @@ class SpatialArm:
         if a.dtype.kind in "iu":
             if a.shape != (self.n,):
                 raise ValueError(f"actions: shape {a.shape}, expected ({self.n},)")
-            if a.size and (a.min() < 0 or a.max() >= len(self.directions)):
+            if a.min() < 0 or a.max() >= len(self.directions):
                 raise ValueError(f"actions: direction indices must be in [0, "
                                  f"{len(self.directions)})")
-            return self.directions[a] * self.force
+            return self._direction_forces.take(a, axis=0)
         f = np.array(a, dtype=np.float64)
         if f.shape != (self.n, 3):
             raise ValueError(f"actions: shape {f.shape}, expected ({self.n}, 3) forces [N]")
@@ -322,7 +324,7 @@ class SpatialArm:
                              f"({self.n}, {self.n_obs}) float64")
         sk.batch_observe(self.P, self.C, self.A, self.info.dofs, self.info.qadr, out)
         nj = self.n_joints
-        for i in np.flatnonzero(self._sigma.any(axis=1)):
+        for i in self._noisy:
             sj, sv, sf = self._sigma[i]
             rng = self._noise[i]
             if sj > 0:

@@ -5,7 +5,8 @@ function of ``sim.spatial_reference`` (named in its docstring), which
 
 MuJoCo is called by name from its shared library, as ``sim.mujoco_kernels`` does
 (``mujoco_kernels.load_library`` makes it visible): ``mj_step1``, ``mj_step2``,
-``mj_forward`` and ``mj_jacSite`` take the model's and the data's addresses.  A copy's
+``mj_kinematics``, ``mj_comPos``, ``mj_jacSite`` and ``mj_solveM`` take the model's and the
+data's addresses.  A copy's
 arrays (``qpos``, ``qvel``, ``qfrc_applied``, ``site_xpos``, ``sensordata``) are MuJoCo's
 own memory, viewed from their addresses (``_view``: an address made a pointer by a small
 numba intrinsic, then ``numba.carray``), one row of the address table ``A`` per copy
@@ -17,9 +18,11 @@ the controller tau = J^T F + N^T tau_posture written into ``qfrc_applied``; ``mj
 (constraint forces, the acceleration-stage sensors, the implicitfast integration); then the
 floor's normal force (the ``touch`` sensor) and the plate task's success counter; the surface
 task's distance slid is counted per learning step (``slide_after``).  A learning step
-(``learning_step``) holds one force for ``simulation.step_duration`` and ends with
-``mj_forward``, so that the observation, the sensors and the contact forces are those of
-the state the step ends in.
+(``learning_step``) holds one force for ``simulation.step_duration`` and ends with the
+kinematics of the state it ends in (``finish``): the observation's joints and tool are that
+state's; its wrist force and torque, the floor's force and the contacts are those of the
+step's last substep (MuJoCo's acceleration stage, 2 ms earlier), as a sensor read at the
+controller's rate gives them.
 """
 
 from __future__ import annotations
@@ -82,7 +85,8 @@ constant changed, and that edit is what discards the stale cache (as ``sim.kerne
 
 _step1 = types.ExternalFunction("mj_step1", types.void(types.intp, types.intp))
 _step2 = types.ExternalFunction("mj_step2", types.void(types.intp, types.intp))
-_forward = types.ExternalFunction("mj_forward", types.void(types.intp, types.intp))
+_kinematics = types.ExternalFunction("mj_kinematics", types.void(types.intp, types.intp))
+_com_pos = types.ExternalFunction("mj_comPos", types.void(types.intp, types.intp))
 _solve_m = types.ExternalFunction(
     "mj_solveM", types.void(types.intp, types.intp, types.intp, types.intp, types.int32))
 _jac_site = types.ExternalFunction(
@@ -268,12 +272,14 @@ def slide_after(p, slid, mean_force, path):
 
 @njit(cache=True)
 def finish(p, c, a, w):
-    """``mj_forward`` at the step's end; the tool's velocity into the carry, the latch
+    """The kinematics of the state the step ends in (``mj_kinematics``, ``mj_comPos``: a
+    fraction of a full ``mj_forward``); the tool's velocity into the carry, the latch
     updated.  Returns (x, y, z, u, v, h, speed).  mirrors: spatial_reference.finish."""
     J = w[0]
     qvel = _view(a[A_QVEL], int(p[P_NV]))
     sx = _view(a[A_SITE_XPOS], 3 * int(p[P_NSITE]))
-    _forward(a[A_MODEL], a[A_DATA])
+    _kinematics(a[A_MODEL], a[A_DATA])
+    _com_pos(a[A_MODEL], a[A_DATA])
     _jac_site(a[A_MODEL], a[A_DATA], J.ctypes.data, 0, np.int32(int(p[P_SITE])))
     vx, vy, vz = _tool_velocity(J, qvel)
     c[SC_VX], c[SC_VY], c[SC_VZ] = vx, vy, vz

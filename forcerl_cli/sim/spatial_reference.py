@@ -128,9 +128,11 @@ def slide_after(p: np.ndarray, slid: float, mean_force: float, path: float) -> f
 
 
 def finish(c: Copy) -> tuple[np.ndarray, tuple[float, float, float], float]:
-    """``mj_forward`` at the step's end: the tool's velocity kept, the latch updated."""
+    """The kinematics of the state the step ends in (its sensors and contacts stay those of
+    the last substep): the tool's velocity kept, the latch updated."""
     p, m, d = c.p, c.m, c.d
-    mujoco.mj_forward(m, d)
+    mujoco.mj_kinematics(m, d)
+    mujoco.mj_comPos(m, d)
     v = jacobian(c) @ d.qvel
     c["vx"], c["vy"], c["vz"] = v
     x = d.site_xpos[c.site].copy()
