@@ -264,3 +264,37 @@ def test_replay_says_when_the_robot_changed_since_the_trace(cfg, scripted, rerun
     assert invoke("replay", same, "--rrd", "a.rrd").stderr == ""
     res = invoke("replay", other, "--rrd", "b.rrd")
     assert res.exit_code == 0 and "the robot's model (builtin:panda) has changed" in res.stderr
+
+
+def test_a_users_model_shows_what_mujocos_viewer_shows():
+    """Geoms of groups 0-2 are drawn (a collision copy in group 3 is not, as in MuJoCo's
+    viewer), a type Rerun cannot draw is counted, names become unique entity paths, and a
+    mesh's vertices sit where MuJoCo puts them."""
+    import mujoco
+
+    from forcerl_cli.viz import rerun_spatial as rs
+
+    m = mujoco.MjModel.from_xml_string("""
+    <mujoco><asset><hfield name="h" nrow="3" ncol="3" size="1 1 0.1 0.1"/>
+      <mesh name="tet" vertex="0 0 0  0.1 0 0  0 0.1 0  0 0 0.1"/></asset>
+    <worldbody><geom type="hfield" hfield="h"/>
+      <body name="a b" pos="0.3 0 0.2" euler="20 10 30"><joint/>
+        <geom name="x/y" type="capsule" size=".02 .1"/>
+        <geom name="x y" type="sphere" size=".02"/>
+        <geom name="collision" type="box" size=".1 .1 .1" group="3"/>
+        <geom type="mesh" mesh="tet" pos="0.05 0 0" euler="0 40 0"/>
+      </body></worldbody></mujoco>""")
+    sh = rs.shapes(m)
+    assert sh.geom_paths[1:4] == ("/world/bodies/a_b/x_y", "/world/bodies/a_b/x_y_2", None)
+    assert sh.kinds == {"capsule": 1, "sphere": 1, "mesh": 1} and sh.undrawn == {"hfield": 1}
+    d = mujoco.MjData(m)
+    mujoco.mj_kinematics(m, d)
+    g = 4
+    verts = rs.geom_archetype(m, g).vertex_positions.as_arrow_array().to_numpy(
+        zero_copy_only=False)
+    verts = np.stack(verts) if verts.dtype == object else verts.reshape(-1, 3)
+    body = m.geom_bodyid[g]
+    world = d.xpos[body] + verts @ d.xmat[body].reshape(3, 3).T
+    mesh = m.mesh_vert[m.mesh_vertadr[0]:m.mesh_vertadr[0] + m.mesh_vertnum[0]]
+    expected = d.geom_xpos[g] + mesh @ d.geom_xmat[g].reshape(3, 3).T
+    np.testing.assert_allclose(world, expected, atol=1e-6)

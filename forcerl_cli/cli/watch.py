@@ -134,7 +134,8 @@ def _watch_spatial(run_dir: Path, n: int | None, seed: int | None, start: str | 
               if trace is not None else None)
     rec = viz.open_planned("spatial", plan, layout=rs.layout(cfg))
     views = rs.EpisodeViews(rec, cfg, arm.model, arm.info,
-                            (1.0 if speed is None else speed) if plan.live else 0.0)
+                            (1.0 if speed is None else speed) if plan.live else 0.0,
+                            say=viz.say)
     successes = 0
 
     def each(w: Any) -> None:

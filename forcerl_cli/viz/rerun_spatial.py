@@ -25,9 +25,12 @@ episodes laid one after another):
 /log                            one line at each episode's start and end
 ==============================  ======================================================
 
-The world bodies and the bodies welded to the world (the plate) get their pose once,
-static.  Everything per sample goes in bulk with ``send_columns``, one call per entity per
-episode (or per chunk of a paced episode).
+The geoms drawn are those MuJoCo's viewer shows by default, groups 0 to 2 (a model's
+collision-only copies usually sit in group 3); a visible geom of a type Rerun has no shape
+for (hfield, sdf) is counted in ``Shapes.undrawn`` and said.  The world body and the bodies
+welded to it (the arm's base) get their pose once, static; the plate, a mocap body, moves
+with each episode's pose.  Everything per sample goes in bulk with ``send_columns``, one
+call per entity per episode (or per chunk of a paced episode).
 """
 
 from __future__ import annotations
@@ -61,11 +64,15 @@ class Shapes:
     moving: tuple[int, ...]
     kinds: dict[str, int]
     """geoms drawn per kind (capsule, box, ...)"""
+    undrawn: dict[str, int]
+    """visible geoms (groups 0-2) not drawn, per MuJoCo type name"""
 
 
 _KINDS = {0: "plane", 2: "sphere", 3: "capsule", 4: "ellipsoid", 5: "cylinder", 6: "box",
           7: "mesh"}
 """mjtGeom codes drawn (MuJoCo's mjGEOM_* numbers; hfield, sdf and the rest are not)"""
+VISIBLE_GROUPS = 3
+"""geom groups below this are drawn (MuJoCo's viewer shows groups 0, 1 and 2 by default)"""
 
 
 def shapes(model: Any) -> Shapes:
@@ -88,17 +95,21 @@ def shapes(model: Any) -> Shapes:
         bodies.append(unique(f"{BODIES}/{_part(name, f'body_{b}')}"))
     geoms: list[str | None] = []
     kinds: dict[str, int] = {}
+    undrawn: dict[str, int] = {}
     for g in range(model.ngeom):
         kind = _KINDS.get(int(model.geom_type[g]))
-        if kind is None:
+        if kind is None or model.geom_group[g] >= VISIBLE_GROUPS:
             geoms.append(None)
+            if model.geom_group[g] < VISIBLE_GROUPS:
+                t = mujoco.mjtGeom(int(model.geom_type[g])).name.removeprefix("mjGEOM_")
+                undrawn[t.lower()] = undrawn.get(t.lower(), 0) + 1
             continue
         name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) or ""
         geoms.append(unique(f"{bodies[model.geom_bodyid[g]]}/{_part(name, f'geom_{g}')}"))
         kinds[kind] = kinds.get(kind, 0) + 1
     moving = tuple(b for b in range(1, model.nbody)
                    if model.body_weldid[b] != 0 or model.body_mocapid[b] >= 0)
-    return Shapes(tuple(bodies), tuple(geoms), moving, kinds)
+    return Shapes(tuple(bodies), tuple(geoms), moving, kinds, undrawn)
 
 
 def xyzw(wxyz: np.ndarray) -> np.ndarray:
@@ -407,13 +418,17 @@ class EpisodeViews:
     that many times real time, in chunks of ``chunk_s`` simulated seconds."""
 
     def __init__(self, rec: Any, cfg: Any, model: Any, info: Any, speed: float = 0.0,
-                 chunk_s: float = 0.25, sleep: Any = None, clock: Any = None):
+                 chunk_s: float = 0.25, sleep: Any = None, clock: Any = None,
+                 say: Any = None):
         import time
 
         self.rec, self.cfg, self.model, self.info = rec, cfg, model, info
         self.speed, self.chunk_s = speed, chunk_s
         self.sleep, self.clock = sleep or time.sleep, clock or time.monotonic
         self.sh = log_model(rec, model)
+        if self.sh.undrawn and say is not None:
+            what = ", ".join(f"{n} {k}" for k, n in sorted(self.sh.undrawn.items()))
+            say(f"not drawn in 3-D: {what} geom(s) of the model (Rerun has no such shape)")
         log_opening(rec, model, self.sh, info, cfg.scene.task)
         self.step0, self.t0, self.shown = 0, 0.0, 0
 
@@ -468,6 +483,6 @@ def replay(trace: Any, rec: Any, say: Any = None) -> dict[str, int]:
     if was and was != info.robot.sha256 and say is not None:
         say(f"{trace.path}: the robot's model ({info.robot.source}) has changed since the "
             "trace was written; the poses are those of today's model")
-    views = EpisodeViews(rec, cfg, model, info)
+    views = EpisodeViews(rec, cfg, model, info, say=say)
     samples = sum(views.show(ep) for ep in episodes)
     return {"episodes": len(episodes), "samples": samples}
