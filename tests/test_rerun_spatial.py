@@ -140,6 +140,9 @@ def test_a_spatial_trace_round_trips_through_replay(cfg, scripted, rerun_on, tmp
 
     arm, ep = scripted
     path = st.write(tmp_path / "spatial.mcap", cfg, [ep, ep], arm.model.nq, arm.model.nv)
+    check = subprocess.run(["rerun", "mcap", "check", str(path)], capture_output=True,
+                           text=True)  # Rerun's MCAP importer takes it as it is
+    assert check.returncode == 0 and "/spatial/sim" in check.stdout, check.stderr
     back = st.read_episodes(read_trace(path))
     assert len(back) == 2
     for b in back:  # bit for bit
