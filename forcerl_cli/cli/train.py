@@ -95,7 +95,8 @@ def refuse_spatial_outputs(cfg: Any, out: Any) -> None:
     if asked:
         raise ForcerlError(f"{', '.join(asked)}: a spatial experiment's training records no "
                            "step trace and no Rerun views yet; train without, then watch the "
-                           "policy with forcerl evaluate RUN")
+                           "policy with forcerl watch RUN (--trace FILE.mcap keeps its "
+                           "episodes)")
 
 
 class ProgressHook:
