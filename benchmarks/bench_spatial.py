@@ -34,6 +34,7 @@ import os
 import gymnasium as gym
 import numpy as np
 import sustained
+from bench_env import single, vector
 
 import forcerl_cli  # noqa: F401  (registers the envs)
 from forcerl_cli import load_experiment
@@ -43,28 +44,6 @@ from forcerl_cli.sim.spatial import SpatialArm
 N_VEC = 64
 PUSHER = "Pusher-v5"
 PUSHER_SUBSTEPS = 5  # Pusher-v5's frame_skip
-
-
-def single(env, actions: np.ndarray):
-    env.reset(seed=0)
-
-    def run(n: int) -> int:
-        for i in range(n):
-            _, _, terminated, truncated, _ = env.step(actions[i % len(actions)])
-            if terminated or truncated:
-                env.reset()
-        return n
-    return run
-
-
-def vector(env, actions: np.ndarray):
-    env.reset(seed=0)  # then next-step autoreset, as in training
-
-    def run(n: int) -> int:
-        for i in range(n):
-            env.step(actions[i % len(actions)])
-        return n * env.num_envs
-    return run
 
 
 def random_actions(space: gym.Space, shape: tuple[int, ...], rng: np.random.Generator

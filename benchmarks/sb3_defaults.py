@@ -82,31 +82,35 @@ def table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
-    ap.add_argument("--algos", default=",".join(ALGOS), help="comma-separated: dqn,ppo,a2c")
-    ap.add_argument("--seeds", default="0,1,2", help="comma-separated training seeds")
+def main(doc: str = __doc__, algos: tuple[str, ...] = ALGOS, default_algos: str | None = None,
+         default_seeds: str = "0,1,2", train: Any = None,
+         note: str = "SB3 defaults (gamma 0.99), MlpPolicy, discrete observation; greedy "
+                     "success on the experiment's 200 evaluation starts") -> None:
+    """The command line; ``benchmarks/spatial_sb3.py`` runs it with its own ``train``."""
+    train = train_and_score if train is None else train
+    ap = argparse.ArgumentParser(description=doc.split("\n", 1)[0])
+    ap.add_argument("--algos", default=default_algos or ",".join(algos),
+                    help="comma-separated: " + ",".join(algos))
+    ap.add_argument("--seeds", default=default_seeds, help="comma-separated training seeds")
     ap.add_argument("--checkpoints", default="100000",
                     help="comma-separated env steps at which to evaluate (the last ends it)")
     ap.add_argument("--experiment", default=None, help="default: the env's default")
     ap.add_argument("--overrides", nargs="*", default=[], help="key=value on the experiment")
     ap.add_argument("--json", default=None, help="also write the rows to this file")
     args = ap.parse_args()
-    algos = args.algos.split(",")
-    if bad := [a for a in algos if a not in ALGOS]:
-        ap.error(f"--algos {','.join(bad)}: choose from {', '.join(ALGOS)}")
+    chosen = args.algos.split(",")
+    if bad := [a for a in chosen if a not in algos]:
+        ap.error(f"--algos {','.join(bad)}: choose from {', '.join(algos)}")
     seeds = [int(s) for s in args.seeds.split(",")]
     checkpoints = sorted(int(c) for c in args.checkpoints.split(","))
-    rows = [row for algo in algos for seed in seeds
-            for row in train_and_score(algo, seed, checkpoints, args.experiment,
-                                       args.overrides)]
+    rows = [row for algo in chosen for seed in seeds
+            for row in train(algo, seed, checkpoints, args.experiment, args.overrides)]
     if args.json:
         with open(args.json, "w") as f:
             json.dump(rows, f, indent=1)
     name = rows[0]["experiment"] if rows else "?"
     print(f"experiment {name}, reward {rows[0]['reward'] if rows else '?'}, overrides "
-          f"{' '.join(args.overrides) or 'none'}; SB3 defaults (gamma 0.99), MlpPolicy, "
-          "discrete observation; greedy success on the experiment's 200 evaluation starts")
+          f"{' '.join(args.overrides) or 'none'}; {note}")
     print(table(rows))
 
 

@@ -17,13 +17,13 @@ per algorithm, seed and checkpoint, with the mean and the worst seed.
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
+from collections import Counter
 from typing import Any
 
-from sb3_defaults import table
+import sb3_defaults
 
 ALGOS = ("dqn", "ppo", "a2c", "sac", "td3")
 
@@ -59,6 +59,7 @@ def train_and_score(algo: str, seed: int, checkpoints: list[int], experiment: st
         result = evaluate_spatial_policy(cfg, act)
         rows.append({"algo": algo, "seed": seed, "steps": int(model.num_timesteps),
                      "success": result.success_rate, "experiment": cfg.name,
+                     "outcomes": dict(Counter(r.outcome for r in result.starts)),
                      "reward": cfg.learning.reward, "overrides": overrides,
                      "seconds": round(time.perf_counter() - t0, 1)})
         print(json.dumps(rows[-1]), file=sys.stderr, flush=True)
@@ -74,31 +75,9 @@ def train_and_score(algo: str, seed: int, checkpoints: list[int], experiment: st
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
-    ap.add_argument("--algos", default="ppo", help="comma-separated: " + ",".join(ALGOS))
-    ap.add_argument("--seeds", default="0,1", help="comma-separated training seeds")
-    ap.add_argument("--checkpoints", default="100000",
-                    help="comma-separated env steps at which to evaluate (the last ends it)")
-    ap.add_argument("--experiment", default=None, help="default: the env's default")
-    ap.add_argument("--overrides", nargs="*", default=[], help="key=value on the experiment")
-    ap.add_argument("--json", default=None, help="also write the rows to this file")
-    args = ap.parse_args()
-    algos = args.algos.split(",")
-    if bad := [a for a in algos if a not in ALGOS]:
-        ap.error(f"--algos {','.join(bad)}: choose from {', '.join(ALGOS)}")
-    seeds = [int(s) for s in args.seeds.split(",")]
-    checkpoints = sorted(int(c) for c in args.checkpoints.split(","))
-    rows = [row for algo in algos for seed in seeds
-            for row in train_and_score(algo, seed, checkpoints, args.experiment,
-                                       args.overrides)]
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(rows, f, indent=1)
-    name = rows[0]["experiment"] if rows else "?"
-    print(f"experiment {name}, reward {rows[0]['reward'] if rows else '?'}, overrides "
-          f"{' '.join(args.overrides) or 'none'}; SB3 defaults, MlpPolicy; greedy success on "
-          "the experiment's evaluation starts")
-    print(table(rows))
+    sb3_defaults.main(__doc__, ALGOS, default_algos="ppo", default_seeds="0,1",
+                      train=train_and_score, note="SB3 defaults, MlpPolicy; greedy success on "
+                      "the experiment's evaluation starts")
 
 
 if __name__ == "__main__":

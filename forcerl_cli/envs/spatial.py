@@ -64,6 +64,15 @@ def resolve_spatial(cfg: SpatialConfig | str | Path | None,
     return out
 
 
+def check_options(render_mode: str | None, max_episode_steps: int | None) -> None:
+    """The constructor options both envs share, checked (one-line ``ConfigError``s)."""
+    if render_mode is not None:
+        raise ConfigError(f"render_mode {render_mode!r}: the spatial env renders nothing "
+                          "itself; its 3-D view is Rerun (forcerl watch, docs/spatial.md)")
+    if max_episode_steps is not None and max_episode_steps < 1:
+        raise ConfigError(f"max_episode_steps {max_episode_steps!r}: must be >= 1")
+
+
 def action_space(cfg: SpatialConfig) -> spaces.Space:
     """``Discrete(n_actions)`` or the continuous ``Box(-1, 1, (3,))``."""
     if cfg.control.actions == "discrete":
@@ -178,11 +187,7 @@ class SpatialEnv(gym.Env):
                  render_mode: str | None = None, *, overrides: Sequence[str] = (),
                  max_episode_steps: int | None = None):
         self.cfg = resolve_spatial(cfg, overrides)
-        if render_mode is not None:
-            raise ConfigError(f"render_mode {render_mode!r}: the spatial env renders nothing "
-                              "itself; its 3-D view is Rerun (forcerl watch, docs/spatial.md)")
-        if max_episode_steps is not None and max_episode_steps < 1:
-            raise ConfigError(f"max_episode_steps {max_episode_steps!r}: must be >= 1")
+        check_options(render_mode, max_episode_steps)
         self.render_mode = render_mode
         self.arm = SpatialArm(self.cfg, n_copies=1, draw=None)
         self.obs_names: tuple[str, ...] = tuple(self.arm.obs_names)
@@ -314,11 +319,7 @@ class SpatialVectorEnv(VectorEnv):
         if isinstance(num_envs, bool) or int(num_envs) < 1:
             raise ConfigError(f"num_envs {num_envs!r}: must be >= 1")
         self.cfg = resolve_spatial(cfg, overrides)
-        if render_mode is not None:
-            raise ConfigError(f"render_mode {render_mode!r}: the spatial env renders nothing "
-                              "itself; its 3-D view is Rerun (forcerl watch, docs/spatial.md)")
-        if max_episode_steps is not None and max_episode_steps < 1:
-            raise ConfigError(f"max_episode_steps {max_episode_steps!r}: must be >= 1")
+        check_options(render_mode, max_episode_steps)
         self.num_envs = n = int(num_envs)
         self.render_mode = render_mode
         self.threads = check_threads(threads, n)
