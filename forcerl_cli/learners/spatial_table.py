@@ -38,6 +38,7 @@ from typing import Any
 import numpy as np
 
 from forcerl_cli import __version__
+from forcerl_cli.config import SB3_SECTION
 from forcerl_cli.config.spatial import SpatialConfig
 from forcerl_cli.errors import CheckpointError, ConfigError
 from forcerl_cli.evaluation.during_training import next_eval
@@ -306,7 +307,8 @@ def _check_trained_under(path: Path, data: dict[str, Any], cfg: SpatialConfig) -
     if not isinstance(saved, dict):
         raise CheckpointError(f"{path}: resume_config is not a mapping")
     now = json.loads(json.dumps(resume_config(cfg)))
-    changed = sorted(k for k in set(saved) | set(now) if saved.get(k) != now.get(k))
+    changed = sorted(k for k in set(saved) | set(now) if saved.get(k) != now.get(k)
+                     and k.split(".")[0] != SB3_SECTION)  # the table never reads sb3
     shown = ", ".join(changed[:8]) + (" ..." if len(changed) > 8 else "")
     found, want = str(data["config_fingerprint"]), cfg.fingerprint()
     if found != want:
