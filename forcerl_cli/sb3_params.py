@@ -23,8 +23,10 @@ to 10,000 episodes = 6,000 to 60,000 environment steps).  Starting point: the rl
 hyperparameters for CartPole-v1 (a short-horizon discrete-action task of similar size), with
 the horizon-dependent keys scaled to our budgets; then a small search on seeds 100-102 (not
 the table's seeds), documented in docs/deep-rl.md.  SAC and TD3 have no planar task, and
-an experiment in space (``spatial=True``) starts every algorithm from SB3's own defaults
-(``SPATIAL_DEFAULTS``, empty until a measurement gives a reason to change one).
+an experiment in space (``spatial=True``) starts every algorithm from SB3's own defaults,
+written out (``constructor_defaults``: every default of the constructor that a YAML file
+can hold, so that config.yaml records what trained, whatever a later SB3 changes), with
+``SPATIAL_DEFAULTS`` over them (empty until a measurement gives a reason to change one).
 
 Importing this module is cheap; Stable-Baselines3 is imported only to check a config that
 chooses one of its algorithms.  Without it installed, that config gets one line saying
@@ -124,7 +126,11 @@ DEFAULTS: dict[str, dict[str, Any]] = {
 """the planar task's defaults (SAC and TD3: SB3's own; they need the continuous actions
 that only an experiment in space has)"""
 SPATIAL_DEFAULTS: dict[str, dict[str, Any]] = {a: {} for a in ALGORITHMS}
-"""an experiment in space: SB3's own defaults for every algorithm"""
+"""an experiment in space: changes to SB3's own defaults (``constructor_defaults``)"""
+NOT_FILLED = ("verbose", "policy_kwargs", "replay_buffer_kwargs", "rollout_buffer_kwargs",
+              "stats_window_size")
+"""constructor keys whose SB3 default ``constructor_defaults`` leaves implicit (output, the
+policy's own network defaults, buffer internals, the logger's window)"""
 _AUTO_KEYS = ("ent_coef", "target_entropy")
 """SAC's keys that take a number or the text ``auto`` (``ent_coef`` also ``auto_<start>``)"""
 
@@ -201,8 +207,22 @@ def resolve(algorithm: str, given: Mapping[str, Any], source: str = "<config>", 
                         f"installed: {TENSORBOARD_HINT}")
     if problems:
         raise ConfigError(problems)
-    out = dict((SPATIAL_DEFAULTS if spatial else DEFAULTS)[algorithm])
+    out = (constructor_defaults(algorithm) | SPATIAL_DEFAULTS[algorithm] if spatial
+           else dict(DEFAULTS[algorithm]))
     out.update({str(k): v for k, v in given.items()})
+    return out
+
+
+def constructor_defaults(algorithm: str) -> dict[str, Any]:
+    """SB3's defaults of ``algorithm``'s constructor that an experiment may set and a YAML
+    file can hold (numbers, texts, flags, null), but ``NOT_FILLED``."""
+    out = {}
+    for key, p in _constructor_parameters(algorithm).items():
+        v = p.default
+        if key == "self" or key in RESERVED or key in NOT_FILLED or v is p.empty:
+            continue
+        if v is None or isinstance(v, bool | int | float | str):
+            out[key] = v
     return out
 
 

@@ -118,8 +118,11 @@ def test_sac_keys_and_actions_are_checked():
 
     out = sb3_params.resolve("sac", {"ent_coef": "1e-3", "target_entropy": "auto"},
                              spatial=True, actions="continuous")
-    assert out == {"ent_coef": 0.001, "target_entropy": "auto"}  # SB3's defaults otherwise
-    assert sb3_params.resolve("td3", {}, spatial=True, actions="continuous") == {}
+    assert out["ent_coef"] == 0.001 and out["target_entropy"] == "auto"
+    td3 = sb3_params.resolve("td3", {}, spatial=True, actions="continuous")
+    # SB3's own defaults, written out (what config.yaml records)
+    assert (out["learning_rate"], td3["learning_rate"], td3["policy_delay"]) == (3e-4, 1e-3, 2)
+    assert out["buffer_size"] == td3["buffer_size"] == 1_000_000 and "verbose" not in td3
     noise = sb3_params.constructor_kwargs(sb3_params.resolve(
         "td3", {"action_noise": 0.2}, spatial=True, actions="continuous"))["action_noise"]
     assert np.array_equal(noise._sigma, [0.2, 0.2, 0.2])  # Gaussian, on each component
