@@ -185,7 +185,7 @@ class SpatialArm:
         lo, hi = info.robot.ranges[:, 0], info.robot.ranges[:, 1]
         self._lo, self._hi = lo, hi
         for i in range(n_copies):
-            self.reset(i, self.tool_home())
+            self._place(i, info.home)  # at the posture, wherever its tool is
 
     # -- perturbations --------------------------------------------------------------------
     def _set_noise(self, i: int, draw: Mapping[str, Any] | None) -> None:
@@ -272,12 +272,19 @@ class SpatialArm:
             raise ConfigError(f"start ({xyz[0]:.4g}, {xyz[1]:.4g}, {xyz[2]:.4g}) m: the tool "
                               f"would start inside the plate ({h * 1000:.1f} mm from its "
                               "top); move scene.start_z or the plate", field="scene.start_z")
+        self._place(i, q)
+
+    def _place(self, i: int, q: np.ndarray) -> None:
+        """Copy i at rest at the arm's joint angles ``q``, its carry cleared (the latch that of
+        its tool's place), its plate at the pose of its draw."""
         m, d, info = self.models[i], self.datas[i], self.info
+        R, p = self.plate(i)
         mujoco.mj_resetData(m, d)
         d.mocap_pos[info.plate_mocap] = p
         d.mocap_quat[info.plate_mocap] = quat_of(R)
         d.qpos[info.qadr] = q
         mujoco.mj_forward(m, d)
+        u, v, h = R.T @ (d.site_xpos[info.site] - p)
         self.C[i] = 0.0
         self.C[i, SC_LATCH] = 1.0 if sk.latch_after(self.P[i], False, u, v, h) else 0.0
 
