@@ -6,7 +6,8 @@
     python benchmarks/spatial_physics.py walk [scene.key=value ...]   # random policies
     python benchmarks/spatial_physics.py speed      # substeps per second, one thread
 
-Scene overrides (``walk``, ``press``) are ``scene.KEY=VALUE`` or ``controller.KEY=VALUE``.
+Overrides (``walk``, ``press``) are ``SECTION.KEY=VALUE`` of the scene, controller, control,
+simulation or episodes sections of the default experiment.
 Success and contact figures are deterministic (seeded); speed depends on the machine.
 """
 
@@ -29,7 +30,7 @@ def configured(overrides: list[str], **scene) -> SpatialConfig:
     for item in overrides:
         key, value = item.split("=", 1)
         section, name = key.split(".", 1)
-        sections.setdefault(section, {})[name] = float(value)
+        sections.setdefault(section, {})[name] = int(value) if value.isdigit() else float(value)
     return dataclasses.replace(cfg, **{s: dataclasses.replace(getattr(cfg, s), **v)
                                        for s, v in sections.items()})
 
@@ -146,7 +147,7 @@ def speed(steps: int = 400) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("what", choices=("press", "chatter", "hop", "walk", "speed"))
-    ap.add_argument("overrides", nargs="*", help="scene.KEY=VALUE or controller.KEY=VALUE")
+    ap.add_argument("overrides", nargs="*", help="SECTION.KEY=VALUE, e.g. scene.clearance=0.008")
     args = ap.parse_args()
     if args.what == "press":
         press(configured(args.overrides))
