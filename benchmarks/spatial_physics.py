@@ -127,7 +127,8 @@ def walk(cfg: SpatialConfig, episodes: int = 128, n: int = 16, seed: int = 7) ->
 
 
 def speed(steps: int = 400) -> None:
-    """Learning steps of random directions, one thread: ms per copy-step, substeps/s."""
+    """Learning steps of random directions, one thread: ms per copy-step, substeps/s, in
+    wall time and in CPU time (less sensitive to other jobs on the machine)."""
     for n in (1, 16):
         arm = SpatialArm(SpatialConfig(), n_copies=n)
         rng = np.random.default_rng(0)
@@ -135,13 +136,14 @@ def speed(steps: int = 400) -> None:
             arm.reset(i, arm.sample_start(rng))
         actions = rng.integers(0, len(arm.directions), (steps, n))
         arm.step(actions[0])
-        t = time.perf_counter()
+        t, cpu = time.perf_counter(), time.process_time()
         for k in range(steps):
             arm.step(actions[k])
-        el = time.perf_counter() - t
+        el, cpu = time.perf_counter() - t, time.process_time() - cpu
         per = arm.cfg.simulation.substeps
         print(f"{n} copies: {el / steps / n * 1e3:.3f} ms per copy-step ({per} substeps), "
-              f"{steps * n * per / el:,.0f} substeps/s")
+              f"{steps * n * per / el:,.0f} substeps/s; CPU time {cpu / steps / n * 1e3:.3f} "
+              f"ms, {steps * n * per / cpu:,.0f} substeps per CPU second")
 
 
 def main() -> None:
