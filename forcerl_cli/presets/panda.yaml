@@ -2,9 +2,10 @@
 # gravity-compensated and torque-controlled, learns with a Q-table over 3-D tool-position bins
 # to find a plate of unknown pose, the opening in it, and to press the recess floor below
 # (docs/spatial.md).  The scene, controller and simulation are config/spatial.py's defaults;
-# the action set and the learner are tuned for the table (docs/spatial.md, "Training"):
-# 10 force directions of 20 N (a free tool moves about 1.7 cm per 0.05 s step), 4 cm bins,
-# epsilon 0.05 (the zero-initialised table explores by its optimism), 40-step episodes.
+# the action set and the learner are tuned for the table on seed 0 (docs/spatial.md,
+# "Training"): 10 force directions of 20 N (a free tool moves about 1.7 cm per 0.05 s step),
+# 4 cm bins, epsilon 0.05 (the zero-initialised table explores by its optimism), a
+# count-based rate max(0.1, 1/n) (the mean rate 1/n stalled near 65 %), 40-step episodes.
 name: panda
 seed: 0
 scene:
@@ -18,10 +19,12 @@ control:
 learning:
   algorithm: q_learning
   tool_bin_width: 0.04
+  learning_rate: count
+  alpha: 0.1
   epsilon: 0.05
   epsilon_decay: 0.0
 episodes:
-  count: 5000
+  count: 3000
   steps: 40
 evaluation:
   eval_every: 500
