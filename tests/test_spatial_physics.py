@@ -237,3 +237,16 @@ def test_sensor_noise_enters_the_observation_only():
     assert 0.0 < np.std(error[:nj]) < 0.03 and 0.0 < np.std(error[nj:2 * nj]) < 0.3
     assert np.array_equal(error[2 * nj:2 * nj + 6], np.zeros(6))  # tool pose: no noise
     assert 0.0 < np.abs(error[2 * nj + 6:2 * nj + 9]).max() < 5.0  # wrist forces noised
+
+
+def test_forcerl_scene_writes_the_spatial_scene_mujoco_loads(tmp_path):
+    from clirun import invoke
+
+    out = tmp_path / "panda.xml"
+    result = invoke("scene", "panda", "--out", out)
+    assert result.exit_code == 0, result.output
+    m = mujoco.MjModel.from_xml_path(str(out))
+    built = SpatialArm(SpatialConfig(), n_copies=1).model
+    assert (m.nbody, m.ngeom, m.npair, m.nsensor) == (built.nbody, built.ngeom, built.npair,
+                                                       built.nsensor)
+    assert np.allclose(m.pair_solref, built.pair_solref) and m.opt.cone == built.opt.cone

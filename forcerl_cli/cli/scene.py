@@ -18,13 +18,21 @@ def scene(
                              callback=plain_path),
 ) -> None:
     """Write the experiment's arm, tool actuators and two-stage wall as a MuJoCo scene (MJCF),
-    the one the mujoco engine simulates (docs/engines.md). Open it with: python -m
-    mujoco.viewer --mjcf scene.xml"""
+    the one the mujoco engine simulates (docs/engines.md); for a spatial experiment, its
+    robot, tool, plate and sensors (docs/spatial.md). Open it with: python -m mujoco.viewer
+    --mjcf scene.xml"""
+    from forcerl_cli.config import is_spatial
     from forcerl_cli.io import storage
-    from forcerl_cli.sim.mujoco_scene import scene_xml
 
     cfg = load_from_args(args)
-    text = scene_xml(cfg, cfg.perturbation.wall_tilt.lo)
+    if is_spatial(cfg):  # the robot, the tool, the plate and the sensors (docs/spatial.md)
+        from forcerl_cli.sim.spatial_scene import scene_xml as spatial_xml
+
+        text = spatial_xml(cfg)
+    else:
+        from forcerl_cli.sim.mujoco_scene import scene_xml
+
+        text = scene_xml(cfg, cfg.perturbation.wall_tilt.lo)
     if out is None:
         typer.echo(text.rstrip())
         return
