@@ -100,28 +100,19 @@ def demo(rrd: Path, steps: int = 40) -> None:
     import rerun as rr
 
     from forcerl_cli import load_experiment
-    from forcerl_cli.io.spatial_trace import EpisodeRecorder
     from forcerl_cli.sim.spatial import SpatialArm
-    from forcerl_cli.sim.spatial_scene import quat_of
     from forcerl_cli.viz import rerun_spatial as rs
-    from forcerl_cli.viz.watch_spatial import sample
+    from forcerl_cli.viz.watch_spatial import record
 
     cfg = load_experiment("panda")
     arm = SpatialArm(cfg)
     info = arm.info
     start = info.goal + 0.06 * info.R[:, 2] + np.array([0.03, 0.02, 0.0])
-    arm.reset(0, start)
-    R, p = arm.plate(0)
-    rec = EpisodeRecorder(start=start, plate=np.r_[p, quat_of(R)], policy="scripted")
-    sample(rec, arm, 0.0)
     push = np.array([-cfg.control.force * info.R[:, 2] + [-3.0, -2.0, 0.0]])
-    for k in range(steps):
-        reward, success, status = arm.step(push)
-        sample(rec, arm, (k + 1) * cfg.simulation.step_duration, float(reward[0]),
-               bool(success[0]), int(status[0]))
+    ep = record(arm, lambda obs: push, start, steps, policy="scripted", stop=False)
     stream = rr.RecordingStream("forcerl")
     stream.save(str(rrd), default_blueprint=rs.layout(cfg))
-    rs.EpisodeViews(stream, cfg, arm.model, info).show(rec.episode())
+    rs.EpisodeViews(stream, cfg, arm.model, info).show(ep)
     stream.flush()
     stream.disconnect()
 

@@ -29,24 +29,14 @@ def cfg():
 def scripted(cfg):
     """A scripted episode through the face: the tool pushed down and sideways from above
     the opening, recorded step by step as a watch records it; (arm, episode)."""
-    from forcerl_cli.io.spatial_trace import EpisodeRecorder
     from forcerl_cli.sim.spatial import SpatialArm
-    from forcerl_cli.sim.spatial_scene import quat_of
-    from forcerl_cli.viz.watch_spatial import sample
+    from forcerl_cli.viz.watch_spatial import record
 
     arm = SpatialArm(cfg)
     info = arm.info
     start = info.goal + 0.06 * info.R[:, 2] + np.array([0.03, 0.02, 0.0])
-    arm.reset(0, start)
-    R, p = arm.plate(0)
-    rec = EpisodeRecorder(start=start, plate=np.r_[p, quat_of(R)])
-    sample(rec, arm, 0.0)
     push = np.array([-cfg.control.force * info.R[:, 2] + [-3.0, -2.0, 0.0]])
-    for k in range(STEPS):
-        reward, success, status = arm.step(push)
-        sample(rec, arm, (k + 1) * cfg.simulation.step_duration, float(reward[0]),
-               bool(success[0]), int(status[0]))
-    return arm, rec.episode()
+    return arm, record(arm, lambda obs: push, start, STEPS, stop=False)
 
 
 @pytest.fixture
@@ -301,3 +291,23 @@ def test_a_users_model_shows_what_mujocos_viewer_shows():
     mesh = m.mesh_vert[m.mesh_vertadr[0]:m.mesh_vertadr[0] + m.mesh_vertnum[0]]
     expected = d.geom_xpos[g] + mesh @ d.geom_xmat[g].reshape(3, 3).T
     np.testing.assert_allclose(world, expected, atol=1e-6)
+
+
+def test_a_recorded_episodes_outcome_is_the_test_protocols(cfg, scripted):
+    """The scripted press (contact, the opening, the floor) classified from its record as
+    the test protocol classifies the same policy from the same start."""
+    from forcerl_cli import load_experiment
+    from forcerl_cli.evaluation.spatial import evaluate_spatial_policy
+    from forcerl_cli.viz.watch_spatial import outcome_of, record
+
+    arm, ep = scripted
+    push = ep.columns["cmd_x"][1], ep.columns["cmd_y"][1], ep.columns["cmd_z"][1]
+    forces = load_experiment("panda", ["control.actions=continuous",  # the same physics
+                                       "learning.algorithm=sac"])
+    ref = evaluate_spatial_policy(forces, lambda obs: np.tile(push, (len(obs), 1)),
+                                  starts=ep.start[None], duration=STEPS * 0.05).starts[0]
+    mine = record(arm, lambda obs: np.array([push]), ep.start, STEPS)
+    assert ref.outcome in ("success", "recess_no_hold")  # it pressed through the opening
+    assert outcome_of(mine) == ref.outcome and len(mine) == ref.steps + 1
+    assert mine.success_time == ref.success_s
+    assert float(mine.columns["floor_force"][1:].max()) == ref.peak_floor_force_n

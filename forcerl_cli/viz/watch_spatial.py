@@ -94,56 +94,72 @@ class Watched:
     episode: SpatialEpisode
 
 
+def record(arm: Any, act: Act, start: np.ndarray, n_steps: int, *, policy: str = "greedy",
+           index: int = 0, noise_seed: Any = None, stop: bool = True) -> SpatialEpisode:
+    """Copy 0 of ``arm`` reset at ``start`` (its sensor noise from ``noise_seed``, if given)
+    and stepped under ``act`` (observations (1, n_obs) -> the face's actions) for
+    ``n_steps`` learning steps, ended at success or blow-up with ``stop``: the state at the
+    start and after every step."""
+    from forcerl_cli.sim.layouts import OK
+    from forcerl_cli.sim.spatial_scene import quat_of
+
+    if noise_seed is not None:
+        arm.seed_noise(0, noise_seed)
+    arm.reset(0, start)
+    R, p = arm.plate(0)
+    rec = EpisodeRecorder(start=start, plate=np.r_[p, quat_of(R)], policy=policy, index=index)
+    sample(rec, arm, 0.0)
+    obs = np.zeros((1, arm.n_obs))
+    step_s = arm.cfg.simulation.step_duration
+    for k in range(n_steps):
+        arm.observe(obs)
+        reward, success, status = arm.step(act(obs.copy()))
+        sample(rec, arm, (k + 1) * step_s, float(reward[0]), bool(success[0]),
+               int(status[0]))
+        if stop and (status[0] != OK or success[0]):
+            break
+    return rec.episode()
+
+
+def outcome_of(ep: SpatialEpisode) -> str:
+    """The test protocol's outcome of a recorded episode (``evaluation.spatial``): from its
+    steps, the start excluded."""
+    from forcerl_cli.evaluation.outcomes import classify
+    from forcerl_cli.evaluation.spatial import CONTACT_N
+    from forcerl_cli.sim.layouts import OK
+
+    c = {k: np.asarray(v)[1:] for k, v in ep.columns.items()}
+    contact = np.stack([c["contact_x"], c["contact_y"], c["contact_z"]], axis=1)
+    touched = (np.linalg.norm(contact, axis=1) > CONTACT_N) | (c["floor_force"] > CONTACT_N)
+    return classify(blown_up=bool((c["status"] != OK).any()), success=bool(c["success"].any()),
+                    recess=bool(c["latch"].any()), contact=bool(touched.any()))
+
+
 def play(greedy: SpatialGreedy, starts: np.ndarray, duration: float | None, seed: int | None,
          show: Callable[[Watched], None], arm: Any = None) -> Any:
     """Each start's greedy episode (module docstring), handed to ``show`` as soon as it is
     simulated; returns the arm (its model is the scene's)."""
-    from forcerl_cli.evaluation.outcomes import classify
     from forcerl_cli.evaluation.spatial import (
-        CONTACT_N,
         NOISE_TAG,
         _checked_actions,
         spatial_draw,
         test_steps,
     )
-    from forcerl_cli.sim.layouts import OK
     from forcerl_cli.sim.spatial import SpatialArm
-    from forcerl_cli.sim.spatial_scene import quat_of
 
     cfg = greedy.cfg
     ev_seed = cfg.evaluation.seed if seed is None else seed
     n_steps = test_steps(cfg, duration)
-    step_s = cfg.simulation.step_duration
     arm = arm or SpatialArm(cfg, n_copies=1, draw=spatial_draw(cfg))
-    act = greedy.act_for(arm)
-    obs = np.zeros((1, arm.n_obs))
+    policy = greedy.act_for(arm)
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        return _checked_actions(cfg, policy(obs), 1)
+
     for j, start in enumerate(np.asarray(starts, dtype=np.float64).reshape(-1, 3)):
-        arm.seed_noise(0, [ev_seed, NOISE_TAG, j])
-        arm.reset(0, start)
-        R, p = arm.plate(0)
-        rec = EpisodeRecorder(start=start, plate=np.r_[p, quat_of(R)], policy="greedy",
-                              index=j)
-        sample(rec, arm, 0.0)
-        latched = touched = blown = False
-        success_k = -1
-        for k in range(n_steps):
-            arm.observe(obs)
-            reward, success, status = arm.step(_checked_actions(cfg, act(obs.copy()), 1))
-            _, contact, floor = arm.last_forces(0)
-            latched |= arm.carry(0)["latch"] > 0.5
-            touched |= float(np.linalg.norm(contact)) > CONTACT_N or floor > CONTACT_N
-            sample(rec, arm, (k + 1) * step_s, float(reward[0]), bool(success[0]),
-                   int(status[0]))
-            if status[0] != OK:
-                blown = True
-                break
-            if success[0]:
-                success_k = k
-                break
-        outcome = classify(blown_up=blown, success=success_k >= 0, recess=latched,
-                           contact=touched)
-        show(Watched(j, start, outcome, (success_k + 1) * step_s if success_k >= 0 else None,
-                     rec.episode()))
+        ep = record(arm, act, start, n_steps, index=j, noise_seed=[ev_seed, NOISE_TAG, j])
+        outcome = outcome_of(ep)
+        show(Watched(j, start, outcome, ep.success_time if outcome == "success" else None, ep))
     return arm
 
 
