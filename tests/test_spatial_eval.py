@@ -21,7 +21,10 @@ from forcerl_cli.evaluation.spatial import (
 
 @pytest.fixture(scope="module")
 def cfg():
-    return load_experiment("panda", ["evaluation.duration=2"])
+    """The panda scene with the actions the scripted policy below is made for (26
+    directions of 10 N), whatever the preset's learner prefers."""
+    return load_experiment("panda", ["control.n_actions=26", "control.force=10",
+                                     "evaluation.duration=2"])
 
 
 def towards_opening(cfg, gain=100.0, damping=10.0):
@@ -111,7 +114,8 @@ def test_evaluate_and_robustness_of_a_tiny_spatial_run(tmp_path, monkeypatch):
     summary = json.loads(res.stdout)
     assert summary["policy"] == "greedy" and summary["n_starts"] == 4
     assert summary["episodes_done"] == 16
-    assert [b["policy"] for b in summary["baselines"]] == ["random", "constant:25"]
+    down = f"constant:{load_experiment('panda').control.n_actions - 1}"  # the -z pole
+    assert [b["policy"] for b in summary["baselines"]] == ["random", down]
     assert json.loads((run / "eval" / "greedy" / "summary.json").read_text()) == summary
     assert len((run / "eval" / "greedy" / "starts.csv").read_text().splitlines()) == 5
     res = invoke("evaluate", run, "--lookup", "substep")
