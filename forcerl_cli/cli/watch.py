@@ -42,7 +42,8 @@ def watch(
                                metavar="FILE.mcap"),
     trust_pickles: bool = TRUST_PICKLES,
 ) -> None:
-    """Stream the greedy policy's episodes (arm, wall, forces, tool path) live to Rerun."""
+    """Stream the greedy policy's episodes (arm, wall, forces, tool path) live to Rerun; a
+    spatial run's in 3-D (arm, plate, opening, force arrows, curves)."""
     from forcerl_cli.errors import EvaluationError
     from forcerl_cli.viz import rerun_log as viz
 
