@@ -294,19 +294,17 @@ def test_a_users_model_shows_what_mujocos_viewer_shows():
 
 
 def test_a_recorded_episodes_outcome_is_the_test_protocols(cfg, scripted):
-    """The scripted press (contact, the opening, the floor) classified from its record as
-    the test protocol classifies the same policy from the same start."""
-    from forcerl_cli import load_experiment
-    from forcerl_cli.evaluation.spatial import evaluate_spatial_policy
+    """A press straight down into the opening (contact, the latch, the floor) classified
+    from its record as the test protocol classifies the same policy from the same start."""
+    from forcerl_cli.evaluation.spatial import down_direction, evaluate_spatial_policy
     from forcerl_cli.viz.watch_spatial import outcome_of, record
 
-    arm, ep = scripted
-    push = ep.columns["cmd_x"][1], ep.columns["cmd_y"][1], ep.columns["cmd_z"][1]
-    forces = load_experiment("panda", ["control.actions=continuous",  # the same physics
-                                       "learning.algorithm=sac"])
-    ref = evaluate_spatial_policy(forces, lambda obs: np.tile(push, (len(obs), 1)),
-                                  starts=ep.start[None], duration=STEPS * 0.05).starts[0]
-    mine = record(arm, lambda obs: np.array([push]), ep.start, STEPS)
+    arm, _ = scripted
+    start = arm.info.goal + 0.06 * arm.info.R[:, 2]
+    down = down_direction(arm.directions)
+    ref = evaluate_spatial_policy(cfg, lambda obs: np.full(len(obs), down),
+                                  starts=start[None], duration=STEPS * 0.05).starts[0]
+    mine = record(arm, lambda obs: np.array([down]), start, STEPS)
     assert ref.outcome in ("success", "recess_no_hold")  # it pressed through the opening
     assert outcome_of(mine) == ref.outcome and len(mine) == ref.steps + 1
     assert mine.success_time == ref.success_s
