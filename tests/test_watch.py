@@ -3,7 +3,9 @@ paced for a live viewer, written at once into a file, and one-line errors."""
 
 import csv
 import json
+import os
 import shutil
+import signal
 import socket
 import subprocess
 from pathlib import Path
@@ -107,12 +109,13 @@ def test_watch_streams_to_a_listening_viewer(run, rerun_on, tmp_path):
     port = closed_port()
     before = set(run.glob("watch*.rrd"))
     relay = subprocess.Popen(["rerun", "--serve-relay", "--port", str(port)],
-                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                             start_new_session=True)  # the launcher and the relay it starts
     try:
         wait_for(lambda: viewer_listening(port), relay, timeout=30)
         res = invoke("watch", run, "--start", "1,1", "--duration", 0.1, "--port", port)
     finally:
-        relay.terminate()
+        os.killpg(relay.pid, signal.SIGTERM)  # both: the relay would outlive its launcher
         relay.wait(timeout=10)
     assert res.exit_code == 0, res.output
     assert res.stderr == "" and "-> a live viewer (" in res.stdout
