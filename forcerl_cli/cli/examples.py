@@ -68,6 +68,8 @@ EXAMPLES: dict[str, tuple[tuple[str, str], ...]] = {
         ("forcerl watch RUN --start 1,1 --speed 0.5 --spawn", "one start, half speed, "
          "a new viewer"),
         ("forcerl watch RUN --starts 10 --rrd watch.rrd", "ten episodes into a file"),
+        ("forcerl watch runs/panda/RUN -n 5 --rrd watch.rrd --trace watch.mcap",
+         "a spatial run, in 3-D"),
     ),
     # a new command adds its examples here, under its name
 }
