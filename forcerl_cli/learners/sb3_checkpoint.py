@@ -200,7 +200,7 @@ def read_meta(path: Path, cfg: ExperimentConfig) -> dict[str, Any]:
     saved = checks.parse_json(path, str(data["resume_config"]))
     if not isinstance(saved, dict):
         raise CheckpointError(f"{path}: resume_config is not a mapping")
-    changed = changed_keys(saved, cfg)
+    changed = changed_keys(_with_implicit_defaults(saved, cfg), cfg)
     if changed or meta.get("config_fingerprint") != cfg.fingerprint():
         shown = ", ".join(changed[:8]) + (" ..." if len(changed) > 8 else "")
         raise CheckpointError(
@@ -218,6 +218,19 @@ def read_meta(path: Path, cfg: ExperimentConfig) -> dict[str, Any]:
                 "python_gauss_next", "env_rngs"):
         meta.setdefault(key, None)
     return meta
+
+
+def _with_implicit_defaults(saved: dict[str, Any], cfg: ExperimentConfig) -> dict[str, Any]:
+    """``saved`` with the SB3 defaults a spatial run's config.yaml left implicit when it was
+    written (before ``sb3_params.constructor_defaults`` wrote them out): those it trained
+    with, so the same values now are no edit."""
+    from forcerl_cli.config import is_spatial
+    from forcerl_cli.sb3_params import constructor_defaults
+
+    if not is_spatial(cfg) or any(k.startswith("sb3.") for k in saved):
+        return saved
+    return {f"sb3.{k}": v for k, v in constructor_defaults(cfg.learning.algorithm).items()
+            } | saved
 
 
 def _need(path: Path, meta: dict[str, Any], key: str, ok: Any, what: str) -> None:
