@@ -207,3 +207,16 @@ def test_spatial_training_is_deterministic_resumes_and_evaluates(tmp_path, algo)
     res = invoke("evaluate", a, "--starts", 3, "--json")
     assert res.exit_code == 0, res.output
     assert json.loads(res.stdout)["n_starts"] == 3
+
+
+def test_a_ranged_perturbation_is_refused_for_an_sb3_agent_in_space():
+    from forcerl_cli import load_experiment
+    from forcerl_cli.learners.sb3_model import make_env
+
+    cfg = load_experiment("panda", ["learning.algorithm=sac", "control.actions=continuous",
+                                    "perturbation.friction_scale=[0.5, 1.5]"])
+    with pytest.raises(ConfigError) as exc:
+        make_env(cfg, 0)
+    assert exc.value.problems == [
+        "perturbation.friction_scale = [0.5, 1.5]: an SB3 agent on a spatial experiment "
+        "trains on fixed values (give one value; a range per episode: the q_learning table)"]

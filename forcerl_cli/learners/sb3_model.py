@@ -44,12 +44,10 @@ def make_env(cfg: ExperimentConfig, seed: int) -> Any:
     if is_spatial(cfg):
         from forcerl_cli.envs.spatial import SpatialEnv
 
-        ranged = cfg.perturbation.randomised
-        if ranged:
-            value = getattr(cfg.perturbation, ranged[0]).as_yaml()
-            raise ConfigError(f"perturbation.{ranged[0]} = {value!r}: an SB3 agent on a "
-                              "spatial experiment trains on fixed values (give one value; "
-                              "ranges per episode: learning.algorithm q_learning)")
+        for name in cfg.perturbation.randomised[:1]:  # the env's values are fixed
+            raise ConfigError(f"perturbation.{name} = {getattr(cfg.perturbation, name).as_yaml()!r}"
+                              ": an SB3 agent on a spatial experiment trains on fixed values "
+                              "(give one value; a range per episode: the q_learning table)")
         factory: Any = lambda: SpatialEnv(cfg)  # noqa: E731
     else:
         from forcerl_cli.envs import WallPushEnv
@@ -107,10 +105,10 @@ def new_model(cfg: ExperimentConfig, run_dir: Path | None = None, env: Any = Non
     sb3_module()
     cls = algorithm_class(cfg.learning.algorithm)
     kwargs = {"verbose": 0} | constructor_kwargs(cfg.sb3)
+    env = env if env is not None else make_env(cfg, cfg.seed)  # its own errors as they are
     try:
         with sb3_output():
-            return cls("MlpPolicy", env if env is not None else make_env(cfg, cfg.seed),
-                       seed=cfg.seed, device="cpu",
+            return cls("MlpPolicy", env, seed=cfg.seed, device="cpu",
                        tensorboard_log=tensorboard_dir(cfg, run_dir), **kwargs)
     except (TypeError, ValueError, AssertionError) as exc:
         raise ConfigError(f"sb3: {cfg.learning.algorithm.upper()} refused the "
