@@ -18,6 +18,8 @@ control:
 learning:
   algorithm: q_learning
   tool_bin_width: 0.04
+  learning_rate: count
+  alpha: 0.1
   epsilon: 0.05
   epsilon_decay: 0.0
 episodes:
