@@ -17,6 +17,15 @@
 # 20 (worst 64 %); that with hold_start 3 of 20 (worst 54 %), and with epsilon down to 0 as
 # well 3 of 20 (worst 59 %); with stiffness up to x40 and friction up to 0.8 as well (this
 # file) 2 of 20, worst 87 % (far-tilted-loose-noisy), stiff-sticky-tilted-late 91 %.
+# Held out (training seeds 700-709, evaluation.seed = 515151, 200 starts per condition,
+# the default suite):
+#   python benchmarks/robust_claim.py --seeds 700-709 --eval-seed 515151
+# mean of the seeds: nominal 99.6 %, all at once 96.4 %, every level and combination >= 92 %;
+# but the worst seed falls below 90 % in 3 of the 38 conditions (stiff-sticky-tilted-late
+# 67.5 %, seed 700, and 72 %, seed 703; tilted-soft-noisy 87.5 %, seed 703; viscous x0.5
+# 88.5 %, seed 708), and 7 of the 10 seeds keep 90 % everywhere: the per-seed bar is NOT met
+# (docs/robustness.md, "The robust preset, on held-out seeds").  Training: 12,000 episodes,
+# 72.5 s per run on average on 2 shared cores (load 9-17).
 name: robust
 seed: 0
 wall:
