@@ -51,15 +51,16 @@ def test_train_panda_writes_a_run_with_its_engine_and_robot(tmp_path):
 
 
 def test_resume_is_one_longer_run_bit_for_bit(tmp_path):
-    whole = _train(tmp_path / "whole", "episodes.count=40")
-    part = _train(tmp_path / "part")
+    shifted = "perturbation.plate_shift_x=[-0.01, 0.01]"  # a plate pose drawn per episode
+    whole = _train(tmp_path / "whole", "episodes.count=40", shifted)
+    part = _train(tmp_path / "part", shifted)
     res = invoke("resume", part, "-n", 20, "--json", "-q")
     assert res.exit_code == 0, res.output
     a, b = _table(whole), _table(part)
     assert a.keys() == b.keys()
     for k in a:
         assert np.array_equal(a[k], b[k]), k
-    assert int(b["counts"][0]) == 40
+    assert int(b["counts"][0]) == 40 and np.abs(b["draws"][:, 1]).max() > 0
     assert (whole / "episodes.csv").read_text() == (part / "episodes.csv").read_text()
 
 

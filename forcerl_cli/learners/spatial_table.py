@@ -19,6 +19,13 @@ so the same seed gives the same table bit for bit, and a resumed run is one long
 The k-th row of ``episodes.csv`` is the k-th completed episode; its epsilon is that of
 the episode's start (``learning.epsilon_at`` of the count of episodes begun before it).
 
+A perturbation factor given as a range is drawn per episode (domain randomisation:
+``sim.spatial.sample_draw`` with the run's generator, after the episode's noise seeding and
+before its start), and the draws of the episodes in flight are in the checkpoint.  Episode
+k's sensor noise comes from its own stream, seeded by [seed, ``NOISE_TAG``, k]; the noise
+of an episode in flight at a checkpoint restarts from its seed on resume (the only place a
+resumed run may differ from one longer run, and only with noise).
+
 A step in which a copy's tool exceeds ``simulation.max_tool_speed`` (blown up) ends that
 copy's episode without an update; the episode's row is a failure.
 
@@ -51,6 +58,8 @@ from forcerl_cli.sim.layouts import OK
 
 FORMAT = "spatial-table-1"
 N_COPIES = 16
+NOISE_TAG = 0x5EC
+"""episode k's sensor noise (a copy's) comes from the stream [seed, NOISE_TAG, k]"""
 """copies of the arm stepped together (throughput per compiled call)"""
 CHUNK_SECONDS = 0.5
 """a chunk of episode rows goes to the training loop at least this often (signals, sinks)"""
@@ -84,6 +93,9 @@ class SpatialTableLearner:
         self.carry = np.zeros((N_COPIES, len(CARRY)))
         self.pending = np.zeros((0, len(PENDING)))
         self.arm_states = np.zeros((0, 0))
+        self.factors = tuple(type(cfg.perturbation).__dataclass_fields__)
+        self.draws = np.zeros((N_COPIES, len(self.factors)))
+        """each copy's perturbation draw (``factors`` order), when any factor is a range"""
         self.arm: Any = None
         self._obs: np.ndarray | None = None
 
@@ -134,6 +146,7 @@ class SpatialTableLearner:
                                 self.env_steps], np.int64),
             "filtered": np.array([self.filter.filtered, self.filter.heavy]),
             "carry": self.carry, "pending": self.pending, "arm_states": states,
+            "draws": self.draws,
         }
         with atomic_open(Path(folder) / QTABLE_FILE) as f:
             np.savez(f, **arrays)
@@ -170,6 +183,9 @@ class SpatialTableLearner:
         self._cols = obs_columns(self.arm)
         for i in range(len(self.arm_states)):
             if self.carry[i, K_ACTIVE]:
+                if self.cfg.perturbation.randomised:
+                    self.arm.set_draw(i, dict(zip(self.factors, self.draws[i].tolist(),
+                                                  strict=True)))
                 self.arm.set_state(i, self.arm_states[i])
 
     def _states(self) -> np.ndarray:
@@ -187,7 +203,14 @@ class SpatialTableLearner:
             if not c[i, K_ACTIVE]:
                 c[i] = 0.0
                 c[i, K_ACTIVE], c[i, K_EPSILON] = 1.0, lr.epsilon_at(self.started)
+                arm.seed_noise(i, [cfg.seed, NOISE_TAG, self.started])
                 self.started += 1
+                if cfg.perturbation.randomised:  # domain randomisation: a draw per episode
+                    from forcerl_cli.sim.spatial import sample_draw
+
+                    draw = sample_draw(cfg, rng)
+                    self.draws[i] = [draw[f] for f in self.factors]
+                    arm.set_draw(i, draw)
                 arm.reset(i, arm.sample_start(rng))
         s = self._states()
         n_act = cfg.control.n_actions
@@ -238,7 +261,7 @@ class SpatialTableLearner:
             "Q": shape, "visits": shape, "guide": shape[:-1], "grid_origin": (3,),
             "counts": (4,), "filtered": (2,), "carry": (N_COPIES, len(CARRY)),
             "pending": (-1, len(PENDING))}, what="spatial Q-table")
-        missing = [k for k in _SPEC if k not in data]
+        missing = [k for k in _SPEC if k not in data and k != "draws"]
         if missing:
             raise CheckpointError(f"{path}: not a forcerl spatial Q-table (missing "
                                   f"{', '.join(missing)})")
@@ -284,6 +307,12 @@ class SpatialTableLearner:
         self.carry = np.ascontiguousarray(carry, np.float64)
         self.pending = np.ascontiguousarray(pending, np.float64)
         self.arm_states = np.ascontiguousarray(states, np.float64)
+        if cfg.perturbation.randomised:
+            draws = data.get("draws", np.zeros((0, 0)))
+            if draws.shape != self.draws.shape or not np.isfinite(draws).all():
+                raise CheckpointError(f"{path}: draws of shape {draws.shape}: expected "
+                                      f"{self.draws.shape} finite perturbation draws")
+            self.draws = np.ascontiguousarray(draws, np.float64)
 
 
 _SPEC: checks.Spec = {
@@ -291,7 +320,7 @@ _SPEC: checks.Spec = {
     "resume_config": ("U", 0), "Q": ("f", None), "visits": ("iu", None),
     "guide": ("iu", None), "grid_origin": ("f", 1), "rng_state": ("U", 0),
     "counts": ("iu", 1), "filtered": ("f", 1), "carry": ("f", 2), "pending": ("f", 2),
-    "arm_states": ("f", 2),
+    "arm_states": ("f", 2), "draws": ("f", 2),
 }
 
 
