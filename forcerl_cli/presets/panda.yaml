@@ -6,12 +6,17 @@
 # "Training"): 10 force directions of 20 N (a free tool moves about 1.7 cm per 0.05 s step),
 # 4 cm bins, epsilon 0.05 (the zero-initialised table explores by its optimism), a
 # count-based rate max(0.1, 1/n) (the mean rate 1/n stalled near 65 %), 40-step episodes.
+# The opening's clearance is 3 cm (a 8.4 cm wide opening, 2 bins): at the default 6 mm the
+# greedy table stalls on the plate's top (20 % on held-out seeds); at 3 cm it learns on every
+# seed (docs/spatial.md, "Results").  A tight clearance is the peg-in-hole variant:
+# forcerl train panda scene.clearance=0.002
 name: panda
 seed: 0
 scene:
   model: builtin:panda
   tool_site: tool
   task: plate
+  clearance: 0.03
 control:
   actions: discrete
   n_actions: 10
