@@ -179,6 +179,24 @@ def test_a_tool_faster_than_max_tool_speed_ends_as_blown_up():
     assert BLOWN_UP in statuses
 
 
+@pytest.mark.parametrize("reward", ["depth", "progress"])
+def test_a_blown_up_step_pays_a_finite_reward_under_progress_the_value_of_never_succeeding(
+        reward):
+    cfg = SpatialConfig()
+    cfg = dataclasses.replace(
+        cfg, simulation=dataclasses.replace(cfg.simulation, max_tool_speed=0.05),
+        learning=dataclasses.replace(cfg.learning, algorithm="ppo", reward=reward, gamma=0.99))
+    fast = SpatialArm(cfg, n_copies=1)
+    fast.reset(0, ABOVE)
+    for _ in range(3):
+        r, _, status = fast.step(np.array([[0.0, 0.0, -10.0]]))
+        if status[0] == BLOWN_UP:
+            break
+    assert status[0] == BLOWN_UP and np.isfinite(r[0])
+    if reward == "progress":
+        assert r[0] == pytest.approx(-0.1 / (1 - 0.99))
+
+
 def test_an_unreachable_start_is_one_config_error(arm):
     from forcerl_cli.errors import ConfigError
 

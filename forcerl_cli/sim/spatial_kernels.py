@@ -207,6 +207,16 @@ def depth_term(p, latch, u, v, h):
 
 
 @njit(cache=True)
+def blown_reward(p, best, first):
+    """The reward of a step that blows up: under progress, the value of never succeeding,
+    -STEP_COST / (1 - gamma); under depth, the step's best depth so far (the first substep's
+    when the blow-up comes at once).  mirrors: spatial_reference.blown_reward."""
+    if p[P_REWARD] == REWARD_PROGRESS:
+        return -STEP_COST / (1.0 - p[P_GAMMA])
+    return best if best > -np.inf else first
+
+
+@njit(cache=True)
 def potential(p, x, y, z, h, slid):
     """Phi of the progress reward: plate, minus the distance to the floor's centre
     (``SceneInfo.goal``); surface, minus the tool's height above contact and the distance
@@ -304,7 +314,7 @@ def learning_step(p, c, F, a, dofs, qadr, home):
     vmax = p[P_VMAX]
     best = -np.inf
     success = False
-    phi0 = 0.0
+    phi0 = first = 0.0
     slid = c[SC_SLID]
     force_sum, path, u0, v0 = 0.0, 0.0, 0.0, 0.0
     for j in range(nsub):
@@ -314,6 +324,7 @@ def learning_step(p, c, F, a, dofs, qadr, home):
         force_sum += c[SC_FLOOR_FORCE]
         if j == 0:
             phi0 = potential(p, x, y, z, h, slid)
+            first = depth_term(p, c[SC_LATCH] != 0.0, u, v, h)
         else:
             best = max(best, depth_term(p, c[SC_LATCH] != 0.0, u, v, h))
             path += math.sqrt((u - u0) ** 2 + (v - v0) ** 2)
@@ -321,10 +332,10 @@ def learning_step(p, c, F, a, dofs, qadr, home):
         if p[P_TASK] == TASK_PLATE and c[SC_HOLD] >= p[P_HOLD]:
             success = True
         if not speed <= vmax:
-            return best, success, BLOWN_UP
+            return blown_reward(p, best, first), success, BLOWN_UP
     x, y, z, u, v, h, speed = finish(p, c, a, w)
     if not speed <= vmax:
-        return best, success, BLOWN_UP
+        return blown_reward(p, best, first), success, BLOWN_UP
     best = max(best, depth_term(p, c[SC_LATCH] != 0.0, u, v, h))
     if p[P_TASK] == TASK_SURFACE:
         path += math.sqrt((u - u0) ** 2 + (v - v0) ** 2)

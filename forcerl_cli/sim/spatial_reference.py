@@ -141,13 +141,22 @@ def finish(c: Copy) -> tuple[np.ndarray, tuple[float, float, float], float]:
     return x, (u, w, h), math.sqrt(v @ v)
 
 
+def blown_reward(p: np.ndarray, best: float, first: float) -> float:
+    """A step that blows up pays, under progress, the value of never succeeding,
+    -STEP_COST / (1 - gamma); under depth, its best depth so far (the first substep's when it
+    blows up at once)."""
+    if p[sk.P_REWARD] == sk.REWARD_PROGRESS:
+        return -sk.STEP_COST / (1.0 - p[sk.P_GAMMA])
+    return best if best > -math.inf else first
+
+
 def learning_step(c: Copy, F: np.ndarray) -> tuple[float, bool, int]:
     """Hold F for one step duration (the previous command for the first ``delay``
     substeps): (reward, success, status)."""
     p = c.p
     applied = np.array([c["cmd_x"], c["cmd_y"], c["cmd_z"]])
     c["cmd_x"], c["cmd_y"], c["cmd_z"] = F
-    best, success, phi0 = -math.inf, False, 0.0
+    best, success, phi0, first = -math.inf, False, 0.0, 0.0
     slid, forces, plane = c["slid"], [], []  # plane: the tool's (u, v) on the plate
     for j in range(int(p[sk.P_NSUB])):
         if j == int(p[sk.P_DELAY]):
@@ -157,15 +166,16 @@ def learning_step(c: Copy, F: np.ndarray) -> tuple[float, bool, int]:
         plane.append((u, w))
         if j == 0:
             phi0 = potential(p, x, h, slid)
+            first = depth_term(p, c["latch"] != 0.0, u, w, h)
         else:
             best = max(best, depth_term(p, c["latch"] != 0.0, u, w, h))
         if p[sk.P_TASK] == sk.TASK_PLATE and c["hold"] >= p[sk.P_HOLD]:
             success = True
         if not speed <= p[sk.P_VMAX]:
-            return best, success, BLOWN_UP
+            return blown_reward(p, best, first), success, BLOWN_UP
     x, (u, w, h), speed = finish(c)
     if not speed <= p[sk.P_VMAX]:
-        return best, success, BLOWN_UP
+        return blown_reward(p, best, first), success, BLOWN_UP
     best = max(best, depth_term(p, c["latch"] != 0.0, u, w, h))
     if p[sk.P_TASK] == sk.TASK_SURFACE:
         plane.append((u, w))
