@@ -13,7 +13,7 @@ import functools
 import hashlib
 import json
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, fields
 from typing import Any
 
@@ -64,18 +64,7 @@ class ExperimentConfig:
     """hyperparameters of an SB3 learner (constructor keywords), defaults filled in"""
 
     def __post_init__(self) -> None:
-        problems = []
-        why = name_problem(self.name)
-        if why:
-            problems.append(f"name = {self.name!r}: {why}")
-        if (isinstance(self.seed, bool) or not isinstance(self.seed, int)
-                or not 0 <= self.seed < MAX_INT):
-            problems.append(f"seed = {self.seed!r}: must be an integer in [0, 2^62)")
-        for key, cls in SECTIONS.items():
-            if not isinstance(getattr(self, key), cls):
-                problems.append(f"{key} = {getattr(self, key)!r}: must be a {cls.__name__}")
-        if not problems:
-            problems = self.cross_field_problems()
+        problems = config_problems(self, SECTIONS)
         if problems:
             raise ConfigError(problems)
 
@@ -83,24 +72,13 @@ class ExperimentConfig:
     @classmethod
     def from_mapping(cls, raw: Mapping[str, Any], source: str = "<config>") -> ExperimentConfig:
         """Validate ``raw`` (a parsed YAML mapping) and build the frozen config."""
-        if not isinstance(raw, Mapping):
-            raise ConfigError(f"{source}: the file must hold a mapping of sections, got {raw!r}")
-        problems: list[str] = []
-        kwargs: dict[str, Any] = {}
-        for key, value in raw.items():
-            problem = _take(key, value, source, kwargs)
-            problems += [] if problem is None else [f"{source}: {p}" for p in problem]
-        if problems:
-            raise ConfigError(problems)
-        if "sb3" in kwargs or "learning" in kwargs:
+        def sb3_for(kwargs: dict[str, Any]) -> dict[str, Any]:
             from forcerl_cli import sb3_params
 
             algorithm = kwargs.get("learning", LearningParams()).algorithm
-            kwargs["sb3"] = sb3_params.resolve(algorithm, kwargs.get("sb3", {}), source)
-        try:
-            return cls(**kwargs)
-        except ConfigError as exc:  # the cross-field rules
-            raise ConfigError([f"{source}: {p}" for p in exc.problems]) from None
+            return sb3_params.resolve(algorithm, kwargs.get("sb3", {}), source)
+
+        return config_from_mapping(cls, raw, source, SECTIONS, sb3_for)
 
     def cross_field_problems(self) -> list[str]:
         """Rules that tie several fields together."""
@@ -169,11 +147,52 @@ VALID_KEYS = (*TOP_LEVEL, *SECTIONS, SB3_SECTION)
 """the top-level keys of an experiment file"""
 
 
-def _take(key: str, value: Any, source: str, kwargs: dict[str, Any]) -> list[str] | None:
+def config_problems(cfg: Any, sections: Mapping[str, type]) -> list[str]:
+    """The problems of a whole config, planar or spatial: its name, its seed and its sections'
+    types, then (when those hold) its ``cross_field_problems``."""
+    problems = []
+    why = name_problem(cfg.name)
+    if why:
+        problems.append(f"name = {cfg.name!r}: {why}")
+    if (isinstance(cfg.seed, bool) or not isinstance(cfg.seed, int)
+            or not 0 <= cfg.seed < MAX_INT):
+        problems.append(f"seed = {cfg.seed!r}: must be an integer in [0, 2^62)")
+    for key, cls in sections.items():
+        if not isinstance(getattr(cfg, key), cls):
+            problems.append(f"{key} = {getattr(cfg, key)!r}: must be a {cls.__name__}")
+    return problems or cfg.cross_field_problems()
+
+
+def config_from_mapping(cls: type, raw: Mapping[str, Any], source: str,
+                        sections: Mapping[str, type],
+                        sb3_for: Callable[[dict[str, Any]], dict[str, Any]]) -> Any:
+    """The config ``cls`` (of the file sections ``sections``) from a parsed YAML mapping:
+    every problem of the file at once, one line each; ``sb3_for(kwargs)`` resolves the sb3
+    section once the learning section is known."""
+    if not isinstance(raw, Mapping):
+        raise ConfigError(f"{source}: the file must hold a mapping of sections, got {raw!r}")
+    problems: list[str] = []
+    kwargs: dict[str, Any] = {}
+    for key, value in raw.items():
+        problem = _take(key, value, source, kwargs, sections)
+        problems += [] if problem is None else [f"{source}: {p}" for p in problem]
+    if problems:
+        raise ConfigError(problems)
+    if "sb3" in kwargs or "learning" in kwargs:
+        kwargs["sb3"] = sb3_for(kwargs)
+    try:
+        return cls(**kwargs)
+    except ConfigError as exc:  # the cross-field rules
+        raise ConfigError([f"{source}: {p}" for p in exc.problems]) from None
+
+
+def _take(key: str, value: Any, source: str, kwargs: dict[str, Any],
+          sections: Mapping[str, type] = SECTIONS) -> list[str] | None:
     """Put the top-level ``key`` of a file into ``kwargs``; else its problems (without the
     ``source`` prefix: the caller adds it)."""
-    if key not in VALID_KEYS:
-        return [f"unknown key {key!r}{suggest(key, VALID_KEYS)}"]
+    valid = (*TOP_LEVEL, *sections, SB3_SECTION)
+    if key not in valid:
+        return [f"unknown key {key!r}{suggest(key, valid)}"]
     if key == "name":
         why = name_problem(value)
         if why:
@@ -189,7 +208,7 @@ def _take(key: str, value: Any, source: str, kwargs: dict[str, Any]) -> list[str
         value = seed
     else:
         problems: list[str] = []
-        value = build_section(SECTIONS[key], key, value, source, problems)
+        value = build_section(sections[key], key, value, source, problems)
         if value is None:
             return [p.removeprefix(f"{source}: ") for p in problems]
     kwargs[key] = value

@@ -121,8 +121,24 @@ class SimParams(Section):
         return round(self.success_hold / self.dt)
 
 
+class EpsilonSchedule:
+    """epsilon-greedy exploration decaying linearly per episode to a floor, for a learning
+    section with the fields epsilon, epsilon_decay and epsilon_min."""
+
+    __slots__ = ()
+    epsilon: float
+    epsilon_decay: float
+    epsilon_min: float
+
+    def epsilon_at(self, episode: int) -> float:
+        """Exploration probability of the 0-based ``episode``."""
+        if self.epsilon_decay == 0.0:
+            return self.epsilon
+        return max(self.epsilon_min, self.epsilon - self.epsilon_decay * episode)
+
+
 @dataclass(**FROZEN)
-class LearningParams(Section):
+class LearningParams(EpsilonSchedule, Section):
     """Tabular Q-learning (``docs/model.md``, "Q-learning"), or a Stable-Baselines3 agent on
     the same task."""
 
@@ -211,12 +227,6 @@ class LearningParams(Section):
         "the env only (the table learns furthest_x)",
         choices=REWARDS,
     )
-
-    def epsilon_at(self, episode: int) -> float:
-        """Exploration probability of the 0-based ``episode``."""
-        if self.epsilon_decay == 0.0:
-            return self.epsilon
-        return max(self.epsilon_min, self.epsilon - self.epsilon_decay * episode)
 
 
 @dataclass(**FROZEN)

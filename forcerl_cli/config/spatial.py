@@ -20,7 +20,8 @@ from typing import Any
 
 import yaml
 
-from forcerl_cli.config.fields import MAX_INT, SECTION_NAMES, Factor, Section, coerce, name_problem
+from forcerl_cli.config.experiment import config_from_mapping, config_problems
+from forcerl_cli.config.fields import SECTION_NAMES, Factor, Section
 from forcerl_cli.config.sections import (
     AT_LEAST_1,
     FROZEN,
@@ -30,10 +31,11 @@ from forcerl_cli.config.sections import (
     UNIT_CLOSED,
     UNIT_CLOSED_OPEN,
     UNIT_OPEN_CLOSED,
+    EpsilonSchedule,
     _f,
     _fac,
 )
-from forcerl_cli.errors import ConfigError, suggest
+from forcerl_cli.errors import ConfigError
 
 BUILTIN_MODELS = ("panda",)
 """robots shipped in the package (``builtin:NAME``): ``sim/assets/NAME.xml``"""
@@ -166,7 +168,7 @@ class SpatialSimParams(Section):
 
 
 @dataclass(**FROZEN)
-class SpatialLearningParams(Section):
+class SpatialLearningParams(EpsilonSchedule, Section):
     """The learner: a Q-table over 3-D tool-position bins, or an SB3 agent on the env."""
 
     algorithm: str = _f("q_learning", "q_learning (a table over tool-position bins and the "
@@ -191,12 +193,6 @@ class SpatialLearningParams(Section):
                      "of the tool below the plate's top [m], plus success_bonus at success) or "
                      "progress (a step cost plus potential-based shaping towards the goal; "
                      "docs/spatial.md)", choices=SPATIAL_REWARDS)
-
-    def epsilon_at(self, episode: int) -> float:
-        """Exploration probability of the 0-based ``episode``."""
-        if self.epsilon_decay == 0.0:
-            return self.epsilon
-        return max(self.epsilon_min, self.epsilon - self.epsilon_decay * episode)
 
 
 @dataclass(**FROZEN)
@@ -286,70 +282,26 @@ class SpatialConfig:
     """hyperparameters of an SB3 learner (constructor keywords), defaults filled in"""
 
     def __post_init__(self) -> None:
-        problems = []
-        why = name_problem(self.name)
-        if why:
-            problems.append(f"name = {self.name!r}: {why}")
-        if (isinstance(self.seed, bool) or not isinstance(self.seed, int)
-                or not 0 <= self.seed < MAX_INT):
-            problems.append(f"seed = {self.seed!r}: must be an integer in [0, 2^62)")
-        for key, cls in SPATIAL_SECTIONS.items():
-            if not isinstance(getattr(self, key), cls):
-                problems.append(f"{key} = {getattr(self, key)!r}: must be a {cls.__name__}")
-        if not problems:
-            problems = spatial_problems(self)
+        problems = config_problems(self, SPATIAL_SECTIONS)
         if problems:
             raise ConfigError(problems)
 
     @classmethod
     def from_mapping(cls, raw: Mapping[str, Any], source: str = "<config>") -> SpatialConfig:
         """Validate ``raw`` (a parsed YAML mapping) and build the frozen config."""
-        from forcerl_cli.config.experiment import build_section
-
-        if not isinstance(raw, Mapping):
-            raise ConfigError(f"{source}: the file must hold a mapping of sections, got {raw!r}")
-        problems: list[str] = []
-        kwargs: dict[str, Any] = {}
-        for key, value in raw.items():
-            if key not in VALID_KEYS:
-                problems.append(f"{source}: unknown key {key!r} of a spatial experiment"
-                                f"{suggest(key, VALID_KEYS)}")
-            elif key == "name":
-                why = name_problem(value)
-                if why:
-                    problems.append(f"{source}: name = {value!r}: {why}")
-                else:
-                    kwargs[key] = value
-            elif key == "seed":
-                seed = coerce(int, value)
-                if seed is None or not 0 <= seed < MAX_INT:
-                    problems.append(f"{source}: seed = {value!r}: must be an integer >= 0 and "
-                                    "< 2^62")
-                else:
-                    kwargs[key] = seed
-            elif key == SB3_SECTION:
-                if value is not None and not isinstance(value, Mapping):
-                    problems.append(f"{source}: sb3 = {value!r}: must be a mapping of "
-                                    "hyperparameters")
-                else:
-                    kwargs[key] = dict(value or {})
-            else:
-                section = build_section(SPATIAL_SECTIONS[key], key, value, source, problems)
-                if section is not None:
-                    kwargs[key] = section
-        if problems:
-            raise ConfigError(problems)
-        if "sb3" in kwargs or "learning" in kwargs:
+        def sb3_for(kwargs: dict[str, Any]) -> dict[str, Any]:
             from forcerl_cli import sb3_params
 
             algorithm = kwargs.get("learning", SpatialLearningParams()).algorithm
             actions = kwargs.get("control", SpatialControlParams()).actions
-            kwargs["sb3"] = sb3_params.resolve(algorithm, kwargs.get("sb3", {}), source,
-                                               spatial=True, actions=actions)
-        try:
-            return cls(**kwargs)
-        except ConfigError as exc:  # the cross-field rules
-            raise ConfigError([f"{source}: {p}" for p in exc.problems]) from None
+            return sb3_params.resolve(algorithm, kwargs.get("sb3", {}), source, spatial=True,
+                                      actions=actions)
+
+        return config_from_mapping(cls, raw, source, SPATIAL_SECTIONS, sb3_for)
+
+    def cross_field_problems(self) -> list[str]:
+        """Rules that tie several fields together."""
+        return spatial_problems(self)
 
     def to_mapping(self) -> dict[str, Any]:
         """Plain nested dict; ``from_mapping(to_mapping())`` round-trips."""
