@@ -40,8 +40,6 @@ from forcerl_cli.errors import ConfigError
 BUILTIN_MODELS = ("panda",)
 """robots shipped in the package (``builtin:NAME``): ``sim/assets/NAME.xml``"""
 TASKS = ("plate", "surface")
-CONTINUOUS_ONLY = ("sac", "td3")
-DISCRETE_ONLY = ("q_learning", "dqn")
 ALGORITHMS = ("q_learning", "dqn", "ppo", "a2c", "sac", "td3")
 SPATIAL_REWARDS = ("depth", "progress")
 MIN_DIRECTIONS = 6
@@ -341,13 +339,12 @@ def spatial_problems(cfg: SpatialConfig) -> list[str]:
     sc, ctl, sim, lr, ev, pt = (cfg.scene, cfg.control, cfg.simulation, cfg.learning,
                                 cfg.evaluation, cfg.perturbation)
     out = []
+    from forcerl_cli.sb3_params import action_problem
+
     alg = lr.algorithm
-    if alg in CONTINUOUS_ONLY and ctl.actions != "continuous":
-        out.append(f"learning.algorithm = {alg!r}: needs control.actions = 'continuous' (got "
-                   f"{ctl.actions!r}); discrete actions take q_learning, dqn, ppo or a2c")
-    if alg in DISCRETE_ONLY and ctl.actions != "discrete":
-        out.append(f"learning.algorithm = {alg!r}: needs control.actions = 'discrete' (got "
-                   f"{ctl.actions!r}); continuous actions take sac, td3, ppo or a2c")
+    why = action_problem(alg, ctl.actions, spatial=True)
+    if why:
+        out.append(why)
     if alg == "q_learning" and lr.reward != "depth":
         out.append(f"learning.reward = {lr.reward!r}: the table learns depth only; progress is "
                    "for the SB3 learners and the env")
