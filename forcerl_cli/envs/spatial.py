@@ -22,6 +22,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from forcerl_cli.config import SpatialConfig, is_spatial, load_experiment
+from forcerl_cli.envs.vector import copy_seeds
 from forcerl_cli.errors import ConfigError, EvaluationError
 from forcerl_cli.registration import ENV_ID, PLATE_EXPERIMENT
 from forcerl_cli.sim.layouts import OK
@@ -343,9 +344,7 @@ class SpatialVectorEnv(VectorEnv):
               options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
         n = self.num_envs
         if seed is not None:
-            seeds = [seed + i for i in range(n)] if isinstance(seed, int) else list(seed)
-            if len(seeds) != n:
-                raise ConfigError(f"reset seed: {len(seeds)} seeds for {n} envs")
+            seeds = copy_seeds(seed, n)
             self._rngs = [seeding.np_random(s)[0] for s in seeds]
             self._np_random, self._np_random_seed = seeding.np_random(seeds[0])
             for i, s in enumerate(seeds):

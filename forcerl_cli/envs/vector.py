@@ -53,6 +53,15 @@ dict literal (a table there costs 0.6 us more per step), and
 ``tests/test_env.py`` checks every key of 16 single envs against this env's"""
 
 
+def copy_seeds(seed: int | Sequence[int | None], n: int) -> list[int | None]:
+    """The seeds of a vector env's ``n`` copies for ``reset(seed=...)``: ``seed + i`` for an
+    integer, else the sequence as given, one per copy (a wrong count is one line)."""
+    seeds = [seed + i for i in range(n)] if isinstance(seed, int) else list(seed)
+    if len(seeds) != n:
+        raise ConfigError(f"reset seed: {len(seeds)} seeds for {n} envs")
+    return seeds
+
+
 @dataclasses.dataclass
 class SteppingChooser:
     """Chooses, from measured step times, whether the vector env steps its copies with the
@@ -284,9 +293,7 @@ class WallPushVectorEnv(VectorEnv):
               options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
         n = self.num_envs
         if seed is not None:
-            seeds = [seed + i for i in range(n)] if isinstance(seed, int) else list(seed)
-            if len(seeds) != n:
-                raise ConfigError(f"reset seed: {len(seeds)} seeds for {n} envs")
+            seeds = copy_seeds(seed, n)
             self._rngs = [seeding.np_random(s)[0] for s in seeds]
             self._used[:] = UNIFORMS  # nothing drawn from the new Generators yet
             self._np_random, self._np_random_seed = seeding.np_random(seeds[0])
