@@ -30,7 +30,8 @@ def test_round_trip():
     assert ExperimentConfig.from_mapping(cfg.to_mapping()) == cfg
 
 
-@pytest.mark.parametrize("name", ["thesis", "thesis-appendix", "recommended"])
+@pytest.mark.parametrize("name", ["thesis", "thesis-appendix", "recommended", "panda",
+                                  "panda-surface"])
 def test_presets_load_and_match_package_copies(name):
     path = ROOT / "experiments" / f"{name}.yaml"
     load_experiment(path)
