@@ -61,7 +61,8 @@ def test_a_scripted_policy_succeeds_on_the_nominal_plate_and_a_shifted_plate_def
     assert s["median_peak_force_n"] >= cfg.simulation.force_threshold
     lo, hi = nominal.success_ci95
     assert lo <= nominal.success_rate <= hi
-    draw = spatial_draw(cfg) | {"plate_shift_x": 0.03}  # beyond the opening's half-width
+    beyond = cfg.scene.opening_half + 0.02  # the opening moved past where the policy aims
+    draw = spatial_draw(cfg) | {"plate_shift_x": beyond}
     shifted = evaluate_spatial_policy(cfg, act, n_starts=12, draw=draw, name="scripted")
     assert shifted.successes == 0
     assert shifted.outcome_counts()["stage1_only"] > 0  # it pressed the plate instead

@@ -79,8 +79,9 @@ def test_the_same_seed_gives_the_same_table_bit_for_bit(cfg):
 
 ABOVE_THE_OPENING = ("scene.start_x=0.58", "scene.start_y=-0.02", "scene.start_z=0.29",
                      "scene.start_half_x=0.004", "scene.start_half_y=0.004",
-                     "scene.start_half_z=0.01")
-"""starts in a 8 x 8 x 20 mm box 4 cm above the opening: the table need only learn down"""
+                     "scene.start_half_z=0.01", "scene.clearance=0.006")
+"""starts in a 8 x 8 x 20 mm box 4 cm above a narrow (6 mm clearance) opening: the table need
+only learn down, the recess's walls guiding it onto the floor"""
 
 
 @pytest.mark.slow
