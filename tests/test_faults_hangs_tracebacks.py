@@ -251,6 +251,7 @@ sys.meta_path.insert(0, CtrlC())
 def test_ctrl_c_during_the_imports_is_one_line_exit_130(tmp_path, how):
     import os
     import shutil
+    import signal
     import subprocess
     import sys
     from pathlib import Path
@@ -263,8 +264,13 @@ def test_ctrl_c_during_the_imports_is_one_line_exit_130(tmp_path, how):
     cmd = [script, "--help"] if how == "script" else [sys.executable, "-m", "forcerl_cli",
                                                       "--help"]
     env = dict(ENV, PYTHONPATH=os.pathsep.join([str(tmp_path), ENV.get("PYTHONPATH", "")]))
+    def ctrl_c_as_at_a_terminal() -> None:
+        # a shell starts background jobs with SIGINT ignored, and a child keeps an ignored
+        # signal ignored: the command must see SIGINT as a user at a terminal does
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+
     res = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=120,
-                         cwd=tmp_path)
+                         cwd=tmp_path, preexec_fn=ctrl_c_as_at_a_terminal)
     assert res.returncode == 130, (res.returncode, res.stderr)
     assert res.stderr.strip().splitlines() == [
         "error: interrupted (Ctrl-C) while starting; nothing was done"], res.stderr
