@@ -23,6 +23,7 @@ import argparse
 import json
 import sys
 import time
+from collections.abc import Callable
 from typing import Any
 
 ALGOS = ("dqn", "ppo", "a2c")
@@ -32,26 +33,38 @@ def train_and_score(algo: str, seed: int, checkpoints: list[int], experiment: st
                     overrides: list[str]) -> list[dict[str, Any]]:
     """One SB3 agent with SB3's defaults, scored at every checkpoint (env steps)."""
     import gymnasium as gym
-    import stable_baselines3
-    import torch
-    from stable_baselines3.common.callbacks import BaseCallback
 
     import forcerl_cli  # noqa: F401  (registers the env)
     from forcerl_cli.evaluation.any_policy import evaluate_policy
     from forcerl_cli.registration import ENV_ID
 
-    torch.set_num_threads(1)
     kwargs: dict[str, Any] = {} if experiment is None else {"experiment": experiment}
     env = gym.make(ENV_ID, overrides=overrides, **kwargs)
+    return learn_and_score(algo, seed, checkpoints, env, overrides,
+                           lambda cfg, model: (evaluate_policy(cfg, model,
+                                                               observation="discrete"), {}))
+
+
+def learn_and_score(algo: str, seed: int, checkpoints: list[int], env: Any,
+                    overrides: list[str],
+                    evaluate: Callable[[Any, Any], tuple[Any, dict[str, Any]]]
+                    ) -> list[dict[str, Any]]:
+    """SB3's ``algo`` with its defaults on ``env``, one row at every checkpoint (env steps):
+    ``evaluate(cfg, model)`` -> (a result with ``success_rate``, extra row fields)."""
+    import stable_baselines3
+    import torch
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    torch.set_num_threads(1)
     cfg = env.unwrapped.cfg
     model = getattr(stable_baselines3, algo.upper())("MlpPolicy", env, seed=seed)
     rows: list[dict[str, Any]] = []
     t0 = time.perf_counter()
 
     def score() -> None:
-        result = evaluate_policy(cfg, model, observation="discrete")
+        result, extra = evaluate(cfg, model)
         rows.append({"algo": algo, "seed": seed, "steps": int(model.num_timesteps),
-                     "success": result.success_rate, "experiment": cfg.name,
+                     "success": result.success_rate, "experiment": cfg.name, **extra,
                      "reward": cfg.learning.reward, "overrides": overrides,
                      "seconds": round(time.perf_counter() - t0, 1)})
         print(json.dumps(rows[-1]), file=sys.stderr, flush=True)

@@ -17,9 +17,6 @@ per algorithm, seed and checkpoint, with the mean and the worst seed.
 
 from __future__ import annotations
 
-import json
-import sys
-import time
 from collections import Counter
 from typing import Any
 
@@ -32,46 +29,19 @@ def train_and_score(algo: str, seed: int, checkpoints: list[int], experiment: st
                     overrides: list[str]) -> list[dict[str, Any]]:
     """One SB3 agent with SB3's defaults, scored at every checkpoint (env steps)."""
     import gymnasium as gym
-    import numpy as np
-    import stable_baselines3
-    import torch
-    from stable_baselines3.common.callbacks import BaseCallback
 
     import forcerl_cli  # noqa: F401  (registers the env)
-    from forcerl_cli.envs.spatial import forces
     from forcerl_cli.evaluation.spatial import evaluate_spatial_policy
+    from forcerl_cli.learners.sb3_model import spatial_act
     from forcerl_cli.registration import PLATE_ENV_ID
 
-    torch.set_num_threads(1)
+    def evaluate(cfg: Any, model: Any) -> tuple[Any, dict[str, Any]]:
+        result = evaluate_spatial_policy(cfg, spatial_act(cfg, model))
+        return result, {"outcomes": dict(Counter(r.outcome for r in result.starts))}
+
     kwargs: dict[str, Any] = {} if experiment is None else {"cfg": experiment}
     env = gym.make(PLATE_ENV_ID, overrides=overrides, **kwargs)
-    cfg = env.unwrapped.cfg
-    model = getattr(stable_baselines3, algo.upper())("MlpPolicy", env, seed=seed)
-    continuous = cfg.control.actions == "continuous"
-    rows: list[dict[str, Any]] = []
-    t0 = time.perf_counter()
-
-    def act(obs: np.ndarray) -> np.ndarray:
-        a, _ = model.predict(obs.astype(np.float32), deterministic=True)
-        return forces(a, len(obs), cfg.control.force) if continuous else a
-
-    def score() -> None:
-        result = evaluate_spatial_policy(cfg, act)
-        rows.append({"algo": algo, "seed": seed, "steps": int(model.num_timesteps),
-                     "success": result.success_rate, "experiment": cfg.name,
-                     "outcomes": dict(Counter(r.outcome for r in result.starts)),
-                     "reward": cfg.learning.reward, "overrides": overrides,
-                     "seconds": round(time.perf_counter() - t0, 1)})
-        print(json.dumps(rows[-1]), file=sys.stderr, flush=True)
-
-    class AtCheckpoints(BaseCallback):
-        def _on_step(self) -> bool:
-            if self.num_timesteps in checkpoints:
-                score()
-            return True
-
-    model.learn(total_timesteps=max(checkpoints), callback=AtCheckpoints())
-    return rows
+    return sb3_defaults.learn_and_score(algo, seed, checkpoints, env, overrides, evaluate)
 
 
 def main() -> None:
