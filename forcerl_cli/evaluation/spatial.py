@@ -176,7 +176,7 @@ def evaluation_starts(cfg: SpatialConfig, n: int, seed: int | None = None) -> np
     return np.array([arm.sample_start(rng) for _ in range(n)], dtype=np.float64).reshape(n, 3)
 
 
-def _checked_actions(cfg: SpatialConfig, actions: Any, n: int) -> np.ndarray:
+def checked_actions(cfg: SpatialConfig, actions: Any, n: int) -> np.ndarray:
     """The policy's answer as the face takes it, refused in one line when it is not."""
     a = np.asarray(actions)
     if cfg.control.actions == "discrete":
@@ -219,7 +219,7 @@ def _run_chunk(cfg: SpatialConfig, act: Act, draws: Sequence[dict[str, float]],
     steps = np.zeros(n, dtype=np.int64)
     for k in range(n_steps):
         arm.observe(obs)
-        actions = _checked_actions(cfg, act(obs.copy()), n)
+        actions = checked_actions(cfg, act(obs.copy()), n)
         _, success, status = arm.step(actions)
         for i in np.flatnonzero(active):
             steps[i] = k + 1

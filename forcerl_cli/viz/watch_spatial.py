@@ -141,7 +141,7 @@ def play(greedy: SpatialGreedy, starts: np.ndarray, duration: float | None, seed
     simulated; returns the arm (its model is the scene's)."""
     from forcerl_cli.evaluation.spatial import (
         NOISE_TAG,
-        _checked_actions,
+        checked_actions,
         spatial_draw,
         test_steps,
     )
@@ -154,7 +154,7 @@ def play(greedy: SpatialGreedy, starts: np.ndarray, duration: float | None, seed
     policy = greedy.act_for(arm)
 
     def act(obs: np.ndarray) -> np.ndarray:
-        return _checked_actions(cfg, policy(obs), 1)
+        return checked_actions(cfg, policy(obs), 1)
 
     for j, start in enumerate(np.asarray(starts, dtype=np.float64).reshape(-1, 3)):
         ep = record(arm, act, start, n_steps, index=j, noise_seed=[ev_seed, NOISE_TAG, j])
