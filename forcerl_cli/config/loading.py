@@ -21,7 +21,6 @@ from forcerl_cli import safe_yaml
 from forcerl_cli.config.experiment import ExperimentConfig
 from forcerl_cli.config.fields import Factor
 from forcerl_cli.config.sections import SB3_SECTION, SECTIONS, TOP_LEVEL, TOP_LEVEL_DOC
-from forcerl_cli.config.sections import SECTIONS as PLANAR_SECTIONS
 from forcerl_cli.config.spatial import SPATIAL_SECTIONS, SpatialConfig, is_spatial_mapping
 from forcerl_cli.errors import ConfigError, suggest
 
@@ -47,19 +46,19 @@ def apply_overrides(raw: dict[str, Any], overrides: Iterable[str]) -> dict[str, 
     """Return a copy of ``raw`` with dotted ``key=value`` overrides applied."""
     raw = json.loads(json.dumps(raw, default=str)) if raw else {}
     problems = []
-    SECTIONS = SPATIAL_SECTIONS if is_spatial_mapping(raw) else PLANAR_SECTIONS  # noqa: N806
+    sections = SPATIAL_SECTIONS if is_spatial_mapping(raw) else SECTIONS
     for path, value, text in parse_overrides(overrides):
         if len(path) == 1:
-            if path[0] in SECTIONS:
+            if path[0] in sections:
                 problems.append(f"override {text!r}: {path[0]} is a section; give "
                                 f"{path[0]}.KEY=VALUE")
                 continue
             if path[0] not in TOP_LEVEL:
                 problems.append(f"override {text!r}: unknown key {path[0]!r}"
-                                f"{suggest(path[0], list(TOP_LEVEL) + list(SECTIONS))}")
+                                f"{suggest(path[0], list(TOP_LEVEL) + list(sections))}")
                 continue
             raw[path[0]] = value
-        elif (len(path) == 2 and (path[0] in SECTIONS or path[0] == SB3_SECTION)
+        elif (len(path) == 2 and (path[0] in sections or path[0] == SB3_SECTION)
               and not isinstance(raw.get(path[0]) or {}, dict)):
             # learning: 5 in the file: an override cannot set a key in it
             problems.append(f"override {text!r}: {path[0]} = {raw[path[0]]!r} in the file is "
@@ -70,11 +69,11 @@ def apply_overrides(raw: dict[str, Any], overrides: Iterable[str]) -> dict[str, 
             sec[path[1]] = value
         elif len(path) == 2:
             section, key = path
-            if section not in SECTIONS:
+            if section not in sections:
                 problems.append(f"override {text!r}: unknown section {section!r}"
-                                f"{suggest(section, [*SECTIONS, SB3_SECTION])}")
+                                f"{suggest(section, [*sections, SB3_SECTION])}")
                 continue
-            names = [f.name for f in fields(SECTIONS[section])]
+            names = [f.name for f in fields(sections[section])]
             if key not in names:
                 problems.append(f"override {text!r}: unknown key {section}.{key}"
                                 f"{suggest(key, names)}")
