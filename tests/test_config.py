@@ -120,6 +120,21 @@ def test_explain_documents_every_key():
         assert key in text
 
 
+def test_explain_of_a_spatial_experiment_documents_its_own_keys_only():
+    from dataclasses import fields
+
+    from clirun import invoke
+
+    from forcerl_cli.config.spatial import SPATIAL_SECTIONS
+
+    text = invoke("validate", "panda", "--explain").stdout
+    for section, cls in SPATIAL_SECTIONS.items():
+        assert f"\n{section}:" in text
+        for f in fields(cls):
+            assert f"  {f.name}: " in text, (section, f.name)
+    assert "\narm:" not in text and "\nwall:" not in text
+
+
 def test_config_built_in_python_is_checked():
     import dataclasses
 

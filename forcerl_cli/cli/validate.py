@@ -13,14 +13,16 @@ from .common import EXPERIMENT_HELP, MEMORY_LIMIT, load_from_args, user_errors
 def validate(
     args: list[str] = typer.Argument(None, help=EXPERIMENT_HELP, show_default=False,
                                     metavar="EXPERIMENT"),
-    explain: bool = typer.Option(False, "--explain", help="Document every key instead."),
+    explain: bool = typer.Option(False, "--explain", help="Document every key of the "
+                                 "experiment's kind (planar, or spatial) instead."),
     memory_limit: str = MEMORY_LIMIT,
 ) -> None:
     """Check an experiment file and print the resolved config (every default filled in)."""
-    if explain:
+    if explain:  # the keys of the experiment's kind: a spatial file's are its own
         from forcerl_cli.config import explain as explain_text
+        from forcerl_cli.config import is_spatial
 
-        typer.echo(explain_text())
+        typer.echo(explain_text(spatial=bool(args) and is_spatial(load_from_args(args))))
         return
     from forcerl_cli.io import resources
 

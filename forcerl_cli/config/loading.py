@@ -201,20 +201,23 @@ def _blame_override(problem: str, source: str, overrides: list[str]) -> str:
     return problem
 
 
-def explain() -> str:
-    """Every key with its default and documentation, for ``forcerl validate --explain``."""
+def explain(spatial: bool = False) -> str:
+    """Every key with its default and documentation, for ``forcerl validate --explain``: of a
+    planar experiment, or of a spatial one (``spatial``)."""
+    kind, sections = (SpatialConfig, SPATIAL_SECTIONS) if spatial else (ExperimentConfig,
+                                                                         SECTIONS)
     lines = []
     for key in TOP_LEVEL:
-        default = getattr(ExperimentConfig(), key)
+        default = getattr(kind(), key)
         lines.append(f"{key}: {default!r}\n    {TOP_LEVEL_DOC[key]}")
-    for section, cls in SECTIONS.items():
+    for section, cls in sections.items():
         lines.append(f"\n{section}:  # {cls.__doc__}")
         for f in fields(cls):
             choices = f.metadata.get("choices")
             extra = f" (one of: {', '.join(choices)})" if choices else ""
             default = f.default.as_yaml() if isinstance(f.default, Factor) else f.default
             lines.append(f"  {f.name}: {default!r}\n      {f.metadata['doc']}{extra}")
-    lines.append("\nsb3:  # hyperparameters of an SB3 learner (learning.algorithm dqn, ppo or "
-                 "a2c): keywords of its constructor; defaults tuned for this task in "
-                 "forcerl_cli/sb3_params.py (DEFAULTS)")
+    lines.append("\nsb3:  # hyperparameters of an SB3 learner (learning.algorithm dqn, ppo, "
+                 "a2c, sac or td3): keywords of its constructor; defaults in "
+                 "forcerl_cli/sb3_params.py (DEFAULTS; SB3's own in space)")
     return "\n".join(lines)
