@@ -210,13 +210,16 @@ def test_spatial_training_is_deterministic_resumes_and_evaluates(tmp_path, algo)
 
 
 def test_a_ranged_perturbation_is_refused_for_an_sb3_agent_in_space():
-    from forcerl_cli import load_experiment
-    from forcerl_cli.learners.sb3_model import make_env
+    """A rule of the config, so it is refused before any run folder is made."""
+    import dataclasses
 
-    cfg = load_experiment("panda", ["learning.algorithm=sac", "control.actions=continuous",
-                                    "perturbation.friction_scale=[0.5, 1.5]"])
+    from forcerl_cli import load_experiment
+    from forcerl_cli.config import Factor
+
+    cfg = load_experiment("panda", ["learning.algorithm=sac", "control.actions=continuous"])
     with pytest.raises(ConfigError) as exc:
-        make_env(cfg, 0)
+        dataclasses.replace(cfg, perturbation=dataclasses.replace(
+            cfg.perturbation, friction_scale=Factor((0.5, 1.5))))
     assert exc.value.problems == [
         "perturbation.friction_scale = [0.5, 1.5]: an SB3 agent on a spatial experiment "
         "trains on fixed values (give one value; a range per episode: the q_learning table)"]

@@ -345,6 +345,10 @@ def spatial_problems(cfg: SpatialConfig) -> list[str]:
     why = action_problem(alg, ctl.actions, spatial=True)
     if why:
         out.append(why)
+    for name in pt.randomised[:1] if alg != "q_learning" else ():  # the env's values are fixed
+        out.append(f"perturbation.{name} = {getattr(pt, name).as_yaml()!r}: an SB3 agent on a "
+                   "spatial experiment trains on fixed values (give one value; a range per "
+                   "episode: the q_learning table)")
     if alg == "q_learning" and lr.reward != "depth":
         out.append(f"learning.reward = {lr.reward!r}: the table learns depth only; progress is "
                    "for the SB3 learners and the env")

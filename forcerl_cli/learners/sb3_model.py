@@ -44,10 +44,6 @@ def make_env(cfg: ExperimentConfig, seed: int) -> Any:
     if is_spatial(cfg):
         from forcerl_cli.envs.spatial import SpatialEnv
 
-        for name in cfg.perturbation.randomised[:1]:  # the env's values are fixed
-            raise ConfigError(f"perturbation.{name} = {getattr(cfg.perturbation, name).as_yaml()!r}"
-                              ": an SB3 agent on a spatial experiment trains on fixed values "
-                              "(give one value; a range per episode: the q_learning table)")
         factory: Any = lambda: SpatialEnv(cfg)  # noqa: E731
     else:
         from forcerl_cli.envs import WallPushEnv
