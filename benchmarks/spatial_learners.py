@@ -18,17 +18,20 @@ fewer env steps for a learner that succeeds.  ``--env-steps B`` gives every lear
 same budget in env steps instead: ``forcerl train -n B // T`` (T = ``episodes.steps``, so
 at most B steps), then ``forcerl resume`` with 90 % of the episodes the last session's mean
 episode length says are left, until fewer than T steps are left; every run ends within
-one episode of B (a drop in success can overshoot it by a little: each row says its env
-steps).  A table's resume is the same as one longer run; an SB3 agent's is not quite
-(``learn`` restarts: the envs are reset and PPO's unfinished rollout is dropped), and each
-session ends with an evaluation, an extra point on the curve.  ``--eval-every 0`` (the
+one episode of B (a drop in success can overshoot it by a little, and the table, which
+steps 16 episodes together and counts the steps of those still running, by up to 15
+partial episodes: each row says its env steps).  A table's resume is the same as one
+longer run; an SB3 agent's is not quite (``learn`` restarts: the envs are reset and PPO's
+unfinished rollout is dropped), and each session ends with an evaluation, an extra point
+on the curve.  ``--eval-every 0`` (the
 default with ``--env-steps``) evaluates about every tenth of the budget,
 ``B // T // 10`` episodes.
 
     python benchmarks/spatial_learners.py --learners q_learning,sac,td3,ppo --seeds 0,1 \\
         --episodes 2000 --eval-every 250
     python benchmarks/spatial_learners.py --learners q_learning,ppo,sac --seeds 20,21 \\
-        --env-steps 12000 --final-starts 200 --set evaluation.seed=4242
+        --table-seeds 20,21,22,23,24 --env-steps 12000 --final-starts 200 \\
+        --set evaluation.seed=4242
     python benchmarks/spatial_learners.py --experiment panda-surface --learners sac \\
         --seeds 10,11,12 --episodes 1000
 
@@ -178,6 +181,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--experiment", default="panda")
     ap.add_argument("--learners", default="q_learning,sac,td3,ppo")
     ap.add_argument("--seeds", default="0,1")
+    ap.add_argument("--table-seeds", default=None,
+                    help="the table's (q_learning's) seeds, if not --seeds: it is cheap")
     ap.add_argument("--episodes", type=int, default=1000)
     ap.add_argument("--env-steps", type=int, default=None,
                     help="the same budget in env steps for every learner (else --episodes)")
@@ -195,8 +200,12 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--env-steps {args.env_steps}: must be >= 1")
     if args.eval_every is None and args.env_steps is None:
         args.eval_every = 100
-    rows = [measure(args.experiment, spec, int(seed), args)
-            for spec in args.learners.split(",") for seed in args.seeds.split(",")]
+    def seeds(spec: str) -> list[int]:
+        mine = args.table_seeds if learner(spec)[0] == "q_learning" else None
+        return [int(seed) for seed in (mine or args.seeds).split(",")]
+
+    rows = [measure(args.experiment, spec, seed, args)
+            for spec in args.learners.split(",") for seed in seeds(spec)]
     if args.note:
         print(args.note)
     print(table(rows))
