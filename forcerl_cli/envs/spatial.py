@@ -260,15 +260,17 @@ class CopyGroups:
         g, j = self.where[i]
         return self.arms[g], j
 
-    def step(self, act: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Every copy's learning step: (reward, success, status), each (n,), fresh arrays."""
+    def step(self, act: np.ndarray, active: np.ndarray
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The learning step of every copy with ``active`` (the others left as they are):
+        (reward, success, status), each (n,), fresh arrays."""
         b = self.bounds
         if self._pool is None:
-            out = [self.arms[0].step(act)]
+            out = [self.arms[0].step(act, active)]
         else:
-            rest = [self._pool.submit(arm.step, act[b[g]:b[g + 1]])
+            rest = [self._pool.submit(arm.step, act[b[g]:b[g + 1]], active[b[g]:b[g + 1]])
                     for g, arm in enumerate(self.arms) if g > 0]
-            out = [self.arms[0].step(act[:b[1]])] + [f.result() for f in rest]
+            out = [self.arms[0].step(act[:b[1]], active[:b[1]])] + [f.result() for f in rest]
         for g, (r, s, st) in enumerate(out):
             self._reward[b[g]:b[g + 1]], self._success[b[g]:b[g + 1]] = r, s
             self._status[b[g]:b[g + 1]] = st
@@ -376,14 +378,10 @@ class SpatialVectorEnv(VectorEnv):
         else:
             act = directions(actions, n, self._n_actions)
         resetting = np.flatnonzero(self._autoreset)
-        fresh = []
-        for i in resetting:  # posed now, so that the shared step runs them from a sane state
+        for i in resetting:  # their new episodes begin, unstepped by the shared step
             arm, j = self.groups.arm_of(int(i))
             arm.reset(j, arm.sample_start(self._rngs[i]))
-            fresh.append((arm, j, arm.state(j).copy()))
-        reward, success, status = self.groups.step(act)
-        for arm, j, state in fresh:  # ... and put back, unstepped
-            arm.set_state(j, state)
+        reward, success, status = self.groups.step(act, ~self._autoreset)
         self.groups.observe(self._obs)
         self._t += 1
         self._t[resetting] = 0

@@ -178,6 +178,8 @@ class SpatialArm:
             self._set_noise(i, draw)
         self._ik = mujoco.MjData(self.model)
         self._jac = np.zeros((3, self.model.nv))
+        self._ik_damping = IK_DAMPING * IK_DAMPING * np.eye(3)
+        self._every = np.ones(n_copies, dtype=np.bool_)
         self._reward = np.zeros(n_copies)
         self._success = np.zeros(n_copies, dtype=np.bool_)
         self._status = np.zeros(n_copies, dtype=np.int64)
@@ -229,25 +231,27 @@ class SpatialArm:
         position from the posture ``controller.posture``, within the joints' ranges.
         Returns (q, the distance left [m])."""
         m, d, info = self.model, self._ik, self.info
+        qadr, dofs, site, jac = info.qadr, info.dofs, info.site, self._jac
+        damping = self._ik_damping
+        tool = d.site_xpos[site]
         q = info.home.copy()
-        lam2 = IK_DAMPING * IK_DAMPING
         err = np.zeros(3)
         for _ in range(IK_ITERATIONS):
-            d.qpos[info.qadr] = q
+            d.qpos[qadr] = q
             mujoco.mj_kinematics(m, d)
-            err = tool_xyz - d.site_xpos[info.site]
-            if float(np.linalg.norm(err)) < IK_TOLERANCE:
+            err = tool_xyz - tool
+            if math.sqrt(err.dot(err)) < IK_TOLERANCE:  # the norm of err, as np.linalg.norm
                 break
             mujoco.mj_comPos(m, d)
-            mujoco.mj_jacSite(m, d, self._jac, None, info.site)
-            J = self._jac[:, info.dofs]
-            step = J.T @ np.linalg.solve(J @ J.T + lam2 * np.eye(3), err)
+            mujoco.mj_jacSite(m, d, jac, None, site)
+            J = jac[:, dofs]  # (F-ordered: its products' rounding is that of this layout)
+            step = J.T @ np.linalg.solve(J @ J.T + damping, err)
             q = np.clip(q + step, self._lo, self._hi)
         else:
-            d.qpos[info.qadr] = q
+            d.qpos[qadr] = q
             mujoco.mj_kinematics(m, d)
-            err = tool_xyz - d.site_xpos[info.site]
-        return q, float(np.linalg.norm(err))
+            err = tool_xyz - tool
+        return q, math.sqrt(err.dot(err))
 
     def reset(self, i: int, tool_xyz: Any) -> None:
         """Copy i at rest with its tool at ``tool_xyz`` (world [m]), the arm posed by ``ik``;
@@ -315,12 +319,19 @@ class SpatialArm:
         f[over] *= (self.force / norm[over])[:, None]
         return f
 
-    def step(self, actions: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def step(self, actions: Any, active: np.ndarray | None = None
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One learning step of every copy: (reward (n,), success (n,) bool, status (n,)
-        int, ``layouts.OK`` or ``BLOWN_UP``).  The arrays are reused by the next call."""
+        int, ``layouts.OK`` or ``BLOWN_UP``).  The arrays are reused by the next call.
+        ``active`` (n,) bool: only those copies step; the others keep their state and carry
+        (reward 0, no success, status OK), and their actions are not read."""
+        if active is None:
+            active = self._every
+        elif active.dtype != np.bool_ or active.shape != (self.n,):
+            raise ValueError(f"active: {active.dtype} {active.shape}, expected ({self.n},) bool")
         self._forces[:] = self.forces_of(actions)
         sk.batch_step(self.P, self.C, self._forces, self.A, self.info.dofs, self.info.qadr,
-                      self.info.home, self._reward, self._success, self._status)
+                      self.info.home, active, self._reward, self._success, self._status)
         return self._reward, self._success, self._status
 
     def observe(self, out: np.ndarray) -> None:

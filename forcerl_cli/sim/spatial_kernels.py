@@ -351,12 +351,16 @@ def learning_step(p, c, F, a, dofs, qadr, home):
 
 
 @njit(cache=True, nogil=True)
-def batch_step(P, C, F, A, dofs, qadr, home, reward, success, status):
-    """``learning_step`` of every copy i (its parameters ``P[i]``, carry ``C[i]``, force
-    ``F[i]``, addresses ``A[i]``), in one call; it releases the GIL."""
+def batch_step(P, C, F, A, dofs, qadr, home, active, reward, success, status):
+    """``learning_step`` of every copy i with ``active[i]`` (its parameters ``P[i]``, carry
+    ``C[i]``, force ``F[i]``, addresses ``A[i]``), in one call; it releases the GIL.  A copy
+    not active is left as it is: reward 0, no success, status OK."""
     for i in range(P.shape[0]):
-        r, s, st = learning_step(P[i], C[i], F[i], A[i], dofs, qadr, home)
-        reward[i], success[i], status[i] = r, s, st
+        if active[i]:
+            r, s, st = learning_step(P[i], C[i], F[i], A[i], dofs, qadr, home)
+            reward[i], success[i], status[i] = r, s, st
+        else:
+            reward[i], success[i], status[i] = 0.0, False, OK
 
 
 @njit(cache=True, nogil=True)
