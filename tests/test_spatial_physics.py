@@ -147,6 +147,36 @@ def test_the_compiled_step_is_the_reference_step(arm):
     assert contact
 
 
+def test_the_stepped_model_leaves_out_the_robots_geoms_and_moves_as_the_whole_scene(arm):
+    """The kernels step ``models[i]`` (no robot geoms, for speed): under one sequence of joint
+    torques and a push into the plate, it moves, senses and touches as the whole scene, bit
+    for bit."""
+    full, lean = arm.model, arm.models[0]
+    assert {lean.geom(g).name for g in range(lean.ngeom)} < {
+        full.geom(g).name for g in range(full.ngeom)}
+    assert lean.ngeom == 1 + full.npair  # the tool and the scene's geoms
+    datas = [mujoco.MjData(m) for m in (full, lean)]
+    q, _ = arm.ik(np.array(BESIDE))
+    rng = np.random.default_rng(1)
+    contact = False
+    for d, m in zip(datas, (full, lean), strict=True):
+        d.qpos[arm.info.qadr] = q
+        mujoco.mj_forward(m, d)
+    tool = [m.body("forcerl_tool").id for m in (full, lean)]
+    for k in range(400):
+        tau = rng.normal(0.0, 2.0, full.nv)
+        for d, m, b in zip(datas, (full, lean), tool, strict=True):
+            d.qfrc_applied[:] = tau
+            d.xfrc_applied[b, 2] = -15.0  # down onto the plate
+            mujoco.mj_step(m, d)
+        a, b = datas
+        for name in ("qpos", "qvel", "qacc", "sensordata", "site_xpos"):
+            assert np.array_equal(getattr(a, name), getattr(b, name)), (k, name)
+        assert a.ncon == b.ncon
+        contact = contact or a.ncon > 0
+    assert contact
+
+
 def test_same_starts_and_actions_give_the_same_run_bit_for_bit_and_a_state_resumes_it(arm):
     other = SpatialArm(SpatialConfig(), n_copies=2)
 

@@ -8,7 +8,10 @@ loops of ``sim.spatial_kernels`` (``docs/spatial.md``).
     arm.observe(out)                 # (n_copies, arm.n_obs): layouts.spatial_obs
 
 Each copy has its own MuJoCo model and data (a model per copy, so that a perturbation draw
-may change one copy's friction and stiffness, ``set_draw``), its row of packed parameters
+may change one copy's friction and stiffness, ``set_draw``): ``models[i]`` is the scene as
+the kernels step it (``spatial_scene.stepping_model``: without the robot's own geoms, which
+touch nothing; the same dynamics bit for bit), ``model`` the whole scene, for views, the IK
+and ``frames``.  Each copy has its row of packed parameters
 (``pack``: the plate's pose, the task's thresholds, the controller's gains) and its carry
 row (``layouts.SPATIAL_CARRY``).  Actions are direction indices into ``directions`` (the
 force ``control.force`` along one of them) or forces (n, 3) whose norm is clipped to
@@ -45,6 +48,7 @@ from forcerl_cli.sim.layouts import (
     spatial_obs,
 )
 from forcerl_cli.sim.spatial_scene import (
+    TOOL_GEOM,
     SceneInfo,
     build_scene,
     contact_law,
@@ -52,6 +56,7 @@ from forcerl_cli.sim.spatial_scene import (
     goal_of,
     plate_pose,
     quat_of,
+    stepping_model,
 )
 
 IK_TOLERANCE = 1e-6
@@ -154,7 +159,9 @@ class SpatialArm:
         self.n = n_copies
         self.model, self.info = build_scene(cfg, draw)
         info = self.info
-        self.models = [self.model] + [copy.copy(self.model) for _ in range(n_copies - 1)]
+        lean = stepping_model(cfg, self.model, draw)
+        self._tool_geom = lean.geom(TOOL_GEOM).id
+        self.models = [lean] + [copy.copy(lean) for _ in range(n_copies - 1)]
         self.datas = [mujoco.MjData(m) for m in self.models]
         self.obs_layout = spatial_obs(info.robot.joints)
         self.n_obs = self.obs_layout.n
@@ -385,9 +392,12 @@ class SpatialArm:
         return dict(zip(SPATIAL_CARRY.names, self.C[i].tolist(), strict=True))
 
     def frames(self, i: int) -> tuple[list[str], np.ndarray, np.ndarray]:
-        """Copy i's geoms for a 3-D view: (names, positions (g, 3), rotations (g, 3, 3));
-        their shapes are ``model.geom_type`` and ``model.geom_size``."""
-        m, d = self.models[i], self.datas[i]
+        """Copy i's geoms (``model``'s, the robot's among them) for a 3-D view: (names,
+        positions (g, 3), rotations (g, 3, 3)); their shapes are ``model.geom_type`` and
+        ``model.geom_size``."""
+        m, d, src = self.model, self._ik, self.datas[i]
+        d.qpos[:], d.mocap_pos[:], d.mocap_quat[:] = src.qpos, src.mocap_pos, src.mocap_quat
+        mujoco.mj_kinematics(m, d)
         names = [m.geom(g).name for g in range(m.ngeom)]
         return names, d.geom_xpos.copy(), d.geom_xmat.reshape(-1, 3, 3).copy()
 
@@ -396,7 +406,7 @@ class SpatialArm:
         at the current state (3,), world [N], the floor's normal force of the last substep
         [N])."""
         m, d = self.models[i], self.datas[i]
-        tool = self.info.tool_geom
+        tool = self._tool_geom
         total = np.zeros(3)
         f6 = np.zeros(6)
         for k in range(d.ncon):

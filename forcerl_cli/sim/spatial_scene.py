@@ -24,6 +24,9 @@ addresses and poses the kernels need); ``scene_xml(cfg)`` the same model as MJCF
   the floor inset by half the tool's radius from the recess walls (the sphere's floor contact
   lies at least a radius from a wall, a wall contact at the wall), so it sums the floor's
   normal force alone; on the surface task the site covers the plate's top;
+- the model the kernels step (``stepping_model``): the same scene less the robot's own geoms,
+  which touch nothing, their bodies' masses and inertias kept (the dynamics are the same bit
+  for bit; MuJoCo's kinematics and collision no longer place and test them each substep);
 - contact (the pairs): ``solref`` = (-contact_stiffness, -contact_damping), MuJoCo's direct
   form (a stiffness and damping per unit of the contact's effective mass, not N/m), friction
   ``scene.friction`` x ``friction_scale``, ``condim`` 3, elliptic cones, and the frictional
@@ -278,6 +281,35 @@ def build_scene(cfg: SpatialConfig, draw: Mapping[str, Any] | None = None
         R=R, p=p, opening=(sc.opening_u, sc.opening_v), half=sc.opening_half,
         depth=sc.recess_depth if sc.task == "plate" else 0.0, goal=goal_of(cfg, R, p))
     return m, info
+
+
+def stepping_model(cfg: SpatialConfig, full: mujoco.MjModel,
+                   draw: Mapping[str, Any] | None = None) -> mujoco.MjModel:
+    """The scene as the kernels step it: ``full`` (``build_scene(cfg, draw)``'s model) less
+    the geoms that touch nothing (the robot's own: all but the tool and the scene's), every
+    body's mass, centre of mass and inertia fixed at ``full``'s, so that its dynamics, sensors
+    and contacts are ``full``'s bit for bit while MuJoCo's kinematics and collision skip the
+    geoms left out.  Its bodies, joints, sites, sensors and pairs are ``full``'s, in the same
+    order; its geom ids are not."""
+    spec, _, _, _ = _spec(cfg, draw)
+    paired = {full.geom(int(g)).name for g in (*full.pair_geom1, *full.pair_geom2)}
+    for b in spec.bodies:
+        if b.name == "world":
+            continue
+        fb = full.body(b.name)
+        b.explicitinertial = True
+        b.mass, b.ipos, b.iquat = float(fb.mass[0]), fb.ipos.tolist(), fb.iquat.tolist()
+        b.inertia, b.fullinertia = fb.inertia.tolist(), [math.nan] * 6
+    for g in list(spec.geoms):
+        if g.name not in paired:
+            spec.delete(g)
+    spec.stat.extent, spec.stat.center = full.stat.extent, full.stat.center.tolist()
+    m = spec.compile()
+    same = (m.nbody, m.njnt, m.nsite, m.nsensordata, m.npair, m.nq, m.nv) == (
+        full.nbody, full.njnt, full.nsite, full.nsensordata, full.npair, full.nq, full.nv)
+    if not same or not np.array_equal(m.body_mass, full.body_mass):
+        raise RuntimeError("the stepping model's bodies are not the scene's")  # a bug, not a user's
+    return m
 
 
 def scene_xml(cfg: SpatialConfig, draw: Mapping[str, Any] | None = None) -> str:
