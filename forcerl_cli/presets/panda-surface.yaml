@@ -1,7 +1,12 @@
 # Surface processing in space: the Panda of the preset panda holds a normal force of 10 N
 # +- 10 % on a flat plate while sliding 10 cm along it (scene.task: surface; docs/spatial.md).
-# The Q-table over 3-D tool bins chooses among 26 force directions of 15 N: two of them
-# press with 9.0 and 10.2 N, inside the band, and slide (friction 0.3).
+# The Q-table over 4 cm tool bins and the latch (on this task: the last step's mean plate
+# force was in the band) chooses among 10 force directions of 18 N: one of them presses with
+# 10.0 N and slides about 0.2 m/s (friction 0.3); straight down, then that direction,
+# succeeds from every start of the box.  Chosen on tuning seeds 0-1 (docs/spatial.md,
+# "Results"): 26 directions of 15 N (two in band, 9.0 and 10.2 N) reached 0-14 %; 10 of
+# 18 N 54-68 %, with the latch 84-94 %; the rate 1/n (mean) held it at 90-98 % to 3,000
+# episodes where max(0.1, 1/n) swung between 12 and 94 %.
 name: panda-surface
 seed: 0
 scene:
@@ -13,17 +18,17 @@ scene:
   slide_distance: 0.10
 control:
   actions: discrete
-  n_actions: 26
-  force: 15.0
+  n_actions: 10
+  force: 18.0
 learning:
   algorithm: q_learning
   tool_bin_width: 0.04
-  learning_rate: count
+  learning_rate: mean
   alpha: 0.1
   epsilon: 0.05
   epsilon_decay: 0.0
 episodes:
-  count: 2000
+  count: 3000
   steps: 60
 evaluation:
   eval_every: 250

@@ -383,8 +383,9 @@ G_KP, G_KI, G_DAMPING, G_TANGENTIAL_DAMPING, G_FORCE_LIMIT = range(GAINS.n)
 # -- the spatial arm (``sim.spatial``, ``sim.spatial_kernels``; docs/spatial.md) -------------
 # One row per copy of the arm, beside its MuJoCo data: what the task keeps across substeps.
 SPATIAL_CARRY = Layout("spatial carry", (
-    Field("latch", "bool", "", "the tool has passed the plate's top through the opening "
-          "(cleared when it leaves above the top)"),
+    Field("latch", "bool", "", "plate: the tool has passed the plate's top through the "
+          "opening (cleared when it leaves above the top); surface: the last step's mean "
+          "normal force was in band"),
     Field("hold", "i64", "", "plate: substeps in a row with the floor's force above "
           "force_threshold"),
     Field("slid", "f64", "m", "surface: distance slid along the plate over the steps in a row "

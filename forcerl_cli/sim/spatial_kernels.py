@@ -270,12 +270,19 @@ def _work(nv, n):
 
 
 @njit(cache=True)
+def in_band(p, mean_force):
+    """Surface task: a step's mean plate normal force lies in target_force x (1 +-
+    force_tolerance).  mirrors: spatial_reference.in_band."""
+    return p[P_TARGET] * (1.0 - p[P_TOL]) <= mean_force <= p[P_TARGET] * (1.0 + p[P_TOL])
+
+
+@njit(cache=True)
 def slide_after(p, slid, mean_force, path):
     """Surface task: the distance slid after a step whose plate normal force averaged
     ``mean_force`` over its substeps and whose tool moved ``path`` along the plate: more by
-    ``path`` with the mean in target_force x (1 +- force_tolerance), else back to 0.
+    ``path`` with the mean in the band (``in_band``), else back to 0.
     mirrors: spatial_reference.slide_after."""
-    if p[P_TARGET] * (1.0 - p[P_TOL]) <= mean_force <= p[P_TARGET] * (1.0 + p[P_TOL]):
+    if in_band(p, mean_force):
         return slid + path
     return 0.0
 
@@ -340,6 +347,7 @@ def learning_step(p, c, F, a, dofs, qadr, home):
     if p[P_TASK] == TASK_SURFACE:
         path += math.sqrt((u - u0) ** 2 + (v - v0) ** 2)
         c[SC_SLID] = slide_after(p, slid, force_sum / nsub, path)
+        c[SC_LATCH] = 1.0 if in_band(p, force_sum / nsub) else 0.0  # surface: in band
         success = c[SC_SLID] >= p[P_SLIDE]
     bonus = p[P_BONUS] if success else 0.0
     if p[P_REWARD] == REWARD_PROGRESS:

@@ -118,13 +118,16 @@ def substep(c: Copy, F: np.ndarray) -> tuple[np.ndarray, tuple[float, float, flo
     return x, (u, w, h), math.sqrt(v @ v)
 
 
+def in_band(p: np.ndarray, mean_force: float) -> bool:
+    """Surface task: a step's mean plate force lies in target_force x (1 +- tolerance)."""
+    target, tol = p[sk.P_TARGET], p[sk.P_TOL]
+    return bool(target * (1.0 - tol) <= mean_force <= target * (1.0 + tol))
+
+
 def slide_after(p: np.ndarray, slid: float, mean_force: float, path: float) -> float:
     """Surface task: the distance slid after a step of mean plate force ``mean_force`` and
     path ``path`` along the plate: more by ``path`` with the mean in the band, else 0."""
-    target, tol = p[sk.P_TARGET], p[sk.P_TOL]
-    if target * (1.0 - tol) <= mean_force <= target * (1.0 + tol):
-        return slid + path
-    return 0.0
+    return slid + path if in_band(p, mean_force) else 0.0
 
 
 def finish(c: Copy) -> tuple[np.ndarray, tuple[float, float, float], float]:
@@ -181,6 +184,7 @@ def learning_step(c: Copy, F: np.ndarray) -> tuple[float, bool, int]:
         plane.append((u, w))
         path = sum(math.dist(a, b) for a, b in zip(plane, plane[1:], strict=False))
         c["slid"] = slide_after(p, slid, sum(forces) / len(forces), path)
+        c["latch"] = float(in_band(p, sum(forces) / len(forces)))  # surface: in band
         success = c["slid"] >= p[sk.P_SLIDE]
     bonus = p[sk.P_BONUS] if success else 0.0
     if p[sk.P_REWARD] == sk.REWARD_PROGRESS:
