@@ -201,6 +201,13 @@ class LearningParams(EpsilonSchedule, Section):
         "least this many times, or of all its actions when none is; 0 = the best of all "
         "(thesis); e.g. 2: an action tried once cannot win on a single lucky sample", NONNEG
     )
+    greedy_confidence: float = _f(
+        0.0, "the guide table (the greedy policy that is tested and saved) takes the action "
+        "maximising Q(s, a) - c / sqrt(n(s, a)), n the updates of the pair (at least 1): of two "
+        "actions about as good, the one sampled more often, so a near-tie is not won by a "
+        "thinly sampled action; training's greedy action stays max Q, so the learned table is "
+        "that of c = 0; 0 = max Q (thesis)", NONNEG
+    )
     success_credit: str = _f(
         "step",
         "which step a success is learned as: step (thesis: the step in which the hold "

@@ -73,16 +73,32 @@ def argmax_first(row: np.ndarray) -> int:
     return int(np.argmax(row))
 
 
+def exploit_action(cfg: ExperimentConfig, agent: AgentState, s: int) -> int:
+    """Training's greedy action in state ``s``: the guide's; with
+    ``learning.greedy_confidence`` c > 0 the rule of ``greedy_action`` with c = 0, so the
+    term shapes only the guide table that is tested and saved (a state never updated: its
+    guide action)."""
+    if cfg.learning.greedy_confidence == 0.0 or not agent.visits[s].any():
+        return int(agent.guide[s])
+    return _best_action(cfg, agent, s, 0.0)
+
+
 def greedy_action(cfg: ExperimentConfig, agent: AgentState, s: int) -> int:
-    """The guide action of state ``s``: the first argmax of Q(s, .) over the actions updated
-    at least ``learning.greedy_min_visits`` times, over all actions when none is (or the
-    key is 0)."""
+    """The guide action of state ``s``: the first argmax of Q(s, a) - c / sqrt(max(1, n(s,
+    a))) (c = ``learning.greedy_confidence``, n the updates of the pair) over the actions
+    updated at least ``learning.greedy_min_visits`` times; of Q(s, .) over all actions when
+    none is (or both keys are 0)."""
+    return _best_action(cfg, agent, s, cfg.learning.greedy_confidence)
+
+
+def _best_action(cfg: ExperimentConfig, agent: AgentState, s: int, c: float) -> int:
     m = cfg.learning.greedy_min_visits
     row = agent.Q[s]
     enough = agent.visits[s] >= m
-    if m <= 0 or not enough.any():
+    if (m <= 0 and c == 0.0) or not enough.any():
         return argmax_first(row)
-    return argmax_first(np.where(enough, row, -np.inf))
+    score = row - c / np.sqrt(np.maximum(1.0, agent.visits[s]))
+    return argmax_first(np.where(enough, score, -np.inf))
 
 
 def q_update(cfg: ExperimentConfig, agent: AgentState, s: int, a: int, r: float, s_next: int,
@@ -176,10 +192,11 @@ def replay_sweeps(cfg: ExperimentConfig, agent: AgentState) -> None:
         agent.guide[x] = greedy_action(cfg, agent, int(x))
 
 
-def epsilon_greedy(agent: AgentState, s: int, epsilon: float, n_actions: int) -> int:
-    """Greedy (guide-table) action when u > epsilon, else uniform; two draws at most."""
+def epsilon_greedy(cfg: ExperimentConfig, agent: AgentState, s: int, epsilon: float) -> int:
+    """Greedy action (``exploit_action``) when u > epsilon, else uniform; two draws at most."""
+    n_actions = cfg.control.n_actions
     if agent.rng.random() > epsilon:
-        return int(agent.guide[s])
+        return exploit_action(cfg, agent, s)
     return min(n_actions - 1, int(agent.rng.random() * n_actions))
 
 
@@ -199,7 +216,7 @@ def reference_train(cfg: ExperimentConfig, agent: AgentState, n_episodes: int) -
         prev: Previous | None = None
         for _ in range(cfg.episodes.steps):
             carried = cfg.learning.success_credit == "hold_start" and state.hold > 0
-            a = epsilon_greedy(agent, s, eps, cfg.control.n_actions)
+            a = epsilon_greedy(cfg, agent, s, eps)
             r, success = reference_step(ecfg, state, a)
             _check_state(cfg, state.dq, ep)
             s_next = state_index(ecfg, *measured_joints(ecfg, state.q, state.dq, agent.rng))

@@ -140,7 +140,7 @@ MAX_START_TRIES = 1_000_000
 """draws of ``sample_start`` before it gives up (validation asks for a start region that
 takes at most ~10^4 draws: ``config.start_region_problem``)"""
 
-COMPILED_IN = "0692043459e4c42f"
+COMPILED_IN = "3d079c8851fac9fd"
 """Digest of every constant numba compiles into these kernels: the upper-case names of this
 module, its own and those it imports from ``layouts``, ``contact`` and ``model``.  numba keys
 its on-disk cache on the bytes of this file alone, so a constant changed in another module
@@ -183,7 +183,8 @@ _load_numba_without_blas_check()
 P_REWARD, P_STEP_COST = 60, 61
 P_GREEDY_MIN = 62  # learning.greedy_min_visits
 P_CREDIT_HOLD = 63  # learning.success_credit: 1 = hold_start
-N_PARAMS = 64
+P_GREEDY_LCB = 64  # learning.greedy_confidence
+N_PARAMS = 65
 FURTHEST_X, SPARSE, PROGRESS = (float(REWARDS.index(r)) for r in REWARDS)
 """the codes of ``learning.reward`` in ``p[P_REWARD]``"""
 
@@ -216,7 +217,7 @@ def pack(cfg: ExperimentConfig, draw: Draw | None = None) -> np.ndarray:
     if lr.state == "tool_position":
         p[P_TOOL_X0], p[P_TOOL_Y0] = cfg.tool_grid_origin
     p[P_BONUS], p[P_REPLAY] = lr.success_bonus, lr.replay_sweeps
-    p[P_GREEDY_MIN] = lr.greedy_min_visits
+    p[P_GREEDY_MIN], p[P_GREEDY_LCB] = lr.greedy_min_visits, lr.greedy_confidence
     p[P_CREDIT_HOLD] = float(lr.success_credit == "hold_start")
     p[P_START_XMIN], p[P_STEPS] = ep.start_x_min, ep.steps
     p[P_ALPHA], p[P_LR_MODE], p[P_GAMMA] = lr.alpha, LR_CODES[lr.learning_rate], lr.gamma
@@ -613,16 +614,38 @@ def _argmax(row):
 
 @njit(cache=True, inline="always")
 def _greedy(p, Q, visits, s):
-    """The guide action of state ``s``: the first argmax over the actions with at least
+    """The guide action of state ``s``: the first argmax of Q(s, a) - c / sqrt(max(1, n(s,
+    a))) (c = ``learning.greedy_confidence``) over the actions with at least
     ``learning.greedy_min_visits`` updates, over all when none has.  mirrors:
     learning.greedy_action."""
+    return _best(p, Q, visits, s, p[P_GREEDY_LCB])
+
+
+@njit(cache=True, inline="always")
+def _exploit(p, Q, visits, guide, s):
+    """Training's greedy action in state ``s``: the guide's, or with
+    ``learning.greedy_confidence`` c > 0 the rule of the guide with c = 0 (a state never
+    updated: its guide action).  mirrors: learning.exploit_action."""
+    if p[P_GREEDY_LCB] == 0.0:
+        return guide[s]
+    for i in range(Q.shape[1]):
+        if visits[s, i] > 0:
+            return _best(p, Q, visits, s, 0.0)
+    return guide[s]
+
+
+@njit(cache=True, inline="always")
+def _best(p, Q, visits, s, c):
+    # the rule of _greedy with the confidence term c
     m = p[P_GREEDY_MIN]
-    if m <= 0.0:
+    if m <= 0.0 and c == 0.0:
         return _argmax(Q[s])
     best, arg = 0.0, -1
     for i in range(Q.shape[1]):
-        if visits[s, i] >= m and (arg < 0 or Q[s, i] > best):
-            best, arg = Q[s, i], i
+        if visits[s, i] >= m:
+            v = Q[s, i] - c / math.sqrt(max(1.0, visits[s, i]))
+            if arg < 0 or v > best:
+                best, arg = v, i
     if arg < 0:
         return _argmax(Q[s])
     return arg
@@ -747,7 +770,7 @@ def _episode_steps(p, Q, visits, guide, rng, st, tmp, s, eps, ep, t0, t1, total,
         row[L_Q1], row[L_Q2], row[L_DQ1], row[L_DQ2] = st[S_Q1], st[S_Q2], st[S_DQ1], st[S_DQ2]
         carried = p[P_CREDIT_HOLD] != 0.0 and st[S_HOLD] > 0.0 and prev[0] >= 0.0
         if rng.random() > eps:
-            a = guide[s]
+            a = _exploit(p, Q, visits, guide, s)
         else:
             a = int(rng.random() * n_act)
             if a > n_act - 1:

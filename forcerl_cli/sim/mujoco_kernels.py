@@ -314,7 +314,8 @@ def train_episodes(p, Q, visits, guide, rng, first_episode, n_episodes, ep_out, 
             row[k.L_Q1], row[k.L_Q2] = st[S_Q1], st[S_Q2]
             row[k.L_DQ1], row[k.L_DQ2] = st[S_DQ1], st[S_DQ2]
             explore = rng.random() <= eps  # then the action draw, as natively
-            a = min(int(rng.random() * n_act), n_act - 1) if explore else guide[s]
+            a = (min(int(rng.random() * n_act), n_act - 1) if explore
+                 else k._exploit(p, Q, visits, guide, s))
             r, success, status = learning_step(p, st, a, mj)
             substeps += nsub
             if status != OK:
