@@ -148,13 +148,15 @@ def test_the_compiled_step_is_the_reference_step(arm):
 
 
 def test_the_stepped_model_leaves_out_the_robots_geoms_and_moves_as_the_whole_scene(arm):
-    """The kernels step ``models[i]`` (no robot geoms, for speed): under one sequence of joint
-    torques and a push into the plate, it moves, senses and touches as the whole scene, bit
-    for bit."""
+    """The kernels step ``models[i]`` (no robot geoms, Euler, for speed): under one sequence of
+    joint torques and a push into the plate, it moves, senses and touches as the whole scene
+    (implicitfast), bit for bit."""
     full, lean = arm.model, arm.models[0]
     assert {lean.geom(g).name for g in range(lean.ngeom)} < {
         full.geom(g).name for g in range(full.ngeom)}
     assert lean.ngeom == 1 + full.npair  # the tool and the scene's geoms
+    assert full.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    assert lean.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER  # its step here, cheaper
     datas = [mujoco.MjData(m) for m in (full, lean)]
     q, _ = arm.ik(np.array(BESIDE))
     rng = np.random.default_rng(1)

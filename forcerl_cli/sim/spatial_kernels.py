@@ -15,7 +15,7 @@ numba intrinsic, then ``numba.carray``), one row of the address table ``A`` per 
 A substep (``substep``): ``mj_step1`` (kinematics and velocities at the current state); the
 tool site's Jacobian J (3 x n, the arm's columns) and the tool's velocity J dq; the latch;
 the controller tau = J^T F + N^T tau_posture written into ``qfrc_applied``; ``mj_step2``
-(constraint forces, the acceleration-stage sensors, the implicitfast integration); then the
+(constraint forces, the acceleration-stage sensors, the integration); then the
 floor's normal force (the ``touch`` sensor) and the plate task's success counter; the surface
 task's distance slid is counted per learning step (``slide_after``).  A learning step
 (``learning_step``) holds one force for ``simulation.step_duration`` and ends with the

@@ -25,8 +25,10 @@ addresses and poses the kernels need); ``scene_xml(cfg)`` the same model as MJCF
   lies at least a radius from a wall, a wall contact at the wall), so it sums the floor's
   normal force alone; on the surface task the site covers the plate's top;
 - the model the kernels step (``stepping_model``): the same scene less the robot's own geoms,
-  which touch nothing, their bodies' masses and inertias kept (the dynamics are the same bit
-  for bit; MuJoCo's kinematics and collision no longer place and test them each substep);
+  which touch nothing, their bodies' masses and inertias kept, and integrated by MuJoCo's
+  ``Euler`` where that is ``implicitfast``'s step (``euler_is_implicitfast``): the same
+  dynamics bit for bit, while MuJoCo's kinematics and collision no longer place and test the
+  geoms left out each substep and no velocity derivatives are computed;
 - contact (the pairs): ``solref`` = (-contact_stiffness, -contact_damping), MuJoCo's direct
   form (a stiffness and damping per unit of the contact's effective mass, not N/m), friction
   ``scene.friction`` x ``friction_scale``, ``condim`` 3, elliptic cones, and the frictional
@@ -283,6 +285,19 @@ def build_scene(cfg: SpatialConfig, draw: Mapping[str, Any] | None = None
     return m, info
 
 
+def euler_is_implicitfast(m: mujoco.MjModel) -> bool:
+    """MuJoCo's ``Euler`` integrates the dofs' damping implicitly, (M + dt B) qacc = force: when
+    that damping (some of it positive) is the model's only velocity-dependent force (no
+    actuators, tendon damping, fluid or flex, no free joint), it is ``implicitfast``'s own
+    step, (M - dt dforce/dqvel) qacc = force, bit for bit, and cheaper (no derivatives)."""
+    return bool(m.nu == 0 and m.nflex == 0 and m.opt.density == 0 and m.opt.viscosity == 0
+                and not m.tendon_damping.any() and not m.dof_dampingpoly.any()
+                and (m.dof_damping > 0).any()
+                and not (m.jnt_type == mujoco.mjtJoint.mjJNT_FREE).any()
+                and not m.opt.disableflags & (mujoco.mjtDisableBit.mjDSBL_EULERDAMP
+                                              | mujoco.mjtDisableBit.mjDSBL_DAMPER))
+
+
 def stepping_model(cfg: SpatialConfig, full: mujoco.MjModel,
                    draw: Mapping[str, Any] | None = None) -> mujoco.MjModel:
     """The scene as the kernels step it: ``full`` (``build_scene(cfg, draw)``'s model) less
@@ -305,6 +320,8 @@ def stepping_model(cfg: SpatialConfig, full: mujoco.MjModel,
             spec.delete(g)
     spec.stat.extent, spec.stat.center = full.stat.extent, full.stat.center.tolist()
     m = spec.compile()
+    if euler_is_implicitfast(m):
+        m.opt.integrator = mujoco.mjtIntegrator.mjINT_EULER
     same = (m.nbody, m.njnt, m.nsite, m.nsensordata, m.npair, m.nq, m.nv) == (
         full.nbody, full.njnt, full.nsite, full.nsensordata, full.npair, full.nq, full.nv)
     if not same or not np.array_equal(m.body_mass, full.body_mass):
