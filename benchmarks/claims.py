@@ -42,9 +42,10 @@ HELD_OUT_EVAL_SEED = 61061
 (the presets were tuned on the default ``evaluation.seed``, 20250401, and sweeps checked on
 777)"""
 
-FAST_300_EVAL_SEED = 73073
+FAST_300_EVAL_SEED = 90909
 """fast-300's evaluation starts: its settings were chosen on seeds 500-519 with the starts
-of ``HELD_OUT_EVAL_SEED`` (and on 0-119 with the default starts), so its claim needs others"""
+of ``HELD_OUT_EVAL_SEED``, on 600-619 with those of 73073 (and on 0-119, 500-519 and 600-619
+with the default starts), so its claim needs others"""
 
 
 @dataclass(frozen=True)
@@ -80,7 +81,7 @@ CLAIMS = (
           "500-509", "0-9"),
     Claim("fast", "`fast` (beyond the thesis)", "fast", "500-509", "0-9"),
     Claim("fast-300", "`experiments/fast-300.yaml` (`fast` tuned for 300 episodes)",
-          "experiments/fast-300.yaml", "600-619", "0-119,500-519", FAST_300_EVAL_SEED),
+          "experiments/fast-300.yaml", "800-819", "0-119,500-519,600-619", FAST_300_EVAL_SEED),
 )
 """the rows this script measures; the robust, SB3 and speed rows have their own scripts"""
 

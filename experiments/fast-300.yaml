@@ -1,26 +1,32 @@
 # `fast` for 300 episodes: 26 x 0.5 s steps, 0.14 m tool bins, 26 replay sweeps, epsilon from
 # 0.55 down to 0 by episode 276, a success credited to the step in which the hold began
-# (learning.success_credit: hold_start) (docs/sweeps.md, "fast-300: chosen on the worst seed").
+# (learning.success_credit: hold_start), and a greedy table read out by confidence
+# (learning.greedy_confidence: 15, argmax Q - 15 / sqrt(n)) (docs/sweeps.md, "fast-300:
+# chosen on the worst seed").
 # How it was chosen: sweep 3's pick (trial 53 of 'fast-300-robust', found on seeds 0-14 and
 # picked on 20-39) had seeds at 60 % on seeds 0-29; a search by hand that ranked variants by
 # their worst seed (tuning seeds 0-29, then 30-59; the default evaluation starts, seed
 # 20250401) changed four of its keys: tool_bin_width 0.167 -> 0.14, episodes.steps 17 -> 26,
 # gamma 0.778 -> 0.85, epsilon_decay 0.00345 -> 0.002.  Those settings missed the per-seed
-# target on held-out seeds 500-519 (worst 44.5 %), so these seeds are tuning seeds too; on
-# tuning seeds 0-119 and 500-519 (default starts) success_credit hold_start with
-# epsilon_min 0 gave 98.4 % mean, worst seed 90.5 % (seed 519), none below 90 %, and beat
-# every variant of it tried there (success_bonus 8 / 20, episodes.steps 22, epsilon 0.7,
-# gamma 0.87, epsilon_decay 0.0022: 1-4 seeds below 90 %, the worst at 76.5-89 %):
-#   B="learning.success_credit=hold_start learning.epsilon_min=0"   # what the file now holds
-#   python benchmarks/seed_search.py experiments/fast-300.yaml --seeds 0-119,500-519 "$B" \
-#       "$B learning.success_bonus=20" "$B learning.success_bonus=8" "$B episodes.steps=22" \
-#       "$B learning.epsilon=0.7" "$B learning.gamma=0.87" "$B learning.epsilon_decay=0.0022"
-# What it achieves, on held-out training seeds 600-619 and evaluation starts never used
-# (evaluation.seed=73073, 200 each), after 300 episodes:
+# target on held-out seeds 500-519 (worst 44.5 %); success_credit hold_start with
+# epsilon_min 0 (chosen on 0-119 and 500-519) missed it on held-out seeds 600-619
+# (evaluation.seed 73073: 97.3 % mean, worst 83.5 %, seed 602), so all of these are tuning
+# seeds now.  Seed 602 failed on a near-tie: in the cell below the recess mouth the greedy
+# action, +x from 11 samples, beat 50 degrees from 59 by 0.6, and from rest +x presses
+# stage 1 forever.  greedy_confidence c leaves training as it is and reads the tested table
+# out as argmax Q(s, a) - c / sqrt(n(s, a)); on the 160 tuning seeds 0-119, 500-519 and
+# 600-619 (default starts, 200 each) c = 0 / 2 / 5 / 7 / 10 / 15 / 25 gave a mean of
+# 98.30 / 98.41 / 98.43 / 98.45 / 98.41 / 98.35 / 98.15 % and a worst seed of
+# 90.0 / 89.0 / 89.5 / 89.5 / 90.0 / 91.0 / 91.0 %; c = 15 is the preset:
+#   python benchmarks/seed_search.py experiments/fast-300.yaml --seeds 0-119,500-519,600-619 \
+#       learning.greedy_confidence=0 learning.greedy_confidence=2 learning.greedy_confidence=5 \
+#       learning.greedy_confidence=7 learning.greedy_confidence=10 "" learning.greedy_confidence=25
+# What it achieves, on held-out training seeds 800-819 and evaluation starts never used
+# (evaluation.seed=90909, 200 each), after 300 episodes:
 #   python benchmarks/claims.py --only fast-300
-# 97.3 % mean (95 % t-interval 95.5-99.1 %), worst seed 83.5 % (seed 602; the other 19 at
-# 92-100 %): the mean target (>= 95 %) is met, the per-seed one (every seed >= 90 %) is NOT.
-# Training: 3,120 env steps per run on average, 9.7 s per run on a machine at load ~20.
+# 98.7 % mean (95 % t-interval 98.1-99.3 %), worst seed 95.5 % (seed 804), every seed at
+# 95.5-100 %: both targets (mean >= 95 %, every seed >= 90 %) are met.
+# Training: 3,205 env steps per run on average, 2.6 s per run on a machine at load ~5.
 name: fast-300
 seed: 0
 arm:
@@ -70,6 +76,7 @@ learning:
   success_bonus: 13.846029512344444
   replay_sweeps: 26
   success_credit: hold_start
+  greedy_confidence: 15.0
   terminal: absorb
 episodes:
   count: 300
