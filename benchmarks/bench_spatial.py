@@ -22,8 +22,11 @@ substeps/s:
   cost of one learning step at the experiment's own settings (its ``step_duration``), one
   copy and per copy of 64 stepped together;
 - the ratio of our vector env to Pusher-v5's sync vector env (target >= 3x);
-- where the time goes, in CPU time per call: ``mj_step`` of either model, ``mj_forward`` of
-  ours, the face's step of 5 substeps, its ``observe`` and its action conversion.
+- where the time goes, in CPU time per call: ``mj_step`` of either model (ours as the kernels
+  step it, and the whole scene), ``mj_forward`` of ours, the face's step of 5 substeps, its
+  ``observe`` and its action conversion; and the two vector envs' CPU time per env step in
+  alternating windows, with their ratio (CPU time: it holds on a loaded machine, where the
+  wall-clock figures do not).
 """
 
 from __future__ import annotations
@@ -92,19 +95,41 @@ def cpu_us(fn, calls: int = 2000, repeats: int = sustained.MIN_REPEATS) -> float
     return statistics.median(out)
 
 
-def physics_breakdown(cfg, pusher) -> None:
-    """CPU time of MuJoCo's calls on both models and of the face's step (5 substeps)."""
+def cpu_ratio(ours, theirs, windows: int = 40) -> tuple[float, float, float, float]:
+    """CPU time per env step of two vector envs' runs (``vector``), in alternating short
+    windows: (ours [us], theirs [us], the median of the per-window ratios theirs / ours, the
+    worst window's ratio); CPU time, so that it holds on a loaded machine."""
+    import statistics
+    import time
+
+    a, b = [], []
+    for _ in range(windows):
+        for run, out, n in ((ours, a, 10), (theirs, b, 5)):
+            t0 = time.process_time()
+            steps = run(n)
+            out.append((time.process_time() - t0) / steps * 1e6)
+    r = [y / x for x, y in zip(a, b, strict=True)]
+    return statistics.median(a), statistics.median(b), statistics.median(r), min(r)
+
+
+def physics_breakdown(cfg, pusher, ours_vec, pusher_vec, rng: np.random.Generator) -> None:
+    """CPU time of MuJoCo's calls on both models, of the face's step (5 substeps) and of the
+    two vector envs' steps."""
     import mujoco
 
     arm = SpatialArm(cfg, n_copies=1)
-    m, d = arm.model, arm.datas[0]
+    m, d = arm.models[0], arm.datas[0]  # the model the kernels step
+    whole, wd = arm.model, mujoco.MjData(arm.model)
     pm, pd = pusher.unwrapped.model, pusher.unwrapped.data
-    rng = np.random.default_rng(1)
-    arm.reset(0, arm.sample_start(rng))
+    rng1 = np.random.default_rng(1)
+    arm.reset(0, arm.sample_start(rng1))
+    wd.qpos[:] = d.qpos
     down = np.array([len(arm.directions) - 1])
     obs = np.zeros((1, arm.n_obs))
     print("  CPU time per call (median of 5 x 2000 calls, time.process_time):")
-    print(f"    mj_step, the Panda scene {cpu_us(lambda: mujoco.mj_step(m, d)):6.1f} us;  "
+    print(f"    mj_step, the Panda scene as stepped {cpu_us(lambda: mujoco.mj_step(m, d)):6.1f} us "
+          f"(the whole scene, robot geoms and implicitfast: "
+          f"{cpu_us(lambda: mujoco.mj_step(whole, wd)):.1f} us);  "
           f"mj_step, Pusher-v5's model {cpu_us(lambda: mujoco.mj_step(pm, pd)):6.1f} us;  "
           f"mj_forward, the Panda scene {cpu_us(lambda: mujoco.mj_forward(m, d)):6.1f} us")
     pusher.reset(seed=0)
@@ -117,6 +142,13 @@ def physics_breakdown(cfg, pusher) -> None:
           f"{cpu_us(lambda: arm.step(down), 500):6.1f} us;  observe "
           f"{cpu_us(lambda: arm.observe(obs)):5.1f} us;  forces_of "
           f"{cpu_us(lambda: arm.forces_of(down)):5.1f} us")
+    ours, theirs, ratio, worst = cpu_ratio(
+        vector(ours_vec, random_actions(ours_vec.single_action_space, (256, N_VEC), rng)),
+        vector(pusher_vec, random_actions(pusher_vec.single_action_space, (256, N_VEC), rng)))
+    print(f"    an env step of SpatialVectorEnv x{N_VEC} (threads=1, its autoresets "
+          f"included) {ours:6.1f} us of CPU per copy, of {PUSHER} make_vec sync x{N_VEC} "
+          f"{theirs:6.1f} us: ratio {ratio:.2f}x (worst of 40 alternating windows "
+          f"{worst:.2f}x)")
 
 
 def main() -> None:
@@ -185,7 +217,7 @@ def report(experiment: str, sec: float, rep: int, contention: sustained.Contenti
               f"{sustained.ratio_text(f[key], f['pusher_vec'])} (target >= 3x)")
     print(f"  ratio SpatialEnv / {PUSHER} (make): "
           f"{sustained.ratio_text(f['ours'], f['pusher'])}")
-    physics_breakdown(cfg, pusher)
+    physics_breakdown(cfg, pusher, ours_vec, pusher_vec, rng)
 
 
 if __name__ == "__main__":
