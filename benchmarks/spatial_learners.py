@@ -184,7 +184,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--table-seeds", default=None,
                     help="the table's (q_learning's) seeds, if not --seeds: it is cheap")
     ap.add_argument("--seed-major", action="store_true",
-                    help="train every learner's first seed, then every second seed, ...")
+                    help="the table's seeds first, then every other learner's first seed, "
+                    "then every second seed, ...")
     ap.add_argument("--episodes", type=int, default=1000)
     ap.add_argument("--env-steps", type=int, default=None,
                     help="the same budget in env steps for every learner (else --episodes)")
@@ -209,8 +210,9 @@ def main(argv: list[str] | None = None) -> int:
     # (the k-th seed of its learner, spec, seed): seed-major sorts on k, stably
     cells = [(k, spec, seed) for spec in args.learners.split(",")
              for k, seed in enumerate(seeds(spec))]
-    if args.seed_major:  # every learner's first seed before any learner's second
-        cells.sort(key=lambda cell: cell[0])
+    if args.seed_major:  # the cheap table's seeds, then every other learner's first seed,
+        # then every second seed, ...
+        cells.sort(key=lambda cell: 0 if learner(cell[1])[0] == "q_learning" else cell[0])
     rows = [measure(args.experiment, spec, seed, args) for _, spec, seed in cells]
     if args.note:
         print(args.note)
