@@ -8,15 +8,9 @@ import numpy as np
 import pytest
 
 from forcerl_cli import load_experiment
-from forcerl_cli.errors import ConfigError
 from forcerl_cli.rl.learning import AgentState, q_update, reference_train, train
 
 FAST_300 = Path(__file__).parent.parent / "experiments" / "fast-300.yaml"
-
-
-def test_a_negative_confidence_is_refused_with_the_key_and_what_is_allowed():
-    with pytest.raises(ConfigError, match=r"greedy_confidence.*-1.*>= 0"):
-        load_experiment({}, ["learning.greedy_confidence=-1"])
 
 
 def test_a_near_tie_goes_to_the_well_sampled_action_a_clear_win_does_not():
@@ -40,32 +34,26 @@ def test_a_near_tie_goes_to_the_well_sampled_action_a_clear_win_does_not():
 
 
 @pytest.mark.parametrize("replay", [0, 3])
-def test_compiled_training_matches_the_reference(replay):
-    overrides = ["seed=2", f"learning.replay_sweeps={replay}"]
-    cfg = load_experiment(FAST_300, [*overrides, "learning.greedy_confidence=3"])
-    ref, fast = AgentState.new(cfg), AgentState.new(cfg)
-    reference_train(cfg, ref, 12)
-    for _ in train(cfg, fast, 12):
+def test_training_is_unchanged_only_the_tested_table_differs(replay):
+    overrides = ["seed=2", "episodes.steps=8", f"learning.replay_sweeps={replay}"]
+    plain_cfg = load_experiment(FAST_300, overrides)
+    cfg = load_experiment(FAST_300, [*overrides, "learning.greedy_confidence=10"])
+    plain, agent, ref = AgentState.new(plain_cfg), AgentState.new(cfg), AgentState.new(cfg)
+    for _ in train(cfg, agent, 12):
         pass
-    np.testing.assert_allclose(fast.Q, ref.Q, rtol=1e-9, atol=1e-12)
-    np.testing.assert_array_equal(fast.visits, ref.visits)
-    np.testing.assert_array_equal(fast.guide, ref.guide)
-    assert fast.rng.bit_generator.state == ref.rng.bit_generator.state
-
-
-def test_training_is_unchanged_only_the_tested_table_differs():
-    overrides = ["seed=2", "learning.greedy_confidence=10"]
-    plain_cfg, cfg = load_experiment(FAST_300, ["seed=2"]), load_experiment(FAST_300, overrides)
-    plain, agent = AgentState.new(plain_cfg), AgentState.new(cfg)
+    reference_train(cfg, ref, 12)  # the compiled loop and its reference agree
+    np.testing.assert_allclose(agent.Q, ref.Q, rtol=1e-9, atol=1e-12)
+    assert (agent.guide == ref.guide).all() and (agent.visits == ref.visits).all()
+    assert agent.rng.bit_generator.state == ref.rng.bit_generator.state
+    for _ in train(cfg, agent, 28):
+        pass
     for _ in train(plain_cfg, plain, 40):
         pass
-    for _ in train(cfg, agent, 40):
-        pass
-    np.testing.assert_array_equal(agent.Q, plain.Q)  # explored and learned the same
-    np.testing.assert_array_equal(agent.visits, plain.visits)
+    # explored and learned as without the term
+    assert (agent.Q == plain.Q).all() and (agent.visits == plain.visits).all()
     assert agent.rng.bit_generator.state == plain.rng.bit_generator.state
     visited = agent.visits.sum(axis=1) > 0
     lcb = agent.Q - 10 / np.sqrt(np.maximum(1, agent.visits))
-    np.testing.assert_array_equal(agent.guide[visited], lcb[visited].argmax(axis=1))
-    np.testing.assert_array_equal(agent.guide[~visited], plain.guide[~visited])
+    assert (agent.guide[visited] == lcb[visited].argmax(axis=1)).all()
+    assert (agent.guide[~visited] == plain.guide[~visited]).all()
     assert (agent.guide != plain.guide).any()  # and it changed some greedy action

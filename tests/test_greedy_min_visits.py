@@ -15,9 +15,10 @@ FAST = preset_path("fast")
 FAST_300 = Path(__file__).parent.parent / "experiments" / "fast-300.yaml"
 
 
-def test_a_negative_count_is_refused_with_the_key_and_what_is_allowed():
-    with pytest.raises(ConfigError, match=r"greedy_min_visits.*-1.*>= 0"):
-        load_experiment({}, ["learning.greedy_min_visits=-1"])
+@pytest.mark.parametrize("key", ["greedy_min_visits", "greedy_confidence"])
+def test_a_negative_count_is_refused_with_the_key_and_what_is_allowed(key):
+    with pytest.raises(ConfigError, match=rf"{key}.*-1.*>= 0"):
+        load_experiment({}, [f"learning.{key}=-1"])
 
 
 def test_one_lucky_sample_does_not_beat_a_well_sampled_action():
