@@ -9,7 +9,7 @@ vector env ``num_envs`` copies in one compiled call per step.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
@@ -250,7 +250,7 @@ class CopyGroups:
         for i, (g, j) in enumerate(self.where):
             if g > 0:
                 self.arms[g].seed_noise(j, [cfg.seed, i])
-        self._pool = ThreadPoolExecutor(threads - 1) if threads > 1 else None
+        self._pool = ThreadPoolExecutor(threads) if threads > 1 else None
         self._reward = np.zeros(n)
         self._success = np.zeros(n, np.bool_)
         self._status = np.zeros(n, np.int64)
@@ -260,17 +260,23 @@ class CopyGroups:
         g, j = self.where[i]
         return self.arms[g], j
 
-    def step(self, act: np.ndarray, active: np.ndarray
+    def step(self, act: np.ndarray, active: np.ndarray, meanwhile: Callable[[], None]
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The learning step of every copy with ``active`` (the others left as they are):
-        (reward, success, status), each (n,), fresh arrays."""
+        (reward, success, status), each (n,), fresh arrays.  ``meanwhile`` runs on the
+        calling thread, before the step with one thread, while the groups step with more; it
+        may touch only the copies not active (the step reads none of theirs)."""
         b = self.bounds
         if self._pool is None:
+            meanwhile()
             out = [self.arms[0].step(act, active)]
         else:
-            rest = [self._pool.submit(arm.step, act[b[g]:b[g + 1]], active[b[g]:b[g + 1]])
-                    for g, arm in enumerate(self.arms) if g > 0]
-            out = [self.arms[0].step(act[:b[1]], active[:b[1]])] + [f.result() for f in rest]
+            runs = [self._pool.submit(arm.step, act[b[g]:b[g + 1]], active[b[g]:b[g + 1]])
+                    for g, arm in enumerate(self.arms)]
+            try:
+                meanwhile()
+            finally:
+                out = [f.result() for f in runs]
         for g, (r, s, st) in enumerate(out):
             self._reward[b[g]:b[g + 1]], self._success[b[g]:b[g + 1]] = r, s
             self._status[b[g]:b[g + 1]] = st
@@ -310,8 +316,10 @@ class SpatialVectorEnv(VectorEnv):
 
     ``threads`` (default 1) steps the copies in that many groups at once, one face each
     (``CopyGroups``): faster on idle CPUs, slower where another process holds one (each
-    step waits for its slowest thread); the result is the same bit for bit.  ``arm`` is the
-    first group's face (its ``directions``, ``obs_names``), ``groups`` all of them.
+    step waits for its slowest thread); the result is the same bit for bit.  With more than
+    one, the copies whose next episode begins are reset on the calling thread while the
+    groups step (the step leaves them out).  ``arm`` is the first group's face (its
+    ``directions``, ``obs_names``), ``groups`` all of them.
     """
 
     metadata: dict[str, Any] = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
@@ -378,10 +386,13 @@ class SpatialVectorEnv(VectorEnv):
         else:
             act = directions(actions, n, self._n_actions)
         resetting = np.flatnonzero(self._autoreset)
-        for i in resetting:  # their new episodes begin, unstepped by the shared step
-            arm, j = self.groups.arm_of(int(i))
-            arm.reset(j, arm.sample_start(self._rngs[i]))
-        reward, success, status = self.groups.step(act, ~self._autoreset)
+
+        def begin_episodes() -> None:  # of the copies the shared step leaves out
+            for i in resetting:
+                arm, j = self.groups.arm_of(int(i))
+                arm.reset(j, arm.sample_start(self._rngs[i]))
+
+        reward, success, status = self.groups.step(act, ~self._autoreset, begin_episodes)
         self.groups.observe(self._obs)
         self._t += 1
         self._t[resetting] = 0
