@@ -12,6 +12,9 @@ prints its success and outcome counts:
 - ``scripted``: towards a point 3 cm above the opening's centre (the direction nearest to
   it, never upwards once below that height) until the tool is within 6 mm of the opening's
   axis, then straight down; it knows where the opening is, which a learner must find out.
+  On the surface task (``panda-surface``): straight down until the tool rests on the plate
+  (its centre within 3 mm of the top plus the tool's radius), then the direction whose
+  push into the plate is nearest ``scene.target_force``, to the end.
 """
 
 from __future__ import annotations
@@ -45,6 +48,18 @@ def scripted(cfg, directions: np.ndarray, n_joints: int):
     return act
 
 
+def press_then_slide(cfg, directions: np.ndarray, n_joints: int):
+    sc = cfg.scene
+    down = len(directions) - 1
+    slide = int(np.argmin(np.abs(-directions[:, 2] * cfg.control.force - sc.target_force)))
+    contact_z = sc.plate_z + sc.tool_radius + 0.003
+    z = 2 * n_joints + SPO_TOOL + 2
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        return np.where(obs[:, z] <= contact_z, slide, down).astype(np.int64)
+    return act
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
     ap.add_argument("--experiment", default="panda")
@@ -57,7 +72,8 @@ def main() -> None:
     policies = {
         "random": lambda obs: rng.integers(0, n, len(obs)),
         "down": lambda obs: np.full(len(obs), n - 1, dtype=np.int64),
-        "scripted": scripted(cfg, arm.directions, arm.n_joints),
+        "scripted": (press_then_slide if cfg.scene.task == "surface" else scripted)(
+            cfg, arm.directions, arm.n_joints),
     }
     print(f"experiment {cfg.name}, overrides {' '.join(args.overrides) or 'none'}; "
           f"{cfg.evaluation.starts} starts from evaluation.seed {cfg.evaluation.seed}, "
@@ -65,8 +81,11 @@ def main() -> None:
     for name, act in policies.items():
         result = evaluate_spatial_policy(cfg, act)
         counts = Counter(r.outcome for r in result.starts)
+        times = [r.success_s for r in result.starts if r.success_s is not None]
+        when = (f"  after {np.median(times):.2f} s median, {max(times):.2f} s at worst"
+                if times else "")
         print(f"  {name:9s} success {result.success_rate:6.1%}  "
-              + ", ".join(f"{k} {v}" for k, v in sorted(counts.items())))
+              + ", ".join(f"{k} {v}" for k, v in sorted(counts.items())) + when)
 
 
 if __name__ == "__main__":
