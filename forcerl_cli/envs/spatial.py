@@ -160,8 +160,9 @@ class SpatialEnv(gym.Env):
     A float32 ``Box`` of ``arm.n_obs`` components, named by ``env.obs_names``
     (``layouts.SPATIAL_OBS``): joint angles q [rad] and velocities dq [rad/s], the tool's
     position [m] and velocity [m/s] (world frame), the wrist force/torque sensor [N, N m]
-    and the latch (1 once the tool is in the opening).  The bounds are the whole float32
-    range, but for the latch's [0, 1].
+    and the latch (1 once the tool is in the opening; on the surface task, 1 when the last
+    step's mean plate force lay in the band).  The bounds are the whole float32 range, but
+    for the latch's [0, 1].
 
     Reward and episode end
     ----------------------
