@@ -135,6 +135,29 @@ def test_explain_of_a_spatial_experiment_documents_its_own_keys_only():
     assert "\narm:" not in text and "\nwall:" not in text
 
 
+def test_an_override_the_learner_does_not_read_is_warned_not_dropped():
+    from dataclasses import fields
+
+    from clirun import invoke
+
+    from forcerl_cli.config import LearningParams
+    from forcerl_cli.config.spatial import SpatialLearningParams
+
+    res = invoke("validate", "fast", "learning.algorithm=ppo", "learning.greedy_confidence=3",
+                 "learning.gamma=0.5")
+    assert res.exit_code == 0
+    assert res.stderr.strip().splitlines() == [
+        "warning: override 'learning.greedy_confidence=3': learning.greedy_confidence is read "
+        "by the table (q_learning) only; learning.algorithm = 'ppo' ignores it"]
+    res = invoke("validate", "fast", "learning.observation=continuous")
+    assert "learning.observation is read by the SB3 learners only" in res.stderr
+    res = invoke("validate", "panda", "learning.algorithm=sac", "control.actions=continuous",
+                 "learning.tool_bin_width=0.1", "learning.success_bonus=2")
+    assert res.stderr.count("warning: ") == 1 and "learning.tool_bin_width" in res.stderr
+    for kind in (LearningParams, SpatialLearningParams):  # the sets name real keys
+        assert {f.name for f in fields(kind)} >= kind.TABLE_ONLY | kind.SB3_ONLY
+
+
 def test_config_built_in_python_is_checked():
     import dataclasses
 

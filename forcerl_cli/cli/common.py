@@ -112,9 +112,13 @@ def split_experiment_args(args: list[str] | None) -> tuple[str | None, list[str]
 
 def load_from_args(args: list[str] | None):  # -> ExperimentConfig
     from forcerl_cli.config import load_experiment
+    from forcerl_cli.config.loading import ignored_overrides
 
     path, overrides = split_experiment_args(args)
-    return load_experiment(path, overrides)
+    cfg = load_experiment(path, overrides)
+    for line in ignored_overrides(cfg, overrides):
+        typer.echo(f"warning: {line}", err=True)
+    return cfg
 
 
 def command_line() -> str:

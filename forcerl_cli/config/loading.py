@@ -176,6 +176,28 @@ def load_experiment(
                           ) from None
 
 
+def ignored_overrides(cfg: ExperimentConfig | SpatialConfig, overrides: Iterable[str]
+                      ) -> list[str]:
+    """One line per override that the experiment's learner does not read: a table-only
+    ``learning`` key with an SB3 algorithm, or an SB3-only one (the planar
+    ``learning.observation``) with the table, so that the CLI warns instead of dropping it
+    (an ``sb3`` section with the table is refused on load)."""
+    algorithm = cfg.learning.algorithm
+    table = algorithm == "q_learning"
+    kind = type(cfg.learning)
+    out = []
+    for text in overrides:
+        key = text.partition("=")[0].strip()
+        section, _, name = key.partition(".")
+        if not table and section == "learning" and name in kind.TABLE_ONLY:
+            out.append(f"override {text!r}: {key} is read by the table (q_learning) only; "
+                       f"learning.algorithm = {algorithm!r} ignores it")
+        elif table and section == "learning" and name in kind.SB3_ONLY:
+            out.append(f"override {text!r}: {key} is read by the SB3 learners only; "
+                       "learning.algorithm = 'q_learning' ignores it")
+    return out
+
+
 def _model_path_resolved(raw: dict[str, Any], base: Path | None) -> dict[str, Any]:
     """``raw`` with a relative ``scene.model`` file made absolute: taken from the experiment
     file's folder (``base``), else the working directory, so that a run folder's config.yaml

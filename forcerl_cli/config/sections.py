@@ -7,7 +7,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields
 from importlib.util import find_spec
-from typing import Any
+from typing import Any, ClassVar
 
 from forcerl_cli.config.fields import SECTION_NAMES, Factor, Section
 
@@ -141,6 +141,12 @@ class EpsilonSchedule:
 class LearningParams(EpsilonSchedule, Section):
     """Tabular Q-learning (``docs/model.md``, "Q-learning"), or a Stable-Baselines3 agent on
     the same task."""
+
+    # read by the table alone (an SB3 learner ignores them), and by SB3 alone
+    TABLE_ONLY: ClassVar[frozenset[str]] = frozenset({
+        "alpha", "learning_rate", "epsilon", "epsilon_decay", "epsilon_min", "replay_sweeps",
+        "greedy_min_visits", "greedy_confidence", "success_credit"})
+    SB3_ONLY: ClassVar[frozenset[str]] = frozenset({"observation"})
 
     algorithm: str = _f(
         "q_learning",

@@ -16,7 +16,7 @@ import json
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
-from typing import Any
+from typing import Any, ClassVar
 
 import yaml
 
@@ -169,11 +169,20 @@ class SpatialSimParams(Section):
 class SpatialLearningParams(EpsilonSchedule, Section):
     """The learner: a Q-table over 3-D tool-position bins, or an SB3 agent on the env."""
 
+    # read by the table alone (an SB3 learner ignores them), and by SB3 alone
+    TABLE_ONLY: ClassVar[frozenset[str]] = frozenset({
+        "tool_bin_width", "slide_bins", "alpha", "learning_rate", "epsilon", "epsilon_decay",
+        "epsilon_min"})
+    SB3_ONLY: ClassVar[frozenset[str]] = frozenset()
+
     algorithm: str = _f("q_learning", "q_learning (a table over tool-position bins and the "
                         "latch) or a Stable-Baselines3 algorithm on the env (dqn, ppo, a2c, sac, "
                         "td3; pip install -e '.[sb3]'); sac and td3 need control.actions "
                         "continuous, q_learning and dqn discrete", choices=ALGORITHMS)
     tool_bin_width: float = _f(0.02, "side of a cubic tool-position bin of the table [m]", POS)
+    slide_bins: int = _f(1, "surface task: the table's state also holds the distance slid so "
+                         "far, in this many equal bins over [0, scene.slide_distance]; 1 = not "
+                         "in the state (the plate task takes 1 only)", AT_LEAST_1)
     alpha: float = _f(0.1, "learning rate alpha, in (0, 1]", UNIT_OPEN_CLOSED)
     learning_rate: str = _f("mean", "constant (alpha), count (max(alpha, 1/n(s, a))) or mean "
                             "(1/n(s, a))", choices=("constant", "count", "mean"))
@@ -315,6 +324,8 @@ class SpatialConfig:
         m = self.to_mapping()
         key = {s: m[s] for s in SPATIAL_FINGERPRINT_SECTIONS}
         key["learning"] = {"tool_bin_width": m["learning"]["tool_bin_width"]}
+        if m["learning"]["slide_bins"] != 1:  # 1 keeps the fingerprints of earlier tables
+            key["learning"]["slide_bins"] = m["learning"]["slide_bins"]
         blob = json.dumps(key, sort_keys=True).encode()
         return hashlib.sha256(blob).hexdigest()[:16]
 
@@ -362,6 +373,9 @@ def spatial_problems(cfg: SpatialConfig) -> list[str]:
     if lr.epsilon_decay > 0 and lr.epsilon_min > lr.epsilon:
         out.append(f"learning.epsilon_min = {lr.epsilon_min!r}: must be <= learning.epsilon = "
                    f"{lr.epsilon!r}")
+    if sc.task == "plate" and lr.slide_bins != 1:
+        out.append(f"learning.slide_bins = {lr.slide_bins!r}: the plate task slides nothing; "
+                   "allowed: 1 (more with scene.task: surface)")
     if sc.task == "plate":
         reach = max(abs(sc.opening_u), abs(sc.opening_v)) + sc.opening_half
         if reach >= sc.plate_size / 2:
