@@ -1,7 +1,14 @@
 """The tabular Q-learner of a spatial experiment: a Q-table over 3-D tool-position bins.
 
 The state is the tool's bin in a 3-D grid and the latch (``rl.spatial_task.ToolGrid``:
-the grid is documented there).
+the grid is documented there); on the surface task with ``learning.slide_bins`` > 1 also
+the bin of the distance slid.  Training reads that distance from the arm's carry (the
+counter of the success test); the greedy policy (``table_policy``) sees observations only,
+so it counts the distance itself: the observed tool's displacement from the step before,
+summed while the observed latch (on this task: the last step's force was in band) is on, and
+0 while it is off, as the carry counts it (the carry sums the path of a step's substeps, this
+the straight line between its ends: they agree within a millimetre over a slide of the
+preset, ``tests/test_spatial_table.py``).
 
 Training runs ``N_COPIES`` copies of the arm (``sim.spatial.SpatialArm``) stepped together
 in one compiled call per learning step.  Each copy runs its own episode; a copy whose
@@ -54,7 +61,7 @@ from forcerl_cli.io.storage import CONFIG_FILE, EPISODES_FILE, QTABLE_FILE, atom
 from forcerl_cli.learners.base import Chunk, EpisodeFilter, episode_rows
 from forcerl_cli.learners.qtable import resume_config, saved_generator
 from forcerl_cli.rl.spatial_task import ToolGrid, q_update, table_shape
-from forcerl_cli.sim.layouts import OK
+from forcerl_cli.sim.layouts import OK, SC_SLID
 
 FORMAT = "spatial-table-1"
 N_COPIES = 16
@@ -160,9 +167,8 @@ class SpatialTableLearner:
 
     def greedy_act(self) -> Callable[[np.ndarray], np.ndarray]:
         """The greedy policy: observations (n, n_obs) -> the guide's direction indices."""
-        pos, latch = obs_columns(self.arm) if self.arm is not None else self._columns()
-        guide, grid = self.guide.copy(), self.grid
-        return lambda obs: guide[grid.index(obs[:, pos], obs[:, latch])]
+        cols = obs_columns(self.arm) if self.arm is not None else self._columns()
+        return table_policy(self.guide.copy(), self.grid, cols)
 
     def _columns(self) -> tuple[list[int], int]:
         from forcerl_cli.sim.spatial import SpatialArm
@@ -193,7 +199,8 @@ class SpatialTableLearner:
         assert obs is not None
         self.arm.observe(obs)
         pos, latch = self._cols
-        return self.grid.index(obs[:, pos], obs[:, latch])
+        slid = self.arm.C[:, SC_SLID] if self.grid.slide_bins > 1 else None
+        return self.grid.index(obs[:, pos], obs[:, latch], slid)
 
     def _step(self) -> None:
         """One learning step of every copy (module docstring: the order of draws and
@@ -331,13 +338,38 @@ def obs_columns(arm: Any) -> tuple[list[int], int]:
     return pos, names.index("latch")
 
 
+def table_policy(guide: np.ndarray, grid: ToolGrid,
+                 cols: tuple[list[int], int]) -> Callable[[np.ndarray], np.ndarray]:
+    """The greedy policy of a table's ``guide``: observations (n, n_obs) -> direction
+    indices; with slide bins it counts the distance slid from the observations it is given,
+    one call per step of the same n copies (module docstring), and starts the count again
+    where the latch is off (as at every start on the surface task) or n changes."""
+    pos, latch = cols
+    if grid.slide_bins == 1:
+        return lambda obs: guide[grid.index(obs[:, pos], obs[:, latch])]
+    last: list[np.ndarray] = []  # the previous call's tool positions (n, 3), distances (n,)
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        x, on = obs[:, pos], obs[:, latch] > 0.5
+        if not last or last[0].shape != x.shape:
+            last[:] = [x, np.zeros(len(x))]
+        slid = np.where(on, last[1] + np.linalg.norm(x - last[0], axis=1), 0.0)
+        last[:] = [x, slid]
+        return guide[grid.index(x, on, slid)]
+
+    return act
+
+
 def _check_trained_under(path: Path, data: dict[str, Any], cfg: SpatialConfig) -> None:
     saved = checks.parse_json(path, str(data["resume_config"]))
     if not isinstance(saved, dict):
         raise CheckpointError(f"{path}: resume_config is not a mapping")
     now = json.loads(json.dumps(resume_config(cfg)))
+    default = json.loads(json.dumps(resume_config(SpatialConfig())))
     changed = sorted(k for k in set(saved) | set(now) if saved.get(k) != now.get(k)
-                     and k.split(".")[0] != SB3_SECTION)  # the table never reads sb3
+                     and k.split(".")[0] != SB3_SECTION  # the table never reads sb3
+                     # a key of a later forcerl at its default: what the run was trained under
+                     and not (k not in saved and k in default and now.get(k) == default[k]))
     shown = ", ".join(changed[:8]) + (" ..." if len(changed) > 8 else "")
     found, want = str(data["config_fingerprint"]), cfg.fingerprint()
     if found != want:

@@ -2,14 +2,16 @@
 (``ToolGrid``), and its update rule (``q_update``), for ``learners.spatial_table`` and the
 memory estimate (``io.resources``).
 
-The state is the tool's bin in a grid of cubes of side ``learning.tool_bin_width`` and the
-latch (2).  The grid covers the box around the scene's start box and the plate (its tilt,
-the recess below it and the ranges of the pose perturbations included; for the surface
-task the slide beyond the plate's edge), widened by ``GRID_MARGIN_BINS`` bins and the tool
-radius on every side; a tool outside it falls in the nearest edge bin.  Its lower corner
-is moved by ``U w`` per axis, ``U ~ U(0, 1)`` from a generator seeded by ``seed`` alone (not
-the training stream), as the planar tool-position grid is, so the bin lines fall at a
-random place relative to the plate and its opening.
+The state is the tool's bin in a grid of cubes of side ``learning.tool_bin_width``, on the
+surface task with ``learning.slide_bins`` k > 1 the bin of the distance slid so far (k equal
+bins over [0, ``scene.slide_distance``]: the carry's counter the success test uses, whose
+reaching the end is success), and the latch (2).  The grid covers the box around the
+scene's start box and the plate (its tilt, the recess below it and the ranges of the pose
+perturbations included; for the surface task the slide beyond the plate's edge), widened by
+``GRID_MARGIN_BINS`` bins and the tool radius on every side; a tool outside it falls in the
+nearest edge bin.  Its lower corner is moved by ``U w`` per axis, ``U ~ U(0, 1)`` from a
+generator seeded by ``seed`` alone (not the training stream), as the planar tool-position
+grid is, so the bin lines fall at a random place relative to the plate and its opening.
 """
 
 from __future__ import annotations
@@ -27,12 +29,16 @@ GRID_SEED_TAG = 0x7003
 
 @dataclass(frozen=True)
 class ToolGrid:
-    """The table's tool-position bins (module docstring): ``index`` of a tool position and
-    latch is ``((ix * ny + iy) * nz + iz) * 2 + latch``."""
+    """The table's tool-position bins (module docstring): ``index`` of a tool position, the
+    distance slid and the latch is ``(((ix * ny + iy) * nz + iz) * k + islide) * 2 + latch``
+    (k = ``slide_bins``; with k = 1 the slide drops out)."""
 
     origin: tuple[float, float, float]
     width: float
     shape: tuple[int, int, int]
+    slide_bins: int = 1
+    slide_width: float = 1.0
+    """the width [m] of a slide bin: scene.slide_distance / slide_bins"""
 
     @classmethod
     def of(cls, cfg: SpatialConfig) -> ToolGrid:
@@ -41,19 +47,27 @@ class ToolGrid:
         u = np.random.Generator(np.random.PCG64([cfg.seed, GRID_SEED_TAG])).random(3)
         origin = lo - u * w
         shape = np.ceil((hi - origin) / w).astype(np.int64)
-        return cls(tuple(float(v) for v in origin), w, tuple(int(v) for v in shape))
+        k = cfg.learning.slide_bins
+        return cls(tuple(float(v) for v in origin), w, tuple(int(v) for v in shape), k,
+                   cfg.scene.slide_distance / k)
 
     @property
     def n_states(self) -> int:
         nx, ny, nz = self.shape
-        return nx * ny * nz * 2
+        return nx * ny * nz * self.slide_bins * 2
 
-    def index(self, pos: np.ndarray, latch: np.ndarray) -> np.ndarray:
-        """State indices of tool positions ``pos`` (n, 3) [m] and latches (n,)."""
+    def index(self, pos: np.ndarray, latch: np.ndarray,
+              slid: np.ndarray | None = None) -> np.ndarray:
+        """State indices of tool positions ``pos`` (n, 3) [m], latches (n,) and distances
+        slid (n,) [m] (read with ``slide_bins`` > 1 only; beyond the last bin: the last)."""
         cell = np.floor((pos - np.asarray(self.origin)) / self.width)
         cell = np.clip(cell, 0, np.asarray(self.shape) - 1).astype(np.int64)
         _, ny, nz = self.shape
         flat = (cell[:, 0] * ny + cell[:, 1]) * nz + cell[:, 2]
+        if self.slide_bins > 1:
+            assert slid is not None, "slide_bins > 1: the distance slid is part of the state"
+            k = np.floor(np.asarray(slid, np.float64) / self.slide_width)
+            flat = flat * self.slide_bins + np.clip(k, 0, self.slide_bins - 1).astype(np.int64)
         return flat * 2 + (np.asarray(latch) > 0.5).astype(np.int64)
 
 
@@ -81,8 +95,10 @@ def grid_box(cfg: SpatialConfig) -> tuple[np.ndarray, np.ndarray]:
 
 
 def table_shape(cfg: SpatialConfig) -> tuple[int, ...]:
-    """(nx, ny, nz, latch 2, n_actions)."""
-    return (*ToolGrid.of(cfg).shape, 2, cfg.control.n_actions)
+    """(nx, ny, nz, latch 2, n_actions), with ``learning.slide_bins`` k > 1 (nx, ny, nz, k,
+    latch 2, n_actions)."""
+    k = cfg.learning.slide_bins
+    return (*ToolGrid.of(cfg).shape, *((k,) if k > 1 else ()), 2, cfg.control.n_actions)
 
 
 def q_update(cfg: SpatialConfig, Q: np.ndarray, visits: np.ndarray, guide: np.ndarray,

@@ -58,8 +58,7 @@ def load_spatial_greedy(run_dir: Path, trust_pickles: bool = False) -> SpatialGr
     guide, grid = learner.guide.copy(), learner.grid
 
     def table_act(arm: Any) -> Act:
-        pos, latch = spatial_table.obs_columns(arm)
-        return lambda obs: guide[grid.index(obs[:, pos], obs[:, latch])]
+        return spatial_table.table_policy(guide, grid, spatial_table.obs_columns(arm))
 
     return SpatialGreedy(cfg, "table", run_dir, table_act)
 
