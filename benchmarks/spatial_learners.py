@@ -47,11 +47,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
 from typing import Any
 
+ROOT = Path(__file__).resolve().parent.parent
+"""the checkout this script belongs to: its forcerl_cli runs, in this process and the CLI's"""
 THRESHOLDS = (0.5, 0.8, 0.95)
 DEFAULT_ACTIONS = {"q_learning": "discrete", "dqn": "discrete", "ppo": "discrete",
                    "a2c": "discrete", "sac": "continuous", "td3": "continuous"}
@@ -60,7 +63,9 @@ DEFAULT_ACTIONS = {"q_learning": "discrete", "dqn": "discrete", "ppo": "discrete
 def forcerl(*args: Any) -> dict[str, Any]:
     """Run the CLI with ``--json``; its summary, or exit with its error line."""
     cmd = [sys.executable, "-m", "forcerl_cli", *map(str, args), "--json"]
-    res = subprocess.run(cmd, capture_output=True, text=True)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(
+        [str(ROOT), *filter(None, [os.environ.get("PYTHONPATH")])])}
+    res = subprocess.run(cmd, capture_output=True, text=True, env=env)
     if res.returncode != 0:
         sys.exit(f"{' '.join(cmd)}: {res.stderr.strip().splitlines()[-1:]}")
     return json.loads(res.stdout)
@@ -199,6 +204,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--note", default="", help="printed first, e.g. 'machine shared'")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args(argv)
+    sys.path.insert(0, str(ROOT))  # this checkout's forcerl_cli, as the CLI runs get
     if args.env_steps is not None and args.env_steps < 1:
         ap.error(f"--env-steps {args.env_steps}: must be >= 1")
     if args.eval_every is None and args.env_steps is None:
