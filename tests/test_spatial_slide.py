@@ -32,8 +32,10 @@ def test_slide_bins_enter_the_surface_state_and_leave_the_plate_state_alone():
     surface = load_experiment("panda-surface", ["learning.slide_bins=4"])
     g4 = ToolGrid.of(surface)
     assert table_shape(surface) == (*g4.shape, 4, 2, surface.control.n_actions)
-    assert g4.n_states == ToolGrid.of(load_experiment("panda-surface")).n_states * 4
-    assert surface.fingerprint() != load_experiment("panda-surface").fingerprint()
+    without = load_experiment("panda-surface", ["learning.slide_bins=1"])
+    assert g4.n_states == ToolGrid.of(without).n_states * 4
+    assert table_shape(without) == (*g4.shape, 2, surface.control.n_actions)
+    assert surface.fingerprint() != without.fingerprint()
     one = np.array([[0.55, 0.0, 0.0]] * 5)
     s = g4.index(one, np.ones(5), np.array([0.0, 0.024, 0.026, 0.09, 0.2]))  # 2.5 cm bins
     assert np.array_equal(s - s[0], [0, 0, 2, 6, 6])
