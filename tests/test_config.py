@@ -175,3 +175,15 @@ def test_config_built_in_python_is_checked():
     with pytest.raises(ConfigError, match="seed = -1"):
         dataclasses.replace(cfg, seed=-1)
     assert WallParams(stiffness=20000).stiffness == 20000.0  # an int for a float is fine
+
+
+def test_evaluation_during_training_turns_off_with_minus_one_on_either_kind():
+    from forcerl_cli.config import EvaluationParams
+    from forcerl_cli.config.spatial import SpatialEvaluationParams
+    from forcerl_cli.evaluation.during_training import eval_interval
+
+    for kind in (EvaluationParams, SpatialEvaluationParams):
+        kind(eval_every=-1)
+        with pytest.raises(ConfigError, match=r"eval_every = -2: must be >= 1, 0 \(auto\)"):
+            kind(eval_every=-2)
+    assert eval_interval(load_experiment("panda", ["evaluation.eval_every=-1"])) is None

@@ -220,8 +220,10 @@ class SpatialEvaluationParams(Section):
     duration: float = _f(3.0, "horizon of one test episode [s]", POS)
     starts: int = _f(100, "random starts per evaluation", AT_LEAST_1)
     seed: int = _f(20261221, "seed of the evaluation starts (the same for every policy)")
-    eval_every: int = _f(0, "evaluate the greedy policy every this many training episodes; 0 = "
-                         "only at the end", (lambda v: v >= 0, "must be >= 0"))
+    eval_every: int = _f(0, "greedy evaluation during training every this many episodes, "
+                         "written to evaluations.csv; 0 = auto (10 evaluations per run; for the "
+                         "table fewer, as many as cost <= 10 % of its training loop), -1 = off",
+                         (lambda v: v >= -1, "must be >= 1, 0 (auto) or -1 (off)"))
     eval_starts: int = _f(20, "starts per evaluation during training", AT_LEAST_1)
 
 
