@@ -2,15 +2,19 @@
 MuJoCo arm), at equal physics substeps per env step, all measured in the same run.
 
     python benchmarks/bench_spatial.py [--seconds 1] [--repeats 5] [--contention]
-                                       [--experiment panda]
+                                       [--experiment panda] [--episode-steps N]
 
 Pusher-v5 steps MuJoCo 5 times per env step (frame_skip 5); for the comparison the spatial
 experiment's ``simulation.step_duration`` is set to 5 x ``simulation.dt`` (5 substeps per env
-step, instead of the preset's own).  Every figure is sustained (``sustained.py``): the median
-of ``--repeats`` windows of ``--seconds`` each, the contenders in turn, with the 1-minute
-load average over its windows beside it; the ratios are medians of the per-repeat ratios,
-with the worst repeat.  ``--contention`` runs it all while a busy process holds one CPU.
-Random actions everywhere (drawn once, before timing).  Prints, in env-steps/s and
+step, instead of the preset's own), and its ``episodes.steps`` so that an episode lasts as
+long in simulated time as the experiment's own (``panda``: 40 steps of 50 ms = 200 of 10
+ms), so copies restart as often per simulated second as in training; ``--episode-steps N``
+sets another length (e.g. 40: five times the restarts, each an IK solve).  Every figure is
+sustained (``sustained.py``): the median of ``--repeats`` windows of ``--seconds`` each,
+the contenders in turn, with the 1-minute load average over its windows beside it; the
+ratios are medians of the per-repeat ratios, with the worst repeat.  ``--contention`` runs
+it all while a busy process holds one CPU.  Random actions everywhere (drawn once, before
+timing).  Prints, in env-steps/s and
 substeps/s:
 
 - Pusher-v5 single (``gymnasium.make``) and ``make_vec(..., vectorization_mode="sync")`` x64:
@@ -155,16 +159,23 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sustained.add_arguments(ap)
     ap.add_argument("--experiment", default="panda")
+    ap.add_argument("--episode-steps", type=int, default=None, metavar="N",
+                    help="env steps per episode of the spatial envs (default: the experiment's "
+                    "episode duration in steps of 5 substeps)")
     args = ap.parse_args()
     sustained.check_arguments(ap, args)
     with sustained.Contention(args.contention) as contention:
-        report(args.experiment, args.seconds, args.repeats, contention)
+        report(args.experiment, args.seconds, args.repeats, contention, args.episode_steps)
 
 
-def report(experiment: str, sec: float, rep: int, contention: sustained.Contention) -> None:
+def report(experiment: str, sec: float, rep: int, contention: sustained.Contention,
+           episode_steps: int | None = None) -> None:
     own = load_experiment(experiment)
     dt = own.simulation.dt
-    five = [f"simulation.step_duration={PUSHER_SUBSTEPS * dt!r}"]
+    if episode_steps is None:  # the experiment's episode duration
+        episode_steps = own.episodes.steps * own.simulation.substeps // PUSHER_SUBSTEPS
+    five = [f"simulation.step_duration={PUSHER_SUBSTEPS * dt!r}",
+            f"episodes.steps={episode_steps}"]
     cfg = load_experiment(experiment, five)
     rng = np.random.default_rng(0)
     ours = gym.make(PLATE_ENV_ID, cfg=cfg)
@@ -189,7 +200,8 @@ def report(experiment: str, sec: float, rep: int, contention: sustained.Contenti
     us = 1e6
     print(f"spatial speed, experiment {own.name} (model {own.scene.model}, dt {dt * 1e3:g} ms) "
           f"against {PUSHER} (frame_skip {PUSHER_SUBSTEPS}, dt 10 ms), "
-          f"{PUSHER_SUBSTEPS} substeps per env step for both; median of {rep} windows of "
+          f"{PUSHER_SUBSTEPS} substeps per env step for both, our episodes {episode_steps} "
+          f"steps (Pusher-v5's 100); median of {rep} windows of "
           f"{sec:g} s, {contention.text()}, {len(os.sched_getaffinity(0))} CPUs:")
     print(f"  {'contender':44s} {'env-steps/s':>12s} {'substeps/s':>12s}  (worst; load)")
 
