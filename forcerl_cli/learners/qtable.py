@@ -76,14 +76,16 @@ def resume_config(cfg: ExperimentConfig) -> dict[str, Any]:
             if k not in RESUME_FREE and k.split(".")[0] not in RESUME_FREE}
 
 
-def changed_keys(saved: dict[str, Any], cfg: ExperimentConfig) -> list[str]:
-    """Keys whose value in ``cfg`` differs from the checkpoint's ``saved`` mapping.
+def changed_keys(saved: dict[str, Any], cfg: Any) -> list[str]:
+    """Keys whose value in ``cfg`` (an experiment of either kind) differs from the
+    checkpoint's ``saved`` mapping (parsed from JSON, so ``cfg``'s values are compared as
+    JSON gives them back: a tuple as a list).
 
     A key the checkpoint does not hold came with a later forcerl; at its default it means
     what the run was trained under (every new key's default keeps the old behaviour), so
     it is no change."""
-    now = resume_config(cfg)
-    default = resume_config(ExperimentConfig())
+    now = json.loads(json.dumps(resume_config(cfg)))
+    default = json.loads(json.dumps(resume_config(type(cfg)())))
     return sorted(k for k in set(saved) | set(now) if saved.get(k) != now.get(k)
                   and not (k not in saved and k in default and now.get(k) == default[k]))
 

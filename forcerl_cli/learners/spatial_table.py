@@ -59,15 +59,15 @@ from forcerl_cli.evaluation.during_training import next_eval
 from forcerl_cli.io import checks
 from forcerl_cli.io.storage import CONFIG_FILE, EPISODES_FILE, QTABLE_FILE, atomic_open
 from forcerl_cli.learners.base import Chunk, EpisodeFilter, episode_rows
-from forcerl_cli.learners.qtable import resume_config, saved_generator
+from forcerl_cli.learners.qtable import changed_keys, resume_config, saved_generator
 from forcerl_cli.rl.spatial_task import ToolGrid, q_update, table_shape
 from forcerl_cli.sim.layouts import OK, SC_SLID
 
 FORMAT = "spatial-table-1"
 N_COPIES = 16
+"""copies of the arm stepped together (throughput per compiled call)"""
 NOISE_TAG = 0x5EC
 """episode k's sensor noise (a copy's) comes from the stream [seed, NOISE_TAG, k]"""
-"""copies of the arm stepped together (throughput per compiled call)"""
 CHUNK_SECONDS = 0.5
 """a chunk of episode rows goes to the training loop at least this often (signals, sinks)"""
 
@@ -364,12 +364,8 @@ def _check_trained_under(path: Path, data: dict[str, Any], cfg: SpatialConfig) -
     saved = checks.parse_json(path, str(data["resume_config"]))
     if not isinstance(saved, dict):
         raise CheckpointError(f"{path}: resume_config is not a mapping")
-    now = json.loads(json.dumps(resume_config(cfg)))
-    default = json.loads(json.dumps(resume_config(SpatialConfig())))
-    changed = sorted(k for k in set(saved) | set(now) if saved.get(k) != now.get(k)
-                     and k.split(".")[0] != SB3_SECTION  # the table never reads sb3
-                     # a key of a later forcerl at its default: what the run was trained under
-                     and not (k not in saved and k in default and now.get(k) == default[k]))
+    changed = [k for k in changed_keys(saved, cfg)
+               if k.split(".")[0] != SB3_SECTION]  # the table never reads sb3
     shown = ", ".join(changed[:8]) + (" ..." if len(changed) > 8 else "")
     found, want = str(data["config_fingerprint"]), cfg.fingerprint()
     if found != want:
