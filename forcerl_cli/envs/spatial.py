@@ -237,7 +237,9 @@ class SpatialEnv(gym.Env):
 
 class CopyGroups:
     """``n`` copies of the arm as ``threads`` faces (``SpatialArm``) of consecutive copies,
-    stepped at once on ``threads`` threads (a face's compiled step releases the GIL); with
+    stepped at once on ``threads`` threads (a face's compiled step releases the GIL): the
+    calling thread computes every group's forces, hands groups 1.. to a pool of ``threads`` -
+    1 workers and steps group 0 itself, so that no worker waits for the GIL to begin; with
     one thread, one face steps every copy in one compiled call.  The copies are independent,
     so the grouping changes nothing but the speed (tested bit for bit).  Copy i's default
     sensor-noise stream is the face's ``[cfg.seed, i]`` whatever its group."""
@@ -251,7 +253,7 @@ class CopyGroups:
         for i, (g, j) in enumerate(self.where):
             if g > 0:
                 self.arms[g].seed_noise(j, [cfg.seed, i])
-        self._pool = ThreadPoolExecutor(threads) if threads > 1 else None
+        self._pool = ThreadPoolExecutor(threads - 1) if threads > 1 else None
         self._reward = np.zeros(n)
         self._success = np.zeros(n, np.bool_)
         self._status = np.zeros(n, np.int64)
@@ -265,19 +267,22 @@ class CopyGroups:
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The learning step of every copy with ``active`` (the others left as they are):
         (reward, success, status), each (n,), fresh arrays.  ``meanwhile`` runs on the
-        calling thread, before the step with one thread, while the groups step with more; it
-        may touch only the copies not active (the step reads none of theirs)."""
+        calling thread, before the step with one thread, after group 0's step and while the
+        others step with more; it may touch only the copies not active (the step reads none
+        of theirs)."""
         b = self.bounds
         if self._pool is None:
             meanwhile()
             out = [self.arms[0].step(act, active)]
-        else:
-            runs = [self._pool.submit(arm.step, act[b[g]:b[g + 1]], active[b[g]:b[g + 1]])
-                    for g, arm in enumerate(self.arms)]
+        else:  # group 0 on the calling thread, then ``meanwhile``, the others on the pool's
+            forces = [arm.forces_of(act[b[g]:b[g + 1]]) for g, arm in enumerate(self.arms)]
+            runs = [self._pool.submit(arm.step_forces, forces[g], active[b[g]:b[g + 1]])
+                    for g, arm in enumerate(self.arms) if g > 0]
             try:
+                out = [self.arms[0].step_forces(forces[0], active[:b[1]])]
                 meanwhile()
             finally:
-                out = [f.result() for f in runs]
+                out += [f.result() for f in runs]
         for g, (r, s, st) in enumerate(out):
             self._reward[b[g]:b[g + 1]], self._success[b[g]:b[g + 1]] = r, s
             self._status[b[g]:b[g + 1]] = st
@@ -318,9 +323,9 @@ class SpatialVectorEnv(VectorEnv):
     ``threads`` (default 1) steps the copies in that many groups at once, one face each
     (``CopyGroups``): faster on idle CPUs, slower where another process holds one (each
     step waits for its slowest thread); the result is the same bit for bit.  With more than
-    one, the copies whose next episode begins are reset on the calling thread while the
-    groups step (the step leaves them out).  ``arm`` is the first group's face (its
-    ``directions``, ``obs_names``), ``groups`` all of them.
+    one, the copies whose next episode begins are reset on the calling thread once its own
+    group has stepped, while the others still step (the step leaves them out).  ``arm`` is
+    the first group's face (its ``directions``, ``obs_names``), ``groups`` all of them.
     """
 
     metadata: dict[str, Any] = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}

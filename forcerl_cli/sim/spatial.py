@@ -332,11 +332,17 @@ class SpatialArm:
         int, ``layouts.OK`` or ``BLOWN_UP``).  The arrays are reused by the next call.
         ``active`` (n,) bool: only those copies step; the others keep their state and carry
         (reward 0, no success, status OK), and their actions are not read."""
+        return self.step_forces(self.forces_of(actions), active)
+
+    def step_forces(self, forces: np.ndarray, active: np.ndarray | None = None
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``step`` under tool forces (n, 3) [N] that ``forces_of`` gave: one compiled call,
+        which releases the GIL (``envs.spatial.CopyGroups`` steps faces on threads with it)."""
         if active is None:
             active = self._every
         elif active.dtype != np.bool_ or active.shape != (self.n,):
             raise ValueError(f"active: {active.dtype} {active.shape}, expected ({self.n},) bool")
-        self._forces[:] = self.forces_of(actions)
+        self._forces[:] = forces
         sk.batch_step(self.P, self.C, self._forces, self.A, self.info.dofs, self.info.qadr,
                       self.info.home, active, self._reward, self._success, self._status)
         return self._reward, self._success, self._status
