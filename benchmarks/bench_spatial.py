@@ -20,8 +20,8 @@ substeps/s:
 - Pusher-v5 single (``gymnasium.make``) and ``make_vec(..., vectorization_mode="sync")`` x64:
   the anchor;
 - ``SpatialEnv`` single (``gymnasium.make``) and ``SpatialVectorEnv`` x64 (``make_vec``'s
-  vector entry point; ``threads=1``, one compiled call per step, and ``threads=2``, two
-  groups of 32 copies stepped at once), 5 substeps per step;
+  vector entry point; ``threads=1``, one compiled call per step, and ``threads=2``, the
+  calling thread and a worker claiming copies one at a time), 5 substeps per step;
 - the face alone (``SpatialArm.step``, one copy, on the calling thread): substeps/s, and the
   cost of one learning step at the experiment's own settings (its ``step_duration``), one
   copy and per copy of 64 stepped together;

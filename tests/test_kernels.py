@@ -8,7 +8,7 @@ import pytest
 from forcerl_cli import load_experiment
 from forcerl_cli.rl.learning import AgentState, reference_train, train
 from forcerl_cli.rl.task import state_index
-from forcerl_cli.sim import kernels
+from forcerl_cli.sim import kernels, sharing
 from forcerl_cli.sim import layouts as lay
 from forcerl_cli.sim.actions import action_force
 from forcerl_cli.sim.model import inverse_kinematics
@@ -140,37 +140,52 @@ def test_rollout_always_plus_x_from_thesis_start_succeeds():
     assert rec[success_at, lay.R_X] > cfg.wall.x2
 
 
-def test_parallel_vector_step_equals_serial_bit_for_bit():
-    """The threaded vector kernel gives the serial one's states, events and flags exactly,
-    with copies of different physics, some resetting, and a bad action rejected alike."""
+def test_shared_vector_step_equals_serial_bit_for_bit():
+    """The vector step shared among threads (a worker claiming chunks beside the calling
+    thread, ``sim.sharing``) gives the serial kernel's states, events and flags exactly, with
+    copies of different physics, some resetting, and a bad action rejected alike; its worker
+    stops when told."""
     variants = [[], ["wall.side_walls=true", "perturbation.wall_tilt=7",
                      "perturbation.wall_friction=0.2"],
                 ["perturbation.delay=20", "simulation.integrator=rk4"]]
     n = 12
     P = np.array([kernels.pack(load_experiment({}, variants[i % 3])) for i in range(n)])
     rng = np.random.default_rng(5)
-    st = np.zeros((n, lay.N_STATE))
+    st0 = np.zeros((n, lay.N_STATE))
     for i in range(n):
-        kernels.sample_start(P[i], rng, st[i])
+        kernels.sample_start(P[i], rng, st0[i])
     runs = []
-    for kernel in (kernels.env_vector_step, kernels.env_vector_step_parallel):
-        s, t = st.copy(), np.zeros(n, np.int64)
+    for shared in (False, True):
+        s, t = st0.copy(), np.zeros(n, np.int64)
         ev, obs = np.zeros((n, lay.N_EV)), np.zeros((n, lay.N_OBS))
+        a, resetting = np.zeros(n, np.int64), np.zeros(n, np.bool_)
+        r, te, tr = np.empty(n), np.empty(n, np.bool_), np.empty(n, np.bool_)
         act_rng = np.random.default_rng(9)
+        workers = None
         out = []
-        for k in range(30):
-            a = act_rng.integers(0, 37, n)
-            resetting = act_rng.random(n) < 0.1
-            r, te, tr = np.empty(n), np.empty(n, np.bool_), np.empty(n, np.bool_)
-            bad = kernel(P, s, a, resetting, 100, t, 25, 10.0, k % 2 == 0, ev, obs, r, te, tr)
-            out.append((bad, s.copy(), t.copy(), ev.copy(), obs.copy(), r, te, tr))
-        a[3], resetting[3] = 37, False
-        out.append(kernel(P, s, a, resetting, 100, t, 25, 10.0, True, ev, obs, r, te, tr))
+        for k in range(31):
+            a[:] = act_rng.integers(0, 37, n)
+            resetting[:] = act_rng.random(n) < 0.1
+            if k == 30:
+                a[3], resetting[3] = 37, False
+            args = (P, s, a, resetting, 100, t, 25, 10.0, k % 2 == 0, ev, obs, r, te, tr)
+            if not shared:
+                bad = kernels.env_vector_step(*args)
+            else:
+                if workers is None:
+                    workers = sharing.Workers(2, n, kernels.env_vector_serve, args)
+                bad = kernels.env_vector_step_shared(*args, workers.ctl, workers.next_tag())
+            out.append((bad, s.copy(), t.copy(), ev.copy(), obs.copy(), r.copy(), te.copy(),
+                        tr.copy()))
+        if workers is not None:
+            thread = workers._threads[0]
+            workers.close()
+            assert not thread.is_alive()
         runs.append(out)
     serial, parallel = runs
-    assert serial[-1] == parallel[-1] == 3
-    for a_step, b_step in zip(serial[:-1], parallel[:-1], strict=True):
-        assert a_step[0] == b_step[0] == -1
+    assert serial[-1][0] == parallel[-1][0] == 3
+    for a_step, b_step in zip(serial, parallel, strict=True):
+        assert a_step[0] == b_step[0]
         for x, y in zip(a_step[1:], b_step[1:], strict=True):
             np.testing.assert_array_equal(x, y)
 

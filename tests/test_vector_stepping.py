@@ -278,7 +278,8 @@ def test_starts_from_bulk_draws_give_up_after_their_tries():
 
 
 SOME_THREADS = """
-import numba, numpy as np
+import threading
+import numpy as np
 from forcerl_cli.envs import WallPushVectorEnv
 out = []
 for threads in (1, 2):
@@ -288,15 +289,16 @@ for threads in (1, 2):
     steps = [vec.step(rng.integers(0, 37, 9))[:4] for _ in range(20)]
     out.append(np.concatenate([np.concatenate([np.ravel(x) for x in s]) for s in steps]))
     assert vec.stepping_threads == threads
-assert numba.get_num_threads() == 3, numba.get_num_threads()  # restored after every step
+    vec.close()
 assert np.array_equal(out[0], out[1])
+assert threading.active_count() == 1, threading.enumerate()  # close stopped the worker
 print("ok")
 """
 
 
 @pytest.mark.slow
-def test_fewer_threads_than_numbas_restores_its_thread_count():
-    """threads=2 of 3: numba's thread count is set for each step and restored after it."""
+def test_fewer_threads_than_allowed_step_alike_and_close_stops_the_worker():
+    """threads=2 of 3 allowed: the same steps as serially, and ``close`` ends the worker."""
     env = dict(os.environ, NUMBA_NUM_THREADS="3")
     out = subprocess.run([sys.executable, "-c", SOME_THREADS], env=env, capture_output=True,
                          text=True, timeout=600)

@@ -9,8 +9,7 @@ vector env ``num_envs`` copies in one compiled call per step.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -235,69 +234,6 @@ class SpatialEnv(gym.Env):
         return None
 
 
-class CopyGroups:
-    """``n`` copies of the arm as ``threads`` faces (``SpatialArm``) of consecutive copies,
-    stepped at once on ``threads`` threads (a face's compiled step releases the GIL): the
-    calling thread computes every group's forces, hands groups 1.. to a pool of ``threads`` -
-    1 workers and steps group 0 itself, so that no worker waits for the GIL to begin; with
-    one thread, one face steps every copy in one compiled call.  The copies are independent,
-    so the grouping changes nothing but the speed (tested bit for bit).  Copy i's default
-    sensor-noise stream is the face's ``[cfg.seed, i]`` whatever its group."""
-
-    def __init__(self, cfg: SpatialConfig, n: int, threads: int):
-        sizes = [n // threads + (g < n % threads) for g in range(threads)]
-        self.arms = [SpatialArm(cfg, n_copies=k, draw=None) for k in sizes]
-        self.bounds = np.concatenate([[0], np.cumsum(sizes)]).tolist()
-        self.where = [(g, i - self.bounds[g]) for g in range(threads)
-                      for i in range(self.bounds[g], self.bounds[g + 1])]
-        for i, (g, j) in enumerate(self.where):
-            if g > 0:
-                self.arms[g].seed_noise(j, [cfg.seed, i])
-        self._pool = ThreadPoolExecutor(threads - 1) if threads > 1 else None
-        self._reward = np.zeros(n)
-        self._success = np.zeros(n, np.bool_)
-        self._status = np.zeros(n, np.int64)
-
-    def arm_of(self, i: int) -> tuple[SpatialArm, int]:
-        """The face holding copy i, and the copy's index in it."""
-        g, j = self.where[i]
-        return self.arms[g], j
-
-    def step(self, act: np.ndarray, active: np.ndarray, meanwhile: Callable[[], None]
-             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The learning step of every copy with ``active`` (the others left as they are):
-        (reward, success, status), each (n,), fresh arrays.  ``meanwhile`` runs on the
-        calling thread, before the step with one thread, after group 0's step and while the
-        others step with more; it may touch only the copies not active (the step reads none
-        of theirs)."""
-        b = self.bounds
-        if self._pool is None:
-            meanwhile()
-            out = [self.arms[0].step(act, active)]
-        else:  # group 0 on the calling thread, then ``meanwhile``, the others on the pool's
-            forces = [arm.forces_of(act[b[g]:b[g + 1]]) for g, arm in enumerate(self.arms)]
-            runs = [self._pool.submit(arm.step_forces, forces[g], active[b[g]:b[g + 1]])
-                    for g, arm in enumerate(self.arms) if g > 0]
-            try:
-                out = [self.arms[0].step_forces(forces[0], active[:b[1]])]
-                meanwhile()
-            finally:
-                out += [f.result() for f in runs]
-        for g, (r, s, st) in enumerate(out):
-            self._reward[b[g]:b[g + 1]], self._success[b[g]:b[g + 1]] = r, s
-            self._status[b[g]:b[g + 1]] = st
-        return self._reward.copy(), self._success.copy(), self._status.copy()
-
-    def observe(self, out: np.ndarray) -> None:
-        b = self.bounds
-        for g, arm in enumerate(self.arms):
-            arm.observe(out[b[g]:b[g + 1]])
-
-    def close(self) -> None:
-        if self._pool is not None:
-            self._pool.shutdown()
-
-
 def check_threads(threads: Any, n: int) -> int:
     """``threads`` of the vector env, checked: an integer from 1 to ``num_envs`` (more than
     the CPUs is allowed, and slower)."""
@@ -320,12 +256,13 @@ class SpatialVectorEnv(VectorEnv):
     alike see (tested).  ``reset(options={"start": ...})`` takes one tool position for all
     copies, or one per copy, shape (num_envs, 3) [m].
 
-    ``threads`` (default 1) steps the copies in that many groups at once, one face each
-    (``CopyGroups``): faster on idle CPUs, slower where another process holds one (each
-    step waits for its slowest thread); the result is the same bit for bit.  With more than
-    one, the copies whose next episode begins are reset on the calling thread once its own
-    group has stepped, while the others still step (the step leaves them out).  ``arm`` is
-    the first group's face (its ``directions``, ``obs_names``), ``groups`` all of them.
+    ``threads`` (default 1) shares each step among the calling thread and ``threads`` - 1
+    workers, which claim the copies one at a time (``SpatialArm.step_forces``,
+    ``sim.sharing``), so that a thread the OS deschedules holds up one copy, not a share of
+    them; the result is the same bit for bit.  With more than one, the copies whose next
+    episode begins are reset on the calling thread while the workers step the others (the
+    step leaves them out).  ``arm`` is the face of all the copies (its ``directions``,
+    ``obs_names``).
     """
 
     metadata: dict[str, Any] = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
@@ -340,8 +277,7 @@ class SpatialVectorEnv(VectorEnv):
         self.num_envs = n = int(num_envs)
         self.render_mode = render_mode
         self.threads = check_threads(threads, n)
-        self.groups = CopyGroups(self.cfg, n, self.threads)
-        self.arm = self.groups.arms[0]
+        self.arm = SpatialArm(self.cfg, n_copies=n, threads=self.threads)
         self.obs_names: tuple[str, ...] = tuple(self.arm.obs_names)
         self.single_action_space = action_space(self.cfg)
         self.action_space = batch_space(self.single_action_space, n)
@@ -365,22 +301,19 @@ class SpatialVectorEnv(VectorEnv):
             self._np_random, self._np_random_seed = seeding.np_random(seeds[0])
             for i, s in enumerate(seeds):
                 if s is not None:
-                    arm, j = self.groups.arm_of(i)
-                    arm.seed_noise(j, [s, NOISE_TAG])
+                    self.arm.seed_noise(i, [s, NOISE_TAG])
         given = None if not options else options.get("start")
         if given is not None:
             a = np.asarray(given, dtype=np.float64)
             starts = np.broadcast_to(a.reshape(-1, 3) if a.size != 3 else a, (n, 3))
             for i in range(n):
-                arm, j = self.groups.arm_of(i)
-                arm.reset(j, start_option(starts[i]))
+                self.arm.reset(i, start_option(starts[i]))
         else:
             for i in range(n):
-                arm, j = self.groups.arm_of(i)
-                arm.reset(j, arm.sample_start(self._rngs[i]))
+                self.arm.reset(i, self.arm.sample_start(self._rngs[i]))
         self._t[:] = 0
         self._autoreset[:] = False
-        self.groups.observe(self._obs)
+        self.arm.observe(self._obs)
         z = np.zeros(n, np.bool_)
         return self._obs.astype(np.float32), self._info(z, z, np.full(n, OK, np.int64))
 
@@ -395,11 +328,11 @@ class SpatialVectorEnv(VectorEnv):
 
         def begin_episodes() -> None:  # of the copies the shared step leaves out
             for i in resetting:
-                arm, j = self.groups.arm_of(int(i))
-                arm.reset(j, arm.sample_start(self._rngs[i]))
+                self.arm.reset(int(i), self.arm.sample_start(self._rngs[i]))
 
-        reward, success, status = self.groups.step(act, ~self._autoreset, begin_episodes)
-        self.groups.observe(self._obs)
+        reward, success, status = (x.copy() for x in self.arm.step_forces(
+            self.arm.forces_of(act), ~self._autoreset, begin_episodes))
+        self.arm.observe(self._obs)
         self._t += 1
         self._t[resetting] = 0
         reward[resetting] = 0.0
@@ -414,7 +347,7 @@ class SpatialVectorEnv(VectorEnv):
                 self._info(success, blown, status))
 
     def close_extras(self, **kwargs: Any) -> None:
-        self.groups.close()
+        self.arm.close()
 
     def _info(self, success: np.ndarray, blown: np.ndarray, status: np.ndarray
               ) -> dict[str, Any]:

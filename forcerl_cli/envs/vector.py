@@ -42,6 +42,7 @@ from forcerl_cli.sim.layouts import (
     S_Q1,
     S_Q2,
 )
+from forcerl_cli.sim.sharing import Workers
 
 UNIFORMS = 64
 """uniform numbers drawn at a time per copy for its random starts (an even number: a start
@@ -265,7 +266,13 @@ class WallPushVectorEnv(VectorEnv):
         # many copies on several CPUs: serial or threaded, the same result bit for bit
         self.threads = check_threads(threads)
         self._serial_step = kernels.env_vector_step
-        self._threaded_step = kernels.vector_step_on(self.threads or kernels.thread_count())
+        self._threaded_step = self._shared_step
+        self._workers: Workers | None = None
+        # every step's arguments, the same arrays each step (the workers hold them)
+        self._args = (self._p, self._st, np.zeros(n, np.int64), np.zeros(n, np.bool_),
+                      self._nsub, self._t, self.horizon, self._bonus, self._end_on_success,
+                      self._ev, self._obs, np.zeros(n), np.zeros(n, np.bool_),
+                      np.zeros(n, np.bool_))
         if self.cfg.simulation.engine == "mujoco":  # the same steps on MuJoCo (docs/engines.md)
             from forcerl_cli.sim.mujoco_engine import MujocoVector
 
@@ -318,13 +325,12 @@ class WallPushVectorEnv(VectorEnv):
     def step(self, actions: Any) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray,
                                           dict[str, Any]]:
         n = self.num_envs
-        a = np.asarray(actions, dtype=np.int64).reshape(n)
-        resetting = self._autoreset
+        args = self._args
+        a, resetting, reward, terminated, truncated = (args[2], args[3], *args[11:])
+        a[:] = np.asarray(actions, dtype=np.int64).reshape(n)
+        resetting[:] = self._autoreset
         for i in np.flatnonzero(resetting):
             self._draw_start(i)
-        reward, terminated, truncated = np.empty(n), np.empty(n, np.bool_), np.empty(n, np.bool_)
-        args = (self._p, self._st, a, resetting, self._nsub, self._t, self.horizon, self._bonus,
-                self._end_on_success, self._ev, self._obs, reward, terminated, truncated)
         chooser = self.chooser
         if chooser is None:
             bad = (self._serial_step if (self.threads or 1) == 1 else self._threaded_step)(*args)
@@ -336,7 +342,25 @@ class WallPushVectorEnv(VectorEnv):
             raise ValueError(f"actions[{bad}] = {a[bad]}: must be an integer in "
                              f"[0, {self._n_actions})")
         self._autoreset = terminated | truncated
-        return self._observation(), reward, terminated, truncated, self._info()
+        return (self._observation(), reward.copy(), terminated.copy(), truncated.copy(),
+                self._info())
+
+    def _shared_step(self, *args: Any) -> int:
+        """``env_vector_step`` on ``threads`` threads that claim chunks of the copies
+        (``sim.sharing``): a descheduled thread holds up its chunk, not the step.  The
+        workers start at the first such step, on the env's own arrays (``args``)."""
+        if self._workers is None:
+            threads = self.threads or kernels.thread_count()
+            if threads < 2:
+                return self._serial_step(*args)
+            self._workers = Workers(threads, self.num_envs, kernels.env_vector_serve, args)
+        w = self._workers
+        return kernels.env_vector_step_shared(*args, w.ctl, w.next_tag())
+
+    def close_extras(self, **kwargs: Any) -> None:
+        if self._workers is not None:
+            self._workers.close()
+            self._workers = None
 
     def _draw_start(self, i: int) -> None:
         """Copy i's random start, as ``kernels.sample_start`` with its Generator would draw it:

@@ -20,7 +20,7 @@ import sys
 import numba
 import numba.core.event
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from forcerl_cli.config import ExperimentConfig
 from forcerl_cli.config.sections import REWARD_STEP_COST, REWARDS
@@ -135,12 +135,23 @@ from forcerl_cli.sim.layouts import (  # noqa: F401 (EV_*, O_* are used by the e
 )
 from forcerl_cli.sim.model import COULOMB_SMOOTHING
 from forcerl_cli.sim.perturbation import Draw, delay_substeps, effective_config
+from forcerl_cli.sim.sharing import (
+    SOURCE_DIGEST,
+    await_step,
+    claim,
+    finished,
+    open_step,
+    wait_all,
+)
 
 MAX_START_TRIES = 1_000_000
 """draws of ``sample_start`` before it gives up (validation asks for a start region that
 takes at most ~10^4 draws: ``config.start_region_problem``)"""
 
-COMPILED_IN = "3d079c8851fac9fd"
+SHARING_SOURCE = SOURCE_DIGEST
+"""``sim.sharing``'s digest: its claiming functions are compiled into ``env_vector_step_shared``"""
+
+COMPILED_IN = "68224fb87ae463af"
 """Digest of every constant numba compiles into these kernels: the upper-case names of this
 module, its own and those it imports from ``layouts``, ``contact`` and ``model``.  numba keys
 its on-disk cache on the bytes of this file alone, so a constant changed in another module
@@ -1253,35 +1264,63 @@ def env_vector_step(P, st, actions, resetting, n_substeps, t, horizon, bonus, en
     return -1
 
 
-@njit(cache=True)
-def _vector_copy_call(p, st, action, resetting, n_substeps, t, i, horizon, bonus,
-                      end_on_success, e, obs, reward, terminated, truncated):
-    # ``_vector_copy`` compiled once and called, so the parallel kernel does not inline it
-    _vector_copy(p, st, action, resetting, n_substeps, t, i, horizon, bonus, end_on_success,
-                 e, obs, reward, terminated, truncated)
-
-
-# The vector env steps its copies on several threads from this many copies on (and only
-# with more than one numba thread): below it, starting the threads costs more than it saves.
+# The vector env shares its steps among threads from this many copies on (and only with more
+# than one thread): below it, waking the threads costs more than it saves.
 PARALLEL_MIN_COPIES = 8
 
 
-@njit(cache=True, parallel=True)
-def env_vector_step_parallel(P, st, actions, resetting, n_substeps, t, horizon, bonus,
-                             end_on_success, ev, obs, reward, terminated, truncated):
-    """``env_vector_step`` with the copies spread over numba's threads (``prange``).
+SHARED_CHUNK = 4
+"""copies a thread claims at a time when threads share a vector step (about 40 us of
+stepping; ``sim.sharing``)"""
 
-    Every copy is independent (its own rows, no random draw), so the result is the serial
-    kernel's bit for bit (tests/test_kernels.py).  Compiled only by the vector env with at
-    least ``PARALLEL_MIN_COPIES`` copies and more than one thread (``use_parallel``).
-    """
+
+@njit(cache=True, inline="always")
+def _vector_claims(P, st, actions, resetting, n_substeps, t, horizon, bonus, end_on_success,
+                   ev, obs, reward, terminated, truncated, ctl, tag):
+    # the chunks of the step tagged ``tag`` this thread claims, stepped as ``env_vector_step``
+    n = st.shape[0]
+    while True:
+        k = claim(ctl, tag, n, SHARED_CHUNK)
+        if k < 0:
+            return
+        end = min(k + SHARED_CHUNK, n)
+        for i in range(k, end):
+            _vector_copy(P[i], st[i], actions[i], resetting[i], n_substeps, t, i, horizon,
+                         bonus, end_on_success, ev[i], obs[i], reward, terminated, truncated)
+        finished(ctl, end - k)
+
+
+@njit(cache=True, nogil=True)
+def env_vector_step_shared(P, st, actions, resetting, n_substeps, t, horizon, bonus,
+                           end_on_success, ev, obs, reward, terminated, truncated, ctl, tag):
+    """``env_vector_step`` shared with the workers of ``ctl`` (``sim.sharing.Workers``
+    serving ``env_vector_serve`` on the same arrays): opens the step tagged ``tag``, steps
+    chunks of ``SHARED_CHUNK`` copies until none is left, and returns (-1, or the first bad
+    action's copy, as ``env_vector_step``; then nothing is stepped) once every copy is done.
+    Each copy is stepped by one thread, so the result is the serial kernel's bit for bit
+    (tests/test_kernels.py)."""
     bad = _first_bad_action(P, actions, resetting)
     if bad >= 0:
         return bad
-    for i in prange(st.shape[0]):
-        _vector_copy_call(P[i], st[i], actions[i], resetting[i], n_substeps, t, i, horizon,
-                          bonus, end_on_success, ev[i], obs[i], reward, terminated, truncated)
+    open_step(ctl, tag)
+    _vector_claims(P, st, actions, resetting, n_substeps, t, horizon, bonus, end_on_success,
+                   ev, obs, reward, terminated, truncated, ctl, tag)
+    wait_all(ctl, st.shape[0])
     return -1
+
+
+@njit(cache=True, nogil=True)
+def env_vector_serve(P, st, actions, resetting, n_substeps, t, horizon, bonus,
+                     end_on_success, ev, obs, reward, terminated, truncated, ctl):
+    """A worker of ``env_vector_step_shared``: waits for each step it opens on ``ctl`` and
+    steps chunks of it, until told to stop (``sim.sharing``)."""
+    tag = 0
+    while True:
+        tag = await_step(ctl, tag)
+        if tag < 0:
+            return
+        _vector_claims(P, st, actions, resetting, n_substeps, t, horizon, bonus,
+                       end_on_success, ev, obs, reward, terminated, truncated, ctl, tag)
 
 
 @njit(cache=True)
@@ -1315,36 +1354,16 @@ def integrator_arg(p: np.ndarray) -> bool | None:
 
 
 def use_parallel(n_copies: int) -> bool:
-    """Whether a vector env of ``n_copies`` may step with ``env_vector_step_parallel`` (at
-    least ``PARALLEL_MIN_COPIES`` copies and more than one numba thread); whether it does is
-    the env's choice (its ``threads``)."""
+    """Whether a vector env of ``n_copies`` may share its steps among threads
+    (``env_vector_step_shared``: at least ``PARALLEL_MIN_COPIES`` copies and more than one
+    thread); whether it does is the env's choice (its ``threads``)."""
     return n_copies >= PARALLEL_MIN_COPIES and numba.config.NUMBA_NUM_THREADS > 1
 
 
 def thread_count() -> int:
-    """The number of numba threads the threaded kernels may use (``NUMBA_NUM_THREADS``,
+    """The number of threads a vector env may share its steps among (``NUMBA_NUM_THREADS``,
     default: one per CPU)."""
     return int(numba.config.NUMBA_NUM_THREADS)
-
-
-def vector_step_on(threads: int):
-    """``env_vector_step`` for one thread, else ``env_vector_step_parallel`` on ``threads``
-    of numba's threads (1 <= threads <= ``thread_count()``).  Below all of them, every call
-    sets numba's thread count for the call and restores it (about 8 us); with all of them it
-    is the kernel itself."""
-    if threads <= 1:
-        return env_vector_step
-    if threads >= numba.config.NUMBA_NUM_THREADS:
-        return env_vector_step_parallel
-
-    def on_some_threads(*args):
-        before = numba.get_num_threads()
-        numba.set_num_threads(threads)
-        try:
-            return env_vector_step_parallel(*args)
-        finally:
-            numba.set_num_threads(before)
-    return on_some_threads
 
 
 class _CompileNotice(numba.core.event.Listener):

@@ -2,9 +2,10 @@
 (``sim.spatial_scene``) in MuJoCo, ``n_copies`` copies stepped together by the compiled
 loops of ``sim.spatial_kernels`` (``docs/spatial.md``).
 
-    arm = SpatialArm(cfg, n_copies=1, draw=None)
+    arm = SpatialArm(cfg, n_copies=1, draw=None, threads=1)
     arm.reset(i, tool_xyz)           # copy i at rest, posed by IK with its tool at tool_xyz
     reward, success, status = arm.step(actions)   # every copy, one compiled call
+                                     # (threads > 1: shared among threads, sim.sharing)
     arm.observe(out)                 # (n_copies, arm.n_obs): layouts.spatial_obs
 
 Each copy has its own MuJoCo model and data (a model per copy, so that a perturbation draw
@@ -27,7 +28,7 @@ from __future__ import annotations
 
 import copy
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -36,7 +37,7 @@ import numpy as np
 
 from forcerl_cli.config.spatial import SpatialConfig
 from forcerl_cli.errors import ConfigError
-from forcerl_cli.sim import kernel_cache
+from forcerl_cli.sim import kernel_cache, sharing
 from forcerl_cli.sim import spatial_kernels as sk
 from forcerl_cli.sim.layouts import (
     N_SPATIAL_CARRY,
@@ -47,6 +48,7 @@ from forcerl_cli.sim.layouts import (
     SPATIAL_CARRY,
     spatial_obs,
 )
+from forcerl_cli.sim.sharing import Workers
 from forcerl_cli.sim.spatial_scene import (
     TOOL_GEOM,
     SceneInfo,
@@ -148,9 +150,13 @@ class SpatialArm:
     """``n_copies`` copies of one spatial experiment's arm and scene (module docstring)."""
 
     def __init__(self, cfg: SpatialConfig, n_copies: int = 1,
-                 draw: Mapping[str, Any] | None = None):
+                 draw: Mapping[str, Any] | None = None, threads: int = 1):
         if n_copies < 1:
             raise ValueError(f"n_copies = {n_copies}: must be >= 1")
+        if not 1 <= threads <= n_copies:
+            raise ValueError(f"threads = {threads}: must be from 1 to n_copies = {n_copies}")
+        self.threads = threads
+        self._workers: Workers | None = None
         from forcerl_cli.sim import mujoco_kernels
 
         mujoco_kernels.load_library(mujoco)
@@ -187,6 +193,7 @@ class SpatialArm:
         self._jac = np.zeros((3, self.model.nv))
         self._ik_damping = IK_DAMPING * IK_DAMPING * np.eye(3)
         self._every = np.ones(n_copies, dtype=np.bool_)
+        self._active = np.ones(n_copies, dtype=np.bool_)  # the shared step's (workers hold it)
         self._reward = np.zeros(n_copies)
         self._success = np.zeros(n_copies, dtype=np.bool_)
         self._status = np.zeros(n_copies, dtype=np.int64)
@@ -334,18 +341,44 @@ class SpatialArm:
         (reward 0, no success, status OK), and their actions are not read."""
         return self.step_forces(self.forces_of(actions), active)
 
-    def step_forces(self, forces: np.ndarray, active: np.ndarray | None = None
+    def step_forces(self, forces: np.ndarray, active: np.ndarray | None = None,
+                    meanwhile: Callable[[], None] | None = None
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``step`` under tool forces (n, 3) [N] that ``forces_of`` gave: one compiled call,
-        which releases the GIL (``envs.spatial.CopyGroups`` steps faces on threads with it)."""
+        """``step`` under tool forces (n, 3) [N] that ``forces_of`` gave.  With one thread,
+        one compiled call; with ``threads`` > 1, the copies are shared among the calling
+        thread and ``threads`` - 1 workers (``sim.sharing``), the same result bit for bit.
+        ``meanwhile`` runs on the calling thread before its own stepping (while the workers
+        step, with threads); it may touch only copies not ``active``."""
         if active is None:
             active = self._every
         elif active.dtype != np.bool_ or active.shape != (self.n,):
             raise ValueError(f"active: {active.dtype} {active.shape}, expected ({self.n},) bool")
         self._forces[:] = forces
-        sk.batch_step(self.P, self.C, self._forces, self.A, self.info.dofs, self.info.qadr,
-                      self.info.home, active, self._reward, self._success, self._status)
+        args = (self.P, self.C, self._forces, self.A, self.info.dofs, self.info.qadr,
+                self.info.home, self._active, self._reward, self._success, self._status)
+        if self.threads == 1:
+            if meanwhile is not None:
+                meanwhile()
+            sk.batch_step(*args[:7], active, *args[8:])
+            return self._reward, self._success, self._status
+        self._active[:] = active
+        if self._workers is None:
+            self._workers = Workers(self.threads, self.n, sk.batch_serve, args)
+        w = self._workers
+        tag = w.next_tag()
+        sharing.begin(w.ctl, tag)
+        try:
+            if meanwhile is not None:
+                meanwhile()
+        finally:
+            sk.batch_step_join(*args, w.ctl, tag)
         return self._reward, self._success, self._status
+
+    def close(self) -> None:
+        """Stop the worker threads, if any (idempotent; stepping again restarts them)."""
+        if self._workers is not None:
+            self._workers.close()
+            self._workers = None
 
     def observe(self, out: np.ndarray) -> None:
         """Every copy's observation into ``out`` (n_copies, n_obs), float64, with the sensor

@@ -51,6 +51,7 @@ from forcerl_cli.sim.layouts import (
     SC_VY,
     SC_VZ,
 )
+from forcerl_cli.sim.sharing import SOURCE_DIGEST, await_step, claim, finished, wait_all
 
 # -- the packed parameters of one copy (``sim.spatial.pack``) --------------------------------
 (P_TASK, P_NSUB, P_DT, P_HOLD, P_FTHR, P_VMAX, P_DELAY, P_KP, P_KD, P_LAMBDA) = range(10)
@@ -77,7 +78,10 @@ A_MODEL, A_DATA, A_QPOS, A_QVEL, A_QFRC, A_SITE_XPOS, A_SENSOR = range(7)
 N_A = 7
 ADDRESSES = ("model", "data", "qpos", "qvel", "qfrc_applied", "site_xpos", "sensordata")
 
-COMPILED_IN = "88f0b59c8d6643ee"
+SHARING_SOURCE = SOURCE_DIGEST
+"""``sim.sharing``'s digest: its claiming functions are compiled into ``batch_step_join``"""
+
+COMPILED_IN = "8f8563b82743a2b3"
 """Digest of the upper-case constants compiled into these kernels (this module's, those it
 imports from ``layouts``): numba keys its cache on this file's bytes alone, so the module
 refuses to import until this line is set to the new ``compiled_in_digest()`` after a
@@ -369,6 +373,51 @@ def batch_step(P, C, F, A, dofs, qadr, home, active, reward, success, status):
             reward[i], success[i], status[i] = r, s, st
         else:
             reward[i], success[i], status[i] = 0.0, False, OK
+
+
+SHARED_CHUNK = 1
+"""copies a thread claims at a time when threads share a step (one is about 50 us)"""
+
+
+@njit(cache=True, inline="always")
+def _claims(P, C, F, A, dofs, qadr, home, active, reward, success, status, ctl, tag):
+    # the chunks of the step tagged ``tag`` this thread claims, stepped as ``batch_step``
+    n = P.shape[0]
+    while True:
+        k = claim(ctl, tag, n, SHARED_CHUNK)
+        if k < 0:
+            return
+        end = min(k + SHARED_CHUNK, n)
+        for i in range(k, end):
+            if active[i]:
+                r, s, st = learning_step(P[i], C[i], F[i], A[i], dofs, qadr, home)
+                reward[i], success[i], status[i] = r, s, st
+            else:
+                reward[i], success[i], status[i] = 0.0, False, OK
+        finished(ctl, end - k)
+
+
+@njit(cache=True, nogil=True)
+def batch_step_join(P, C, F, A, dofs, qadr, home, active, reward, success, status, ctl, tag):
+    """``batch_step`` shared with the workers of ``ctl`` (``sim.sharing.Workers`` serving
+    ``batch_serve`` on the same arrays): the calling thread, once it has opened the step
+    tagged ``tag`` (``sharing.begin``), steps copies until none is left and returns once
+    every copy is done.  Each copy is stepped by one thread: ``batch_step``'s result bit for
+    bit."""
+    _claims(P, C, F, A, dofs, qadr, home, active, reward, success, status, ctl, tag)
+    wait_all(ctl, P.shape[0])
+
+
+@njit(cache=True, nogil=True)
+def batch_serve(P, C, F, A, dofs, qadr, home, active, reward, success, status, ctl):
+    """A worker of ``batch_step_join``: waits for each step opened on ``ctl`` and steps
+    copies of it, until told to stop (``sim.sharing``)."""
+    tag = 0
+    while True:
+        tag = await_step(ctl, tag)
+        if tag < 0:
+            return
+        _claims(P, C, F, A, dofs, qadr, home, active, reward, success, status, ctl, tag)
 
 
 @njit(cache=True, nogil=True)
