@@ -355,7 +355,9 @@ class WallPushVectorEnv(VectorEnv):
                 return self._serial_step(*args)
             self._workers = Workers(threads, self.num_envs, kernels.env_vector_serve, args)
         w = self._workers
-        return kernels.env_vector_step_shared(*args, w.ctl, w.next_tag())
+        bad = kernels.env_vector_step_shared(*args, w.ctl, w.next_tag())
+        w.check()
+        return bad
 
     def close_extras(self, **kwargs: Any) -> None:
         if self._workers is not None:

@@ -4,7 +4,9 @@ in, never the step (``docs/speed.md``, "Threads and a busy machine").
 
 The control array ``ctl`` (int64, ``N_CTL``): ``ctl[CTL_CLAIM]`` is the open step's tag
 times ``2**TAG_SHIFT`` plus the first copy nobody has claimed yet; ``ctl[CTL_DONE]`` the
-number of copies finished; ``ctl[CTL_STOP]`` 1 tells the workers to end.  ``open_step``
+number of copies finished; ``ctl[CTL_STOP]`` 1 tells the workers to end; ``ctl[CTL_FAILED]``
+1 says a worker raised (its chunk will never finish: ``wait_all`` gives up, and
+``Workers.check`` raises the worker's error on the calling thread).  ``open_step``
 (the calling thread, once the step's inputs are written) opens a step; ``claim`` takes the
 next chunk of the step its caller was given, with a compare-and-swap, and returns -1 once
 they are all taken or another step is open; ``finished`` counts copies done; ``wait_all``
@@ -36,8 +38,8 @@ import numpy as np
 from numba import njit, types
 from numba.extending import intrinsic
 
-CTL_CLAIM, CTL_DONE, CTL_STOP = 0, 1, 2
-N_CTL = 3
+CTL_CLAIM, CTL_DONE, CTL_STOP, CTL_FAILED = 0, 1, 2, 3
+N_CTL = 4
 TAG_SHIFT = 20
 """copies per step below 2**TAG_SHIFT; the tag (the step's number) in the bits above"""
 MAX_COPIES = 1 << TAG_SHIFT
@@ -167,8 +169,9 @@ def finished(ctl, count):
 
 @njit(cache=True, inline="always")
 def wait_all(ctl, n):
-    """Until all ``n`` copies of the open step are done (a chunk another thread still steps)."""
-    while _load(ctl, CTL_DONE) < n:
+    """Until all ``n`` copies of the open step are done (a chunk another thread still steps),
+    or a worker has failed."""
+    while _load(ctl, CTL_DONE) < n and _load(ctl, CTL_FAILED) == 0:
         _yield()
 
 
@@ -187,7 +190,9 @@ class Workers:
         self.threads = threads
         self.ctl = np.zeros(N_CTL, np.int64)
         self.tag = 0
-        self._threads = [threading.Thread(target=serve, args=(*args, self.ctl), daemon=True,
+        self._errors: list[BaseException] = []
+        self._threads = [threading.Thread(target=_serve, daemon=True,
+                                          args=(serve, (*args, self.ctl), self._errors),
                                           name=f"forcerl-step-{k + 1}")
                          for k in range(threads - 1)]
         for t in self._threads:
@@ -199,12 +204,29 @@ class Workers:
         self.tag += 1
         return self.tag
 
+    def check(self) -> None:
+        """Raise, on the calling thread, the error a worker died of (the step it was in is
+        incomplete: the caller's arrays are not to be trusted)."""
+        if self.ctl[CTL_FAILED]:
+            raise RuntimeError(f"a stepping thread failed: {self._errors[0]!r}"
+                               if self._errors else "a stepping thread failed")
+
     def close(self) -> None:
         """Stop the workers and wait for them (idempotent)."""
         self._stop()
         for t in self._threads:
             t.join(timeout=1.0)
         self._threads = []
+
+
+def _serve(serve: Callable[..., Any], args: tuple[Any, ...],
+           errors: list[BaseException]) -> None:
+    # a worker thread: the compiled loop, and its error kept for ``Workers.check``
+    try:
+        serve(*args)
+    except BaseException as e:  # noqa: BLE001 (re-raised on the calling thread by ``check``)
+        errors.append(e)
+        args[-1][CTL_FAILED] = 1
 
 
 def _stop(ctl: np.ndarray) -> None:

@@ -372,6 +372,7 @@ class SpatialArm:
                 meanwhile()
         finally:
             sk.batch_step_join(*args, w.ctl, tag)
+        w.check()
         return self._reward, self._success, self._status
 
     def close(self) -> None:
