@@ -199,10 +199,11 @@ def _run_chunk(cfg: SpatialConfig, act: Act, draws: Sequence[dict[str, float]],
                starts: np.ndarray, first: int, n_steps: int, seed: int) -> list[SpatialStart]:
     """Starts ``first ..`` (the rows of ``starts``, under ``draws``, one each) on one arm of
     len(starts) copies; start j's sensor noise from the stream [seed, NOISE_TAG, j]."""
+    from forcerl_cli.sim.sharing import default_threads
     from forcerl_cli.sim.spatial import SpatialArm
 
     n = len(starts)
-    arm = SpatialArm(cfg, n_copies=n, draw=draws[0])
+    arm = SpatialArm(cfg, n_copies=n, draw=draws[0], threads=default_threads(n))
     for i in range(n):
         if draws[i] is not draws[0]:
             arm.set_draw(i, draws[i])
@@ -220,7 +221,7 @@ def _run_chunk(cfg: SpatialConfig, act: Act, draws: Sequence[dict[str, float]],
     for k in range(n_steps):
         arm.observe(obs)
         actions = checked_actions(cfg, act(obs.copy()), n)
-        _, success, status = arm.step(actions)
+        _, success, status = arm.step(actions, active.copy())  # the finished ones stay put
         for i in np.flatnonzero(active):
             steps[i] = k + 1
             _, contact, f_floor = arm.last_forces(i)

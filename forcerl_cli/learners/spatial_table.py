@@ -182,9 +182,10 @@ class SpatialTableLearner:
     def _build_arm(self) -> None:
         if self.arm is not None:
             return
+        from forcerl_cli.sim.sharing import default_threads
         from forcerl_cli.sim.spatial import SpatialArm
 
-        self.arm = SpatialArm(self.cfg, n_copies=N_COPIES)
+        self.arm = SpatialArm(self.cfg, n_copies=N_COPIES, threads=default_threads(N_COPIES))
         self._obs = np.zeros((N_COPIES, self.arm.n_obs))
         self._cols = obs_columns(self.arm)
         for i in range(len(self.arm_states)):

@@ -28,6 +28,7 @@ that edit discards their cached kernels.
 from __future__ import annotations
 
 import hashlib
+import os
 import threading
 import weakref
 from collections.abc import Callable
@@ -173,6 +174,17 @@ def wait_all(ctl, n):
     or a worker has failed."""
     while _load(ctl, CTL_DONE) < n and _load(ctl, CTL_FAILED) == 0:
         _yield()
+
+
+def default_threads(n_copies: int) -> int:
+    """The threads to share steps of ``n_copies`` copies among where the caller names none
+    (spatial training and evaluation): one per CPU this process may use, at most
+    ``NUMBA_NUM_THREADS`` (so that the cap numba's own threads obey holds here too) and at
+    most one per copy.  The result does not depend on it (bit for bit)."""
+    import numba
+
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return max(1, min(cpus or 1, int(numba.config.NUMBA_NUM_THREADS), n_copies))
 
 
 class Workers:
