@@ -46,7 +46,7 @@ def test_only_kernels_imports_numba():
     importers = [path.relative_to(PKG).as_posix() for path in PKG.rglob("*.py")
                  if any(n == "numba" or n.startswith("numba.") for n in _imports(path))]
     assert sorted(set(importers)) == ["sim/kernels.py", "sim/mujoco_kernels.py",
-                                      "sim/spatial_kernels.py"]
+                                      "sim/sharing.py", "sim/spatial_kernels.py"]
 
 
 def test_only_the_compiled_face_the_envs_and_training_import_the_kernels():

@@ -30,11 +30,13 @@ from __future__ import annotations
 import hashlib
 import os
 import threading
+import time
 import weakref
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numba
 import numpy as np
 from numba import njit, types
 from numba.extending import intrinsic
@@ -115,6 +117,35 @@ def _store(typingctx, arr, i, value):
         builder.store_atomic(v, ptr, "seq_cst", 8)
 
     return sig, codegen
+
+
+if numba.config.DISABLE_JIT:  # plain Python (tests/test_nojit.py): the same, under a lock
+    _lock = threading.Lock()
+
+    def _compare_exchange(arr, i, expected, new):  # type: ignore[no-redef]
+        with _lock:
+            if arr[i] != expected:
+                return False
+            arr[i] = new
+            return True
+
+    def _fetch_add(arr, i, value):  # type: ignore[no-redef]
+        with _lock:
+            old = int(arr[i])
+            arr[i] = old + value
+            return old
+
+    def _load(arr, i):  # type: ignore[no-redef]
+        return int(arr[i])
+
+    def _store(arr, i, value):  # type: ignore[no-redef]
+        arr[i] = value
+
+    def _yield():  # type: ignore[no-redef]
+        time.sleep(0)
+
+    def _usleep(us):  # type: ignore[no-redef]
+        time.sleep(us * 1e-6)
 
 
 @njit(cache=True, inline="always")
