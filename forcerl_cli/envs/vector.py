@@ -268,11 +268,13 @@ class WallPushVectorEnv(VectorEnv):
         self._serial_step = kernels.env_vector_step
         self._threaded_step = self._shared_step
         self._workers: Workers | None = None
-        # every step's arguments, the same arrays each step (the workers hold them)
-        self._args = (self._p, self._st, np.zeros(n, np.int64), np.zeros(n, np.bool_),
-                      self._nsub, self._t, self.horizon, self._bonus, self._end_on_success,
-                      self._ev, self._obs, np.zeros(n), np.zeros(n, np.bool_),
-                      np.zeros(n, np.bool_))
+        # a step's inputs and outputs, the same arrays each step (the workers hold them)
+        self._actions, self._resetting = np.zeros(n, np.int64), np.zeros(n, np.bool_)
+        self._reward = np.zeros(n)
+        self._terminated, self._truncated = np.zeros(n, np.bool_), np.zeros(n, np.bool_)
+        self._args = (self._p, self._st, self._actions, self._resetting, self._nsub, self._t,
+                      self.horizon, self._bonus, self._end_on_success, self._ev, self._obs,
+                      self._reward, self._terminated, self._truncated)
         if self.cfg.simulation.engine == "mujoco":  # the same steps on MuJoCo (docs/engines.md)
             from forcerl_cli.sim.mujoco_engine import MujocoVector
 
@@ -325,8 +327,7 @@ class WallPushVectorEnv(VectorEnv):
     def step(self, actions: Any) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray,
                                           dict[str, Any]]:
         n = self.num_envs
-        args = self._args
-        a, resetting, reward, terminated, truncated = (args[2], args[3], *args[11:])
+        a, resetting, args = self._actions, self._resetting, self._args
         a[:] = np.asarray(actions, dtype=np.int64).reshape(n)
         resetting[:] = self._autoreset
         for i in np.flatnonzero(resetting):
@@ -341,19 +342,17 @@ class WallPushVectorEnv(VectorEnv):
         if bad >= 0:
             raise ValueError(f"actions[{bad}] = {a[bad]}: must be an integer in "
                              f"[0, {self._n_actions})")
+        terminated, truncated = self._terminated.copy(), self._truncated.copy()
         self._autoreset = terminated | truncated
-        return (self._observation(), reward.copy(), terminated.copy(), truncated.copy(),
-                self._info())
+        return self._observation(), self._reward.copy(), terminated, truncated, self._info()
 
     def _shared_step(self, *args: Any) -> int:
         """``env_vector_step`` on ``threads`` threads that claim chunks of the copies
         (``sim.sharing``): a descheduled thread holds up its chunk, not the step.  The
         workers start at the first such step, on the env's own arrays (``args``)."""
-        if self._workers is None:
-            threads = self.threads or kernels.thread_count()
-            if threads < 2:
-                return self._serial_step(*args)
-            self._workers = Workers(threads, self.num_envs, kernels.env_vector_serve, args)
+        if self._workers is None:  # threads >= 2 here (1 and a single CPU step serially)
+            self._workers = Workers(self.threads or kernels.thread_count(), self.num_envs,
+                                    kernels.env_vector_serve, args)
         w = self._workers
         bad = kernels.env_vector_step_shared(*args, w.ctl, w.next_tag())
         w.check()

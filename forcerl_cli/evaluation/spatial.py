@@ -221,7 +221,7 @@ def _run_chunk(cfg: SpatialConfig, act: Act, draws: Sequence[dict[str, float]],
     for k in range(n_steps):
         arm.observe(obs)
         actions = checked_actions(cfg, act(obs.copy()), n)
-        _, success, status = arm.step(actions, active.copy())  # the finished ones stay put
+        _, success, status = arm.step(actions, active)  # the finished ones stay put
         for i in np.flatnonzero(active):
             steps[i] = k + 1
             _, contact, f_floor = arm.last_forces(i)

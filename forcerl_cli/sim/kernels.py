@@ -151,7 +151,7 @@ takes at most ~10^4 draws: ``config.start_region_problem``)"""
 SHARING_SOURCE = SOURCE_DIGEST
 """``sim.sharing``'s digest: its claiming functions are compiled into ``env_vector_step_shared``"""
 
-COMPILED_IN = "9e6b8808c7ec1c57"
+COMPILED_IN = "e1bf11928cd5449a"
 """Digest of every constant numba compiles into these kernels: the upper-case names of this
 module, its own and those it imports from ``layouts``, ``contact`` and ``model``.  numba keys
 its on-disk cache on the bytes of this file alone, so a constant changed in another module

@@ -212,8 +212,6 @@ def default_threads(n_copies: int) -> int:
     (spatial training and evaluation): one per CPU this process may use, at most
     ``NUMBA_NUM_THREADS`` (so that the cap numba's own threads obey holds here too) and at
     most one per copy.  The result does not depend on it (bit for bit)."""
-    import numba
-
     cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     return max(1, min(cpus or 1, int(numba.config.NUMBA_NUM_THREADS), n_copies))
 

@@ -354,14 +354,16 @@ class SpatialArm:
         elif active.dtype != np.bool_ or active.shape != (self.n,):
             raise ValueError(f"active: {active.dtype} {active.shape}, expected ({self.n},) bool")
         self._forces[:] = forces
+        if self.threads > 1:
+            self._active[:] = active
+            active = self._active  # the workers' own array
         args = (self.P, self.C, self._forces, self.A, self.info.dofs, self.info.qadr,
-                self.info.home, self._active, self._reward, self._success, self._status)
+                self.info.home, active, self._reward, self._success, self._status)
         if self.threads == 1:
             if meanwhile is not None:
                 meanwhile()
-            sk.batch_step(*args[:7], active, *args[8:])
+            sk.batch_step(*args)
             return self._reward, self._success, self._status
-        self._active[:] = active
         if self._workers is None:
             self._workers = Workers(self.threads, self.n, sk.batch_serve, args)
         w = self._workers

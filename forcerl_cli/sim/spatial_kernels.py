@@ -81,7 +81,7 @@ ADDRESSES = ("model", "data", "qpos", "qvel", "qfrc_applied", "site_xpos", "sens
 SHARING_SOURCE = SOURCE_DIGEST
 """``sim.sharing``'s digest: its claiming functions are compiled into ``batch_step_join``"""
 
-COMPILED_IN = "dd4f9cf15ecbde81"
+COMPILED_IN = "a102762bb5e08a24"
 """Digest of the upper-case constants compiled into these kernels (this module's, those it
 imports from ``layouts``): numba keys its cache on this file's bytes alone, so the module
 refuses to import until this line is set to the new ``compiled_in_digest()`` after a
