@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 
 import gymnasium as gym
 import numpy as np
@@ -164,6 +165,12 @@ def main() -> None:
                     "episode duration in steps of 5 substeps)")
     args = ap.parse_args()
     sustained.check_arguments(ap, args)
+    try:  # Gymnasium's MuJoCo envs import imageio, which only its mujoco extra installs
+        import gymnasium.envs.mujoco  # noqa: F401
+    except ImportError as e:
+        print(f"bench_spatial: {PUSHER} cannot load ({e}): pip install 'gymnasium[mujoco]'",
+              file=sys.stderr)
+        sys.exit(2)
     with sustained.Contention(args.contention) as contention:
         report(args.experiment, args.seconds, args.repeats, contention, args.episode_steps)
 

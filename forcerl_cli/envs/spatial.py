@@ -240,7 +240,7 @@ def check_threads(threads: Any, n: int) -> int:
     if (isinstance(threads, bool) or not isinstance(threads, int | np.integer)
             or not 1 <= threads <= n):
         raise ConfigError(f"threads {threads!r}: must be an integer from 1 (one compiled call "
-                          f"per step) to num_envs = {n} (one group of copies per thread)")
+                          f"per step) to num_envs = {n} (the threads that share each step)")
     return int(threads)
 
 
