@@ -8,12 +8,10 @@
 #     (the step's furthest x, about 0.6 m every step) never finishing is worth about
 #     0.6 / (1 - gamma) = 60 at gamma 0.99, more than success (docs/environment.md);
 #   - learning.gamma 0.99, the discount of the shaping: most agents' default (SB3's);
-#   - learning.success_bonus 10: a hundred times the step cost, so that the step that
-#     finishes stands out.  With a bonus of 1, SB3's A2C with its defaults settled on the
-#     constant +x push on seed 2 (81 % greedy success at 100,000 and at 1,000,000 steps);
-#     chosen on A2C seeds 2 and 100 (bonus 10: 98.5 % and 99.0 % at 100,000 steps; the
-#     sparse reward: 99.5 % and 83.5 %); the claim is on seeds 10-12 (docs/environment.md,
-#     "The reward").
+#   - learning.success_bonus 1, ten times the step cost.  A larger bonus lifts SB3's A2C
+#     with its defaults (seed 2 at 100,000 steps: 81 % at bonus 1, 98.5 % at bonus 10) but
+#     breaks its DQN (seed 10: 100 % at bonus 1, 74 % at bonus 3): docs/environment.md,
+#     "The reward".
 # The tabular learner learns only the thesis's reward (furthest_x): train this task with
 # learning.algorithm dqn, ppo or a2c, e.g. experiments/sb3-defaults.yaml.
 name: fast-progress
@@ -32,7 +30,7 @@ learning:
   state: tool_position
   tool_bin_width: 0.10
   gamma: 0.99
-  success_bonus: 10.0
+  success_bonus: 1.0
   reward: progress
 episodes:
   count: 1000

@@ -1,8 +1,7 @@
 # PPO with Stable-Baselines3's own default hyperparameters (nothing tuned: the sb3 section
 # sets back every key that forcerl's tuned defaults change) on the env's default task,
-# `fast-progress` (fast's task, the progress reward with a success bonus of 10, gamma
-# 0.99).  About 100,000 env steps at most (20,000 episodes of up to 6 steps; episodes end
-# at success).  For DQN or A2C, set
+# `fast-progress` (fast's task, the progress reward, gamma 0.99).  About 100,000 env steps
+# at most (20,000 episodes of up to 6 steps; episodes end at success).  For DQN or A2C, set
 # learning.algorithm and replace the sb3 section by that algorithm's SB3 defaults
 # (dqn: learning_rate 1e-4, buffer_size 1000000, learning_starts 100, batch_size 32,
 # train_freq 4, target_update_interval 10000, exploration_fraction 0.1,
@@ -27,7 +26,7 @@ learning:
   state: tool_position
   tool_bin_width: 0.10
   gamma: 0.99
-  success_bonus: 10.0
+  success_bonus: 1.0
   reward: progress
 episodes:
   count: 20000

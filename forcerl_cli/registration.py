@@ -25,9 +25,9 @@ ENV_ID = "forcerl/WallPush-v0"
 ENTRY_POINT = "forcerl_cli.envs.wallpush:WallPushEnv"
 VECTOR_ENTRY_POINT = "forcerl_cli.envs.vector:WallPushVectorEnv"
 DEFAULT_EXPERIMENT = "fast-progress"
-"""the env's experiment when given none: ``fast``'s task with the progress reward (a success
-bonus of 10) at gamma 0.99, which agents learn with their own default settings (the class
-docstring of ``WallPushEnv`` says why)"""
+"""the env's experiment when given none: ``fast``'s task with the progress reward at gamma
+0.99, which agents learn with their own default settings (the class docstring of
+``WallPushEnv`` says why)"""
 DEFAULT_MAX_EPISODE_STEPS = 6
 """the registered ``max_episode_steps``: ``episodes.steps`` of ``DEFAULT_EXPERIMENT`` (a test
 checks that they agree; reading the preset here would cost every ``import gymnasium``)"""

@@ -133,12 +133,13 @@ class WallPushEnv(gym.Env):
     The default experiment is ``fast-progress`` (``registration.DEFAULT_EXPERIMENT``):
     ``fast``'s task, the one learned in the fewest steps (tabular Q-learning reaches 97 %
     greedy success in 1,000 episodes of it, against 61 % on ``recommended`` and 1 % on
-    ``thesis``: the README's results table), with the ``progress`` reward (a success bonus
-    of 10) at gamma 0.99, which agents learn with their own default settings (Rewards,
-    below).  Its steps cost the same as ``recommended``'s (0.5 s of 500 substeps of 1 ms); a
-    ``thesis`` step is 5 times cheaper, but its episodes are 5 times longer (30 x 0.1 s), so
-    every preset simulates 3 s per episode.  Its 256 states (tool position bins) are fewer
-    than the 625 joint-angle bins of ``recommended`` and ``thesis``.
+    ``thesis``: the README's results table), with the ``progress`` reward at gamma 0.99,
+    which agents learn with their own default settings (Rewards, below).  Its steps cost
+    the same as ``recommended``'s (0.5 s of 500 substeps of 1 ms); a ``thesis`` step is 5
+    times cheaper, but its episodes are 5 times longer (30 x 0.1 s), so every preset
+    simulates 3 s per episode.  Its 256
+    states (tool position bins) are fewer than the 625 joint-angle bins of ``recommended``
+    and ``thesis``.
 
     Action space
     ------------

@@ -23,7 +23,12 @@
 # often.  Held out: training seeds
 # 900-909, evaluation.seed 626262, 200 starts per condition, the default suite:
 #   python benchmarks/robust_claim.py --seeds 900-909 --eval-seed 626262
-# (docs/robustness.md, "The robust preset, on held-out seeds").
+# mean of the seeds: nominal 99.4 %, all at once 97.2 %, every level and combination >= 93 %,
+# every factor alone >= 93 % on every seed; but the worst seed falls below 90 % in 3 of the
+# 38 conditions, all combinations (far-stiff-late 85.0 %, seed 903; tilted-sluggish-late
+# 89.5 % and far-tilted-loose-noisy 89.0 %, seed 906), and 8 of the 10 seeds keep 90 %
+# everywhere: the per-seed bar is NOT met (docs/robustness.md, "The robust preset, on
+# held-out seeds").  Training: 24,000 episodes, 83 s per run on average on 2 shared cores.
 name: robust
 seed: 0
 wall:
