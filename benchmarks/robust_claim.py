@@ -1,10 +1,10 @@
 """The robust preset's claim table: train a seed group, run the default robustness suite on
 it, and print per condition the mean greedy success over the seeds and the worst seed.
 
-    python benchmarks/robust_claim.py                       # the claim: robust, seeds 900-909
+    python benchmarks/robust_claim.py                       # the claim: robust, seeds 1100-1109
     python benchmarks/robust_claim.py --seeds 0-9 --eval-seed 1001 --starts 100 \
         episodes.count=36000                                # a tuning run, with an override
-    python benchmarks/robust_claim.py --group runs/robust/<stamp>-seeds900-909  # no training
+    python benchmarks/robust_claim.py --group runs/robust/<stamp>-seeds1100-1109  # no training
 
 It runs two commands and prints them first, so each figure can be made by hand too:
 
@@ -13,8 +13,8 @@ It runs two commands and prints them first, so each figure can be made by hand t
     forcerl robustness GROUP --json [--suite SUITE]
 
 The evaluation starts come from ``evaluation.seed`` in the trained runs' config (the claim's
-default, 626262, was never used to choose settings; neither were the training seeds
-900-909).  The table: one row per condition of the suite (nominal, each factor at each level,
+default, 737373, was never used to choose settings; neither were the training seeds
+1100-1109).  The table: one row per condition of the suite (nominal, each factor at each level,
 each named combination, all at once), the mean over seeds, the worst seed and its success,
 and whether the worst seed holds the bar (``--bar``, default 90 %).  Then the training cost:
 episodes per run and the training loop's seconds per run (mean and largest), and the wall
@@ -94,8 +94,9 @@ def main() -> None:
     ap.add_argument("overrides", nargs="*", help="dotted overrides for training, e.g. "
                     "episodes.count=6000")
     ap.add_argument("--experiment", default="robust", help="preset name or YAML file")
-    ap.add_argument("--seeds", default="900-909", help="training seeds (held out: 900-909)")
-    ap.add_argument("--eval-seed", type=int, default=626262,
+    ap.add_argument("--seeds", default="1100-1109",
+                    help="training seeds (held out: 1100-1109)")
+    ap.add_argument("--eval-seed", type=int, default=737373,
                     help="evaluation.seed of the runs: the evaluation starts")
     ap.add_argument("--starts", type=int, default=200, help="evaluation.starts per condition")
     ap.add_argument("--runs-dir", type=Path, default=Path("runs"))

@@ -8,27 +8,30 @@
 # `forcerl evaluate` tests the nominal task; `forcerl robustness RUN` runs the suite
 # (docs/robustness.md).
 #
-# Chosen on training seeds 0-9 with evaluation starts of evaluation.seed = 1001 (100 per
-# condition), on the suite's hardest levels and its six combinations (robust-tuning.yaml),
-# worst seed over the 20 conditions: the suite's own ranges at 2,000 episodes (the earlier
-# preset) 30 of 38 conditions below 90 % on some seed (worst 40 %); wider ranges, friction
-# up to 0.6, 12,000 episodes 2 of 20 (worst 58 %; held out on seeds 300-309 it left 10 of
-# 38 conditions with a seed below 90 %, so 300-309 became tuning seeds too); with
-# hold_start, epsilon down to 0, stiffness up to x40 and friction up to 0.8, 2 of 20 (worst
-# 87 %; held out on seeds 700-709, evaluation.seed 515151, 3 of 38 conditions had a seed
-# below 90 %, lowest 67.5 %, so 700-709 became tuning seeds too); the same with 5 cm bins
-# and 24,000 episodes (this file): 0 of 20, worst 90 % (viscous x0.5).  The likely reason
-# (not measured): a 10 cm bin's one action must serve both sides of the opening or of the
-# recess floor when a tilt or an offset moves the wall, and a 5 cm bin straddles them less
-# often.  Held out: training seeds
-# 900-909, evaluation.seed 626262, 200 starts per condition, the default suite:
-#   python benchmarks/robust_claim.py --seeds 900-909 --eval-seed 626262
-# mean of the seeds: nominal 99.4 %, all at once 97.2 %, every level and combination >= 93 %,
-# every factor alone >= 93 % on every seed; but the worst seed falls below 90 % in 3 of the
-# 38 conditions, all combinations (far-stiff-late 85.0 %, seed 903; tilted-sluggish-late
-# 89.5 % and far-tilted-loose-noisy 89.0 %, seed 906), and 8 of the 10 seeds keep 90 %
-# everywhere: the per-seed bar is NOT met (docs/robustness.md, "The robust preset, on
-# held-out seeds").  Training: 24,000 episodes, 83 s per run on average on 2 shared cores.
+# Chosen with evaluation starts of evaluation.seed = 1001 (100 per condition), on the
+# suite's hardest levels and its six combinations (robust-tuning.yaml), by the worst seed
+# over the 20 conditions, on training seeds 0-9: the suite's own ranges at 2,000 episodes
+# (the earlier preset) 30 of 38 conditions below 90 % on some seed (worst 40 %); wider
+# ranges, friction up to 0.6, 12,000 episodes 2 of 20 (worst 58 %; held out on seeds
+# 300-309 it left 10 of 38 conditions with a seed below 90 %, so 300-309 became tuning
+# seeds too); with hold_start, epsilon down to 0, stiffness up to x40 and friction up to 0.8,
+# 2 of 20 (worst 87 %; held out on seeds 700-709, evaluation.seed 515151, 3 of 38, lowest
+# 67.5 %, so 700-709 became tuning seeds too); the same with 5 cm bins and 24,000 episodes,
+# 0 of 20, worst 90 % (held out on seeds 900-909, evaluation.seed 626262, 3 of 38, lowest
+# 85.0 %, all combinations).  Then on training seeds 0-9 and 700-709 together: that preset
+# 2 of 20, worst 73 % (far-stiff-late: 20 ms of delay, the edge of its training range);
+# delay up to 30 ms, angle noise up to 0.015 rad and force noise up to 1.5 N (this file)
+# 2 of 20, worst 89 %; the same with 36,000 episodes 2 of 20, worst 89 %; with delay up to
+# 40 ms 2 of 20, worst 65 %.  Held out: training seeds 1100-1109, evaluation.seed 737373,
+# 200 starts per condition, the default suite:
+#   python benchmarks/robust_claim.py --seeds 1100-1109 --eval-seed 737373
+# mean of the seeds: nominal 99.4 %, all at once 97.0 %, every level and combination >= 92 %,
+# every factor alone >= 91.5 % on every seed; but the worst seed falls below 90 % in 2 of the
+# 38 conditions, both combinations with the wall 2 cm further away (far-stiff-late 87.0 %,
+# seed 1106; far-tilted-loose-noisy 88.5 %, seed 1109, and 89.0 %, seed 1105), and 7 of the
+# 10 seeds keep 90 % everywhere: the per-seed bar is NOT met (docs/robustness.md, "The
+# robust preset, on held-out seeds").  Training: 24,000 episodes, 45 s per run on average
+# on 2 shared cores.
 name: robust
 seed: 0
 wall:
@@ -58,9 +61,9 @@ episodes:
 perturbation:
   wall_x_offset: [-0.06, 0.025]     # suite: -0.05 ... 0.02 m
   wall_tilt: [-15, 15]              # suite: -10 ... 10 deg
-  angle_noise: [0, 0.01]
-  force_noise: [0, 1.0]
-  delay: [0, 20]
+  angle_noise: [0, 0.015]           # suite: 0 ... 0.01 rad
+  force_noise: [0, 1.5]             # suite: 0 ... 1 N
+  delay: [0, 30]                    # suite: 0 ... 20 ms
   viscous_scale: [0.4, 2.5]         # suite: 0.5 ... 2
   wall_stiffness_scale: [0.05, 40]  # suite: 0.1 ... 10
   wall_friction: [0, 0.8]           # suite: 0 ... 0.3

@@ -17,7 +17,7 @@ GOLDEN = [  # preset, episodes, SHA-256 of Q, visits and guide (seed 0, the pres
     ("fast", 300, "917a4f48e767e357c528201d76594262ded8ed72bce4c6b95ac312abd025f02b"),
     ("thesis", 100, "d9bb99d61f49489035666830073c1c1f13474cd7168e5b9519ba5b9477c383b3"),
     ("recommended", 60, "6d9a73c05b5c497e0101da2d9bc1969e3a334a58e44227244ac1b664de83c388"),
-    ("robust", 100, "358bafde6f7fbd03c50523836102ef21b223fa7818e291b703f029bbcda03a63"),
+    ("robust", 100, "7b3f4580570a8f3bff75a504180dd578985c2a1f539f6efc4a7edf32e21b5ab3"),
 ]
 
 
