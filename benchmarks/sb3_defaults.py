@@ -12,6 +12,7 @@ mean and the worst seed.
     python benchmarks/sb3_defaults.py --algos ppo --seeds 0 --checkpoints 100000,1000000
     python benchmarks/sb3_defaults.py --experiment fast               # the thesis's reward
     python benchmarks/sb3_defaults.py --overrides learning.reward=sparse --seeds 100,101
+    python benchmarks/sb3_defaults.py --observation continuous --algos a2c --seeds 2
 
 ``--overrides`` are the CLI's ``key=value`` on the experiment (e.g. the reward's
 ``learning.success_bonus``).  ``--json FILE`` also writes the rows.
@@ -20,6 +21,7 @@ mean and the worst seed.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import sys
 import time
@@ -30,8 +32,10 @@ ALGOS = ("dqn", "ppo", "a2c")
 
 
 def train_and_score(algo: str, seed: int, checkpoints: list[int], experiment: str | None,
-                    overrides: list[str]) -> list[dict[str, Any]]:
-    """One SB3 agent with SB3's defaults, scored at every checkpoint (env steps)."""
+                    overrides: list[str], observation: str = "discrete"
+                    ) -> list[dict[str, Any]]:
+    """One SB3 agent with SB3's defaults, scored at every checkpoint (env steps), seeing the
+    env's ``observation`` (discrete: the state index; continuous: the float vector)."""
     import gymnasium as gym
 
     import forcerl_cli  # noqa: F401  (registers the env)
@@ -39,10 +43,11 @@ def train_and_score(algo: str, seed: int, checkpoints: list[int], experiment: st
     from forcerl_cli.registration import ENV_ID
 
     kwargs: dict[str, Any] = {} if experiment is None else {"experiment": experiment}
-    env = gym.make(ENV_ID, overrides=overrides, **kwargs)
+    env = gym.make(ENV_ID, overrides=overrides, observation=observation, **kwargs)
     return learn_and_score(algo, seed, checkpoints, env, overrides,
                            lambda cfg, model: (evaluate_policy(cfg, model,
-                                                               observation="discrete"), {}))
+                                                               observation=observation),
+                                               {"observation": observation}))
 
 
 def learn_and_score(algo: str, seed: int, checkpoints: list[int], env: Any,
@@ -97,11 +102,16 @@ def table(rows: list[dict[str, Any]]) -> str:
 
 def main(doc: str = __doc__, algos: tuple[str, ...] = ALGOS, default_algos: str | None = None,
          default_seeds: str = "0,1,2", train: Any = None,
-         note: str = "SB3 defaults (gamma 0.99), MlpPolicy, discrete observation; greedy "
+         note: str = "SB3 defaults (gamma 0.99), MlpPolicy, {observation} observation; greedy "
                      "success on the experiment's 200 evaluation starts") -> None:
-    """The command line; ``benchmarks/spatial_sb3.py`` runs it with its own ``train``."""
-    train = train_and_score if train is None else train
+    """The command line; ``benchmarks/spatial_sb3.py`` runs it with its own ``train`` (and
+    without ``--observation``, which only this env has)."""
+    own = train is None
     ap = argparse.ArgumentParser(description=doc.split("\n", 1)[0])
+    if own:
+        ap.add_argument("--observation", choices=("discrete", "continuous"),
+                        default="discrete", help="what the agent sees (the env's default: "
+                        "discrete, the state index one-hot; continuous: the float vector)")
     ap.add_argument("--algos", default=default_algos or ",".join(algos),
                     help="comma-separated: " + ",".join(algos))
     ap.add_argument("--seeds", default=default_seeds, help="comma-separated training seeds")
@@ -111,6 +121,8 @@ def main(doc: str = __doc__, algos: tuple[str, ...] = ALGOS, default_algos: str 
     ap.add_argument("--overrides", nargs="*", default=[], help="key=value on the experiment")
     ap.add_argument("--json", default=None, help="also write the rows to this file")
     args = ap.parse_args()
+    if own:
+        train = functools.partial(train_and_score, observation=args.observation)
     chosen = args.algos.split(",")
     if bad := [a for a in chosen if a not in algos]:
         ap.error(f"--algos {','.join(bad)}: choose from {', '.join(algos)}")
@@ -123,7 +135,8 @@ def main(doc: str = __doc__, algos: tuple[str, ...] = ALGOS, default_algos: str 
             json.dump(rows, f, indent=1)
     name = rows[0]["experiment"] if rows else "?"
     print(f"experiment {name}, reward {rows[0]['reward'] if rows else '?'}, overrides "
-          f"{' '.join(args.overrides) or 'none'}; {note}")
+          f"{' '.join(args.overrides) or 'none'}; "
+          f"{note.format(observation=getattr(args, 'observation', ''))}")
     print(table(rows))
 
 
