@@ -104,8 +104,9 @@ def main(doc: str = __doc__, algos: tuple[str, ...] = ALGOS, default_algos: str 
          default_seeds: str = "0,1,2", train: Any = None,
          note: str = "SB3 defaults (gamma 0.99), MlpPolicy, {observation} observation; greedy "
                      "success on the experiment's 200 evaluation starts") -> None:
-    """The command line; ``benchmarks/spatial_sb3.py`` runs it with its own ``train`` (and
-    without ``--observation``, which only this env has)."""
+    """The command line; ``benchmarks/spatial_sb3.py`` runs it with its own ``train`` and
+    ``note`` (and without ``--observation``, which only this env has: the default ``note``'s
+    ``{observation}`` names it)."""
     own = train is None
     ap = argparse.ArgumentParser(description=doc.split("\n", 1)[0])
     if own:
@@ -123,6 +124,7 @@ def main(doc: str = __doc__, algos: tuple[str, ...] = ALGOS, default_algos: str 
     args = ap.parse_args()
     if own:
         train = functools.partial(train_and_score, observation=args.observation)
+        note = note.format(observation=args.observation)
     chosen = args.algos.split(",")
     if bad := [a for a in chosen if a not in algos]:
         ap.error(f"--algos {','.join(bad)}: choose from {', '.join(algos)}")
@@ -135,8 +137,7 @@ def main(doc: str = __doc__, algos: tuple[str, ...] = ALGOS, default_algos: str 
             json.dump(rows, f, indent=1)
     name = rows[0]["experiment"] if rows else "?"
     print(f"experiment {name}, reward {rows[0]['reward'] if rows else '?'}, overrides "
-          f"{' '.join(args.overrides) or 'none'}; "
-          f"{note.format(observation=getattr(args, 'observation', ''))}")
+          f"{' '.join(args.overrides) or 'none'}; {note}")
     print(table(rows))
 
 
