@@ -18,7 +18,8 @@ default, 737373, was never used to choose settings; neither were the training se
 each named combination, all at once), the mean over seeds, the worst seed and its success,
 and whether the worst seed holds the bar (``--bar``, default 90 %).  Then the training cost:
 episodes per run and the training loop's seconds per run (mean and largest), and the wall
-time of the seed group.  Exit 0 when every condition's worst seed holds the bar, else 1.
+time of the seed group.  Exit 0 when every condition's worst seed holds the bar, 1 when one
+does not, 2 (one line on stderr) when a command or the suite file fails.
 """
 
 from __future__ import annotations
@@ -36,8 +37,16 @@ def run_json(cmd: list[str]) -> dict:
     """Run a forcerl command that prints one JSON object on stdout; its stderr passes through."""
     print("$", shlex.join(cmd), file=sys.stderr, flush=True)
     argv = [sys.executable, "-m", "forcerl_cli", *cmd[1:]]  # the forcerl of this Python
-    out = subprocess.run(argv, check=True, stdout=subprocess.PIPE, text=True).stdout
-    return json.loads(out)
+    proc = subprocess.run(argv, stdout=subprocess.PIPE, text=True)
+    if proc.returncode != 0:  # its one-line error is on stderr already
+        fail(f"`{shlex.join(cmd[:2])}` failed (exit {proc.returncode})")
+    return json.loads(proc.stdout)
+
+
+def fail(message: str) -> None:
+    """One line on stderr and exit 2 (exit 1 means: the bar is not met)."""
+    print(f"robust_claim: {message}", file=sys.stderr)
+    sys.exit(2)
 
 
 def train(args: argparse.Namespace) -> tuple[Path, dict]:
@@ -49,7 +58,7 @@ def train(args: argparse.Namespace) -> tuple[Path, dict]:
     out = run_json(cmd)
     out["wall_seconds"] = time.perf_counter() - t0
     if out.get("status") != "completed":
-        sys.exit(f"robust_claim: the seed group did not complete: {out.get('status')}")
+        fail(f"the seed group did not complete: {out.get('status')}")
     return Path(out["group"]), out
 
 
@@ -106,6 +115,13 @@ def main() -> None:
     ap.add_argument("--json-out", type=Path, help="also write the suite's summary here")
     args = ap.parse_args()
 
+    from forcerl_cli.errors import ConfigError
+    from forcerl_cli.evaluation.robustness import load_suite
+
+    try:  # a bad suite file fails before minutes of training, not after
+        load_suite(args.suite)
+    except ConfigError as e:
+        fail(str(e))
     trained = None
     group = args.group
     if group is None:

@@ -49,3 +49,16 @@ def test_robust_trains_and_runs_the_suite_on_a_tiny_budget(tmp_path):
     assert all(c["starts"] == 3 and 0.0 <= c["success_rate"] <= 1.0
                for c in col["conditions"])
 
+
+
+def test_robust_claim_refuses_a_bad_suite_file_in_one_line_before_training(tmp_path):
+    import subprocess
+    import sys
+
+    suite = tmp_path / "nosuch.yaml"
+    res = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "robust_claim.py"),
+                          "--seeds", "0", "--suite", str(suite), "--runs-dir",
+                          str(tmp_path / "runs")], capture_output=True, text=True)
+    assert res.returncode == 2, res.stderr
+    assert res.stderr.strip().splitlines() == [f"robust_claim: {suite}: no such suite file"]
+    assert not (tmp_path / "runs").exists()  # nothing was trained
